@@ -1,0 +1,79 @@
+"""The ``npbrs`` command.
+
+Each subcommand lives in its own module under `npbrs.commands` with ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``. Bad input (an `InputError` or an
+unwritable path) prints one line on stderr and exits 2; anything else is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from npbrs.errors import InputError
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+#: subcommand -> module under npbrs.commands
+COMMANDS = {
+    "tasks": "tasks",
+    "hallway-options": "hallway_options",
+    "reward-recovery": "reward_recovery",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line and exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _load(name: str):
+    return importlib.import_module(f"npbrs.commands.{COMMANDS[name]}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from npbrs.io import package_version
+
+    parser = _Parser(
+        prog="npbrs",
+        description="Progressive skill extraction with a curriculum of tasks (NPBRS + options).",
+    )
+    parser.add_argument("--version", action="version", version=f"npbrs {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        module = _load(name)
+        command = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(command)
+        command.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, --version, or a usage error (already printed)
+        return int(done.code or 0)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except InputError as err:
+        print(f"npbrs {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        where = f" {err.filename!r}" if getattr(err, "filename", None) else ""
+        print(f"npbrs {args.command}: error:{where} {err.strerror or err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"npbrs {args.command}: interrupted; no results were written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""The array form every learner in npbrs takes: a `Domain` (dynamics without reward) and a
+`TabularMDP` (a domain bound to one task's reward, terminal set and start distribution).
+
+Dynamics are stored sparsely as `num_branches` successor states per (state, action), which
+covers deterministic worlds (one branch) and slippery ones (a few branches) alike:
+
+    P(s' | s, a) = sum_b next_probs[s, a, b] * [next_states[s, a, b] == s'].
+
+Planning, soft value iteration and the JAX learners all read these two arrays, and the
+Gymnasium wrappers step through the very same ones, so the two can never disagree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.errors import InputError
+
+__all__ = ["Domain", "TabularMDP"]
+
+
+@dataclass(frozen=True, eq=False)
+class Domain:
+    """An environment's dynamics and state description, shared by all of its tasks.
+
+    Attributes:
+        name: registry name, e.g. ``"four-rooms"``.
+        grid: the map as strings, ``"w"`` for wall, ``" "`` for a free cell.
+        cells: int[num_cells, 2], the (row, col) of every free cell.
+        state_fields: names of the columns of ``state_table``; always starts ``("row", "col")``.
+        state_table: int[num_states, num_fields], the observation tuple of every state.
+        next_states: int[num_states, num_actions, num_branches] successor states.
+        next_probs: float[num_states, num_actions, num_branches], rows sum to 1.
+        features: float[num_states, num_features], the state features phi(s) for IRL.
+        action_names: one name per action.
+        params: the constructor arguments that built it (e.g. ``{"password": "ABC"}``), so a
+            saved result can name the exact domain it belongs to.
+    """
+
+    name: str
+    grid: tuple[str, ...]
+    cells: np.ndarray
+    state_fields: tuple[str, ...]
+    state_table: np.ndarray
+    next_states: np.ndarray
+    next_probs: np.ndarray
+    features: np.ndarray
+    action_names: tuple[str, ...]
+    params: dict = field(default_factory=dict)
+    _index: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        index = {tuple(int(v) for v in row): s for s, row in enumerate(self.state_table)}
+        if len(index) != self.num_states:
+            raise ValueError(f"{self.name}: state_table rows are not unique")
+        object.__setattr__(self, "_index", index)
+        if self.next_states.shape != self.next_probs.shape:
+            raise ValueError("next_states and next_probs must have the same shape")
+        if not np.allclose(self.next_probs.sum(-1), 1.0):
+            raise ValueError("next_probs must sum to 1 over branches")
+
+    @property
+    def num_states(self) -> int:
+        return self.state_table.shape[0]
+
+    @property
+    def num_actions(self) -> int:
+        return self.next_states.shape[1]
+
+    @property
+    def num_features(self) -> int:
+        return self.features.shape[1]
+
+    @property
+    def positions(self) -> np.ndarray:
+        """int[num_states, 2]: the (row, col) cell of every state."""
+        return self.state_table[:, :2]
+
+    @property
+    def is_deterministic(self) -> bool:
+        return self.next_states.shape[2] == 1
+
+    def is_free(self, row: int, col: int) -> bool:
+        return 0 <= row < len(self.grid) and 0 <= col < len(self.grid[0]) and (
+            self.grid[row][col] != "w"
+        )
+
+    def encode(self, observation) -> int:
+        """State index of an observation tuple (row, col, *flags); raises on unknown tuples."""
+        key = tuple(int(v) for v in np.asarray(observation).ravel())
+        try:
+            return self._index[key]
+        except KeyError:
+            raise InputError(
+                f"{self.name}: {key} is not a state; a state is "
+                f"({', '.join(self.state_fields)}) with (row, col) a free cell"
+            ) from None
+
+    def decode(self, state: int) -> tuple[int, ...]:
+        """Observation tuple (row, col, *flags) of a state index."""
+        if not 0 <= int(state) < self.num_states:
+            raise InputError(f"{self.name}: state id {state} out of range [0, {self.num_states})")
+        return tuple(int(v) for v in self.state_table[int(state)])
+
+    def with_features(self, features: np.ndarray) -> Domain:
+        """The same domain with other state features phi[num_states, d]."""
+        features = np.asarray(features, dtype=np.float32)
+        if features.ndim != 2 or features.shape[0] != self.num_states:
+            raise InputError(
+                f"features must have shape (num_states={self.num_states}, d), got {features.shape}"
+            )
+        if not np.all(np.isfinite(features)):
+            raise InputError("features must be finite")
+        return dataclasses.replace(self, features=features)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class TabularMDP:
+    """A domain bound to a task: the arrays the planners and learners run on (a JAX pytree).
+
+    Attributes:
+        next_states: int32[num_states, num_actions, num_branches].
+        next_probs: float32[num_states, num_actions, num_branches].
+        rewards: float32[num_states, num_actions, num_branches], r(s, a, s') per branch.
+        terminal: bool[num_states]; terminal states are absorbing with value 0.
+        start_probs: float32[num_states], the start-state distribution.
+        max_steps: episode cap (static); an episode truncates after this many steps.
+    """
+
+    next_states: jax.Array
+    next_probs: jax.Array
+    rewards: jax.Array
+    terminal: jax.Array
+    start_probs: jax.Array
+    max_steps: int = field(metadata=dict(static=True), default=1000)
+
+    @property
+    def num_states(self) -> int:
+        return self.next_states.shape[0]
+
+    @property
+    def num_actions(self) -> int:
+        return self.next_states.shape[1]
+
+    @property
+    def expected_rewards(self) -> jax.Array:
+        """float32[num_states, num_actions]: E[r(s, a, s')]."""
+        return jnp.sum(self.next_probs * self.rewards, axis=-1)
+
+    @classmethod
+    def create(cls, next_states, next_probs, rewards, terminal, start_probs, max_steps=1000):
+        """Validated constructor from array-likes (NumPy or JAX)."""
+        next_states = np.asarray(next_states, dtype=np.int32)
+        next_probs = np.asarray(next_probs, dtype=np.float32)
+        rewards = np.broadcast_to(np.asarray(rewards, dtype=np.float32), next_states.shape)
+        terminal = np.asarray(terminal, dtype=bool)
+        start_probs = np.asarray(start_probs, dtype=np.float32)
+        num_states = next_states.shape[0]
+        if next_states.ndim != 3 or next_probs.shape != next_states.shape:
+            raise InputError(
+                "next_states and next_probs must both have shape "
+                f"(num_states, num_actions, num_branches), got {next_states.shape} "
+                f"and {next_probs.shape}"
+            )
+        if next_states.min() < 0 or next_states.max() >= num_states:
+            raise InputError(f"next_states must lie in [0, {num_states})")
+        if terminal.shape != (num_states,) or start_probs.shape != (num_states,):
+            raise InputError(f"terminal and start_probs must have shape ({num_states},)")
+        if not np.isclose(start_probs.sum(), 1.0) or start_probs.min() < 0:
+            raise InputError("start_probs must be a probability distribution")
+        if int(max_steps) <= 0:
+            raise InputError(f"max_steps must be positive, got {max_steps}")
+        return cls(
+            next_states=jnp.asarray(next_states),
+            next_probs=jnp.asarray(next_probs),
+            rewards=jnp.asarray(rewards),
+            terminal=jnp.asarray(terminal),
+            start_probs=jnp.asarray(start_probs),
+            max_steps=int(max_steps),
+        )

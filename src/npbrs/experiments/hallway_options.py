@@ -1,0 +1,140 @@
+"""Experiment 4.3: learning with hand-crafted hallway options in four-rooms (Fig. 4.8, B.2, B.3).
+
+Goal G1 is a hallway cell, reachable by options alone; goal G2 lies inside a room, so the
+last steps from the hallway need primitive actions. For each goal, SMDP Q-learning over
+primitives plus the 8 hallway options is compared with Q-learning over primitives only
+(gamma=0.9, alpha=0.125, epsilon=0.1, random start state per episode, 10 seeds). The
+dissertation's finding: options give a jumpstart, i.e. fewer steps in the first episodes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from npbrs.envs import HALLWAYS, StateSet, Task, make_four_rooms, make_mdp
+from npbrs.errors import InputError
+from npbrs.io import atomic_savefig, atomic_write_json, prepare_out_dir, run_metadata
+from npbrs.rl import LearnerConfig, hallway_options, optimal_steps, train_seeds
+
+__all__ = ["Config", "GOALS", "run"]
+
+#: G1 is the hallway between the top-right and bottom-right rooms (as in Sutton et al. 1999);
+#: G2 is a cell of the bottom-right room two steps below it.
+GOALS = {"G1": HALLWAYS["right"], "G2": (9, 9)}
+ARMS = ("primitives", "options")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Settings of experiment 4.3 (Appendix B): the dissertation's values are the defaults."""
+
+    seeds: int = 10
+    seed: int = 0
+    episodes: int = 200
+    max_steps: int = 1000
+    discount: float = 0.9
+    learning_rate: float = 0.125
+    epsilon: float = 0.1
+    q_init: float = 0.0
+    max_option_steps: int = 100
+    first_episodes: int = 10
+
+    def __post_init__(self):
+        for name in ("seeds", "episodes", "max_steps", "first_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise InputError(f"seed must be non-negative, got {self.seed}")
+        if self.first_episodes > self.episodes:
+            raise InputError("first_episodes cannot exceed episodes")
+
+    def learner(self) -> LearnerConfig:
+        return LearnerConfig(
+            discount=self.discount,
+            learning_rate=self.learning_rate,
+            epsilon=self.epsilon,
+            episodes=self.episodes,
+            q_init=self.q_init,
+            max_option_steps=self.max_option_steps,
+        )
+
+
+def goal_task(name: str, max_steps: int) -> Task:
+    """Reach ``GOALS[name]`` from a uniformly random other cell."""
+    return Task(name, StateSet(None), StateSet(GOALS[name]), f"reach {name}", max_steps=max_steps)
+
+
+def run(config: Config, out_dir, progress: bool = False) -> dict:
+    """Run both arms on both goals, write figures and ``results.json``; return the results."""
+    out = prepare_out_dir(out_dir)
+    started = time.perf_counter()
+    domain = make_four_rooms()
+    options = hallway_options(domain)
+    seeds = [config.seed + i for i in range(config.seeds)]
+    learner = config.learner()
+    runs = [(goal, arm) for goal in GOALS for arm in ARMS]
+    bar = _progress(len(runs), progress)
+    results: dict = {}
+    for goal, arm in runs:
+        mdp = make_mdp(domain, goal_task(goal, config.max_steps))
+        curves = train_seeds(seeds, mdp, options if arm == "options" else None, learner)
+        steps = np.asarray(curves.steps)
+        entry = results.setdefault(
+            goal, {"cell": list(GOALS[goal]), "optimal_steps": optimal_steps(mdp)}
+        )
+        entry[arm] = {
+            "steps_per_episode": steps.tolist(),
+            "returns_per_episode": np.asarray(curves.returns).round(4).tolist(),
+            "mean_steps_first_10_episodes": float(steps[:, : config.first_episodes].mean()),
+            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
+        }
+        bar.update(1)
+    bar.close()
+    for goal in GOALS:
+        r = results[goal]
+        r["options_fewer_steps_first_10"] = (
+            r["options"]["mean_steps_first_10_episodes"]
+            < r["primitives"]["mean_steps_first_10_episodes"]
+        )
+    _figures(results, out)
+    results = {**run_metadata(config, config.seed, time.perf_counter() - started), **results}
+    results["seeds"] = seeds
+    atomic_write_json(out / "results.json", results)
+    return results
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="hallway-options runs", unit="run", disable=not enabled)
+
+
+def _figures(results: dict, out: Path) -> None:
+    from npbrs.plotting import plot_curves, plt
+
+    def curves(goal, key):
+        return {arm: np.asarray(results[goal][arm][key], float) for arm in ARMS}
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, goal in zip(axes, GOALS, strict=True):
+        plot_curves(ax, curves(goal, "steps_per_episode"), "steps per episode", log=True)
+        ax.set_title(f"goal {goal} {tuple(results[goal]['cell'])}")
+    fig.tight_layout()
+    atomic_savefig(fig, out / "fig4_8_steps_per_episode.png", dpi=110)
+    plt.close(fig)
+
+    for goal, name in (("G1", "figB2_G1.png"), ("G2", "figB3_G2.png")):
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+        steps = curves(goal, "steps_per_episode")
+        plot_curves(axes[0], steps, "steps per episode", log=True)
+        plot_curves(axes[1], curves(goal, "returns_per_episode"), "total reward per episode")
+        plot_curves(axes[2], {k: np.cumsum(v, axis=1) for k, v in steps.items()},
+                    "cumulative time steps")
+        fig.suptitle(f"four-rooms, goal {goal} {tuple(results[goal]['cell'])}")
+        fig.tight_layout()
+        atomic_savefig(fig, out / name, dpi=110)
+        plt.close(fig)

@@ -1,0 +1,124 @@
+"""Writing results safely: atomic files, output folders, and the metadata every result carries."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import tempfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+
+from npbrs.errors import InputError
+
+__all__ = [
+    "package_version",
+    "prepare_out_dir",
+    "atomic_write_text",
+    "atomic_write_json",
+    "atomic_savefig",
+    "atomic_save_npz",
+    "run_metadata",
+    "to_jsonable",
+]
+
+
+def package_version() -> str:
+    try:
+        return version("npbrs")
+    except PackageNotFoundError:  # running from a source tree without installing
+        return "0+unknown"
+
+
+def prepare_out_dir(path) -> Path:
+    """Create ``path`` (and parents) and check it is a writable directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"--out {str(path)!r} exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
+        probe.close()
+    except OSError as err:
+        raise InputError(f"cannot write to --out {str(path)!r}: {err.strerror or err}") from None
+    return path
+
+
+def _atomic(path: Path, write) -> Path:
+    """Write through a temporary file in the same folder, then rename over ``path``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+
+    return _atomic(Path(path), write)
+
+
+def to_jsonable(obj):
+    """Convert dataclasses, NumPy/JAX arrays and scalars, tuples and paths to JSON types."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "__array__") and not isinstance(obj, str | bytes):
+        arr = np.asarray(obj)
+        return to_jsonable(arr.tolist()) if arr.ndim else to_jsonable(arr.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None if np.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    return obj
+
+
+def atomic_write_json(path, data) -> Path:
+    return atomic_write_text(path, json.dumps(to_jsonable(data), indent=2) + "\n")
+
+
+def atomic_savefig(fig, path, **kwargs) -> Path:
+    """Save a matplotlib figure atomically (the format follows the final suffix)."""
+    path = Path(path)
+    fmt = path.suffix.lstrip(".") or "png"
+    return _atomic(path, lambda tmp: fig.savefig(tmp, format=fmt, **kwargs))
+
+
+def atomic_save_npz(path, **arrays) -> Path:
+    """Save arrays with `numpy.savez` atomically (no object arrays: never a pickle)."""
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+
+    return _atomic(Path(path), write)
+
+
+def run_metadata(config, seed, wall_seconds: float) -> dict:
+    """The fields every results file carries: config, seed, package version, wall time."""
+    import jax
+
+    return {
+        "config": to_jsonable(config),
+        "seed": seed,
+        "npbrs_version": package_version(),
+        "jax_version": jax.__version__,
+        "python": platform.python_version(),
+        "wall_seconds": round(float(wall_seconds), 3),
+    }

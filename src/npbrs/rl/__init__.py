@@ -1,0 +1,47 @@
+"""Tabular RL: planning, Q-learning and SMDP Q-learning over options, rollouts."""
+
+from npbrs.rl.hallway import hallway_options
+from npbrs.rl.learning import (
+    LearnerConfig,
+    LearningCurves,
+    available_decisions,
+    epsilon_greedy,
+    initial_q,
+    rollout,
+    smdp_target,
+    train,
+    train_seeds,
+)
+from npbrs.rl.options import Options, check_options, concat_options, no_options
+from npbrs.rl.planning import (
+    PlanningResult,
+    optimal_steps,
+    q_backup,
+    steps_to_goal,
+    value_iteration,
+)
+from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
+
+__all__ = [
+    "LearnerConfig",
+    "LearningCurves",
+    "Options",
+    "PlanningResult",
+    "Trajectories",
+    "available_decisions",
+    "check_options",
+    "concat_options",
+    "epsilon_greedy",
+    "hallway_options",
+    "initial_q",
+    "no_options",
+    "optimal_steps",
+    "q_backup",
+    "rollout",
+    "smdp_target",
+    "steps_to_goal",
+    "train",
+    "train_seeds",
+    "trajectories_from_lists",
+    "value_iteration",
+]

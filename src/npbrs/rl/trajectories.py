@@ -1,0 +1,124 @@
+"""Demonstrations as padded arrays: the one trajectory type of npbrs (rollouts, IRL, NPBRS)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.errors import InputError
+
+__all__ = ["Trajectories", "trajectories_from_lists"]
+
+
+class Trajectories(NamedTuple):
+    """N trajectories padded to a common length T.
+
+    Attributes:
+        states: int32[N, T + 1]; states[i, :lengths[i] + 1] are visited (padding repeats
+            the last state).
+        actions: int32[N, T]; actions[i, :lengths[i]] are taken (padding is 0).
+        rewards: float32[N, T]; 0 in the padding.
+        lengths: int32[N], the number of actions of each trajectory.
+        decisions: int32[N, T], what the agent had chosen when it took each action: the
+            action itself (< num_actions) or ``num_actions + k`` while option k ran; -1 in
+            the padding and where unknown.
+    """
+
+    states: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    lengths: jax.Array
+    decisions: jax.Array
+
+    @property
+    def num_trajectories(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def max_length(self) -> int:
+        return self.actions.shape[1]
+
+    @property
+    def mask(self) -> jax.Array:
+        """bool[N, T]: which action slots are real."""
+        return jnp.arange(self.max_length)[None, :] < self.lengths[:, None]
+
+    def to_lists(self) -> list[dict[str, np.ndarray]]:
+        """Unpadded NumPy arrays (states, actions, rewards, decisions), a dict per trajectory."""
+        out = []
+        for i, n in enumerate(np.asarray(self.lengths)):
+            n = int(n)
+            out.append(
+                {
+                    "states": np.asarray(self.states[i, : n + 1]),
+                    "actions": np.asarray(self.actions[i, :n]),
+                    "rewards": np.asarray(self.rewards[i, :n]),
+                    "decisions": np.asarray(self.decisions[i, :n]),
+                }
+            )
+        return out
+
+    def validate(self, num_states: int, num_actions: int) -> Trajectories:
+        """Raise `InputError` if ids are out of range or a trajectory is empty."""
+        lengths = np.asarray(self.lengths)
+        if lengths.size == 0:
+            raise InputError("no trajectories given")
+        if lengths.min() < 1:
+            raise InputError(
+                f"trajectory {int(np.argmin(lengths))} is empty; every trajectory needs an action"
+            )
+        states, actions = np.asarray(self.states), np.asarray(self.actions)
+        if states.min() < 0 or states.max() >= num_states:
+            raise InputError(
+                f"state ids must lie in [0, {num_states}), got {states.min()}..{states.max()}"
+            )
+        valid = np.asarray(self.mask)
+        used = actions[valid]
+        if used.min() < 0 or used.max() >= num_actions:
+            raise InputError(
+                f"action ids must lie in [0, {num_actions}), got {used.min()}..{used.max()}"
+            )
+        return self
+
+
+def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Trajectories:
+    """Pad lists of per-trajectory arrays (states has one more entry than actions)."""
+    if len(states_list) == 0:
+        raise InputError("no trajectories given")
+    if len(states_list) != len(actions_list):
+        raise InputError(
+            f"got {len(states_list)} state sequences but {len(actions_list)} action sequences"
+        )
+    lengths = []
+    for i, (s, a) in enumerate(zip(states_list, actions_list, strict=True)):
+        s, a = np.asarray(s), np.asarray(a)
+        if s.ndim != 1 or a.ndim != 1 or len(s) != len(a) + 1:
+            raise InputError(
+                f"trajectory {i}: states must be one longer than actions (s_0..s_T, a_0..a_T-1), "
+                f"got {len(s)} states and {len(a)} actions"
+            )
+        if len(a) == 0:
+            raise InputError(f"trajectory {i} is empty; every trajectory needs an action")
+        lengths.append(len(a))
+    n, t = len(lengths), max(lengths)
+    states = np.zeros((n, t + 1), np.int32)
+    actions = np.zeros((n, t), np.int32)
+    rewards = np.zeros((n, t), np.float32)
+    decisions = np.full((n, t), -1, np.int32)
+    for i, (s, a) in enumerate(zip(states_list, actions_list, strict=True)):
+        k = lengths[i]
+        states[i, : k + 1] = s
+        states[i, k + 1 :] = s[-1]
+        actions[i, :k] = a
+        if rewards_list is not None:
+            rewards[i, :k] = rewards_list[i]
+    return Trajectories(
+        jnp.asarray(states),
+        jnp.asarray(actions),
+        jnp.asarray(rewards),
+        jnp.asarray(np.array(lengths, np.int32)),
+        jnp.asarray(decisions),
+    )

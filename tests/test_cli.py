@@ -1,0 +1,69 @@
+"""The ``npbrs`` command: outputs, and one-line errors with exit code 2 on bad input."""
+
+import json
+
+import pytest
+
+from npbrs.cli import main
+from npbrs.experiments.hallway_options import Config, run
+
+
+def test_tasks_json_lists_the_dissertation_optimal_steps(capsys):
+    assert main(["tasks", "--json"]) == 0
+    records = json.loads(capsys.readouterr().out)
+    assert [r["task"] for r in records] == list(range(1, 9))
+    assert [r["optimal_steps"] for r in records] == [12, 14, 20, 20, 17, 19, 25, 67]
+
+
+def test_tasks_with_another_password(capsys):
+    assert main(["tasks", "--password", "CBA", "--task", "8", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["optimal_steps"] == 67
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["tasks", "--password", "ABA"], "permutation"),
+        (["tasks", "--password", "ABCD"], "permutation"),
+        (["tasks", "--task", "9"], "unknown task"),
+        (["tasks", "--task", "x"], "invalid int"),
+        (["hallway-options", "--out", "OUT", "--seeds", "0"], "seeds"),
+        (["hallway-options", "--out", "OUT", "--seeds", "-3"], "seeds"),
+        (["hallway-options", "--out", "OUT", "--episodes", "0"], "episodes"),
+        (["hallway-options", "--out", "/proc/npbrs-cannot-write"], "cannot write"),
+        (["hallway-options", "--out", "FILE"], "not a directory"),
+    ],
+)
+def test_bad_input_prints_one_line_and_exits_2(argv, message, tmp_path, capsys):
+    (tmp_path / "FILE").write_text("x")
+    argv = [str(tmp_path / a) if a in ("OUT", "FILE") else a for a in argv]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+    assert not (tmp_path / "OUT").exists()  # nothing half-written
+
+
+def test_hallway_options_writes_results_and_figures(tmp_path, capsys):
+    out = tmp_path / "hw"
+    assert main(["hallway-options", "--out", str(out), "--seeds", "2", "--episodes", "12"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    for key in ("config", "seed", "npbrs_version", "wall_seconds"):
+        assert key in results
+    for goal in ("G1", "G2"):
+        for arm in ("primitives", "options"):
+            curves = results[goal][arm]["steps_per_episode"]
+            assert len(curves) == 2 and len(curves[0]) == 12
+            assert results[goal][arm]["mean_steps_first_10_episodes"] > 0
+    for name in ("fig4_8_steps_per_episode.png", "figB2_G1.png", "figB3_G2.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert not list(out.glob(".*tmp"))
+
+
+def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
+    # The dissertation's finding, at its 10 seeds (0-9, the default), on the first 10 episodes.
+    results = run(Config(seeds=10, episodes=10), tmp_path)
+    for goal in ("G1", "G2"):
+        options = results[goal]["options"]["mean_steps_first_10_episodes"]
+        primitives = results[goal]["primitives"]["mean_steps_first_10_episodes"]
+        assert options < primitives, (goal, options, primitives)

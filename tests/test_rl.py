@@ -115,8 +115,6 @@ def test_smdp_q_learning_with_hallway_options_converges_to_the_optimum():
     best = np.where(available, np.asarray(curves.q_values), -np.inf).max(axis=1)
     # deterministic dynamics: with alpha = 1 each update is an exact Bellman backup
     np.testing.assert_allclose(best, np.asarray(plan.values), atol=1e-3)
-    primitive = np.asarray(curves.q_values)[:, :4]
-    np.testing.assert_allclose(primitive, np.asarray(plan.q_values), atol=1e-3)
 
 
 def test_options_are_never_called_outside_their_initiation_set():

@@ -92,15 +92,19 @@ def available_decisions(options: Options, num_actions: int, state) -> jax.Array:
     return jnp.concatenate([jnp.ones(num_actions, bool), options.initiation[:, state]])
 
 
-def epsilon_greedy(key, q_row, available, epsilon):
-    """A random available decision w.p. epsilon, else a greedy one (ties broken at random)."""
-    key_explore, key_tie, key_random = jax.random.split(key, 3)
+def _choose(u_explore, u_choice, q_row, available, epsilon):
+    """epsilon-greedy from pre-drawn uniforms: u_explore scalar, u_choice float[A + K]."""
     masked = jnp.where(available, q_row, -jnp.inf)
     best = available & (masked >= jnp.max(masked))
-    noise = jax.random.uniform(key_tie, q_row.shape)
-    greedy = jnp.argmax(jnp.where(best, noise, -1.0))
-    random = jnp.argmax(jnp.where(available, jax.random.uniform(key_random, q_row.shape), -1.0))
-    return jnp.where(jax.random.uniform(key_explore) < epsilon, random, greedy).astype(jnp.int32)
+    greedy = jnp.argmax(jnp.where(best, u_choice, -1.0))  # uniform among the maxima
+    random = jnp.argmax(jnp.where(available, u_choice, -1.0))  # uniform among available
+    return jnp.where(u_explore < epsilon, random, greedy).astype(jnp.int32)
+
+
+def epsilon_greedy(key, q_row, available, epsilon):
+    """A random available decision w.p. epsilon, else a greedy one (ties broken at random)."""
+    u = jax.random.uniform(key, (q_row.shape[0] + 1,))
+    return _choose(u[0], u[1:], q_row, available, epsilon)
 
 
 def _pad_library(options: Options) -> Options:
@@ -117,92 +121,90 @@ def initial_q(mdp: TabularMDP, num_options: int, q_init: float) -> jax.Array:
     return jnp.where(mdp.terminal[:, None], 0.0, q)
 
 
-class _Step(NamedTuple):
-    key: jax.Array
+class _Agent(NamedTuple):
+    """Where the agent is inside an episode (the loop carry of `_advance`)."""
+
     q: jax.Array
     state: jax.Array
-    t: jax.Array
-    ret: jax.Array
+    t: jax.Array  # primitive steps so far in the episode
+    ret: jax.Array  # undiscounted return so far
     running: jax.Array  # a multi-step option is in progress
     decision: jax.Array
     origin: jax.Array  # state where the running decision started
     reward_sum: jax.Array  # discounted reward since origin
     duration: jax.Array
-    done: jax.Array
     num_decisions: jax.Array
 
 
-def _episode(key, q, mdp: TabularMDP, options: Options, config: LearnerConfig, learn: bool,
-             record: bool, epsilon):
-    """Run one episode; returns (q, steps, return, decisions, record arrays)."""
+class _Transition(NamedTuple):
+    state: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    decision: jax.Array
+    episode_over: jax.Array
+    next_state: jax.Array
+
+
+def _start(q, state):
+    i0, f0 = jnp.int32(0), jnp.float32(0.0)
+    return _Agent(q, state, i0, f0, jnp.bool_(False), i0, state, f0, i0, i0)
+
+
+def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, num_decisions: int,
+             config: LearnerConfig, epsilon, learn: bool):
+    """One primitive step: choose (unless an option runs), act, update Q when a decision ends.
+
+    ``uniforms``: float[4 + num_decisions] drawn for this step (one PRNG call per step).
+    """
     num_actions = mdp.num_actions
-    num_real = q.shape[1] - num_actions  # options in the library (the dummy excluded)
-    library = _pad_library(options)
-    key, key_start = jax.random.split(key)
-    s0 = jax.random.choice(key_start, mdp.num_states, p=mdp.start_probs).astype(jnp.int32)
-    max_steps = mdp.max_steps
-    zeros_i = jnp.zeros(max_steps if record else 0, jnp.int32)
-    zeros_f = jnp.zeros(max_steps if record else 0, jnp.float32)
 
     def available(state):
-        mask = available_decisions(library, num_actions, state)
-        return mask[: num_actions + num_real]
+        return available_decisions(library, num_actions, state)[:num_decisions]
 
-    def body(carry):
-        step, (rec_s, rec_a, rec_r, rec_d) = carry
-        key, key_choose, key_branch, key_stop = jax.random.split(step.key, 4)
-        chosen = epsilon_greedy(key_choose, step.q[step.state], available(step.state), epsilon)
-        decision = jnp.where(step.running, step.decision, chosen)
-        origin = jnp.where(step.running, step.origin, step.state)
-        reward_sum = jnp.where(step.running, step.reward_sum, 0.0)
-        duration = jnp.where(step.running, step.duration, 0)
-        num_decisions = step.num_decisions + jnp.where(step.running, 0, 1)
-        is_option = decision >= num_actions
-        option = jnp.clip(decision - num_actions, 0, library.num_options - 1)
-        action = jnp.where(is_option, library.policy[option, step.state], decision)
+    chosen = _choose(uniforms[0], uniforms[4:], agent.q[agent.state], available(agent.state),
+                     epsilon)
+    running = agent.running
+    decision = jnp.where(running, agent.decision, chosen)
+    origin = jnp.where(running, agent.origin, agent.state)
+    reward_sum = jnp.where(running, agent.reward_sum, 0.0)
+    duration = jnp.where(running, agent.duration, 0)
+    is_option = decision >= num_actions
+    option = jnp.clip(decision - num_actions, 0, library.num_options - 1)
+    action = jnp.where(is_option, library.policy[option, agent.state], decision)
 
-        branch = jax.random.choice(
-            key_branch, mdp.next_states.shape[2], p=mdp.next_probs[step.state, action]
+    if mdp.next_states.shape[2] == 1:
+        branch = 0
+    else:
+        cdf = jnp.cumsum(mdp.next_probs[agent.state, action])
+        branch = jnp.minimum(jnp.searchsorted(cdf, uniforms[1] * cdf[-1]), cdf.shape[0] - 1)
+    next_state = mdp.next_states[agent.state, action, branch]
+    reward = mdp.rewards[agent.state, action, branch]
+    reward_sum = reward_sum + config.discount**duration * reward
+    duration = duration + 1
+    t = agent.t + 1
+    terminal = mdp.terminal[next_state]
+    episode_over = terminal | (t >= mdp.max_steps)
+    ends = (
+        ~is_option
+        | episode_over
+        | (uniforms[2] < library.termination[option, next_state])
+        | (duration >= config.max_option_steps)
+    )
+    q = agent.q
+    if learn:
+        next_value = jnp.max(jnp.where(available(next_state), q[next_state], -jnp.inf))
+        target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
+        old = q[origin, decision]
+        q = q.at[origin, decision].set(
+            jnp.where(ends, old + config.learning_rate * (target - old), old)
         )
-        next_state = mdp.next_states[step.state, action, branch]
-        reward = mdp.rewards[step.state, action, branch]
-        reward_sum = reward_sum + config.discount**duration * reward
-        duration = duration + 1
-        t = step.t + 1
-        terminal = mdp.terminal[next_state]
-        stops = jax.random.uniform(key_stop) < library.termination[option, next_state]
-        ends = (
-            ~is_option
-            | terminal
-            | stops
-            | (duration >= config.max_option_steps)
-            | (t >= max_steps)
-        )
-        q = step.q
-        if learn:
-            next_value = jnp.max(jnp.where(available(next_state), q[next_state], -jnp.inf))
-            target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
-            updated = q[origin, decision] + config.learning_rate * (target - q[origin, decision])
-            q = q.at[origin, decision].set(jnp.where(ends, updated, q[origin, decision]))
-        if record:
-            rec_s = rec_s.at[step.t].set(step.state)
-            rec_a = rec_a.at[step.t].set(action)
-            rec_r = rec_r.at[step.t].set(reward)
-            rec_d = rec_d.at[step.t].set(decision)
-        new = _Step(key, q, next_state, t, step.ret + reward, ~ends, decision, origin,
-                    reward_sum, duration, terminal, num_decisions)
-        return new, (rec_s, rec_a, rec_r, rec_d)
+    agent = _Agent(q, next_state, t, agent.ret + reward, ~ends, decision, origin, reward_sum,
+                   duration, agent.num_decisions + jnp.where(running, 0, 1))
+    return agent, _Transition(agent.state, action, reward, decision, episode_over, next_state)
 
-    def cond(carry):
-        step, _ = carry
-        return ~step.done & (step.t < max_steps)
 
-    f0 = jnp.float32(0.0)
-    i0 = jnp.int32(0)
-    start = _Step(key, q, s0, i0, f0, jnp.bool_(False), i0, s0, f0, i0,
-                  mdp.terminal[s0], i0)
-    step, records = jax.lax.while_loop(cond, body, (start, (zeros_i, zeros_i, zeros_f, zeros_i)))
-    return step.q, step.t, step.ret, step.num_decisions, step.state, records
+def _sample_start(u, start_cdf):
+    return jnp.minimum(jnp.searchsorted(start_cdf, u * start_cdf[-1]), start_cdf.shape[0] - 1)
 
 
 @partial(jax.jit, static_argnames=("config",))
@@ -210,19 +212,41 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
           q_start: jax.Array | None = None) -> LearningCurves:
     """Learn for ``config.episodes`` episodes from one key.
 
+    A single loop over primitive steps that starts the next episode as soon as one ends, so
+    that under ``vmap`` over seeds no seed waits for another's episode to finish.
     ``q_start`` (float[S, A + K]) overrides the constant ``config.q_init``.
     """
+    num_decisions = mdp.num_actions + options.num_options
+    library = _pad_library(options)
     q0 = initial_q(mdp, options.num_options, config.q_init) if q_start is None else q_start
+    start_cdf = jnp.cumsum(mdp.start_probs)
+    episodes = config.episodes
+    key, key_first = jax.random.split(key)
+    first = _sample_start(jax.random.uniform(key_first), start_cdf).astype(jnp.int32)
+    records = (jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, jnp.float32),
+               jnp.zeros(episodes, jnp.int32))
 
-    def one_episode(q, key_episode):
-        q, steps, ret, decisions, _, _ = _episode(
-            key_episode, q, mdp, options, config, True, False, config.epsilon
-        )
-        return q, (steps, ret, decisions)
+    def body(carry):
+        key, agent, episode, (steps, returns, decisions) = carry
+        key, key_step = jax.random.split(key)
+        uniforms = jax.random.uniform(key_step, (4 + num_decisions,))
+        agent, step = _advance(uniforms, agent, mdp, library, num_decisions, config,
+                               config.epsilon, True)
+        over = step.episode_over
+        index = jnp.where(over, episode, episodes)  # out of range: the write is dropped
+        steps = steps.at[index].set(agent.t, mode="drop")
+        returns = returns.at[index].set(agent.ret, mode="drop")
+        decisions = decisions.at[index].set(agent.num_decisions, mode="drop")
+        restart = _start(agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32))
+        agent = jax.tree.map(lambda a, b: jnp.where(over, a, b), restart, agent)
+        return key, agent, episode + over.astype(jnp.int32), (steps, returns, decisions)
 
-    keys = jax.random.split(key, config.episodes)
-    q, (steps, returns, decisions) = jax.lax.scan(one_episode, q0, keys)
-    return LearningCurves(q, steps, returns, decisions)
+    def cond(carry):
+        return carry[2] < episodes
+
+    carry = (key, _start(q0, first), jnp.int32(0), records)
+    _, agent, _, (steps, returns, decisions) = jax.lax.while_loop(cond, body, carry)
+    return LearningCurves(agent.q, steps, returns, decisions)
 
 
 def train_seeds(seeds, mdp: TabularMDP, options: Options | None, config: LearnerConfig,
@@ -242,14 +266,40 @@ def train_seeds(seeds, mdp: TabularMDP, options: Options | None, config: Learner
 
 @partial(jax.jit, static_argnames=("num_episodes", "config"))
 def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
-    def one(key_episode):
-        _, steps, _, _, last, (s, a, r, d) = _episode(
-            key_episode, q_values, mdp, options, config, False, True, epsilon
-        )
-        return steps, last, s, a, r, d
+    num_decisions = q_values.shape[1]
+    library = _pad_library(options)
+    start_cdf = jnp.cumsum(mdp.start_probs)
+    max_steps = mdp.max_steps
 
-    steps, last, s, a, r, d = jax.vmap(one)(jax.random.split(key, num_episodes))
-    valid = jnp.arange(mdp.max_steps)[None, :] < steps[:, None]
+    def one(key_episode):
+        key_episode, key_first = jax.random.split(key_episode)
+        first = _sample_start(jax.random.uniform(key_first), start_cdf).astype(jnp.int32)
+        zeros_i = jnp.zeros(max_steps, jnp.int32)
+        record = (zeros_i, zeros_i, jnp.zeros(max_steps, jnp.float32), zeros_i)
+
+        def body(carry):
+            key, agent, over, (rs, ra, rr, rd) = carry
+            key, key_step = jax.random.split(key)
+            uniforms = jax.random.uniform(key_step, (4 + num_decisions,))
+            t = agent.t
+            state = agent.state
+            agent, step = _advance(uniforms, agent, mdp, library, num_decisions, config,
+                                   epsilon, False)
+            record = (rs.at[t].set(state), ra.at[t].set(step.action),
+                      rr.at[t].set(step.reward), rd.at[t].set(step.decision))
+            return key, agent, step.episode_over, record
+
+        def cond(carry):
+            return ~carry[2]
+
+        over0 = mdp.terminal[first]
+        _, agent, _, record = jax.lax.while_loop(
+            cond, body, (key_episode, _start(q_values, first), over0, record)
+        )
+        return agent.t, agent.state, record
+
+    steps, last, (s, a, r, d) = jax.vmap(one)(jax.random.split(key, num_episodes))
+    valid = jnp.arange(max_steps)[None, :] < steps[:, None]
     # states[i, :steps[i]] were visited before each action; the rest is the final state.
     visited = jnp.concatenate([valid, jnp.zeros_like(valid[:, :1])], axis=1)
     states = jnp.where(visited, jnp.pad(s, ((0, 0), (0, 1))), last[:, None])

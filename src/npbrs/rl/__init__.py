@@ -4,7 +4,7 @@ from npbrs.rl.hallway import hallway_options
 from npbrs.rl.learning import (
     LearnerConfig,
     LearningCurves,
-    available_decisions,
+    availability_table,
     epsilon_greedy,
     initial_q,
     rollout,
@@ -28,7 +28,7 @@ __all__ = [
     "Options",
     "PlanningResult",
     "Trajectories",
-    "available_decisions",
+    "availability_table",
     "check_options",
     "concat_options",
     "epsilon_greedy",

@@ -30,7 +30,7 @@ __all__ = [
     "LearnerConfig",
     "LearningCurves",
     "smdp_target",
-    "available_decisions",
+    "availability_table",
     "epsilon_greedy",
     "train",
     "train_seeds",
@@ -87,9 +87,10 @@ def smdp_target(discounted_reward, duration, discount, next_value, next_terminal
     return discounted_reward + jnp.where(next_terminal, 0.0, discount**duration * next_value)
 
 
-def available_decisions(options: Options, num_actions: int, state) -> jax.Array:
-    """bool[A + K]: primitives always, option k where ``initiation[k, state]``."""
-    return jnp.concatenate([jnp.ones(num_actions, bool), options.initiation[:, state]])
+def availability_table(options: Options, num_actions: int) -> jax.Array:
+    """bool[S, A + K]: primitives are always available, option k where ``initiation[k, s]``."""
+    primitives = jnp.ones((options.num_states, num_actions), bool)
+    return jnp.concatenate([primitives, options.initiation.T], axis=1)
 
 
 def _choose(u_explore, u_choice, q_row, available, epsilon):
@@ -150,19 +151,17 @@ def _start(q, state):
     return _Agent(q, state, i0, f0, jnp.bool_(False), i0, state, f0, i0, i0)
 
 
-def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, num_decisions: int,
-             config: LearnerConfig, epsilon, learn: bool):
+def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availability,
+             config: LearnerConfig, epsilon, learn):
     """One primitive step: choose (unless an option runs), act, update Q when a decision ends.
 
-    ``uniforms``: float[4 + num_decisions] drawn for this step (one PRNG call per step).
+    ``uniforms``: float[4 + A + K] drawn for this step; ``availability``: bool[S, A + K].
+    ``learn``: False (static) for no updates, or a boolean array that gates the update
+    (False once training is over).
     """
     num_actions = mdp.num_actions
-
-    def available(state):
-        return available_decisions(library, num_actions, state)[:num_decisions]
-
-    chosen = _choose(uniforms[0], uniforms[4:], agent.q[agent.state], available(agent.state),
-                     epsilon)
+    chosen = _choose(uniforms[0], uniforms[4:], agent.q[agent.state],
+                     availability[agent.state], epsilon)
     running = agent.running
     decision = jnp.where(running, agent.decision, chosen)
     origin = jnp.where(running, agent.origin, agent.state)
@@ -191,16 +190,19 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, num_dec
         | (duration >= config.max_option_steps)
     )
     q = agent.q
-    if learn:
-        next_value = jnp.max(jnp.where(available(next_state), q[next_state], -jnp.inf))
+    if learn is not False:
+        next_value = jnp.max(jnp.where(availability[next_state], q[next_state], -jnp.inf))
         target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
         old = q[origin, decision]
         q = q.at[origin, decision].set(
-            jnp.where(ends, old + config.learning_rate * (target - old), old)
+            jnp.where(ends & learn, old + config.learning_rate * (target - old), old)
         )
     agent = _Agent(q, next_state, t, agent.ret + reward, ~ends, decision, origin, reward_sum,
                    duration, agent.num_decisions + jnp.where(running, 0, 1))
     return agent, _Transition(agent.state, action, reward, decision, episode_over, next_state)
+
+
+_BLOCK = 256  # primitive steps per PRNG call in `train`
 
 
 def _sample_start(u, start_cdf):
@@ -213,11 +215,14 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
     """Learn for ``config.episodes`` episodes from one key.
 
     A single loop over primitive steps that starts the next episode as soon as one ends, so
-    that under ``vmap`` over seeds no seed waits for another's episode to finish.
+    that under ``vmap`` over seeds no seed waits for another's episode to finish. Random
+    numbers are drawn for blocks of ``_BLOCK`` steps at once: on the CPU one PRNG call per
+    step cost more than the step itself. Steps past the last episode change nothing.
     ``q_start`` (float[S, A + K]) overrides the constant ``config.q_init``.
     """
     num_decisions = mdp.num_actions + options.num_options
     library = _pad_library(options)
+    availability = availability_table(options, mdp.num_actions)
     q0 = initial_q(mdp, options.num_options, config.q_init) if q_start is None else q_start
     start_cdf = jnp.cumsum(mdp.start_probs)
     episodes = config.episodes
@@ -226,20 +231,25 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
     records = (jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, jnp.float32),
                jnp.zeros(episodes, jnp.int32))
 
-    def body(carry):
-        key, agent, episode, (steps, returns, decisions) = carry
-        key, key_step = jax.random.split(key)
-        uniforms = jax.random.uniform(key_step, (4 + num_decisions,))
-        agent, step = _advance(uniforms, agent, mdp, library, num_decisions, config,
-                               config.epsilon, True)
-        over = step.episode_over
+    def step(uniforms, carry):
+        agent, episode, (steps, returns, decisions) = carry
+        agent, transition = _advance(uniforms, agent, mdp, library, availability, config,
+                                     config.epsilon, episode < episodes)
+        over = transition.episode_over
         index = jnp.where(over, episode, episodes)  # out of range: the write is dropped
         steps = steps.at[index].set(agent.t, mode="drop")
         returns = returns.at[index].set(agent.ret, mode="drop")
         decisions = decisions.at[index].set(agent.num_decisions, mode="drop")
         restart = _start(agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32))
         agent = jax.tree.map(lambda a, b: jnp.where(over, a, b), restart, agent)
-        return key, agent, episode + over.astype(jnp.int32), (steps, returns, decisions)
+        return agent, episode + over.astype(jnp.int32), (steps, returns, decisions)
+
+    def body(carry):
+        key, *rest = carry
+        key, key_block = jax.random.split(key)
+        block = jax.random.uniform(key_block, (_BLOCK, 4 + num_decisions))
+        rest = jax.lax.fori_loop(0, _BLOCK, lambda i, c: step(block[i], c), tuple(rest))
+        return (key, *rest)
 
     def cond(carry):
         return carry[2] < episodes
@@ -268,6 +278,7 @@ def train_seeds(seeds, mdp: TabularMDP, options: Options | None, config: Learner
 def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
     num_decisions = q_values.shape[1]
     library = _pad_library(options)
+    availability = availability_table(options, mdp.num_actions)
     start_cdf = jnp.cumsum(mdp.start_probs)
     max_steps = mdp.max_steps
 
@@ -283,7 +294,7 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
             uniforms = jax.random.uniform(key_step, (4 + num_decisions,))
             t = agent.t
             state = agent.state
-            agent, step = _advance(uniforms, agent, mdp, library, num_decisions, config,
+            agent, step = _advance(uniforms, agent, mdp, library, availability, config,
                                    epsilon, False)
             record = (rs.at[t].set(state), ra.at[t].set(step.action),
                       rr.at[t].set(step.reward), rd.at[t].set(step.decision))

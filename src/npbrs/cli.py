@@ -21,6 +21,9 @@ COMMANDS = {
     "tasks": "tasks",
     "hallway-options": "hallway_options",
     "reward-recovery": "reward_recovery",
+    "synth": "synth",
+    "segment": "segment",
+    "diagnose": "diagnose",
 }
 
 

@@ -1,0 +1,179 @@
+"""`NPBRSKernel`: the NPBRS sweep as a `numpyro.infer.mcmc.MCMCKernel`.
+
+    kernel = NPBRSKernel(data, config)
+    mcmc = numpyro.infer.MCMC(kernel, num_warmup=100, num_samples=200, num_chains=4,
+                              chain_method="sequential")
+    mcmc.run(jax.random.key(0))
+    draws = mcmc.get_samples(group_by_chain=True)      # dict of [chain, draw, ...] arrays
+    stats = mcmc.get_extra_fields(group_by_chain=True)  # per-move proposals / acceptances
+    idata = arviz.from_numpyro(mcmc)
+
+One MCMC draw is one sweep. The collected sample is a dict of label-invariant quantities
+(see `draw_fields`), plus F, z and w when ``record_latents`` is on (small problems); the
+full chain state (with the emission cache) stays in the kernel state, which also keeps the
+post-warmup state of highest log joint (``best``, NPBRS's choice of segmentation).
+``chain_method="sequential"`` and ``jax.vmap`` (a callable) both work; ``"parallel"`` needs
+one device per chain.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from numpyro.infer.mcmc import MCMCKernel
+
+from npbrs.bphmm.data import initial_state
+from npbrs.bphmm.likelihood import active_log_joint
+from npbrs.bphmm.model import npbrs_model
+from npbrs.bphmm.state import MOVES, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
+from npbrs.bphmm.sweep import sweep
+from npbrs.errors import InputError
+
+__all__ = [
+    "NPBRSKernel",
+    "KernelState",
+    "confusion_counts",
+    "draw_fields",
+    "segments_per_trajectory",
+]
+
+
+class KernelState(NamedTuple):
+    """draw: the collected sample (dict); info: the sweep's `SweepInfo`; chain: the state;
+    best: the post-warmup state of highest `active_log_joint` so far (``best_score``);
+    iteration: sweeps done."""
+
+    draw: dict
+    info: SweepInfo
+    chain: NPBRSState
+    best: NPBRSState
+    best_score: jax.Array
+    iteration: jax.Array
+    rng_key: jax.Array
+
+
+def segments_per_trajectory(modes, lengths) -> jax.Array:
+    """int[N]: the number of maximal runs of one mode in each trajectory."""
+    t = jnp.arange(modes.shape[1])
+    changes = (modes[:, 1:] != modes[:, :-1]) & (t[None, 1:] < lengths[:, None])
+    return 1 + jnp.sum(changes, axis=1)
+
+
+def confusion_counts(modes, reference_modes, num_skills: int, num_reference: int):
+    """int32[K, K_ref]: how often mode k was drawn where the reference has mode r."""
+    valid = (modes >= 0) & (reference_modes >= 0)
+    index = jnp.where(valid, modes * num_reference + reference_modes, num_skills * num_reference)
+    counts = jnp.bincount(index.ravel(), length=num_skills * num_reference + 1)
+    return counts[:-1].reshape(num_skills, num_reference).astype(jnp.int32)
+
+
+def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                record_latents: bool = True, reference_modes=None, num_reference: int = 0) -> dict:
+    """What one draw records: the log joint of the used variables (`active_log_joint`), K+,
+    skills and segments per trajectory, hyperparameters; F, z and w when
+    ``record_latents``; the confusion counts against ``reference_modes`` (int[N, T], values
+    < ``num_reference``) when given."""
+    active = jnp.any(state.features, axis=0)
+    fields = {
+        "log_joint": active_log_joint(state, data, config),
+        "num_skills": jnp.sum(active).astype(jnp.int32),
+        "skills_per_trajectory": jnp.sum(state.features, axis=1).astype(jnp.int32),
+        "segments_per_trajectory": segments_per_trajectory(state.modes, data.lengths),
+        "mass": state.mass,
+        "alpha": state.alpha,
+        "kappa": state.kappa,
+    }
+    if record_latents:
+        fields.update(features=state.features, modes=state.modes,
+                      reward_weights=state.reward_weights)
+    if reference_modes is not None:
+        fields["confusion"] = confusion_counts(state.modes, reference_modes,
+                                               state.features.shape[1], num_reference)
+    return fields
+
+
+@partial(jax.jit, static_argnames=("config", "record_latents", "num_reference"))
+def _step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_warmup,
+          record_latents: bool, reference_modes, num_reference: int):
+    rng_key, key_sweep = jax.random.split(state.rng_key)
+    chain, info = sweep(key_sweep, state.chain, data, config)
+    iteration = state.iteration + 1
+    draw = draw_fields(chain, data, config, record_latents, reference_modes, num_reference)
+    score = draw["log_joint"]
+    better = (iteration > num_warmup) & (
+        (score > state.best_score) | (state.iteration <= num_warmup)
+    )
+    best = jax.tree.map(lambda new, old: jnp.where(better, new, old), chain, state.best)
+    best_score = jnp.where(better, score, state.best_score)
+    return KernelState(draw, info, chain, best, best_score, iteration, rng_key)
+
+
+class NPBRSKernel(MCMCKernel):
+    """Runs one NPBRS sweep per MCMC draw on fixed demonstrations.
+
+    Args:
+        data: `NPBRSData` (from `npbrs.bphmm.prepare_data`).
+        config: `NPBRSConfig`.
+        init_state: optional starting `NPBRSState`; by default each chain starts from
+            `initial_state` with its own key (one global skill, prior draws elsewhere).
+        record_latents: also collect F, z and w at every draw (memory N*T per draw).
+        reference_modes: int[N, T] reference segmentation (e.g. the truth of synthetic
+            data); each draw then records its confusion counts against it.
+    """
+
+    sample_field = "draw"
+
+    def __init__(self, data: NPBRSData, config: NPBRSConfig, init_state: NPBRSState | None = None,
+                 record_latents: bool = True, reference_modes=None):
+        self.data = data
+        self.config = config
+        self._init_state = init_state
+        self.record_latents = bool(record_latents)
+        self.reference_modes = None
+        self.num_reference = 0
+        if reference_modes is not None:
+            reference = jnp.asarray(reference_modes, jnp.int32)
+            if reference.shape != data.modes_shape:
+                raise InputError(
+                    f"reference_modes must have shape {data.modes_shape}, got {reference.shape}"
+                )
+            real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
+            self.reference_modes = jnp.where(real, reference, -1)
+            self.num_reference = int(jnp.max(self.reference_modes)) + 1
+        self._num_warmup = 0
+
+    @property
+    def model(self):
+        """The NumPyro model this kernel samples, bound to its data and config (no arguments,
+        so `arviz.from_numpyro` can trace it after ``mcmc.run(key)``)."""
+        return partial(npbrs_model, self.data, self.config)
+
+    @property
+    def default_fields(self):
+        return ("draw", "info")
+
+    def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+        key_init, key_run = jax.random.split(rng_key)
+        if init_params is not None:
+            chain = init_params
+        elif self._init_state is not None:
+            chain = self._init_state
+        else:
+            chain = initial_state(key_init, self.data, self.config)
+        self._num_warmup = int(num_warmup)
+        info = SweepInfo(jnp.zeros(len(MOVES), jnp.int32), jnp.zeros(len(MOVES), jnp.int32),
+                         jnp.int32(0))
+        draw = draw_fields(chain, self.data, self.config, self.record_latents,
+                           self.reference_modes, self.num_reference)
+        return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0), key_run)
+
+    def sample(self, state: KernelState, model_args, model_kwargs) -> KernelState:
+        return _step(state, self.data, self.config, self._num_warmup, self.record_latents,
+                     self.reference_modes, self.num_reference)
+
+    def get_diagnostics_str(self, state: KernelState) -> str:
+        draw = state.draw
+        return f"K+ {int(draw['num_skills'])}, log joint {float(draw['log_joint']):.1f}"

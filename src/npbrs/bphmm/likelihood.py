@@ -1,0 +1,170 @@
+"""The pieces of the NPBRS log joint, computed from a state's cached arrays.
+
+Every move's acceptance ratio is a difference of these terms, and `log_joint` adds them
+all up; `npbrs.bphmm.model` is the same density written as a NumPyro model, and the tests
+check the two agree.
+
+    log p = log p(gamma, alpha, kappa)                       Gamma hyperpriors (sampled ones)
+          + log IBP(F | gamma, c)                            slot-labelled, K+ <= K_max
+          + sum_{i,j,k} log Gamma(eta_ijk | alpha + kappa [j = k], 1)
+          + sum_k log N(w_k | 0, sigma_w^2 I)
+          + sum_i log p(z_i | f_i, eta_i)                    uniform start, pi_i = eta_i | f_i
+          + sum_{i,t} log pi_{z_it}(a_it | s_it)             the MaxEnt-IRL emission
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import gammaln, logsumexp
+
+from npbrs.bphmm.hmm import forward_filter
+from npbrs.bphmm.ibp import ibp_log_prob
+from npbrs.bphmm.state import GammaPrior, NPBRSConfig, NPBRSData, NPBRSState
+from npbrs.irl.maxent import log_policies
+
+__all__ = [
+    "emission_log_likelihoods",
+    "log_transition_matrix",
+    "log_initial_distribution",
+    "trajectory_log_marginal",
+    "skill_log_policies",
+    "gamma_log_density",
+    "transition_weights_log_prior",
+    "reward_weights_log_prior",
+    "modes_log_prob",
+    "emissions_log_likelihood",
+    "hyperparameters_log_prior",
+    "log_joint",
+    "pseudo_prior_log_density",
+    "active_log_joint",
+]
+
+
+def skill_log_policies(data: NPBRSData, reward_weights, config: NPBRSConfig) -> jax.Array:
+    """float[S, A, K]: log pi_k(a | s) of R_k = phi w_k by soft value iteration."""
+    return log_policies(data.mdp, data.reward_features, reward_weights, config.soft_vi)
+
+
+def emission_log_likelihoods(log_policy_table, states, actions) -> jax.Array:
+    """float[N, T, K]: log pi_k(a_t | s_t) for every step and skill (padding included)."""
+    return log_policy_table[states[:, :-1], actions]
+
+
+def log_transition_matrix(transition_weights, active) -> jax.Array:
+    """float[K, K]: log pi[j, k] = log(eta[j, k] / sum_{k' active} eta[j, k']), -inf off f."""
+    both = active[:, None] & active[None, :]
+    log_eta = jnp.where(both, jnp.log(transition_weights), -jnp.inf)
+    norm = logsumexp(log_eta, axis=1, keepdims=True)
+    return jnp.where(both, log_eta - jnp.where(jnp.isfinite(norm), norm, 0.0), -jnp.inf)
+
+
+def log_initial_distribution(active) -> jax.Array:
+    """float[K]: uniform over the active slots."""
+    count = jnp.maximum(jnp.sum(active), 1)
+    return jnp.where(active, -jnp.log(count.astype(jnp.float32)), -jnp.inf)
+
+
+def trajectory_log_marginal(log_likelihoods, transition_weights, active, length) -> jax.Array:
+    """log p(a_i | s_i, f_i, eta_i, w) with the modes summed out (forward algorithm)."""
+    return forward_filter(
+        log_likelihoods,
+        log_transition_matrix(transition_weights, active),
+        log_initial_distribution(active),
+        active,
+        length,
+    ).log_marginal_likelihood
+
+
+def gamma_log_density(value, shape, rate):
+    return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(value) - rate * value
+
+
+def transition_weights_log_prior(transition_weights, alpha, kappa) -> jax.Array:
+    """sum_{i,j,k} log Gamma(eta_ijk; alpha + kappa [j = k], 1), every slot (product space)."""
+    num_skills = transition_weights.shape[-1]
+    shape = alpha + kappa * jnp.eye(num_skills, dtype=transition_weights.dtype)
+    return jnp.sum(gamma_log_density(transition_weights, shape, 1.0))
+
+
+def reward_weights_log_prior(reward_weights, std) -> jax.Array:
+    return jnp.sum(
+        -0.5 * (reward_weights / std) ** 2 - jnp.log(std) - 0.5 * jnp.log(2.0 * jnp.pi)
+    )
+
+
+def modes_log_prob(modes, features, transition_weights, lengths) -> jax.Array:
+    """float[N]: log p(z_i | f_i, eta_i); -inf if a mode leaves f_i."""
+    def one(z, active, weights, length):
+        log_pi = log_transition_matrix(weights, active)
+        log_init = log_initial_distribution(active)
+        t = jnp.arange(z.shape[0])
+        safe = jnp.clip(z, 0, active.shape[0] - 1)
+        pairs = log_pi[safe[:-1], safe[1:]]
+        real_pair = t[1:] < length
+        total = log_init[safe[0]] + jnp.sum(jnp.where(real_pair, pairs, 0.0))
+        valid = jnp.all(jnp.where(t < length, (z >= 0) & active[safe], True))
+        return jnp.where(valid, total, -jnp.inf)
+
+    return jax.vmap(one)(modes, features, transition_weights, lengths)
+
+
+def emissions_log_likelihood(log_policy_table, data: NPBRSData, modes) -> jax.Array:
+    """float[N]: sum_t log pi_{z_t}(a_t | s_t) over the real steps."""
+    safe = jnp.clip(modes, 0, log_policy_table.shape[2] - 1)
+    per_step = log_policy_table[data.states[:, :-1], data.actions, safe]
+    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
+    return jnp.sum(jnp.where(real, per_step, 0.0), axis=1)
+
+
+def hyperparameters_log_prior(mass, alpha, kappa, config: NPBRSConfig) -> jax.Array:
+    total = jnp.float32(0.0)
+    for value, prior, fixed in (
+        (mass, config.mass_prior, config.fixed_mass),
+        (alpha, config.alpha_prior, config.fixed_alpha),
+        (kappa, config.kappa_prior, config.fixed_kappa),
+    ):
+        if fixed is None:
+            total = total + _gamma_prior(value, prior)
+    return total
+
+
+def _gamma_prior(value, prior: GammaPrior):
+    return gamma_log_density(value, prior.shape, prior.rate)
+
+
+def log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Array:
+    """The full log joint of `state` (uses the cached ``log_policies``)."""
+    return (
+        hyperparameters_log_prior(state.mass, state.alpha, state.kappa, config)
+        + ibp_log_prob(state.features, state.mass, config.concentration)
+        + transition_weights_log_prior(state.transition_weights, state.alpha, state.kappa)
+        + reward_weights_log_prior(state.reward_weights, config.reward_prior_std)
+        + jnp.sum(modes_log_prob(state.modes, state.features, state.transition_weights,
+                                 data.lengths))
+        + jnp.sum(emissions_log_likelihood(state.log_policies, data, state.modes))
+    )
+
+
+def pseudo_prior_log_density(state: NPBRSState, config: NPBRSConfig) -> jax.Array:
+    """The log prior of the product-space padding: reward weights of unused slots and
+    transition weights outside each trajectory's f_i x f_i. These variables do not affect
+    the data; their draws only add noise to `log_joint`."""
+    used = jnp.any(state.features, axis=0)
+    weights_prior = jnp.sum(
+        jnp.where(used[:, None], 0.0, -0.5 * (state.reward_weights / config.reward_prior_std) ** 2
+                  - jnp.log(config.reward_prior_std) - 0.5 * jnp.log(2.0 * jnp.pi))
+    )
+    num_skills = state.features.shape[1]
+    shape = state.alpha + state.kappa * jnp.eye(num_skills)
+    both = state.features[:, :, None] & state.features[:, None, :]
+    eta_prior = jnp.sum(jnp.where(both, 0.0, gamma_log_density(state.transition_weights,
+                                                                 shape, 1.0)))
+    return weights_prior + eta_prior
+
+
+def active_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Array:
+    """`log_joint` without the product-space padding: the joint density of the variables
+    the data depend on (F, the used transition weights and rewards, z, hyperparameters).
+    This is what the sampler records and what picks the chosen state."""
+    return state.log_joint - pseudo_prior_log_density(state, config)

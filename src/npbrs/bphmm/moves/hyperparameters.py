@@ -1,0 +1,68 @@
+"""Hyperparameters: the IBP mass gamma by Gibbs, alpha and kappa by random-walk MH.
+
+gamma | F ~ Gamma(a + K+, b + H), H = sum_{n=1..N} c / (c + n - 1). This ignores the
+truncation K+ <= K_max, whose normaliser depends on gamma: exact only while P(K+ > K_max)
+is negligible (use a generous K_max, or fix gamma with ``fixed_mass``).
+
+alpha, kappa: log-scale random walks, targeting Gamma prior x prod Gamma(eta; alpha +
+kappa [j = k], 1) over every slot (the product-space transition weights).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from npbrs.bphmm.ibp import ibp_harmonic_sum
+from npbrs.bphmm.likelihood import gamma_log_density, transition_weights_log_prior
+from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
+
+__all__ = ["update_mass", "update_alpha", "update_kappa"]
+
+
+def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    if config.fixed_mass is not None:
+        return state, (jnp.int32(0), jnp.int32(0))
+    num_active = jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32)
+    harmonic = ibp_harmonic_sum(config.concentration, state.features.shape[0])
+    shape = config.mass_prior.shape + num_active
+    rate = config.mass_prior.rate + harmonic
+    mass = jax.random.gamma(key, shape) / rate
+    return state._replace(mass=mass.astype(jnp.float32)), (jnp.int32(1), jnp.int32(1))
+
+
+def _random_walk(key, value, log_target, step_size):
+    key_step, key_accept = jax.random.split(key)
+    proposal = value * jnp.exp(step_size * jax.random.normal(key_step))
+    # log-scale walk: the Jacobian adds log(proposal) - log(value)
+    log_ratio = log_target(proposal) - log_target(value) + jnp.log(proposal) - jnp.log(value)
+    accept = jnp.log(jax.random.uniform(key_accept)) < log_ratio
+    return jnp.where(accept, proposal, value), accept
+
+
+def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    if config.fixed_alpha is not None:
+        return state, (jnp.int32(0), jnp.int32(0))
+    prior = config.alpha_prior
+
+    def log_target(alpha):
+        return gamma_log_density(alpha, prior.shape, prior.rate) + transition_weights_log_prior(
+            state.transition_weights, alpha, state.kappa
+        )
+
+    alpha, accept = _random_walk(key, state.alpha, log_target, config.hyper_step_size)
+    return state._replace(alpha=alpha), (jnp.int32(1), accept.astype(jnp.int32))
+
+
+def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    if config.fixed_kappa is not None:
+        return state, (jnp.int32(0), jnp.int32(0))
+    prior = config.kappa_prior
+
+    def log_target(kappa):
+        return gamma_log_density(kappa, prior.shape, prior.rate) + transition_weights_log_prior(
+            state.transition_weights, state.alpha, kappa
+        )
+
+    kappa, accept = _random_walk(key, state.kappa, log_target, config.hyper_step_size)
+    return state._replace(kappa=kappa), (jnp.int32(1), accept.astype(jnp.int32))

@@ -1,0 +1,48 @@
+"""Exact Gibbs draw of the transition weights eta given the modes.
+
+With eta_i[j, k] ~ Gamma(alpha + kappa [j = k], 1) and pi_i[j] = eta_i[j] | f_i normalised,
+for each row j in f_i the direction and the scale of eta_i[j] | f_i are independent:
+pi_i[j] | z ~ Dir(alpha + kappa e_j + n_i[j]) over f_i (n_i the transition counts of z_i),
+and sum_{k in f_i} eta_i[j, k] ~ Gamma(|f_i| alpha + kappa, 1), untouched by the data. The
+entries outside f_i x f_i do not enter the likelihood and are redrawn from their prior.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from npbrs.bphmm.hmm import segment_counts
+from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
+
+__all__ = ["sample_transition_weights"]
+
+
+def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    del config
+    num_trajectories, num_skills = state.features.shape
+    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
+        state.modes, data.lengths, num_skills
+    ).transition_counts.astype(jnp.float32)
+    eye = jnp.eye(num_skills, dtype=jnp.float32)
+    prior_shape = state.alpha + state.kappa * eye  # [K, K]
+    shape = (num_trajectories, num_skills, num_skills)
+    row_size = jnp.sum(state.features, axis=1).astype(jnp.float32)  # |f_i|
+    scale_shape = jnp.broadcast_to((row_size * state.alpha + state.kappa)[:, None],
+                                   (num_trajectories, num_skills))
+    prior_shapes = jnp.broadcast_to(prior_shape, shape)
+    # One Gamma call for all three draws: jax.random.gamma is slow to compile.
+    shapes = jnp.concatenate([(prior_shapes + counts).ravel(), scale_shape.ravel(),
+                              prior_shapes.ravel()])
+    draws = jax.random.gamma(key, shapes)
+    size = num_trajectories * num_skills * num_skills
+    direction = draws[:size].reshape(shape)
+    scale = draws[size:size + num_trajectories * num_skills].reshape(scale_shape.shape)
+    prior = draws[size + num_trajectories * num_skills:].reshape(shape)
+    both = state.features[:, :, None] & state.features[:, None, :]
+    direction = jnp.where(both, direction, 0.0)
+    pi = direction / jnp.maximum(jnp.sum(direction, axis=2, keepdims=True), 1e-30)
+    posterior = scale[:, :, None] * pi
+    # Guard the (measure-zero) underflow of a Gamma draw to 0, whose log would be -inf.
+    eta = jnp.maximum(jnp.where(both, posterior, prior), jnp.finfo(jnp.float32).tiny)
+    return state._replace(transition_weights=eta), (jnp.int32(num_trajectories),) * 2

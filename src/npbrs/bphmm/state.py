@@ -1,0 +1,198 @@
+"""The sampler's data, settings and state (NamedTuple pytrees; settings frozen and hashable).
+
+Shapes: N trajectories padded to T actions, K = ``max_skills`` skill slots, S states,
+A actions, d reward features. A slot is *active* when some trajectory uses it. Inactive
+slots still hold values (reward weights, transition weights) drawn from their prior: the
+product-space formulation that keeps every shape fixed through births and deaths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from npbrs.envs.tabular import TabularMDP
+from npbrs.errors import InputError
+from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig
+
+__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", "MOVES"]
+
+#: Skill-reward updates: approximate MAP steps (NPBRS), exact MALA, or none (rewards held
+#: fixed, e.g. to test the other moves against an exact posterior).
+REWARD_UPDATES = ("map", "mala", "fixed")
+
+#: The moves of one sweep, in order; each reports (proposed, accepted) counts.
+MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa")
+
+
+@dataclass(frozen=True)
+class GammaPrior:
+    """Gamma(shape, rate) prior of a positive hyperparameter."""
+
+    shape: float
+    rate: float
+
+    def __post_init__(self):
+        if not (self.shape > 0 and self.rate > 0):
+            raise InputError(f"Gamma prior needs shape > 0 and rate > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class NPBRSConfig:
+    """Model and sampler settings (static under ``jit``).
+
+    Model: ``max_skills`` K_max slots; IBP concentration c; hyperpriors of the IBP mass
+    gamma, the transition weight alpha and the stickiness kappa; reward prior
+    w_k ~ N(0, ``reward_prior_std``^2 I); the emission's soft value iteration
+    (``soft_vi``: discount, inverse temperature).
+
+    Sampler: which hyperparameters are sampled (a value in ``fixed_*`` fixes it), the
+    skill-reward update (``"map"``: warm-started MaxEnt-IRL gradient steps to the MAP,
+    an approximate Gibbs step as in NPBRS; ``"mala"``: one exact Metropolis-adjusted
+    Langevin step; ``"fixed"``: no update), the birth proposal for new skill rewards
+    (``"prior"`` or ``"data"``, the data-driven mixture of DESIGN §7: MAP fits to
+    ``data_windows_per_trajectory`` windows of ``data_window`` steps of each trajectory,
+    or one shared pool of ``data_pool_size`` windows when that would take more fits), and
+    random-walk step sizes.
+    """
+
+    max_skills: int = 10
+    concentration: float = 1.0
+    mass_prior: GammaPrior = GammaPrior(1.0, 1.0)
+    alpha_prior: GammaPrior = GammaPrior(1.0, 1.0)
+    kappa_prior: GammaPrior = GammaPrior(25.0, 0.5)
+    fixed_mass: float | None = None
+    fixed_alpha: float | None = None
+    fixed_kappa: float | None = None
+    reward_prior_std: float = 1.0
+    soft_vi: SoftVIConfig = SoftVIConfig(discount=0.9, inverse_temperature=1.0, tolerance=1e-5)
+    reward_update: str = "map"
+    map_steps: int = 5
+    map_learning_rate: float = 0.5
+    mala_step_size: float = 0.05
+    birth_proposal: str = "data"
+    data_window: int = 10
+    data_windows_per_trajectory: int = 2
+    data_pool_size: int = 64
+    data_proposal_std: float = 0.3
+    hyper_step_size: float = 0.05
+
+    def __post_init__(self):
+        if int(self.max_skills) < 1:
+            raise InputError(
+                f"max_skills (K_max) must be a positive integer, got {self.max_skills}"
+            )
+        positive = {
+            "concentration": self.concentration,
+            "reward_prior_std": self.reward_prior_std,
+            "map_learning_rate": self.map_learning_rate,
+            "mala_step_size": self.mala_step_size,
+            "data_proposal_std": self.data_proposal_std,
+            "hyper_step_size": self.hyper_step_size,
+        }
+        for name in ("fixed_mass", "fixed_alpha", "fixed_kappa"):
+            if getattr(self, name) is not None:
+                positive[name] = getattr(self, name)
+        for name, value in positive.items():
+            if not (float(value) > 0 and np.isfinite(value)):
+                raise InputError(f"{name} must be positive and finite, got {value}")
+        if self.reward_update not in REWARD_UPDATES:
+            raise InputError(
+                f"reward_update must be one of {', '.join(REWARD_UPDATES)}, "
+                f"got {self.reward_update!r}"
+            )
+        if self.birth_proposal not in ("prior", "data"):
+            raise InputError(
+                f"birth_proposal must be 'prior' or 'data', got {self.birth_proposal!r}"
+            )
+        for name in ("map_steps", "data_window", "data_windows_per_trajectory",
+                     "data_pool_size"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
+
+    def map_config(self) -> MaxEntConfig:
+        """The MaxEnt-IRL settings of the ``"map"`` reward step (constant learning rate)."""
+        return MaxEntConfig(
+            soft_vi=self.soft_vi,
+            learning_rate=self.map_learning_rate,
+            decay_rate=0.0,
+            tolerance=1e-6,
+            max_iterations=self.map_steps,
+            prior_std=self.reward_prior_std,
+        )
+
+
+class NPBRSData(NamedTuple):
+    """Demonstrations as the sampler sees them.
+
+    Attributes:
+        states: int32[N, T + 1]; actions: int32[N, T]; lengths: int32[N] (>= 1).
+        frozen: bool[N], trajectories whose feature row and modes stay fixed (iterative
+            mode); they still count in the IBP counts and the reward updates.
+        birth_pool: float[M, d], centres of the data-driven birth proposal: MAP MaxEnt-IRL
+            fits to M windows of the demonstrations (zeros when unused).
+        birth_sets: int32[N, W], the pool entries whose mixture is trajectory i's proposal
+            (its own windows when the pool is per trajectory, else the whole pool).
+        mdp: the skills' MDP (dynamics; its own rewards are unused).
+        reward_features: float[S, d], phi in R_k(s) = w_k . phi(s).
+    """
+
+    states: jax.Array
+    actions: jax.Array
+    lengths: jax.Array
+    frozen: jax.Array
+    birth_pool: jax.Array
+    birth_sets: jax.Array
+    mdp: TabularMDP
+    reward_features: jax.Array
+
+    @property
+    def num_trajectories(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def max_length(self) -> int:
+        return self.actions.shape[1]
+
+    @property
+    def modes_shape(self) -> tuple[int, int]:
+        return tuple(self.actions.shape)
+
+
+class NPBRSState(NamedTuple):
+    """One state of the chain.
+
+    Attributes:
+        features: bool[N, K], F (row i: the skills trajectory i may use).
+        transition_weights: float[N, K, K], eta_i[j, k] > 0.
+        modes: int32[N, T], z (-1 in the padding).
+        reward_weights: float[K, d], w_k.
+        log_policies: float[S, A, K], the emission table log pi_k(a | s) of ``reward_weights``
+            (a cache, always consistent with them).
+        mass, alpha, kappa: float[] hyperparameters (gamma, alpha, kappa).
+        log_joint: float[], log p(F, eta, z, w, hyperparameters, actions | states).
+    """
+
+    features: jax.Array
+    transition_weights: jax.Array
+    modes: jax.Array
+    reward_weights: jax.Array
+    log_policies: jax.Array
+    mass: jax.Array
+    alpha: jax.Array
+    kappa: jax.Array
+    log_joint: jax.Array
+
+
+class SweepInfo(NamedTuple):
+    """Diagnostics of one sweep: per move in `MOVES`, proposals and acceptances (int32[8]).
+
+    ``births_blocked`` counts births that found no free slot (K_max exhausted).
+    """
+
+    proposed: jax.Array
+    accepted: jax.Array
+    births_blocked: jax.Array

@@ -1,0 +1,46 @@
+"""One NPBRS sweep: every move once, in order, then the log joint of the new state.
+
+Order (DESIGN §7): shared-feature flips and unique-feature birth/death (modes summed out),
+then the modes by FFBS (which must follow moves that summed them out), the transition
+weights given the modes, the skill rewards given the segments, and the hyperparameters.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from npbrs.bphmm.likelihood import log_joint
+from npbrs.bphmm.moves import (
+    birth_death,
+    sample_modes,
+    sample_transition_weights,
+    shared_feature_flips,
+    update_alpha,
+    update_kappa,
+    update_mass,
+    update_rewards,
+)
+from npbrs.bphmm.state import MOVES, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
+
+__all__ = ["sweep"]
+
+
+def sweep(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able."""
+    keys = jax.random.split(key, 8)
+    state, flips = shared_feature_flips(keys[0], state, data, config)
+    state, (bd_proposed, bd_accepted, blocked) = birth_death(keys[1], state, data, config)
+    state, modes = sample_modes(keys[2], state, data, config)
+    state, transitions = sample_transition_weights(keys[3], state, data, config)
+    state, rewards = update_rewards(keys[4], state, data, config)
+    state, _ = update_mass(keys[5], state, data, config)
+    state, alpha = update_alpha(keys[6], state, data, config)
+    state, kappa = update_kappa(keys[7], state, data, config)
+    state = state._replace(log_joint=log_joint(state, data, config))
+    proposed = jnp.stack([flips[0], bd_proposed[0], bd_proposed[1], modes[0], transitions[0],
+                          rewards[0], alpha[0], kappa[0]]).astype(jnp.int32)
+    accepted = jnp.stack([flips[1], bd_accepted[0], bd_accepted[1], modes[1], transitions[1],
+                          rewards[1], alpha[1], kappa[1]]).astype(jnp.int32)
+    assert len(MOVES) == proposed.shape[0]
+    return state, SweepInfo(proposed, accepted, blocked)

@@ -1,0 +1,117 @@
+"""``npbrs segment``: NPBRS on a demonstrations file; segments, posterior, diagnostics."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.state import MOVES, NPBRSConfig
+from npbrs.commands.synth import skill_mdp
+from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
+from npbrs.diagnostics import convergence_report, plot_traces
+from npbrs.envs import DOMAINS, make_domain
+from npbrs.errors import InputError
+from npbrs.io import atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
+
+HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ diagnostics)"
+
+
+def add_arguments(parser):
+    parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (.json or .npz)")
+    parser.add_argument("--env", required=True, choices=list(DOMAINS))
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--chains", type=int, default=4)
+    parser.add_argument("--samples", type=int, default=200, help="sweeps kept per chain")
+    parser.add_argument("--warmup", type=int, default=100, help="sweeps discarded per chain")
+    parser.add_argument("--max-skills", type=int, default=NPBRSConfig().max_skills,
+                        help="K_max, the number of skill slots")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--previous", metavar="DIR",
+                        help="an earlier `npbrs segment` output to continue from (iterative mode)")
+
+
+def run(args) -> int:
+    started = time.perf_counter()
+    for name in ("chains", "samples", "max_skills"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')} must be a positive integer")
+    if args.warmup < 0:
+        raise InputError("--warmup must be non-negative")
+    demos = load_demonstrations(args.demos, make_domain(args.env))
+    domain = make_domain(args.env, **demos.env_params)
+    description = {"env": domain.name, "params": dict(domain.params)}
+    previous = previous_trajectories = None
+    config = NPBRSConfig(max_skills=args.max_skills)
+    if args.previous:
+        previous = SegmentationResult.load(args.previous)
+        if previous.domain != description:
+            raise InputError(f"--previous {args.previous} was made on {previous.domain}, "
+                             f"not on {description}")
+        previous_trajectories = load_demonstrations(Path(args.previous) / "demonstrations.npz",
+                                                    domain).trajectories
+        config = previous.config
+    out = prepare_out_dir(args.out)
+    result = segment(
+        demos.trajectories, skill_mdp(domain), jnp.asarray(domain.features), config,
+        previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
+        num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
+        reference_modes=demos.true_z, progress_bar=True, domain=description,
+    )  # fmt: skip
+    write_outputs(out, result, demos, previous_trajectories, args, time.perf_counter() - started)
+    print(f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, posterior.nc")
+    return 0
+
+
+def _arguments(args) -> dict:
+    return {k: v for k, v in vars(args).items() if not k.startswith("_")}
+
+
+def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
+                  previous_trajectories, args, wall_seconds: float) -> None:
+    idata = result.to_inference_data()
+    messages, numbers = convergence_report(idata)
+    n = result.modes.shape[0]
+    segments = {
+        "skills": [
+            {"slot": int(k), "reward_weights": result.reward_weights[k].round(5).tolist(),
+             "num_trajectories": int(result.features[:, k].sum())}
+            for k in result.active_skills
+        ],
+        "trajectories": [
+            {"index": i, "previous": bool(result.frozen[i]),
+             "z": result.modes[i, : int(result.lengths[i])].tolist(),
+             "segments": [list(s) for s in result.segments(i)]}
+            for i in range(n)
+        ],
+    }
+    atomic_write_json(out / "segments.json", segments)
+    result.save(out)
+    # The demonstrations this result covers, so a later run can continue from it.
+    trajectories = demos.trajectories
+    if previous_trajectories is not None:
+        from npbrs.bphmm.segment import _stack_trajectories
+
+        trajectories = _stack_trajectories(previous_trajectories, demos.trajectories)
+    save_demonstrations(out / "demonstrations.npz",
+                        Demonstrations(demos.env, demos.env_params, trajectories))
+    plot_traces(idata, out / "traces.png")
+    rates = result.acceptance_rates()
+    summary = {
+        **run_metadata({"args": _arguments(args), "npbrs": result.config}, args.seed,
+                       wall_seconds),
+        "num_skills": result.num_skills,
+        "rhat_log_joint": numbers.get("rhat_log_joint"),
+        "rhat_num_skills": numbers.get("rhat_num_skills"),
+        "ess_log_joint": numbers.get("ess_log_joint"),
+        "ess_num_skills": numbers.get("ess_num_skills"),
+        "hamming": result.hamming(),
+        "acceptance": {m: (None if np.isnan(rates[m]) else rates[m]) for m in MOVES},
+        "births_blocked": result.run["births_blocked"],
+        "warnings": messages,
+        "sampling_seconds": result.run["wall_seconds"],
+    }
+    atomic_write_json(out / "summary.json", to_jsonable(summary))

@@ -1,0 +1,23 @@
+"""Trace plots of the label-invariant quantities."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import arviz as az
+
+from npbrs.io import atomic_savefig
+from npbrs.plotting import plt
+
+__all__ = ["plot_traces"]
+
+
+def plot_traces(idata, path, var_names=("log_joint", "num_skills")) -> Path:
+    """ArviZ trace plot (density and trace per chain) of ``var_names``, saved to ``path``."""
+    var_names = [v for v in var_names if v in idata.posterior]
+    axes = az.plot_trace(idata, var_names=var_names, compact=False, show=False)
+    fig = axes.ravel()[0].figure
+    fig.tight_layout()
+    out = atomic_savefig(fig, Path(path), dpi=110)
+    plt.close(fig)
+    return out

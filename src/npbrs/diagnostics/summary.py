@@ -1,0 +1,59 @@
+"""ArviZ summaries and the R-hat / ESS checks, explained for newcomers."""
+
+from __future__ import annotations
+
+import arviz as az
+import numpy as np
+
+__all__ = ["RHAT_MAX", "ESS_MIN", "scalar_variables", "summary_table", "convergence_report"]
+
+RHAT_MAX = 1.05
+ESS_MIN = 100
+
+_ORDER = ("log_joint", "num_skills", "hamming", "mass", "alpha", "kappa")
+
+
+def scalar_variables(idata) -> list[str]:
+    """The label-invariant scalar variables present in ``idata.posterior``."""
+    return [name for name in _ORDER if name in idata.posterior]
+
+
+def summary_table(idata, var_names=None):
+    """`arviz.summary` (a pandas DataFrame) of the label-invariant scalars."""
+    var_names = scalar_variables(idata) if var_names is None else var_names
+    return az.summary(idata, var_names=var_names, kind="all", round_to=4)
+
+
+def _value(table, name, column):
+    value = float(table.loc[name, column])
+    return value if np.isfinite(value) else float("nan")
+
+
+def convergence_report(idata) -> tuple[list[str], dict]:
+    """Plain-language warnings for R-hat > 1.05 or ESS < 100, and the numbers behind them.
+
+    Returns:
+        (messages, numbers) where numbers has ``rhat_<var>`` and ``ess_<var>`` (bulk ESS)
+        for every label-invariant scalar.
+    """
+    table = summary_table(idata)
+    chains = idata.posterior.sizes["chain"]
+    messages, numbers = [], {}
+    for name in table.index:
+        rhat, ess = _value(table, name, "r_hat"), _value(table, name, "ess_bulk")
+        numbers[f"rhat_{name}"], numbers[f"ess_{name}"] = rhat, ess
+        if chains > 1 and not rhat <= RHAT_MAX:
+            messages.append(
+                f"{name}: R-hat is {rhat:.3f} (above {RHAT_MAX}). The {chains} chains do not "
+                "agree yet, so they have not converged to the same distribution; run more "
+                "warmup and samples, and check the trace plot for chains stuck apart."
+            )
+        if not ess >= ESS_MIN:
+            messages.append(
+                f"{name}: the effective sample size is {ess:.0f} (below {ESS_MIN}). The draws "
+                "are strongly autocorrelated, so they carry the information of only that many "
+                "independent draws; means and intervals are unreliable. Run more samples."
+            )
+    if chains == 1:
+        messages.append("only one chain: R-hat needs at least two chains to compare.")
+    return messages, numbers

@@ -1,0 +1,979 @@
+"""Causal maximum-entropy IRL (Ziebart et al. 2008; Ziebart 2010) for batches of rewards.
+
+**Model.** A reward over states, R(s) = w . phi(s) with phi = ``features`` float[S, d], is
+collected on *arrival*: the step s -a-> s' earns R(s'). Terminal states are absorbing with
+value 0 and no actions (the step into a terminal state still earns its reward, so a goal's
+reward is identifiable). Soft value iteration in log space, with discount gamma and inverse
+temperature tau (the "tau" of DESIGN section 6, log pi = tau (Q - V)):
+
+    Q(s, a) = sum_b p(b | s, a) [R(s'_b) + gamma V(s'_b)]            s non-terminal
+    V(s)    = (1 / tau) logsumexp_a tau Q(s, a)                      s non-terminal
+    V(s) = Q(s, .) = 0                                               s terminal
+    log pi(a | s) = tau (Q(s, a) - V(s))    (uniform, -log A, at terminal states)
+
+Because R(s) + const changes which path lengths are preferred, the level of R is identified
+too (there is no free additive constant with terminal states).
+
+**Likelihood.** Demonstrations enter only through their (state, action) counts
+n[s, a] = sum_{i,t} m_{i,t} [s_{i,t} = s, a_{i,t} = a], with m the mask of real steps times
+optional per-problem step weights (NPBRS passes one 0/1 weight row per skill):
+
+    L(w) = sum_{s,a} n[s, a] log pi_w(a | s).
+
+**Gradient.** The exact gradient of L comes from implicit differentiation of the soft-VI
+fixed point (a `jax.custom_vjp`, so `jax.grad` of anything built on `soft_value_iteration`
+is exact and cheap; no unrolled loop is stored):
+
+    dL/dR(x) = tau [ sum_{s,a} n[s,a] P(x | s,a)  -  sum_s D(s) sum_a pi(a|s) P(x | s,a) ],
+    D = c + gamma P_pi^T D (restricted to non-terminal states),  c = rho - gamma nu,
+
+with rho[s] = sum_a n[s, a] the visits and nu[s'] = sum_{s,a} n[s,a] P(s'|s,a) the expected
+arrivals. The first term is the demonstrations' (arrival) feature counts; the second is the
+expected feature counts under pi started from the signed source c. For whole trajectories
+and gamma -> 1, c telescopes to the start-state counts and this is the familiar "demo counts
+minus expected counts from the demonstrations' start states"; for gamma < 1 it is the exact
+correction. ``dL/dw = phi^T dL/dR``.
+
+**Fitting.** Gradient ascent on (L(w) + log N(w; 0, sigma^2 I)) / n_demos (the prior is
+optional: with it the result is the MAP), with learning rate ``lr_k = lr0 / (1 + decay k)``
+(what the irl-maxent package, whose settings the dissertation quotes, calls "linear decay":
+the denominator grows linearly), stopped when the gradient's max-abs is below delta (or,
+``stop_rule="step"``, when the step's max-abs is, as irl-maxent does). Dividing by the
+number of demonstrations makes lr0 and delta mean the same at any data size (they are
+per-demonstration feature-count differences, as in irl-maxent). Inside the fit both fixed
+points are warm-started from the previous step. ``gradient="feature-matching"`` replaces
+the exact gradient by Ziebart's feature-matching one (expected counts undiscounted, from the
+start states), the algorithm of irl-maxent's ``irl_causal``.
+
+Caveat: with one-hot features and deterministic demonstrations the likelihood's supremum
+is at infinity (cells the demonstrations never enter want R -> -inf), and under
+lr0 / (1 + k) the weights move at most about lr0 ln k, so the gradient rule may never fire
+before ``max_iterations``; use ``decay_rate=0``, a prior, or the step rule.
+
+**Defaults.** ``discount=0.9`` and ``inverse_temperature=1``: the discount of the
+dissertation's other experiments; tau = 1 is Ziebart's soft-max (rewards are then in units of
+log-odds of actions, so a reward learned from demonstrations is directly a log-policy
+model, which is what NPBRS needs). See `npbrs.experiments.reward_recovery` for how these
+behave on experiment 4.2.
+
+**Numerics.** Soft VI is plain sweeps (a contraction at rate gamma) with the action axis
+unrolled in the logsumexp; the linear occupancy system of the gradient is solved by
+BiCGSTAB per column (sweeps would need thousands of iterations for a diffuse policy at
+gamma near 1, and stop early). Tolerances are relative, see `SoftVIConfig`.
+
+**Layout.** Batches are *batch-last*: rewards float[S, K] -> Q float[S, A, K], V float[S, K].
+For 16 rewards on code-game-world (880 states) one soft VI + likelihood + gradient call ran
+2-3.5x faster than `jax.vmap` over single rewards on the 2-core CPU (about 3 ms per reward;
+``benchmarks/bench_maxent.py`` measures it). Every function here is pure and jit-able;
+value checks on inputs are skipped when the inputs are tracers, so they can also be called
+inside a caller's ``jit``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.sparse.linalg import bicgstab
+
+from npbrs.envs.tabular import TabularMDP
+from npbrs.errors import InputError
+from npbrs.rl.trajectories import Trajectories
+
+__all__ = [
+    "SoftVIConfig",
+    "MaxEntConfig",
+    "SoftValues",
+    "MaxEntResult",
+    "soft_value_iteration",
+    "state_action_counts",
+    "combine_demonstrations",
+    "log_likelihood",
+    "log_likelihood_and_gradient",
+    "log_policies",
+    "feature_expectations",
+    "expected_arrival_counts",
+    "learning_rate",
+    "maxent_irl",
+    "maxent_irl_from_counts",
+]
+
+STOP_RULES = ("gradient", "step")
+GRADIENTS = ("exact", "feature-matching")
+
+
+@dataclass(frozen=True)
+class SoftVIConfig:
+    """Soft value iteration settings (hashable, static under ``jit``).
+
+    Attributes:
+        discount: gamma in [0, 1).
+        inverse_temperature: tau > 0 in log pi = tau (Q - V); large tau approaches the hard
+            max of value iteration.
+        tolerance: stop when max |V_new - V| <= tolerance * max(1, max |V|) (relative, so
+            float32 can reach it at any reward scale); the gradient's linear solve stops at
+            this relative residual.
+        max_iterations: cap on sweeps of each fixed-point loop.
+    """
+
+    discount: float = 0.9
+    inverse_temperature: float = 1.0
+    tolerance: float = 1e-6
+    max_iterations: int = 10_000
+
+    def __post_init__(self):
+        if not 0.0 <= float(self.discount) < 1.0:
+            raise InputError(f"discount must lie in [0, 1), got {self.discount}")
+        if not float(self.inverse_temperature) > 0.0 or not np.isfinite(self.inverse_temperature):
+            raise InputError(
+                f"inverse_temperature must be positive and finite, got {self.inverse_temperature}"
+            )
+        if not float(self.tolerance) > 0.0:
+            raise InputError(f"tolerance must be positive, got {self.tolerance}")
+        if int(self.max_iterations) < 1:
+            raise InputError(f"max_iterations must be positive, got {self.max_iterations}")
+
+
+@dataclass(frozen=True)
+class MaxEntConfig:
+    """MaxEnt IRL settings (hashable, static under ``jit``); defaults are the seed's.
+
+    Attributes:
+        soft_vi: the soft value iteration (discount, inverse temperature, tolerances).
+        learning_rate: lr0, the first step size (0.2 in the dissertation).
+        decay_rate: lr_k = lr0 / (1 + decay_rate * k); 0 keeps it constant.
+        tolerance: delta (0.01 in the dissertation), see ``stop_rule``.
+        stop_rule: ``"gradient"``: stop when max |gradient| < delta (the gradient of the
+            per-demonstration objective); ``"step"``: stop when max |w_new - w| < delta, the
+            rule of the irl-maxent package.
+        max_iterations: cap on gradient steps per problem.
+        prior_std: sigma of a N(0, sigma^2 I) prior on w (MAP), or ``None`` for maximum
+            likelihood.
+        gradient: ``"exact"``: the gradient of the discounted likelihood (see the module
+            docstring); ``"feature-matching"``: Ziebart's, demonstrated minus expected
+            feature counts with the expected counts *undiscounted*, from the
+            demonstrations' start states until termination (the algorithm of irl-maxent's
+            ``irl_causal``; the exact gradient in the limit gamma -> 1). It needs every
+            state to reach a terminal state under a soft policy.
+    """
+
+    soft_vi: SoftVIConfig = SoftVIConfig()
+    learning_rate: float = 0.2
+    decay_rate: float = 1.0
+    tolerance: float = 0.01
+    stop_rule: str = "gradient"
+    max_iterations: int = 5000
+    prior_std: float | None = None
+    gradient: str = "exact"
+
+    def __post_init__(self):
+        if not isinstance(self.soft_vi, SoftVIConfig):
+            raise InputError(f"soft_vi must be a SoftVIConfig, got {type(self.soft_vi).__name__}")
+        if not float(self.learning_rate) > 0.0:
+            raise InputError(f"learning_rate must be positive, got {self.learning_rate}")
+        if not float(self.decay_rate) >= 0.0:
+            raise InputError(f"decay_rate must be non-negative, got {self.decay_rate}")
+        if not float(self.tolerance) > 0.0:
+            raise InputError(f"tolerance must be positive, got {self.tolerance}")
+        if self.stop_rule not in STOP_RULES:
+            raise InputError(
+                f"stop_rule must be one of {', '.join(STOP_RULES)}, got {self.stop_rule!r}"
+            )
+        if int(self.max_iterations) < 1:
+            raise InputError(f"max_iterations must be positive, got {self.max_iterations}")
+        if self.prior_std is not None and not float(self.prior_std) > 0.0:
+            raise InputError(f"prior_std must be positive or None, got {self.prior_std}")
+        if self.gradient not in GRADIENTS:
+            raise InputError(
+                f"gradient must be one of {', '.join(GRADIENTS)}, got {self.gradient!r}"
+            )
+
+
+class SoftValues(NamedTuple):
+    """Soft value functions of a batch of rewards (batch-last).
+
+    Attributes:
+        q_values: float[S, A, K]; 0 at terminal states.
+        values: float[S, K]; 0 at terminal states.
+        log_policy: float[S, A, K], tau (Q - V); -log A at terminal states.
+    """
+
+    q_values: jax.Array
+    values: jax.Array
+    log_policy: jax.Array
+
+
+class MaxEntResult(NamedTuple):
+    """Fitted MaxEnt IRL problems (leading axis K; absent for a single problem).
+
+    Attributes:
+        weights: float[K, d], the fitted w.
+        rewards: float[K, S], R = phi w.
+        log_likelihood: float[K], L(w) of each problem's demonstrations (without the prior).
+        gradient_max_abs: float[K], max |gradient| of the per-demonstration objective at the
+            returned weights' last step.
+        iterations: int[K], gradient steps taken.
+        converged: bool[K], whether the stop rule fired before ``max_iterations``.
+    """
+
+    weights: jax.Array
+    rewards: jax.Array
+    log_likelihood: jax.Array
+    gradient_max_abs: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+
+
+# --------------------------------------------------------------------------------------------
+# Input checks (value checks only on concrete arrays, so the functions also run under jit).
+
+
+def _is_concrete(*arrays) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in arrays)
+
+
+def _check_mdp(mdp) -> TabularMDP:
+    if not isinstance(mdp, TabularMDP):
+        raise InputError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
+    return mdp
+
+
+def _check_features(mdp: TabularMDP, features) -> jax.Array:
+    features = jnp.asarray(features)
+    if features.ndim != 2 or features.shape[0] != mdp.num_states:
+        raise InputError(
+            f"features must have shape (num_states={mdp.num_states}, num_features), "
+            f"got {tuple(features.shape)}"
+        )
+    if not jnp.issubdtype(features.dtype, jnp.floating):
+        features = features.astype(jnp.float32)
+    if _is_concrete(features) and not np.all(np.isfinite(np.asarray(features))):
+        raise InputError("features must be finite")
+    return features
+
+
+def _check_weights(weights, num_features: int, name: str = "weights") -> jax.Array:
+    """float[K, d] (a single float[d] becomes [1, d])."""
+    weights = jnp.asarray(weights)
+    if not jnp.issubdtype(weights.dtype, jnp.floating):
+        weights = weights.astype(jnp.float32)
+    if weights.ndim == 1:
+        weights = weights[None, :]
+    if weights.ndim != 2 or weights.shape[1] != num_features:
+        raise InputError(
+            f"{name} must have shape (num_features={num_features},) or "
+            f"(num_problems, {num_features}), got {tuple(weights.shape)}"
+        )
+    if _is_concrete(weights) and not np.all(np.isfinite(np.asarray(weights))):
+        raise InputError(f"{name} must be finite (got NaN or inf)")
+    return weights
+
+
+def _check_rewards(mdp: TabularMDP, rewards) -> jax.Array:
+    rewards = jnp.asarray(rewards)
+    if not jnp.issubdtype(rewards.dtype, jnp.floating):
+        rewards = rewards.astype(jnp.float32)
+    if rewards.ndim not in (1, 2) or rewards.shape[0] != mdp.num_states:
+        raise InputError(
+            f"rewards must have shape (num_states={mdp.num_states},) or "
+            f"(num_states, batch), got {tuple(rewards.shape)}"
+        )
+    if _is_concrete(rewards) and not np.all(np.isfinite(np.asarray(rewards))):
+        raise InputError("rewards must be finite (got NaN or inf)")
+    return rewards
+
+
+def _check_counts(mdp: TabularMDP, counts) -> jax.Array:
+    counts = jnp.asarray(counts)
+    if not jnp.issubdtype(counts.dtype, jnp.floating):
+        counts = counts.astype(jnp.float32)
+    expected = (mdp.num_states, mdp.num_actions)
+    if counts.ndim != 3 or counts.shape[:2] != expected:
+        raise InputError(
+            f"counts must have shape (num_states={expected[0]}, num_actions={expected[1]}, "
+            f"num_problems), got {tuple(counts.shape)}"
+        )
+    if _is_concrete(counts, mdp.terminal):
+        values = np.asarray(counts)
+        if not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise InputError("counts must be finite and non-negative")
+        at_terminal = values.sum(axis=(1, 2))[np.asarray(mdp.terminal)]
+        if at_terminal.size and at_terminal.max() > 0:
+            bad = int(np.flatnonzero(np.asarray(mdp.terminal))[int(np.argmax(at_terminal))])
+            raise InputError(
+                f"demonstrations take actions in terminal state {bad}; terminal states have no "
+                "actions (end each trajectory when it enters one)"
+            )
+    return counts
+
+
+# --------------------------------------------------------------------------------------------
+# Soft value iteration with an implicit-function gradient.
+
+
+def _arrivals(mdp: TabularMDP, per_state_action: jax.Array) -> jax.Array:
+    """Push mass on (s, a) to next states: float[S, A, K] -> float[S, K].
+
+    out[x] = sum_{s,a,b} p(b | s, a) m[s, a] [next(s, a, b) = x] (a transposed gather).
+    """
+    num_states = mdp.num_states
+    batch = per_state_action.shape[-1]
+    mass = mdp.next_probs[..., None] * per_state_action[:, :, None, :]  # [S, A, B, K]
+    return jax.ops.segment_sum(
+        mass.reshape(-1, batch), mdp.next_states.reshape(-1), num_segments=num_states
+    )
+
+
+def _expected_next(mdp: TabularMDP, per_state: jax.Array) -> jax.Array:
+    """E[f(s') | s, a] for f float[S, K]: float[S, A, K] (branches summed one by one)."""
+    total = mdp.next_probs[:, :, 0, None] * per_state[mdp.next_states[:, :, 0]]
+    for b in range(1, mdp.next_states.shape[2]):
+        total = total + mdp.next_probs[:, :, b, None] * per_state[mdp.next_states[:, :, b]]
+    return total
+
+
+def _soft_q(mdp, rewards, values, discount):
+    arrival = rewards + discount * values  # values are 0 at terminal states
+    q = _expected_next(mdp, arrival)
+    return jnp.where(mdp.terminal[:, None, None], 0.0, q)
+
+
+def _logsumexp_actions(x):
+    """logsumexp over axis 1 of float[S, A, K], as A elementwise passes over [S, K] slices.
+
+    XLA on the CPU evaluates a fused reduction over the middle axis one output element at a
+    time; with the (small, static) action axis unrolled, every exp runs over a contiguous
+    [S, K] slice instead (up to 15x faster here for a single reward).
+    """
+    num_actions = x.shape[1]
+    peak = x[:, 0]
+    for a in range(1, num_actions):
+        peak = jnp.maximum(peak, x[:, a])
+    total = jnp.exp(x[:, 0] - peak)
+    for a in range(1, num_actions):
+        total = total + jnp.exp(x[:, a] - peak)
+    return peak + jnp.log(total)
+
+
+def _soft_v(mdp, q, inverse_temperature):
+    v = _logsumexp_actions(inverse_temperature * q) / inverse_temperature
+    return jnp.where(mdp.terminal[:, None], 0.0, v)
+
+
+def _converged(new, old, tolerance):
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(new)))
+    return jnp.max(jnp.abs(new - old)) <= tolerance * scale
+
+
+def _fixed_point(step, start, tolerance, max_iterations):
+    """Iterate ``x <- step(x)`` from ``start`` until a relative change <= tolerance.
+
+    (One sweep per loop iteration: unrolling several sweeps per convergence test ran 2x
+    slower under XLA on the CPU.)
+    """
+
+    def body(carry):
+        x, _, i = carry
+        new = step(x)
+        return new, _converged(new, x, tolerance), i + 1
+
+    def cond(carry):
+        _, done, i = carry
+        return ~done & (i < max_iterations)
+
+    x, _, _ = jax.lax.while_loop(cond, body, (start, jnp.bool_(False), 0))
+    return x
+
+
+def _solve_soft(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start=None):
+    """(Q float[S, A, K], V float[S, K]) at the soft-Bellman fixed point, from V = start."""
+    discount, tau = config.discount, config.inverse_temperature
+
+    def sweep(values):
+        return _soft_v(mdp, _soft_q(mdp, rewards, values, discount), tau)
+
+    start = jnp.zeros_like(rewards) if start is None else start
+    values = _fixed_point(sweep, start, config.tolerance, config.max_iterations)
+    q = _soft_q(mdp, rewards, values, discount)
+    return q, _soft_v(mdp, q, tau)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _soft_fixed_point(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array):
+    return _solve_soft(config, mdp, rewards)
+
+
+def _soft_fixed_point_fwd(config, mdp, rewards):
+    q, v = _solve_soft(config, mdp, rewards)
+    return (q, v), (mdp, q, v)
+
+
+def _policy(mdp, q, v, tau):
+    """pi(a|s) float[S, A, K], zero rows at terminal states (they take no action)."""
+    pi = jnp.exp(tau * (q - v[:, None, :]))
+    return jnp.where(mdp.terminal[:, None, None], 0.0, pi)
+
+
+class _LoopSettings(NamedTuple):
+    discount: float
+    tolerance: float
+    max_iterations: int
+
+
+def _occupancy(config, mdp, pi, source, start=None):
+    """D = source + gamma P_pi^T D on non-terminal states (terminal entries 0): float[S, K].
+
+    ``config`` supplies discount (1 is allowed when pi terminates), tolerance and
+    max_iterations; ``start`` is a warm start. The system is linear, so each column is
+    solved by BiCGSTAB: plain sweeps converge at the rate of pi's survival probability
+    (thousands of sweeps for a diffuse policy at discount 1) and their change-per-sweep
+    test stops far from the solution; a few sweeps then polish the Krylov answer (and
+    stand in for it should BiCGSTAB break down).
+    """
+    live = ~mdp.terminal[:, None]
+    source = jnp.where(live, source, 0.0)
+    start = source if start is None else start
+
+    def push(occupancy):
+        return config.discount * jnp.where(live, _arrivals(mdp, pi * occupancy[:, None, :]), 0.0)
+
+    def solve_column(column_pi, column_source, column_start):
+        def operator(x):
+            pushed = _arrivals(mdp, (column_pi * x[:, None])[:, :, None])[:, 0]
+            return x - config.discount * jnp.where(live[:, 0], pushed, 0.0)
+
+        x, _ = bicgstab(
+            operator, column_source, x0=column_start, tol=config.tolerance,
+            maxiter=config.max_iterations,
+        )  # fmt: skip
+        return jnp.where(jnp.all(jnp.isfinite(x)), x, column_start)
+
+    krylov = jax.vmap(solve_column, in_axes=(2, 1, 1), out_axes=1)(pi, source, start)
+    return _fixed_point(
+        lambda occupancy: source + push(occupancy), krylov, config.tolerance,
+        config.max_iterations,
+    )  # fmt: skip
+
+
+def _soft_fixed_point_bwd(config, residuals, cotangents):
+    mdp, q, v = residuals
+    q_bar, v_bar = cotangents
+    live = ~mdp.terminal
+    q_bar = jnp.where(live[:, None, None], q_bar, 0.0)  # Q is constant at terminal states
+    pi = _policy(mdp, q, v, config.inverse_temperature)
+    # Total cotangent on V(s), through V's own output and through every Q that reads V(s').
+    source = v_bar + config.discount * _arrivals(mdp, q_bar)
+    lam = _occupancy(config, mdp, pi, source)
+    rewards_bar = _arrivals(mdp, q_bar + pi * lam[:, None, :])
+    return None, rewards_bar
+
+
+_soft_fixed_point.defvjp(_soft_fixed_point_fwd, _soft_fixed_point_bwd)
+
+
+def _soft_values(mdp: TabularMDP, rewards: jax.Array, config: SoftVIConfig) -> SoftValues:
+    q, v = _soft_fixed_point(config, mdp, rewards)
+    log_policy = config.inverse_temperature * (q - v[:, None, :])
+    uniform = -jnp.log(jnp.asarray(mdp.num_actions, dtype=log_policy.dtype))
+    log_policy = jnp.where(mdp.terminal[:, None, None], uniform, log_policy)
+    return SoftValues(q, v, log_policy)
+
+
+def soft_value_iteration(mdp: TabularMDP, rewards, config: SoftVIConfig) -> SoftValues:
+    """Soft (log-space) value iteration for one or a batch of state rewards.
+
+    Args:
+        mdp: the dynamics (``next_states``, ``next_probs``) and ``terminal`` set; its own
+            ``rewards`` are not used.
+        rewards: float[S, K] (batch-last) or float[S]: R(s), earned on arrival in s.
+        config: discount, inverse temperature and tolerances.
+
+    Returns:
+        `SoftValues` with q_values float[S, A, K], values float[S, K], log_policy
+        float[S, A, K] (no K axis for float[S] rewards). Differentiable in ``rewards``
+        (implicit-function gradient through the fixed point).
+    """
+    _check_mdp(mdp)
+    rewards = _check_rewards(mdp, rewards)
+    if rewards.ndim == 1:
+        out = _soft_values_jit(mdp, rewards[:, None], config)
+        return SoftValues(*(x[..., 0] for x in out))
+    return _soft_values_jit(mdp, rewards, config)
+
+
+_soft_values_jit = jax.jit(_soft_values, static_argnames=("config",))
+
+
+# --------------------------------------------------------------------------------------------
+# Demonstrations as counts.
+
+
+def _check_trajectories(mdp: TabularMDP, trajectories) -> Trajectories:
+    if not isinstance(trajectories, Trajectories):
+        raise InputError(
+            f"demonstrations must be a Trajectories, got {type(trajectories).__name__} "
+            "(build one with npbrs.rl.trajectories_from_lists)"
+        )
+    if _is_concrete(*trajectories):
+        trajectories.validate(mdp.num_states, mdp.num_actions)
+    return trajectories
+
+
+def _check_step_weights(trajectories: Trajectories, step_weights) -> jax.Array:
+    step_weights = jnp.asarray(step_weights)
+    shape = (trajectories.num_trajectories, trajectories.max_length)
+    if step_weights.ndim != 3 or step_weights.shape[1:] != shape:
+        raise InputError(
+            "step_weights must have shape (num_problems, num_trajectories, max_length) = "
+            f"(K, {shape[0]}, {shape[1]}), got {tuple(step_weights.shape)}"
+        )
+    if not jnp.issubdtype(step_weights.dtype, jnp.floating):
+        step_weights = step_weights.astype(jnp.float32)
+    if _is_concrete(step_weights):
+        values = np.asarray(step_weights)
+        if not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise InputError("step_weights must be finite and non-negative")
+        used = np.sum(values * np.asarray(trajectories.mask)[None], axis=(1, 2))
+        if np.any(used <= 0):
+            empty = int(np.argmin(used))
+            raise InputError(
+                f"problem {empty} has no demonstration steps (its step_weights are zero on "
+                "every real step)"
+            )
+    return step_weights
+
+
+@partial(jax.jit, static_argnames=("num_states", "num_actions"))
+def _counts(states, actions, mask, step_weights, num_states, num_actions):
+    weights = step_weights * mask[None]  # [K, N, T]
+    flat = (states[:, :-1] * num_actions + actions).reshape(-1)
+    table = jax.ops.segment_sum(
+        weights.reshape(weights.shape[0], -1).T, flat, num_segments=num_states * num_actions
+    )  # [S*A, K]
+    counts = table.reshape(num_states, num_actions, -1)
+    # Demonstrations per problem: a trajectory counts by its largest step weight (1 for a
+    # trajectory with any 0/1-weighted step).
+    demos = jnp.sum(jnp.max(weights, axis=2), axis=1)
+    return counts, demos
+
+
+def state_action_counts(
+    mdp: TabularMDP, trajectories: Trajectories, step_weights=None
+) -> tuple[jax.Array, jax.Array]:
+    """The demonstrations' weighted (state, action) counts, one column per problem.
+
+    Args:
+        mdp: gives the state and action ranges and the terminal set.
+        trajectories: N padded trajectories (``mask`` marks real steps).
+        step_weights: float[K, N, T] non-negative weights of each step for each of K problems
+            (e.g. NPBRS's per-skill 0/1 masks over one shared set of trajectories), or
+            ``None`` for one problem that uses every real step.
+
+    Returns:
+        (counts float[S, A, K], num_demonstrations float[K]); the second is the objective's
+        normaliser: each trajectory counts by its largest step weight.
+    """
+    _check_mdp(mdp)
+    trajectories = _check_trajectories(mdp, trajectories)
+    if step_weights is None:
+        step_weights = jnp.ones((1, trajectories.num_trajectories, trajectories.max_length))
+    step_weights = _check_step_weights(trajectories, step_weights)
+    counts, demos = _counts(
+        trajectories.states,
+        trajectories.actions,
+        trajectories.mask.astype(step_weights.dtype),
+        step_weights,
+        mdp.num_states,
+        mdp.num_actions,
+    )
+    return _check_counts(mdp, counts), demos
+
+
+def combine_demonstrations(demonstrations) -> tuple[Trajectories, jax.Array]:
+    """Stack one `Trajectories` per problem into one set with 0/1 ``step_weights``.
+
+    Args:
+        demonstrations: a sequence of K `Trajectories`, problem k's demonstrations.
+
+    Returns:
+        (trajectories with sum_k N_k rows padded to the longest, step_weights
+        float32[K, sum_k N_k, T] selecting each problem's rows).
+    """
+    demonstrations = list(demonstrations)
+    if not demonstrations:
+        raise InputError("no problems given: pass one Trajectories per problem")
+    for k, d in enumerate(demonstrations):
+        if not isinstance(d, Trajectories):
+            raise InputError(f"problem {k}: expected a Trajectories, got {type(d).__name__}")
+    max_length = max(d.max_length for d in demonstrations)
+
+    def pad(d: Trajectories) -> list[np.ndarray]:
+        extra = max_length - d.max_length
+        states = np.asarray(d.states)
+        return [
+            np.concatenate([states, np.repeat(states[:, -1:], extra, axis=1)], axis=1),
+            np.pad(np.asarray(d.actions), ((0, 0), (0, extra))),
+            np.pad(np.asarray(d.rewards), ((0, 0), (0, extra))),
+            np.asarray(d.lengths),
+            np.pad(np.asarray(d.decisions), ((0, 0), (0, extra)), constant_values=-1),
+        ]
+
+    parts = [pad(d) for d in demonstrations]
+    stacked = Trajectories(*(jnp.asarray(np.concatenate(col)) for col in zip(*parts, strict=True)))
+    sizes = [d.num_trajectories for d in demonstrations]
+    owner = np.repeat(np.arange(len(sizes)), sizes)
+    step_weights = (owner[None, :] == np.arange(len(sizes))[:, None]).astype(np.float32)
+    step_weights = np.broadcast_to(step_weights[:, :, None], (*step_weights.shape, max_length))
+    return stacked, jnp.asarray(step_weights)
+
+
+# --------------------------------------------------------------------------------------------
+# Likelihood, gradient, feature expectations.
+
+
+def _log_likelihoods(mdp, features, weights, counts, config: SoftVIConfig):
+    rewards = features @ weights.T  # [S, K]
+    soft = _soft_values(mdp, rewards, config)
+    return jnp.sum(counts * soft.log_policy, axis=(0, 1))
+
+
+@partial(jax.jit, static_argnames=("config",))
+def _log_likelihood_jit(mdp, features, weights, counts, config):
+    return _log_likelihoods(mdp, features, weights, counts, config)
+
+
+def _value_and_grad(mdp, features, weights, counts, config: SoftVIConfig):
+    # The K problems are independent, so the gradient of the sum is the stack of gradients.
+    def total(w):
+        ll = _log_likelihoods(mdp, features, w, counts, config)
+        return jnp.sum(ll), ll
+
+    (_, ll), grad = jax.value_and_grad(total, has_aux=True)(weights)
+    return ll, grad
+
+
+_value_and_grad_jit = jax.jit(_value_and_grad, static_argnames=("config",))
+
+
+def _prepare(mdp, features, weights, counts):
+    _check_mdp(mdp)
+    features = _check_features(mdp, features)
+    single = np.ndim(weights) == 1
+    weights = _check_weights(weights, features.shape[1])
+    if single and np.ndim(counts) == 2:
+        counts = jnp.asarray(counts)[..., None]
+    counts = _check_counts(mdp, counts)
+    if counts.shape[2] != weights.shape[0]:
+        raise InputError(
+            f"counts has {counts.shape[2]} problems but weights has {weights.shape[0]}"
+        )
+    return features, weights, counts, single
+
+
+def log_likelihood(mdp: TabularMDP, features, weights, counts, config: SoftVIConfig) -> jax.Array:
+    """L(w_k) = sum_{s,a} counts[s, a, k] log pi_{w_k}(a | s) for each problem k.
+
+    Args:
+        mdp: dynamics and terminal set.
+        features: float[S, d], phi.
+        weights: float[K, d] (or float[d] for one problem).
+        counts: float[S, A, K] from `state_action_counts` (float[S, A] with float[d]
+            weights).
+        config: soft value iteration settings.
+
+    Returns:
+        float[K] (a scalar for float[d] weights).
+    """
+    features, weights, counts, single = _prepare(mdp, features, weights, counts)
+    ll = _log_likelihood_jit(mdp, features, weights, counts, config)
+    return ll[0] if single else ll
+
+
+def log_likelihood_and_gradient(
+    mdp: TabularMDP, features, weights, counts, config: SoftVIConfig
+) -> tuple[jax.Array, jax.Array]:
+    """L(w_k) and dL/dw_k for each problem: (float[K], float[K, d]); unbatched for float[d]."""
+    features, weights, counts, single = _prepare(mdp, features, weights, counts)
+    ll, grad = _value_and_grad_jit(mdp, features, weights, counts, config)
+    return (ll[0], grad[0]) if single else (ll, grad)
+
+
+def log_policies(mdp: TabularMDP, features, weights, config: SoftVIConfig) -> jax.Array:
+    """log pi_k(a | s) of R_k = phi w_k: float[S, A, K] (batch-last) for weights float[K, d].
+
+    This is NPBRS's emission table: log p(a_t | s_t, z_t = k) = log_policies[s_t, a_t, k].
+    float[d] weights give float[S, A].
+    """
+    _check_mdp(mdp)
+    features = _check_features(mdp, features)
+    single = np.ndim(weights) == 1
+    weights = _check_weights(weights, features.shape[1])
+    out = _soft_values_jit(mdp, features @ weights.T, config).log_policy
+    return out[..., 0] if single else out
+
+
+def expected_arrival_counts(
+    mdp: TabularMDP, log_policy, sources, discount: float, tolerance: float = 1e-6,
+    max_iterations: int = 10_000,
+) -> jax.Array:
+    """Expected discounted arrivals under a policy started from (signed) source masses.
+
+    E(x) = sum_{t >= 0} gamma^t Pr(s_{t+1} = x), the chain started from ``sources`` and
+    stopped on entering a terminal state; with ``discount=1`` this is the expected number
+    of visits (finite when the policy terminates with probability 1).
+
+    Args:
+        mdp: dynamics and terminal set.
+        log_policy: float[S, A, K] (or float[S, A]).
+        sources: float[S, K] (or float[S]) start masses; terminal entries are ignored.
+        discount: gamma in [0, 1].
+        tolerance, max_iterations: the fixed-point loop's relative tolerance and cap.
+
+    Returns:
+        float[S, K] (float[S] for unbatched inputs).
+    """
+    _check_mdp(mdp)
+    if not 0.0 <= float(discount) <= 1.0:
+        raise InputError(f"discount must lie in [0, 1], got {discount}")
+    log_policy, sources = jnp.asarray(log_policy), jnp.asarray(sources)
+    single = log_policy.ndim == 2
+    if single:
+        log_policy, sources = log_policy[..., None], sources[..., None]
+    if log_policy.shape[:2] != (mdp.num_states, mdp.num_actions) or sources.shape != (
+        mdp.num_states, log_policy.shape[2],
+    ):
+        raise InputError(
+            f"log_policy must be (S, A, K) = ({mdp.num_states}, {mdp.num_actions}, K) and "
+            f"sources (S, K); got {tuple(log_policy.shape)} and {tuple(sources.shape)}"
+        )
+    out = _expected_arrivals_jit(
+        mdp, log_policy, sources, float(discount), float(tolerance), int(max_iterations)
+    )
+    return out[..., 0] if single else out
+
+
+@partial(jax.jit, static_argnames=("discount", "tolerance", "max_iterations"))
+def _expected_arrivals_jit(mdp, log_policy, sources, discount, tolerance, max_iterations):
+    pi = jnp.where(mdp.terminal[:, None, None], 0.0, jnp.exp(log_policy))
+    # The occupancy loop only reads discount, tolerance and max_iterations from its config;
+    # a discount of 1 is allowed here (the policy's termination makes the series finite).
+    settings = _LoopSettings(discount, tolerance, max_iterations)
+    occupancy = _occupancy(settings, mdp, pi, sources)
+    return _arrivals(mdp, pi * occupancy[:, None, :])
+
+
+def feature_expectations(
+    mdp: TabularMDP, features, weights, counts, config: SoftVIConfig, feature_matching=False
+) -> tuple[jax.Array, jax.Array]:
+    """The two halves of the causal MaxEnt gradient, dL/dw = tau (demonstrated - expected).
+
+    With ``feature_matching=True`` the expected counts are undiscounted, from the start
+    states (Ziebart's feature-matching gradient, see `MaxEntConfig.gradient`).
+
+    Returns:
+        (demonstrated float[K, d], expected float[K, d]): the demonstrations' expected
+        arrival feature counts sum_{s,a} n[s,a] E[phi(s') | s, a], and the expected feature
+        counts under pi_w from the signed source c = rho - gamma nu (see the module
+        docstring), which for whole trajectories and gamma -> 1 is the start-state counts.
+        Unbatched for float[d] weights.
+    """
+    features, weights, counts, single = _prepare(mdp, features, weights, counts)
+    demonstrated, expected = _feature_expectations_jit(
+        mdp, features, weights, counts, config, bool(feature_matching)
+    )
+    return (demonstrated[0], expected[0]) if single else (demonstrated, expected)
+
+
+@partial(jax.jit, static_argnames=("config", "feature_matching"))
+def _feature_expectations_jit(mdp, features, weights, counts, config, feature_matching):
+    soft = _soft_values(mdp, features @ weights.T, config)
+    pi = _policy(mdp, soft.q_values, soft.values, config.inverse_temperature)
+    arrivals = _arrivals(mdp, counts)  # nu, [S, K]
+    visits = jnp.sum(counts, axis=1)  # rho, [S, K]
+    discount = 1.0 if feature_matching else config.discount
+    loop = _LoopSettings(discount, config.tolerance, config.max_iterations)
+    occupancy = _occupancy(loop, mdp, pi, visits - discount * arrivals)
+    expected = _arrivals(mdp, pi * occupancy[:, None, :])
+    return (features.T @ arrivals).T, (features.T @ expected).T
+
+
+# --------------------------------------------------------------------------------------------
+# Fitting.
+
+
+def learning_rate(config: MaxEntConfig, step):
+    """lr_k = lr0 / (1 + decay_rate * k) for step k = 0, 1, ... (irl-maxent's linear decay)."""
+    return config.learning_rate / (1.0 + config.decay_rate * step)
+
+
+class _FitState(NamedTuple):
+    weights: jax.Array  # [K, d]
+    values: jax.Array  # [S, K], soft values of the last weights (warm start)
+    occupancy: jax.Array  # [S, K], the gradient's occupancy (warm start)
+    log_likelihood: jax.Array  # [K]
+    gradient_max_abs: jax.Array  # [K]
+    iterations: jax.Array  # [K]
+    converged: jax.Array  # [K]
+    sweep: jax.Array  # scalar
+
+
+@partial(jax.jit, static_argnames=("config",))
+def _fit(mdp, features, counts, num_demonstrations, initial_weights, config: MaxEntConfig):
+    soft = config.soft_vi
+    tau = soft.inverse_temperature
+    scale = 1.0 / num_demonstrations[:, None]  # per-demonstration objective
+    # The gradient's data terms (see the module docstring) do not change with w.
+    demonstrated = _arrivals(mdp, counts)  # nu
+    # Exact: c = rho - gamma nu, occupancy discounted by gamma. Feature matching: the same
+    # with gamma = 1 in this pass only, where c telescopes to the start states.
+    occupancy_discount = soft.discount if config.gradient == "exact" else 1.0
+    loop = _LoopSettings(occupancy_discount, soft.tolerance, soft.max_iterations)
+    source = jnp.sum(counts, axis=1) - occupancy_discount * demonstrated
+
+    def objective_gradient(weights, values, occupancy):
+        # The custom VJP's gradient written out, with both fixed points warm-started from
+        # the previous step's (a small step barely moves them).
+        rewards = features @ weights.T
+        q, v = _solve_soft(soft, mdp, rewards, values)
+        ll = jnp.sum(counts * tau * (q - v[:, None, :]), axis=(0, 1))
+        pi = _policy(mdp, q, v, tau)
+        occupancy = _occupancy(loop, mdp, pi, source, occupancy)
+        reward_grad = tau * (demonstrated - _arrivals(mdp, pi * occupancy[:, None, :]))
+        grad = (features.T @ reward_grad).T
+        if config.prior_std is not None:
+            grad = grad - weights / config.prior_std**2
+        return ll, grad * scale, v, occupancy
+
+    def body(state: _FitState) -> _FitState:
+        ll, grad, values, occupancy = objective_gradient(
+            state.weights, state.values, state.occupancy
+        )
+        grad_max = jnp.max(jnp.abs(grad), axis=1)
+        active = ~state.converged
+        step = learning_rate(config, state.iterations.astype(grad.dtype))[:, None] * grad
+        if config.stop_rule == "gradient":
+            stops = grad_max < config.tolerance
+            moves = active & ~stops
+        else:  # "step": take the step, then stop if it was small
+            stops = jnp.max(jnp.abs(step), axis=1) < config.tolerance
+            moves = active
+        weights = jnp.where(moves[:, None], state.weights + step, state.weights)
+        return _FitState(
+            weights=weights,
+            values=values,
+            occupancy=occupancy,
+            log_likelihood=jnp.where(active, ll, state.log_likelihood),
+            gradient_max_abs=jnp.where(active, grad_max, state.gradient_max_abs),
+            iterations=state.iterations + moves.astype(state.iterations.dtype),
+            converged=state.converged | (active & stops),
+            sweep=state.sweep + 1,
+        )
+
+    def cond(state: _FitState):
+        return jnp.any(~state.converged) & (state.sweep < config.max_iterations)
+
+    num_problems = initial_weights.shape[0]
+    dtype = initial_weights.dtype
+    start = _FitState(
+        weights=initial_weights,
+        values=jnp.zeros((mdp.num_states, num_problems), dtype),
+        occupancy=jnp.where(mdp.terminal[:, None], 0.0, source).astype(dtype),
+        log_likelihood=jnp.zeros(num_problems, dtype),
+        gradient_max_abs=jnp.full(num_problems, jnp.inf, dtype),
+        iterations=jnp.zeros(num_problems, jnp.int32),
+        converged=jnp.zeros(num_problems, bool),
+        sweep=jnp.int32(0),
+    )
+    state = jax.lax.while_loop(cond, body, start)
+    # The likelihood at the weights actually returned.
+    q, v = _solve_soft(soft, mdp, features @ state.weights.T, state.values)
+    final_ll = jnp.sum(counts * tau * (q - v[:, None, :]), axis=(0, 1))
+    return MaxEntResult(
+        weights=state.weights,
+        rewards=(features @ state.weights.T).T,
+        log_likelihood=final_ll,
+        gradient_max_abs=state.gradient_max_abs,
+        iterations=state.iterations,
+        converged=state.converged,
+    )
+
+
+def maxent_irl_from_counts(
+    mdp: TabularMDP,
+    features,
+    counts,
+    num_demonstrations,
+    config: MaxEntConfig,
+    initial_weights=None,
+) -> MaxEntResult:
+    """Fit K independent MaxEnt IRL problems given their (state, action) counts.
+
+    Args:
+        mdp: dynamics and terminal set.
+        features: float[S, d].
+        counts: float[S, A, K] from `state_action_counts`.
+        num_demonstrations: float[K] > 0, the objective's per-problem normaliser.
+        config: `MaxEntConfig`.
+        initial_weights: float[K, d] warm start (zeros if ``None``).
+
+    Returns:
+        `MaxEntResult` with a leading axis K.
+    """
+    _check_mdp(mdp)
+    if not isinstance(config, MaxEntConfig):
+        raise InputError(f"config must be a MaxEntConfig, got {type(config).__name__}")
+    features = _check_features(mdp, features)
+    counts = _check_counts(mdp, counts)
+    num_problems = counts.shape[2]
+    if initial_weights is None:
+        initial_weights = jnp.zeros((num_problems, features.shape[1]), features.dtype)
+    initial_weights = _check_weights(initial_weights, features.shape[1], "initial_weights")
+    if initial_weights.shape[0] != num_problems:
+        raise InputError(
+            f"initial_weights has {initial_weights.shape[0]} problems, counts has {num_problems}"
+        )
+    num_demonstrations = jnp.asarray(num_demonstrations, initial_weights.dtype).reshape(-1)
+    if num_demonstrations.shape != (num_problems,):
+        raise InputError(
+            f"num_demonstrations must have shape ({num_problems},), "
+            f"got {tuple(num_demonstrations.shape)}"
+        )
+    if _is_concrete(num_demonstrations) and not np.all(np.asarray(num_demonstrations) > 0):
+        raise InputError("num_demonstrations must be positive")
+    return _fit(mdp, features, counts, num_demonstrations, initial_weights, config)
+
+
+def maxent_irl(
+    mdp: TabularMDP,
+    features,
+    demonstrations: Trajectories,
+    config: MaxEntConfig,
+    *,
+    step_weights=None,
+    initial_weights=None,
+) -> MaxEntResult:
+    """MaxEnt IRL from demonstrations: one problem, or K problems over shared trajectories.
+
+    Args:
+        mdp: dynamics and terminal set (the demonstrations' own rewards are not used).
+        features: float[S, d], phi (e.g. ``domain.features``).
+        demonstrations: N padded trajectories.
+        config: `MaxEntConfig`.
+        step_weights: float[K, N, T] per-problem weights on the time steps (0/1 masks pick
+            each problem's steps; see `combine_demonstrations` for separate sets), or
+            ``None`` for a single problem using every step.
+        initial_weights: warm start, float[d] (single problem) or float[K, d].
+
+    Returns:
+        `MaxEntResult`: leading axis K when ``step_weights`` is given, none otherwise.
+    """
+    counts, demos = state_action_counts(mdp, demonstrations, step_weights)
+    single = step_weights is None
+    if single and initial_weights is not None and np.ndim(initial_weights) == 1:
+        initial_weights = jnp.asarray(initial_weights)[None, :]
+    result = maxent_irl_from_counts(mdp, features, counts, demos, config, initial_weights)
+    return MaxEntResult(*(x[0] for x in result)) if single else result

@@ -1,0 +1,233 @@
+"""Geweke's successive-conditional test of the whole NPBRS sweep (Geweke 2004).
+
+Forward sample: independent joint draws (θ, y) ~ p(θ) p(y | θ) by `simulate` (latents from
+the NumPyro model, then rollouts). Successive-conditional chain: alternate
+θ ← sweep(θ | y) and y ← p(y | θ) (the trajectories regenerated given z and w by a rollout
+written here: s_0 ~ start, a_t ~ π_{z_t}(· | s_t), s_{t+1} ~ P(· | s_t, a_t)). If every move
+leaves p(θ | y) invariant, the chain's stationary law is p(θ, y), and its marginals match the
+forward sample's. The chains start from forward draws, so they are stationary from the first
+iteration (no burn-in).
+
+Configuration: every move of the sweep runs, with the exact MALA reward step
+(``reward_update="mala"``), α and κ by MH and γ by Gibbs. The birth proposal is "prior":
+"data" fits its proposal pool to the data set once before sampling, which is valid for a
+fixed y but here y changes every iteration (the pool would have to be refitted each time;
+its ratio is tested exactly in test_bphmm_ratios.py). γ's Gibbs step ignores the truncation
+K⁺ <= K_max; the mass prior Gamma(5, 10) and K_max = 5 with N = 2 make P(K⁺ > K_max) < 1e-3,
+a bias far below the test's resolution.
+
+Test: for each test function g, z = (mean_forward − mean_chain) / sqrt(var_f/M + v_chain),
+with v_chain the larger of the batch-means and the ESS-based (arviz, over independent chains)
+variance of the chain mean; p-value from Student's t with (number of batches − 1) degrees
+of freedom. Family-wise false-alarm rate 1% (Bonferroni: each of the m test functions at
+0.01/m).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, simulate, sweep
+from npbrs.bphmm.kernel import segments_per_trajectory
+from npbrs.bphmm.likelihood import (
+    emissions_log_likelihood,
+    modes_log_prob,
+    skill_log_policies,
+    transition_weights_log_prior,
+)
+from npbrs.bphmm.state import GammaPrior
+from npbrs.envs import TabularMDP
+from npbrs.irl.maxent import SoftVIConfig
+
+pytestmark = pytest.mark.exact
+
+N, T, MAX_SKILLS, DIM = 2, 4, 5, 2
+NUM_FORWARD = 2000
+NUM_CHAINS, NUM_ITERATIONS, BATCH = 8, 2000, 100
+FAMILY_FALSE_ALARM = 0.01
+
+CONFIG = NPBRSConfig(
+    max_skills=MAX_SKILLS,
+    concentration=1.0,
+    mass_prior=GammaPrior(5.0, 10.0),
+    alpha_prior=GammaPrior(2.0, 2.0),
+    kappa_prior=GammaPrior(2.0, 1.0),
+    reward_prior_std=1.0,
+    soft_vi=SoftVIConfig(discount=0.5, inverse_temperature=1.0, tolerance=1e-6),
+    reward_update="mala",
+    mala_step_size=0.7,
+    birth_proposal="prior",
+    hyper_step_size=0.4,
+)
+
+
+def ring_mdp(num_states: int = 3) -> TabularMDP:
+    next_states = np.zeros((num_states, 3, 1), np.int32)
+    for s in range(num_states):
+        next_states[s, :, 0] = [(s - 1) % num_states, s, (s + 1) % num_states]
+    return TabularMDP.create(next_states, np.ones((num_states, 3, 1)), 0.0,
+                             np.zeros(num_states, bool), np.ones(num_states) / num_states,
+                             max_steps=10)
+
+
+MDP = ring_mdp()
+REWARD_FEATURES = jnp.asarray(np.random.default_rng(5).normal(size=(3, DIM)), jnp.float32) * 1.5
+
+
+def base_data() -> NPBRSData:
+    return NPBRSData(
+        states=jnp.zeros((N, T + 1), jnp.int32),
+        actions=jnp.zeros((N, T), jnp.int32),
+        lengths=jnp.full(N, T, jnp.int32),
+        frozen=jnp.zeros(N, bool),
+        birth_pool=jnp.zeros((1, DIM), jnp.float32),
+        birth_sets=jnp.zeros((N, 1), jnp.int32),
+        mdp=MDP,
+        reward_features=REWARD_FEATURES,
+    )
+
+
+def summaries(state: NPBRSState, data: NPBRSData) -> dict:
+    """Scalar summaries g(θ, y) compared between the two samples."""
+    return {
+        "num_skills": jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32),
+        "skills_of_trajectory_0": jnp.sum(state.features[0]).astype(jnp.float32),
+        "mass": state.mass,
+        "alpha": state.alpha,
+        "kappa": state.kappa,
+        "reward_weight_00": state.reward_weights[0, 0],
+        "reward_weight_00_squared": state.reward_weights[0, 0] ** 2,
+        "mean_segments": jnp.mean(segments_per_trajectory(state.modes, data.lengths)
+                                  .astype(jnp.float32)),
+        "first_mode_is_0": (state.modes[0, 0] == 0).astype(jnp.float32),
+        "log_eta_000": jnp.log(state.transition_weights[0, 0, 0]),
+        "log_prior_features": ibp_log_prob(state.features, state.mass, CONFIG.concentration),
+        "log_prior_transitions": transition_weights_log_prior(
+            state.transition_weights, state.alpha, state.kappa),
+        "log_prob_modes": jnp.sum(modes_log_prob(state.modes, state.features,
+                                                 state.transition_weights, data.lengths)),
+        "log_likelihood": jnp.sum(emissions_log_likelihood(state.log_policies, data,
+                                                           state.modes)),
+    }
+
+
+def state_from_truth(truth, data) -> NPBRSState:
+    return NPBRSState(
+        features=truth["features"],
+        transition_weights=jnp.maximum(truth["transition_weights"], jnp.finfo(jnp.float32).tiny),
+        modes=truth["modes"],
+        reward_weights=truth["reward_weights"],
+        log_policies=skill_log_policies(data, truth["reward_weights"], CONFIG),
+        mass=truth["mass"],
+        alpha=truth["alpha"],
+        kappa=truth["kappa"],
+        log_joint=jnp.float32(0.0),
+    )
+
+
+@jax.jit
+def forward_sample(keys):
+    """Independent (θ, y) ~ p by `simulate`: the starting states and the test functions."""
+
+    def one(key):
+        trajectories, truth = simulate(key, MDP, REWARD_FEATURES, CONFIG, N, T)
+        data = base_data()._replace(states=trajectories.states, actions=trajectories.actions)
+        state = state_from_truth(truth, data)
+        return state, (data.states, data.actions), summaries(state, data)
+
+    return jax.vmap(one)(keys)
+
+
+def rollout(key, log_policies, modes):
+    """y ~ p(y | θ): trajectories given the emission table and the modes."""
+
+    def one(key_i, z):
+        key_start, key_steps = jax.random.split(key_i)
+        s0 = jax.random.choice(key_start, MDP.num_states, p=MDP.start_probs)
+
+        def step(s, inputs):
+            key_t, z_t = inputs
+            key_a, key_b = jax.random.split(key_t)
+            a = jax.random.categorical(key_a, log_policies[s, :, z_t])
+            b = jax.random.categorical(key_b, jnp.log(MDP.next_probs[s, a]))
+            return MDP.next_states[s, a, b], (s, a)
+
+        last, (states, actions) = jax.lax.scan(step, s0, (jax.random.split(key_steps, T), z))
+        return jnp.concatenate([states, last[None]]).astype(jnp.int32), actions.astype(jnp.int32)
+
+    return jax.vmap(one)(jax.random.split(key, N), modes)
+
+
+@functools.partial(jax.jit, static_argnames="num_iterations")
+def successive_conditional(keys, states: NPBRSState, observations, num_iterations: int):
+    """vmap over chains of: θ ← sweep(θ | y), record g(θ, y), y ← p(y | θ)."""
+
+    def one_chain(key, state, observation):
+        def body(carry, key_t):
+            state, (obs_states, obs_actions) = carry
+            key_sweep, key_data = jax.random.split(key_t)
+            data = base_data()._replace(states=obs_states, actions=obs_actions)
+            state, info = sweep(key_sweep, state, data, CONFIG)
+            values = summaries(state, data)
+            new_observation = rollout(key_data, state.log_policies, state.modes)
+            return (state, new_observation), (values, info.accepted)
+
+        _, (values, accepted) = jax.lax.scan(
+            body, (state, observation), jax.random.split(key, num_iterations))
+        return values, jnp.sum(accepted, axis=0)
+
+    return jax.vmap(one_chain)(keys, states, observations)
+
+
+@pytest.fixture(scope="module")
+def samples():
+    keys = jax.random.split(jax.random.key(2024), NUM_FORWARD + NUM_CHAINS)
+    states, observations, forward = forward_sample(keys)
+    starts = jax.tree.map(lambda x: x[NUM_FORWARD:], (states, observations))
+    forward = {name: np.asarray(value[:NUM_FORWARD], np.float64)
+               for name, value in forward.items()}
+    chain, accepted = successive_conditional(jax.random.split(jax.random.key(7), NUM_CHAINS),
+                                             *starts, NUM_ITERATIONS)
+    chain = {name: np.asarray(value, np.float64) for name, value in chain.items()}
+    return forward, chain, np.asarray(accepted)
+
+
+def test_forward_sample_is_valid(samples):
+    """Every forward draw has non-empty rows and modes in its rows (`simulate` rejects
+    F with an empty row, which the model gives probability 0)."""
+    forward, _, _ = samples
+    assert np.all(forward["skills_of_trajectory_0"] >= 1)
+    assert np.all(np.isfinite(forward["log_prob_modes"]))
+
+
+def test_every_move_is_exercised(samples):
+    _, _, accepted = samples
+    total = accepted.sum(axis=0)  # MOVES order: flip, birth, death, modes, η, rewards, α, κ
+    assert np.all(total > 0), total
+
+
+def test_successive_conditional_matches_forward(samples):
+    forward, chain, _ = samples
+    threshold = FAMILY_FALSE_ALARM / len(forward)
+    report = {}
+    for name, f in forward.items():
+        c = chain[name]  # [chains, iterations]
+        batches = c.reshape(NUM_CHAINS, -1, BATCH).mean(axis=2).ravel()
+        var_batch = batches.var(ddof=1) / batches.size
+        ess = float(az.ess(c, method="bulk")) if c.std() > 0 else c.size
+        var_ess = c.var(ddof=1) / ess
+        var_chain = max(var_batch, var_ess)
+        z = (f.mean() - c.mean()) / np.sqrt(f.var(ddof=1) / f.size + var_chain)
+        p_value = 2 * stats.t.sf(abs(z), df=batches.size - 1)
+        report[name] = (round(float(f.mean()), 4), round(float(c.mean()), 4),
+                        round(float(z), 2), float(p_value), round(ess))
+    print("\n".join(f"{k}: {v}" for k, v in report.items()))
+    failed = {name: r for name, r in report.items() if r[3] < threshold}
+    assert not failed, failed

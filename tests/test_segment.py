@@ -1,0 +1,126 @@
+"""segment(): the chosen state, InferenceData, save/load, iterative mode, Hamming distance."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from npbrs.bphmm.segment import SegmentationResult, hamming_distance, segment
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
+from npbrs.commands.synth import skill_mdp
+from npbrs.envs import make_four_rooms
+from npbrs.errors import InputError
+
+DOMAIN = make_four_rooms()
+MDP = skill_mdp(DOMAIN)
+GOALS = {name: DOMAIN.encode(cell) for name, cell in
+         {"A": (1, 1), "B": (11, 11), "C": (1, 11)}.items()}
+
+
+def demos(skills, seed, n=6, length=48):
+    rewards = goal_rewards(DOMAIN.num_states, [GOALS[s] for s in skills], 5.0)
+    return synthetic_demonstrations(jax.random.key(seed), MDP, rewards, n, length, 0.03)
+
+
+def test_hamming_distance_aligns_labels():
+    truth = np.array([[0, 0, 1, 1, 2, 2]])
+    relabelled = np.array([[5, 5, 3, 3, 4, 4]])
+    assert hamming_distance(relabelled, truth, [6]) == 0.0
+    assert hamming_distance(np.array([[5, 5, 3, 3, 3, 3]]), truth, [6]) == pytest.approx(2 / 6)
+    assert hamming_distance(relabelled, truth, [4]) == 0.0  # padding ignored
+
+
+@pytest.fixture(scope="module")
+def first_run():
+    data = demos("AB", seed=1)
+    result = segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=6),
+                     num_chains=2, num_samples=40, num_warmup=40, seed=0,
+                     reference_modes=data.true_modes, domain={"env": "four-rooms"})
+    return data, result
+
+
+def test_segment_returns_a_consistent_chosen_state(first_run):
+    data, result = first_run
+    n, t = data.true_modes.shape
+    assert result.modes.shape == (n, t) and result.features.shape == (n, 6)
+    used = result.features[np.arange(n)[:, None], np.clip(result.modes, 0, None)]
+    assert used.all()  # every mode lies in its trajectory's feature row
+    assert result.num_skills == len(result.active_skills) >= 1
+    assert result.draws["log_joint"].shape == (2, 40)
+    assert np.isfinite(result.log_joint)
+    assert result.log_joint >= result.draws["log_joint"].max() - 1e-3  # the best draw
+    segments = result.segments(0)
+    assert segments[0][1] == 0 and segments[-1][2] == int(result.lengths[0])
+    # two goal-directed skills in 6 x 48 steps: the chosen segmentation is close to the truth
+    assert result.hamming() < 0.25
+
+
+def test_inference_data_has_label_invariant_quantities(first_run):
+    _, result = first_run
+    idata = result.to_inference_data()
+    for name in ("log_joint", "num_skills", "skills_per_trajectory",
+                 "segments_per_trajectory", "hamming"):
+        assert name in idata.posterior
+    assert idata.posterior["log_joint"].shape == (2, 40)
+    for move in ("flip", "birth", "death", "modes", "rewards"):
+        assert f"accept_rate_{move}" in idata.sample_stats
+    rates = result.acceptance_rates()
+    assert rates["modes"] == 1.0 and 0.0 <= rates["flip"] <= 1.0
+
+
+def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
+    _, result = first_run
+    result.save(tmp_path / "run")
+    loaded = SegmentationResult.load(tmp_path / "run")
+    for name in ("features", "modes", "reward_weights", "lengths", "proposed", "accepted"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(result, name))
+    assert loaded.config == result.config and loaded.log_joint == result.log_joint
+    np.testing.assert_array_equal(loaded.draws["log_joint"], result.draws["log_joint"])
+    assert (tmp_path / "run" / "posterior.nc").is_file()
+
+    meta = json.loads((tmp_path / "run" / "state.json").read_text())
+    meta["schema_version"] = 99
+    (tmp_path / "run" / "state.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="schema_version"):
+        SegmentationResult.load(tmp_path / "run")
+    (tmp_path / "run" / "state.json").write_text("{not json")
+    with pytest.raises(InputError, match="JSON"):
+        SegmentationResult.load(tmp_path / "run")
+    with pytest.raises(InputError, match="missing"):
+        SegmentationResult.load(tmp_path / "nothing-here")
+
+
+def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
+    first_data, first = first_run
+    second_data = demos("AC", seed=2)
+    second = segment(second_data.trajectories, MDP, DOMAIN.features, previous=first,
+                     previous_trajectories=first_data.trajectories, num_chains=2,
+                     num_samples=40, num_warmup=40, seed=0,
+                     domain={"env": "four-rooms"})
+    n1 = first.modes.shape[0]
+    np.testing.assert_array_equal(second.modes[:n1], first.modes)
+    np.testing.assert_array_equal(second.features[:n1], first.features)
+    assert second.frozen[:n1].all() and not second.frozen[n1:].any()
+
+    # The label the first run gave skill A (truth 0 in the first data) ...
+    truth_first = np.asarray(first_data.true_modes)
+    label_a = np.bincount(first.modes[truth_first == 0]).argmax()
+    # ... is the label of skill A (truth 0 in the second data) in the second run.
+    truth_second = np.asarray(second_data.true_modes)
+    new_modes = second.modes[n1:, : truth_second.shape[1]]
+    assert np.bincount(new_modes[truth_second == 0]).argmax() == label_a
+
+
+def test_segment_rejects_bad_input(first_run):
+    data, first = first_run
+    with pytest.raises(InputError, match="num_chains"):
+        segment(data.trajectories, MDP, DOMAIN.features, num_chains=0)
+    with pytest.raises(InputError, match="previous_trajectories"):
+        segment(data.trajectories, MDP, DOMAIN.features, previous=first)
+    with pytest.raises(InputError, match="made on"):
+        segment(data.trajectories, MDP, DOMAIN.features, previous=first,
+                previous_trajectories=data.trajectories, domain={"env": "grid-world"})
+    with pytest.raises(InputError, match="reference_modes"):
+        segment(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))

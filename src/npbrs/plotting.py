@@ -39,13 +39,17 @@ def draw_cell_values(ax, domain: Domain, cell_values, cmap="viridis", title=None
 
 
 def draw_policy(ax, cells, actions, color="k", scale=0.35):
-    """Arrows for move actions 0-3 (up, right, down, left) at the given cells."""
+    """Arrows for move actions 0-3 (up, right, down, left) at the given cells.
+
+    The map is drawn with row 0 at the top (``imshow``), so in data coordinates "up" is
+    d_row = -1 and the arrow's y component is d_row itself.
+    """
     cells = np.asarray(cells)
     actions = np.asarray(actions)
     moves = actions < 4
     d = MOVES[np.where(moves, actions, 0)]
     ax.quiver(
-        cells[moves, 1], cells[moves, 0], d[moves, 1] * scale, -d[moves, 0] * scale,
+        cells[moves, 1], cells[moves, 0], d[moves, 1] * scale, d[moves, 0] * scale,
         color=color, angles="xy", scale_units="xy", scale=1, width=0.006,
     )  # fmt: skip
 

@@ -450,7 +450,13 @@ def _occupancy(config, mdp, pi, source, start=None):
             operator, column_source, x0=column_start, tol=config.tolerance,
             maxiter=config.max_iterations,
         )  # fmt: skip
-        return jnp.where(jnp.all(jnp.isfinite(x)), x, column_start)
+        # Keep the Krylov answer only if it is at least as good as the start (in float32
+        # BiCGSTAB can stagnate on the badly conditioned discount-1 systems).
+        def residual(y):
+            return jnp.max(jnp.abs(operator(y) - column_source))
+
+        better = jnp.all(jnp.isfinite(x)) & (residual(x) <= residual(column_start))
+        return jnp.where(better, x, column_start)
 
     krylov = jax.vmap(solve_column, in_axes=(2, 1, 1), out_axes=1)(pi, source, start)
     return _fixed_point(

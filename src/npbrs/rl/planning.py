@@ -57,8 +57,9 @@ def _value_iteration(mdp, discount, tolerance, max_iterations):
         _, delta, i = carry
         return (delta > tolerance) & (i < max_iterations)
 
-    values0 = jnp.zeros(mdp.num_states, dtype=jnp.float32)
-    values, _, _ = jax.lax.while_loop(cond, body, (values0, jnp.inf, 0))
+    dtype = mdp.rewards.dtype
+    values0 = jnp.zeros(mdp.num_states, dtype=dtype)
+    values, _, _ = jax.lax.while_loop(cond, body, (values0, jnp.asarray(jnp.inf, dtype), 0))
     q = q_backup(mdp, values, discount)
     return PlanningResult(values, q, jnp.argmax(q, axis=1).astype(jnp.int32))
 
@@ -68,7 +69,9 @@ def value_iteration(
 ) -> PlanningResult:
     """Optimal values, Q-values and a greedy policy by value iteration (discount < 1)."""
     discount = _check_discount(discount)
-    return _value_iteration(mdp, jnp.float32(discount), jnp.float32(tolerance), max_iterations)
+    dtype = mdp.rewards.dtype
+    return _value_iteration(mdp, jnp.asarray(discount, dtype), jnp.asarray(tolerance, dtype),
+                            max_iterations)
 
 
 def steps_to_goal(mdp: TabularMDP, max_iterations: int | None = None) -> np.ndarray:

@@ -13,13 +13,14 @@ Configuration: every move of the sweep runs, with the exact MALA reward step
 "data" fits its proposal pool to the data set once before sampling, which is valid for a
 fixed y but here y changes every iteration (the pool would have to be refitted each time;
 its ratio is tested exactly in test_bphmm_ratios.py). γ's Gibbs step ignores the truncation
-K⁺ <= K_max; the mass prior Gamma(5, 10) and K_max = 5 with N = 2 make P(K⁺ > K_max) < 1e-3,
-a bias far below the test's resolution.
+K⁺ <= K_max (the chain's γ-marginal differs from the forward one by the factor
+P(K⁺ <= K_max | γ)); the mass prior Gamma(3, 6) and K_max = 5 with N = 2 make
+P(K⁺ > K_max) ≈ 1e-3, a bias far below the test's resolution.
 
 Test: for each test function g, z = (mean_forward − mean_chain) / sqrt(var_f/M + v_chain),
 with v_chain the larger of the batch-means and the ESS-based (arviz, over independent chains)
-variance of the chain mean; p-value from Student's t with (number of batches − 1) degrees
-of freedom. Family-wise false-alarm rate 1% (Bonferroni: each of the m test functions at
+variance of the chain mean; p-value from Student's t with min(number of batches, ESS) − 1
+degrees of freedom. Family-wise false-alarm rate 1% (Bonferroni: each of the m test functions at
 0.01/m).
 """
 
@@ -49,20 +50,21 @@ from npbrs.irl.maxent import SoftVIConfig
 pytestmark = pytest.mark.exact
 
 N, T, MAX_SKILLS, DIM = 2, 4, 5, 2
-NUM_FORWARD = 2000
-NUM_CHAINS, NUM_ITERATIONS, BATCH = 8, 2000, 100
+# (forward draws, chains, iterations per chain); the long variant is marked slow
+SIZES = {"default": (2000, 8, 2000), "long": (8000, 8, 12000)}
+BATCH = 100
 FAMILY_FALSE_ALARM = 0.01
 
 CONFIG = NPBRSConfig(
     max_skills=MAX_SKILLS,
     concentration=1.0,
-    mass_prior=GammaPrior(5.0, 10.0),
+    mass_prior=GammaPrior(3.0, 6.0),
     alpha_prior=GammaPrior(2.0, 2.0),
     kappa_prior=GammaPrior(2.0, 1.0),
     reward_prior_std=1.0,
     soft_vi=SoftVIConfig(discount=0.5, inverse_temperature=1.0, tolerance=1e-6),
     reward_update="mala",
-    mala_step_size=0.7,
+    mala_step_size=1.0,
     birth_proposal="prior",
     hyper_step_size=0.4,
 )
@@ -96,14 +98,19 @@ def base_data() -> NPBRSData:
 
 def summaries(state: NPBRSState, data: NPBRSData) -> dict:
     """Scalar summaries g(θ, y) compared between the two samples."""
+    active = jnp.any(state.features, axis=0)
     return {
-        "num_skills": jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32),
+        "num_skills": jnp.sum(active).astype(jnp.float32),
         "skills_of_trajectory_0": jnp.sum(state.features[0]).astype(jnp.float32),
         "mass": state.mass,
         "alpha": state.alpha,
         "kappa": state.kappa,
         "reward_weight_00": state.reward_weights[0, 0],
         "reward_weight_00_squared": state.reward_weights[0, 0] ** 2,
+        # mean squared reward weight of the active skills (those the MALA step moves)
+        "active_reward_weights_squared": jnp.sum(jnp.where(active[:, None],
+                                                           state.reward_weights**2, 0.0))
+        / (DIM * jnp.maximum(jnp.sum(active), 1)),
         "mean_segments": jnp.mean(segments_per_trajectory(state.modes, data.lengths)
                                   .astype(jnp.float32)),
         "first_mode_is_0": (state.modes[0, 0] == 0).astype(jnp.float32),
@@ -186,15 +193,17 @@ def successive_conditional(keys, states: NPBRSState, observations, num_iteration
     return jax.vmap(one_chain)(keys, states, observations)
 
 
-@pytest.fixture(scope="module")
-def samples():
-    keys = jax.random.split(jax.random.key(2024), NUM_FORWARD + NUM_CHAINS)
+@pytest.fixture(scope="module",
+                params=["default", pytest.param("long", marks=pytest.mark.slow)])
+def samples(request):
+    num_forward, num_chains, num_iterations = SIZES[request.param]
+    keys = jax.random.split(jax.random.key(2024), num_forward + num_chains)
     states, observations, forward = forward_sample(keys)
-    starts = jax.tree.map(lambda x: x[NUM_FORWARD:], (states, observations))
-    forward = {name: np.asarray(value[:NUM_FORWARD], np.float64)
+    starts = jax.tree.map(lambda x: x[num_forward:], (states, observations))
+    forward = {name: np.asarray(value[:num_forward], np.float64)
                for name, value in forward.items()}
-    chain, accepted = successive_conditional(jax.random.split(jax.random.key(7), NUM_CHAINS),
-                                             *starts, NUM_ITERATIONS)
+    chain, accepted = successive_conditional(jax.random.split(jax.random.key(7), num_chains),
+                                             *starts, num_iterations)
     chain = {name: np.asarray(value, np.float64) for name, value in chain.items()}
     return forward, chain, np.asarray(accepted)
 
@@ -219,13 +228,13 @@ def test_successive_conditional_matches_forward(samples):
     report = {}
     for name, f in forward.items():
         c = chain[name]  # [chains, iterations]
-        batches = c.reshape(NUM_CHAINS, -1, BATCH).mean(axis=2).ravel()
+        batches = c.reshape(c.shape[0], -1, BATCH).mean(axis=2).ravel()
         var_batch = batches.var(ddof=1) / batches.size
         ess = float(az.ess(c, method="bulk")) if c.std() > 0 else c.size
         var_ess = c.var(ddof=1) / ess
         var_chain = max(var_batch, var_ess)
         z = (f.mean() - c.mean()) / np.sqrt(f.var(ddof=1) / f.size + var_chain)
-        p_value = 2 * stats.t.sf(abs(z), df=batches.size - 1)
+        p_value = 2 * stats.t.sf(abs(z), df=max(min(batches.size, ess) - 1, 1))
         report[name] = (round(float(f.mean()), 4), round(float(c.mean()), 4),
                         round(float(z), 2), float(p_value), round(ess))
     print("\n".join(f"{k}: {v}" for k, v in report.items()))

@@ -17,7 +17,7 @@ update touches no slot and a "prior" birth keeps the slot's value), so slots are
 distinguishable: the chain targets p(F, z, η | data, w) over *labelled* F, and that is what
 is compared (with the IBP's slot factor (K_max − K⁺)!/K_max! included by ``ibp_log_prob``).
 
-**Design of the χ² tests.** 2000 independent chains are run in one vmapped, jitted scan.
+**Design of the χ² tests.** 2 x 1500 independent chains (6000, slow variant) are run in one vmapped, jitted scan.
 (i) *Stationarity*: chains start from exact posterior draws of (F, z) with η drawn from
 its exact conditional (written here in NumPy), so if every move leaves the posterior
 invariant, the state after every sweep is again an exact posterior draw, independent across
@@ -49,8 +49,8 @@ from npbrs.irl.maxent import SoftVIConfig
 
 pytestmark = pytest.mark.exact
 
-NUM_CHAINS = 2000
-NUM_SWEEPS = 25
+# (chains per group, sweeps); the large variant is marked slow
+SIZES = {"default": (1500, 20), "large": (6000, 40)}
 P_THRESHOLD = 1e-3  # per χ² test; 12 tests -> family-wise false-alarm rate <= 1.2%
 
 MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 1.0, 1.0, 2.0
@@ -229,24 +229,27 @@ def batched_state(features, modes, eta, table, data):
     return state
 
 
-@pytest.fixture(scope="module")
-def chains(problem):
+@pytest.fixture(scope="module",
+                params=["default", pytest.param("large", marks=pytest.mark.slow)])
+def chains(problem, request):
+    num_chains, num_sweeps = SIZES[request.param]
     data, table, features, modes, probabilities = problem
     rng = np.random.default_rng(20240604)
     # (i) stationary start: exact posterior draws of (F, z), η from its exact conditional.
-    index = rng.choice(len(probabilities), size=NUM_CHAINS, p=probabilities)
+    index = rng.choice(len(probabilities), size=num_chains, p=probabilities)
     eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
                     for m in index])
     stationary = batched_state(features[index], modes[index], eta, table, data)
     # (ii) NPBRS's default start: every trajectory uses slot 0 only.
     start = initial_state(jax.random.key(0), data, CONFIG, reward_weights=REWARD_WEIGHTS)
-    default = jax.tree.map(lambda x: jnp.broadcast_to(x, (NUM_CHAINS, *x.shape)), start)
+    default = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_chains, *x.shape)), start)
     default = default._replace(transition_weights=jnp.asarray(
-        rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(NUM_CHAINS, 2, 3, 3)), jnp.float32))
-    keys = jax.random.split(jax.random.key(1), 2 * NUM_CHAINS)
+        rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(num_chains, 2, 3, 3)), jnp.float32))
+    keys = jax.random.split(jax.random.key(1), 2 * num_chains)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stationary, default)
-    out_features, out_modes, accepted = run_chains(keys, both, data, CONFIG, NUM_SWEEPS)
-    return np.asarray(out_features), np.asarray(out_modes), np.asarray(accepted)
+    out_features, out_modes, accepted = run_chains(keys, both, data, CONFIG, num_sweeps)
+    return (np.asarray(out_features), np.asarray(out_modes), np.asarray(accepted),
+            num_chains)
 
 
 def marginal_tests(features_draws, modes_draws, problem):
@@ -270,8 +273,8 @@ def marginal_tests(features_draws, modes_draws, problem):
 @pytest.mark.parametrize("sample, sweep_index", [("stationary", 0), ("stationary", -1),
                                                  ("default start", -1)])
 def test_chain_marginals_match_exact_posterior(problem, chains, sample, sweep_index):
-    features, modes, accepted = chains
-    rows = slice(0, NUM_CHAINS) if sample == "stationary" else slice(NUM_CHAINS, None)
+    features, modes, accepted, num_chains = chains
+    rows = slice(0, num_chains) if sample == "stationary" else slice(num_chains, None)
     p_values = marginal_tests(features[rows, sweep_index], modes[rows, sweep_index], problem)
     print(sample, sweep_index, p_values)
     # Every F move is exercised (flip, birth, death accepted in some chain).

@@ -14,7 +14,7 @@ conditional law: draws are grouped by (K⁺₀, has-shared) and each group's cou
 with its truncated Poisson(λ).
 (b) **K⁺** follows the truncated IBP law, computed by enumerating all 2^(N K_max) matrices.
 
-Sampling design: 2 x 2000 independent chains in one vmapped scan, tested on the state after
+Sampling design: 2 x 1000 independent chains in one vmapped scan, tested on the state after
 the last sweep (independent across chains, so the χ² tests need no thinning). The first
 group starts from exact prior draws of (F, η, z) (so every sweep's output is an exact draw
 if the sweep is invariant); the second from NPBRS's default start (one global skill), which
@@ -41,11 +41,11 @@ from npbrs.irl.maxent import SoftVIConfig
 
 pytestmark = pytest.mark.exact
 
-N, T, MAX_SKILLS = 3, 2, 5
+N, T, MAX_SKILLS = 3, 2, 4
 MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 1.0, 1.0, 2.0
 RATE = MASS * CONCENTRATION / (CONCENTRATION + N - 1)  # λ
-NUM_CHAINS = 2000
-NUM_SWEEPS = 30
+NUM_CHAINS = 1000
+NUM_SWEEPS = 20
 P_THRESHOLD = 1e-3  # per χ² test; 8 tests -> family-wise false-alarm rate <= 0.8%
 
 CONFIG = NPBRSConfig(

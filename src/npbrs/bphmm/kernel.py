@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpyro
 from numpyro.infer.mcmc import MCMCKernel
 
 from npbrs.bphmm.data import initial_state
@@ -148,8 +149,10 @@ class NPBRSKernel(MCMCKernel):
     @property
     def model(self):
         """The NumPyro model this kernel samples, bound to its data and config (no arguments,
-        so `arviz.from_numpyro` can trace it after ``mcmc.run(key)``)."""
-        return partial(npbrs_model, self.data, self.config)
+        so `arviz.from_numpyro` can trace it after ``mcmc.run(key)``). It is seeded because a
+        draw does not record every site (the transition weights): ArviZ substitutes a draw
+        into the model, and the sites it lacks must still be able to sample."""
+        return numpyro.handlers.seed(partial(npbrs_model, self.data, self.config), rng_seed=0)
 
     @property
     def default_fields(self):

@@ -1,0 +1,249 @@
+"""`NPBRSKernel` under `numpyro.infer.MCMC`: fixed shapes, chains, diagnostics, bad input.
+
+- Shapes stay fixed through births and deaths: the sweep is traced (hence compiled) once per
+  configuration: the trace count of `sweep` over a 4-chain sequential run in which births
+  and deaths are accepted is 1, and a ``jax.vmap`` run adds at most one more trace.
+- A 4-chain run on prior-predictive data of a 3-skill model (`simulate` with the features
+  pinned to 3 active skills), with the default sampler settings (MAP reward steps,
+  data-driven births, every hyperparameter sampled), completes through
+  ``chain_method="sequential"`` and ``chain_method=jax.vmap``; per-move counts are in
+  ``get_extra_fields()["info"]``; `arviz.from_numpyro` reads the run.
+- Bad input raises `InputError` with a message saying what is valid.
+
+(numpyro note, not an npbrs matter: with ``progress_bar=False`` numpyro's sequential
+`fori_collect` wraps its loop in a fresh ``jax.jit`` per chain and recompiles the whole
+sampling loop once per chain even though the sweep itself is traced once; with the progress
+bar on, the loop body is jitted once. The runs here keep the progress bar on.)
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import pytest
+
+import npbrs.bphmm.kernel as kernel_module
+from npbrs.bphmm import (
+    MOVES,
+    GammaPrior,
+    NPBRSConfig,
+    NPBRSKernel,
+    initial_state,
+    prepare_data,
+    simulate,
+)
+from npbrs.envs import TabularMDP
+from npbrs.errors import InputError
+from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
+
+pytestmark = pytest.mark.exact
+
+NUM_STATES, N, T, MAX_SKILLS = 4, 4, 12, 5
+NUM_CHAINS, NUM_WARMUP, NUM_SAMPLES = 4, 10, 20
+# Default sampler settings ("map" rewards, "data" births, sampled γ, α, κ) on a small problem.
+CONFIG = NPBRSConfig(
+    max_skills=MAX_SKILLS,
+    soft_vi=SoftVIConfig(discount=0.5, inverse_temperature=1.0, tolerance=1e-6),
+    map_steps=3,
+    data_window=5,
+)
+# Three active skills: slots 0, 1, 2 (shared between trajectories), slots 3, 4 free.
+FEATURES = np.array([[1, 1, 0, 0, 0], [0, 1, 1, 0, 0], [1, 0, 1, 0, 0], [1, 1, 1, 0, 0]], bool)
+
+
+def ring_mdp() -> TabularMDP:
+    next_states = np.zeros((NUM_STATES, 3, 1), np.int32)
+    for s in range(NUM_STATES):
+        next_states[s, :, 0] = [(s - 1) % NUM_STATES, s, (s + 1) % NUM_STATES]
+    return TabularMDP.create(next_states, np.ones((NUM_STATES, 3, 1)), 0.0,
+                             np.zeros(NUM_STATES, bool), np.ones(NUM_STATES) / NUM_STATES,
+                             max_steps=20)
+
+
+MDP = ring_mdp()
+REWARD_FEATURES = np.eye(NUM_STATES, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def demonstrations():
+    # Prior-predictive data with F pinned to 3 skills. The hyperparameters and transition
+    # weights are also pinned, to draws from their Gamma priors made here (each Gamma site
+    # inside `simulate` costs seconds of compilation on CPU); z, w and the rollouts come
+    # from `simulate`.
+    rng = np.random.default_rng(0)
+    mass, alpha, kappa = (rng.gamma(p.shape) / p.rate for p in (
+        CONFIG.mass_prior, CONFIG.alpha_prior, CONFIG.kappa_prior))
+    eta = rng.gamma(alpha + kappa * np.eye(MAX_SKILLS), size=(N, MAX_SKILLS, MAX_SKILLS))
+    sites = {"features": FEATURES, "mass": np.float32(mass), "alpha": np.float32(alpha),
+             "kappa": np.float32(kappa), "transition_weights": eta.astype(np.float32)}
+    trajectories, truth = simulate(jax.random.key(0), MDP, REWARD_FEATURES, CONFIG, N, T,
+                                   sites=sites)
+    data = prepare_data(jax.random.key(1), trajectories, MDP, REWARD_FEATURES, CONFIG)
+    return trajectories, truth, data
+
+
+@pytest.fixture(scope="module")
+def runs(demonstrations):
+    """Sequential and vmapped 4-chain runs, with the number of times `sweep` was traced."""
+    _, _, data = demonstrations
+    traces = []
+    original = kernel_module.sweep
+
+    def counting_sweep(*args, **kwargs):
+        traces.append(1)  # runs only while JAX traces the sweep
+        return original(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(kernel_module, "sweep", counting_sweep)
+        results = {}
+        for name, method in (("sequential", "sequential"), ("vmap", jax.vmap)):
+            mcmc = numpyro.infer.MCMC(NPBRSKernel(data, CONFIG), num_warmup=NUM_WARMUP,
+                                      num_samples=NUM_SAMPLES, num_chains=NUM_CHAINS,
+                                      chain_method=method, progress_bar=method == "sequential")
+            with warnings.catch_warnings():
+                # numpyro donates the vmapped loop's buffers, which XLA:CPU cannot reuse
+                warnings.filterwarnings("ignore", "Some donated buffers were not usable",
+                                        UserWarning)
+                mcmc.run(jax.random.key(3))
+            results[name] = (mcmc, len(traces))
+    return results
+
+
+def test_simulated_data_has_three_skills(demonstrations):
+    trajectories, truth, data = demonstrations
+    np.testing.assert_array_equal(np.asarray(truth["features"]), FEATURES)
+    modes = np.asarray(truth["modes"])
+    assert np.all(FEATURES[np.arange(N)[:, None], modes])  # every mode in its row
+    assert data.states.shape == (N, T + 1) and data.birth_pool.shape[1] == NUM_STATES
+
+
+def test_sweep_is_traced_once_per_configuration(runs):
+    mcmc, traces_sequential = runs["sequential"]
+    _, traces_total = runs["vmap"]
+    info = mcmc.get_extra_fields()["info"]
+    accepted = np.asarray(info.accepted).sum(axis=0)
+    # births and deaths were accepted (K+ changed), yet the sweep was traced once for all
+    # 4 sequential chains; the vmapped run batches that same trace (1) or retraces once (2)
+    assert accepted[MOVES.index("birth")] > 0 and accepted[MOVES.index("death")] > 0, accepted
+    assert traces_sequential == 1
+    assert traces_total in (1, 2)
+
+
+@pytest.mark.parametrize("method", ["sequential", "vmap"])
+def test_four_chain_run(runs, method):
+    mcmc, _ = runs[method]
+    samples = mcmc.get_samples(group_by_chain=True)
+    assert samples["log_joint"].shape == (NUM_CHAINS, NUM_SAMPLES)
+    assert np.all(np.isfinite(np.asarray(samples["log_joint"])))
+    assert samples["features"].shape == (NUM_CHAINS, NUM_SAMPLES, N, MAX_SKILLS)
+    assert np.all(np.asarray(samples["features"]).any(axis=-1))  # rows stay non-empty
+    num_skills = np.asarray(samples["num_skills"])
+    assert np.all((num_skills >= 1) & (num_skills <= MAX_SKILLS))
+    # the chains differ (each has its own random stream)
+    assert len({np.asarray(samples["log_joint"][c]).tobytes() for c in range(NUM_CHAINS)}) > 1
+    info = mcmc.get_extra_fields(group_by_chain=True)["info"]
+    proposed, accepted = np.asarray(info.proposed), np.asarray(info.accepted)
+    assert proposed.shape == accepted.shape == (NUM_CHAINS, NUM_SAMPLES, len(MOVES))
+    assert np.all((0 <= accepted) & (accepted <= proposed))
+    per_sweep = dict(zip(MOVES, proposed[0, 0], strict=True))
+    assert per_sweep["modes"] == N and per_sweep["transitions"] == N
+    assert per_sweep["birth"] + per_sweep["death"] + int(info.births_blocked[0, 0]) == N
+    assert np.all(proposed[..., MOVES.index("alpha")] == 1)  # sampled: one MH step a sweep
+
+
+def test_arviz_reads_the_run(runs):
+    mcmc, _ = runs["sequential"]
+    idata = az.from_numpyro(mcmc, log_likelihood=False)
+    posterior = idata.posterior
+    assert {"log_joint", "num_skills"} <= set(posterior.data_vars)
+    assert posterior["log_joint"].shape == (NUM_CHAINS, NUM_SAMPLES)
+    assert posterior["num_skills"].shape == (NUM_CHAINS, NUM_SAMPLES)
+
+
+def test_arviz_default_log_likelihood(runs):
+    # ArviZ's default substitutes each draw into kernel.model; the model is seeded so the
+    # sites a draw does not record (the transition weights) can still sample.
+    mcmc, _ = runs["sequential"]
+    idata = az.from_numpyro(mcmc)
+    assert idata.posterior["log_joint"].shape == (NUM_CHAINS, NUM_SAMPLES)
+
+
+# ------------------------------------------------------------------------------------------
+# Bad input.
+
+
+def padded(states, actions, lengths):
+    n, t = np.shape(actions)
+    return Trajectories(jnp.asarray(states, jnp.int32), jnp.asarray(actions, jnp.int32),
+                        jnp.zeros((n, t)), jnp.asarray(lengths, jnp.int32),
+                        jnp.full((n, t), -1, jnp.int32))
+
+
+PRIOR_CONFIG = NPBRSConfig(max_skills=3, birth_proposal="prior")
+
+
+@pytest.mark.parametrize("states, actions, lengths, message", [
+    ([[0, 1, 7]], [[0, 1]], [2], "state ids must lie in"),
+    ([[0, -1, 2]], [[0, 1]], [2], "state ids must lie in"),
+    ([[0, 1, 2]], [[0, 3]], [2], "action ids must lie in"),
+    ([[0, 1, 2], [0, 0, 0]], [[0, 1], [0, 0]], [2, 0], "empty"),
+])
+def test_bad_trajectories(states, actions, lengths, message):
+    with pytest.raises(InputError, match=message):
+        prepare_data(jax.random.key(0), padded(states, actions, lengths), MDP, REWARD_FEATURES,
+                     PRIOR_CONFIG)
+
+
+def test_empty_trajectory_from_lists():
+    with pytest.raises(InputError, match="empty"):
+        trajectories_from_lists([np.array([0, 1]), np.array([2])], [np.array([0]), np.array([])])
+
+
+@pytest.mark.parametrize("settings, message", [
+    (dict(concentration=0.0), "concentration must be positive"),
+    (dict(concentration=-1.0), "concentration must be positive"),
+    (dict(fixed_mass=0.0), "fixed_mass must be positive"),
+    (dict(fixed_alpha=-2.0), "fixed_alpha must be positive"),
+    (dict(fixed_kappa=float("inf")), "fixed_kappa must be positive and finite"),
+    (dict(reward_prior_std=0.0), "reward_prior_std must be positive"),
+    (dict(max_skills=0), "max_skills"),
+    (dict(reward_update="gibbs"), "reward_update must be one of map, mala, fixed"),
+    (dict(birth_proposal="uniform"), "birth_proposal must be 'prior' or 'data'"),
+])
+def test_bad_config(settings, message):
+    with pytest.raises(InputError, match=message):
+        NPBRSConfig(**settings)
+
+
+@pytest.mark.parametrize("shape, rate", [(0.0, 1.0), (1.0, 0.0), (-1.0, 1.0)])
+def test_bad_gamma_prior(shape, rate):
+    with pytest.raises(InputError, match="shape > 0 and rate > 0"):
+        GammaPrior(shape, rate)
+
+
+def test_non_finite_reward_features():
+    trajectories = padded([[0, 1, 2]], [[0, 1]], [2])
+    features = REWARD_FEATURES.copy()
+    features[1, 2] = np.nan
+    with pytest.raises(InputError, match="reward_features must be finite"):
+        prepare_data(jax.random.key(0), trajectories, MDP, features, PRIOR_CONFIG)
+    with pytest.raises(InputError, match="reward_features must have shape"):
+        prepare_data(jax.random.key(0), trajectories, MDP, REWARD_FEATURES[:2], PRIOR_CONFIG)
+
+
+def test_non_finite_reward_weights():
+    data = prepare_data(jax.random.key(0), padded([[0, 1, 2]], [[0, 1]], [2]), MDP,
+                        REWARD_FEATURES, PRIOR_CONFIG)
+    weights = np.zeros((3, NUM_STATES), np.float32)
+    weights[0, 0] = np.inf
+    with pytest.raises(InputError, match="reward_weights must be finite"):
+        initial_state(jax.random.key(0), data, PRIOR_CONFIG, reward_weights=weights)
+    with pytest.raises(InputError, match="every row non-empty"):
+        initial_state(jax.random.key(0), data, PRIOR_CONFIG, features=np.zeros((1, 3), bool),
+                      reward_weights=np.zeros((3, NUM_STATES), np.float32))

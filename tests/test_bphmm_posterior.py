@@ -17,16 +17,17 @@ update touches no slot and a "prior" birth keeps the slot's value), so slots are
 distinguishable: the chain targets p(F, z, η | data, w) over *labelled* F, and that is what
 is compared (with the IBP's slot factor (K_max − K⁺)!/K_max! included by ``ibp_log_prob``).
 
-**Design of the χ² tests.** 2 x 1500 independent chains (6000, slow variant) are run in one vmapped, jitted scan.
-(i) *Stationarity*: chains start from exact posterior draws of (F, z) with η drawn from
-its exact conditional (written here in NumPy), so if every move leaves the posterior
-invariant, the state after every sweep is again an exact posterior draw, independent across
-chains: the χ² test is exact, with no autocorrelation or burn-in to account for. The state
-is tested after 1 sweep and after the last sweep. (ii) *Convergence*: chains started from
-NPBRS's default state (one global skill, slot 0) are tested after the last sweep. Each χ²
-test uses the p-value threshold 1e-3 (categories with expected count < 5 merged); 4
-statistics (F, K⁺, z_0, z_1) x 3 samples = 12 tests, a family-wise false-alarm rate <= 1.2%
-(Bonferroni). The η update is tested on its own by KS tests (see its test).
+**Design of the χ² tests.** 2 x 1500 independent chains, 20 sweeps each (2 x 6000 and 40
+sweeps in the slow variant), run in one vmapped, jitted scan. (i) *Stationarity*: chains
+start from exact posterior draws of (F, z) with η drawn from its exact conditional (written
+here in NumPy), so if every move leaves the posterior invariant, the state after every
+sweep is again an exact posterior draw, independent across chains: the χ² test is exact,
+with no autocorrelation or burn-in to account for. The state is tested after 1 sweep and
+after the last sweep. (ii) *Convergence*: chains started from NPBRS's default state (one
+global skill, slot 0) are tested after the last sweep. Each χ² test uses the p-value
+threshold 1e-3 (categories with expected count < 5 merged); 4 statistics (F, K⁺, z_0, z_1)
+x 3 samples = 12 tests, a family-wise false-alarm rate <= 1.2% (Bonferroni). The η update
+is tested on its own by KS tests (see its test).
 """
 
 from __future__ import annotations

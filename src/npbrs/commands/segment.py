@@ -99,6 +99,12 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
     save_demonstrations(out / "demonstrations.npz",
                         Demonstrations(demos.env, demos.env_params, trajectories))
     plot_traces(idata, out / "traces.png")
+    if result.run["births_blocked"]:
+        messages.append(
+            f"K_max = {result.config.max_skills} skill slots were all in use when "
+            f"{result.run['births_blocked']} births were proposed; if K+ of the chosen state "
+            "is close to K_max, rerun with a larger --max-skills."
+        )
     rates = result.acceptance_rates()
     summary = {
         **run_metadata({"args": _arguments(args), "npbrs": result.config}, args.seed,

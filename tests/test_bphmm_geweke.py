@@ -15,18 +15,21 @@ fixed y but here y changes every iteration (the pool would have to be refitted e
 its ratio is tested exactly in test_bphmm_ratios.py). γ's Gibbs step ignores the truncation
 K⁺ <= K_max (the chain's γ-marginal differs from the forward one by the factor
 P(K⁺ <= K_max | γ)); the mass prior Gamma(3, 6) and K_max = 5 with N = 2 make
-P(K⁺ > K_max) ≈ 1e-3, a bias far below the test's resolution.
+P(K⁺ > K_max) ≈ 1e-3, a bias far below the test's resolution (by enumeration and quadrature,
+E[K⁺] = 1.8815 under the model's prior and 1.8796 under the chain's target).
 
 Test: for each test function g, z = (mean_forward − mean_chain) / sqrt(var_f/M + v_chain),
 with v_chain the larger of the batch-means and the ESS-based (arviz, over independent chains)
 variance of the chain mean; p-value from Student's t with min(number of batches, ESS) − 1
-degrees of freedom. Family-wise false-alarm rate 1% (Bonferroni: each of the m test functions at
-0.01/m).
+degrees of freedom. Family-wise false-alarm rate 1% (Bonferroni: each of the m test
+functions at 0.01/m). The forward sample itself is checked against the exact prior law of K⁺
+(enumeration of F, quadrature over γ; χ² at 1e-3), which validates `simulate`.
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 
 import arviz as az
 import jax
@@ -35,7 +38,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, simulate, sweep
+from npbrs.bphmm import (
+    NPBRSConfig,
+    NPBRSData,
+    NPBRSState,
+    ibp_log_prob,
+    ibp_truncated_log_normalizer,
+    simulate,
+    sweep,
+)
 from npbrs.bphmm.kernel import segments_per_trajectory
 from npbrs.bphmm.likelihood import (
     emissions_log_likelihood,
@@ -214,6 +225,39 @@ def test_forward_sample_is_valid(samples):
     forward, _, _ = samples
     assert np.all(forward["skills_of_trajectory_0"] >= 1)
     assert np.all(np.isfinite(forward["log_prob_modes"]))
+
+
+def exact_forward_num_skills_law():
+    """P(K⁺ = k) of the model's prior: γ ~ Gamma prior, F | γ the truncated slot-labelled IBP,
+    conditioned on non-empty rows (enumeration of F, quadrature over γ)."""
+    bits = np.array(list(itertools.product([0, 1], repeat=N * MAX_SKILLS)))
+    features = bits.reshape(-1, N, MAX_SKILLS)
+    features = features[features.any(axis=2).all(axis=1)]
+    k_plus = features.any(axis=1).sum(axis=1)
+    grid = np.linspace(1e-4, 8.0, 8000)
+    prior = stats.gamma(CONFIG.mass_prior.shape, scale=1 / CONFIG.mass_prior.rate).pdf(grid)
+    log_p = np.asarray(ibp_log_prob(jnp.asarray(features)[None], jnp.asarray(grid)[:, None],
+                                    CONFIG.concentration), np.float64)  # [G, M]
+    log_z = np.asarray(ibp_truncated_log_normalizer(jnp.asarray(grid), CONFIG.concentration,
+                                                    N, MAX_SKILLS), np.float64)
+    weights = prior[:, None] * np.exp(log_p - log_z[:, None])
+    law = np.bincount(k_plus, weights.sum(axis=0), minlength=MAX_SKILLS + 1)
+    return law / law.sum()
+
+
+def test_forward_number_of_skills_matches_exact_law(samples):
+    """`simulate`'s draws of K⁺ follow the model's law (χ², p-value threshold 1e-3)."""
+    forward, _, _ = samples
+    law = exact_forward_num_skills_law()
+    observed = np.bincount(forward["num_skills"].astype(int), minlength=MAX_SKILLS + 1)
+    assert observed[0] == 0 and law[0] == 0
+    observed, expected = observed[1:], law[1:] * observed.sum()
+    while expected[-1] < 5:  # merge the sparse tail
+        observed = np.append(observed[:-2], observed[-2:].sum())
+        expected = np.append(expected[:-2], expected[-2:].sum())
+    p_value = stats.chisquare(observed, expected).pvalue
+    print("forward K+ law p-value", p_value)
+    assert p_value > 1e-3
 
 
 def test_every_move_is_exercised(samples):

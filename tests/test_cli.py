@@ -67,3 +67,30 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
         options = results[goal]["options"]["mean_steps_first_10_episodes"]
         primitives = results[goal]["primitives"]["mean_steps_first_10_episodes"]
         assert options < primitives, (goal, options, primitives)
+
+
+def test_synth_segment_diagnose_end_to_end(tmp_path, capsys):
+    demos = tmp_path / "demos.npz"
+    assert main(["synth", "--env", "four-rooms", "--skills", "2", "--trajectories", "4",
+                 "--length", "30", "--out", str(demos)]) == 0
+    out = tmp_path / "seg"
+    assert main(["segment", str(demos), "--env", "four-rooms", "--out", str(out),
+                 "--chains", "2", "--samples", "5", "--warmup", "2"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("num_skills", "rhat_log_joint", "rhat_num_skills", "ess_log_joint", "hamming",
+                "acceptance", "wall_seconds", "config", "seed", "npbrs_version"):
+        assert key in summary
+    segments = json.loads((out / "segments.json").read_text())
+    assert len(segments["trajectories"]) == 4 and segments["skills"]
+    for name in ("posterior.nc", "traces.png", "state.json", "state.npz"):
+        assert (out / name).is_file()
+    capsys.readouterr()
+    assert main(["diagnose", str(out)]) == 0
+    assert "log_joint" in capsys.readouterr().out
+    # bad input: another env, a missing file, a folder that is not a segment run
+    assert main(["segment", str(demos), "--env", "grid-world", "--out", str(tmp_path / "x")]) == 2
+    assert main(["segment", str(tmp_path / "none.json"), "--env", "four-rooms",
+                 "--out", str(tmp_path / "y")]) == 2
+    assert main(["diagnose", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 3 and "Traceback" not in err

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import arviz as az
+from matplotlib import MatplotlibDeprecationWarning
 
 from npbrs.io import atomic_savefig
 from npbrs.plotting import plt
@@ -15,7 +17,10 @@ __all__ = ["plot_traces"]
 def plot_traces(idata, path, var_names=("log_joint", "num_skills")) -> Path:
     """ArviZ trace plot (density and trace per chain) of ``var_names``, saved to ``path``."""
     var_names = [v for v in var_names if v in idata.posterior]
-    axes = az.plot_trace(idata, var_names=var_names, compact=False, show=False)
+    with warnings.catch_warnings():
+        # arviz 0.23 calls a matplotlib helper that matplotlib 3.11 deprecates; harmless.
+        warnings.simplefilter("ignore", MatplotlibDeprecationWarning)
+        axes = az.plot_trace(idata, var_names=var_names, compact=False, show=False)
     fig = axes.ravel()[0].figure
     fig.tight_layout()
     out = atomic_savefig(fig, Path(path), dpi=110)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import arviz as az
 import numpy as np
 
@@ -21,7 +23,11 @@ def scalar_variables(idata) -> list[str]:
 def summary_table(idata, var_names=None):
     """`arviz.summary` (a pandas DataFrame) of the label-invariant scalars."""
     var_names = scalar_variables(idata) if var_names is None else var_names
-    return az.summary(idata, var_names=var_names, kind="all", round_to=4)
+    with warnings.catch_warnings():
+        # A quantity constant within chains (e.g. K+ in a short run) has no defined R-hat;
+        # ArviZ then divides by zero. The report below says so in words instead.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return az.summary(idata, var_names=var_names, kind="all", round_to=4)
 
 
 def _value(table, name, column):
@@ -42,7 +48,12 @@ def convergence_report(idata) -> tuple[list[str], dict]:
     for name in table.index:
         rhat, ess = _value(table, name, "r_hat"), _value(table, name, "ess_bulk")
         numbers[f"rhat_{name}"], numbers[f"ess_{name}"] = rhat, ess
-        if chains > 1 and not rhat <= RHAT_MAX:
+        if chains > 1 and np.isnan(rhat):
+            messages.append(
+                f"{name}: R-hat is undefined because the value never changed within the "
+                "chains; run longer before trusting it."
+            )
+        elif chains > 1 and not rhat <= RHAT_MAX:
             messages.append(
                 f"{name}: R-hat is {rhat:.3f} (above {RHAT_MAX}). The {chains} chains do not "
                 "agree yet, so they have not converged to the same distribution; run more "

@@ -69,7 +69,7 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
         assert options < primitives, (goal, options, primitives)
 
 
-def test_synth_segment_diagnose_end_to_end(tmp_path, capsys):
+def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.npz"
     assert main(["synth", "--env", "four-rooms", "--skills", "2", "--trajectories", "4",
                  "--length", "30", "--out", str(demos)]) == 0
@@ -87,6 +87,7 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys):
     capsys.readouterr()
     assert main(["diagnose", str(out)]) == 0
     assert "log_joint" in capsys.readouterr().out
+    _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys)
     # bad input: another env, a missing file, a folder that is not a segment run
     assert main(["segment", str(demos), "--env", "grid-world", "--out", str(tmp_path / "x")]) == 2
     assert main(["segment", str(tmp_path / "none.json"), "--env", "four-rooms",
@@ -94,3 +95,35 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys):
     assert main(["diagnose", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 3 and "Traceback" not in err
+
+
+class _InterruptAt:
+    """A progress bar that raises KeyboardInterrupt (as Ctrl-C would) at its n-th update."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def update(self, _):
+        self.n -= 1
+        if self.n == 0:
+            raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
+    command = ["segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "5"]
+    # during the warmup: exit 130, one line, nothing written
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    capsys.readouterr()
+    assert main([*command, "--warmup", "2", "--out", str(tmp_path / "early")]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err
+    assert not any((tmp_path / "early").iterdir())
+    # after the first block of draws: the draws so far are written and marked
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    assert main([*command, "--warmup", "0", "--out", str(tmp_path / "late")]) == 0
+    assert "interrupted after 5 of 5" in capsys.readouterr().out
+    summary = json.loads((tmp_path / "late" / "summary.json").read_text())
+    assert summary["interrupted"] and any("interrupted" in w for w in summary["warnings"])

@@ -1,6 +1,7 @@
 """segment(): the chosen state, InferenceData, save/load, iterative mode, Hamming distance."""
 
 import json
+import logging
 
 import jax
 import numpy as np
@@ -32,19 +33,45 @@ def test_hamming_distance_aligns_labels():
     assert hamming_distance(relabelled, truth, [4]) == 0.0  # padding ignored
 
 
+class _Records(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
 @pytest.fixture(scope="module")
 def first_run():
+    """Two skills with K_max = 2 slots: births find every slot in use, so K_max grows."""
     data = demos("AB", seed=1)
-    result = segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=6),
-                     num_chains=2, num_samples=40, num_warmup=40, seed=0,
-                     reference_modes=data.true_modes, domain={"env": "four-rooms"})
-    return data, result
+    records = _Records()
+    logging.getLogger("npbrs").addHandler(records)
+    try:
+        result = segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=2),
+                         num_chains=2, num_samples=40, num_warmup=40, seed=0,
+                         reference_modes=data.true_modes, domain={"env": "four-rooms"})
+    finally:
+        logging.getLogger("npbrs").removeHandler(records)
+    return data, result, records.messages
+
+
+def test_k_max_grows_by_a_logged_re_pad_during_warmup(first_run):
+    _, result, messages = first_run
+    history = result.run["max_skills_history"]
+    assert history[0] == 2 and len(history) >= 2
+    assert all(b > a for a, b in zip(history, history[1:], strict=False))
+    assert result.config.max_skills == history[-1] == result.features.shape[1]
+    assert result.reward_weights.shape[0] == history[-1]
+    assert len(messages) == len(history) - 1 and "K_max = 2" in messages[0]
 
 
 def test_segment_returns_a_consistent_chosen_state(first_run):
-    data, result = first_run
+    data, result, _ = first_run
     n, t = data.true_modes.shape
-    assert result.modes.shape == (n, t) and result.features.shape == (n, 6)
+    assert result.modes.shape == (n, t)
+    assert result.features.shape == (n, result.config.max_skills)
     used = result.features[np.arange(n)[:, None], np.clip(result.modes, 0, None)]
     assert used.all()  # every mode lies in its trajectory's feature row
     assert result.num_skills == len(result.active_skills) >= 1
@@ -58,7 +85,7 @@ def test_segment_returns_a_consistent_chosen_state(first_run):
 
 
 def test_inference_data_has_label_invariant_quantities(first_run):
-    _, result = first_run
+    _, result, _ = first_run
     idata = result.to_inference_data()
     for name in ("log_joint", "num_skills", "skills_per_trajectory",
                  "segments_per_trajectory", "hamming"):
@@ -71,7 +98,7 @@ def test_inference_data_has_label_invariant_quantities(first_run):
 
 
 def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
-    _, result = first_run
+    _, result, _ = first_run
     result.save(tmp_path / "run")
     loaded = SegmentationResult.load(tmp_path / "run")
     for name in ("features", "modes", "reward_weights", "lengths", "proposed", "accepted"):
@@ -93,12 +120,12 @@ def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
 
 
 def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
-    first_data, first = first_run
+    first_data, first, _ = first_run
     second_data = demos("AC", seed=2)
     second = segment(second_data.trajectories, MDP, DOMAIN.features, previous=first,
                      previous_trajectories=first_data.trajectories, num_chains=2,
-                     num_samples=40, num_warmup=40, seed=0,
-                     domain={"env": "four-rooms"})
+                     num_samples=40, num_warmup=40, seed=0, domain={"env": "four-rooms"},
+                     max_skills_limit=first.config.max_skills)  # one compilation less
     n1 = first.modes.shape[0]
     np.testing.assert_array_equal(second.modes[:n1], first.modes)
     np.testing.assert_array_equal(second.features[:n1], first.features)
@@ -114,7 +141,7 @@ def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
 
 
 def test_segment_rejects_bad_input(first_run):
-    data, first = first_run
+    data, first, _ = first_run
     with pytest.raises(InputError, match="num_chains"):
         segment(data.trajectories, MDP, DOMAIN.features, num_chains=0)
     with pytest.raises(InputError, match="previous_trajectories"):
@@ -124,3 +151,38 @@ def test_segment_rejects_bad_input(first_run):
                 previous_trajectories=data.trajectories, domain={"env": "grid-world"})
     with pytest.raises(InputError, match="reference_modes"):
         segment(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
+
+
+class _InterruptAt:
+    """A progress bar that raises KeyboardInterrupt (as Ctrl-C would) at its n-th update."""
+
+    def __init__(self, n):
+        self.n, self.total = n, 0
+
+    def update(self, _):
+        self.n -= 1
+        if self.n == 0:
+            raise KeyboardInterrupt
+
+    def refresh(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypatch):
+    data, first, _ = first_run
+    config = first.config  # compiled already by the fixture
+    kwargs = dict(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
+                  max_skills_limit=config.max_skills)
+    # Update 1 ends the warmup block, update 2 the first block of 25 draws.
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(2))
+    result = segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)
+    assert result.run["interrupted"] and result.run["num_samples"] == 25
+    assert result.draws["log_joint"].shape == (2, 25)
+    assert result.proposed.shape[:2] == (2, 25) and np.isfinite(result.log_joint)
+
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    with pytest.raises(KeyboardInterrupt):
+        segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)

@@ -5,7 +5,8 @@ trajectories), `ibp` (the Indian-buffet feature prior on K_max slots and the pri
 of the feature moves), `state` (data, settings, chain state), `likelihood` (the terms of the
 log joint), `model` (the NumPyro model, prior-predictive simulation), `moves` (one module
 per move), `sweep` (one sweep), `data` (inputs and the starting state), `kernel` (the
-`numpyro.infer.MCMC` adapter).
+`numpyro.infer.MCMC` adapter), `chains` (vectorized chains in compiled blocks), `slots`
+(growing K_max), `segment` (the user-facing run), `synthetic` (goal-skill demonstrations).
 """
 
 from npbrs.bphmm.data import initial_state, prepare_data

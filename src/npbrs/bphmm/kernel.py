@@ -38,6 +38,7 @@ __all__ = [
     "KernelState",
     "confusion_counts",
     "draw_fields",
+    "kernel_step",
     "segments_per_trajectory",
 ]
 
@@ -97,8 +98,9 @@ def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "num_reference"))
-def _step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_warmup,
+def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_warmup,
           record_latents: bool, reference_modes, num_reference: int):
+    """One sweep of one chain, with the draw's fields and the best-state bookkeeping."""
     rng_key, key_sweep = jax.random.split(state.rng_key)
     chain, info = sweep(key_sweep, state.chain, data, config)
     iteration = state.iteration + 1
@@ -155,6 +157,11 @@ class NPBRSKernel(MCMCKernel):
         return numpyro.handlers.seed(partial(npbrs_model, self.data, self.config), rng_seed=0)
 
     @property
+    def num_warmup(self) -> int:
+        """Warmup sweeps of the current run (set by `init`): the best-state search starts after."""
+        return self._num_warmup
+
+    @property
     def default_fields(self):
         return ("draw", "info")
 
@@ -174,7 +181,7 @@ class NPBRSKernel(MCMCKernel):
         return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0), key_run)
 
     def sample(self, state: KernelState, model_args, model_kwargs) -> KernelState:
-        return _step(state, self.data, self.config, self._num_warmup, self.record_latents,
+        return kernel_step(state, self.data, self.config, self._num_warmup, self.record_latents,
                      self.reference_modes, self.num_reference)
 
     def get_diagnostics_str(self, state: KernelState) -> str:

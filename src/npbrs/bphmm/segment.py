@@ -16,28 +16,33 @@ new segments of a shared skill take the previous label.
 from __future__ import annotations
 
 import json
+import logging
+import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpyro
 from scipy.optimize import linear_sum_assignment
 
+from npbrs.bphmm.chains import CHAIN_METHODS, init_chains, run_chains
 from npbrs.bphmm.data import initial_state, prepare_data
 from npbrs.bphmm.kernel import NPBRSKernel
+from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version
 from npbrs.irl.maxent import SoftVIConfig
-from npbrs.rl.trajectories import Trajectories
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
 __all__ = ["SegmentationResult", "segment", "hamming_distance", "config_from_dict"]
 
 SCHEMA_VERSION = 1
+
+logger = logging.getLogger("npbrs")
 
 
 def hamming_distance(modes, reference, lengths) -> float:
@@ -281,24 +286,6 @@ def config_from_dict(values: dict) -> NPBRSConfig:
 # ---------------------------------------------------------------------- segment()
 
 
-def _stack_trajectories(first: Trajectories, second: Trajectories) -> Trajectories:
-    length = max(first.max_length, second.max_length)
-
-    def pad(t: Trajectories):
-        extra = length - t.max_length
-        states = np.asarray(t.states)
-        return Trajectories(
-            np.concatenate([states, np.repeat(states[:, -1:], extra, axis=1)], axis=1),
-            np.pad(np.asarray(t.actions), ((0, 0), (0, extra))),
-            np.pad(np.asarray(t.rewards), ((0, 0), (0, extra))),
-            np.asarray(t.lengths),
-            np.pad(np.asarray(t.decisions), ((0, 0), (0, extra)), constant_values=-1),
-        )
-
-    a, b = pad(first), pad(second)
-    return Trajectories(*(jnp.asarray(np.concatenate([x, y])) for x, y in zip(a, b, strict=True)))
-
-
 def _pad_modes(modes: np.ndarray, length: int) -> np.ndarray:
     return np.pad(modes, ((0, 0), (0, length - modes.shape[1])), constant_values=-1)
 
@@ -317,7 +304,9 @@ def segment(
     seed: int = 0,
     reference_modes=None,
     progress_bar: bool = False,
-    chain_method="sequential",
+    chain_method: str = "vectorized",
+    block_size: int = 25,
+    max_skills_limit: int | None = None,
     domain: dict | None = None,
 ) -> SegmentationResult:
     """Segment demonstrations into skills with NPBRS.
@@ -333,9 +322,21 @@ def segment(
         num_chains, num_samples, num_warmup, seed: the MCMC run.
         reference_modes: int[N, T] reference segmentation of ``trajectories`` (e.g. the
             truth of synthetic data) for Hamming distances.
-        progress_bar: numpyro's progress bar over sweeps.
-        chain_method: ``"sequential"`` or ``jax.vmap``.
+        progress_bar: a progress bar over sweeps (on stderr).
+        chain_method: ``"vectorized"`` (the chains in one ``jax.vmap``, fastest on a CPU) or
+            ``"sequential"`` (see `npbrs.bphmm.chains`).
+        block_size: sweeps per compiled call (progress and Ctrl-C granularity).
+        max_skills_limit: how far K_max may grow (default 4 x ``config.max_skills``). If
+            births still find every slot in use in the second half of the warmup, K_max
+            grows (`npbrs.bphmm.slots.next_max_skills`), every chain is re-padded, the growth
+            is logged (logger ``"npbrs"``) and recorded in ``run["max_skills_history"]``, and
+            the warmup is run again; K_max never changes after the warmup, so every kept
+            draw targets one model.
         domain: a description of the MDP stored with the result (name, parameters).
+
+    Ctrl-C during sampling returns the draws of the blocks finished so far (marked
+    ``run["interrupted"]``); during the warmup, or before any draw, it re-raises
+    ``KeyboardInterrupt``.
     """
     started = time.perf_counter()
     for name, value in (("num_chains", num_chains), ("num_samples", num_samples)):
@@ -343,6 +344,12 @@ def segment(
             raise InputError(f"{name} must be a positive integer, got {value}")
     if int(num_warmup) < 0:
         raise InputError(f"num_warmup must be non-negative, got {num_warmup}")
+    if int(block_size) < 1:
+        raise InputError(f"block_size must be a positive integer, got {block_size}")
+    if chain_method not in CHAIN_METHODS:
+        raise InputError(
+            f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {chain_method!r}"
+        )
     if previous is not None:
         if previous_trajectories is None:
             raise InputError("iterative mode needs previous_trajectories, the demonstrations "
@@ -357,8 +364,11 @@ def segment(
                 f"the previous result was made on {previous.domain}, not on {domain}"
             )
         config = previous.config if config is None else config
-        if config.max_skills != previous.config.max_skills:
-            raise InputError("iterative mode keeps the previous max_skills (K_max)")
+        if config.max_skills < previous.features.shape[1]:
+            raise InputError(
+                f"iterative mode cannot shrink K_max: the previous result has "
+                f"{previous.features.shape[1]} skill slots, the config {config.max_skills}"
+            )
     config = NPBRSConfig() if config is None else config
     key = jax.random.key(int(seed))
     key_data, key_init, key_run = jax.random.split(key, 3)
@@ -376,7 +386,7 @@ def segment(
         all_trajectories = trajectories
         frozen = np.zeros(num_new, bool)
     else:
-        all_trajectories = _stack_trajectories(previous_trajectories, trajectories)
+        all_trajectories = concatenate_trajectories([previous_trajectories, trajectories])
         frozen = np.concatenate([np.ones(previous.modes.shape[0], bool), np.zeros(num_new, bool)])
     data = prepare_data(key_data, all_trajectories, mdp, features, config, frozen=frozen)
     length = data.max_length
@@ -391,30 +401,74 @@ def segment(
         init = initial_state(key_init, data, config)
     else:
         known = previous.features.any(axis=0)
-        new_rows = np.broadcast_to(known, (num_new, config.max_skills))
+        previous_slots = previous.features.shape[1]
+        new_rows = np.broadcast_to(known, (num_new, previous_slots))
         init_features = np.concatenate([previous.features, new_rows])
         first_known = int(np.flatnonzero(known)[0])
         new_modes = np.full((num_new, length), first_known, np.int32)
         init_modes = np.concatenate([_pad_modes(previous.modes, length), new_modes])
-        init = initial_state(key_init, data, config, features=init_features, modes=init_modes,
-                             reward_weights=previous.reward_weights)
+        previous_config = replace(config, max_skills=previous_slots)
+        key_init, key_pad = jax.random.split(key_init)
+        init = initial_state(key_init, data, previous_config, features=init_features,
+                             modes=init_modes, reward_weights=previous.reward_weights)
         init = init._replace(mass=jnp.float32(previous.mass), alpha=jnp.float32(previous.alpha),
                              kappa=jnp.float32(previous.kappa))
+        init = grow_slots(key_pad, init, data, config)  # a larger K_max than before
 
+    limit = 4 * config.max_skills if max_skills_limit is None else int(max_skills_limit)
+    if limit < config.max_skills:
+        raise InputError(f"max_skills_limit ({limit}) must be at least max_skills "
+                         f"(K_max = {config.max_skills})")
     kernel = NPBRSKernel(data, config, init_state=init, record_latents=False,
                          reference_modes=reference)
-    mcmc = numpyro.infer.MCMC(
-        kernel, num_warmup=int(num_warmup), num_samples=int(num_samples),
-        num_chains=int(num_chains), chain_method=chain_method, progress_bar=progress_bar,
-    )  # fmt: skip
-    mcmc.run(key_run)
-    draws = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
-    info = mcmc.get_extra_fields(group_by_chain=True)["info"]
-    best, best_score = _best_state(mcmc)
-    run = {"num_chains": int(num_chains), "num_samples": int(num_samples),
+    key_chains, key_grow = jax.random.split(key_run)
+    states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup))
+    bar = _progress_bar(int(num_warmup) + int(num_samples)) if progress_bar else None
+    history = [config.max_skills]
+    try:
+        while True:
+            warm = run_chains(kernel, states, int(num_warmup), block_size=block_size,
+                              chain_method=chain_method, progress=bar, keep_draws=False)
+            if warm.interrupted:
+                raise KeyboardInterrupt
+            if not _needs_more_slots(warm, int(num_warmup)) or config.max_skills >= limit:
+                break
+            # Births still found every slot in use late in the warmup: the truncation binds.
+            grown = min(next_max_skills(config.max_skills), limit)
+            logger.warning(
+                "NPBRS: births found all K_max = %d skill slots in use in the second half of "
+                "the warmup; re-padding to K_max = %d and warming up again",
+                config.max_skills, grown,
+            )  # fmt: skip
+            config = replace(config, max_skills=grown)
+            key_grow, key_pad, key_chains = jax.random.split(key_grow, 3)
+            chains = warm.states.chain
+            padded = [grow_slots(k, jax.tree.map(lambda x, c=c: x[c], chains), data, config)
+                      for c, k in enumerate(jax.random.split(key_pad, int(num_chains)))]
+            padded = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
+            kernel = NPBRSKernel(data, config, record_latents=False, reference_modes=reference)
+            states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup),
+                                 init_states=padded)
+            history.append(grown)
+            if bar is not None:
+                bar.total += int(num_warmup)
+                bar.refresh()
+        sampled = run_chains(kernel, warm.states, int(num_samples),
+                             block_size=block_size, chain_method=chain_method, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if sampled.num_sweeps == 0:
+        raise KeyboardInterrupt
+    draws, info = sampled.draws, sampled.info
+    best, best_score = _best_state(sampled.states)
+    run = {"num_chains": int(num_chains), "num_samples": int(sampled.num_sweeps),
            "num_warmup": int(num_warmup), "seed": int(seed),
+           "chain_method": chain_method,
            "num_previous_trajectories": int(frozen.sum()),
-           "births_blocked": int(np.asarray(info.births_blocked).sum())}
+           "max_skills_history": history,
+           "births_blocked": int(np.asarray(info.births_blocked).sum()),
+           "interrupted": bool(sampled.interrupted)}
     run["wall_seconds"] = round(time.perf_counter() - started, 3)
     return SegmentationResult(
         config=config,
@@ -436,12 +490,27 @@ def segment(
     )
 
 
-def _best_state(mcmc) -> tuple[NPBRSState, float]:
-    """The chosen state: of the chains' best post-warmup states, the highest log joint."""
-    last = mcmc.last_state  # KernelState with a leading chain axis when num_chains > 1
-    scores = np.atleast_1d(np.asarray(last.best_score))
-    chain = int(np.argmax(scores))
-    if np.ndim(last.best_score) == 0:
-        return last.best, float(scores[0])
-    return jax.tree.map(lambda x: x[chain], last.best), float(scores[chain])
+def _needs_more_slots(warm, num_warmup: int) -> bool:
+    """Were births blocked (every slot in use) in the second half of the warmup?
 
+    Early births fill free slots while the single starting skill is split up, so blocked
+    births in the first half are expected; in the second half they mean K+ keeps pressing
+    against K_max.
+    """
+    if num_warmup == 0 or not warm.info:
+        return False
+    blocked = np.asarray(warm.info.births_blocked)  # [chain, sweep]
+    return bool(blocked[:, num_warmup // 2:].sum() > 0)
+
+
+def _progress_bar(total: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="NPBRS sweeps", unit="sweep", file=sys.stderr)
+
+
+def _best_state(states) -> tuple[NPBRSState, float]:
+    """The chosen state: of the chains' best post-warmup states, the highest log joint."""
+    scores = np.asarray(states.best_score)
+    chain = int(np.argmax(scores))
+    return jax.tree.map(lambda x: x[chain], states.best), float(scores[chain])

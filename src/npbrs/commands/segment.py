@@ -16,6 +16,7 @@ from npbrs.diagnostics import convergence_report, plot_traces
 from npbrs.envs import DOMAINS, make_domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
+from npbrs.rl.trajectories import concatenate_trajectories
 
 HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ diagnostics)"
 
@@ -29,6 +30,9 @@ def add_arguments(parser):
     parser.add_argument("--warmup", type=int, default=100, help="sweeps discarded per chain")
     parser.add_argument("--max-skills", type=int, default=NPBRSConfig().max_skills,
                         help="K_max, the number of skill slots")
+    parser.add_argument("--max-skills-limit", type=int, default=None,
+                        help="how far K_max may grow when births find every slot in use late in "
+                             "the warmup (default 4 x --max-skills)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--previous", metavar="DIR",
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
@@ -39,6 +43,8 @@ def run(args) -> int:
     for name in ("chains", "samples", "max_skills"):
         if getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} must be a positive integer")
+    if args.max_skills_limit is not None and args.max_skills_limit < args.max_skills:
+        raise InputError("--max-skills-limit must be at least --max-skills")
     if args.warmup < 0:
         raise InputError("--warmup must be non-negative")
     demos = load_demonstrations(args.demos, make_domain(args.env))
@@ -60,9 +66,14 @@ def run(args) -> int:
         previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
         num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
         reference_modes=demos.true_z, progress_bar=True, domain=description,
+        max_skills_limit=args.max_skills_limit,
     )  # fmt: skip
     write_outputs(out, result, demos, previous_trajectories, args, time.perf_counter() - started)
-    print(f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, posterior.nc")
+    done = f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, posterior.nc"
+    if result.run["interrupted"]:
+        done = (f"interrupted after {result.run['num_samples']} of {args.samples} draws per "
+                f"chain; {done}")
+    print(done)
     return 0
 
 
@@ -93,17 +104,26 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
     # The demonstrations this result covers, so a later run can continue from it.
     trajectories = demos.trajectories
     if previous_trajectories is not None:
-        from npbrs.bphmm.segment import _stack_trajectories
-
-        trajectories = _stack_trajectories(previous_trajectories, demos.trajectories)
+        trajectories = concatenate_trajectories([previous_trajectories, demos.trajectories])
     save_demonstrations(out / "demonstrations.npz",
                         Demonstrations(demos.env, demos.env_params, trajectories))
     plot_traces(idata, out / "traces.png")
+    history = result.run["max_skills_history"]
+    if len(history) > 1:
+        messages.append(
+            f"K_max grew from {history[0]} to {history[-1]} skill slots during the warmup "
+            "(births found every slot in use)."
+        )
     if result.run["births_blocked"]:
         messages.append(
-            f"K_max = {result.config.max_skills} skill slots were all in use when "
-            f"{result.run['births_blocked']} births were proposed; if K+ of the chosen state "
-            "is close to K_max, rerun with a larger --max-skills."
+            f"K_max = {result.config.max_skills} skill slots (the --max-skills-limit) were all "
+            f"in use when {result.run['births_blocked']} births were proposed after the "
+            "warmup; the truncation may bind: rerun with a larger --max-skills-limit."
+        )
+    if result.run["interrupted"]:
+        messages.append(
+            f"interrupted: {result.run['num_samples']} of {args.samples} draws per chain were "
+            "kept; diagnostics use only those."
         )
     rates = result.acceptance_rates()
     summary = {
@@ -117,6 +137,8 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         "hamming": result.hamming(),
         "acceptance": {m: (None if np.isnan(rates[m]) else rates[m]) for m in MOVES},
         "births_blocked": result.run["births_blocked"],
+        "max_skills_history": result.run["max_skills_history"],
+        "interrupted": result.run["interrupted"],
         "warnings": messages,
         "sampling_seconds": result.run["wall_seconds"],
     }

@@ -20,7 +20,7 @@ from npbrs.rl.planning import (
     steps_to_goal,
     value_iteration,
 )
-from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories, trajectories_from_lists
 
 __all__ = [
     "LearnerConfig",
@@ -42,6 +42,7 @@ __all__ = [
     "steps_to_goal",
     "train",
     "train_seeds",
+    "concatenate_trajectories",
     "trajectories_from_lists",
     "value_iteration",
 ]

@@ -10,7 +10,7 @@ import numpy as np
 
 from npbrs.errors import InputError
 
-__all__ = ["Trajectories", "trajectories_from_lists"]
+__all__ = ["Trajectories", "concatenate_trajectories", "trajectories_from_lists"]
 
 
 class Trajectories(NamedTuple):
@@ -122,3 +122,28 @@ def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Tra
         jnp.asarray(np.array(lengths, np.int32)),
         jnp.asarray(decisions),
     )
+
+
+def concatenate_trajectories(parts) -> Trajectories:
+    """One `Trajectories` with the rows of every part, in order, padded to the longest."""
+    parts = list(parts)
+    if not parts:
+        raise InputError("no trajectories to concatenate")
+    for k, part in enumerate(parts):
+        if not isinstance(part, Trajectories):
+            raise InputError(f"part {k}: expected a Trajectories, got {type(part).__name__}")
+    length = max(part.max_length for part in parts)
+
+    def pad(part: Trajectories) -> list[np.ndarray]:
+        extra = length - part.max_length
+        states = np.asarray(part.states)
+        return [
+            np.concatenate([states, np.repeat(states[:, -1:], extra, axis=1)], axis=1),
+            np.pad(np.asarray(part.actions), ((0, 0), (0, extra))),
+            np.pad(np.asarray(part.rewards), ((0, 0), (0, extra))),
+            np.asarray(part.lengths),
+            np.pad(np.asarray(part.decisions), ((0, 0), (0, extra)), constant_values=-1),
+        ]
+
+    columns = zip(*(pad(part) for part in parts), strict=True)
+    return Trajectories(*(jnp.asarray(np.concatenate(column)) for column in columns))

@@ -42,13 +42,17 @@ from npbrs.bphmm.likelihood import (
     trajectory_log_marginal,
 )
 from npbrs.bphmm.moves.birth_death import (
+    _candidate_marginals,
     _draw_proposal,
     birth_death_log_ratio,
+    birth_death_terms,
     birth_proposal_log_density,
 )
 from npbrs.bphmm.moves.flips import flip_log_ratio
+from npbrs.bphmm.slots import grow_slots
 from npbrs.bphmm.state import GammaPrior
 from npbrs.envs import TabularMDP
+from npbrs.errors import InputError
 from npbrs.irl.maxent import SoftVIConfig
 
 pytestmark = pytest.mark.exact
@@ -387,3 +391,52 @@ def test_birth_proposal_draws_follow_its_density(problem):
             return 0.5 * stats.norm(0, config.reward_prior_std).cdf(x) + 0.5 * data_part
 
         assert stats.kstest(draws[:, d], cdf).pvalue > 1e-3
+
+
+def test_grow_slots_gives_a_state_of_the_larger_model(problem):
+    """A K_max re-pad keeps every value, adds unused slots, and the padded state's log joint
+    (and its log-policy cache) is that of the larger NumPyro model."""
+    data, states, _ = problem
+    config = CONFIGS["prior"]
+    larger = dataclasses.replace(config, max_skills=K + 3)
+    for index, state in enumerate(states[:3]):
+        grown = grow_slots(jax.random.key(index), state, data, larger)
+        np.testing.assert_array_equal(grown.features[:, :K], state.features)
+        assert not np.asarray(grown.features[:, K:]).any()
+        np.testing.assert_array_equal(grown.transition_weights[:, :K, :K],
+                                      state.transition_weights)
+        assert np.all(np.asarray(grown.transition_weights) > 0)
+        np.testing.assert_array_equal(grown.reward_weights[:K], state.reward_weights)
+        np.testing.assert_array_equal(grown.modes, state.modes)
+        np.testing.assert_allclose(grown.log_policies,
+                                   skill_log_policies(data, grown.reward_weights, larger),
+                                   atol=1e-5)
+        expected = float(jit_model_log_joint(grown, data, larger))
+        assert float(grown.log_joint) == pytest.approx(expected, abs=ATOL)
+    with pytest.raises(InputError, match="shrink"):
+        grow_slots(jax.random.key(0), states[0], data, dataclasses.replace(config, max_skills=2))
+
+
+def test_batched_birth_death_candidates_equal_the_ratio_function(problem):
+    """The move's up-front marginals give the same log rho as `birth_death_log_ratio`."""
+    data, states, _ = problem
+    config = CONFIGS["prior"]
+    for state in states[:4]:
+        counts = np.asarray(state.features).sum(axis=0)
+        unique = np.asarray(state.features) & (counts == 1)
+        dying = np.argmax(unique, axis=1)
+        current, births, deaths = jax.jit(_candidate_marginals)(state, data, None,
+                                                                jnp.asarray(dying))
+        for i in range(N):
+            for slot, is_birth in [(j, True) for j in np.flatnonzero(counts == 0)] + (
+                [(int(dying[i]), False)] if unique[i].any() and state.features[i].sum() > 1
+                else []
+            ):
+                column = state.log_policies[..., slot]
+                expected = jit_birth_death_log_ratio(state, data, config, i, is_birth, slot,
+                                                     state.reward_weights[slot], column)
+                candidate = births[i, slot] if is_birth else deaths[i]
+                terms = birth_death_terms(state, data, config, i, is_birth, slot,
+                                          state.reward_weights[slot])
+                got = float(candidate - current[i] + terms)
+                assert got == pytest.approx(float(expected), abs=ATOL)

@@ -173,28 +173,40 @@ def _resolve_length(length, num_timesteps):
 
 @jax.jit
 def _forward_filter(log_likelihoods, log_transition, log_initial, active, length):
+    # The recursion runs on probabilities rescaled at every step (the scaled forward
+    # algorithm): a K-vector times a K x K matrix instead of a logsumexp over K x K
+    # exponentials, ten times less work at K = 10. The emissions are shifted by their
+    # largest active entry before exponentiating, and the log normaliser adds it back.
     dtype = _float_dtype(log_likelihoods, log_transition, log_initial)
     num_timesteps = log_likelihoods.shape[0]
     log_transition, log_initial = _masked_parameters(log_transition, log_initial, active, dtype)
+    transition, initial = jnp.exp(log_transition), jnp.exp(log_initial)
     negative_infinity = jnp.array(-jnp.inf, dtype)
-    fallback = _uniform_over_active(active, dtype)
+    fallback = jnp.exp(_uniform_over_active(active, dtype))
 
     def step(filtered_previous, inputs):
         t, log_likelihood_t = inputs
         is_real = t < length
         # p(z_t | a_{0:t-1}): the prior at t = 0, else the filter pushed through the chain.
-        pushed = logsumexp(filtered_previous[:, None] + log_transition, axis=0)
-        predicted = jnp.where(t == 0, log_initial, pushed)
+        predicted = jnp.where(t == 0, initial, filtered_previous @ transition)
         emission = jnp.where(active & is_real, log_likelihood_t.astype(dtype), negative_infinity)
-        filtered, log_normalizer = _safe_log_normalize(predicted + emission, fallback)
+        peak = jnp.max(emission)
+        shift = jnp.where(jnp.isfinite(peak), peak, jnp.zeros((), dtype))
+        weights = predicted * jnp.exp(emission - shift)
+        total = jnp.sum(weights)
+        possible = (total > 0) & jnp.isfinite(total)
+        filtered = jnp.where(possible, weights / jnp.where(possible, total, 1.0), fallback)
+        log_normalizer = jnp.where(possible, jnp.log(jnp.where(possible, total, 1.0)) + shift,
+                                   negative_infinity)
         filtered = jnp.where(is_real, filtered, filtered_previous)
         log_increment = jnp.where(is_real, log_normalizer, jnp.zeros((), dtype))
         return filtered, (filtered, log_increment)
 
     timesteps = jnp.arange(num_timesteps)
-    _, (filtered_log_probs, log_increments) = jax.lax.scan(
-        step, log_initial, (timesteps, log_likelihoods)
+    _, (filtered_probs, log_increments) = jax.lax.scan(
+        step, initial, (timesteps, log_likelihoods)
     )
+    filtered_log_probs = jnp.where(active, jnp.log(filtered_probs), negative_infinity)
     return FilterResult(jnp.sum(log_increments), filtered_log_probs)
 
 

@@ -39,6 +39,7 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = [
     "birth_death",
     "birth_death_log_ratio",
+    "birth_death_terms",
     "birth_proposal_log_density",
     "move_type_log_probability",
 ]
@@ -92,6 +93,23 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     Returns:
         float[]: log rho (finite whenever the move is possible; see the module docstring).
     """
+    row = state.features[i]
+    ll_i = state.log_policies[data.states[i, :-1], data.actions[i]]  # [T, K]
+    birth_ll_i = ll_i.at[:, slot].set(slot_column[data.states[i, :-1], data.actions[i]])
+    new_row = row.at[slot].set(is_birth)
+    eta_i, length = state.transition_weights[i], data.lengths[i]
+    current = trajectory_log_marginal(ll_i, eta_i, row, length)
+    candidate = trajectory_log_marginal(
+        jnp.where(is_birth, birth_ll_i, ll_i), eta_i, new_row, length
+    )
+    return candidate - current + birth_death_terms(state, data, config, i, is_birth, slot,
+                                                   slot_weights)
+
+
+def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i, is_birth,
+                      slot, slot_weights):
+    """Everything in log rho but the likelihood ratio: IBP, slot and move-type choices, and
+    the data-driven proposal's density (see the module docstring)."""
     num_trajectories, num_skills = state.features.shape
     features = state.features
     row = features[i]
@@ -101,15 +119,6 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     num_active = jnp.sum(counts > 0)
     num_free = num_skills - num_active
     ibp_terms = (state.mass, config.concentration, num_trajectories, num_skills)
-
-    ll_i = state.log_policies[data.states[i, :-1], data.actions[i]]  # [T, K]
-    birth_ll_i = ll_i.at[:, slot].set(slot_column[data.states[i, :-1], data.actions[i]])
-    new_row = row.at[slot].set(is_birth)
-    eta_i, length = state.transition_weights[i], data.lengths[i]
-    current = trajectory_log_marginal(ll_i, eta_i, row, length)
-    candidate = trajectory_log_marginal(
-        jnp.where(is_birth, birth_ll_i, ll_i), eta_i, new_row, length
-    )
     birth_terms = (
         birth_log_prior_ratio(num_active, *ibp_terms)
         + jnp.log(num_free) - jnp.log(num_unique + 1)
@@ -134,20 +143,70 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
             w_dying, means_i, config
         ) - reward_weights_log_prior(w_dying, std)
         proposal = jnp.where(is_birth, birth_proposal, death_proposal)
-    return candidate - current + jnp.where(is_birth, birth_terms, death_terms) + proposal
+    return jnp.where(is_birth, birth_terms, death_terms) + proposal
+
+
+_marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
+
+
+def _candidate_marginals(state: NPBRSState, data: NPBRSData, born_columns, dying):
+    """Log marginals of every trajectory now, after a birth into each slot j, and after the
+    death of ``dying[i]``: float[N], float[N, K], float[N].
+
+    They stay valid through the pass until trajectory i's own move: its row changes only
+    then, its unique skills stay unique (others only add fresh slots or drop their own
+    unique ones), and the born skill's column does not depend on the slot (``"data"``: w*
+    drawn up front; ``"prior"``: the slot's own weights, which no move of the pass changes).
+    """
+    num_trajectories, num_skills = state.features.shape
+    ll = state.log_policies[data.states[:, :-1], data.actions]  # [N, T, K]
+    eta, rows, lengths = state.transition_weights, state.features, data.lengths
+    current = _marginals(ll, eta, rows, lengths)
+    slots = jnp.arange(num_skills)
+
+    def births_of(ll_i, eta_i, row_i, length, born_i):  # born_i: float[T] or None
+        def one(j):
+            column = ll_i[:, j] if born_i is None else born_i
+            return trajectory_log_marginal(ll_i.at[:, j].set(column), eta_i,
+                                           row_i.at[j].set(True), length)
+
+        return jax.vmap(one)(slots)
+
+    born_steps = None
+    if born_columns is not None:  # float[S, A, N] -> each trajectory's own born column
+        born_steps = jax.vmap(lambda s, a, i: born_columns[s, a, i])(
+            data.states[:, :-1], data.actions, jnp.arange(num_trajectories)
+        )  # [N, T]
+    births = jax.vmap(births_of, in_axes=(0, 0, 0, 0, None if born_steps is None else 0))(
+        ll, eta, rows, lengths, born_steps
+    )
+    deaths = _marginals(ll, eta, rows.at[jnp.arange(num_trajectories), dying].set(False),
+                        lengths)
+    return current, births, deaths
 
 
 def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """One birth-or-death proposal per non-frozen trajectory.
+
+    The likelihood ratios come from `_candidate_marginals`, one batched forward pass before
+    the sequential pass, which then only does the choices and the bookkeeping.
 
     info: (proposed int32[2], accepted int32[2]) over (birth, death), and the number of
     births blocked because every slot was in use.
     """
     num_trajectories, num_skills = state.features.shape
     data_driven = config.birth_proposal == "data"
-    key_order, key_steps, key_born, key_fresh = jax.random.split(key, 4)
+    key_order, key_steps, key_born, key_fresh, key_dying = jax.random.split(key, 5)
     order = jax.random.permutation(key_order, num_trajectories)
     step_keys = jax.random.split(key_steps, num_trajectories)
+    counts = jnp.sum(state.features, axis=0)
+    # The skill trajectory i would lose in a death, drawn up front among its unique skills
+    # (that set does not change before i's own move).
+    unique = state.features & (counts == 1)[None, :]
+    dying_all = jnp.argmax(
+        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape), -jnp.inf), axis=1
+    )
+    born_columns = born = fresh_prior = fresh_columns = None
     if data_driven:
         # The candidates do not depend on the chain, so they are drawn up front and their
         # log-policies come from one batched soft value iteration instead of N small ones.
@@ -161,6 +220,7 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         columns = skill_log_policies(data, jnp.concatenate([born, fresh_prior]), config)
         born_columns = columns[..., :num_trajectories]
         fresh_columns = columns[..., num_trajectories:]
+    current, births, deaths = _candidate_marginals(state, data, born_columns, dying_all)
 
     def trajectory(carry, inputs):
         state, proposed, accepted, blocked = carry
@@ -169,15 +229,13 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         row = state.features[i]
         counts = jnp.sum(state.features, axis=0)
         active = counts > 0
-        unique = row & (counts == 1)
-        num_unique, num_free = jnp.sum(unique), num_skills - jnp.sum(active)
+        num_unique, num_free = jnp.sum(row & (counts == 1)), num_skills - jnp.sum(active)
         is_birth = jax.random.uniform(key_type) < jnp.exp(
             move_type_log_probability(True, num_unique, jnp.sum(row))
         )
-        gumbel = jax.random.gumbel(key_slot, (num_skills,))
-        free_slot = jnp.argmax(jnp.where(~active, gumbel, -jnp.inf))
-        dying = jnp.argmax(jnp.where(unique, gumbel, -jnp.inf))
-        slot = jnp.where(is_birth, free_slot, dying)
+        free_slot = jnp.argmax(jnp.where(~active, jax.random.gumbel(key_slot, (num_skills,)),
+                                         -jnp.inf))
+        slot = jnp.where(is_birth, free_slot, dying_all[i])
         can_move = ~data.frozen[i] & jnp.where(is_birth, num_free > 0, num_unique > 0)
         if data_driven:
             fresh = jnp.where(is_birth, born[i], fresh_prior[i])
@@ -185,11 +243,10 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         else:  # the slot keeps its weights: an inactive slot's are already a prior draw
             fresh = state.reward_weights[slot]
             column = state.log_policies[..., slot]
-        ratio = jax.lax.cond(
-            can_move,
-            lambda: birth_death_log_ratio(state, data, config, i, is_birth, slot, fresh, column),
-            lambda: jnp.float32(-jnp.inf),
-        )
+        candidate = jnp.where(is_birth, births[i, slot], deaths[i])
+        ratio = candidate - current[i] + birth_death_terms(state, data, config, i, is_birth,
+                                                           slot, fresh)
+        ratio = jnp.where(can_move, ratio, -jnp.inf)
         accept = can_move & (jnp.log(jax.random.uniform(key_accept)) < ratio)
         features = state.features.at[i, slot].set(jnp.where(accept, is_birth, row[slot]))
         weights = state.reward_weights.at[slot].set(

@@ -1,14 +1,21 @@
 """Shared-feature flips: Metropolis-Hastings on F with the modes summed out.
 
-For each trajectory i (random order) and each skill k that other trajectories use
-(m_{-i,k} > 0), propose f_ik -> 1 - f_ik. The transition weights of a newly enabled skill
-are already in the state as prior draws (product space), so they cancel, and
+For each skill k (random order) and each trajectory i (random order) with k used by other
+trajectories (m_{-i,k} > 0), propose f_ik -> 1 - f_ik. The transition weights of a newly
+enabled skill are already in the state as prior draws (product space), so they cancel, and
 
     log rho = log p(a_i | f_i', eta_i, w) - log p(a_i | f_i, eta_i, w)
               + log p(F') - log p(F),
 
 with the IBP ratio m / (N - 1 + c - m) for 0 -> 1 (its inverse for 1 -> 0). A flip that
 would leave trajectory i without any skill is not proposed. Frozen trajectories are skipped.
+
+Skills are the outer loop: within the round of skill k, trajectory i's row changes only by
+its own flip of f_ik, so the candidate marginals of all N trajectories come from one
+batched forward pass at the start of the round, and the sequential part is scalar
+bookkeeping (K forward passes per sweep instead of N K, with no data-dependent control
+flow, so vectorized chains stay cheap). Each step is the same single-site MH update as in
+an i-outer scan; only the order of the systematic scan differs.
 """
 
 from __future__ import annotations
@@ -35,54 +42,62 @@ def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i,
     Returns:
         (log_ratio, eligible, candidate log marginal likelihood of trajectory i).
     """
+    row = features[i]
+    if current is None:
+        current = trajectory_log_marginal(log_likelihoods_i, transition_weights_i, row, length)
+    candidate = trajectory_log_marginal(log_likelihoods_i, transition_weights_i,
+                                        row.at[k].set(~row[k]), length)
+    log_ratio, eligible = flip_terms(features, i, k, candidate, current, concentration)
+    return log_ratio, eligible, jnp.where(eligible, candidate, -jnp.inf)
+
+
+def flip_terms(features, i, k, candidate, current, concentration):
+    """(log rho, eligible) of flipping f_ik given the candidate and current log marginals."""
     num_trajectories = features.shape[0]
     row = features[i]
     others = jnp.sum(features[:, k]) - row[k]
     eligible = (others > 0) & ~(row[k] & (jnp.sum(row) == 1))
-    new_row = row.at[k].set(~row[k])
-    if current is None:
-        current = trajectory_log_marginal(log_likelihoods_i, transition_weights_i, row, length)
-    candidate = jax.lax.cond(
-        eligible,
-        lambda: trajectory_log_marginal(log_likelihoods_i, transition_weights_i, new_row, length),
-        lambda: jnp.float32(-jnp.inf),
-    )
     prior = shared_flip_log_prior_ratio(others, concentration, num_trajectories)
     log_ratio = candidate - current + jnp.where(row[k], -prior, prior)
-    return log_ratio, eligible, candidate
+    return jnp.where(eligible, log_ratio, -jnp.inf), eligible
+
+
+_marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
 
 
 def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     num_trajectories, num_skills = state.features.shape
     log_likelihoods = emission_log_likelihoods(state.log_policies, data.states, data.actions)
-    key_order, key_accept = jax.random.split(key)
-    order = jax.random.permutation(key_order, num_trajectories)
-    uniforms = jax.random.uniform(key_accept, (num_trajectories, num_skills))
+    eta = state.transition_weights
+    key_skills, key_order, key_accept = jax.random.split(key, 3)
+    skills = jax.random.permutation(key_skills, num_skills)
+    orders = jax.vmap(lambda k: jax.random.permutation(k, num_trajectories))(
+        jax.random.split(key_order, num_skills)
+    )
+    uniforms = jax.random.uniform(key_accept, (num_skills, num_trajectories))
+    current = _marginals(log_likelihoods, eta, state.features, data.lengths)
 
-    def trajectory(carry, i):
-        features, proposed, accepted = carry
-        ll_i, eta_i, length = log_likelihoods[i], state.transition_weights[i], data.lengths[i]
-        current = trajectory_log_marginal(ll_i, eta_i, features[i], length)
+    def skill_round(carry, inputs):
+        features, current, proposed, accepted = carry
+        k, order, u = inputs
+        flipped = features.at[:, k].set(~features[:, k])
+        candidates = _marginals(log_likelihoods, eta, flipped, data.lengths)
 
-        def skill(inner, k):
+        def trajectory(inner, i):
             features, current, proposed, accepted = inner
-            log_ratio, eligible, candidate = flip_log_ratio(
-                features, eta_i, ll_i, length, i, k, config.concentration, current
-            )
+            log_ratio, eligible = flip_terms(features, i, k, candidates[i], current[i],
+                                             config.concentration)
             eligible = eligible & ~data.frozen[i]
-            accept = eligible & (jnp.log(uniforms[i, k]) < log_ratio)
-            row = features[i]
-            features = features.at[i].set(jnp.where(accept, row.at[k].set(~row[k]), row))
-            current = jnp.where(accept, candidate, current)
+            accept = eligible & (jnp.log(u[i]) < log_ratio)
+            features = features.at[i, k].set(features[i, k] ^ accept)
+            current = current.at[i].set(jnp.where(accept, candidates[i], current[i]))
             return (features, current, proposed + eligible, accepted + accept), None
 
-        (features, _, proposed, accepted), _ = jax.lax.scan(
-            skill, (features, current, proposed, accepted), jnp.arange(num_skills)
-        )
-        return (features, proposed, accepted), None
+        carry, _ = jax.lax.scan(trajectory, (features, current, proposed, accepted), order)
+        return carry, None
 
     zero = jnp.int32(0)
-    (features, proposed, accepted), _ = jax.lax.scan(
-        trajectory, (state.features, zero, zero), order
+    (features, _, proposed, accepted), _ = jax.lax.scan(
+        skill_round, (state.features, current, zero, zero), (skills, orders, uniforms)
     )
     return state._replace(features=features), (proposed, accepted)

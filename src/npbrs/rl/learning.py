@@ -1,19 +1,43 @@
-"""epsilon-greedy Q-learning and SMDP Q-learning over options, jitted and vmapped over seeds.
+"""epsilon-greedy Q-learning, SMDP Q-learning and intra-option Q-learning over options,
+jitted and vmapped over seeds.
 
-One engine runs both: Q-learning is SMDP Q-learning with an empty option library. The
+One engine runs all three: Q-learning is SMDP Q-learning with an empty option library. The
 agent picks a *decision* d at each decision point, a primitive action (d < A) or option
-k (d = A + k, only where ``initiation[k, s]``), runs it call-and-return, and on its end
-applies the SMDP update (Bradtke & Duff 1995; Sutton, Precup & Singh 1999, eq. 2.20):
+k (d = A + k, only where ``initiation[k, s]``), and runs it call-and-return. The behaviour
+is the same for every learner; ``LearnerConfig.learner`` only chooses the update.
+
+``learner="smdp"`` (the default, the dissertation's): on the end of a decision, the SMDP
+update (Bradtke & Duff 1995; Sutton, Precup & Singh 1999, eq. 2.20)
 
     Q(s, d) <- Q(s, d) + alpha [R + gamma^k max_{d' available at s'} Q(s', d') - Q(s, d)],
 
 with R the discounted reward over the k primitive steps, and the bootstrap 0 when s' is
-terminal. A primitive action is the special case k = 1. Truncation at ``max_steps`` is not
-termination: the last update still bootstraps. Steps always count primitive steps.
+terminal. A primitive action is the special case k = 1.
+
+``learner="intra-option"`` (Sutton, Precup & Singh 1999, section 3.2): after *every*
+primitive step (s, a, r, s'), whether taken as a primitive decision or inside an option,
+the primitive action a (always a decision here) and every option o *consistent* with the
+step, ``policy[o, s] == a``, are updated at s from the same pre-step Q:
+
+    Q(s, o) <- Q(s, o) + alpha [r + gamma U(s', o) - Q(s, o)],
+    U(s', o) = (1 - beta_o(s')) Q(s', o) + beta_o(s') max_{d' available at s'} Q(s', d'),
+
+with beta = 1 for a primitive action (so its target is the Q-learning one) and the
+bootstrap 0 when s' is terminal. An option is updated at s when it can *be* at s: where it
+can start (``initiation[o, s]``) or continue (``termination[o, s] < 1``). For options
+whose beta is 1 outside their initiation set (the hallway options) that is just the
+initiation set; for learned options, whose beta can be < 1 outside it, it keeps
+Q(s', o) -- the continuation value in U -- learned instead of frozen at ``q_init`` (see
+docs/decisions.md). The executed option is always among the updated ones. The
+``max_option_steps`` cap is part of the behaviour, not of the option the values describe.
+
+For both, truncation at ``max_steps`` is not termination: the last update still
+bootstraps. Steps always count primitive steps.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -27,6 +51,7 @@ from npbrs.rl.options import Options, check_options, no_options
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = [
+    "LEARNERS",
     "LearnerConfig",
     "LearningCurves",
     "smdp_target",
@@ -36,7 +61,11 @@ __all__ = [
     "train_seeds",
     "initial_q",
     "rollout",
+    "intra_option_update",
 ]
+
+#: The update rules of `LearnerConfig.learner`.
+LEARNERS = ("smdp", "intra-option")
 
 
 @dataclass(frozen=True)
@@ -48,9 +77,16 @@ class LearnerConfig:
         learning_rate: alpha in (0, 1].
         epsilon: probability of a uniformly random available decision.
         episodes: episodes per run.
-        q_init: initial Q-value of every non-terminal (state, decision); 0 is optimistic
-            under -1 step rewards.
+        q_init: initial Q-value of every non-terminal (state, decision); terminal states
+            are 0. Under -1 step rewards, 0 is optimistic (every untried decision looks
+            better than any tried one, so greedy learning explores systematically) and
+            ``-1 / (1 - discount)`` (the value of never reaching the goal) is pessimistic.
+            ``train(..., q_start=...)`` overrides it with a full table.
         max_option_steps: an option runs at most this many primitive steps.
+        learner: the update rule, one of ``LEARNERS``: ``"smdp"`` (SMDP Q-learning, one
+            update per finished decision) or ``"intra-option"`` (intra-option Q-learning,
+            every primitive step updates its action and every consistent option). Without
+            options both are Q-learning. The behaviour policy is the same for both.
     """
 
     discount: float = 0.9
@@ -59,6 +95,7 @@ class LearnerConfig:
     episodes: int = 200
     q_init: float = 0.0
     max_option_steps: int = 100
+    learner: str = "smdp"
 
     def __post_init__(self):
         if not 0.0 <= self.discount < 1.0:
@@ -71,6 +108,12 @@ class LearnerConfig:
             raise InputError(f"episodes must be a positive integer, got {self.episodes}")
         if int(self.max_option_steps) < 1:
             raise InputError(f"max_option_steps must be positive, got {self.max_option_steps}")
+        if self.learner not in LEARNERS:
+            raise InputError(
+                f"learner must be one of {', '.join(map(repr, LEARNERS))}, got {self.learner!r}"
+            )
+        if not math.isfinite(self.q_init):
+            raise InputError(f"q_init must be a finite number, got {self.q_init}")
 
 
 class LearningCurves(NamedTuple):
@@ -85,6 +128,44 @@ class LearningCurves(NamedTuple):
 def smdp_target(discounted_reward, duration, discount, next_value, next_terminal):
     """R + gamma^k max Q(s', .), with the bootstrap dropped at a terminal s'."""
     return discounted_reward + jnp.where(next_terminal, 0.0, discount**duration * next_value)
+
+
+def intra_option_update(q, state, action, reward, next_state, next_terminal, options: Options,
+                        availability, discount, learning_rate, learn=True):
+    """One intra-option Q-learning step on the table: returns the new float[S, A + K] ``q``.
+
+    Updates Q(state, action) and Q(state, A + o) for every option o consistent with the
+    step (``policy[o, state] == action``) that can be at ``state`` (``initiation[o, state]``
+    or ``termination[o, state] < 1``), all from the Q-values before the step:
+
+        target(o) = r + gamma [(1 - beta_o(s')) Q(s', o) + beta_o(s') max_{d' avail.} Q(s', d')],
+
+    0 bootstrap if ``next_terminal``; a primitive action has beta = 1. ``options`` must have
+    as many options as ``q`` has option columns (``A + K == q.shape[1]``), ``availability``
+    is bool[S, A + K] and ``learn`` a boolean gate (no change when False).
+    """
+    num_actions = q.shape[1] - options.num_options
+    next_row = q[next_state]
+    best_next = jnp.max(jnp.where(availability[next_state], next_row, -jnp.inf))
+    target = smdp_target(reward, 1, discount, best_next, next_terminal)
+    old = q[state, action]
+    q_new = q.at[state, action].set(
+        jnp.where(learn, old + learning_rate * (target - old), old)
+    )
+    if options.num_options == 0:
+        return q_new
+    beta = options.termination[:, next_state]
+    continuation = (1.0 - beta) * next_row[num_actions:] + beta * best_next
+    option_targets = reward + jnp.where(next_terminal, 0.0, discount * continuation)
+    consistent = (options.policy[:, state] == action) & (
+        options.initiation[:, state] | (options.termination[:, state] < 1.0)
+    )
+    old_options = q[state, num_actions:]
+    new_options = jnp.where(
+        consistent & learn, old_options + learning_rate * (option_targets - old_options),
+        old_options,
+    )
+    return q_new.at[state, num_actions:].set(new_options)
 
 
 def availability_table(options: Options, num_actions: int) -> jax.Array:
@@ -114,6 +195,10 @@ def _pad_library(options: Options) -> Options:
         return options
     s = options.num_states
     return Options(jnp.zeros((1, s), bool), jnp.zeros((1, s), jnp.int32), jnp.ones((1, s)))
+
+
+def _empty_like(library: Options) -> Options:
+    return Options(*(a[:0] for a in library))
 
 
 def initial_q(mdp: TabularMDP, num_options: int, q_init: float) -> jax.Array:
@@ -190,7 +275,12 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availab
         | (duration >= config.max_option_steps)
     )
     q = agent.q
-    if learn is not False:
+    if learn is not False and config.learner == "intra-option":
+        real_library = library if q.shape[1] > num_actions else _empty_like(library)
+        q = intra_option_update(q, agent.state, action, reward, next_state, terminal,
+                                real_library, availability, config.discount,
+                                config.learning_rate, learn)
+    elif learn is not False:
         next_value = jnp.max(jnp.where(availability[next_state], q[next_state], -jnp.inf))
         target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
         old = q[origin, decision]

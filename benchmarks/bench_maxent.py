@@ -22,7 +22,7 @@ arrival with terminal states absorbing, so the rewards differ in level. Each rec
 reward is solved by value iteration (gamma 0.9) and scored by policy agreement with the
 true optimal policy (`npbrs.experiments.reward_recovery.policy_agreement`). npbrs is timed
 after a warm-up call (jit compile reported separately); every fit is timed ``--repeats``
-times and the best run is kept (the machine may be shared).
+times, in interleaved rounds, and the best run is kept (the machine may be shared).
 
 Part 2: one batched soft-VI + log-likelihood + gradient evaluation for ``--batch`` (16)
 rewards on code-game-world (880 states, 8 actions, one-hot features over all states), the
@@ -33,7 +33,13 @@ irl-maxent is not a dependency of npbrs: ``pip install irl-maxent`` (0.1.0) firs
 0.1.0 release still uses ``np.float``, which NumPy 1.24 removed; the script restores that
 alias to the builtin ``float`` in this process only. Run::
 
-    python benchmarks/bench_maxent.py --demonstrations 200
+    python benchmarks/bench_maxent.py --demonstrations 500 --repeats 5
+
+(500 demonstrations, the issue's setting, is the default.) From w = 0 the feature-matching
+fit's first occupancy is the expensive part on both sides: irl-maxent's soft policy drifts
+slowly to the goal (hundreds of expected steps per demonstration), npbrs's avoids it
+(terminal states are worth 0 on arrival), so its undiscounted occupancy loop runs to its
+cap of ``max_iterations`` sweeps; see ``_blocked_sweeps`` in `npbrs.irl.maxent`.
 """
 
 from __future__ import annotations
@@ -117,12 +123,8 @@ def compare_with_irl_maxent(args) -> None:
         plan = value_iteration(state_reward_mdp(mdp, rewards), args.discount, tolerance=1e-12)
         return policy_agreement(plan.policy, true_plan.q_values, mdp.terminal)
 
-    theirs_seconds, theirs_rewards = best_of(args.repeats, fit_theirs)
-    print(f"grid-world, goal (11, 11), {args.demonstrations} demonstrations, discount "
-          f"{args.discount}, lr {args.learning_rate}/(1+k), stop when max |step| < {args.delta}")
-    print(f"  {'irl-maxent irl_causal':34s} {theirs_seconds:8.3f} s   policy agreement "
-          f"{agreement(theirs_rewards):.3f}   argmax reward at "
-          f"{domain.decode(int(np.argmax(theirs_rewards)))}")
+    fits = {"irl-maxent irl_causal": fit_theirs}
+    first_calls = {}
     for gradient in ("feature-matching", "exact"):
         config = MaxEntConfig(
             soft_vi=SoftVIConfig(discount=args.discount, inverse_temperature=1.0,
@@ -134,16 +136,32 @@ def compare_with_irl_maxent(args) -> None:
         def fit_ours(config=config):
             return jax.block_until_ready(maxent_irl(mdp, domain.features, demos, config))
 
+        name = "npbrs gradient=" + gradient
         start = time.perf_counter()
-        fit_ours()
-        first_call = time.perf_counter() - start
-        ours_seconds, ours = best_of(args.repeats, fit_ours)
-        ours_rewards = np.asarray(ours.rewards)
-        print(f"  {'npbrs gradient=' + gradient:34s} {ours_seconds:8.3f} s   policy agreement "
-              f"{agreement(ours_rewards):.3f}   argmax reward at "
-              f"{domain.decode(int(np.argmax(ours_rewards)))}   "
-              f"{theirs_seconds / ours_seconds:.1f}x faster ({int(ours.iterations)} steps; "
-              f"first call with jit compile {first_call:.2f} s)")
+        fit_ours()  # jit warm-up, reported separately
+        first_calls[name] = time.perf_counter() - start
+        fits[name] = fit_ours
+    # Rounds of one fit per row, interleaved so that a busy spell on a shared machine hits
+    # every row alike; each row keeps its best round.
+    seconds = dict.fromkeys(fits, np.inf)
+    results = {}
+    for _ in range(args.repeats):
+        for name, fit in fits.items():
+            wall, results[name] = best_of(1, fit)
+            seconds[name] = min(seconds[name], wall)
+    theirs = seconds["irl-maxent irl_causal"]
+    print(f"grid-world, goal (11, 11), {args.demonstrations} demonstrations, discount "
+          f"{args.discount}, lr {args.learning_rate}/(1+k), stop when max |step| < {args.delta}, "
+          f"inner tolerance {args.inner_tolerance:g}, best of {args.repeats}")
+    for name, result in results.items():
+        rewards = np.asarray(result if name.startswith("irl-maxent") else result.rewards)
+        line = (f"  {name:34s} {seconds[name]:8.3f} s   policy agreement "
+                f"{agreement(rewards):.3f}   argmax reward at "
+                f"{domain.decode(int(np.argmax(rewards)))}")
+        if name in first_calls:
+            line += (f"   {theirs / seconds[name]:.1f}x faster ({int(result.iterations)} steps; "
+                     f"first call with jit compile {first_calls[name]:.2f} s)")
+        print(line)
 
 
 def batched_evaluation(args) -> None:
@@ -175,8 +193,12 @@ def batched_evaluation(args) -> None:
 
     batch_last()
     with_vmap()
-    last_seconds, (ll_last, grad_last) = best_of(args.repeats, batch_last)
-    vmap_seconds, (ll_vmap, grad_vmap) = best_of(args.repeats, with_vmap)
+    last_seconds = vmap_seconds = np.inf
+    for _ in range(args.repeats):  # interleaved rounds, as in part 1
+        wall, (ll_last, grad_last) = best_of(1, batch_last)
+        last_seconds = min(last_seconds, wall)
+        wall, (ll_vmap, grad_vmap) = best_of(1, with_vmap)
+        vmap_seconds = min(vmap_seconds, wall)
     print(f"  (largest difference between the two: log-likelihood "
           f"{float(np.max(np.abs(ll_last - ll_vmap))):.2e}, gradient "
           f"{float(np.max(np.abs(grad_last - grad_vmap))):.2e} of "
@@ -193,7 +215,7 @@ def batched_evaluation(args) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--demonstrations", type=int, default=100)
+    parser.add_argument("--demonstrations", type=int, default=500)
     parser.add_argument("--discount", type=float, default=0.9)
     parser.add_argument("--learning-rate", type=float, default=0.2)
     parser.add_argument("--delta", type=float, default=0.01)

@@ -59,7 +59,13 @@ behave on experiment 4.2.
 **Numerics.** Soft VI is plain sweeps (a contraction at rate gamma) with the action axis
 unrolled in the logsumexp; the linear occupancy system of the gradient is solved by
 BiCGSTAB per column (sweeps would need thousands of iterations for a diffuse policy at
-gamma near 1, and stop early). Tolerances are relative, see `SoftVIConfig`.
+gamma near 1, and stop early), then polished by sweeps. Where BiCGSTAB cannot help (at
+gamma = 1 under a policy that hardly ever terminates, as the feature-matching gradient
+meets at w = 0: terminal states are worth 0, so the soft policy avoids them) it is
+stopped once its residual diverges, and on MDPs of up to 256 states the sweeps go on in
+blocks of 32 (a dense sum of powers of the one-sweep matrix), the same loop with the
+same test, applied every 32nd sweep; see `_blocked_sweeps`. Tolerances are relative, see
+`SoftVIConfig`.
 
 **Layout.** Batches are *batch-last*: rewards float[S, K] -> Q float[S, A, K], V float[S, K].
 For 16 rewards on code-game-world (880 states) one soft VI + likelihood + gradient call ran
@@ -78,7 +84,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.sparse.linalg import bicgstab
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -369,11 +374,11 @@ def _converged(new, old, tolerance):
     return jnp.max(jnp.abs(new - old)) <= tolerance * scale
 
 
-def _fixed_point(step, start, tolerance, max_iterations):
+def _fixed_point_loop(step, start, tolerance, max_iterations):
     """Iterate ``x <- step(x)`` from ``start`` until a relative change <= tolerance.
 
-    (One sweep per loop iteration: unrolling several sweeps per convergence test ran 2x
-    slower under XLA on the CPU.)
+    Returns (x, converged, sweeps). (One sweep per loop iteration: unrolling several sweeps
+    per convergence test ran 2x slower under XLA on the CPU.)
     """
 
     def body(carry):
@@ -385,8 +390,12 @@ def _fixed_point(step, start, tolerance, max_iterations):
         _, done, i = carry
         return ~done & (i < max_iterations)
 
-    x, _, _ = jax.lax.while_loop(cond, body, (start, jnp.bool_(False), 0))
-    return x
+    return jax.lax.while_loop(cond, body, (start, jnp.bool_(False), jnp.int32(0)))
+
+
+def _fixed_point(step, start, tolerance, max_iterations):
+    """`_fixed_point_loop`'s iterate only."""
+    return _fixed_point_loop(step, start, tolerance, max_iterations)[0]
 
 
 def _solve_soft(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start=None):
@@ -432,7 +441,10 @@ def _occupancy(config, mdp, pi, source, start=None):
     solved by BiCGSTAB: plain sweeps converge at the rate of pi's survival probability
     (thousands of sweeps for a diffuse policy at discount 1) and their change-per-sweep
     test stops far from the solution; a few sweeps then polish the Krylov answer (and
-    stand in for it should BiCGSTAB break down).
+    stand in for it should BiCGSTAB break down or diverge). If those sweeps have not
+    converged after ``_PLAIN_SWEEPS``, MDPs of at most ``_BLOCKED_MAX_STATES`` states go
+    on with `_blocked_sweeps` (the answer of the plain loop, in a 32nd of the loop
+    iterations); larger ones go on sweeping.
     """
     live = ~mdp.terminal[:, None]
     source = jnp.where(live, source, 0.0)
@@ -446,10 +458,8 @@ def _occupancy(config, mdp, pi, source, start=None):
             pushed = _arrivals(mdp, (column_pi * x[:, None])[:, :, None])[:, 0]
             return x - config.discount * jnp.where(live[:, 0], pushed, 0.0)
 
-        x, _ = bicgstab(
-            operator, column_source, x0=column_start, tol=config.tolerance,
-            maxiter=config.max_iterations,
-        )  # fmt: skip
+        x = _bicgstab(operator, column_source, column_start, config.tolerance,
+                      config.max_iterations)  # fmt: skip
         # Keep the Krylov answer only if it is at least as good as the start (in float32
         # BiCGSTAB can stagnate on the badly conditioned discount-1 systems).
         def residual(y):
@@ -459,10 +469,143 @@ def _occupancy(config, mdp, pi, source, start=None):
         return jnp.where(better, x, column_start)
 
     krylov = jax.vmap(solve_column, in_axes=(2, 1, 1), out_axes=1)(pi, source, start)
-    return _fixed_point(
-        lambda occupancy: source + push(occupancy), krylov, config.tolerance,
-        config.max_iterations,
-    )  # fmt: skip
+
+    def sweep(occupancy):
+        return source + push(occupancy)
+
+    blocked = (
+        mdp.num_states <= _BLOCKED_MAX_STATES
+        and config.max_iterations > _PLAIN_SWEEPS + _BLOCK_SWEEPS
+    )
+    if not blocked:
+        return _fixed_point(sweep, krylov, config.tolerance, config.max_iterations)
+    # Plain sweeps first; only if they have not converged after _PLAIN_SWEEPS (the chain
+    # hardly terminates under pi, typically discount 1 and an almost non-terminating
+    # policy) go on in blocks of _BLOCK_SWEEPS sweeps at once.
+    occupancy, done, sweeps = _fixed_point_loop(sweep, krylov, config.tolerance, _PLAIN_SWEEPS)
+    return jax.lax.cond(
+        done,
+        lambda: occupancy,
+        lambda: _blocked_sweeps(config, mdp, pi, source, sweep, occupancy, done, sweeps),
+    )
+
+
+# Blocked sweeps of the occupancy loop (see `_blocked_sweeps`): used for MDPs with at most
+# _BLOCKED_MAX_STATES states once _PLAIN_SWEEPS plain sweeps have not converged.
+_BLOCKED_MAX_STATES = 256
+_PLAIN_SWEEPS = 256
+_BLOCK_SWEEPS = 32  # a power of 2
+
+
+def _blocked_sweeps(config, mdp, pi, source, sweep, occupancy, done, sweeps):
+    """Continue ``D <- source + M D`` (``sweep``) from ``occupancy`` after ``sweeps`` sweeps
+    (returned as it is if ``done``, the plain loop's test, holds).
+
+    The same loop with the same test, but ``_BLOCK_SWEEPS`` sweeps per loop iteration: one
+    ordinary sweep D_{n+1}, tested exactly as in `_fixed_point_loop` (and returned if it
+    passes), then a jump to D_{n+m} = D_n + (sum_{t<m} M^t) (D_{n+1} - D_n), with the
+    dense float[K, S, S] sum of powers found by doubling (written on the increment, the
+    jump rounds like m plain sweeps do; applied to D_n itself, a rounded M^m compounds
+    over the blocks). So the test is applied every ``_BLOCK_SWEEPS`` sweeps: the loop may
+    stop up to ``_BLOCK_SWEEPS - 1`` sweeps later than the plain loop (nearer the fixed
+    point), and where the plain loop runs to ``max_iterations`` (a chain that does not
+    stop within it, e.g. discount 1 and a policy that avoids the terminal states) the
+    result is the same iterate, D after ``max_iterations`` sweeps, in a 32nd of the loop
+    iterations (each costs microseconds on the CPU however small the MDP).
+
+    The dense matrices are built inside a loop that runs once if the plain loop has not
+    converged and not at all otherwise: the caller's ``lax.cond`` skips this function
+    when ``done``, but under ``vmap`` it becomes a select that runs both branches.
+    """
+    num_states, batch = mdp.num_states, source.shape[1]
+    live = ~mdp.terminal
+    dtype = jnp.result_type(mdp.next_probs.dtype, pi.dtype)
+
+    def build(carry):
+        # M[k, x, s] = gamma [x live] sum_{a,b} pi(a|s) p(b|s,a) [next(s,a,b) = x], one
+        # sweep; returns sum_{t<m} M^t for m = _BLOCK_SWEEPS. (The scatter adds into the
+        # carried zeros: a body that ignored its carry would be hoisted out of the loop by
+        # XLA and run on every call.)
+        mass = mdp.next_probs[..., None] * pi[:, :, None, :]  # [S, A, B, K]
+        rows = mdp.next_states.reshape(-1)
+        cols = jnp.broadcast_to(
+            jnp.arange(num_states)[:, None, None], mdp.next_states.shape
+        ).reshape(-1)
+        dense = carry[0].at[:, rows, cols].add(mass.reshape(-1, batch).T)
+        power = config.discount * jnp.where(live[None, :, None], dense, 0.0)  # M^m, m = 1
+        total = jnp.broadcast_to(jnp.eye(num_states, dtype=dtype), power.shape)
+        doublings = _BLOCK_SWEEPS.bit_length() - 1
+        for d in range(doublings):
+            total = total + jnp.matmul(power, total)
+            if d + 1 < doublings:
+                power = jnp.matmul(power, power)
+        return total, jnp.bool_(True)
+
+    empty = jnp.zeros((batch, num_states, num_states), dtype)
+    total, _ = jax.lax.while_loop(
+        lambda carry: ~carry[1] & ~done, build, (empty, jnp.bool_(False))
+    )
+
+    def body(carry):
+        x, _, i = carry
+        new = sweep(x)
+        done = _converged(new, x, config.tolerance)
+        jump = ~done & (i + _BLOCK_SWEEPS <= config.max_iterations)
+        jumped = x + jnp.einsum("kxs,sk->xk", total, new - x)
+        return (
+            jnp.where(jump, jumped, new),
+            done,
+            i + jnp.where(jump, _BLOCK_SWEEPS, 1).astype(i.dtype),
+        )
+
+    def cond(carry):
+        _, done, i = carry
+        return ~done & (i < config.max_iterations)
+
+    return jax.lax.while_loop(cond, body, (occupancy, done, sweeps))[0]
+
+
+def _bicgstab(operator, b, x0, tolerance, max_iterations):
+    """BiCGSTAB for ``operator(x) = b`` from ``x0``: `jax.scipy.sparse.linalg.bicgstab`'s
+    iteration (unpreconditioned, the same operations in the same order, so the same
+    iterates), with one more stop: when the residual has grown past max(|b|, |r_0|) / eps.
+
+    Krylov methods cannot get the true residual below about eps times the largest
+    residual they have passed through, so from there on the answer is no better than
+    x = 0 or x0 and the caller falls back on its start. (On a chain that hardly terminates at
+    discount 1 the residual grows without bound until it overflows to NaN: hundreds of
+    iterations, where the guard stops after about a hundred.)
+    """
+    vdot = partial(jnp.vdot, precision=jax.lax.Precision.HIGHEST)
+    b_squared = vdot(b, b)
+    target = jnp.square(tolerance) * b_squared
+    r0 = b - operator(x0)
+    diverged = jnp.maximum(b_squared, vdot(r0, r0)) / jnp.square(jnp.finfo(b.dtype).eps)
+
+    def cond(value):
+        _, r, *_, k = value
+        r_squared = vdot(r, r)
+        return (r_squared > target) & (k < max_iterations) & (k >= 0) & (r_squared <= diverged)
+
+    def body(value):
+        x, r, r_hat, alpha, omega, rho, p, q, k = value
+        rho_ = vdot(r_hat, r)
+        beta = rho_ / rho * alpha / omega
+        p_ = r + beta * (p - omega * q)
+        q_ = operator(p_)
+        alpha_ = rho_ / vdot(r_hat, q_)
+        s = r - alpha_ * q_
+        exit_early = vdot(s, s) < target
+        t = operator(s)
+        omega_ = vdot(t, s) / vdot(t, t)
+        x_ = jnp.where(exit_early, x + alpha_ * p_, x + (alpha_ * p_ + omega_ * s))
+        r_ = jnp.where(exit_early, s, s - omega_ * t)
+        k_ = jnp.where((omega_ == 0) | (alpha_ == 0), -11, k + 1)  # breakdown
+        k_ = jnp.where(rho_ == 0, -10, k_)
+        return x_, r_, r_hat, alpha_, omega_, rho_, p_, q_, k_
+
+    one = jnp.ones((), b.dtype)
+    return jax.lax.while_loop(cond, body, (x0, r0, r0, one, one, one, r0, r0, 0))[0]
 
 
 def _soft_fixed_point_bwd(config, residuals, cotangents):
@@ -554,8 +697,12 @@ def _check_step_weights(trajectories: Trajectories, step_weights) -> jax.Array:
 
 
 @partial(jax.jit, static_argnames=("num_states", "num_actions"))
-def _counts(states, actions, mask, step_weights, num_states, num_actions):
-    weights = step_weights * mask[None]  # [K, N, T]
+def _counts(states, actions, lengths, step_weights, num_states, num_actions):
+    """Counts and demonstrations per problem; ``step_weights=None`` is one problem of ones."""
+    mask = jnp.arange(actions.shape[1])[None, :] < lengths[:, None]
+    if step_weights is None:
+        step_weights = jnp.ones((1, *actions.shape))
+    weights = step_weights * mask.astype(step_weights.dtype)[None]  # [K, N, T]
     flat = (states[:, :-1] * num_actions + actions).reshape(-1)
     table = jax.ops.segment_sum(
         weights.reshape(weights.shape[0], -1).T, flat, num_segments=num_states * num_actions
@@ -585,16 +732,21 @@ def state_action_counts(
     """
     _check_mdp(mdp)
     trajectories = _check_trajectories(mdp, trajectories)
-    if step_weights is None:
-        step_weights = jnp.ones((1, trajectories.num_trajectories, trajectories.max_length))
-    step_weights = _check_step_weights(trajectories, step_weights)
+    if step_weights is not None:  # None: one problem, weight 1 on every real step
+        step_weights = _check_step_weights(trajectories, step_weights)
+    states, actions = trajectories.states, trajectories.actions
+    if _is_concrete(trajectories.lengths):
+        # Padding past the longest trajectory holds no steps: drop it (to a power of 2, so
+        # that few distinct shapes are compiled). Rollouts pad to the MDP's step limit,
+        # which can be 50x the demonstrations' length.
+        longest = max(int(np.max(np.asarray(trajectories.lengths), initial=1)), 1)
+        keep = min(1 << (longest - 1).bit_length(), trajectories.max_length)
+        if keep < trajectories.max_length:
+            states, actions = states[:, : keep + 1], actions[:, :keep]
+            if step_weights is not None:
+                step_weights = step_weights[:, :, :keep]
     counts, demos = _counts(
-        trajectories.states,
-        trajectories.actions,
-        trajectories.mask.astype(step_weights.dtype),
-        step_weights,
-        mdp.num_states,
-        mdp.num_actions,
+        states, actions, trajectories.lengths, step_weights, mdp.num_states, mdp.num_actions
     )
     return _check_counts(mdp, counts), demos
 
@@ -982,4 +1134,9 @@ def maxent_irl(
     if single and initial_weights is not None and np.ndim(initial_weights) == 1:
         initial_weights = jnp.asarray(initial_weights)[None, :]
     result = maxent_irl_from_counts(mdp, features, counts, demos, config, initial_weights)
-    return MaxEntResult(*(x[0] for x in result)) if single else result
+    return _first_problem(result) if single else result
+
+
+@jax.jit
+def _first_problem(result: MaxEntResult) -> MaxEntResult:
+    return MaxEntResult(*(x[0] for x in result))

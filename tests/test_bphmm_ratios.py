@@ -49,6 +49,7 @@ from npbrs.bphmm.moves.birth_death import (
     birth_proposal_log_density,
 )
 from npbrs.bphmm.moves.flips import flip_log_ratio
+from npbrs.bphmm.moves.hyperparameters import modes_log_marginal
 from npbrs.bphmm.slots import grow_slots
 from npbrs.bphmm.state import GammaPrior
 from npbrs.envs import TabularMDP
@@ -440,3 +441,30 @@ def test_batched_birth_death_candidates_equal_the_ratio_function(problem):
                                           state.reward_weights[slot])
                 got = float(candidate - current[i] + terms)
                 assert got == pytest.approx(float(expected), abs=ATOL)
+
+
+def polya_urn_log_prob(modes, features, lengths, alpha, kappa) -> float:
+    """log p(z | F, alpha, kappa), eta integrated out, as a Polya urn: the t-th transition
+    out of j goes to k w.p. (a_jk + n_jk so far) / (A_j + n_j so far), a_jk = alpha +
+    kappa [j = k] over f_i; z_i0 is uniform on f_i."""
+    total = 0.0
+    for i in range(modes.shape[0]):
+        active = np.flatnonzero(features[i])
+        counts = np.zeros((K, K))
+        total -= np.log(len(active))
+        for t in range(1, int(lengths[i])):
+            j, k = modes[i, t - 1], modes[i, t]
+            a = alpha + kappa * (active == j)
+            total += np.log((a[active == k][0] + counts[j, k]) / (a.sum() + counts[j].sum()))
+            counts[j, k] += 1
+    return total
+
+
+def test_modes_log_marginal_is_the_polya_urn(problem):
+    data, states, _ = problem
+    for state in states:
+        expected = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features),
+                                      LENGTHS, float(state.alpha), float(state.kappa))
+        value = jax.jit(modes_log_marginal)(state.modes, state.features, data.lengths,
+                                            state.alpha, state.kappa)
+        assert float(value) == pytest.approx(expected, abs=1e-4)

@@ -1,8 +1,10 @@
 """One NPBRS sweep: every move once, in order, then the log joint of the new state.
 
 Order (DESIGN §7): shared-feature flips and unique-feature birth/death (modes summed out),
-then the modes by FFBS (which must follow moves that summed them out), the transition
-weights given the modes, the skill rewards given the segments, and the hyperparameters.
+then the modes by FFBS (which must follow moves that summed them out), the skill rewards
+given the segments, the hyperparameters (alpha and kappa with the transition weights
+integrated out), and last the transition weights given the modes, which must follow the
+moves that integrated them out.
 """
 
 from __future__ import annotations
@@ -32,11 +34,11 @@ def sweep(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     state, flips = shared_feature_flips(keys[0], state, data, config)
     state, (bd_proposed, bd_accepted, blocked) = birth_death(keys[1], state, data, config)
     state, modes = sample_modes(keys[2], state, data, config)
-    state, transitions = sample_transition_weights(keys[3], state, data, config)
     state, rewards = update_rewards(keys[4], state, data, config)
     state, _ = update_mass(keys[5], state, data, config)
     state, alpha = update_alpha(keys[6], state, data, config)
     state, kappa = update_kappa(keys[7], state, data, config)
+    state, transitions = sample_transition_weights(keys[3], state, data, config)
     state = state._replace(log_joint=log_joint(state, data, config))
     proposed = jnp.stack([flips[0], bd_proposed[0], bd_proposed[1], modes[0], transitions[0],
                           rewards[0], alpha[0], kappa[0]]).astype(jnp.int32)

@@ -4,20 +4,34 @@ gamma | F ~ Gamma(a + K+, b + H), H = sum_{n=1..N} c / (c + n - 1). This ignores
 truncation K+ <= K_max, whose normaliser depends on gamma: exact only while P(K+ > K_max)
 is negligible (use a generous K_max, or fix gamma with ``fixed_mass``).
 
-alpha, kappa: log-scale random walks, targeting Gamma prior x prod Gamma(eta; alpha +
-kappa [j = k], 1) over every slot (the product-space transition weights).
+alpha, kappa: log-scale random walks on their marginal given the modes, with the
+transition weights integrated out: row j of trajectory i has pi_ij ~ Dir(alpha + kappa e_j)
+over f_i and multinomial transition counts n_ij, so
+
+    p(alpha, kappa | z, F) ∝ p(alpha) p(kappa)
+        prod_i prod_{j in f_i} Gamma(A_ij) / Gamma(A_ij + n_ij.)
+                               prod_{k in f_i} Gamma(a_jk + n_ijk) / Gamma(a_jk),
+
+a_jk = alpha + kappa [j = k], A_ij = sum_{k in f_i} a_jk (Dirichlet-multinomial). The sweep
+draws the transition weights from their exact conditional right after these two moves
+(partially collapsed Gibbs: nothing in between reads them). Conditioning on the weights
+instead would pin alpha and kappa to the K_max^2 N weights (most of them prior draws of the
+product space), a random walk with steps of about 1 / sqrt(N K_max^2): R-hat of alpha and
+kappa near 2 after hundreds of sweeps on the paper protocol.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import gammaln
 
+from npbrs.bphmm.hmm import segment_counts
 from npbrs.bphmm.ibp import ibp_harmonic_sum
-from npbrs.bphmm.likelihood import gamma_log_density, transition_weights_log_prior
+from npbrs.bphmm.likelihood import gamma_log_density
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
-__all__ = ["update_mass", "update_alpha", "update_kappa"]
+__all__ = ["update_mass", "update_alpha", "update_kappa", "modes_log_marginal"]
 
 
 def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
@@ -31,6 +45,26 @@ def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     return state._replace(mass=mass.astype(jnp.float32)), (jnp.int32(1), jnp.int32(1))
 
 
+def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
+    """log p(z | F, alpha, kappa) with the transition weights integrated out (the
+    Dirichlet-multinomial of the module docstring; the uniform first mode included)."""
+    num_skills = features.shape[1]
+    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
+        modes, lengths, num_skills
+    ).transition_counts.astype(jnp.float32)  # [N, K, K]
+    both = features[:, :, None] & features[:, None, :]
+    prior = alpha + kappa * jnp.eye(num_skills, dtype=jnp.float32)  # [K, K]
+    a = jnp.where(both, prior, 1.0)  # 1.0 keeps gammaln finite where masked
+    n = jnp.where(both, counts, 0.0)
+    row_a = jnp.where(features, jnp.sum(jnp.where(both, a, 0.0), axis=2), 1.0)
+    row_n = jnp.sum(n, axis=2)
+    rows = gammaln(row_a) - gammaln(row_a + row_n) + jnp.sum(
+        jnp.where(both, gammaln(a + n) - gammaln(a), 0.0), axis=2
+    )
+    first = -jnp.log(jnp.sum(features, axis=1).astype(jnp.float32))  # z_i0 uniform on f_i
+    return jnp.sum(jnp.where(features, rows, 0.0)) + jnp.sum(jnp.where(lengths > 0, first, 0.0))
+
+
 def _random_walk(key, value, log_target, step_size):
     key_step, key_accept = jax.random.split(key)
     proposal = value * jnp.exp(step_size * jax.random.normal(key_step))
@@ -41,13 +75,14 @@ def _random_walk(key, value, log_target, step_size):
 
 
 def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards)."""
     if config.fixed_alpha is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     prior = config.alpha_prior
 
     def log_target(alpha):
-        return gamma_log_density(alpha, prior.shape, prior.rate) + transition_weights_log_prior(
-            state.transition_weights, alpha, state.kappa
+        return gamma_log_density(alpha, prior.shape, prior.rate) + modes_log_marginal(
+            state.modes, state.features, data.lengths, alpha, state.kappa
         )
 
     alpha, accept = _random_walk(key, state.alpha, log_target, config.hyper_step_size)
@@ -55,13 +90,14 @@ def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
 
 
 def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+    """kappa | z, F, alpha (transition weights integrated out; redraw them afterwards)."""
     if config.fixed_kappa is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     prior = config.kappa_prior
 
     def log_target(kappa):
-        return gamma_log_density(kappa, prior.shape, prior.rate) + transition_weights_log_prior(
-            state.transition_weights, state.alpha, kappa
+        return gamma_log_density(kappa, prior.shape, prior.rate) + modes_log_marginal(
+            state.modes, state.features, data.lengths, state.alpha, kappa
         )
 
     kappa, accept = _random_walk(key, state.kappa, log_target, config.hyper_step_size)

@@ -78,7 +78,7 @@ class NPBRSConfig:
     data_windows_per_trajectory: int = 2
     data_pool_size: int = 64
     data_proposal_std: float = 0.3
-    hyper_step_size: float = 0.2
+    hyper_step_size: float = 0.4
 
     def __post_init__(self):
         if int(self.max_skills) < 1:

@@ -174,8 +174,9 @@ class _InterruptAt:
 def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypatch):
     data, first, _ = first_run
     config = first.config  # compiled already by the fixture
+    # The fixture's settings (reference included), so the compiled sweeps are reused.
     kwargs = dict(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
-                  max_skills_limit=config.max_skills)
+                  max_skills_limit=config.max_skills, reference_modes=data.true_modes)
     # Update 1 ends the warmup block, update 2 the first block of 25 draws.
     monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(2))
     result = segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)

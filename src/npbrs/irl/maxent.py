@@ -87,7 +87,7 @@ import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
-from npbrs.rl.trajectories import Trajectories
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
 __all__ = [
     "SoftVIConfig",
@@ -767,21 +767,8 @@ def combine_demonstrations(demonstrations) -> tuple[Trajectories, jax.Array]:
     for k, d in enumerate(demonstrations):
         if not isinstance(d, Trajectories):
             raise InputError(f"problem {k}: expected a Trajectories, got {type(d).__name__}")
-    max_length = max(d.max_length for d in demonstrations)
-
-    def pad(d: Trajectories) -> list[np.ndarray]:
-        extra = max_length - d.max_length
-        states = np.asarray(d.states)
-        return [
-            np.concatenate([states, np.repeat(states[:, -1:], extra, axis=1)], axis=1),
-            np.pad(np.asarray(d.actions), ((0, 0), (0, extra))),
-            np.pad(np.asarray(d.rewards), ((0, 0), (0, extra))),
-            np.asarray(d.lengths),
-            np.pad(np.asarray(d.decisions), ((0, 0), (0, extra)), constant_values=-1),
-        ]
-
-    parts = [pad(d) for d in demonstrations]
-    stacked = Trajectories(*(jnp.asarray(np.concatenate(col)) for col in zip(*parts, strict=True)))
+    stacked = concatenate_trajectories(demonstrations)
+    max_length = stacked.max_length
     sizes = [d.num_trajectories for d in demonstrations]
     owner = np.repeat(np.arange(len(sizes)), sizes)
     step_weights = (owner[None, :] == np.arange(len(sizes))[:, None]).astype(np.float32)

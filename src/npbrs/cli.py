@@ -4,13 +4,19 @@ Each subcommand lives in its own module under `npbrs.commands` with ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``. Bad input (an `InputError` or an
 unwritable path) prints one line on stderr and exits 2; anything else is a bug and keeps its
 traceback.
+
+Compiled JAX programs are cached on disk (``$NPBRS_CACHE_DIR``, default
+``~/.cache/npbrs/jax``; ``NPBRS_CACHE_DIR=off`` disables it), so a second run of a command
+with the same shapes skips most of its compilation (tens of seconds for NPBRS).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 from npbrs.errors import InputError
 
@@ -24,6 +30,8 @@ COMMANDS = {
     "synth": "synth",
     "segment": "segment",
     "diagnose": "diagnose",
+    "discover": "discover",
+    "show-options": "show_options",
 }
 
 
@@ -55,6 +63,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _use_compilation_cache() -> None:
+    location = os.environ.get("NPBRS_CACHE_DIR", str(Path.home() / ".cache" / "npbrs" / "jax"))
+    if location.lower() in ("", "0", "off", "none"):
+        return
+    import jax
+
+    try:
+        Path(location).mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # an unwritable cache is not the user's problem: compile as usual
+    jax.config.update("jax_compilation_cache_dir", location)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -64,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
+    _use_compilation_cache()
     try:
         return int(args._run(args) or 0)
     except InputError as err:

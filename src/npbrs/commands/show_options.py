@@ -1,0 +1,54 @@
+"""``npbrs show-options``: draw a saved option library over its domain's map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from npbrs.envs import DOMAINS, make_domain
+from npbrs.errors import InputError
+from npbrs.io import prepare_out_dir
+from npbrs.skills import OptionLibrary
+
+HELP = ("draw a saved option library: initiation sets shaded, termination probability as "
+        "rings, policy arrows")
+
+FORMATS = (".png", ".pdf", ".svg")
+
+
+def add_arguments(parser):
+    parser.add_argument("library", metavar="LIBRARY",
+                        help="an option library folder (e.g. DIR/library from `npbrs "
+                             "discover`) or its library.json")
+    parser.add_argument("--env", required=True, choices=list(DOMAINS),
+                        help="the domain the library was built on")
+    parser.add_argument("--out", required=True, help="figure file (.png, .pdf or .svg)")
+    parser.add_argument("--max-option-steps", type=int, default=100,
+                        help="an option's arrows cover the states it acts in within this "
+                             "many steps (default %(default)s)")
+
+
+def run(args) -> int:
+    from npbrs.skills.figures import plot_library
+
+    out = Path(args.out)
+    if out.suffix.lower() not in FORMATS:
+        raise InputError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
+    if args.max_option_steps < 1:
+        raise InputError(f"--max-option-steps must be a positive integer, got "
+                         f"{args.max_option_steps}")
+    library = OptionLibrary.load(args.library)
+    params = dict(library.domain.get("params", {})) if library.domain else {}
+    if library.domain and library.domain.get("env") != args.env:
+        raise InputError(f"{args.library} was built on {library.domain.get('env')}, "
+                         f"not on --env {args.env}")
+    try:
+        domain = make_domain(args.env, **params)
+    except TypeError:
+        raise InputError(f"{args.library}: its domain parameters {params} do not fit "
+                         f"{args.env}") from None
+    library.check(domain.num_states, domain.num_actions)
+    prepare_out_dir(out.parent if str(out.parent) else ".")
+    count = f"{library.num_options} option{'' if library.num_options == 1 else 's'}"
+    plot_library(library, domain, out, args.max_option_steps, title=f"{count} ({args.env})")
+    print(f"wrote {out} ({count})")
+    return 0

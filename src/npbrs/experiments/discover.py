@@ -1,0 +1,396 @@
+"""Experiment 4.4: option discovery in four-rooms (dissertation §4.4, Fig. 4.9, 4.10).
+
+Two tasks share the start, the bottom-right corner (11, 11): task 1 goes to the bottom-left
+corner (11, 1), task 2 to the top-right corner (1, 11) (-1 per step, +1 on entering the
+goal). For each task in turn:
+
+1. **learn** it with Q-learning (``learn_episodes`` episodes, the learner settings below);
+2. **demonstrate**: ``demos`` episodes of the learned greedy policy (1000 in the
+   dissertation). Q-values equal to ``demo_tie_decimals`` decimals count as ties, broken
+   uniformly at random, so that where several moves are optimal the demonstrations show
+   them all, as the optimal policy with random tie-breaking would (Q-learning brings
+   equally good actions to equal values only up to its last updates);
+3. **segment** with NPBRS (`npbrs.bphmm.segment.segment`): task 1's demonstrations alone,
+   then task 2's in iterative mode (``previous=`` the task-1 result, whose trajectories
+   keep their segments);
+4. **options** from the skills (`npbrs.skills.build_options`): one-class SVMs on the
+   segments' start and end states (nu, gamma of Cockcroft et al. 2020), the policy greedy
+   in each skill's soft Q.
+
+The library after task 2 (and the one after task 1) is then used by SMDP Q-learning on
+both tasks and compared with Q-learning over primitives (``seeds`` seeds, gamma 0.9,
+alpha 0.125, epsilon 0.1 as in experiment 4.3; an option runs at most
+``max_option_steps`` steps). The reported number is the mean number of steps of the first
+``first_episodes`` episodes (the jumpstart).
+
+The defaults are small so that a run takes a few minutes on two CPU cores; the
+dissertation's scale is ``demos=1000`` with as many NPBRS sweeps as convergence needs
+(e.g. 4 chains of 100 warmup + 200 kept sweeps; `npbrs diagnose DIR/segmentation` shows
+R-hat and ESS).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.demos import Demonstrations, save_demonstrations
+from npbrs.envs import CORNERS, HALLWAYS, StateSet, Task, make_four_rooms, make_mdp
+from npbrs.envs.tabular import Domain, TabularMDP
+from npbrs.errors import InputError
+from npbrs.io import atomic_savefig, atomic_write_json, prepare_out_dir, run_metadata
+from npbrs.rl import LearnerConfig, optimal_steps, rollout, train_seeds
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
+from npbrs.skills import (
+    OptionBuild,
+    OptionLibrary,
+    OptionsConfig,
+    build_options,
+    describe_inputs,
+    free_running_mdp,
+    initiation_starts,
+    option_outcomes,
+    svm_inputs,
+)
+
+__all__ = ["Config", "TASKS", "run", "describe_options", "termination_cells"]
+
+#: The two tasks of §4.4: (start corner, goal corner).
+TASKS = {"task 1": ("bottom-right", "bottom-left"), "task 2": ("bottom-right", "top-right")}
+HALLWAY_CELLS = {tuple(cell) for cell in HALLWAYS.values()}
+
+
+@dataclass(frozen=True)
+class Config:
+    """Settings of experiment 4.4 (defaults: a small run; see the module docstring).
+
+    Attributes:
+        seeds: learner seeds of the SMDP-Q / Q-learning comparison (10).
+        seed: root seed: the demonstrator's Q-learning and demonstrations, NPBRS (seed for
+            task 1, seed + 1 for task 2), and the first comparison seed.
+        demos: demonstrations per task (1000 in the dissertation).
+        learn_episodes: Q-learning episodes that learn each task before demonstrating it.
+        demo_tie_decimals: Q-values equal to this many decimals are ties in the
+            demonstrations (``None``: exact ties only).
+        chains, samples, warmup: the NPBRS runs (chains; kept and warmup sweeps per chain).
+        max_skills: NPBRS's K_max.
+        episodes: episodes of each comparison run; first_episodes: the episodes averaged.
+        max_steps: episode cap.
+        discount, learning_rate, epsilon, q_init: the tabular learners (experiment 4.3's).
+        max_option_steps: an option runs at most this many primitive steps.
+        options: how skills become options (`npbrs.skills.OptionsConfig`).
+        figure_trajectories: trajectories per task drawn in the segmentation figure.
+    """
+
+    seeds: int = 10
+    seed: int = 0
+    demos: int = 20
+    learn_episodes: int = 1000
+    demo_tie_decimals: int | None = 4
+    chains: int = 2
+    samples: int = 40
+    warmup: int = 40
+    max_skills: int = 10
+    episodes: int = 50
+    first_episodes: int = 10
+    max_steps: int = 1000
+    discount: float = 0.9
+    learning_rate: float = 0.125
+    epsilon: float = 0.1
+    q_init: float = 0.0
+    max_option_steps: int = 100
+    options: OptionsConfig = field(default_factory=OptionsConfig)
+    figure_trajectories: int = 2
+
+    def __post_init__(self):
+        for name in ("seeds", "demos", "learn_episodes", "chains", "samples", "max_skills",
+                     "episodes", "first_episodes", "max_steps", "max_option_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or int(value) < 1:
+                raise InputError(f"{name} must be a positive integer, got {value}")
+        for name in ("seed", "warmup", "figure_trajectories"):
+            if int(getattr(self, name)) < 0:
+                raise InputError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if self.first_episodes > self.episodes:
+            raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed episodes "
+                             f"({self.episodes})")
+        if self.demo_tie_decimals is not None and int(self.demo_tie_decimals) < 0:
+            raise InputError(f"demo_tie_decimals must be non-negative or None, got "
+                             f"{self.demo_tie_decimals}")
+        if not isinstance(self.options, OptionsConfig):
+            raise InputError("options must be an OptionsConfig")
+        self.learner()  # validates discount, learning rate, epsilon
+
+    def learner(self, episodes: int | None = None) -> LearnerConfig:
+        return LearnerConfig(
+            discount=self.discount,
+            learning_rate=self.learning_rate,
+            epsilon=self.epsilon,
+            episodes=self.episodes if episodes is None else episodes,
+            q_init=self.q_init,
+            max_option_steps=self.max_option_steps,
+        )
+
+
+def task_mdp(domain: Domain, name: str, max_steps: int) -> TabularMDP:
+    start, goal = TASKS[name]
+    return make_mdp(domain, Task(name, StateSet(start), StateSet(goal),
+                                 f"{start} -> {goal}", max_steps=max_steps))
+
+
+def termination_cells(domain: Domain, termination, threshold: float = 0.5) -> list[list[int]]:
+    """[row, col] of the cells where some state has beta >= threshold, in state order."""
+    cells: list[list[int]] = []
+    for s in np.flatnonzero(np.asarray(termination) >= threshold):
+        cell = [int(v) for v in domain.positions[s]]
+        if cell not in cells:
+            cells.append(cell)
+    return cells
+
+
+def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: int) -> list:
+    """Per option: initiation size, mean duration, termination cells and where it stops.
+
+    ``mean_duration`` is the exact expected number of primitive steps when the option is
+    called from a uniformly random state of its initiation set (on the domain's dynamics
+    without terminal states, capped at ``max_option_steps``); ``stops_in`` lists the cells
+    where it then stops with probability at least 0.05.
+    """
+    if not library.num_options:
+        return []
+    outcomes = option_outcomes(library.options, free_running_mdp(domain), max_option_steps,
+                               initiation_starts(library.options))
+    records = []
+    for k, record in enumerate(library.provenance):
+        initiation = np.asarray(library.options.initiation[k])
+        cells = termination_cells(domain, library.options.termination[k])
+        stop = outcomes.end[k, 0]
+        stops_in = [
+            {"cell": [int(v) for v in domain.positions[s]], "probability": round(float(stop[s]), 4)}
+            for s in np.argsort(-stop) if stop[s] >= 0.05
+        ]
+        records.append({
+            "index": k,
+            "name": library.names[k],
+            "provenance": record,
+            "initiation_size": int(initiation.sum()),
+            "initiation_cells": [[int(v) for v in domain.positions[s]]
+                                 for s in np.flatnonzero(initiation)],
+            "mean_duration": round(float(outcomes.duration[k, 0]), 4),
+            "termination_cells": cells,
+            "terminates_in_hallway": any(tuple(c) in HALLWAY_CELLS for c in cells),
+            "stops_in": stops_in,
+        })
+    return records
+
+
+def _say(progress: bool, message: str) -> None:
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
+def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple:
+    """Learn a task with Q-learning and roll out its greedy policy ``config.demos`` times."""
+    mdp = task_mdp(domain, name, config.max_steps)
+    teacher = train_seeds([config.seed], mdp, None, config.learner(config.learn_episodes))
+    q_values = np.asarray(teacher.q_values[0])
+    if config.demo_tie_decimals is not None:
+        q_values = np.round(q_values, int(config.demo_tie_decimals))
+    key = jax.random.fold_in(jax.random.key(config.seed), index)
+    demos = rollout(key, mdp, q_values, config.demos)
+    lengths = np.asarray(demos.lengths)
+    final = np.asarray(demos.states)[np.arange(lengths.size), lengths]
+    reached = np.asarray(mdp.terminal)[final]
+    if not reached.all():
+        raise InputError(
+            f"{name}: after {config.learn_episodes} Q-learning episodes the greedy policy "
+            f"does not reach the goal ({int((~reached).sum())} of {config.demos} "
+            "demonstrations ran out of steps); raise --learn-episodes"
+        )
+    summary = {
+        "optimal_steps": optimal_steps(mdp),
+        "demonstrations": int(config.demos),
+        "mean_demonstration_length": round(float(lengths.mean()), 4),
+        "distinct_paths": len({tuple(np.asarray(demos.states)[i, : n + 1])
+                               for i, n in enumerate(lengths)}),
+        "teacher_last_10_episode_steps": np.asarray(teacher.steps[0, -10:]).tolist(),
+    }
+    return mdp, demos, summary
+
+
+def _segmentation_summary(result: SegmentationResult, first_new: int) -> dict:
+    segments = [len(result.segments(i)) for i in range(first_new, result.modes.shape[0])]
+    return {
+        "num_skills": result.num_skills,
+        "active_skills": [int(k) for k in result.active_skills],
+        "log_joint": result.log_joint,
+        "mean_segments_per_new_trajectory": round(float(np.mean(segments)), 4),
+        "births_blocked": int(result.run.get("births_blocked", 0)),
+        "sampling_seconds": result.run.get("wall_seconds"),
+    }
+
+
+def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description, config):
+    return build_options(result, trajectories, skills_mdp, jnp.asarray(domain.features),
+                         inputs, config.options, trajectory_tasks=tasks, domain=description,
+                         inputs_description=describe_inputs(domain))
+
+
+def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> dict:
+    out = {}
+    for arm, library in arms.items():
+        options = None if library is None else library.options
+        curves = train_seeds(seeds, mdp, options, config.learner())
+        steps = np.asarray(curves.steps)
+        out[arm] = {
+            "num_options": 0 if library is None else library.num_options,
+            "mean_steps_first_10_episodes": float(steps[:, : config.first_episodes].mean()),
+            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
+            "steps_per_episode": steps.tolist(),
+            "returns_per_episode": np.asarray(curves.returns).round(4).tolist(),
+        }
+    return out
+
+
+def run(config: Config, out_dir, progress: bool = False) -> dict:
+    """Run experiment 4.4, write figures, the libraries and ``results.json``; return results."""
+    out = prepare_out_dir(out_dir)
+    started = time.perf_counter()
+    domain = make_four_rooms()
+    description = {"env": domain.name, "params": dict(domain.params)}
+    skills_mdp = free_running_mdp(domain)
+    inputs = svm_inputs(domain)
+    npbrs_config = NPBRSConfig(max_skills=config.max_skills)
+    names = list(TASKS)
+
+    stages: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def lap(stage: str) -> None:
+        now = time.perf_counter()
+        stages[stage] = round(now - clock[0], 3)
+        clock[0] = now
+
+    mdps, demos, teacher = {}, {}, {}
+    for index, name in enumerate(names):
+        _say(progress, f"{name}: Q-learning ({config.learn_episodes} episodes) and "
+                       f"{config.demos} demonstrations")
+        mdps[name], demos[name], teacher[name] = _demonstrate(domain, name, index, config)
+    lap("learn_and_demonstrate")
+
+    _say(progress, "task 1: NPBRS")
+    first = segment(demos["task 1"], skills_mdp, jnp.asarray(domain.features), npbrs_config,
+                    num_chains=config.chains, num_samples=config.samples,
+                    num_warmup=config.warmup, seed=config.seed, progress_bar=progress,
+                    domain=description)
+    tasks_first = ["task 1"] * config.demos
+    build_first = _build(first, demos["task 1"], tasks_first, skills_mdp, domain, inputs,
+                         description, config)
+    lap("npbrs_task_1_and_options")
+    _say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
+    second = segment(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
+                     previous=first, previous_trajectories=demos["task 1"],
+                     num_chains=config.chains, num_samples=config.samples,
+                     num_warmup=config.warmup, seed=config.seed + 1, progress_bar=progress,
+                     domain=description)
+    both = concatenate_trajectories([demos["task 1"], demos["task 2"]])
+    tasks_both = tasks_first + ["task 2"] * config.demos
+    build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description,
+                          config)
+    lap("npbrs_task_2_and_options")
+
+    _say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
+    seeds = [config.seed + i for i in range(config.seeds)]
+    library = build_second.library
+    evaluation = {}
+    for name in names:
+        arms = {"primitives": None, "options": library}
+        if name == "task 2":
+            arms["options_after_task_1"] = build_first.library
+        evaluation[name] = _compare(mdps[name], arms, config, seeds)
+    lap("comparison")
+
+    _say(progress, "writing figures and files")
+    library.save(out / "library")
+    build_first.library.save(out / "library_after_task_1")
+    _save_segmentation(out / "segmentation", second, both, description)
+    options = describe_options(library, domain, config.max_option_steps)
+    options_first = describe_options(build_first.library, domain, config.max_option_steps)
+    _figures(out, domain, second, both, config, build_first, build_second, evaluation)
+    lap("files_and_figures")
+
+    results: dict = {
+        "tasks": {},
+        "segmentation": {"task 1": _segmentation_summary(first, 0),
+                         "task 2": _segmentation_summary(second, config.demos)},
+        "options": options,
+        "skipped_skills": build_second.skipped,
+        "merged_options": build_second.merged,
+        "options_after_task_1": options_first,
+        "library": "library",
+        "library_after_task_1": "library_after_task_1",
+    }
+    for name in names:
+        start, goal = TASKS[name]
+        results["tasks"][name] = {"start": list(CORNERS[start]), "goal": list(CORNERS[goal]),
+                                  **teacher[name], **evaluation[name]}
+    task_2 = evaluation["task 2"]
+    results["summary"] = {
+        "num_options": library.num_options,
+        "any_option_terminates_in_hallway": any(o["terminates_in_hallway"] for o in options),
+        "task_2_options_beat_primitives": (
+            task_2["options"]["mean_steps_first_10_episodes"]
+            < task_2["primitives"]["mean_steps_first_10_episodes"]
+        ),
+        **{f"{name}_mean_steps_first_10_episodes": {
+            arm: evaluation[name][arm]["mean_steps_first_10_episodes"]
+            for arm in evaluation[name]} for name in names},
+    }
+    results = {**run_metadata(config, config.seed, time.perf_counter() - started),
+               "stage_seconds": stages, "seeds": seeds, **results}
+    atomic_write_json(out / "results.json", results)
+    return results
+
+
+def _save_segmentation(directory: Path, result: SegmentationResult, trajectories: Trajectories,
+                       description: dict) -> None:
+    """The task-2 segmentation (both tasks' trajectories), so a later run can continue it."""
+    result.save(directory)
+    save_demonstrations(directory / "demonstrations.npz",
+                        Demonstrations(description["env"], description["params"], trajectories))
+
+
+def _figures(out: Path, domain: Domain, segmentation, trajectories, config: Config,
+             build_first: OptionBuild, build_second: OptionBuild, evaluation: dict) -> None:
+    from npbrs.plotting import plot_curves, plt
+    from npbrs.skills.figures import plot_library, plot_segmented_trajectories
+
+    shown = min(config.figure_trajectories, config.demos)
+    indices = list(range(shown)) + [config.demos + i for i in range(shown)]
+    if indices:
+        titles = [f"task 1, demonstration {i}" for i in range(shown)] + [
+            f"task 2, demonstration {i}" for i in range(shown)]
+        plot_segmented_trajectories(domain, segmentation, trajectories, indices,
+                                    out / "fig4_9_segmented_trajectories.png", titles,
+                                    columns=max(shown, 1))
+    plot_library(build_second.library, domain, out / "fig4_10_options_after_task_2.png",
+                 config.max_option_steps, title="options after task 2")
+    plot_library(build_first.library, domain, out / "options_after_task_1.png",
+                 config.max_option_steps, title="options after task 1")
+    fig, axes = plt.subplots(1, len(evaluation), figsize=(5.5 * len(evaluation), 4))
+    for ax, (name, arms) in zip(np.atleast_1d(axes), evaluation.items(), strict=True):
+        plot_curves(ax, {arm: np.asarray(v["steps_per_episode"], float)
+                         for arm, v in arms.items()}, "steps per episode", log=True)
+        start, goal = TASKS[name]
+        ax.set_title(f"{name}: {start} -> {goal}")
+    fig.tight_layout()
+    atomic_savefig(fig, out / "steps_per_episode.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,175 @@
+"""Options and segmented trajectories drawn on a grid domain (dissertation Fig. 4.7, 4.9, 4.10).
+
+An option is drawn as in Fig. 4.7 / 4.10: its initiation set shaded purple, its termination
+probability beta as green concentric circles (one ring per quarter of probability, so a cell
+with beta = 1 has four rings and one with beta = 0.3 one), and its policy as arrows on the
+cells it acts in when called from its initiation set. Domains with flags (code-game-world)
+have several states per cell; a cell shows its "base" state, the one with the fewest flags
+set (all flags 0 where it exists), for the arrows, and the most of any of its states for
+initiation and beta.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Rectangle
+
+from npbrs.envs.tabular import Domain
+from npbrs.io import atomic_savefig
+from npbrs.plotting import draw_map, draw_policy, plt
+from npbrs.skills.execution import free_running_mdp, initiation_starts, option_outcomes
+from npbrs.skills.library import OptionLibrary
+
+__all__ = [
+    "base_states",
+    "draw_option",
+    "plot_library",
+    "draw_segmented_trajectory",
+    "plot_segmented_trajectories",
+]
+
+INITIATION_COLOR = "tab:purple"
+TERMINATION_COLOR = "tab:green"
+RING_LEVELS = (0.25, 0.5, 0.75, 1.0)
+
+
+def _cell_index(domain: Domain) -> np.ndarray:
+    """int[num_states]: the row of ``domain.cells`` of every state."""
+    lookup = {(int(r), int(c)): i for i, (r, c) in enumerate(domain.cells)}
+    return np.array([lookup[(int(r), int(c))] for r, c in domain.positions])
+
+
+def base_states(domain: Domain) -> np.ndarray:
+    """int[num_cells]: per cell, its state with the fewest flags set (lowest index on ties)."""
+    cell_of = _cell_index(domain)
+    flags = np.asarray(domain.state_table[:, 2:]).sum(axis=1) if domain.state_table.shape[1] > 2 \
+        else np.zeros(domain.num_states)
+    order = np.lexsort((np.arange(domain.num_states), flags, cell_of))
+    first = np.ones(order.size, bool)
+    first[1:] = cell_of[order][1:] != cell_of[order][:-1]
+    return order[first]
+
+
+def _per_cell_max(domain: Domain, values) -> np.ndarray:
+    out = np.zeros(len(domain.cells))
+    np.maximum.at(out, _cell_index(domain), np.asarray(values, float))
+    return out
+
+
+def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
+                acting=None):
+    """One option on the map.
+
+    Args:
+        initiation: bool[S]; policy: int[S]; termination: float[S] (beta).
+        acting: bool[S], the states to draw arrows on (default: the initiation set).
+    """
+    draw_map(ax, domain, title)
+    cells = np.asarray(domain.cells)
+    start = _per_cell_max(domain, initiation) > 0
+    for r, c in cells[start]:
+        ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, color=INITIATION_COLOR, alpha=0.35,
+                               linewidth=0))
+    beta = _per_cell_max(domain, termination)
+    for (r, c), b in zip(cells, beta, strict=True):
+        for level in RING_LEVELS:
+            if b >= level - 1e-6:
+                ax.add_patch(Circle((c, r), 0.45 * level, fill=False, linewidth=1.2,
+                                    edgecolor=TERMINATION_COLOR))
+    acting = np.asarray(initiation if acting is None else acting, bool)
+    base = base_states(domain)
+    shown = acting[base]
+    if shown.any():
+        draw_policy(ax, cells[shown], np.asarray(policy)[base][shown], scale=0.4)
+    return ax
+
+
+def plot_library(library: OptionLibrary, domain: Domain, path, max_steps: int = 100,
+                 columns: int = 4, title: str | None = None):
+    """One panel per option; arrows where the option acts when called (exact, from its
+    initiation set, until it stops or after ``max_steps``). Written atomically to ``path``."""
+    library.check(domain.num_states, domain.num_actions)
+    count = max(library.num_options, 1)
+    columns = min(columns, count)
+    rows = int(np.ceil(count / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(max(3.8 * columns, 6.0), 4.0 * rows),
+                             squeeze=False)
+    if library.num_options:
+        outcomes = option_outcomes(library.options, free_running_mdp(domain), max_steps,
+                                   initiation_starts(library.options))
+        acting = outcomes.visits[:, 0, :] > 1e-3
+    for k, ax in enumerate(axes.ravel()):
+        if k >= library.num_options:
+            ax.axis("off")
+            continue
+        initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
+        record = library.provenance[k]
+        tasks = ", ".join(record.get("tasks", []))
+        label = f"{k}: {library.names[k]}" + (f"\n({tasks})" if tasks else "")
+        draw_option(ax, domain, initiation, policy, termination, label, acting[k])
+    if not library.num_options:
+        axes[0, 0].set_title("empty library")
+    handles = [
+        Rectangle((0, 0), 1, 1, color=INITIATION_COLOR, alpha=0.35, label="initiation set"),
+        Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor=TERMINATION_COLOR,
+               linestyle="none", label="termination beta (rings per 0.25)"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, fontsize="small")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97 if title else 1))
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _skill_colors(skills) -> dict[int, tuple]:
+    palette = plt.get_cmap("tab10")
+    return {int(k): palette(i % 10) for i, k in enumerate(sorted(set(int(s) for s in skills)))}
+
+
+def draw_segmented_trajectory(ax, domain: Domain, states, modes, colors: dict, title=None):
+    """A trajectory's path (states int[T + 1], modes int[T]) coloured by skill segment."""
+    draw_map(ax, domain, title)
+    positions = np.asarray(domain.positions)[np.asarray(states)]
+    rng = np.random.default_rng(0)  # fixed jitter: revisits stay visible, drawings repeat
+    jitter = rng.uniform(-0.12, 0.12, size=positions.shape)
+    xy = positions[:, ::-1] + jitter
+    for t, z in enumerate(np.asarray(modes)):
+        ax.plot(xy[t:t + 2, 0], xy[t:t + 2, 1], color=colors[int(z)], linewidth=2.5)
+    switches = np.flatnonzero(np.diff(np.asarray(modes))) + 1
+    ax.scatter(xy[switches, 0], xy[switches, 1], s=40, c="k", zorder=3, marker="|")
+    ax.scatter([xy[0, 0]], [xy[0, 1]], s=60, c="k", marker="o", zorder=3)
+    ax.scatter([xy[-1, 0]], [xy[-1, 1]], s=120, c="gold", marker="*", edgecolors="k", zorder=3)
+
+
+def plot_segmented_trajectories(domain: Domain, segmentation, trajectories, indices, path,
+                                titles=None, columns: int = 4):
+    """Fig. 4.9: the chosen segmentation of the given trajectories, one panel each."""
+    indices = [int(i) for i in indices]
+    states = np.asarray(trajectories.states)
+    lengths = np.asarray(segmentation.lengths)
+    modes = np.asarray(segmentation.modes)
+    used = np.concatenate([modes[i, : lengths[i]] for i in indices]) if indices else []
+    colors = _skill_colors(used)
+    columns = max(1, min(columns, len(indices)))
+    rows = max(1, int(np.ceil(len(indices) / columns)))
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 3.4 * rows), squeeze=False)
+    for j, ax in enumerate(axes.ravel()):
+        if j >= len(indices):
+            ax.axis("off")
+            continue
+        i = indices[j]
+        title = titles[j] if titles else f"trajectory {i}"
+        draw_segmented_trajectory(ax, domain, states[i, : lengths[i] + 1],
+                                  modes[i, : lengths[i]], colors, title)
+    handles = [Line2D([], [], color=c, linewidth=2.5, label=f"skill {k}")
+               for k, c in colors.items()]
+    if handles:
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6),
+                   frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return path

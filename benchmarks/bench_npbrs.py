@@ -29,8 +29,7 @@ import numpy as np
 from npbrs.bphmm import NPBRSConfig, NPBRSKernel, initial_state, prepare_data
 from npbrs.bphmm.chains import init_chains, run_chains
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
-from npbrs.commands.synth import skill_mdp
-from npbrs.envs import make_code_game_world, make_four_rooms
+from npbrs.envs import free_running_mdp, make_code_game_world, make_four_rooms
 
 
 def problem(name: str, seed: int):
@@ -44,7 +43,7 @@ def problem(name: str, seed: int):
                  domain.encode((11, 11, 0, 0, 0, 0, 1, 1, 1)),
                  domain.encode((1, 11, 0, 0, 0, 0, 0, 0, 0))]
         n, t = 1000, 60
-    mdp = skill_mdp(domain)
+    mdp = free_running_mdp(domain)
     rewards = goal_rewards(domain.num_states, goals, 5.0)
     demos = synthetic_demonstrations(jax.random.key(seed), mdp, rewards, n, t, 0.02)
     return domain, mdp, demos

@@ -12,9 +12,9 @@ import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult
 from npbrs.bphmm.state import NPBRSConfig
-from npbrs.envs import ROOMS, make_four_rooms
+from npbrs.envs import ROOMS, free_running_mdp, make_four_rooms
 from npbrs.rl.trajectories import trajectories_from_lists
-from npbrs.skills import free_running_mdp, svm_inputs
+from npbrs.skills import svm_inputs
 
 DOMAIN = make_four_rooms()
 MDP = free_running_mdp(DOMAIN)

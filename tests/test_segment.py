@@ -10,12 +10,11 @@ import pytest
 from npbrs.bphmm.segment import SegmentationResult, hamming_distance, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
-from npbrs.commands.synth import skill_mdp
-from npbrs.envs import make_four_rooms
+from npbrs.envs import free_running_mdp, make_four_rooms
 from npbrs.errors import InputError
 
 DOMAIN = make_four_rooms()
-MDP = skill_mdp(DOMAIN)
+MDP = free_running_mdp(DOMAIN)
 GOALS = {name: DOMAIN.encode(cell) for name, cell in
          {"A": (1, 1), "B": (11, 11), "C": (1, 11)}.items()}
 

@@ -10,10 +10,9 @@ import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import MOVES, NPBRSConfig
-from npbrs.commands.synth import skill_mdp
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
 from npbrs.diagnostics import convergence_report, plot_traces
-from npbrs.envs import DOMAINS, make_domain
+from npbrs.envs import DOMAINS, free_running_mdp, make_domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
 from npbrs.rl.trajectories import concatenate_trajectories
@@ -62,7 +61,7 @@ def run(args) -> int:
         config = previous.config
     out = prepare_out_dir(args.out)
     result = segment(
-        demos.trajectories, skill_mdp(domain), jnp.asarray(domain.features), config,
+        demos.trajectories, free_running_mdp(domain), jnp.asarray(domain.features), config,
         previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
         num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
         reference_modes=demos.true_z, progress_bar=True, domain=description,

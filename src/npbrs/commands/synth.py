@@ -7,8 +7,7 @@ import numpy as np
 
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
 from npbrs.demos import Demonstrations, save_demonstrations
-from npbrs.envs import DOMAINS, make_domain
-from npbrs.envs.tabular import TabularMDP
+from npbrs.envs import DOMAINS, free_running_mdp, make_domain
 from npbrs.errors import InputError
 
 HELP = "write synthetic demonstrations of K skills with the true segmentation (JSON or .npz)"
@@ -27,13 +26,6 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=0)
 
 
-def skill_mdp(domain) -> TabularMDP:
-    """The domain's dynamics with no terminal state and a uniform start: the skills' MDP."""
-    return TabularMDP.create(domain.next_states, domain.next_probs, 0.0,
-                             np.zeros(domain.num_states, bool),
-                             np.full(domain.num_states, 1.0 / domain.num_states))
-
-
 def run(args) -> int:
     for name in ("skills", "trajectories", "length"):
         if getattr(args, name) < 1:
@@ -48,8 +40,9 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     goals = rng.choice(domain.num_states, size=args.skills, replace=False)
     rewards = goal_rewards(domain.num_states, goals, args.reward)
-    synthetic = synthetic_demonstrations(jax.random.key(args.seed), skill_mdp(domain), rewards,
-                                         args.trajectories, args.length, args.switch_prob)
+    synthetic = synthetic_demonstrations(jax.random.key(args.seed), free_running_mdp(domain),
+                                         rewards, args.trajectories, args.length,
+                                         args.switch_prob)
     demos = Demonstrations(args.env, dict(domain.params), synthetic.trajectories,
                            np.asarray(synthetic.true_modes))
     save_demonstrations(args.out, demos)

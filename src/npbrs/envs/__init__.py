@@ -11,7 +11,14 @@ from npbrs.envs.gridworld import (
 )
 from npbrs.envs.registry import DOMAINS, make_domain
 from npbrs.envs.tabular import Domain, TabularMDP
-from npbrs.envs.tasks import CURRICULUM, StateSet, Task, curriculum_task, make_mdp
+from npbrs.envs.tasks import (
+    CURRICULUM,
+    StateSet,
+    Task,
+    curriculum_task,
+    free_running_mdp,
+    make_mdp,
+)
 
 __all__ = [
     "CODE_GAME_ACTIONS",
@@ -31,5 +38,6 @@ __all__ = [
     "make_domain",
     "make_four_rooms",
     "make_grid_world",
+    "free_running_mdp",
     "make_mdp",
 ]

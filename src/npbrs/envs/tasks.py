@@ -91,6 +91,14 @@ class Task:
     max_steps: int = 1000
 
 
+def free_running_mdp(domain: Domain) -> TabularMDP:
+    """The domain's dynamics with no terminal state and a uniform start: the MDP of skills
+    (a skill's policy is defined everywhere and a segment may end anywhere)."""
+    return TabularMDP.create(domain.next_states, domain.next_probs, 0.0,
+                             np.zeros(domain.num_states, bool),
+                             np.full(domain.num_states, 1.0 / domain.num_states))
+
+
 def make_mdp(domain: Domain, task: Task, max_steps: int | None = None) -> TabularMDP:
     """Bind a task to a domain: rewards r(s, a, s'), terminal goal set, uniform start set."""
     goal = task.goal.mask(domain)

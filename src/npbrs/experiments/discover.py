@@ -43,7 +43,15 @@ import numpy as np
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.demos import Demonstrations, save_demonstrations
-from npbrs.envs import CORNERS, HALLWAYS, StateSet, Task, make_four_rooms, make_mdp
+from npbrs.envs import (
+    CORNERS,
+    HALLWAYS,
+    StateSet,
+    Task,
+    free_running_mdp,
+    make_four_rooms,
+    make_mdp,
+)
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
 from npbrs.io import atomic_savefig, atomic_write_json, prepare_out_dir, run_metadata
@@ -55,7 +63,6 @@ from npbrs.skills import (
     OptionsConfig,
     build_options,
     describe_inputs,
-    free_running_mdp,
     initiation_starts,
     option_outcomes,
     svm_inputs,

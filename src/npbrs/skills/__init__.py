@@ -11,7 +11,6 @@ and its JSON + npz file format), `execution` (exact outcomes of calling an optio
 from npbrs.skills.duplicates import duplicate_groups, merge_duplicates
 from npbrs.skills.execution import (
     OptionOutcomes,
-    free_running_mdp,
     initiation_starts,
     option_outcomes,
     state_starts,
@@ -40,7 +39,6 @@ __all__ = [
     "describe_inputs",
     "duplicate_groups",
     "fit_region",
-    "free_running_mdp",
     "greedy_policies",
     "initiation_starts",
     "merge_duplicates",

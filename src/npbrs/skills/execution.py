@@ -21,13 +21,12 @@ from typing import NamedTuple
 import numpy as np
 from scipy import sparse
 
-from npbrs.envs.tabular import Domain, TabularMDP
+from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.rl.options import Options
 
 __all__ = [
     "OptionOutcomes",
-    "free_running_mdp",
     "option_outcomes",
     "initiation_starts",
     "state_starts",
@@ -40,13 +39,6 @@ class OptionOutcomes(NamedTuple):
     duration: np.ndarray
     end: np.ndarray
     visits: np.ndarray
-
-
-def free_running_mdp(domain: Domain) -> TabularMDP:
-    """The domain's dynamics with no terminal state and a uniform start (the skills' MDP)."""
-    return TabularMDP.create(domain.next_states, domain.next_probs, 0.0,
-                             np.zeros(domain.num_states, bool),
-                             np.full(domain.num_states, 1.0 / domain.num_states))
 
 
 def initiation_starts(options: Options) -> np.ndarray:

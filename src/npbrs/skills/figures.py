@@ -15,10 +15,11 @@ import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
+from npbrs.envs import free_running_mdp
 from npbrs.envs.tabular import Domain
 from npbrs.io import atomic_savefig
 from npbrs.plotting import draw_map, draw_policy, plt
-from npbrs.skills.execution import free_running_mdp, initiation_starts, option_outcomes
+from npbrs.skills.execution import initiation_starts, option_outcomes
 from npbrs.skills.library import OptionLibrary
 
 __all__ = [

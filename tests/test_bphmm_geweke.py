@@ -55,8 +55,8 @@ from npbrs.bphmm.likelihood import (
     transition_weights_log_prior,
 )
 from npbrs.bphmm.state import GammaPrior
-from npbrs.envs import TabularMDP
 from npbrs.irl.maxent import SoftVIConfig
+from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
@@ -79,15 +79,6 @@ CONFIG = NPBRSConfig(
     birth_proposal="prior",
     hyper_step_size=0.4,
 )
-
-
-def ring_mdp(num_states: int = 3) -> TabularMDP:
-    next_states = np.zeros((num_states, 3, 1), np.int32)
-    for s in range(num_states):
-        next_states[s, :, 0] = [(s - 1) % num_states, s, (s + 1) % num_states]
-    return TabularMDP.create(next_states, np.ones((num_states, 3, 1)), 0.0,
-                             np.zeros(num_states, bool), np.ones(num_states) / num_states,
-                             max_steps=10)
 
 
 MDP = ring_mdp()

@@ -37,10 +37,10 @@ from npbrs.bphmm import (
     prepare_data,
     simulate,
 )
-from npbrs.envs import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
+from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
@@ -57,16 +57,7 @@ CONFIG = NPBRSConfig(
 FEATURES = np.array([[1, 1, 0, 0, 0], [0, 1, 1, 0, 0], [1, 0, 1, 0, 0], [1, 1, 1, 0, 0]], bool)
 
 
-def ring_mdp() -> TabularMDP:
-    next_states = np.zeros((NUM_STATES, 3, 1), np.int32)
-    for s in range(NUM_STATES):
-        next_states[s, :, 0] = [(s - 1) % NUM_STATES, s, (s + 1) % NUM_STATES]
-    return TabularMDP.create(next_states, np.ones((NUM_STATES, 3, 1)), 0.0,
-                             np.zeros(NUM_STATES, bool), np.ones(NUM_STATES) / NUM_STATES,
-                             max_steps=20)
-
-
-MDP = ring_mdp()
+MDP = ring_mdp(NUM_STATES, max_steps=20)
 REWARD_FEATURES = np.eye(NUM_STATES, dtype=np.float32)
 
 

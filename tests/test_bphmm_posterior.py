@@ -45,8 +45,8 @@ from scipy.special import gammaln, logsumexp
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initial_state, sweep
 from npbrs.bphmm.likelihood import skill_log_policies
 from npbrs.bphmm.moves import sample_transition_weights
-from npbrs.envs import TabularMDP
 from npbrs.irl.maxent import SoftVIConfig
+from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
@@ -71,15 +71,6 @@ STATES = np.array([[0, 1, 2, 0], [1, 1, 0, 0]], np.int32)
 ACTIONS = np.array([[2, 2, 2], [1, 0, 1]], np.int32)
 # Skill k's reward is 1.5 at state k: three distinct policies.
 REWARD_WEIGHTS = 1.5 * np.eye(MAX_SKILLS, dtype=np.float32)
-
-
-def ring_mdp(num_states: int = 3) -> TabularMDP:
-    next_states = np.zeros((num_states, 3, 1), np.int32)
-    for s in range(num_states):
-        next_states[s, :, 0] = [(s - 1) % num_states, s, (s + 1) % num_states]
-    return TabularMDP.create(next_states, np.ones((num_states, 3, 1)), 0.0,
-                             np.zeros(num_states, bool), np.ones(num_states) / num_states,
-                             max_steps=10)
 
 
 def make_data(states, actions) -> NPBRSData:

@@ -52,9 +52,9 @@ from npbrs.bphmm.moves.flips import flip_log_ratio
 from npbrs.bphmm.moves.hyperparameters import modes_log_marginal
 from npbrs.bphmm.slots import grow_slots
 from npbrs.bphmm.state import GammaPrior
-from npbrs.envs import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.maxent import SoftVIConfig
+from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
@@ -81,15 +81,6 @@ CONFIGS = {
 }
 
 
-def ring_mdp() -> TabularMDP:
-    next_states = np.zeros((NUM_STATES, NUM_ACTIONS, 1), np.int32)
-    for s in range(NUM_STATES):
-        next_states[s, :, 0] = [(s - 1) % NUM_STATES, s, (s + 1) % NUM_STATES]
-    return TabularMDP.create(next_states, np.ones((NUM_STATES, NUM_ACTIONS, 1)), 0.0,
-                             np.zeros(NUM_STATES, bool), np.ones(NUM_STATES) / NUM_STATES,
-                             max_steps=10)
-
-
 def make_data(rng) -> NPBRSData:
     states = rng.integers(0, NUM_STATES, (N, T + 1)).astype(np.int32)
     actions = rng.integers(0, NUM_ACTIONS, (N, T)).astype(np.int32)
@@ -105,7 +96,7 @@ def make_data(rng) -> NPBRSData:
         # any fixed pool makes q_i a fixed density; random centres, two per trajectory
         birth_pool=jnp.asarray(rng.normal(size=(num_pool, DIM)), jnp.float32),
         birth_sets=jnp.asarray(rng.integers(0, num_pool, (N, 2)), jnp.int32),
-        mdp=ring_mdp(),
+        mdp=ring_mdp(NUM_STATES),
         reward_features=jnp.asarray(rng.normal(size=(NUM_STATES, DIM)), jnp.float32),
     )
 

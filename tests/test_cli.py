@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from interrupt import InterruptAt
 from npbrs.cli import main
 from npbrs.experiments.hallway_options import Config, run
 
@@ -97,32 +98,17 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     assert err.count("\n") == 3 and "Traceback" not in err
 
 
-class _InterruptAt:
-    """A progress bar that raises KeyboardInterrupt (as Ctrl-C would) at its n-th update."""
-
-    def __init__(self, n):
-        self.n = n
-
-    def update(self, _):
-        self.n -= 1
-        if self.n == 0:
-            raise KeyboardInterrupt
-
-    def close(self):
-        pass
-
-
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
     command = ["segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "5"]
     # during the warmup: exit 130, one line, nothing written
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
     capsys.readouterr()
     assert main([*command, "--warmup", "2", "--out", str(tmp_path / "early")]) == 130
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "interrupted" in err
     assert not any((tmp_path / "early").iterdir())
     # after the first block of draws: the draws so far are written and marked
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
     assert main([*command, "--warmup", "0", "--out", str(tmp_path / "late")]) == 0
     assert "interrupted after 5 of 5" in capsys.readouterr().out
     summary = json.loads((tmp_path / "late" / "summary.json").read_text())

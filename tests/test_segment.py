@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+from interrupt import InterruptAt
 from npbrs.bphmm.segment import SegmentationResult, hamming_distance, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
@@ -152,24 +153,6 @@ def test_segment_rejects_bad_input(first_run):
         segment(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
 
 
-class _InterruptAt:
-    """A progress bar that raises KeyboardInterrupt (as Ctrl-C would) at its n-th update."""
-
-    def __init__(self, n):
-        self.n, self.total = n, 0
-
-    def update(self, _):
-        self.n -= 1
-        if self.n == 0:
-            raise KeyboardInterrupt
-
-    def refresh(self):
-        pass
-
-    def close(self):
-        pass
-
-
 def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypatch):
     data, first, _ = first_run
     config = first.config  # compiled already by the fixture
@@ -177,12 +160,12 @@ def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypat
     kwargs = dict(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
                   max_skills_limit=config.max_skills, reference_modes=data.true_modes)
     # Update 1 ends the warmup block, update 2 the first block of 25 draws.
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(2))
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(2))
     result = segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)
     assert result.run["interrupted"] and result.run["num_samples"] == 25
     assert result.draws["log_joint"].shape == (2, 25)
     assert result.proposed.shape[:2] == (2, 25) and np.isfinite(result.log_joint)
 
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: _InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
     with pytest.raises(KeyboardInterrupt):
         segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)

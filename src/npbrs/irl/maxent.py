@@ -764,10 +764,7 @@ def combine_demonstrations(demonstrations) -> tuple[Trajectories, jax.Array]:
     demonstrations = list(demonstrations)
     if not demonstrations:
         raise InputError("no problems given: pass one Trajectories per problem")
-    for k, d in enumerate(demonstrations):
-        if not isinstance(d, Trajectories):
-            raise InputError(f"problem {k}: expected a Trajectories, got {type(d).__name__}")
-    stacked = concatenate_trajectories(demonstrations)
+    stacked = concatenate_trajectories(demonstrations)  # checks every part is a Trajectories
     max_length = stacked.max_length
     sizes = [d.num_trajectories for d in demonstrations]
     owner = np.repeat(np.arange(len(sizes)), sizes)

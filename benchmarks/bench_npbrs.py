@@ -20,6 +20,7 @@ separately. The reference point is the NPBRS paper's 10 chains of 40 minutes eac
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import arviz as az
@@ -71,6 +72,7 @@ def main():
     parser.add_argument("--max-seconds", type=float, default=600.0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # progress lines also when redirected
 
     domain, mdp, demos = problem(args.problem, args.seed)
     config = NPBRSConfig()

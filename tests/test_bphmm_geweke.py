@@ -51,7 +51,7 @@ from npbrs.bphmm.kernel import segments_per_trajectory
 from npbrs.bphmm.likelihood import (
     emissions_log_likelihood,
     modes_log_prob,
-    skill_log_policies,
+    skill_tables,
     transition_weights_log_prior,
 )
 from npbrs.bphmm.state import GammaPrior
@@ -128,12 +128,14 @@ def summaries(state: NPBRSState, data: NPBRSData) -> dict:
 
 
 def state_from_truth(truth, data) -> NPBRSState:
+    table, values = skill_tables(data, truth["reward_weights"], CONFIG)
     return NPBRSState(
         features=truth["features"],
         transition_weights=jnp.maximum(truth["transition_weights"], jnp.finfo(jnp.float32).tiny),
         modes=truth["modes"],
         reward_weights=truth["reward_weights"],
-        log_policies=skill_log_policies(data, truth["reward_weights"], CONFIG),
+        log_policies=table,
+        soft_values=values,
         mass=truth["mass"],
         alpha=truth["alpha"],
         kappa=truth["kappa"],

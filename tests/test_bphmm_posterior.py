@@ -26,14 +26,17 @@ with no autocorrelation or burn-in to account for. The state is tested after 1 s
 after the last sweep. (ii) *Convergence*: chains started from NPBRS's default state (one
 global skill, slot 0) are tested after the last sweep. Each χ² test uses the p-value
 threshold 1e-3 (categories with expected count < 5 merged); 4 statistics (F, K⁺, z_0, z_1)
-x 3 samples = 12 tests, a family-wise false-alarm rate <= 1.2% (Bonferroni). The η update
-is tested on its own by KS tests (see its test).
+x 3 samples = 12 tests per variant; the default run has two variants (every trajectory
+proposes a birth or death each sweep; one random trajectory does, the path large data sets
+take), 24 tests, a family-wise false-alarm rate <= 2.4% (Bonferroni). The η update is
+tested on its own by KS tests (see its test).
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -43,7 +46,7 @@ from scipy import stats
 from scipy.special import gammaln, logsumexp
 
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initial_state, sweep
-from npbrs.bphmm.likelihood import skill_log_policies
+from npbrs.bphmm.likelihood import skill_log_policies, skill_tables
 from npbrs.bphmm.moves import sample_transition_weights
 from npbrs.irl.maxent import SoftVIConfig
 from ring_mdp import ring_mdp
@@ -51,8 +54,8 @@ from ring_mdp import ring_mdp
 pytestmark = pytest.mark.exact
 
 # (chains per group, sweeps); the large variant is marked slow
-SIZES = {"default": (1500, 20), "large": (6000, 40)}
-P_THRESHOLD = 1e-3  # per χ² test; 12 tests -> family-wise false-alarm rate <= 1.2%
+SIZES = {"default": (1500, 20), "births on a subset": (1500, 20), "large": (6000, 40)}
+P_THRESHOLD = 1e-3  # per χ² test; 24 tests -> family-wise false-alarm rate <= 2.4%
 
 MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 1.0, 1.0, 2.0
 MAX_SKILLS = 3
@@ -207,12 +210,14 @@ def problem():
 
 def batched_state(features, modes, eta, table, data):
     c = features.shape[0]
+    values = skill_tables(data, REWARD_WEIGHTS, CONFIG)[1]
     state = NPBRSState(
         features=jnp.asarray(features, bool),
         transition_weights=jnp.asarray(eta, jnp.float32),
         modes=jnp.asarray(modes, jnp.int32),
         reward_weights=jnp.broadcast_to(jnp.asarray(REWARD_WEIGHTS), (c, *REWARD_WEIGHTS.shape)),
         log_policies=jnp.broadcast_to(jnp.asarray(table), (c, *table.shape)),
+        soft_values=jnp.broadcast_to(values, (c, *values.shape)),
         mass=jnp.full(c, MASS, jnp.float32),
         alpha=jnp.full(c, ALPHA, jnp.float32),
         kappa=jnp.full(c, KAPPA, jnp.float32),
@@ -222,9 +227,14 @@ def batched_state(features, modes, eta, table, data):
 
 
 @pytest.fixture(scope="module",
-                params=["default", pytest.param("large", marks=pytest.mark.slow)])
+                params=["default", "births on a subset",
+                        pytest.param("large", marks=pytest.mark.slow)])
 def chains(problem, request):
     num_chains, num_sweeps = SIZES[request.param]
+    # "births on a subset": one random trajectory of the two proposes a birth or death per
+    # sweep (the path large data sets take).
+    config = (replace(CONFIG, birth_death_per_sweep=1) if request.param == "births on a subset"
+              else CONFIG)
     data, table, features, modes, probabilities = problem
     rng = np.random.default_rng(20240604)
     # (i) stationary start: exact posterior draws of (F, z), η from its exact conditional.
@@ -239,7 +249,7 @@ def chains(problem, request):
         rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(num_chains, 2, 3, 3)), jnp.float32))
     keys = jax.random.split(jax.random.key(1), 2 * num_chains)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stationary, default)
-    out_features, out_modes, accepted = run_chains(keys, both, data, CONFIG, num_sweeps)
+    out_features, out_modes, accepted = run_chains(keys, both, data, config, num_sweeps)
     return (np.asarray(out_features), np.asarray(out_modes), np.asarray(accepted),
             num_chains)
 

@@ -35,7 +35,7 @@ from scipy import stats
 from scipy.special import gammaln
 
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initial_state, sweep
-from npbrs.bphmm.likelihood import skill_log_policies
+from npbrs.bphmm.likelihood import skill_tables
 from npbrs.envs import TabularMDP
 from npbrs.irl.maxent import SoftVIConfig
 
@@ -129,7 +129,7 @@ def draws():
     start_f = matrices[rng.choice(len(matrices), size=NUM_CHAINS, p=probabilities)]
     eta, modes = prior_draws(rng, start_f)
     weights = jnp.zeros((MAX_SKILLS, 1), jnp.float32)
-    table = skill_log_policies(data, weights, CONFIG)
+    table, values = skill_tables(data, weights, CONFIG)
     c = NUM_CHAINS
     stationary = NPBRSState(
         features=jnp.asarray(start_f),
@@ -137,6 +137,7 @@ def draws():
         modes=jnp.asarray(modes),
         reward_weights=jnp.broadcast_to(weights, (c, *weights.shape)),
         log_policies=jnp.broadcast_to(table, (c, *table.shape)),
+        soft_values=jnp.broadcast_to(values, (c, *values.shape)),
         mass=jnp.full(c, MASS, jnp.float32),
         alpha=jnp.full(c, ALPHA, jnp.float32),
         kappa=jnp.full(c, KAPPA, jnp.float32),

@@ -39,6 +39,7 @@ from npbrs.bphmm.likelihood import (
     emissions_log_likelihood,
     modes_log_prob,
     skill_log_policies,
+    skill_tables,
     trajectory_log_marginal,
 )
 from npbrs.bphmm.moves.birth_death import (
@@ -119,12 +120,14 @@ def random_modes(rng, features):
 def random_state(rng, data, config) -> NPBRSState:
     features = random_features(rng)
     weights = rng.normal(size=(K, DIM)).astype(np.float32)
+    table, values = skill_tables(data, weights, config)
     return NPBRSState(
         features=jnp.asarray(features),
         transition_weights=jnp.asarray(rng.gamma(1.5, size=(N, K, K)) + 0.05, jnp.float32),
         modes=jnp.asarray(random_modes(rng, features)),
         reward_weights=jnp.asarray(weights),
-        log_policies=skill_log_policies(data, weights, config),
+        log_policies=table,
+        soft_values=values,
         mass=jnp.float32(rng.uniform(0.5, 2.0)),
         alpha=jnp.float32(rng.uniform(0.5, 2.0)),
         kappa=jnp.float32(rng.uniform(0.5, 4.0)),
@@ -417,9 +420,11 @@ def test_batched_birth_death_candidates_equal_the_ratio_function(problem):
         counts = np.asarray(state.features).sum(axis=0)
         unique = np.asarray(state.features) & (counts == 1)
         dying = np.argmax(unique, axis=1)
-        current, births, deaths = jax.jit(_candidate_marginals)(state, data, None,
-                                                                jnp.asarray(dying))
-        for i in range(N):
+        # The proposers in a shuffled order, so positions p differ from trajectories i.
+        proposers = np.array([2, 0, 1])
+        current, births, deaths = jax.jit(_candidate_marginals)(
+            state, data, jnp.asarray(proposers), None, jnp.asarray(dying[proposers]))
+        for p, i in enumerate(proposers):
             for slot, is_birth in [(j, True) for j in np.flatnonzero(counts == 0)] + (
                 [(int(dying[i]), False)] if unique[i].any() and state.features[i].sum() > 1
                 else []
@@ -427,10 +432,10 @@ def test_batched_birth_death_candidates_equal_the_ratio_function(problem):
                 column = state.log_policies[..., slot]
                 expected = jit_birth_death_log_ratio(state, data, config, i, is_birth, slot,
                                                      state.reward_weights[slot], column)
-                candidate = births[i, slot] if is_birth else deaths[i]
+                candidate = births[p, slot] if is_birth else deaths[p]
                 terms = birth_death_terms(state, data, config, i, is_birth, slot,
                                           state.reward_weights[slot])
-                got = float(candidate - current[i] + terms)
+                got = float(candidate - current[p] + terms)
                 assert got == pytest.approx(float(expected), abs=ATOL)
 
 

@@ -20,6 +20,7 @@ from npbrs.irl import (
     log_likelihood,
     log_likelihood_and_gradient,
     log_policies,
+    log_policies_and_values,
     maxent_irl,
     maxent_irl_from_counts,
     soft_value_iteration,
@@ -194,6 +195,30 @@ def test_feature_counts_sum_to_the_number_of_steps():
     # The same counts from expected_arrival_counts started at the demonstrations' starts.
     arrivals = expected_arrival_counts(mdp, log_pi, jnp.asarray(starts), discount=1.0)
     np.testing.assert_allclose(arrivals, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_warm_started_tables_equal_cold_ones():
+    """log_policies_and_values from nearby weights' values reaches the same fixed point,
+    in fewer sweeps (the sampler's warm start): same log-policies and values as a cold
+    soft value iteration, to its tolerance."""
+    domain = make_four_rooms()
+    mdp = make_mdp(domain, Task("g", StateSet(None), StateSet((11, 1))))
+    features = jnp.asarray(domain.features)
+    config = SoftVIConfig(discount=0.9, tolerance=1e-6)
+    weights = jax.random.normal(jax.random.key(0), (3, domain.num_features))
+    nearby = weights + 0.05 * jax.random.normal(jax.random.key(1), weights.shape)
+    _, start = log_policies_and_values(mdp, features, nearby, config)
+    warm_table, warm_values = log_policies_and_values(mdp, features, weights, config, start)
+    cold = soft_value_iteration(mdp, features @ weights.T, config)
+    # Each solve stops within tol * max(1, |V|) * gamma / (1 - gamma) of the fixed point; a
+    # difference of two solves doubles that, and log pi = tau (Q - V) doubles it again.
+    bound = 2 * config.tolerance * max(1.0, float(jnp.max(jnp.abs(cold.values)))) * 9.0
+    np.testing.assert_allclose(warm_values, cold.values, rtol=0, atol=bound)
+    np.testing.assert_allclose(warm_table, log_policies(mdp, features, weights, config),
+                               rtol=0, atol=2 * bound)
+    with pytest.raises(InputError, match="initial_values must have shape"):
+        maxent_irl_from_counts(mdp, features, jnp.zeros((mdp.num_states, 4, 3)), jnp.ones(3),
+                               MaxEntConfig(soft_vi=config), initial_values=start[:, :2])
 
 
 def test_batch_gives_the_same_answers_as_one_problem_at_a_time():
@@ -443,7 +468,7 @@ def test_blocked_feature_matching_fit_matches_the_plain_loop(monkeypatch):
                           stop_rule="step", gradient="feature-matching")  # fmt: skip
     counts, num_demos = state_action_counts(mdp, demos)
     features = jnp.asarray(domain.features)
-    args = (mdp, features, counts, num_demos, jnp.zeros((1, domain.num_features)))
+    args = (mdp, features, counts, num_demos, jnp.zeros((1, domain.num_features)), None)
     blocked = maxent.maxent_irl_from_counts(*args[:4], config)
     monkeypatch.setattr(maxent, "_BLOCKED_MAX_STATES", 0)
     plain = jax.jit(maxent._fit.__wrapped__, static_argnames=("config",))(*args, config)

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.likelihood import log_joint, skill_log_policies
+from npbrs.bphmm.likelihood import log_joint, skill_tables
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -142,12 +142,14 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
     shape = alpha + kappa * jnp.eye(k)
     eta = jax.random.gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
+    table, values = skill_tables(data, weights, config)
     state = NPBRSState(
         features=features,
         transition_weights=eta,
         modes=modes,
         reward_weights=weights,
-        log_policies=skill_log_policies(data, weights, config),
+        log_policies=table,
+        soft_values=values,
         mass=mass,
         alpha=alpha,
         kappa=kappa,

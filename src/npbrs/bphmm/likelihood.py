@@ -21,7 +21,7 @@ from jax.scipy.special import gammaln, logsumexp
 from npbrs.bphmm.hmm import forward_filter
 from npbrs.bphmm.ibp import ibp_log_prob
 from npbrs.bphmm.state import GammaPrior, NPBRSConfig, NPBRSData, NPBRSState
-from npbrs.irl.maxent import log_policies
+from npbrs.irl.maxent import log_policies, log_policies_and_values
 
 __all__ = [
     "emission_log_likelihoods",
@@ -29,6 +29,7 @@ __all__ = [
     "log_initial_distribution",
     "trajectory_log_marginal",
     "skill_log_policies",
+    "skill_tables",
     "gamma_log_density",
     "transition_weights_log_prior",
     "reward_weights_log_prior",
@@ -44,6 +45,13 @@ __all__ = [
 def skill_log_policies(data: NPBRSData, reward_weights, config: NPBRSConfig) -> jax.Array:
     """float[S, A, K]: log pi_k(a | s) of R_k = phi w_k by soft value iteration."""
     return log_policies(data.mdp, data.reward_features, reward_weights, config.soft_vi)
+
+
+def skill_tables(data: NPBRSData, reward_weights, config: NPBRSConfig, initial_values=None):
+    """(log-policies float[S, A, K], soft values float[S, K]) of the skills' rewards, soft
+    value iteration warm-started from ``initial_values`` (e.g. the state's cached values)."""
+    return log_policies_and_values(data.mdp, data.reward_features, reward_weights,
+                                   config.soft_vi, initial_values)
 
 
 def emission_log_likelihoods(log_policy_table, states, actions) -> jax.Array:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.likelihood import log_joint, skill_log_policies
+from npbrs.bphmm.likelihood import log_joint, skill_tables
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.errors import InputError
 
@@ -45,14 +45,14 @@ def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
     eta = jax.random.gamma(key_eta, jnp.broadcast_to(shape, (num_trajectories, new, new)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
     eta = eta.at[:, :old, :old].set(state.transition_weights)
+    new_table, new_values = skill_tables(data, new_weights, config)
     grown = NPBRSState(
         features=jnp.pad(state.features, ((0, 0), (0, extra))),
         transition_weights=eta,
         modes=state.modes,
         reward_weights=jnp.concatenate([state.reward_weights, new_weights]),
-        log_policies=jnp.concatenate(
-            [state.log_policies, skill_log_policies(data, new_weights, config)], axis=-1
-        ),
+        log_policies=jnp.concatenate([state.log_policies, new_table], axis=-1),
+        soft_values=jnp.concatenate([state.soft_values, new_values], axis=-1),
         mass=state.mass,
         alpha=state.alpha,
         kappa=state.kappa,

@@ -55,8 +55,10 @@ class NPBRSConfig:
     Langevin step; ``"fixed"``: no update), the birth proposal for new skill rewards
     (``"prior"`` or ``"data"``, the data-driven mixture of DESIGN §7: MAP fits to
     ``data_windows_per_trajectory`` windows of ``data_window`` steps of each trajectory,
-    or one shared pool of ``data_pool_size`` windows when that would take more fits), and
-    random-walk step sizes.
+    or one shared pool of ``data_pool_size`` windows when that would take more fits), how
+    many trajectories propose a birth or death per sweep (``birth_death_per_sweep``: all
+    of them up to that many, else a random subset of the non-frozen ones, so a sweep's
+    cost stays bounded on curriculum-sized data), and random-walk step sizes.
     """
 
     max_skills: int = 10
@@ -78,6 +80,7 @@ class NPBRSConfig:
     data_windows_per_trajectory: int = 2
     data_pool_size: int = 64
     data_proposal_std: float = 0.3
+    birth_death_per_sweep: int = 64
     hyper_step_size: float = 0.4
 
     def __post_init__(self):
@@ -109,7 +112,7 @@ class NPBRSConfig:
                 f"birth_proposal must be 'prior' or 'data', got {self.birth_proposal!r}"
             )
         for name in ("map_steps", "data_window", "data_windows_per_trajectory",
-                     "data_pool_size"):
+                     "data_pool_size", "birth_death_per_sweep"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
 
@@ -172,6 +175,8 @@ class NPBRSState(NamedTuple):
         reward_weights: float[K, d], w_k.
         log_policies: float[S, A, K], the emission table log pi_k(a | s) of ``reward_weights``
             (a cache, always consistent with them).
+        soft_values: float[S, K], the soft values V_k of ``reward_weights`` (a cache: the
+            warm start of the next soft value iteration of each slot).
         mass, alpha, kappa: float[] hyperparameters (gamma, alpha, kappa).
         log_joint: float[], log p(F, eta, z, w, hyperparameters, actions | states).
     """
@@ -181,6 +186,7 @@ class NPBRSState(NamedTuple):
     modes: jax.Array
     reward_weights: jax.Array
     log_policies: jax.Array
+    soft_values: jax.Array
     mass: jax.Array
     alpha: jax.Array
     kappa: jax.Array

@@ -100,6 +100,7 @@ __all__ = [
     "log_likelihood",
     "log_likelihood_and_gradient",
     "log_policies",
+    "log_policies_and_values",
     "feature_expectations",
     "expected_arrival_counts",
     "learning_rate",
@@ -858,6 +859,32 @@ def log_policies(mdp: TabularMDP, features, weights, config: SoftVIConfig) -> ja
     return out[..., 0] if single else out
 
 
+def log_policies_and_values(mdp: TabularMDP, features, weights, config: SoftVIConfig,
+                            initial_values=None) -> tuple[jax.Array, jax.Array]:
+    """(log pi float[S, A, K], V float[S, K]) of R_k = phi w_k for weights float[K, d].
+
+    `log_policies` and the soft values, with soft value iteration started from
+    ``initial_values`` (float[S, K], e.g. the values of nearby weights) instead of zeros:
+    the fixed point is the same (to the tolerance), reached in fewer sweeps. Not
+    differentiable (use `soft_value_iteration` for gradients).
+    """
+    _check_mdp(mdp)
+    features = _check_features(mdp, features)
+    weights = _check_weights(weights, features.shape[1])
+    if initial_values is None:
+        initial_values = jnp.zeros((mdp.num_states, weights.shape[0]), features.dtype)
+    return _log_policies_and_values_jit(mdp, features @ weights.T, jnp.asarray(initial_values),
+                                        config)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def _log_policies_and_values_jit(mdp, rewards, initial_values, config: SoftVIConfig):
+    q, v = _solve_soft(config, mdp, rewards, initial_values.astype(rewards.dtype))
+    log_policy = config.inverse_temperature * (q - v[:, None, :])
+    uniform = -jnp.log(jnp.asarray(mdp.num_actions, dtype=log_policy.dtype))
+    return jnp.where(mdp.terminal[:, None, None], uniform, log_policy), v
+
+
 def expected_arrival_counts(
     mdp: TabularMDP, log_policy, sources, discount: float, tolerance: float = 1e-6,
     max_iterations: int = 10_000,
@@ -964,7 +991,8 @@ class _FitState(NamedTuple):
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _fit(mdp, features, counts, num_demonstrations, initial_weights, config: MaxEntConfig):
+def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_values,
+         config: MaxEntConfig):
     soft = config.soft_vi
     tau = soft.inverse_temperature
     scale = 1.0 / num_demonstrations[:, None]  # per-demonstration objective
@@ -1022,7 +1050,8 @@ def _fit(mdp, features, counts, num_demonstrations, initial_weights, config: Max
     dtype = initial_weights.dtype
     start = _FitState(
         weights=initial_weights,
-        values=jnp.zeros((mdp.num_states, num_problems), dtype),
+        values=(jnp.zeros((mdp.num_states, num_problems), dtype) if initial_values is None
+                else initial_values.astype(dtype)),
         occupancy=jnp.where(mdp.terminal[:, None], 0.0, source).astype(dtype),
         log_likelihood=jnp.zeros(num_problems, dtype),
         gradient_max_abs=jnp.full(num_problems, jnp.inf, dtype),
@@ -1051,6 +1080,7 @@ def maxent_irl_from_counts(
     num_demonstrations,
     config: MaxEntConfig,
     initial_weights=None,
+    initial_values=None,
 ) -> MaxEntResult:
     """Fit K independent MaxEnt IRL problems given their (state, action) counts.
 
@@ -1061,6 +1091,9 @@ def maxent_irl_from_counts(
         num_demonstrations: float[K] > 0, the objective's per-problem normaliser.
         config: `MaxEntConfig`.
         initial_weights: float[K, d] warm start (zeros if ``None``).
+        initial_values: float[S, K] soft values to start the first soft value iteration
+            from (e.g. those of ``initial_weights``, from `log_policies_and_values`); only
+            the speed depends on it.
 
     Returns:
         `MaxEntResult` with a leading axis K.
@@ -1086,7 +1119,13 @@ def maxent_irl_from_counts(
         )
     if _is_concrete(num_demonstrations) and not np.all(np.asarray(num_demonstrations) > 0):
         raise InputError("num_demonstrations must be positive")
-    return _fit(mdp, features, counts, num_demonstrations, initial_weights, config)
+    if initial_values is not None:
+        initial_values = jnp.asarray(initial_values)
+        if initial_values.shape != (mdp.num_states, num_problems):
+            raise InputError(f"initial_values must have shape ({mdp.num_states}, "
+                             f"{num_problems}), got {tuple(initial_values.shape)}")
+    return _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_values,
+                config)
 
 
 def maxent_irl(

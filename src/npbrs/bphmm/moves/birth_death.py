@@ -1,6 +1,8 @@
 """Unique features: reversible-jump birth and death of skills used by one trajectory only.
 
-For each non-frozen trajectory i (random order) with u unique skills (used by i alone):
+For each proposing trajectory i (random order; all of them, or a random subset of
+``birth_death_per_sweep`` non-frozen ones on large data sets) with u unique skills (used
+by i alone):
 propose a *birth* with probability p_birth(i) (1 when no death is possible, else 1/2) or a
 *death* otherwise. A death is possible when u >= 1 and i keeps at least one skill.
 
@@ -31,7 +33,7 @@ from jax.scipy.special import logsumexp
 from npbrs.bphmm.ibp import birth_log_prior_ratio
 from npbrs.bphmm.likelihood import (
     reward_weights_log_prior,
-    skill_log_policies,
+    skill_tables,
     trajectory_log_marginal,
 )
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
@@ -149,18 +151,22 @@ def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i
 _marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
 
 
-def _candidate_marginals(state: NPBRSState, data: NPBRSData, born_columns, dying):
-    """Log marginals of every trajectory now, after a birth into each slot j, and after the
-    death of ``dying[i]``: float[N], float[N, K], float[N].
+def _candidate_marginals(state: NPBRSState, data: NPBRSData, proposers, born_columns, dying):
+    """Log marginals of the trajectories ``proposers`` (int[P]) now, after a birth
+    into each slot j, and after the death of ``dying[p]``: float[P], float[P, K], float[P].
 
     They stay valid through the pass until trajectory i's own move: its row changes only
     then, its unique skills stay unique (others only add fresh slots or drop their own
     unique ones), and the born skill's column does not depend on the slot (``"data"``: w*
-    drawn up front; ``"prior"``: the slot's own weights, which no move of the pass changes).
+    drawn up front, ``born_columns[..., p]``; ``"prior"``: the slot's own weights, which no
+    move of the pass changes).
     """
-    num_trajectories, num_skills = state.features.shape
-    ll = state.log_policies[data.states[:, :-1], data.actions]  # [N, T, K]
-    eta, rows, lengths = state.transition_weights, state.features, data.lengths
+    num_skills = state.features.shape[1]
+    states, actions = data.states[proposers, :-1], data.actions[proposers]
+    ll = state.log_policies[states, actions]  # [P, T, K]
+    eta, rows = state.transition_weights[proposers], state.features[proposers]
+    lengths = data.lengths[proposers]
+    num_proposing = proposers.shape[0]
     current = _marginals(ll, eta, rows, lengths)
     slots = jnp.arange(num_skills)
 
@@ -173,20 +179,36 @@ def _candidate_marginals(state: NPBRSState, data: NPBRSData, born_columns, dying
         return jax.vmap(one)(slots)
 
     born_steps = None
-    if born_columns is not None:  # float[S, A, N] -> each trajectory's own born column
-        born_steps = jax.vmap(lambda s, a, i: born_columns[s, a, i])(
-            data.states[:, :-1], data.actions, jnp.arange(num_trajectories)
-        )  # [N, T]
+    if born_columns is not None:  # float[S, A, P] -> each proposer's own born column
+        born_steps = jax.vmap(lambda s, a, p: born_columns[s, a, p])(
+            states, actions, jnp.arange(num_proposing)
+        )  # [P, T]
     births = jax.vmap(births_of, in_axes=(0, 0, 0, 0, None if born_steps is None else 0))(
         ll, eta, rows, lengths, born_steps
     )
-    deaths = _marginals(ll, eta, rows.at[jnp.arange(num_trajectories), dying].set(False),
+    deaths = _marginals(ll, eta, rows.at[jnp.arange(num_proposing), dying].set(False),
                         lengths)
     return current, births, deaths
 
 
+def _proposing_trajectories(key, data: NPBRSData, config: NPBRSConfig, num_trajectories: int):
+    """(proposers int[P], visit int[P]): which trajectories propose this sweep, and the
+    random order in which the pass visits them (positions into ``proposers``).
+
+    All of them when there are at most ``config.birth_death_per_sweep``, else that many
+    drawn uniformly without replacement among the non-frozen ones (frozen rows never move,
+    so drawing them would waste the pass). The subset does not depend on the chain's state,
+    so each sweep is a mixture of exact moves.
+    """
+    if num_trajectories <= config.birth_death_per_sweep:
+        return jnp.arange(num_trajectories), jax.random.permutation(key, num_trajectories)
+    scores = jnp.where(data.frozen, -jnp.inf, jax.random.gumbel(key, (num_trajectories,)))
+    proposers = jax.lax.top_k(scores, config.birth_death_per_sweep)[1]
+    return proposers, jnp.arange(config.birth_death_per_sweep)
+
+
 def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
-    """One birth-or-death proposal per non-frozen trajectory.
+    """One birth-or-death proposal per proposing trajectory (`_proposing_trajectories`).
 
     The likelihood ratios come from `_candidate_marginals`, one batched forward pass before
     the sequential pass, which then only does the choices and the bookkeeping.
@@ -197,7 +219,8 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     num_trajectories, num_skills = state.features.shape
     data_driven = config.birth_proposal == "data"
     key_order, key_steps, key_born, key_fresh, key_dying = jax.random.split(key, 5)
-    order = jax.random.permutation(key_order, num_trajectories)
+    proposers, visit = _proposing_trajectories(key_order, data, config, num_trajectories)
+    num_proposing = proposers.shape[0]
     step_keys = jax.random.split(key_steps, num_trajectories)
     counts = jnp.sum(state.features, axis=0)
     # The skill trajectory i would lose in a death, drawn up front among its unique skills
@@ -206,25 +229,26 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     dying_all = jnp.argmax(
         jnp.where(unique, jax.random.gumbel(key_dying, unique.shape), -jnp.inf), axis=1
     )
-    born_columns = born = fresh_prior = fresh_columns = None
+    born_columns = born = fresh_prior = fresh_columns = born_values = fresh_values = None
     if data_driven:
         # The candidates do not depend on the chain, so they are drawn up front and their
-        # log-policies come from one batched soft value iteration instead of N small ones.
-        means = data.birth_pool[data.birth_sets]  # [N, W, d]
+        # log-policies come from one batched soft value iteration instead of one per move.
+        means = data.birth_pool[data.birth_sets[proposers]]  # [P, W, d]
         born = jax.vmap(lambda k, m: _draw_proposal(k, m, config))(
-            jax.random.split(key_born, num_trajectories), means
+            jax.random.split(key_born, num_proposing), means
         )
         fresh_prior = config.reward_prior_std * jax.random.normal(
-            key_fresh, (num_trajectories, state.reward_weights.shape[1])
+            key_fresh, (num_proposing, state.reward_weights.shape[1])
         )
-        columns = skill_log_policies(data, jnp.concatenate([born, fresh_prior]), config)
-        born_columns = columns[..., :num_trajectories]
-        fresh_columns = columns[..., num_trajectories:]
-    current, births, deaths = _candidate_marginals(state, data, born_columns, dying_all)
+        columns, values = skill_tables(data, jnp.concatenate([born, fresh_prior]), config)
+        born_columns, born_values = columns[..., :num_proposing], values[:, :num_proposing]
+        fresh_columns, fresh_values = columns[..., num_proposing:], values[:, num_proposing:]
+    current, births, deaths = _candidate_marginals(state, data, proposers, born_columns,
+                                                   dying_all[proposers])
 
     def trajectory(carry, inputs):
         state, proposed, accepted, blocked = carry
-        i, key_i = inputs
+        p, i, key_i = inputs
         key_type, key_slot, key_accept = jax.random.split(key_i, 3)
         row = state.features[i]
         counts = jnp.sum(state.features, axis=0)
@@ -238,13 +262,15 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         slot = jnp.where(is_birth, free_slot, dying_all[i])
         can_move = ~data.frozen[i] & jnp.where(is_birth, num_free > 0, num_unique > 0)
         if data_driven:
-            fresh = jnp.where(is_birth, born[i], fresh_prior[i])
-            column = jnp.where(is_birth, born_columns[..., i], fresh_columns[..., i])
+            fresh = jnp.where(is_birth, born[p], fresh_prior[p])
+            column = jnp.where(is_birth, born_columns[..., p], fresh_columns[..., p])
+            values = jnp.where(is_birth, born_values[:, p], fresh_values[:, p])
         else:  # the slot keeps its weights: an inactive slot's are already a prior draw
             fresh = state.reward_weights[slot]
             column = state.log_policies[..., slot]
-        candidate = jnp.where(is_birth, births[i, slot], deaths[i])
-        ratio = candidate - current[i] + birth_death_terms(state, data, config, i, is_birth,
+            values = state.soft_values[:, slot]
+        candidate = jnp.where(is_birth, births[p, slot], deaths[p])
+        ratio = candidate - current[p] + birth_death_terms(state, data, config, i, is_birth,
                                                            slot, fresh)
         ratio = jnp.where(can_move, ratio, -jnp.inf)
         accept = can_move & (jnp.log(jax.random.uniform(key_accept)) < ratio)
@@ -255,7 +281,11 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         table = state.log_policies.at[..., slot].set(
             jnp.where(accept, column, state.log_policies[..., slot])
         )
-        state = state._replace(features=features, reward_weights=weights, log_policies=table)
+        soft_values = state.soft_values.at[:, slot].set(
+            jnp.where(accept, values, state.soft_values[:, slot])
+        )
+        state = state._replace(features=features, reward_weights=weights, log_policies=table,
+                               soft_values=soft_values)
         move = jnp.where(is_birth, 0, 1)
         proposed = proposed.at[move].add(can_move.astype(jnp.int32))
         accepted = accepted.at[move].add(accept.astype(jnp.int32))
@@ -264,6 +294,7 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
 
     zeros = jnp.zeros(2, jnp.int32)
     (state, proposed, accepted, blocked), _ = jax.lax.scan(
-        trajectory, (state, zeros, zeros, jnp.int32(0)), (order, step_keys[order])
+        trajectory, (state, zeros, zeros, jnp.int32(0)),
+        (visit, proposers[visit], step_keys[proposers[visit]]),
     )
     return state, (proposed, accepted, blocked)

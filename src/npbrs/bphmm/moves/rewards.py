@@ -11,7 +11,12 @@ prod_{(s, a) in skill k's steps} pi_{w_k}(a | s), so every skill is updated in p
   sampler an approximate, stochastic-EM-like scheme, which is what NPBRS ran. Use ``"mala"``
   wherever exactness matters.
 
-Skills no trajectory uses are redrawn from the prior (their exact conditional).
+Skills no trajectory uses are redrawn from the prior (their exact conditional) when births
+propose the slot's own weights (``birth_proposal="prior"``, where fresh values are what
+let births explore); under the ``"data"`` proposal nothing reads an unused slot's weights
+(a birth draws new ones, a death replaces them), so they are left as they are, which is
+also exact and saves their soft value iterations. Every soft value iteration starts from
+the state's cached soft values.
 ``"fixed"`` leaves every reward as it is (for tests against exact posteriors).
 """
 
@@ -20,7 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.likelihood import skill_log_policies
+from npbrs.bphmm.likelihood import skill_tables
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.irl.maxent import log_likelihood_and_gradient, maxent_irl_from_counts
 
@@ -59,7 +64,7 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig)
         uses = jnp.maximum(jnp.sum(state.features, axis=0), 1).astype(jnp.float32)
         fit = maxent_irl_from_counts(
             data.mdp, data.reward_features, counts, uses, config.map_config(),
-            initial_weights=state.reward_weights,
+            initial_weights=state.reward_weights, initial_values=state.soft_values,
         )  # fmt: skip
         proposal = fit.weights
         accept = used
@@ -78,7 +83,8 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig)
         uniform = jax.random.uniform(key_accept, (num_skills,))
         accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
     weights = jnp.where(accept[:, None], proposal, state.reward_weights)
-    weights = jnp.where(used[:, None], weights, prior_draw)
-    table = skill_log_policies(data, weights, config)
+    if config.birth_proposal == "prior":
+        weights = jnp.where(used[:, None], weights, prior_draw)
+    table, values = skill_tables(data, weights, config, state.soft_values)
     info = (jnp.sum(used).astype(jnp.int32), jnp.sum(accept).astype(jnp.int32))
-    return state._replace(reward_weights=weights, log_policies=table), info
+    return state._replace(reward_weights=weights, log_policies=table, soft_values=values), info

@@ -30,19 +30,17 @@ def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: N
     row_size = jnp.sum(state.features, axis=1).astype(jnp.float32)  # |f_i|
     scale_shape = jnp.broadcast_to((row_size * state.alpha + state.kappa)[:, None],
                                    (num_trajectories, num_skills))
-    prior_shapes = jnp.broadcast_to(prior_shape, shape)
-    # One Gamma call for all three draws: jax.random.gamma is slow to compile.
-    shapes = jnp.concatenate([(prior_shapes + counts).ravel(), scale_shape.ravel(),
-                              prior_shapes.ravel()])
-    draws = jax.random.gamma(key, shapes)
-    size = num_trajectories * num_skills * num_skills
-    direction = draws[:size].reshape(shape)
-    scale = draws[size:size + num_trajectories * num_skills].reshape(scale_shape.shape)
-    prior = draws[size + num_trajectories * num_skills:].reshape(shape)
     both = state.features[:, :, None] & state.features[:, None, :]
-    direction = jnp.where(both, direction, 0.0)
+    # One Gamma call for all draws (jax.random.gamma is slow to compile and to run): an
+    # entry in f_i x f_i gets its posterior direction's shape, any other its prior's.
+    entry_shapes = prior_shape + jnp.where(both, counts, 0.0)
+    draws = jax.random.gamma(key, jnp.concatenate([entry_shapes.ravel(), scale_shape.ravel()]))
+    size = num_trajectories * num_skills * num_skills
+    entries = draws[:size].reshape(shape)
+    scale = draws[size:].reshape(scale_shape.shape)
+    direction = jnp.where(both, entries, 0.0)
     pi = direction / jnp.maximum(jnp.sum(direction, axis=2, keepdims=True), 1e-30)
     posterior = scale[:, :, None] * pi
     # Guard the (measure-zero) underflow of a Gamma draw to 0, whose log would be -inf.
-    eta = jnp.maximum(jnp.where(both, posterior, prior), jnp.finfo(jnp.float32).tiny)
+    eta = jnp.maximum(jnp.where(both, posterior, entries), jnp.finfo(jnp.float32).tiny)
     return state._replace(transition_weights=eta), (jnp.int32(num_trajectories),) * 2

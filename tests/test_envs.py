@@ -177,3 +177,22 @@ def test_encode_decode_round_trip(world):
         world.encode((0, 0, 0, 0, 0, 0, 0, 0, 0))
     with pytest.raises(InputError):
         world.decode(880)
+
+
+def test_cell_and_flag_features_share_a_cell_across_flags(world):
+    from npbrs.envs.features import cell_flag_features, reward_features
+
+    features = cell_flag_features(world)
+    num_cells = len(world.cells)
+    assert features.shape == (world.num_states, num_cells + len(world.state_fields) - 2)
+    assert np.all(features[:, :num_cells].sum(axis=1) == 1)  # exactly one cell each
+    # Two states on one cell with other flags: the same cell column, different flags.
+    table = np.asarray(world.state_table)
+    same_cell = np.flatnonzero((table[:, :2] == table[0, :2]).all(axis=1))
+    assert len(same_cell) > 1
+    a, b = same_cell[0], same_cell[-1]
+    np.testing.assert_array_equal(features[a, :num_cells], features[b, :num_cells])
+    np.testing.assert_array_equal(features[b, num_cells:], (table[b, 2:] != 0))
+    assert np.array_equal(reward_features(world, "states"), np.eye(world.num_states))
+    with pytest.raises(InputError, match="unknown reward features 'pixels'; valid: states"):
+        reward_features(world, "pixels")

@@ -32,6 +32,7 @@ COMMANDS = {
     "diagnose": "diagnose",
     "discover": "discover",
     "show-options": "show_options",
+    "curriculum": "curriculum",
 }
 
 

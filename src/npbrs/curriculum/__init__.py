@@ -1,10 +1,24 @@
 """The curriculum (Algorithm 4) and Taylor & Stone's transfer metrics.
 
 Modules: `metrics` (jumpstart, asymptotic performance, total reward, transfer ratio, time
-to threshold and the threshold reduction, with bootstrap intervals over seeds).
+to threshold and the threshold reduction, with bootstrap intervals over seeds); `config`
+(`CurriculumConfig`, the ``quick`` and ``paper`` presets, task names); `pipeline`
+(Algorithm 4: `run`); `checkpoint` (resumable, verified phase checkpoints); `figures`.
+
+    from npbrs.curriculum import preset, run
+    results = run(preset("quick", seeds=5), "out/curriculum", progress=True)
+    results["task8_reduction"]["mean"], results["sensitivity"]["cells"]
 """
 
 from npbrs.curriculum import metrics
+from npbrs.curriculum.checkpoint import Checkpoints, derive_seed
+from npbrs.curriculum.config import (
+    DEFAULT_TASKS,
+    PRESETS,
+    CurriculumConfig,
+    preset,
+    resolve_task,
+)
 from npbrs.curriculum.metrics import (
     DEFAULT_NUM_RESAMPLES,
     asymptotic_performance,
@@ -18,9 +32,21 @@ from npbrs.curriculum.metrics import (
     transfer_metrics,
     transfer_ratio,
 )
+from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run
 
 __all__ = [
+    "ARMS",
+    "Checkpoints",
+    "Curriculum",
+    "CurriculumConfig",
     "DEFAULT_NUM_RESAMPLES",
+    "DEFAULT_TASKS",
+    "PRESETS",
+    "arm_seeds",
+    "derive_seed",
+    "preset",
+    "resolve_task",
+    "run",
     "asymptotic_performance",
     "bootstrap_mean",
     "jumpstart",

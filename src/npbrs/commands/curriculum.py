@@ -1,0 +1,143 @@
+"""``npbrs curriculum``: Algorithm 4 over a curriculum of tasks, with transfer metrics."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+
+from npbrs.curriculum.config import PRESETS, preset
+from npbrs.rl.learning import LEARNERS
+
+HELP = ("experiment 4.5: Algorithm 4 over the code-game-world curriculum (Q-learning, "
+        "options before/after each task, the optimal policy); transfer metrics")
+
+EPILOG = """\
+Presets: quick (all eight tasks, 10 demonstrations per task, NPBRS 1 chain x (5 + 5)
+sweeps, 3 seeds; about ten minutes on two cores, NPBRS compilation most of it) and paper
+(the dissertation's 1000 demonstrations per task, 10 seeds).
+Options given on the command line override the preset's values.
+
+Tasks (--task, repeatable, in curriculum order): 'task N' or N for task N of Appendix C.1
+(code-game-world), or your own navigation task 'START->GOAL' with corners (bottom-right),
+hallways (right-hallway) or cells 'row,col'.
+
+Every phase (per task: q_learning, options_before, demos, npbrs, options, options_after;
+the sensitivity runs of the last task) is checkpointed in DIR/checkpoints/. After Ctrl-C or
+a crash, the same command with --resume continues where it stopped, to the same results.
+Writes DIR/results.json, DIR/curves.npz (the learning curves), DIR/library/ (the final
+option library; `npbrs show-options DIR/library --env code-game-world`) and the figures:
+task-NN_curves.png, task-NN_npbrs_traces.png, transfer_ratio.png, time_to_threshold.png,
+library.png.
+"""
+
+#: (flag, config field, type, help) of the options that override a preset.
+OVERRIDES = [
+    ("--seeds", "seeds", int, "learner seeds per arm"),
+    ("--seed", "seed", int, "root seed"),
+    ("--password", "password", str, "code-game password, a permutation of ABC"),
+    ("--env", "env", str, "domain (code-game-world, four-rooms, grid-world)"),
+    ("--episodes", "episodes", int, "episodes of every learning arm on every task"),
+    ("--max-steps", "max_steps", int, "episode cap"),
+    ("--q-init", "q_init", float, "initial Q-value of every arm (0 is optimistic)"),
+    ("--learner", "learner", str, f"update rule of the option arms ({', '.join(LEARNERS)})"),
+    ("--teacher-episodes", "teacher_episodes", int,
+     "Q-learning episodes that learn a task before it is demonstrated"),
+    ("--demos", "demos", int, "demonstrations per task (paper: 1000)"),
+    ("--chains", "chains", int, "NPBRS chains"),
+    ("--warmup", "warmup", int, "NPBRS warmup sweeps per chain"),
+    ("--samples", "samples", int, "NPBRS kept sweeps per chain"),
+    ("--max-skills", "max_skills", int, "NPBRS K_max"),
+    ("--reward-features", "reward_features", str,
+     "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
+     "cells plus the state's flags)"),
+]
+
+
+def add_arguments(parser):
+    import argparse
+
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--preset", default="quick", choices=list(PRESETS),
+                        help="scale of the run (default %(default)s)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run in --out (same options)")
+    parser.add_argument("--task", action="append", dest="tasks", metavar="TASK",
+                        help="a curriculum task, repeatable, in order (default: tasks 1-8)")
+    for flag, dest, kind, text in OVERRIDES:
+        parser.add_argument(flag, dest=dest, type=kind, default=None,
+                            help=f"{text} (default: the preset's)")
+    parser.add_argument("--no-sensitivity", dest="sensitivity", action="store_false",
+                        default=None, help="skip the q_init x learner table of the last task")
+
+
+def _config(args):
+    overrides = {dest: getattr(args, dest) for _, dest, _, _ in OVERRIDES
+                 if getattr(args, dest) is not None}
+    if args.tasks:
+        overrides["tasks"] = tuple(args.tasks)
+    if args.sensitivity is not None:
+        overrides["sensitivity"] = args.sensitivity
+    return preset(args.preset, **overrides)
+
+
+def resume_command(args) -> str:
+    """The command line that continues this run."""
+    words = ["npbrs", "curriculum", "--out", str(args.out), "--preset", args.preset]
+    for task in args.tasks or []:
+        words += ["--task", task]
+    for flag, dest, _, _ in OVERRIDES:
+        if getattr(args, dest) is not None:
+            words += [flag, str(getattr(args, dest))]
+    if args.sensitivity is False:
+        words.append("--no-sensitivity")
+    return shlex.join(words + ["--resume"])
+
+
+def _cell(summary) -> str:
+    if summary is None:
+        return "-"
+    return f"{summary['mean']:.0f}" + ("+" if summary.get("lower_bound") else "")
+
+
+def run(args) -> int:
+    from npbrs.curriculum.pipeline import Curriculum
+
+    config = _config(args)
+    curriculum = Curriculum(config, args.out, resume=args.resume, progress=True)
+    try:
+        results = curriculum.run()
+    except KeyboardInterrupt:
+        done = len(curriculum.checkpoints.finished())
+        print(f"npbrs curriculum: interrupted; {done} finished phases are checkpointed in "
+              f"{curriculum.checkpoints.root}; continue with: {resume_command(args)}",
+              file=sys.stderr)
+        return 130
+    print(f"protocol: q_init {config.q_init:g}, option learner {config.learner}, "
+          f"{config.episodes} episodes, cap {config.max_steps}, {config.seeds} seeds")
+    for task in results["tasks"]:
+        arms = task["arms"]
+        ttt = ", ".join(f"{arm} {_cell(arms[arm] and arms[arm]['time_to_threshold'])}"
+                        for arm in arms)
+        print(f"{task['task']}: {task['num_options']} options; time to threshold "
+              f"({task['threshold_steps']:g} steps): {ttt}")
+    reduction = results["task8_reduction"]
+    if reduction is not None:
+        bound = {"exact": "", "lower": " (a lower bound: Q-learning missed the threshold in "
+                 "some seed)", "upper": " (an upper bound: the options arm missed the "
+                 "threshold in some seed)", "unknown": " (both arms censored: no bound)"}
+        lo, hi = reduction["ci95"]
+        print(f"{reduction['task']} reduction in samples to threshold: "
+              f"{100 * reduction['mean']:.2f}% (95% CI {100 * lo:.2f}%..{100 * hi:.2f}%)"
+              f"{bound[reduction['bound']]}")
+    for cell in (results["sensitivity"] or {}).get("cells", []):
+        if cell["reduction"] is None:
+            continue
+        print(f"  q_init {cell['q_init']:g}, {cell['learner']}: reduction "
+              f"{100 * cell['reduction']['mean']:.2f}% ({cell['reduction']['bound']}; "
+              f"Q-learning reached threshold in every seed: {cell['q_learning_all_reached']})"
+              + (" [default]" if cell["default"] else ""))
+    print(f"wrote {args.out}/results.json, curves.npz, library/ and figures "
+          f"({results['wall_seconds']:.1f} s)")
+    return 0

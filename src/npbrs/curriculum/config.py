@@ -1,0 +1,254 @@
+"""Settings of the curriculum pipeline (Algorithm 4): one frozen, validated dataclass.
+
+`CurriculumConfig` holds everything a run depends on -- the curriculum, the learning
+protocol of the arms, the demonstrations, NPBRS, the options and the metrics -- and is
+recorded in every result and checkpoint (a ``--resume`` with another config is refused).
+`PRESETS` gives the two named scales: ``quick`` (minutes on two cores) and ``paper``
+(the dissertation's: 1000 demonstrations per task, 10 seeds).
+
+Tasks are named by strings, resolved on the domain by `resolve_task`:
+
+- ``"task N"`` (or ``"N"``): task N of the code-game-world curriculum of Appendix C.1
+  (`npbrs.envs.CURRICULUM`);
+- ``"START->GOAL"``: a navigation task of one's own, each end a corner
+  (``bottom-right``), a hallway (``right-hallway``) or a cell ``"row,col"``; on
+  code-game-world both sets are outside any game with no password typed and any
+  ``done`` flags, like tasks 1-4.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task
+from npbrs.envs.codegame import check_password
+from npbrs.envs.features import FEATURE_MAPS
+from npbrs.envs.tabular import Domain
+from npbrs.errors import InputError
+from npbrs.rl import LearnerConfig
+from npbrs.rl.learning import LEARNERS
+from npbrs.skills import OptionsConfig
+
+__all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "preset", "resolve_task",
+           "config_differences"]
+
+#: The code-game-world curriculum of Appendix C.1, in order.
+DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
+
+
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def _non_negative_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise InputError(f"{name} must be a non-negative integer, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Settings of one curriculum run (defaults: the ``quick`` preset's protocol).
+
+    Attributes:
+        tasks: the curriculum, task names in order (see the module docstring); the last
+            one is the target task of ``task8_reduction`` and the sensitivity table.
+        env: the domain (``code-game-world``; ``four-rooms``/``grid-world`` for
+            navigation-only curricula).
+        password: the code-game password, a permutation of ABC (code-game-world only).
+        seed: the root seed. Every phase's random stream is derived from (seed, task
+            index, phase name), so a resumed run draws exactly what an uninterrupted one
+            would.
+        seeds: learner seeds per arm (10 in the dissertation).
+        episodes: episodes of every learning arm on every task.
+        max_steps: the episode cap.
+        discount, learning_rate, epsilon: the learners' gamma, alpha, epsilon (the
+            dissertation's 4.5 settings 0.9, 0.5, 0.1).
+        q_init: the initial Q-value of every arm (0 is optimistic under -1 step rewards).
+        learner: the update rule of the option arms, ``"smdp"`` (the dissertation's, the
+            default) or ``"intra-option"``; Q-learning has no options, where both are the
+            same. The sensitivity table reports both under both ``q_init``.
+        max_option_steps: an option runs at most this many primitive steps.
+        teacher_episodes: Q-learning episodes that learn a task before it is demonstrated.
+        demos: demonstrations per task (1000 in the dissertation).
+        demo_tie_decimals: Q-values equal to this many decimals are ties in the
+            demonstrations (broken at random); ``None``: exact ties only.
+        chains, warmup, samples, max_skills: the NPBRS run of every task (chains, warmup
+            and kept sweeps per chain, K_max).
+        options: how skills become options (`npbrs.skills.OptionsConfig`).
+        threshold_factor: the time-to-threshold threshold is this times optimal steps.
+        window: episodes in the smoothed episode length of time to threshold.
+        first_episodes, last_episodes: episodes of jumpstart and asymptotic performance.
+        num_resamples: bootstrap resamples of the 95% intervals.
+        sensitivity: also run the last task's learners under q_init in {0, -1/(1-gamma)}
+            x learner in {smdp, intra-option} with the final library.
+        reward_features: the skills' reward features, one of
+            `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
+            ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
+            policy is defined under every flag setting).
+    """
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    env: str = "code-game-world"
+    password: str = "ABC"
+    seed: int = 0
+    seeds: int = 3
+    episodes: int = 1500
+    max_steps: int = 1000
+    discount: float = 0.9
+    learning_rate: float = 0.5
+    epsilon: float = 0.1
+    q_init: float = 0.0
+    learner: str = "smdp"
+    max_option_steps: int = 100
+    teacher_episodes: int = 3000
+    demos: int = 10
+    demo_tie_decimals: int | None = 4
+    chains: int = 1
+    warmup: int = 5
+    samples: int = 5
+    max_skills: int = 10
+    options: OptionsConfig = field(default_factory=OptionsConfig)
+    threshold_factor: float = 2.0
+    window: int = 5
+    first_episodes: int = 10
+    last_episodes: int = 10
+    num_resamples: int = 10_000
+    sensitivity: bool = True
+    reward_features: str = "states"
+
+    def __post_init__(self):
+        tasks = self.tasks
+        if isinstance(tasks, str) or not hasattr(tasks, "__iter__"):
+            raise InputError(f"tasks must be a sequence of task names, got {tasks!r}")
+        tasks = tuple(str(t).strip() for t in tasks)
+        if not tasks or any(not t for t in tasks):
+            raise InputError("tasks must name at least one task, and no empty name")
+        object.__setattr__(self, "tasks", tasks)
+        if self.env not in DOMAINS:
+            raise InputError(f"env must be one of {', '.join(DOMAINS)}, got {self.env!r}")
+        object.__setattr__(self, "password", check_password(self.password))
+        for name in ("seeds", "episodes", "max_steps", "max_option_steps", "teacher_episodes",
+                     "demos", "chains", "samples", "max_skills", "window", "first_episodes",
+                     "last_episodes", "num_resamples"):
+            _positive_int(getattr(self, name), name)
+        for name in ("seed", "warmup"):
+            _non_negative_int(getattr(self, name), name)
+        if self.episodes < 2:
+            raise InputError(f"episodes must be at least 2 (an area under a curve), got "
+                             f"{self.episodes}")
+        for name in ("window", "first_episodes", "last_episodes"):
+            if getattr(self, name) > self.episodes:
+                raise InputError(f"{name} ({getattr(self, name)}) cannot exceed episodes "
+                                 f"({self.episodes})")
+        if self.demo_tie_decimals is not None:
+            _non_negative_int(self.demo_tie_decimals, "demo_tie_decimals")
+        if self.reward_features not in FEATURE_MAPS:
+            raise InputError(f"reward_features must be one of {', '.join(FEATURE_MAPS)}, got "
+                             f"{self.reward_features!r}")
+        if self.learner not in LEARNERS:
+            raise InputError(f"learner must be one of {', '.join(LEARNERS)}, got "
+                             f"{self.learner!r}")
+        if not isinstance(self.options, OptionsConfig):
+            raise InputError("options must be an npbrs.skills.OptionsConfig")
+        factor = self.threshold_factor
+        if isinstance(factor, bool) or not isinstance(factor, int | float) or not (
+                math.isfinite(factor) and factor >= 1):
+            raise InputError(f"threshold_factor must be a number >= 1, got {factor!r}")
+        if not isinstance(self.sensitivity, bool):
+            raise InputError(f"sensitivity must be true or false, got {self.sensitivity!r}")
+        self.learner_config()  # validates discount, learning_rate, epsilon, q_init
+
+    def learner_config(self, *, q_init: float | None = None, learner: str | None = None,
+                       episodes: int | None = None) -> LearnerConfig:
+        """The `LearnerConfig` of an arm (overrides for the sensitivity cells, the teacher)."""
+        return LearnerConfig(
+            discount=float(self.discount), learning_rate=float(self.learning_rate),
+            epsilon=float(self.epsilon),
+            episodes=int(self.episodes if episodes is None else episodes),
+            q_init=float(self.q_init if q_init is None else q_init),
+            max_option_steps=int(self.max_option_steps),
+            learner=self.learner if learner is None else learner,
+        )
+
+    @property
+    def pessimistic_q_init(self) -> float:
+        """-1 / (1 - gamma): the value of never reaching the goal under -1 step rewards."""
+        return round(-1.0 / (1.0 - float(self.discount)), 10)
+
+    def replace(self, **changes) -> CurriculumConfig:
+        return dataclasses.replace(self, **changes)
+
+
+#: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, NPBRS
+#: 1 chain x (5 + 5) sweeps, 3 seeds (about ten minutes on two cores, mostly NPBRS
+#: compilation). ``paper``: the dissertation's 1000
+#: demonstrations per task and 10 seeds per arm.
+PRESETS: dict[str, dict] = {
+    "quick": {},
+    "paper": {"seeds": 10, "demos": 1000, "chains": 2, "warmup": 50, "samples": 50},
+}
+
+
+def preset(name: str, **overrides) -> CurriculumConfig:
+    """The config of a named preset with some fields overridden."""
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+    return CurriculumConfig(**{**PRESETS[name], **overrides})
+
+
+def _position(text: str, where: str):
+    text = text.strip()
+    if "," in text:
+        try:
+            row, col = (int(v) for v in text.split(","))
+        except ValueError:
+            raise InputError(f"{where}: a cell is 'row,col' with two integers, got "
+                             f"{text!r}") from None
+        return (row, col)
+    return text
+
+
+def resolve_task(domain: Domain, name: str, max_steps: int) -> Task:
+    """The `Task` a curriculum entry names on ``domain`` (see the module docstring)."""
+    spec = str(name).strip()
+    number = spec[5:].strip() if spec.lower().startswith("task ") else spec
+    if number.isdigit():
+        if domain.name != "code-game-world":
+            raise InputError(f"task {spec!r}: the numbered tasks are code-game-world's; on "
+                             f"{domain.name} name a task 'START->GOAL'")
+        if int(number) not in CURRICULUM:
+            raise InputError(f"undefined task {spec!r}; the curriculum has tasks "
+                             f"{min(CURRICULUM)}-{max(CURRICULUM)}, or name one "
+                             "'START->GOAL' (corners, hallways or 'row,col' cells)")
+        return dataclasses.replace(curriculum_task(int(number)), max_steps=max_steps)
+    if "->" not in spec:
+        raise InputError(f"undefined task {spec!r}: name a curriculum task 'task N' "
+                         f"({min(CURRICULUM)}-{max(CURRICULUM)}, code-game-world) or a "
+                         "navigation task 'START->GOAL' (e.g. 'bottom-right->top-left')")
+    start_text, goal_text = spec.split("->", 1)
+    flags = (0, 0, 0, 0) if domain.name == "code-game-world" else ()
+    start = StateSet(_position(start_text, f"task {spec!r}"), flags)
+    goal = StateSet(_position(goal_text, f"task {spec!r}"), flags)
+    try:
+        start.mask(domain), goal.mask(domain)
+    except InputError as err:
+        raise InputError(f"task {spec!r}: {err}") from None
+    return Task(spec, start, goal, f"navigate from {start_text.strip()} to "
+                                   f"{goal_text.strip()}", max_steps=max_steps)
+
+
+def config_differences(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    """Fields where two JSON forms of a config differ, as ``"name: stored -> current"``."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key, "<absent>"), current.get(key, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {a!r} -> {b!r}")
+    return out

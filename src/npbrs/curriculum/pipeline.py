@@ -1,0 +1,491 @@
+"""Algorithm 4: progressively building a library of options along a curriculum of tasks.
+
+For each task tau_i of the curriculum, in order (dissertation ch. 3, §4.5, App. C; DESIGN §9):
+
+1. ``q_learning``: Q-learning over primitive actions (the red arm; no transfer);
+2. ``options_before``: the option learner with the library built on tau_1..tau_{i-1} (blue;
+   none for the first task, nor while that library is empty);
+3. ``demos``: a teacher learns tau_i with Q-learning (``teacher_episodes``, ``q_init`` 0)
+   and its greedy policy is rolled out ``demos`` times (Q-values equal to
+   ``demo_tie_decimals`` decimals are ties, broken at random, as in `npbrs discover`);
+   rollouts that do not reach the goal are left out (the teacher may not have learned
+   every start state), and fewer than ``demos`` successes in ``2 x demos`` rollouts is an
+   error;
+4. ``npbrs``: NPBRS (`npbrs.bphmm.segment.segment`) on tau_i's demonstrations in
+   iterative mode, ``previous=`` the segmentation after tau_{i-1} (whose trajectories
+   keep their segments, whose skills seed the run);
+5. ``options``: the library after tau_i, built from the skills of the segmentation of all
+   demonstrations so far (`npbrs.skills.build_options`: one-class SVMs, greedy soft-Q
+   policies, duplicates merged) -- as `npbrs discover` builds its library after task 2;
+6. ``options_after``: the option learner with that library (green);
+7. ``optimal``: the optimal policy (gold), a constant curve at the task's optimal steps.
+
+Every learning arm runs ``seeds`` seeds; samples are primitive environment steps, also
+inside options. Per task and arm the five transfer metrics of `npbrs.curriculum.metrics`
+are reported against the Q-learning arm, each ``{"per_seed", "mean", "ci95"}``. On the last
+task, ``task8_reduction`` = 1 - TTT(options_after) / TTT(q_learning) with its bound flag,
+and a sensitivity table re-runs that task's learners with the final library under
+``q_init`` in {0, -1/(1-gamma)} x learner in {smdp, intra-option}.
+
+Every phase is checkpointed (`npbrs.curriculum.checkpoint`) and read back from its
+checkpoint before it is used, so a resumed run continues from exactly the objects an
+uninterrupted one uses; every phase's random stream is derived from (seed, task index,
+phase name). Hence ``resume=True`` gives the same results as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays, save_arrays
+from npbrs.curriculum.config import CurriculumConfig, config_differences, resolve_task
+from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
+from npbrs.envs import free_running_mdp, make_domain, make_mdp
+from npbrs.envs.features import reward_features
+from npbrs.envs.tabular import Domain, TabularMDP
+from npbrs.errors import InputError
+from npbrs.io import atomic_save_npz, atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
+from npbrs.rl import optimal_steps, rollout, train_seeds
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
+from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
+
+__all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum"]
+
+#: The arms of every task, in the order of the figures.
+ARMS = ("q_learning", "options_before", "options_after", "optimal")
+LEARNING_ARMS = ("q_learning", "options_before", "options_after")
+METRICS = ("time_to_threshold", "transfer_ratio", "jumpstart", "asymptotic", "total_reward")
+
+
+def task_key(index: int) -> str:
+    """The checkpoint folder of task ``index`` (0-based): ``task-01``, ``task-02``, ..."""
+    return f"task-{index + 1:02d}"
+
+
+def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
+    """The learner seeds of an arm on task ``index``, derived from (seed, index, arm)."""
+    return [derive_seed(config.seed, index, f"{arm}/seed-{j}") for j in range(config.seeds)]
+
+
+def _say(progress: bool, message: str) -> None:
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
+def _save_curves(folder: Path, curves) -> dict:
+    save_arrays(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
+                returns=np.asarray(curves.returns, np.float32))
+    return {}
+
+
+def _load_curves(folder: Path) -> dict[str, np.ndarray]:
+    arrays = load_arrays(folder / "curves.npz")
+    if set(arrays) != {"steps", "returns"} or arrays["steps"].shape != arrays["returns"].shape:
+        raise InputError(f"corrupted checkpoint {folder / 'curves.npz'}: expected steps and "
+                         "returns of one shape")
+    return arrays
+
+
+def _save_trajectories(path: Path, trajectories: Trajectories) -> None:
+    save_arrays(path, **{name: np.asarray(getattr(trajectories, name))
+                         for name in Trajectories._fields})
+
+
+def _load_trajectories(path: Path) -> Trajectories:
+    arrays = load_arrays(path)
+    if set(arrays) != set(Trajectories._fields):
+        raise InputError(f"corrupted checkpoint {path}: expected arrays "
+                         f"{', '.join(Trajectories._fields)}")
+    return Trajectories(*(jnp.asarray(arrays[name]) for name in Trajectories._fields))
+
+
+def _successful(demos: Trajectories, mdp: TabularMDP, count: int) -> tuple[Trajectories, int]:
+    """The first ``count`` rollouts that reach the goal, trimmed to their longest length."""
+    lengths = np.asarray(demos.lengths)
+    states = np.asarray(demos.states)
+    final = states[np.arange(lengths.size), lengths]
+    reached = np.asarray(mdp.terminal)[final] & (lengths > 0)
+    keep = np.flatnonzero(reached)[:count]
+    longest = int(lengths[keep].max()) if keep.size else 1
+    trimmed = Trajectories(
+        jnp.asarray(states[keep, : longest + 1]),
+        jnp.asarray(np.asarray(demos.actions)[keep, :longest]),
+        jnp.asarray(np.asarray(demos.rewards)[keep, :longest]),
+        jnp.asarray(lengths[keep]),
+        jnp.asarray(np.asarray(demos.decisions)[keep, :longest]),
+    )
+    return trimmed, int(reached.sum())
+
+
+def _describe(library: OptionLibrary) -> list[dict]:
+    """Per option: name, initiation-set size, the tasks and number of its segments."""
+    return [{"name": library.names[k],
+             "initiation_size": int(np.asarray(library.options.initiation[k]).sum()),
+             "tasks": record.get("tasks"), "num_segments": record.get("num_segments")}
+            for k, record in enumerate(library.provenance)]
+
+
+@dataclass
+class _Task:
+    name: str
+    description: str
+    start: str
+    goal: str
+    mdp: TabularMDP
+    optimal_steps: float
+    floor: float
+    goal_reward: float
+    step_reward: float
+
+
+class Curriculum:
+    """One run of Algorithm 4 into an output folder (use `run`)."""
+
+    def __init__(self, config: CurriculumConfig, out_dir, *, resume: bool = False,
+                 progress: bool = False):
+        if not isinstance(config, CurriculumConfig):
+            raise InputError(f"config must be a CurriculumConfig, got {type(config).__name__}")
+        self.config = config
+        self.progress = progress
+        params = {"password": config.password} if config.env == "code-game-world" else {}
+        self.domain: Domain = make_domain(config.env, **params)
+        self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
+        self.tasks = [self._task(name) for name in config.tasks]
+        self.out = prepare_out_dir(out_dir)
+        self.checkpoints = Checkpoints(self.out / "checkpoints", to_jsonable(config), resume,
+                                       config_differences)
+        self.skills_mdp = free_running_mdp(self.domain)
+        self.features = jnp.asarray(reward_features(self.domain, config.reward_features))
+        self.inputs = svm_inputs(self.domain)
+        self.phase_seconds: dict[str, float] = {}
+        self.resumed: list[str] = []
+
+    def _task(self, name: str) -> _Task:
+        task = resolve_task(self.domain, name, self.config.max_steps)
+        mdp = make_mdp(self.domain, task, self.config.max_steps)
+        steps = optimal_steps(mdp)
+        if not np.isfinite(steps):
+            raise InputError(f"task {name!r}: the goal cannot be reached from every start state")
+        return _Task(name, task.description, task.start.describe(), task.goal.describe(), mdp,
+                     float(steps), float(task.step_reward) * self.config.max_steps,
+                     float(task.goal_reward), float(task.step_reward))
+
+    # ------------------------------------------------------------------ phases
+
+    def _phase(self, index: int, phase: str, writer, what: str):
+        """(folder, data) of a phase: from its checkpoint if finished, else run and save."""
+        key = f"{task_key(index)}/{phase}"
+        label = f"[task {index + 1}/{len(self.tasks)} {self.tasks[index].name}] {phase}"
+        if self.checkpoints.done(key):
+            folder, data = self.checkpoints.read(key)
+            self.resumed.append(key)
+            self.phase_seconds[key] = data.get("seconds")
+            _say(self.progress, f"{label}: done (checkpoint)")
+            return folder, data
+        _say(self.progress, f"{label}: {what}")
+        started = time.perf_counter()
+
+        def timed(folder: Path) -> dict:
+            data = dict(writer(folder) or {})
+            data["seconds"] = round(time.perf_counter() - started, 3)
+            return data
+
+        folder, data = self.checkpoints.write(key, timed)
+        self.phase_seconds[key] = data["seconds"]
+        return folder, data
+
+    def _learn(self, index: int, arm: str, library: OptionLibrary | None, *,
+               q_init: float | None = None, learner: str | None = None,
+               phase: str | None = None) -> dict[str, np.ndarray]:
+        config = self.config
+        task = self.tasks[index]
+        options = None if library is None else library.options
+        learner_config = config.learner_config(
+            q_init=q_init, learner="smdp" if library is None else learner)
+        seeds = arm_seeds(config, index, arm)
+
+        def writer(folder: Path) -> dict:
+            curves = train_seeds(seeds, task.mdp, options, learner_config)
+            _save_curves(folder, curves)
+            return {"seeds": seeds, "learner": learner_config.learner,
+                    "q_init": learner_config.q_init,
+                    "num_options": 0 if library is None else library.num_options}
+
+        what = (f"{'Q-learning' if library is None else learner_config.learner + ' learner'} "
+                f"({config.seeds} seeds x {config.episodes} episodes"
+                + ("" if library is None else f", {library.num_options} options")
+                + f", q_init {learner_config.q_init:g})")
+        folder, _ = self._phase(index, phase or arm, writer, what)
+        return _load_curves(folder)
+
+    def _demonstrate(self, index: int) -> tuple[Trajectories, dict]:
+        config = self.config
+        task = self.tasks[index]
+
+        def writer(folder: Path) -> dict:
+            teacher_config = config.learner_config(q_init=0.0, learner="smdp",
+                                                   episodes=config.teacher_episodes)
+            teacher = train_seeds([derive_seed(config.seed, index, "teacher")], task.mdp,
+                                  None, teacher_config)
+            q_values = np.asarray(teacher.q_values[0])
+            if config.demo_tie_decimals is not None:
+                q_values = np.round(q_values, int(config.demo_tie_decimals))
+            key = jax.random.key(derive_seed(config.seed, index, "demos"))
+            rollouts = rollout(key, task.mdp, q_values, 2 * config.demos)
+            demos, reached = _successful(rollouts, task.mdp, config.demos)
+            if demos.num_trajectories < config.demos:
+                raise InputError(
+                    f"task {task.name!r}: after {config.teacher_episodes} Q-learning episodes "
+                    f"only {reached} of {2 * config.demos} greedy rollouts reach the goal, "
+                    f"fewer than the {config.demos} demonstrations needed; raise "
+                    "teacher_episodes (--teacher-episodes)")
+            _save_trajectories(folder / "demonstrations.npz", demos)
+            lengths = np.asarray(demos.lengths)
+            return {
+                "demonstrations": int(config.demos),
+                "rollouts": 2 * config.demos,
+                "rollouts_reaching_goal": reached,
+                "mean_demonstration_length": round(float(lengths.mean()), 4),
+                "optimal_demonstrations": int((lengths <= task.optimal_steps + 1e-9).sum()),
+                "distinct_paths": len({tuple(np.asarray(demos.states)[i, : n + 1])
+                                       for i, n in enumerate(lengths)}),
+            }
+
+        folder, data = self._phase(index, "demos", writer,
+                                   f"teacher ({config.teacher_episodes} Q-learning episodes) "
+                                   f"and {config.demos} demonstrations")
+        demos = _load_trajectories(folder / "demonstrations.npz")
+        demos.validate(self.domain.num_states, self.domain.num_actions)
+        return demos, {k: v for k, v in data.items() if k != "seconds"}
+
+    def _segment(self, index: int, demos: Trajectories, previous: SegmentationResult | None,
+                 previous_trajectories: Trajectories | None) -> tuple[SegmentationResult, dict]:
+        config = self.config
+
+        def writer(folder: Path) -> dict:
+            result = segment(
+                demos, self.skills_mdp, self.features,
+                NPBRSConfig(max_skills=config.max_skills) if previous is None else None,
+                previous, previous_trajectories=previous_trajectories,
+                num_chains=config.chains, num_samples=config.samples,
+                num_warmup=config.warmup, seed=derive_seed(config.seed, index, "npbrs"),
+                progress_bar=self.progress, domain=self.description,
+            )  # fmt: skip
+            if result.run.get("interrupted"):
+                raise KeyboardInterrupt  # a partial chain is not a finished phase
+            result.save(folder / "segmentation")
+            new = range(result.modes.shape[0] - demos.num_trajectories, result.modes.shape[0])
+            return {
+                "num_skills": result.num_skills,
+                "active_skills": [int(k) for k in result.active_skills],
+                "max_skills": int(result.config.max_skills),
+                "log_joint": float(result.log_joint),
+                "mean_segments_per_new_trajectory": round(float(np.mean(
+                    [len(result.segments(i)) for i in new])), 4),
+                "births_blocked": int(result.run.get("births_blocked", 0)),
+            }
+
+        what = (f"NPBRS on {demos.num_trajectories} new demonstrations"
+                + (f" (+{previous.modes.shape[0]} earlier, kept)" if previous is not None else "")
+                + f", {config.chains} chain(s) x ({config.warmup} + {config.samples}) sweeps")
+        folder, data = self._phase(index, "npbrs", writer, what)
+        return SegmentationResult.load(folder / "segmentation"), {
+            k: v for k, v in data.items() if k != "seconds"}
+
+    def _options(self, index: int, segmentation: SegmentationResult,
+                 trajectories: Trajectories, trajectory_tasks: list[str]):
+        config = self.config
+
+        def writer(folder: Path) -> dict:
+            build = build_options(segmentation, trajectories, self.skills_mdp, self.features,
+                                  self.inputs, config.options, trajectory_tasks=trajectory_tasks,
+                                  domain=self.description,
+                                  inputs_description=describe_inputs(self.domain))
+            build.library.save(folder / "library")
+            return {"skipped_skills": build.skipped, "merged_options": build.merged}
+
+        folder, data = self._phase(index, "options", writer, "options from the skills")
+        library = OptionLibrary.load(folder / "library", num_states=self.domain.num_states,
+                                     num_actions=self.domain.num_actions,
+                                     domain=self.description)
+        return library, {k: v for k, v in data.items() if k != "seconds"}
+
+    # ------------------------------------------------------------------ metrics
+
+    def _optimal_curves(self, task: _Task) -> dict[str, np.ndarray]:
+        """The optimal policy: every episode takes the optimal steps (one deterministic row)."""
+        steps = max(1, int(np.ceil(task.optimal_steps - 1e-9)))
+        ret = task.goal_reward + task.step_reward * (steps - 1)
+        shape = (1, self.config.episodes)
+        return {"steps": np.full(shape, steps, np.int32),
+                "returns": np.full(shape, ret, np.float32)}
+
+    def _metrics(self, index: int, arm: str, curves, baseline) -> dict:
+        config, task = self.config, self.tasks[index]
+        metrics = transfer_metrics(
+            (curves["steps"], curves["returns"]), (baseline["steps"], baseline["returns"]),
+            threshold_steps=threshold_steps(task.optimal_steps, config.threshold_factor),
+            floor=task.floor, seed=derive_seed(config.seed, index, f"metrics/{arm}"),
+            first_episodes=config.first_episodes, last_episodes=config.last_episodes,
+            window=config.window, num_resamples=config.num_resamples)
+        return {name: metrics[name] for name in METRICS}
+
+    def _reduction(self, index: int, arm_curves, baseline, name: str) -> dict:
+        config, task = self.config, self.tasks[index]
+        result = threshold_reduction(
+            arm_curves["steps"], baseline["steps"],
+            threshold_steps=threshold_steps(task.optimal_steps, config.threshold_factor),
+            seed=derive_seed(config.seed, index, f"reduction/{name}"), window=config.window,
+            num_resamples=config.num_resamples)
+        return result
+
+    # ------------------------------------------------------------------ the run
+
+    def run(self) -> dict:
+        config = self.config
+        started = time.perf_counter()
+        tasks_out, all_curves = [], {}
+        previous: SegmentationResult | None = None
+        trajectories: Trajectories | None = None
+        trajectory_tasks: list[str] = []
+        library: OptionLibrary | None = None
+        segmentations = []
+        for index, task in enumerate(self.tasks):
+            curves = {"q_learning": self._learn(index, "q_learning", None)}
+            if library is not None and library.num_options:
+                curves["options_before"] = self._learn(index, "options_before", library)
+            demos, demo_summary = self._demonstrate(index)
+            previous, seg_summary = self._segment(index, demos, previous, trajectories)
+            segmentations.append(previous)
+            trajectories = demos if trajectories is None else concatenate_trajectories(
+                [trajectories, demos])
+            trajectory_tasks += [task.name] * demos.num_trajectories
+            num_before = 0 if library is None else library.num_options
+            library, build_summary = self._options(index, previous, trajectories,
+                                                   trajectory_tasks)
+            if library.num_options:
+                curves["options_after"] = self._learn(index, "options_after", library)
+            curves["optimal"] = self._optimal_curves(task)
+            all_curves[index] = curves
+            arms = {arm: (self._metrics(index, arm, curves[arm], curves["q_learning"])
+                          if arm in curves else None) for arm in ARMS}
+            tasks_out.append({
+                "task": task.name,
+                "description": task.description,
+                "start": task.start,
+                "goal": task.goal,
+                "optimal_steps": task.optimal_steps,
+                "threshold_steps": threshold_steps(task.optimal_steps, config.threshold_factor),
+                "num_options_before": num_before,
+                "num_options": library.num_options,
+                "options": _describe(library),
+                "demonstrations": demo_summary,
+                "segmentation": seg_summary,
+                **build_summary,
+                "arms": arms,
+            })
+
+        last = len(self.tasks) - 1
+        final = all_curves[last]
+        reduction = None
+        if "options_after" in final:
+            reduction = self._reduction(last, final["options_after"], final["q_learning"],
+                                        "options_after")
+            reduction = {"task": self.tasks[last].name, **reduction}
+        sensitivity = self._sensitivity(last, library, final) if config.sensitivity else None
+
+        self._write_outputs(all_curves, library, segmentations)
+        results = {
+            **run_metadata(config, config.seed, time.perf_counter() - started),
+            "env": self.description,
+            "protocol": {"q_init": config.q_init, "learner": config.learner,
+                         "episodes": config.episodes, "max_steps": config.max_steps,
+                         "seeds": config.seeds,
+                         "samples": "primitive environment steps, also inside options"},
+            "tasks": tasks_out,
+            "task8_reduction": reduction,
+            "sensitivity": sensitivity,
+            "num_options_per_task": [t["num_options"] for t in tasks_out],
+            "library": "library",
+            "curves": "curves.npz",
+            "phase_seconds": self.phase_seconds,
+        }
+        atomic_write_json(self.out / "results.json", results)
+        return results
+
+    def _sensitivity(self, index: int, library: OptionLibrary, final: dict) -> dict:
+        """The last task's reduction under q_init in {0, -1/(1-gamma)} x both learners."""
+        config = self.config
+        cells = []
+        q_inits = [0.0, config.pessimistic_q_init]
+        for q_init in q_inits:
+            default_q = q_init == config.q_init
+            if default_q:
+                baseline = final["q_learning"]
+            else:
+                baseline = self._learn(index, "q_learning", None, q_init=q_init,
+                                       phase=f"sensitivity-q_learning-q_init={q_init:g}")
+            for learner in ("smdp", "intra-option"):
+                cell = {"q_init": q_init, "learner": learner,
+                        "default": default_q and learner == config.learner}
+                if not library.num_options:
+                    cells.append({**cell, "reduction": None,
+                                  "note": "the final library is empty"})
+                    continue
+                if cell["default"]:
+                    arm = final["options_after"]
+                else:
+                    arm = self._learn(index, "options_after", library, q_init=q_init,
+                                      learner=learner,
+                                      phase=f"sensitivity-options-q_init={q_init:g}-{learner}")
+                reduction = self._reduction(index, arm, baseline,
+                                            f"sensitivity/{q_init:g}/{learner}")
+                cells.append({
+                    **cell,
+                    "reduction": {k: reduction[k] for k in ("mean", "ci95", "bound")},
+                    "q_learning_all_reached": reduction["baseline_all_reached"],
+                    "options_all_reached": reduction["arm_all_reached"],
+                    "ttt_q_learning_mean": float(np.mean(self._ttt(index, baseline))),
+                    "ttt_options_mean": float(np.mean(self._ttt(index, arm))),
+                })
+        return {"task": self.tasks[index].name, "cells": cells}
+
+    def _ttt(self, index: int, curves) -> list[float]:
+        from npbrs.curriculum.metrics import time_to_threshold
+
+        task = self.tasks[index]
+        return time_to_threshold(
+            curves["steps"], threshold_steps=threshold_steps(task.optimal_steps,
+                                                             self.config.threshold_factor),
+            seed=0, window=self.config.window, num_resamples=1)["per_seed"]
+
+    def _write_outputs(self, all_curves: dict, library: OptionLibrary, segmentations) -> None:
+        from npbrs.curriculum.figures import write_figures
+
+        arrays = {f"{task_key(i)}/{arm}/{kind}": values
+                  for i, curves in all_curves.items() for arm, c in curves.items()
+                  for kind, values in c.items()}
+        atomic_save_npz(self.out / "curves.npz", **arrays)
+        library.save(self.out / "library")
+        write_figures(self.out, self.config, self.domain, self.tasks, all_curves, library,
+                      segmentations)
+
+
+def run(config: CurriculumConfig, out_dir, *, resume: bool = False,
+        progress: bool = False) -> dict:
+    """Run the curriculum into ``out_dir``; return the results (also in ``results.json``).
+
+    ``resume=True`` continues a run in ``out_dir`` made with the same config, skipping its
+    finished phases (an `InputError` names the fields that differ otherwise). Ctrl-C
+    (``KeyboardInterrupt``) propagates; the phases finished so far stay checkpointed.
+    """
+    return Curriculum(config, out_dir, resume=resume, progress=progress).run()

@@ -1,0 +1,357 @@
+"""The curriculum pipeline (Algorithm 4), its checkpoints and ``npbrs curriculum``.
+
+NPBRS on real demonstrations compiles for tens of seconds per task, so the default tests
+replace `segment` inside the pipeline by `stand_in_segment`: a cheap, deterministic
+segmentation with one new skill per task (reward +5 on the task's goal cells), which
+honours iterative mode (earlier trajectories keep their rows and modes). Everything else --
+the learners, demonstrations, options, checkpoints, metrics, figures and the CLI -- is the
+real code. The real NPBRS end to end is the slow test at the bottom.
+"""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from interrupt import InterruptAt
+from npbrs.bphmm.segment import SegmentationResult
+from npbrs.bphmm.state import MOVES
+from npbrs.cli import main
+from npbrs.curriculum import pipeline
+from npbrs.curriculum.checkpoint import Checkpoints, derive_seed
+from npbrs.curriculum.config import (
+    DEFAULT_TASKS,
+    CurriculumConfig,
+    config_differences,
+    preset,
+    resolve_task,
+)
+from npbrs.envs import make_code_game_world, make_four_rooms
+from npbrs.errors import InputError
+from npbrs.io import to_jsonable
+from npbrs.skills import OptionLibrary, OptionsConfig
+
+TASKS = ("bottom-right->bottom-left", "bottom-right->top-right", "bottom-right->top-left")
+TINY = dict(tasks=TASKS, env="four-rooms", seeds=2, episodes=30, max_steps=200,
+            teacher_episodes=400, demos=6, chains=1, warmup=1, samples=1, max_skills=6)
+TINY_ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
+             "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--warmup", "1",
+             "--samples", "1", "--max-skills", "6"] + [a for t in TASKS for a in ("--task", t)]
+
+
+def stand_in_segment(trajectories, mdp, features, config=None, previous=None, *,
+                     previous_trajectories=None, seed=0, domain=None, **_):
+    """One new skill per call, in the next free slot, rewarded on the new goal states."""
+    config = previous.config if previous is not None else config
+    k_max = config.max_skills
+    new_lengths = np.asarray(trajectories.lengths)
+    states = np.asarray(trajectories.states)
+    goals = np.unique(states[np.arange(new_lengths.size), new_lengths])
+    slot = 0 if previous is None else int(previous.features.any(axis=0).sum())
+    weights = (np.zeros((k_max, features.shape[1]), np.float32) if previous is None
+               else previous.reward_weights.copy())
+    weights[slot, goals] = 5.0
+    n_new = new_lengths.size
+    length = int(new_lengths.max())
+    if previous is not None:
+        length = max(length, previous.modes.shape[1])
+    new_modes = np.where(np.arange(length)[None, :] < new_lengths[:, None], slot, -1)
+    new_features = np.zeros((n_new, k_max), bool)
+    new_features[:, slot] = True
+    if previous is None:
+        modes, features_, lengths, frozen = new_modes, new_features, new_lengths, np.zeros(
+            n_new, bool)
+    else:
+        old = np.pad(previous.modes, ((0, 0), (0, length - previous.modes.shape[1])),
+                     constant_values=-1)
+        modes = np.concatenate([old, new_modes])
+        features_ = np.concatenate([previous.features, new_features])
+        lengths = np.concatenate([previous.lengths, new_lengths])
+        frozen = np.concatenate([np.ones(previous.modes.shape[0], bool), np.zeros(n_new, bool)])
+    n = modes.shape[0]
+    draws = {"log_joint": np.array([[-float(seed % 97), -1.0]]),
+             "num_skills": np.array([[slot + 1, slot + 1]]),
+             "skills_per_trajectory": np.ones((1, 2, n)),
+             "segments_per_trajectory": np.ones((1, 2, n)),
+             "mass": np.ones((1, 2)), "alpha": np.ones((1, 2)), "kappa": np.ones((1, 2))}
+    return SegmentationResult(
+        config=config, run={"seed": int(seed), "interrupted": False, "births_blocked": 0},
+        features=features_, modes=modes.astype(np.int32), reward_weights=weights,
+        lengths=lengths.astype(np.int32), frozen=frozen, mass=1.0, alpha=1.0, kappa=10.0,
+        log_joint=-float(seed % 97), draws=draws, proposed=np.ones((1, 2, len(MOVES))),
+        accepted=np.ones((1, 2, len(MOVES))), domain=dict(domain or {}))
+
+
+def interrupting_segment(calls: int):
+    """The stand-in, pressing Ctrl-C (as the progress bar stand-in does) on call ``calls``."""
+    count = [0]
+    bar = InterruptAt(calls)
+
+    def segment(*args, **kwargs):
+        count[0] += 1
+        bar.update(1)
+        return stand_in_segment(*args, **kwargs)
+
+    return segment
+
+
+def without_wall_times(results: dict) -> dict:
+    def strip(value):
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items()
+                    if k not in ("wall_seconds", "phase_seconds")}
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        return value
+
+    return strip(results)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cur") / "run"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(pipeline, "segment", stand_in_segment)
+        results = pipeline.run(CurriculumConfig(**TINY), out)
+    return out, results
+
+
+# ------------------------------------------------------------------------------- config
+
+
+def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
+    config = CurriculumConfig()
+    assert config.tasks == DEFAULT_TASKS and len(DEFAULT_TASKS) == 8
+    assert (config.discount, config.learning_rate, config.epsilon) == (0.9, 0.5, 0.1)
+    assert config.pessimistic_q_init == -10.0
+    paper = preset("paper")
+    assert (paper.demos, paper.seeds, paper.tasks) == (1000, 10, DEFAULT_TASKS)
+    assert preset("quick", seeds=4).seeds == 4
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"seeds": 0}, "seeds"), ({"episodes": 1}, "episodes"), ({"learner": "sarsa"}, "learner"),
+    ({"password": "ABA"}, "password"), ({"env": "mars"}, "env"), ({"tasks": ()}, "tasks"),
+    ({"window": 10_000}, "window"), ({"discount": 1.0}, "discount"),
+    ({"demo_tie_decimals": -1}, "demo_tie_decimals"), ({"threshold_factor": 0.5},
+                                                        "threshold_factor"),
+    ({"reward_features": "pixels"}, "reward_features"),
+])
+def test_bad_config_fields_are_named(changes, field):
+    with pytest.raises(InputError, match=field):
+        CurriculumConfig(**changes)
+
+
+def test_tasks_resolve_by_number_or_as_navigation_pairs():
+    cgw, rooms = make_code_game_world(), make_four_rooms()
+    assert resolve_task(cgw, "task 8", 1000).name == "task 8"
+    assert resolve_task(cgw, "3", 500).max_steps == 500
+    own = resolve_task(rooms, "11,11->top-left", 100)
+    assert own.start.cell() == (11, 11) and own.goal.cell() == (1, 1)
+    for name, message in (("task 9", "undefined task"), ("fly", "undefined task"),
+                          ("0,0->top-left", "wall")):
+        with pytest.raises(InputError, match=message):
+            resolve_task(cgw, name, 100)
+    with pytest.raises(InputError, match="code-game-world"):
+        resolve_task(rooms, "task 1", 100)
+
+
+def test_phase_seeds_depend_only_on_seed_task_and_phase():
+    assert derive_seed(0, 2, "npbrs") == derive_seed(0, 2, "npbrs")
+    seeds = {derive_seed(s, i, p) for s in (0, 1) for i in (0, 1) for p in ("npbrs", "demos")}
+    assert len(seeds) == 8 and all(0 <= s < 2**31 for s in seeds)
+
+
+def test_config_differences_name_the_fields():
+    a = to_jsonable(CurriculumConfig(**TINY))
+    b = to_jsonable(CurriculumConfig(**{**TINY, "seeds": 3, "options": OptionsConfig(nu=0.2)}))
+    assert config_differences(a, b) == ["options.nu: 0.1 -> 0.2", "seeds: 2 -> 3"]
+
+
+# ------------------------------------------------------------------------------ the run
+
+
+def test_tiny_curriculum_end_to_end(tiny_run):
+    out, results = tiny_run
+    assert results["config"]["tasks"] == list(TASKS) and results["seed"] == 0
+    assert [t["task"] for t in results["tasks"]] == list(TASKS)
+    # Task 3's skill (to the top-left corner) starts where task 1's does and takes the same
+    # first step there: equal initiation sets and policies on them, so the two are merged.
+    assert results["num_options_per_task"] == [1, 2, 2]
+    assert results["tasks"][2]["merged_options"] == [{"kept": "skill 0", "merged": ["skill 2"]}]
+    first, last = results["tasks"][0], results["tasks"][-1]
+    assert first["arms"]["options_before"] is None
+    assert (first["optimal_steps"], first["threshold_steps"]) == (12.0, 24.0)
+    for task in results["tasks"]:
+        assert task["demonstrations"]["mean_demonstration_length"] == task["optimal_steps"]
+        for arm, metrics in task["arms"].items():
+            if metrics is None:
+                continue
+            for name in pipeline.METRICS:
+                m = metrics[name]
+                seeds = 1 if arm == "optimal" else 2
+                assert len(m["per_seed"]) == seeds
+                assert m["ci95"][0] <= m["mean"] <= m["ci95"][1]
+        arms = task["arms"]
+        assert arms["q_learning"]["transfer_ratio"]["mean"] == 1.0
+        assert arms["q_learning"]["jumpstart"]["mean"] == 0.0
+        assert arms["optimal"]["time_to_threshold"]["mean"] == 5 * task["optimal_steps"]
+        assert arms["optimal"]["transfer_ratio"]["mean"] > 1.0
+    reduction = results["task8_reduction"]
+    assert reduction["task"] == TASKS[-1] and reduction["bound"] in ("exact", "lower", "upper",
+                                                                      "unknown")
+    ttt = last["arms"]
+    expected = 1 - (ttt["options_after"]["time_to_threshold"]["mean"]
+                    / ttt["q_learning"]["time_to_threshold"]["mean"])
+    assert reduction["mean"] == pytest.approx(expected)
+    cells = results["sensitivity"]["cells"]
+    assert [(c["q_init"], c["learner"]) for c in cells] == [
+        (0.0, "smdp"), (0.0, "intra-option"), (-10.0, "smdp"), (-10.0, "intra-option")]
+    assert [c["default"] for c in cells] == [True, False, False, False]
+    assert cells[0]["reduction"]["mean"] == reduction["mean"]
+    assert all(isinstance(c["q_learning_all_reached"], bool) for c in cells)
+    library = OptionLibrary.load(out / "library", num_states=104)
+    assert library.num_options == 2
+    curves = np.load(out / "curves.npz")
+    assert curves["task-03/options_after/steps"].shape == (2, 30)
+    for name in ("task-01_curves.png", "task-03_npbrs_traces.png", "transfer_ratio.png",
+                 "time_to_threshold.png", "library.png"):
+        assert (out / name).stat().st_size > 5_000
+    assert json.loads((out / "results.json").read_text())["tasks"][2]["num_options"] == 2
+    assert not list(out.glob("**/*.tmp"))
+
+
+def test_interrupted_during_npbrs_and_resumed_equals_an_uninterrupted_run(tiny_run, tmp_path,
+                                                                          monkeypatch):
+    reference_dir, reference = tiny_run
+    out = tmp_path / "run"
+    monkeypatch.setattr(pipeline, "segment", interrupting_segment(3))  # NPBRS of task 3
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(CurriculumConfig(**TINY), out)
+    checkpoints = out / "checkpoints"
+    assert (checkpoints / "task-03" / "demos" / "done.json").is_file()
+    assert not (checkpoints / "task-03" / "npbrs").exists()
+    assert not (out / "results.json").exists()
+    monkeypatch.setattr(pipeline, "segment", stand_in_segment)
+    with pytest.raises(InputError, match="--resume"):
+        pipeline.run(CurriculumConfig(**TINY), out)
+    resumed = pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+    assert without_wall_times(resumed) == without_wall_times(reference)
+    assert resumed["phase_seconds"].keys() == reference["phase_seconds"].keys()
+    a, b = np.load(reference_dir / "curves.npz"), np.load(out / "curves.npz")
+    assert sorted(a.files) == sorted(b.files)
+    assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert OptionLibrary.load(out / "library").equals(OptionLibrary.load(reference_dir /
+                                                                         "library"))
+
+
+def test_resume_refuses_another_config_and_corrupted_checkpoints(tiny_run, tmp_path):
+    reference_dir, _ = tiny_run
+    out = tmp_path / "run"
+    shutil.copytree(reference_dir, out)
+    with pytest.raises(InputError, match="seeds: 2 -> 3"):
+        pipeline.run(CurriculumConfig(**{**TINY, "seeds": 3}), out, resume=True)
+    curves = out / "checkpoints" / "task-02" / "q_learning" / "curves.npz"
+    curves.write_bytes(curves.read_bytes()[:-7])
+    with pytest.raises(InputError, match="corrupted checkpoint .*curves.npz"):
+        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+    (out / "checkpoints" / "task-01" / "demos" / "done.json").write_text("{not json")
+    with pytest.raises(InputError, match="corrupted checkpoint .*done.json"):
+        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+    with pytest.raises(InputError, match="holds no curriculum checkpoints"):
+        pipeline.run(CurriculumConfig(**TINY), tmp_path / "empty", resume=True)
+
+
+def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "segment", stand_in_segment)
+    config = CurriculumConfig(tasks=("task 5",), password="B-C-A", seeds=1, episodes=20,
+                              teacher_episodes=1500, demos=5, max_skills=4, num_resamples=50,
+                              sensitivity=False)
+    results = pipeline.run(config, tmp_path / "bca")
+    assert results["config"]["password"] == "BCA"
+    assert results["env"]["params"]["password"] == "BCA"
+    assert results["tasks"][0]["optimal_steps"] == 17.0
+    demos = np.load(tmp_path / "bca" / "checkpoints" / "task-01" / "demos" /
+                    "demonstrations.npz")
+    actions = demos["actions"][0, : demos["lengths"][0]]
+    typed = [int(a) for a in actions if a >= 5]  # 5, 6, 7: input A, B, C
+    assert typed == [6, 7, 5]
+
+
+# ------------------------------------------------------------------------------- the CLI
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--preset", "huge"], "invalid choice: 'huge'"),
+    (["--task", "task 9"], "undefined task 'task 9'"),
+    (["--task", "moon->top-left"], "unknown position"),
+    (["--seeds", "0"], "seeds must be a positive integer"),
+    (["--learner", "sarsa"], "learner must be one of"),
+])
+def test_cli_bad_input_prints_one_line_and_exits_2(argv, message, tmp_path, capsys):
+    assert main(["curriculum", "--out", str(tmp_path / "o"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_cli_resume_with_another_config_or_a_corrupted_checkpoint_exits_2(tiny_run, tmp_path,
+                                                                          capsys):
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run[0], out)
+    assert main(["curriculum", "--out", str(out), *TINY_ARGS[:-2], "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "another config" in err and "tasks:" in err and len(err.splitlines()) == 1
+    Checkpoints(tmp_path / "fresh" / "checkpoints", to_jsonable(preset("quick")), resume=False)
+    assert main(["curriculum", "--out", str(tmp_path / "fresh"), "--seeds", "7",
+                 "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "seeds: 3 -> 7" in err and len(err.splitlines()) == 1
+    library = out / "checkpoints" / "task-01" / "options" / "library" / "library.npz"
+    library.write_bytes(b"garbage")
+    assert main(["curriculum", "--out", str(out), *TINY_ARGS, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()  # progress lines, then the error
+    assert "corrupted checkpoint" in err[-1] and sum("error" in line for line in err) == 1
+
+
+def test_cli_ctrl_c_keeps_checkpoints_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(pipeline, "segment", interrupting_segment(2))
+    out = tmp_path / "run"
+    assert main(["curriculum", "--out", str(out), *TINY_ARGS, "--no-sensitivity"]) == 130
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert "interrupted" in last and "--resume" in last and "--no-sensitivity" in last
+    assert (out / "checkpoints" / "task-01" / "options_after" / "done.json").is_file()
+    monkeypatch.setattr(pipeline, "segment", stand_in_segment)
+    assert main(["curriculum", "--out", str(out), *TINY_ARGS, "--no-sensitivity",
+                 "--resume"]) == 0
+    printed = capsys.readouterr()
+    assert "done (checkpoint)" in printed.err
+    assert "reduction in samples to threshold" in printed.out
+    results = json.loads((out / "results.json").read_text())
+    assert results["sensitivity"] is None and results["num_options_per_task"] == [1, 2, 2]
+
+
+# ---------------------------------------------------------------------- real NPBRS (slow)
+
+
+@pytest.mark.slow
+def test_real_npbrs_curriculum_resumed_after_ctrl_c_in_task_2(tmp_path, monkeypatch):
+    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:2], "warmup": 2, "samples": 2,
+                                 "sensitivity": False})
+    reference = pipeline.run(config, tmp_path / "a")
+    real = pipeline.segment
+    calls = [0]
+
+    def segment_then_ctrl_c(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "segment", segment_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(config, tmp_path / "b")
+    monkeypatch.setattr(pipeline, "segment", real)
+    resumed = pipeline.run(config, tmp_path / "b", resume=True)
+    assert without_wall_times(resumed) == without_wall_times(reference)

@@ -117,6 +117,24 @@ def tiny_run(tmp_path_factory):
     return out, results
 
 
+def test_refinement_figure_pairs_a_skill_first_and_last_library(tiny_run, tmp_path):
+    from npbrs.skills.figures import plot_option_refinement
+
+    out, _ = tiny_run
+    domain = make_four_rooms()
+    libraries = [(f"task {i + 1}", OptionLibrary.load(
+        out / "checkpoints" / f"task-0{i + 1}" / "options" / "library", num_states=104))
+        for i in range(3)]
+    assert plot_option_refinement(libraries, domain, tmp_path / "both.png")
+    assert (tmp_path / "both.png").stat().st_size > 5_000
+    # One library, or a last library sharing no skill with the earlier ones: no figure.
+    assert not plot_option_refinement(libraries[-1:], domain, tmp_path / "one.png")
+    only_new = libraries[-1][1].select([libraries[-1][1].num_options - 1])
+    assert not plot_option_refinement([libraries[0], ("task 3", only_new)], domain,
+                                      tmp_path / "none.png")
+    assert not (tmp_path / "one.png").exists() and not (tmp_path / "none.png").exists()
+
+
 # ------------------------------------------------------------------------------- config
 
 
@@ -216,7 +234,7 @@ def test_tiny_curriculum_end_to_end(tiny_run):
     curves = np.load(out / "curves.npz")
     assert curves["task-03/options_after/steps"].shape == (2, 30)
     for name in ("task-01_curves.png", "task-03_npbrs_traces.png", "transfer_ratio.png",
-                 "time_to_threshold.png", "library.png"):
+                 "time_to_threshold.png", "library.png", "option_refinement.png"):
         assert (out / name).stat().st_size > 5_000
     assert json.loads((out / "results.json").read_text())["tasks"][2]["num_options"] == 2
     assert not list(out.glob("**/*.tmp"))

@@ -78,12 +78,13 @@ def _bars(plt, path: Path, names: list[str], values: dict, ylabel: str, title: s
     plt.close(fig)
 
 
-def write_figures(out: Path, config, domain, tasks, all_curves: dict, library,
+def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries: list,
                   segmentations) -> list[str]:
-    """Write every figure of the run; return their file names."""
+    """Write every figure of the run; return their file names. ``libraries``: the option
+    library after each task, in order."""
     from npbrs.diagnostics import plot_traces
     from npbrs.plotting import plt
-    from npbrs.skills.figures import plot_library
+    from npbrs.skills.figures import plot_library, plot_option_refinement
 
     out = Path(out)
     written = []
@@ -118,7 +119,10 @@ def write_figures(out: Path, config, domain, tasks, all_curves: dict, library,
           "samples to threshold (primitive steps)",
           f"time to threshold ({config.threshold_factor:g} x optimal steps)", log=True)
     written += ["transfer_ratio.png", "time_to_threshold.png"]
-    plot_library(library, domain, out / "library.png", config.max_option_steps,
+    plot_library(libraries[-1], domain, out / "library.png", config.max_option_steps,
                  title=f"option library after {tasks[-1].name}")
     written.append("library.png")
+    if plot_option_refinement([(t.name, lib) for t, lib in zip(tasks, libraries, strict=True)],
+                              domain, out / "option_refinement.png", config.max_option_steps):
+        written.append("option_refinement.png")
     return written

@@ -358,7 +358,7 @@ class Curriculum:
         trajectories: Trajectories | None = None
         trajectory_tasks: list[str] = []
         library: OptionLibrary | None = None
-        segmentations = []
+        segmentations, libraries = [], []
         for index, task in enumerate(self.tasks):
             curves = {"q_learning": self._learn(index, "q_learning", None)}
             if library is not None and library.num_options:
@@ -372,6 +372,7 @@ class Curriculum:
             num_before = 0 if library is None else library.num_options
             library, build_summary = self._options(index, previous, trajectories,
                                                    trajectory_tasks)
+            libraries.append(library)
             if library.num_options:
                 curves["options_after"] = self._learn(index, "options_after", library)
             curves["optimal"] = self._optimal_curves(task)
@@ -403,7 +404,7 @@ class Curriculum:
             reduction = {"task": self.tasks[last].name, **reduction}
         sensitivity = self._sensitivity(last, library, final) if config.sensitivity else None
 
-        self._write_outputs(all_curves, library, segmentations)
+        self._write_outputs(all_curves, libraries, segmentations)
         results = {
             **run_metadata(config, config.seed, time.perf_counter() - started),
             "env": self.description,
@@ -468,15 +469,15 @@ class Curriculum:
                                                              self.config.threshold_factor),
             seed=0, window=self.config.window, num_resamples=1)["per_seed"]
 
-    def _write_outputs(self, all_curves: dict, library: OptionLibrary, segmentations) -> None:
+    def _write_outputs(self, all_curves: dict, libraries: list, segmentations) -> None:
         from npbrs.curriculum.figures import write_figures
 
         arrays = {f"{task_key(i)}/{arm}/{kind}": values
                   for i, curves in all_curves.items() for arm, c in curves.items()
                   for kind, values in c.items()}
         atomic_save_npz(self.out / "curves.npz", **arrays)
-        library.save(self.out / "library")
-        write_figures(self.out, self.config, self.domain, self.tasks, all_curves, library,
+        libraries[-1].save(self.out / "library")
+        write_figures(self.out, self.config, self.domain, self.tasks, all_curves, libraries,
                       segmentations)
 
 

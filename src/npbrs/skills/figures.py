@@ -26,6 +26,7 @@ __all__ = [
     "base_states",
     "draw_option",
     "plot_library",
+    "plot_option_refinement",
     "draw_segmented_trajectory",
     "plot_segmented_trajectories",
 ]
@@ -97,9 +98,7 @@ def plot_library(library: OptionLibrary, domain: Domain, path, max_steps: int = 
     fig, axes = plt.subplots(rows, columns, figsize=(max(3.8 * columns, 6.0), 4.0 * rows),
                              squeeze=False)
     if library.num_options:
-        outcomes = option_outcomes(library.options, free_running_mdp(domain), max_steps,
-                                   initiation_starts(library.options))
-        acting = outcomes.visits[:, 0, :] > 1e-3
+        acting = _acting(library, domain, max_steps)
     for k, ax in enumerate(axes.ravel()):
         if k >= library.num_options:
             ax.axis("off")
@@ -123,6 +122,55 @@ def plot_library(library: OptionLibrary, domain: Domain, path, max_steps: int = 
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _acting(library: OptionLibrary, domain: Domain, max_steps: int) -> np.ndarray:
+    outcomes = option_outcomes(library.options, free_running_mdp(domain), max_steps,
+                               initiation_starts(library.options))
+    return outcomes.visits[:, 0, :] > 1e-3
+
+
+def _skill_of(record: dict):
+    skills = record.get("skills") or []
+    return int(skills[0]) if skills else None
+
+
+def plot_option_refinement(libraries, domain: Domain, path, max_steps: int = 100) -> bool:
+    """How options change along a curriculum (the dissertation's Fig. 4.12).
+
+    ``libraries``: (task name, `OptionLibrary` after that task) in curriculum order. Every
+    skill of the last library that already had an option after an earlier task gets a
+    row: its option after the first task that had it, and after the last task. Returns
+    False (and writes nothing) when no skill spans two tasks.
+    """
+    libraries = list(libraries)
+    if len(libraries) < 2:
+        return False
+    last_name, last = libraries[-1]
+    rows = []
+    for k, record in enumerate(last.provenance):
+        skill = _skill_of(record)
+        for name, library in libraries[:-1]:
+            earlier = [j for j, r in enumerate(library.provenance) if _skill_of(r) == skill]
+            if skill is not None and earlier:
+                rows.append(((name, library, earlier[0]), (last_name, last, k)))
+                break
+    if not rows:
+        return False
+    fig, axes = plt.subplots(len(rows), 2, figsize=(7.6, 4.0 * len(rows)), squeeze=False)
+    acting = {}
+    for row, pair in zip(axes, rows, strict=True):
+        for ax, (name, library, k) in zip(row, pair, strict=True):
+            if id(library) not in acting:
+                acting[id(library)] = _acting(library, domain, max_steps)
+            initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
+            draw_option(ax, domain, initiation, policy, termination,
+                        f"{library.names[k]} after {name}", acting[id(library)][k])
+    fig.suptitle("option refinement along the curriculum")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def _skill_colors(skills) -> dict[int, tuple]:

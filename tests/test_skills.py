@@ -72,6 +72,26 @@ def test_initiation_set_contains_its_training_start_states_up_to_nu(built):
     assert initiation.sum() <= 5
 
 
+def test_initiation_from_whole_segments_covers_their_paths(built):
+    """initiation="segments": the SVM sees every state a segment acts in (distinct states,
+    weighted by their counts), so the option can be called part-way along its paths."""
+    segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
+    along = build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features),
+                          INPUTS, OptionsConfig(initiation="segments"))
+    states = np.asarray(trajectories.states)
+    for slot in (TO_HALLWAY, TO_CORNER):
+        segs = along.segments[slot]
+        acting = np.concatenate([states[i, f:e] for i, f, e in
+                                 zip(segs.trajectory, segs.first, segs.stop, strict=True)])
+        initiation = np.asarray(along.library.options.initiation)[option_index(along, slot)]
+        assert initiation[acting].mean() >= 1 - OptionsConfig().nu, slot
+        if slot == TO_CORNER:  # its only start is the hallway: now its whole path
+            starts_only = np.asarray(built.library.options.initiation)[option_index(built, slot)]
+            assert initiation[acting].mean() > starts_only[acting].mean() + 0.5
+    with pytest.raises(InputError, match="initiation must be one of starts, segments"):
+        OptionsConfig(initiation="everywhere")
+
+
 def test_nu_bounds_the_fraction_of_training_points_outside_any_region():
     rng = np.random.default_rng(0)
     points = rng.normal(size=(200, 2)) * 2.0

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import shlex
 import sys
+from dataclasses import replace
 
 from npbrs.curriculum.config import PRESETS, preset
 from npbrs.rl.learning import LEARNERS
+from npbrs.skills.options_from_skills import INITIATION_SOURCES
 
 HELP = ("experiment 4.5: Algorithm 4 over the code-game-world curriculum (Q-learning, "
         "options before/after each task, the optimal policy); transfer metrics")
@@ -70,6 +72,10 @@ def add_arguments(parser):
                             help=f"{text} (default: the preset's)")
     parser.add_argument("--no-sensitivity", dest="sensitivity", action="store_false",
                         default=None, help="skip the q_init x learner table of the last task")
+    parser.add_argument("--initiation", default=None, choices=list(INITIATION_SOURCES),
+                        help="what the options' initiation sets are fitted on: the segments' "
+                             "start states (the dissertation's) or every state they act in "
+                             "(default: the preset's, starts)")
 
 
 def _config(args):
@@ -79,6 +85,8 @@ def _config(args):
         overrides["tasks"] = tuple(args.tasks)
     if args.sensitivity is not None:
         overrides["sensitivity"] = args.sensitivity
+    if args.initiation is not None:
+        overrides["options"] = replace(preset(args.preset).options, initiation=args.initiation)
     return preset(args.preset, **overrides)
 
 
@@ -92,6 +100,8 @@ def resume_command(args) -> str:
             words += [flag, str(getattr(args, dest))]
     if args.sensitivity is False:
         words.append("--no-sensitivity")
+    if args.initiation is not None:
+        words += ["--initiation", args.initiation]
     return shlex.join(words + ["--resume"])
 
 

@@ -62,8 +62,11 @@ class OneClassRegion(NamedTuple):
         return np.clip(beta, 0.0, 1.0).astype(np.float32)
 
 
-def fit_region(points, inputs, nu: float, gamma: float) -> OneClassRegion:
+def fit_region(points, inputs, nu: float, gamma: float, weights=None) -> OneClassRegion:
     """Fit a one-class RBF SVM on ``points`` float[M, D]; evaluate it on ``inputs`` float[S, D].
+
+    ``weights`` (float[M], optional) are per-point weights (scikit-learn's
+    ``sample_weight``), e.g. how often a distinct point occurs.
 
     Raises `InputError` for an empty training set or a degenerate fit (rho <= 0).
     """
@@ -76,7 +79,7 @@ def fit_region(points, inputs, nu: float, gamma: float) -> OneClassRegion:
             f"SVM inputs must have shape (num_states, {points.shape[1]}), got {inputs.shape}"
         )
     svm = OneClassSVM(kernel="rbf", nu=float(nu), gamma=float(gamma), tol=SOLVER_TOLERANCE)
-    svm.fit(points)
+    svm.fit(points, sample_weight=None if weights is None else np.asarray(weights, np.float64))
     rho = float(np.ravel(svm.offset_)[0])
     if not (rho > 0 and np.isfinite(rho)):
         raise InputError(f"the one-class SVM fit is degenerate (rho = {rho}); try another nu")

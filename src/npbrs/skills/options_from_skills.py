@@ -43,6 +43,10 @@ from npbrs.skills.segments import SkillSegments, skill_segments
 __all__ = ["OptionsConfig", "OptionBuild", "greedy_policies", "build_options"]
 
 
+#: What an option's initiation set is fitted on (`OptionsConfig.initiation`).
+INITIATION_SOURCES = ("starts", "segments")
+
+
 @dataclass(frozen=True)
 class OptionsConfig:
     """How skills become options.
@@ -59,6 +63,10 @@ class OptionsConfig:
         boundary_tolerance: a state is inside a region when d >= -tolerance * rho (1e-3,
             libsvm's solver tolerance; keeps boundary training points inside).
         merge_duplicates: merge options with the same policy over the same initiation set.
+        initiation: what the initiation SVM is fitted on: ``"starts"``, the segments'
+            first states (Cockcroft et al. 2020, the dissertation), or ``"segments"``,
+            every state a segment acts in, so the option can also be called part-way
+            along the paths it was demonstrated on.
     """
 
     nu: float = 0.1
@@ -68,6 +76,7 @@ class OptionsConfig:
     termination_sharpness: float = 10.0
     boundary_tolerance: float = 1e-3
     merge_duplicates: bool = True
+    initiation: str = "starts"
 
     def __post_init__(self):
         if not 0.0 < float(self.nu) <= 1.0:
@@ -79,6 +88,9 @@ class OptionsConfig:
         if not 0.0 <= float(self.boundary_tolerance) < 1.0:
             raise InputError(f"boundary_tolerance must lie in [0, 1), got "
                              f"{self.boundary_tolerance}")
+        if self.initiation not in INITIATION_SOURCES:
+            raise InputError(f"initiation must be one of {', '.join(INITIATION_SOURCES)}, "
+                             f"got {self.initiation!r}")
         for name in ("min_segments", "min_segment_length"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) < 1:
@@ -211,8 +223,15 @@ def build_options(
     policies = (greedy_policies(segmentation, mdp, features, [s.skill for s in kept])
                 if kept else np.zeros((0, num_states), np.int32))
     initiation, policy, termination, provenance, used = [], [], [], [], {}
+    states = np.asarray(trajectories.states)
     for segs, greedy in zip(kept, policies, strict=True):
-        start = fit_region(inputs[segs.start_states], inputs, config.nu, config.rbf_gamma)
+        if config.initiation == "starts":
+            start = fit_region(inputs[segs.start_states], inputs, config.nu, config.rbf_gamma)
+        else:  # every acting state, each distinct one once, weighted by its count
+            acting = np.concatenate([states[i, f:e] for i, f, e in
+                                     zip(segs.trajectory, segs.first, segs.stop, strict=True)])
+            distinct, counts = np.unique(acting, return_counts=True)
+            start = fit_region(inputs[distinct], inputs, config.nu, config.rbf_gamma, counts)
         stop = fit_region(inputs[segs.end_states], inputs, config.nu, config.rbf_gamma)
         region = start.region(config.boundary_tolerance)
         if not region.any():

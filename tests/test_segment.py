@@ -169,3 +169,23 @@ def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypat
     monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
     with pytest.raises(KeyboardInterrupt):
         segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)
+
+
+@pytest.mark.parametrize("pool_size", [64, 4])  # per-trajectory windows; one shared pool
+def test_birth_pool_comes_from_the_trajectories_that_can_propose(pool_size):
+    """In iterative mode only the new (non-frozen) trajectories propose births, so the
+    data-driven pool is fitted to their windows: with the old ones frozen it equals the
+    pool of the new ones alone (same key), whatever the old ones hold."""
+    from npbrs.bphmm.data import prepare_data
+    from npbrs.rl.trajectories import concatenate_trajectories
+
+    config = NPBRSConfig(max_skills=4, data_pool_size=pool_size)
+    old, new = demos("A", seed=1, n=5).trajectories, demos("BC", seed=2, n=3).trajectories
+    both = concatenate_trajectories([old, new])
+    frozen = np.arange(8) < 5
+    key = jax.random.key(7)
+    features = DOMAIN.features
+    alone = prepare_data(key, new, MDP, features, config)
+    iterative = prepare_data(key, both, MDP, features, config, frozen=frozen)
+    np.testing.assert_array_equal(iterative.birth_pool, alone.birth_pool)
+    np.testing.assert_array_equal(np.asarray(iterative.birth_sets)[5:], alone.birth_sets)

@@ -31,15 +31,25 @@ def window_counts(trajectories: Trajectories, owners, starts, window: int, num_s
     return table.T.reshape(num_states, num_actions, -1)
 
 
-def _birth_pool(key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig):
+def _birth_pool(key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig,
+                frozen: np.ndarray):
+    """MAP fits to windows of the trajectories that can propose births (the non-frozen
+    ones: in iterative mode the new skills are in the new demonstrations), and each
+    trajectory's set of pool rows. A frozen trajectory never proposes; its set is row 0."""
     n = trajectories.num_trajectories
+    movable = np.flatnonzero(~frozen)
+    if movable.size == 0:  # nothing can move: any pool will do
+        movable = np.arange(n)
     per_trajectory = config.data_windows_per_trajectory
-    if n * per_trajectory <= config.data_pool_size:
-        owners = np.repeat(np.arange(n), per_trajectory)
-        sets = np.arange(n * per_trajectory).reshape(n, per_trajectory)
+    if movable.size * per_trajectory <= config.data_pool_size:
+        owners = np.repeat(movable, per_trajectory)
+        sets = np.zeros((n, per_trajectory), np.int64)
+        sets[movable] = np.arange(movable.size * per_trajectory).reshape(-1, per_trajectory)
     else:
         key, key_owner = jax.random.split(key)
-        owners = np.asarray(jax.random.randint(key_owner, (config.data_pool_size,), 0, n))
+        picks = np.asarray(jax.random.randint(key_owner, (config.data_pool_size,), 0,
+                                              movable.size))
+        owners = movable[picks]
         sets = np.broadcast_to(np.arange(config.data_pool_size), (n, config.data_pool_size))
     lengths = np.asarray(trajectories.lengths)[owners]
     span = np.maximum(lengths - config.data_window, 0)
@@ -80,7 +90,8 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
     if frozen.shape != (n,):
         raise InputError(f"frozen must have shape ({n},), got {tuple(frozen.shape)}")
     if config.birth_proposal == "data":
-        pool, sets = _birth_pool(key, trajectories, mdp, reward_features, config)
+        pool, sets = _birth_pool(key, trajectories, mdp, reward_features, config,
+                                 np.asarray(frozen))
     else:
         pool = jnp.zeros((1, reward_features.shape[1]), jnp.float32)
         sets = jnp.zeros((n, 1), jnp.int32)

@@ -35,12 +35,14 @@ from scipy.special import gammaln, logsumexp
 
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, log_joint, model_log_joint
 from npbrs.bphmm.likelihood import (
+    collapsed_log_joint,
     emission_log_likelihoods,
     emissions_log_likelihood,
     modes_log_prob,
     skill_log_policies,
     skill_tables,
     trajectory_log_marginal,
+    transition_weights_log_prior,
 )
 from npbrs.bphmm.moves.birth_death import (
     _candidate_marginals,
@@ -249,6 +251,33 @@ def test_log_joint_equals_model_log_joint(problem):
     for state in states:
         assert float(jit_model_log_joint(state, data, CONFIGS["prior"])) == pytest.approx(
             independent_log_joint(state, data, CONFIGS["prior"]), abs=ATOL)
+
+
+def test_collapsed_log_joint_integrates_eta_out_and_drops_the_padding(problem):
+    """The recorded score: the model's log joint with log p(eta) + log p(z | eta) replaced
+    by the Polya-urn log p(z | F, alpha, kappa), minus the unused slots' reward prior; and
+    it does not move when eta does."""
+    data, states, _ = problem
+    config = CONFIGS["prior"]
+    rng = np.random.default_rng(5)
+    for state in states:
+        used = np.asarray(state.features).any(axis=0)
+        w = np.asarray(state.reward_weights, np.float64)[~used] / config.reward_prior_std
+        unused_prior = float(np.sum(-0.5 * w**2 - np.log(config.reward_prior_std)
+                                    - 0.5 * np.log(2 * np.pi)))
+        eta_terms = float(transition_weights_log_prior(state.transition_weights, state.alpha,
+                                                       state.kappa)
+                          + jnp.sum(modes_log_prob(state.modes, state.features,
+                                                   state.transition_weights, data.lengths)))
+        urn = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features), LENGTHS,
+                                 float(state.alpha), float(state.kappa))
+        expected = float(jit_model_log_joint(state, data, config)) - eta_terms + urn - unused_prior
+        got = collapsed_log_joint(state, data, config)
+        assert float(got) == pytest.approx(expected, abs=ATOL)
+        other = state._replace(transition_weights=jnp.asarray(
+            rng.gamma(0.3, size=state.transition_weights.shape) + 1e-30, jnp.float32))
+        assert float(collapsed_log_joint(other, data, config)) == pytest.approx(float(got),
+                                                                              abs=1e-4)
 
 
 def test_enumeration_matches_forward_algorithm(problem):

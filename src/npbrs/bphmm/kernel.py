@@ -27,7 +27,7 @@ import numpyro
 from numpyro.infer.mcmc import MCMCKernel
 
 from npbrs.bphmm.data import initial_state
-from npbrs.bphmm.likelihood import active_log_joint
+from npbrs.bphmm.likelihood import collapsed_log_joint
 from npbrs.bphmm.model import npbrs_model
 from npbrs.bphmm.state import MOVES, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
 from npbrs.bphmm.sweep import sweep
@@ -45,7 +45,7 @@ __all__ = [
 
 class KernelState(NamedTuple):
     """draw: the collected sample (dict); info: the sweep's `SweepInfo`; chain: the state;
-    best: the post-warmup state of highest `active_log_joint` so far (``best_score``);
+    best: the post-warmup state of highest `collapsed_log_joint` so far (``best_score``);
     iteration: sweeps done."""
 
     draw: dict
@@ -74,13 +74,13 @@ def confusion_counts(modes, reference_modes, num_skills: int, num_reference: int
 
 def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                 record_latents: bool = True, reference_modes=None, num_reference: int = 0) -> dict:
-    """What one draw records: the log joint of the used variables (`active_log_joint`), K+,
+    """What one draw records: the log joint with eta integrated out (`collapsed_log_joint`), K+,
     skills and segments per trajectory, hyperparameters; F, z and w when
     ``record_latents``; the confusion counts against ``reference_modes`` (int[N, T], values
     < ``num_reference``) when given."""
     active = jnp.any(state.features, axis=0)
     fields = {
-        "log_joint": active_log_joint(state, data, config),
+        "log_joint": collapsed_log_joint(state, data, config),
         "num_skills": jnp.sum(active).astype(jnp.int32),
         "skills_per_trajectory": jnp.sum(state.features, axis=1).astype(jnp.int32),
         "segments_per_trajectory": segments_per_trajectory(state.modes, data.lengths),

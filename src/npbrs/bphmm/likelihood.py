@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln, logsumexp
 
-from npbrs.bphmm.hmm import forward_filter
+from npbrs.bphmm.hmm import forward_filter, segment_counts
 from npbrs.bphmm.ibp import ibp_log_prob
 from npbrs.bphmm.state import GammaPrior, NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.irl.maxent import log_policies, log_policies_and_values
@@ -37,8 +37,8 @@ __all__ = [
     "emissions_log_likelihood",
     "hyperparameters_log_prior",
     "log_joint",
-    "pseudo_prior_log_density",
-    "active_log_joint",
+    "modes_log_marginal",
+    "collapsed_log_joint",
 ]
 
 
@@ -154,25 +154,46 @@ def log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Ar
     )
 
 
-def pseudo_prior_log_density(state: NPBRSState, config: NPBRSConfig) -> jax.Array:
-    """The log prior of the product-space padding: reward weights of unused slots and
-    transition weights outside each trajectory's f_i x f_i. These variables do not affect
-    the data; their draws only add noise to `log_joint`."""
-    used = jnp.any(state.features, axis=0)
-    weights_prior = jnp.sum(
-        jnp.where(used[:, None], 0.0, -0.5 * (state.reward_weights / config.reward_prior_std) ** 2
-                  - jnp.log(config.reward_prior_std) - 0.5 * jnp.log(2.0 * jnp.pi))
+def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
+    """log p(z | F, alpha, kappa) with the transition weights integrated out (the
+    Dirichlet-multinomial of the module docstring; the uniform first mode included)."""
+    num_skills = features.shape[1]
+    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
+        modes, lengths, num_skills
+    ).transition_counts.astype(jnp.float32)  # [N, K, K]
+    both = features[:, :, None] & features[:, None, :]
+    prior = alpha + kappa * jnp.eye(num_skills, dtype=jnp.float32)  # [K, K]
+    a = jnp.where(both, prior, 1.0)  # 1.0 keeps gammaln finite where masked
+    n = jnp.where(both, counts, 0.0)
+    row_a = jnp.where(features, jnp.sum(jnp.where(both, a, 0.0), axis=2), 1.0)
+    row_n = jnp.sum(n, axis=2)
+    rows = gammaln(row_a) - gammaln(row_a + row_n) + jnp.sum(
+        jnp.where(both, gammaln(a + n) - gammaln(a), 0.0), axis=2
     )
-    num_skills = state.features.shape[1]
-    shape = state.alpha + state.kappa * jnp.eye(num_skills)
-    both = state.features[:, :, None] & state.features[:, None, :]
-    eta_prior = jnp.sum(jnp.where(both, 0.0, gamma_log_density(state.transition_weights,
-                                                                 shape, 1.0)))
-    return weights_prior + eta_prior
+    first = -jnp.log(jnp.sum(features, axis=1).astype(jnp.float32))  # z_i0 uniform on f_i
+    return jnp.sum(jnp.where(features, rows, 0.0)) + jnp.sum(jnp.where(lengths > 0, first, 0.0))
 
 
-def active_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Array:
-    """`log_joint` without the product-space padding: the joint density of the variables
-    the data depend on (F, the used transition weights and rewards, z, hyperparameters).
-    This is what the sampler records and what picks the chosen state."""
-    return state.log_joint - pseudo_prior_log_density(state, config)
+def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Array:
+    """log p(F, z, used w, hyperparameters, actions | states) with the transition weights
+    integrated out (`modes_log_marginal`) and the product-space padding left out.
+
+    This is what the sampler records and what picks the chosen state. The joint with the
+    transition weights is a poor score: eta is a nuisance whose density is unbounded when
+    alpha < 1 (a Gamma(alpha) density at 0), so near-zero draws of rarely used switches
+    would outweigh the fit to the data.
+    """
+    used = jnp.any(state.features, axis=0)
+    std = config.reward_prior_std
+    weights_prior = jnp.sum(jnp.where(
+        used[:, None],
+        -0.5 * (state.reward_weights / std) ** 2 - jnp.log(std) - 0.5 * jnp.log(2.0 * jnp.pi),
+        0.0))
+    return (
+        hyperparameters_log_prior(state.mass, state.alpha, state.kappa, config)
+        + ibp_log_prob(state.features, state.mass, config.concentration)
+        + weights_prior
+        + modes_log_marginal(state.modes, state.features, data.lengths, state.alpha,
+                             state.kappa)
+        + jnp.sum(emissions_log_likelihood(state.log_policies, data, state.modes))
+    )

@@ -24,11 +24,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import gammaln
 
-from npbrs.bphmm.hmm import segment_counts
 from npbrs.bphmm.ibp import ibp_harmonic_sum
-from npbrs.bphmm.likelihood import gamma_log_density
+from npbrs.bphmm.likelihood import gamma_log_density, modes_log_marginal
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
 __all__ = ["update_mass", "update_alpha", "update_kappa", "modes_log_marginal"]
@@ -43,26 +41,6 @@ def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     rate = config.mass_prior.rate + harmonic
     mass = jax.random.gamma(key, shape) / rate
     return state._replace(mass=mass.astype(jnp.float32)), (jnp.int32(1), jnp.int32(1))
-
-
-def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
-    """log p(z | F, alpha, kappa) with the transition weights integrated out (the
-    Dirichlet-multinomial of the module docstring; the uniform first mode included)."""
-    num_skills = features.shape[1]
-    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
-        modes, lengths, num_skills
-    ).transition_counts.astype(jnp.float32)  # [N, K, K]
-    both = features[:, :, None] & features[:, None, :]
-    prior = alpha + kappa * jnp.eye(num_skills, dtype=jnp.float32)  # [K, K]
-    a = jnp.where(both, prior, 1.0)  # 1.0 keeps gammaln finite where masked
-    n = jnp.where(both, counts, 0.0)
-    row_a = jnp.where(features, jnp.sum(jnp.where(both, a, 0.0), axis=2), 1.0)
-    row_n = jnp.sum(n, axis=2)
-    rows = gammaln(row_a) - gammaln(row_a + row_n) + jnp.sum(
-        jnp.where(both, gammaln(a + n) - gammaln(a), 0.0), axis=2
-    )
-    first = -jnp.log(jnp.sum(features, axis=1).astype(jnp.float32))  # z_i0 uniform on f_i
-    return jnp.sum(jnp.where(features, rows, 0.0)) + jnp.sum(jnp.where(lengths > 0, first, 0.0))
 
 
 def _random_walk(key, value, log_target, step_size):

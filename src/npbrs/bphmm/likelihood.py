@@ -184,11 +184,9 @@ def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig)
     would outweigh the fit to the data.
     """
     used = jnp.any(state.features, axis=0)
-    std = config.reward_prior_std
-    weights_prior = jnp.sum(jnp.where(
-        used[:, None],
-        -0.5 * (state.reward_weights / std) ** 2 - jnp.log(std) - 0.5 * jnp.log(2.0 * jnp.pi),
-        0.0))
+    per_slot = jax.vmap(reward_weights_log_prior, in_axes=(0, None))(
+        state.reward_weights, config.reward_prior_std)
+    weights_prior = jnp.sum(jnp.where(used, per_slot, 0.0))
     return (
         hyperparameters_log_prior(state.mass, state.alpha, state.kappa, config)
         + ibp_log_prob(state.features, state.mass, config.concentration)

@@ -15,7 +15,7 @@ HELP = ("experiment 4.5: Algorithm 4 over the code-game-world curriculum (Q-lear
 
 EPILOG = """\
 Presets: quick (all eight tasks, 10 demonstrations per task, NPBRS 1 chain x (5 + 5)
-sweeps, 3 seeds; about ten minutes on two cores, NPBRS compilation most of it) and paper
+sweeps, 3 seeds; about 7 minutes on two cores, NPBRS compilation most of it) and paper
 (the dissertation's 1000 demonstrations per task, 10 seeds).
 Options given on the command line override the preset's values.
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from npbrs.curriculum.config import config_differences
 from npbrs.errors import InputError
 from npbrs.io import atomic_write_json, package_version, to_jsonable
 
@@ -54,8 +55,7 @@ class Checkpoints:
     stored config equals ``config_json`` and names the fields that differ otherwise.
     """
 
-    def __init__(self, root, config_json: dict, resume: bool,
-                 describe_differences: Callable[[dict, dict], list[str]] | None = None):
+    def __init__(self, root, config_json: dict, resume: bool):
         self.root = Path(root)
         run_file = self.root / "run.json"
         config_json = to_jsonable(config_json)
@@ -69,8 +69,7 @@ class Checkpoints:
                 raise InputError(f"{run_file}: not a curriculum checkpoint of schema version "
                                  f"{SCHEMA_VERSION}")
             if stored.get("config") != config_json:
-                differ = (describe_differences or _differences)(stored.get("config") or {},
-                                                                config_json)
+                differ = config_differences(stored.get("config") or {}, config_json)
                 raise InputError(
                     f"--resume: {self.root.parent} was made with another config ("
                     + "; ".join(differ[:6]) + (" ..." if len(differ) > 6 else "")
@@ -144,17 +143,6 @@ class Checkpoints:
             shutil.rmtree(staging, ignore_errors=True)
             raise
         return self.read(key)
-
-
-def _differences(stored: dict, current: dict) -> list[str]:
-    return [f"{k}: {stored.get(k)!r} -> {current.get(k)!r}"
-            for k in sorted(set(stored) | set(current)) if stored.get(k) != current.get(k)]
-
-
-def save_arrays(path: Path, **arrays) -> None:
-    """``numpy.savez`` of plain arrays (no object arrays, so never a pickle)."""
-    with open(path, "wb") as f:
-        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
 def load_arrays(path: Path) -> dict[str, np.ndarray]:

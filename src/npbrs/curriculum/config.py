@@ -185,7 +185,7 @@ class CurriculumConfig:
 
 
 #: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, NPBRS
-#: 1 chain x (5 + 5) sweeps, 3 seeds (about ten minutes on two cores, mostly NPBRS
+#: 1 chain x (5 + 5) sweeps, 3 seeds (about 7 minutes on two cores, mostly NPBRS
 #: compilation). ``paper``: the dissertation's 1000
 #: demonstrations per task and 10 seeds per arm.
 PRESETS: dict[str, dict] = {

@@ -46,8 +46,8 @@ import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
-from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays, save_arrays
-from npbrs.curriculum.config import CurriculumConfig, config_differences, resolve_task
+from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays
+from npbrs.curriculum.config import CurriculumConfig, resolve_task
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
 from npbrs.envs import free_running_mdp, make_domain, make_mdp
 from npbrs.envs.features import reward_features
@@ -82,7 +82,7 @@ def _say(progress: bool, message: str) -> None:
 
 
 def _save_curves(folder: Path, curves) -> dict:
-    save_arrays(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
+    atomic_save_npz(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
                 returns=np.asarray(curves.returns, np.float32))
     return {}
 
@@ -96,7 +96,7 @@ def _load_curves(folder: Path) -> dict[str, np.ndarray]:
 
 
 def _save_trajectories(path: Path, trajectories: Trajectories) -> None:
-    save_arrays(path, **{name: np.asarray(getattr(trajectories, name))
+    atomic_save_npz(path, **{name: np.asarray(getattr(trajectories, name))
                          for name in Trajectories._fields})
 
 
@@ -161,8 +161,7 @@ class Curriculum:
         self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
         self.tasks = [self._task(name) for name in config.tasks]
         self.out = prepare_out_dir(out_dir)
-        self.checkpoints = Checkpoints(self.out / "checkpoints", to_jsonable(config), resume,
-                                       config_differences)
+        self.checkpoints = Checkpoints(self.out / "checkpoints", to_jsonable(config), resume)
         self.skills_mdp = free_running_mdp(self.domain)
         self.features = jnp.asarray(reward_features(self.domain, config.reward_features))
         self.inputs = svm_inputs(self.domain)

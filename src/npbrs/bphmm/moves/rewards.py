@@ -59,7 +59,6 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig)
     counts = reward_counts(data, state.modes, num_skills)
     used = jnp.any(state.features, axis=0)
     key_prior, key_noise, key_accept = jax.random.split(key, 3)
-    prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim))
     if config.reward_update == "map":
         uses = jnp.maximum(jnp.sum(state.features, axis=0), 1).astype(jnp.float32)
         fit = maxent_irl_from_counts(
@@ -84,6 +83,7 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig)
         accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
     weights = jnp.where(accept[:, None], proposal, state.reward_weights)
     if config.birth_proposal == "prior":
+        prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim))
         weights = jnp.where(used[:, None], weights, prior_draw)
     table, values = skill_tables(data, weights, config, state.soft_values)
     info = (jnp.sum(used).astype(jnp.int32), jnp.sum(accept).astype(jnp.int32))

@@ -10,6 +10,7 @@ from npbrs.errors import InputError
 from npbrs.rl import (
     LearnerConfig,
     Options,
+    Trajectories,
     epsilon_greedy,
     hallway_options,
     initial_q,
@@ -17,6 +18,7 @@ from npbrs.rl import (
     steps_to_goal,
     train,
     train_seeds,
+    trajectories_from_lists,
     value_iteration,
 )
 
@@ -172,3 +174,12 @@ def test_learner_config_rejects_bad_values():
         LearnerConfig(episodes=0)
     with pytest.raises(InputError, match="seed"):
         train_seeds([], chain(), None, LearnerConfig())
+
+
+def test_select_keeps_the_chosen_trajectories_padded_to_the_longest():
+    demos = trajectories_from_lists([[0, 1, 2, 3], [4, 5], [6, 7, 8]], [[0, 1, 2], [3], [0, 1]])
+    chosen = demos.select([2, 1])
+    expected = trajectories_from_lists([[6, 7, 8], [4, 5]], [[0, 1], [3]])
+    for name in Trajectories._fields:
+        np.testing.assert_array_equal(getattr(chosen, name), getattr(expected, name))
+    assert chosen.to_lists()[1]["states"].tolist() == [4, 5]

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from handmade_skills import (
+    CORNER,
     DOMAIN,
     HALLWAY,
     INPUTS,
@@ -34,6 +35,7 @@ from npbrs.skills import (
     OptionLibrary,
     OptionsConfig,
     build_options,
+    duplicate_groups,
     fit_region,
     initiation_starts,
     merge_duplicates,
@@ -177,12 +179,64 @@ def test_duplicate_options_are_merged_with_their_provenance():
     unmerged = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
                              OptionsConfig(merge_duplicates=False))
     assert unmerged.library.num_options == 3
-    again, records = merge_duplicates(unmerged.library)
+    again, records = merge_duplicates(unmerged.library, MDP)
     assert again.num_options == 2 and len(records) == 1
     # beta of the merged option terminates wherever either did
     k1, k5 = option_index(unmerged, 1), option_index(unmerged, 5)
     expected = np.maximum(*(np.asarray(unmerged.library.options.termination)[[k1, k5]]))
     np.testing.assert_array_equal(np.asarray(again.options.termination)[0], expected)
+
+
+def test_censored_segment_ends_can_be_left_out_of_the_termination_fit():
+    # Skill 1 walks to the hallway and its demonstration stops there (task A: censored), or
+    # walks on through the hallway to the corner (task B). Under "uncensored" the hallway
+    # ends are no termination evidence, since skill 1 is seen acting in the hallway.
+    plans = ([(start, [(TO_HALLWAY, HALLWAY)]) for start in STARTS]
+             + [(start, [(TO_HALLWAY, HALLWAY), (TO_HALLWAY, CORNER)]) for start in STARTS])
+    segmentation, trajectories = segmentation_of(plans)
+    hallway, corner = DOMAIN.encode(HALLWAY), DOMAIN.encode(CORNER)
+
+    def beta(termination):
+        build = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
+                              OptionsConfig(termination=termination))
+        return np.asarray(build.library.options.termination)[option_index(build, TO_HALLWAY)]
+
+    every_end, uncensored = beta("ends"), beta("uncensored")
+    assert every_end[hallway] == pytest.approx(1.0) and every_end[corner] == pytest.approx(1.0)
+    assert uncensored[corner] == pytest.approx(1.0) and uncensored[hallway] < 0.01
+    # an end where the skill hands over to another is not censored: it stays
+    switching = segmentation_of([(s, [(TO_HALLWAY, HALLWAY), (TO_CORNER, CORNER)])
+                                 for s in STARTS] + plans[len(STARTS):])
+    build = build_options(*switching, MDP, DOMAIN.features, INPUTS,
+                          OptionsConfig(termination="uncensored"))
+    kept = np.asarray(build.library.options.termination)[option_index(build, TO_HALLWAY)]
+    assert kept[hallway] == pytest.approx(1.0)
+    with pytest.raises(InputError, match="termination must be one of ends, uncensored"):
+        OptionsConfig(termination="last")
+
+
+def test_options_sharing_only_their_start_and_first_step_are_not_merged():
+    # Both start at (10, 10) and step left; one goes on to the hallway (10, 6), the other
+    # turns up into the room. Equal on the initiation set, different where they act next.
+    start = DOMAIN.encode((10, 10))
+    to_hallway = np.full(DOMAIN.num_states, 3, np.int32)  # 3 = left everywhere
+    turns_up = to_hallway.copy()
+    turns_up[DOMAIN.encode((10, 9))] = 0  # up, one step in
+    initiation = np.zeros((3, DOMAIN.num_states), bool)
+    initiation[:, start] = True
+    termination = np.zeros((3, DOMAIN.num_states), np.float32)
+    termination[:, DOMAIN.encode(HALLWAY)] = 1.0
+    differs_off_path = to_hallway.copy()
+    differs_off_path[DOMAIN.encode((8, 8))] = 0  # never reached from (10, 10) going left
+    options = Options(initiation, np.stack([to_hallway, turns_up, differs_off_path]),
+                      termination)
+    assert DOMAIN.next_states[start, 3, 0] == DOMAIN.encode((10, 9))
+    assert duplicate_groups(options, MDP) == [[0, 2], [1]]
+    # past a certain termination the policies may differ
+    stops_early = termination.copy()
+    stops_early[:, DOMAIN.encode((10, 9))] = 1.0
+    assert duplicate_groups(Options(initiation, options.policy, stops_early), MDP) == [
+        [0, 1, 2]]
 
 
 def test_minimum_segments_and_segment_length_are_settings(built):

@@ -46,6 +46,19 @@ class Trajectories(NamedTuple):
         """bool[N, T]: which action slots are real."""
         return jnp.arange(self.max_length)[None, :] < self.lengths[:, None]
 
+    def select(self, indices) -> Trajectories:
+        """The trajectories at ``indices`` (in that order), padded to the longest of them."""
+        indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        lengths = np.asarray(self.lengths)[indices]
+        longest = max(int(lengths.max()), 1) if indices.size else 1
+        return Trajectories(
+            jnp.asarray(np.asarray(self.states)[indices, : longest + 1]),
+            jnp.asarray(np.asarray(self.actions)[indices, :longest]),
+            jnp.asarray(np.asarray(self.rewards)[indices, :longest]),
+            jnp.asarray(lengths),
+            jnp.asarray(np.asarray(self.decisions)[indices, :longest]),
+        )
+
     def to_lists(self) -> list[dict[str, np.ndarray]]:
         """Unpadded NumPy arrays (states, actions, rewards, decisions), a dict per trajectory."""
         out = []

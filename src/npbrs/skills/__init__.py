@@ -3,7 +3,7 @@
 Modules: `representation` (what the SVMs see of a state), `segments` (a segmentation's
 segments grouped by skill), `oneclass` (one-class SVM regions and graded membership),
 `options_from_skills` (the build: settings, policies, the library), `duplicates` (merging
-options with the same policy over the same initiation set), `library` (`OptionLibrary`
+options that behave the same from the same initiation set), `library` (`OptionLibrary`
 and its JSON + npz file format), `execution` (exact outcomes of calling an option),
 `figures` (options and segmented trajectories drawn on the map).
 """

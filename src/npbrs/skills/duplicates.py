@@ -1,34 +1,57 @@
-"""Merging options that duplicate one another: the same policy over the same initiation set.
+"""Merging options that duplicate one another: the same behaviour from the same initiation set.
 
 Two options are duplicates when their initiation sets are equal and their policies agree on
-every state of it; called anywhere they may be called, they start the same way. (Off the
-initiation set their policies may still differ; the first option's is kept.) The merged
-option keeps the first one's place, initiation set and policy, and terminates wherever
-either would: beta = max(beta_1, beta_2), the union of the two termination regions. Its
-provenance lists the merged options and adds up their segment counts.
+every state the merged option can act in: the initiation states and every state reachable
+from them through the MDP under the (shared) policy without certainly terminating, that is
+where max(beta_1, beta_2) < 1. Comparing the policies on the initiation set alone is not
+enough: options fitted on segment start states often share their only initiation state and
+first step yet go to different places. Off those states the policies may still differ; the
+first option's is kept. The merged option keeps the first one's place, initiation set and
+policy, and terminates wherever either would: beta = max(beta_1, beta_2), the union of the
+two termination regions. Its provenance lists the merged options and adds up their segment
+counts.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from npbrs.envs.tabular import TabularMDP
 from npbrs.rl.options import Options
 from npbrs.skills.library import OptionLibrary
 
-__all__ = ["duplicate_groups", "merge_duplicates"]
+__all__ = ["duplicate_groups", "merge_duplicates", "same_behaviour"]
 
 
-def duplicate_groups(options: Options) -> list[list[int]]:
-    """Groups of duplicate options (each group in library order; singletons included)."""
+def same_behaviour(options: Options, mdp: TabularMDP, first: int, other: int) -> bool:
+    """Whether options ``first`` and ``other`` have equal initiation sets and act alike on
+    every state their merge can reach (see the module docstring)."""
     initiation = np.asarray(options.initiation)
+    if not np.array_equal(initiation[first], initiation[other]):
+        return False
     policy = np.asarray(options.policy)
+    continues = (np.maximum(*np.asarray(options.termination)[[first, other]]) < 1.0) & ~np.asarray(
+        mdp.terminal)
+    next_states, next_probs = np.asarray(mdp.next_states), np.asarray(mdp.next_probs)
+    seen = initiation[first].copy()
+    frontier = np.flatnonzero(seen)
+    while frontier.size:
+        if np.any(policy[first, frontier] != policy[other, frontier]):
+            return False
+        actions = policy[first, frontier]
+        reached = next_states[frontier, actions][next_probs[frontier, actions] > 0]
+        reached = np.unique(reached[continues[reached] & ~seen[reached]])
+        seen[reached] = True
+        frontier = reached
+    return True
+
+
+def duplicate_groups(options: Options, mdp: TabularMDP) -> list[list[int]]:
+    """Groups of duplicate options (each group in library order; singletons included)."""
     groups: list[list[int]] = []
-    for k in range(initiation.shape[0]):
+    for k in range(np.asarray(options.initiation).shape[0]):
         for group in groups:
-            first = group[0]
-            if np.array_equal(initiation[first], initiation[k]) and np.array_equal(
-                policy[first][initiation[k]], policy[k][initiation[k]]
-            ):
+            if same_behaviour(options, mdp, group[0], k):
                 group.append(k)
                 break
         else:
@@ -55,9 +78,10 @@ def _merged_provenance(records: list[dict]) -> dict:
     return merged
 
 
-def merge_duplicates(library: OptionLibrary) -> tuple[OptionLibrary, list[dict]]:
+def merge_duplicates(library: OptionLibrary,
+                     mdp: TabularMDP) -> tuple[OptionLibrary, list[dict]]:
     """The library with duplicates merged, and a record of each merge ({kept, merged})."""
-    groups = duplicate_groups(library.options)
+    groups = duplicate_groups(library.options, mdp)
     if all(len(g) == 1 for g in groups):
         return library, []
     initiation, policy, termination = (np.asarray(a) for a in library.options)

@@ -14,9 +14,10 @@ For every skill slot with enough segments (maximal runs of one mode z, see
   argmax_a Q_k = argmax_a log pi_k, so the segmentation's emission table gives it (ties go
   to the lowest action index).
 
-Options that duplicate one another (same policy over the same initiation set) are merged
-(`npbrs.skills.duplicates`). Every option ends after at most the learner's
-``max_option_steps`` primitive steps (`npbrs.rl.learning.LearnerConfig`).
+Options that duplicate one another (the same initiation set, and the same policy on every
+state they can act in from it) are merged (`npbrs.skills.duplicates`). Every option ends
+after at most the learner's ``max_option_steps`` primitive steps
+(`npbrs.rl.learning.LearnerConfig`).
 
 Settings and their defaults (`OptionsConfig`): nu = 0.1 and gamma = 0.5, Cockcroft et
 al.'s; a skill needs ``min_segments`` = 5 segments of at least ``min_segment_length`` = 2
@@ -45,6 +46,8 @@ __all__ = ["OptionsConfig", "OptionBuild", "greedy_policies", "build_options"]
 
 #: What an option's initiation set is fitted on (`OptionsConfig.initiation`).
 INITIATION_SOURCES = ("starts", "segments")
+#: Which segment ends the termination SVM is fitted on (`OptionsConfig.termination`).
+TERMINATION_SOURCES = ("ends", "uncensored")
 
 
 @dataclass(frozen=True)
@@ -62,11 +65,19 @@ class OptionsConfig:
         termination_sharpness: a in beta = exp(a * min(0, d / rho)) (10).
         boundary_tolerance: a state is inside a region when d >= -tolerance * rho (1e-3,
             libsvm's solver tolerance; keeps boundary training points inside).
-        merge_duplicates: merge options with the same policy over the same initiation set.
+        merge_duplicates: merge options with the same initiation set that act alike on
+            every state they can reach from it before terminating.
         initiation: what the initiation SVM is fitted on: ``"starts"``, the segments'
             first states (Cockcroft et al. 2020, the dissertation), or ``"segments"``,
             every state a segment acts in, so the option can also be called part-way
             along the paths it was demonstrated on.
+        termination: which segment ends the termination SVM is fitted on: ``"ends"``,
+            every segment's last state (the dissertation), or ``"uncensored"``, leaving out
+            the censored ones: a segment that ends its demonstration, in a state where the
+            same skill acts in another segment. The demonstrator stopped there because its
+            task ended, and the skill is seen carrying on from there, so that end is no
+            evidence that the skill terminates. (A skill whose every end is censored keeps
+            them all.)
     """
 
     nu: float = 0.1
@@ -77,6 +88,7 @@ class OptionsConfig:
     boundary_tolerance: float = 1e-3
     merge_duplicates: bool = True
     initiation: str = "starts"
+    termination: str = "ends"
 
     def __post_init__(self):
         if not 0.0 < float(self.nu) <= 1.0:
@@ -91,6 +103,9 @@ class OptionsConfig:
         if self.initiation not in INITIATION_SOURCES:
             raise InputError(f"initiation must be one of {', '.join(INITIATION_SOURCES)}, "
                              f"got {self.initiation!r}")
+        if self.termination not in TERMINATION_SOURCES:
+            raise InputError(f"termination must be one of {', '.join(TERMINATION_SOURCES)}, "
+                             f"got {self.termination!r}")
         for name in ("min_segments", "min_segment_length"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) < 1:
@@ -232,7 +247,10 @@ def build_options(
                                      zip(segs.trajectory, segs.first, segs.stop, strict=True)])
             distinct, counts = np.unique(acting, return_counts=True)
             start = fit_region(inputs[distinct], inputs, config.nu, config.rbf_gamma, counts)
-        stop = fit_region(inputs[segs.end_states], inputs, config.nu, config.rbf_gamma)
+        ends = segs.end_states
+        if config.termination == "uncensored":
+            ends = _uncensored_ends(segs, states, np.asarray(trajectories.lengths), num_states)
+        stop = fit_region(inputs[ends], inputs, config.nu, config.rbf_gamma)
         region = start.region(config.boundary_tolerance)
         if not region.any():
             skipped.append({"skill": segs.skill, "reason": "empty initiation set"})
@@ -258,8 +276,18 @@ def build_options(
                             settings)
     merged: list[dict] = []
     if config.merge_duplicates:
-        library, merged = merge_duplicates(library)
+        library, merged = merge_duplicates(library, mdp)
     return OptionBuild(library, used, skipped, merged)
+
+
+def _uncensored_ends(segs: SkillSegments, states: np.ndarray, lengths: np.ndarray,
+                     num_states: int) -> np.ndarray:
+    """The segments' end states less the censored ones (see `OptionsConfig.termination`)."""
+    acting = np.zeros(num_states, bool)
+    for i, f, e in zip(segs.trajectory, segs.first, segs.stop, strict=True):
+        acting[states[i, f:e]] = True
+    censored = (segs.stop == lengths[segs.trajectory]) & acting[segs.end_states]
+    return segs.end_states if censored.all() else segs.end_states[~censored]
 
 
 def _provenance(segs: SkillSegments, trajectory_tasks) -> dict:

@@ -13,7 +13,7 @@ from npbrs.errors import InputError
 from npbrs.irl.maxent import MaxEntConfig, maxent_irl_from_counts
 from npbrs.rl.trajectories import Trajectories
 
-__all__ = ["prepare_data", "initial_state", "window_counts"]
+__all__ = ["prepare_data", "initial_state", "global_skill_weights", "window_counts"]
 
 
 def window_counts(trajectories: Trajectories, owners, starts, window: int, num_states: int,
@@ -100,6 +100,7 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
         actions=trajectories.actions,
         lengths=trajectories.lengths,
         frozen=frozen,
+        free=jnp.asarray(np.flatnonzero(~np.asarray(frozen)), jnp.int32),
         birth_pool=pool,
         birth_sets=sets,
         mdp=mdp,
@@ -109,6 +110,23 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
 
 def _start_value(fixed, prior):
     return jnp.float32(prior.shape / prior.rate if fixed is None else fixed)
+
+
+def global_skill_weights(data: NPBRSData, config: NPBRSConfig, rows=None) -> jax.Array:
+    """float[d]: the MAP MaxEnt-IRL reward of one skill that takes every step of the
+    trajectories ``rows`` (bool[N]; default all of them)."""
+    from npbrs.bphmm.moves.rewards import reward_counts
+
+    n = data.states.shape[0]
+    rows = jnp.ones(n, bool) if rows is None else jnp.asarray(rows, bool)
+    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
+    counts = reward_counts(data, jnp.where(real & rows[:, None], 0, -1), 1)
+    fit = maxent_irl_from_counts(
+        data.mdp, data.reward_features, counts, jnp.ones(1) * jnp.sum(rows),
+        MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
+                     max_iterations=300),
+    )  # fmt: skip
+    return fit.weights[0]
 
 
 def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, modes=None,
@@ -141,15 +159,7 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
         if weights.shape != (k, d) or not bool(jnp.all(jnp.isfinite(weights))):
             raise InputError(f"reward_weights must be finite float[{k}, {d}]")
     elif fit_global_skill:
-        from npbrs.bphmm.moves.rewards import reward_counts
-
-        counts = reward_counts(data, jnp.where(real, 0, -1), k)[..., :1]
-        fit = maxent_irl_from_counts(
-            data.mdp, data.reward_features, counts, jnp.ones(1) * n,
-            MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                         max_iterations=300),
-        )  # fmt: skip
-        weights = weights.at[0].set(fit.weights[0])
+        weights = weights.at[0].set(global_skill_weights(data, config))
     shape = alpha + kappa * jnp.eye(k)
     eta = jax.random.gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from npbrs.bphmm.chains import CHAIN_METHODS, init_chains, run_chains
-from npbrs.bphmm.data import initial_state, prepare_data
+from npbrs.bphmm.data import global_skill_weights, initial_state, prepare_data
 from npbrs.bphmm.kernel import NPBRSKernel
 from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
@@ -41,6 +41,8 @@ from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 __all__ = ["SegmentationResult", "segment", "hamming_distance", "config_from_dict"]
 
 SCHEMA_VERSION = 1
+#: Where iterative mode starts the new demonstrations (`segment(iterative_start=...)`).
+ITERATIVE_STARTS = ("new-skill", "known-skills")
 
 logger = logging.getLogger("npbrs")
 
@@ -308,6 +310,7 @@ def segment(
     block_size: int = 25,
     max_skills_limit: int | None = None,
     domain: dict | None = None,
+    iterative_start: str = "new-skill",
 ) -> SegmentationResult:
     """Segment demonstrations into skills with NPBRS.
 
@@ -333,6 +336,13 @@ def segment(
             the warmup is run again; K_max never changes after the warmup, so every kept
             draw targets one model.
         domain: a description of the MDP stored with the result (name, parameters).
+        iterative_start: where iterative mode starts the new demonstrations: ``"new-skill"``
+            (default), every one has the known skills and one new skill, the MAP MaxEnt-IRL
+            fit to all of them, which takes every step (the first task's start); or
+            ``"known-skills"``, every step in the first known skill. The target is the same;
+            with few sweeps the start decides much: from "known-skills" a new task's
+            behaviour is absorbed into an old skill, whose reward the shared update then
+            bends towards it.
 
     Ctrl-C during sampling returns the draws of the blocks finished so far (marked
     ``run["interrupted"]``); during the warmup, or before any draw, it re-raises
@@ -346,6 +356,9 @@ def segment(
         raise InputError(f"num_warmup must be non-negative, got {num_warmup}")
     if int(block_size) < 1:
         raise InputError(f"block_size must be a positive integer, got {block_size}")
+    if iterative_start not in ITERATIVE_STARTS:
+        raise InputError(f"iterative_start must be one of {', '.join(ITERATIVE_STARTS)}, "
+                         f"got {iterative_start!r}")
     if chain_method not in CHAIN_METHODS:
         raise InputError(
             f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {chain_method!r}"
@@ -402,15 +415,24 @@ def segment(
     else:
         known = previous.features.any(axis=0)
         previous_slots = previous.features.shape[1]
-        new_rows = np.broadcast_to(known, (num_new, previous_slots))
+        new_rows = np.broadcast_to(known, (num_new, previous_slots)).copy()
+        weights = np.array(previous.reward_weights, np.float32)
+        unused = np.flatnonzero(~known)
+        if iterative_start == "new-skill" and unused.size:
+            # The new demonstrations start as one new skill, as the first task's do; the
+            # chains then move their steps to the known skills where those explain them.
+            start_slot = int(unused[0])
+            new_rows[:, start_slot] = True
+            weights[start_slot] = np.asarray(global_skill_weights(data, config, ~frozen))
+        else:
+            start_slot = int(np.flatnonzero(known)[0])
         init_features = np.concatenate([previous.features, new_rows])
-        first_known = int(np.flatnonzero(known)[0])
-        new_modes = np.full((num_new, length), first_known, np.int32)
+        new_modes = np.full((num_new, length), start_slot, np.int32)
         init_modes = np.concatenate([_pad_modes(previous.modes, length), new_modes])
         previous_config = replace(config, max_skills=previous_slots)
         key_init, key_pad = jax.random.split(key_init)
         init = initial_state(key_init, data, previous_config, features=init_features,
-                             modes=init_modes, reward_weights=previous.reward_weights)
+                             modes=init_modes, reward_weights=weights)
         init = init._replace(mass=jnp.float32(previous.mass), alpha=jnp.float32(previous.alpha),
                              kappa=jnp.float32(previous.kappa))
         init = grow_slots(key_pad, init, data, config)  # a larger K_max than before
@@ -466,6 +488,7 @@ def segment(
            "num_warmup": int(num_warmup), "seed": int(seed),
            "chain_method": chain_method,
            "num_previous_trajectories": int(frozen.sum()),
+           "iterative_start": iterative_start if previous is not None else None,
            "max_skills_history": history,
            "births_blocked": int(np.asarray(info.births_blocked).sum()),
            "interrupted": bool(sampled.interrupted)}

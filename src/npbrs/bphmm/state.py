@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
@@ -141,6 +142,10 @@ class NPBRSData(NamedTuple):
             (its own windows when the pool is per trajectory, else the whole pool).
         mdp: the skills' MDP (dynamics; its own rewards are unused).
         reward_features: float[S, d], phi in R_k(s) = w_k . phi(s).
+        free: int32[N_free], the non-frozen rows in increasing order (`prepare_data` fills
+            it; None means every row). The per-trajectory moves (modes, flips, transition
+            weights) run on these rows only, so a sweep of iterative mode costs what the
+            new demonstrations cost, however many earlier ones are kept.
     """
 
     states: jax.Array
@@ -151,6 +156,14 @@ class NPBRSData(NamedTuple):
     birth_sets: jax.Array
     mdp: TabularMDP
     reward_features: jax.Array
+    free: jax.Array | None = None
+
+    @property
+    def free_rows(self) -> jax.Array:
+        """int32[N_free]: the rows the per-trajectory moves visit (see ``free``)."""
+        if self.free is None:
+            return jnp.arange(self.states.shape[0], dtype=jnp.int32)
+        return self.free
 
     @property
     def num_trajectories(self) -> int:

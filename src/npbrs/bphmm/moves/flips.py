@@ -8,7 +8,8 @@ enabled skill are already in the state as prior draws (product space), so they c
               + log p(F') - log p(F),
 
 with the IBP ratio m / (N - 1 + c - m) for 0 -> 1 (its inverse for 1 -> 0). A flip that
-would leave trajectory i without any skill is not proposed. Frozen trajectories are skipped.
+would leave trajectory i without any skill is not proposed. Frozen trajectories are skipped
+(the scan visits the free rows, `NPBRSData.free_rows`, only).
 
 Skills are the outer loop: within the round of skill k, trajectory i's row changes only by
 its own flip of f_ik, so the candidate marginals of all N trajectories come from one
@@ -51,11 +52,14 @@ def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i,
     return log_ratio, eligible, jnp.where(eligible, candidate, -jnp.inf)
 
 
-def flip_terms(features, i, k, candidate, current, concentration):
-    """(log rho, eligible) of flipping f_ik given the candidate and current log marginals."""
+def flip_terms(features, i, k, candidate, current, concentration, column_count=None):
+    """(log rho, eligible) of flipping f_ik given the candidate and current log marginals
+    (``column_count``: m_k = sum_i f_ik when the caller keeps it, else it is summed)."""
     num_trajectories = features.shape[0]
     row = features[i]
-    others = jnp.sum(features[:, k]) - row[k]
+    if column_count is None:
+        column_count = jnp.sum(features[:, k])
+    others = column_count - row[k]
     eligible = (others > 0) & ~(row[k] & (jnp.sum(row) == 1))
     prior = shared_flip_log_prior_ratio(others, concentration, num_trajectories)
     log_ratio = candidate - current + jnp.where(row[k], -prior, prior)
@@ -66,35 +70,44 @@ _marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
 
 
 def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
-    num_trajectories, num_skills = state.features.shape
-    log_likelihoods = emission_log_likelihoods(state.log_policies, data.states, data.actions)
-    eta = state.transition_weights
+    num_skills = state.features.shape[1]
+    rows = data.free_rows  # position j of the scan is trajectory rows[j]
+    num_free = rows.shape[0]
+    lengths = data.lengths[rows]
+    log_likelihoods = emission_log_likelihoods(state.log_policies, data.states[rows],
+                                               data.actions[rows])
+    eta = state.transition_weights[rows]
     key_skills, key_order, key_accept = jax.random.split(key, 3)
     skills = jax.random.permutation(key_skills, num_skills)
-    orders = jax.vmap(lambda k: jax.random.permutation(k, num_trajectories))(
+    orders = jax.vmap(lambda k: jax.random.permutation(k, num_free))(
         jax.random.split(key_order, num_skills)
     )
-    uniforms = jax.random.uniform(key_accept, (num_skills, num_trajectories))
-    current = _marginals(log_likelihoods, eta, state.features, data.lengths)
+    uniforms = jax.random.uniform(key_accept, (num_skills, num_free))
+    current = _marginals(log_likelihoods, eta, state.features[rows], lengths)
 
     def skill_round(carry, inputs):
         features, current, proposed, accepted = carry
         k, order, u = inputs
-        flipped = features.at[:, k].set(~features[:, k])
-        candidates = _marginals(log_likelihoods, eta, flipped, data.lengths)
+        flipped = features[rows].at[:, k].set(~features[rows, k])
+        candidates = _marginals(log_likelihoods, eta, flipped, lengths)
 
-        def trajectory(inner, i):
-            features, current, proposed, accepted = inner
-            log_ratio, eligible = flip_terms(features, i, k, candidates[i], current[i],
-                                             config.concentration)
+        def trajectory(inner, j):
+            # m_k is carried, not summed over all N rows at every step
+            features, count, current, proposed, accepted = inner
+            i = rows[j]
+            log_ratio, eligible = flip_terms(features, i, k, candidates[j], current[j],
+                                             config.concentration, count)
             eligible = eligible & ~data.frozen[i]
-            accept = eligible & (jnp.log(u[i]) < log_ratio)
+            accept = eligible & (jnp.log(u[j]) < log_ratio)
+            count = count + jnp.where(accept, jnp.where(features[i, k], -1, 1), 0)
             features = features.at[i, k].set(features[i, k] ^ accept)
-            current = current.at[i].set(jnp.where(accept, candidates[i], current[i]))
-            return (features, current, proposed + eligible, accepted + accept), None
+            current = current.at[j].set(jnp.where(accept, candidates[j], current[j]))
+            return (features, count, current, proposed + eligible, accepted + accept), None
 
-        carry, _ = jax.lax.scan(trajectory, (features, current, proposed, accepted), order)
-        return carry, None
+        count = jnp.sum(features[:, k]).astype(jnp.int32)
+        (features, _, current, proposed, accepted), _ = jax.lax.scan(
+            trajectory, (features, count, current, proposed, accepted), order)
+        return (features, current, proposed, accepted), None
 
     zero = jnp.int32(0)
     (features, _, proposed, accepted), _ = jax.lax.scan(

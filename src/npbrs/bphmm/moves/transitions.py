@@ -5,6 +5,10 @@ for each row j in f_i the direction and the scale of eta_i[j] | f_i are independ
 pi_i[j] | z ~ Dir(alpha + kappa e_j + n_i[j]) over f_i (n_i the transition counts of z_i),
 and sum_{k in f_i} eta_i[j, k] ~ Gamma(|f_i| alpha + kappa, 1), untouched by the data. The
 entries outside f_i x f_i do not enter the likelihood and are redrawn from their prior.
+
+Only the free rows (`NPBRSData.free_rows`) are drawn. A frozen trajectory's eta_i is read by
+no move (its modes and features never change, and alpha and kappa are updated with eta
+integrated out), so leaving it is the same chain as integrating it out.
 """
 
 from __future__ import annotations
@@ -20,17 +24,19 @@ __all__ = ["sample_transition_weights"]
 
 def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     del config
-    num_trajectories, num_skills = state.features.shape
+    rows = data.free_rows
+    features = state.features[rows]
+    num_trajectories, num_skills = features.shape
     counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
-        state.modes, data.lengths, num_skills
+        state.modes[rows], data.lengths[rows], num_skills
     ).transition_counts.astype(jnp.float32)
     eye = jnp.eye(num_skills, dtype=jnp.float32)
     prior_shape = state.alpha + state.kappa * eye  # [K, K]
     shape = (num_trajectories, num_skills, num_skills)
-    row_size = jnp.sum(state.features, axis=1).astype(jnp.float32)  # |f_i|
+    row_size = jnp.sum(features, axis=1).astype(jnp.float32)  # |f_i|
     scale_shape = jnp.broadcast_to((row_size * state.alpha + state.kappa)[:, None],
                                    (num_trajectories, num_skills))
-    both = state.features[:, :, None] & state.features[:, None, :]
+    both = features[:, :, None] & features[:, None, :]
     # One Gamma call for all draws (jax.random.gamma is slow to compile and to run): an
     # entry in f_i x f_i gets its posterior direction's shape, any other its prior's.
     entry_shapes = prior_shape + jnp.where(both, counts, 0.0)
@@ -43,4 +49,5 @@ def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: N
     posterior = scale[:, :, None] * pi
     # Guard the (measure-zero) underflow of a Gamma draw to 0, whose log would be -inf.
     eta = jnp.maximum(jnp.where(both, posterior, entries), jnp.finfo(jnp.float32).tiny)
+    eta = state.transition_weights.at[rows].set(eta)
     return state._replace(transition_weights=eta), (jnp.int32(num_trajectories),) * 2

@@ -195,9 +195,9 @@ def test_tiny_curriculum_end_to_end(tiny_run):
     assert results["config"]["tasks"] == list(TASKS) and results["seed"] == 0
     assert [t["task"] for t in results["tasks"]] == list(TASKS)
     # Task 3's skill (to the top-left corner) starts where task 1's does and takes the same
-    # first step there: equal initiation sets and policies on them, so the two are merged.
-    assert results["num_options_per_task"] == [1, 2, 2]
-    assert results["tasks"][2]["merged_options"] == [{"kept": "skill 0", "merged": ["skill 2"]}]
+    # first step there, but they part later on: not duplicates, so not merged.
+    assert results["num_options_per_task"] == [1, 2, 3]
+    assert results["tasks"][2]["merged_options"] == []
     first, last = results["tasks"][0], results["tasks"][-1]
     assert first["arms"]["options_before"] is None
     assert (first["optimal_steps"], first["threshold_steps"]) == (12.0, 24.0)
@@ -347,7 +347,7 @@ def test_cli_ctrl_c_keeps_checkpoints_and_says_how_to_resume(tmp_path, capsys, m
     assert "done (checkpoint)" in printed.err
     assert "reduction in samples to threshold" in printed.out
     results = json.loads((out / "results.json").read_text())
-    assert results["sensitivity"] is None and results["num_options_per_task"] == [1, 2, 2]
+    assert results["sensitivity"] is None and results["num_options_per_task"] == [1, 2, 3]
 
 
 # ---------------------------------------------------------------------- real NPBRS (slow)

@@ -33,6 +33,7 @@ COMMANDS = {
     "discover": "discover",
     "show-options": "show_options",
     "curriculum": "curriculum",
+    "compare": "compare",
 }
 
 
@@ -88,6 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _use_compilation_cache()
+    # The commands only write files: no screen needed. (A library import does not choose the
+    # backend, so notebooks keep their inline figures.)
+    import matplotlib
+
+    matplotlib.use("Agg")
     try:
         return int(args._run(args) or 0)
     except InputError as err:

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")  # files only; the CLI and CI have no screen
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from npbrs.envs.gridworld import MOVES  # noqa: E402
-from npbrs.envs.tabular import Domain  # noqa: E402
+from npbrs.envs.gridworld import MOVES
+from npbrs.envs.tabular import Domain
 
 __all__ = ["plt", "draw_map", "draw_cell_values", "draw_policy", "mark_cells", "plot_curves"]
 

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 from npbrs.curriculum.config import PRESETS, preset
 from npbrs.rl.learning import LEARNERS
-from npbrs.skills.options_from_skills import INITIATION_SOURCES
+from npbrs.skills.options_from_skills import INITIATION_SOURCES, TERMINATION_SOURCES
 
 HELP = ("experiment 4.5: Algorithm 4 over the code-game-world curriculum (Q-learning, "
         "options before/after each task, the optimal policy); transfer metrics")
@@ -22,6 +22,12 @@ Options given on the command line override the preset's values.
 Tasks (--task, repeatable, in curriculum order): 'task N' or N for task N of Appendix C.1
 (code-game-world), or your own navigation task 'START->GOAL' with corners (bottom-right),
 hallways (right-hallway) or cells 'row,col'.
+
+The learning arms' seeds can run in parallel: --workers W (a pool of W processes) or
+--executor ray (a local Ray instance of W CPUs, or the cluster at --address). Arms that do
+not depend on each other (q_learning and options_before of a task, the sensitivity cells)
+then run at once, in chunks of seeds. The results are the same on every executor, and a
+run may be resumed on another one.
 
 Every phase (per task: q_learning, options_before, demos, npbrs, options, options_after;
 the sensitivity runs of the last task) is checkpointed in DIR/checkpoints/. After Ctrl-C or
@@ -58,6 +64,8 @@ OVERRIDES = [
 def add_arguments(parser):
     import argparse
 
+    from npbrs.executors import add_executor_arguments
+
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
     parser.add_argument("--out", required=True, help="output folder")
@@ -76,6 +84,12 @@ def add_arguments(parser):
                         help="what the options' initiation sets are fitted on: the segments' "
                              "start states (the dissertation's) or every state they act in "
                              "(default: the preset's, starts)")
+    parser.add_argument("--termination", default=None, choices=list(TERMINATION_SOURCES),
+                        help="which segment ends the termination SVMs are fitted on: all but "
+                             "the censored ones (a demonstration's last step where the skill "
+                             "is seen acting elsewhere) or every end (the dissertation's) "
+                             "(default: the preset's, uncensored)")
+    add_executor_arguments(parser, "the learning arms' seeds")
 
 
 def _config(args):
@@ -85,8 +99,10 @@ def _config(args):
         overrides["tasks"] = tuple(args.tasks)
     if args.sensitivity is not None:
         overrides["sensitivity"] = args.sensitivity
-    if args.initiation is not None:
-        overrides["options"] = replace(preset(args.preset).options, initiation=args.initiation)
+    options = {name: getattr(args, name) for name in ("initiation", "termination")
+               if getattr(args, name) is not None}
+    if options:
+        overrides["options"] = replace(preset(args.preset).options, **options)
     return preset(args.preset, **overrides)
 
 
@@ -100,8 +116,14 @@ def resume_command(args) -> str:
             words += [flag, str(getattr(args, dest))]
     if args.sensitivity is False:
         words.append("--no-sensitivity")
-    if args.initiation is not None:
-        words += ["--initiation", args.initiation]
+    for name in ("initiation", "termination"):
+        if getattr(args, name) is not None:
+            words += [f"--{name}", getattr(args, name)]
+    if args.executor != "local":
+        words += ["--executor", args.executor]
+    for flag in ("workers", "address"):
+        if getattr(args, flag) is not None:
+            words += [f"--{flag}", str(getattr(args, flag))]
     return shlex.join(words + ["--resume"])
 
 
@@ -113,17 +135,20 @@ def _cell(summary) -> str:
 
 def run(args) -> int:
     from npbrs.curriculum.pipeline import Curriculum
+    from npbrs.executors import executor_from_args
 
     config = _config(args)
-    curriculum = Curriculum(config, args.out, resume=args.resume, progress=True)
-    try:
-        results = curriculum.run()
-    except KeyboardInterrupt:
-        done = len(curriculum.checkpoints.finished())
-        print(f"npbrs curriculum: interrupted; {done} finished phases are checkpointed in "
-              f"{curriculum.checkpoints.root}; continue with: {resume_command(args)}",
-              file=sys.stderr)
-        return 130
+    with executor_from_args(args) as executor:
+        curriculum = Curriculum(config, args.out, resume=args.resume, progress=True,
+                                executor=executor)
+        try:
+            results = curriculum.run()
+        except KeyboardInterrupt:
+            done = len(curriculum.checkpoints.finished())
+            print(f"npbrs curriculum: interrupted; {done} finished phases are checkpointed in "
+                  f"{curriculum.checkpoints.root}; continue with: {resume_command(args)}",
+                  file=sys.stderr)
+            return 130
     print(f"protocol: q_init {config.q_init:g}, option learner {config.learner}, "
           f"{config.episodes} episodes, cap {config.max_steps}, {config.seeds} seeds")
     for task in results["tasks"]:

@@ -8,6 +8,10 @@ to threshold and the threshold reduction, with bootstrap intervals over seeds); 
     from npbrs.curriculum import preset, run
     results = run(preset("quick", seeds=5), "out/curriculum", progress=True)
     results["task8_reduction"]["mean"], results["sensitivity"]["cells"]
+
+    from npbrs.executors import make_executor      # the learning arms' seeds in parallel,
+    with make_executor("local", workers=2) as ex:  # the same results
+        results = run(preset("quick"), "out/curriculum-2", executor=ex)
 """
 
 from npbrs.curriculum import metrics
@@ -32,7 +36,7 @@ from npbrs.curriculum.metrics import (
     transfer_metrics,
     transfer_ratio,
 )
-from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run
+from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run, seed_chunks
 
 __all__ = [
     "ARMS",
@@ -47,6 +51,7 @@ __all__ = [
     "preset",
     "resolve_task",
     "run",
+    "seed_chunks",
     "asymptotic_performance",
     "bootstrap_mean",
     "jumpstart",

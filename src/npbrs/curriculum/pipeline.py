@@ -31,6 +31,15 @@ Every phase is checkpointed (`npbrs.curriculum.checkpoint`) and read back from i
 checkpoint before it is used, so a resumed run continues from exactly the objects an
 uninterrupted one uses; every phase's random stream is derived from (seed, task index,
 phase name). Hence ``resume=True`` gives the same results as an uninterrupted run.
+
+The learning arms can run on an executor (`npbrs.executors`: a process pool or Ray). Arms
+of a task that do not depend on each other -- ``q_learning`` and ``options_before``; the
+sensitivity cells -- then run concurrently, each split into chunks of seeds. `train_seeds`
+gives every seed the curve it gets in any other batch (each seed's learner is a vmapped,
+independent computation; a test checks the bits), so the curves, and hence every result,
+are the same on every executor and for any number of workers; the executor is not part of
+the config, so a run may be resumed on another one. The default (serial, in this process)
+runs each arm as one `train_seeds` call, in phase order.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,12 +63,14 @@ from npbrs.envs import free_running_mdp, make_domain, make_mdp
 from npbrs.envs.features import reward_features
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
+from npbrs.executors import Executor, SerialExecutor
 from npbrs.io import atomic_save_npz, atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
 from npbrs.rl import optimal_steps, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
 
-__all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum"]
+__all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum",
+           "train_chunk", "seed_chunks"]
 
 #: The arms of every task, in the order of the figures.
 ARMS = ("q_learning", "options_before", "options_after", "optimal")
@@ -79,6 +91,13 @@ def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
 def _say(progress: bool, message: str) -> None:
     if progress:
         print(message, file=sys.stderr, flush=True)
+
+
+class _Curves(NamedTuple):
+    """The curves a learning phase saves (the fields of `LearningCurves` it keeps)."""
+
+    steps: np.ndarray
+    returns: np.ndarray
 
 
 def _save_curves(folder: Path, curves) -> dict:
@@ -134,6 +153,44 @@ def _describe(library: OptionLibrary) -> list[dict]:
             for k, record in enumerate(library.provenance)]
 
 
+def seed_chunks(seeds: list[int], parts: int) -> list[list[int]]:
+    """``seeds`` in ``parts`` contiguous chunks of near-equal size (none empty)."""
+    parts = max(1, min(int(parts), len(seeds)))
+    bounds = np.linspace(0, len(seeds), parts + 1).round().astype(int)
+    return [list(seeds[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def train_chunk(job: dict) -> dict:
+    """One executor job: `train_seeds` on a chunk of an arm's seeds (plain data in and out).
+
+    ``job``: ``mdp`` and ``options`` with NumPy leaves (``options`` may be None), the
+    ``config`` (`LearnerConfig`) and the ``seeds``. Returns int32 ``steps`` and float32
+    ``returns`` [seed, episode] as NumPy arrays, and the job's ``seconds``.
+    """
+    started = time.perf_counter()
+    mdp = jax.tree.map(jnp.asarray, job["mdp"])
+    options = None if job["options"] is None else jax.tree.map(jnp.asarray, job["options"])
+    curves = train_seeds(job["seeds"], mdp, options, job["config"])
+    return {"steps": np.asarray(curves.steps, np.int32),
+            "returns": np.asarray(curves.returns, np.float32),
+            "seconds": time.perf_counter() - started}
+
+
+@dataclass
+class _Arm:
+    """A learning phase to run: the arm, its library, its learner settings, its phase name."""
+
+    arm: str
+    library: OptionLibrary | None
+    q_init: float | None = None
+    learner: str | None = None
+    phase: str | None = None
+
+    @property
+    def key(self) -> str:
+        return self.phase or self.arm
+
+
 @dataclass
 class _Task:
     name: str
@@ -151,11 +208,12 @@ class Curriculum:
     """One run of Algorithm 4 into an output folder (use `run`)."""
 
     def __init__(self, config: CurriculumConfig, out_dir, *, resume: bool = False,
-                 progress: bool = False):
+                 progress: bool = False, executor: Executor | None = None):
         if not isinstance(config, CurriculumConfig):
             raise InputError(f"config must be a CurriculumConfig, got {type(config).__name__}")
         self.config = config
         self.progress = progress
+        self.executor = SerialExecutor() if executor is None else executor
         params = {"password": config.password} if config.env == "code-game-world" else {}
         self.domain: Domain = make_domain(config.env, **params)
         self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
@@ -195,7 +253,8 @@ class Curriculum:
 
         def timed(folder: Path) -> dict:
             data = dict(writer(folder) or {})
-            data["seconds"] = round(time.perf_counter() - started, 3)
+            # A phase computed in a batch on an executor brings its own (its jobs') seconds.
+            data["seconds"] = round(data.get("seconds", time.perf_counter() - started), 3)
             return data
 
         folder, data = self.checkpoints.write(key, timed)
@@ -205,17 +264,44 @@ class Curriculum:
     def _learn(self, index: int, arm: str, library: OptionLibrary | None, *,
                q_init: float | None = None, learner: str | None = None,
                phase: str | None = None) -> dict[str, np.ndarray]:
+        request = _Arm(arm, library, q_init, learner, phase)
+        return self._learn_arms(index, [request])[request.key]
+
+    def _arm_settings(self, index: int, request: _Arm):
         config = self.config
-        task = self.tasks[index]
-        options = None if library is None else library.options
+        library = request.library
         learner_config = config.learner_config(
-            q_init=q_init, learner="smdp" if library is None else learner)
-        seeds = arm_seeds(config, index, arm)
+            q_init=request.q_init, learner="smdp" if library is None else request.learner)
+        return learner_config, arm_seeds(config, index, request.arm)
+
+    def _learn_arms(self, index: int, requests: list[_Arm]) -> dict[str, dict[str, np.ndarray]]:
+        """The curves of independent learning phases of task ``index``, by phase name.
+
+        Serially each phase runs one `train_seeds` call when its turn comes; on a parallel
+        executor the unfinished phases' seed chunks run first, all at once.
+        """
+        computed = {}
+        pending = [r for r in requests
+                   if not self.checkpoints.done(f"{task_key(index)}/{r.key}")]
+        if pending and not isinstance(self.executor, SerialExecutor):
+            computed = self._run_batch(index, pending)
+        return {r.key: self._learn_phase(index, r, computed.get(r.key)) for r in requests}
+
+    def _learn_phase(self, index: int, request: _Arm, computed) -> dict[str, np.ndarray]:
+        """One learning phase: from its checkpoint, else ``computed`` (curves, seconds) or a
+        `train_seeds` call now, saved as its checkpoint."""
+        config, task, library = self.config, self.tasks[index], request.library
+        options = None if library is None else library.options
+        learner_config, seeds = self._arm_settings(index, request)
 
         def writer(folder: Path) -> dict:
-            curves = train_seeds(seeds, task.mdp, options, learner_config)
+            data = {}
+            if computed is not None:
+                curves, data["seconds"] = computed
+            else:
+                curves = train_seeds(seeds, task.mdp, options, learner_config)
             _save_curves(folder, curves)
-            return {"seeds": seeds, "learner": learner_config.learner,
+            return {**data, "seeds": seeds, "learner": learner_config.learner,
                     "q_init": learner_config.q_init,
                     "num_options": 0 if library is None else library.num_options}
 
@@ -223,8 +309,38 @@ class Curriculum:
                 f"({config.seeds} seeds x {config.episodes} episodes"
                 + ("" if library is None else f", {library.num_options} options")
                 + f", q_init {learner_config.q_init:g})")
-        folder, _ = self._phase(index, phase or arm, writer, what)
+        folder, _ = self._phase(index, request.key, writer, what)
         return _load_curves(folder)
+
+    def _run_batch(self, index: int, requests: list[_Arm]) -> dict:
+        """Every requested phase's seeds in chunks on the executor: phase -> (curves, s)."""
+        task = self.tasks[index]
+        mdp = jax.tree.map(np.asarray, task.mdp)  # plain data for other processes
+        # Enough chunks to give every worker a job; fewer, larger chunks otherwise (the
+        # chunking changes no result, only how the work is shared).
+        workers = self.executor.workers or self.config.seeds * len(requests)  # no limit: all
+        parts = -(-workers // len(requests))
+        jobs, owners = [], []
+        for request in requests:
+            library = request.library
+            options = None if library is None else jax.tree.map(np.asarray, library.options)
+            learner_config, seeds = self._arm_settings(index, request)
+            for chunk in seed_chunks(seeds, parts):
+                jobs.append({"mdp": mdp, "options": options, "config": learner_config,
+                             "seeds": chunk})
+                owners.append(request.key)
+        label = f"[task {index + 1}/{len(self.tasks)} {task.name}]"
+        _say(self.progress, f"{label} {', '.join(r.key for r in requests)}: {len(jobs)} jobs "
+                            f"of seeds on {self.executor.describe()}")
+        results = self.executor.map(train_chunk, jobs)
+        computed = {}
+        for request in requests:
+            parts_of = [r for r, owner in zip(results, owners, strict=True)
+                        if owner == request.key]
+            curves = _Curves(np.concatenate([r["steps"] for r in parts_of]),
+                             np.concatenate([r["returns"] for r in parts_of]))
+            computed[request.key] = (curves, sum(r["seconds"] for r in parts_of))
+        return computed
 
     def _demonstrate(self, index: int) -> tuple[Trajectories, dict]:
         config = self.config
@@ -359,9 +475,10 @@ class Curriculum:
         library: OptionLibrary | None = None
         segmentations, libraries = [], []
         for index, task in enumerate(self.tasks):
-            curves = {"q_learning": self._learn(index, "q_learning", None)}
+            arms = [_Arm("q_learning", None)]
             if library is not None and library.num_options:
-                curves["options_before"] = self._learn(index, "options_before", library)
+                arms.append(_Arm("options_before", library))
+            curves = self._learn_arms(index, arms)  # independent of this task's NPBRS
             demos, demo_summary = self._demonstrate(index)
             previous, seg_summary = self._segment(index, demos, previous, trajectories)
             segmentations.append(previous)
@@ -425,28 +542,36 @@ class Curriculum:
     def _sensitivity(self, index: int, library: OptionLibrary, final: dict) -> dict:
         """The last task's reduction under q_init in {0, -1/(1-gamma)} x both learners."""
         config = self.config
-        cells = []
         q_inits = [0.0, config.pessimistic_q_init]
+        learners = ("smdp", "intra-option")
+        # Every cell's learners are independent: one batch of the ones not run yet.
+        requests = {}
+        for q_init in q_inits:
+            if q_init != config.q_init:
+                requests[("q_learning", q_init)] = _Arm(
+                    "q_learning", None, q_init=q_init,
+                    phase=f"sensitivity-q_learning-q_init={q_init:g}")
+            for learner in learners:
+                default = q_init == config.q_init and learner == config.learner
+                if library.num_options and not default:
+                    requests[(learner, q_init)] = _Arm(
+                        "options_after", library, q_init=q_init, learner=learner,
+                        phase=f"sensitivity-options-q_init={q_init:g}-{learner}")
+        curves = self._learn_arms(index, list(requests.values())) if requests else {}
+        cells = []
         for q_init in q_inits:
             default_q = q_init == config.q_init
-            if default_q:
-                baseline = final["q_learning"]
-            else:
-                baseline = self._learn(index, "q_learning", None, q_init=q_init,
-                                       phase=f"sensitivity-q_learning-q_init={q_init:g}")
-            for learner in ("smdp", "intra-option"):
+            baseline = (final["q_learning"] if default_q
+                        else curves[requests[("q_learning", q_init)].key])
+            for learner in learners:
                 cell = {"q_init": q_init, "learner": learner,
                         "default": default_q and learner == config.learner}
                 if not library.num_options:
                     cells.append({**cell, "reduction": None,
                                   "note": "the final library is empty"})
                     continue
-                if cell["default"]:
-                    arm = final["options_after"]
-                else:
-                    arm = self._learn(index, "options_after", library, q_init=q_init,
-                                      learner=learner,
-                                      phase=f"sensitivity-options-q_init={q_init:g}-{learner}")
+                arm = (final["options_after"] if cell["default"]
+                       else curves[requests[(learner, q_init)].key])
                 reduction = self._reduction(index, arm, baseline,
                                             f"sensitivity/{q_init:g}/{learner}")
                 cells.append({
@@ -481,11 +606,14 @@ class Curriculum:
 
 
 def run(config: CurriculumConfig, out_dir, *, resume: bool = False,
-        progress: bool = False) -> dict:
+        progress: bool = False, executor: Executor | None = None) -> dict:
     """Run the curriculum into ``out_dir``; return the results (also in ``results.json``).
 
     ``resume=True`` continues a run in ``out_dir`` made with the same config, skipping its
     finished phases (an `InputError` names the fields that differ otherwise). Ctrl-C
     (``KeyboardInterrupt``) propagates; the phases finished so far stay checkpointed.
+    ``executor`` (`npbrs.executors.make_executor`; default serial, in this process) runs
+    the learning arms' seeds; the results do not depend on it.
     """
-    return Curriculum(config, out_dir, resume=resume, progress=progress).run()
+    return Curriculum(config, out_dir, resume=resume, progress=progress,
+                      executor=executor).run()

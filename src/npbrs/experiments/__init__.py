@@ -2,4 +2,9 @@
 
 Each module has a frozen ``Config`` dataclass with the dissertation's settings as defaults
 and a ``run(config, out_dir, ...) -> dict`` that writes figures and ``results.json``.
+
+`npbrs.experiments.compare` is the exception, a tool rather than an experiment of the
+dissertation: `compare` runs NPBRS inference settings on the same demonstrations over
+several seeds, on any executor (`npbrs.executors`), into a `ComparisonResult` whose
+``write(out_dir)`` gives ``comparison.md``, ``.csv``, ``.json`` and ``.png``.
 """

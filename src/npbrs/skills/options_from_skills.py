@@ -71,13 +71,13 @@ class OptionsConfig:
             first states (Cockcroft et al. 2020, the dissertation), or ``"segments"``,
             every state a segment acts in, so the option can also be called part-way
             along the paths it was demonstrated on.
-        termination: which segment ends the termination SVM is fitted on: ``"ends"``,
-            every segment's last state (the dissertation), or ``"uncensored"``, leaving out
-            the censored ones: a segment that ends its demonstration, in a state where the
-            same skill acts in another segment. The demonstrator stopped there because its
-            task ended, and the skill is seen carrying on from there, so that end is no
-            evidence that the skill terminates. (A skill whose every end is censored keeps
-            them all.)
+        termination: which segment ends the termination SVM is fitted on:
+            ``"uncensored"`` (default) leaves out the censored ones, a segment that ends its
+            demonstration in a state where the same skill acts in another segment: the
+            demonstrator stopped there because its task ended, and the skill is seen
+            carrying on from there, so that end is no evidence that the skill terminates (a
+            skill whose every end is censored keeps them all); ``"ends"``, every segment's
+            last state, is the dissertation's.
     """
 
     nu: float = 0.1
@@ -88,7 +88,7 @@ class OptionsConfig:
     boundary_tolerance: float = 1e-3
     merge_duplicates: bool = True
     initiation: str = "starts"
-    termination: str = "ends"
+    termination: str = "uncensored"
 
     def __post_init__(self):
         if not 0.0 < float(self.nu) <= 1.0:

@@ -1,0 +1,291 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: -all
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 5. The curriculum and transfer metrics
+#
+# What this notebook shows: the result of the whole method (Algorithm 4) on the
+# code-game-world curriculum, as shipped in `models/curriculum-quick/` (the output of
+# `npbrs curriculum --preset quick`, seed 0): the option library after task 8, the number
+# of options after every task, and Taylor & Stone's transfer metrics with bootstrap
+# intervals. Then the metrics are computed anew on learning curves of task 8 with the
+# shipped library, and the last section shows how to run a curriculum.
+#
+# A curriculum run compiles NPBRS once per task (about 7 minutes for the quick preset on
+# two cores), so this notebook loads the shipped run instead of repeating it. The small
+# settings (`NPBRS_NOTEBOOK_SMALL=1`) learn for fewer episodes and seeds.
+
+# %%
+import os
+
+SMALL = os.environ.get("NPBRS_NOTEBOOK_SMALL") == "1"
+SEED = 0  # learner seeds SEED, SEED + 1, ... and the bootstrap's generator
+if SMALL:
+    EPISODES, SEEDS, RESAMPLES = 150, 2, 2_000
+else:
+    EPISODES, SEEDS, RESAMPLES = 1500, 3, 10_000  # the quick preset's protocol
+TASK = 8  # the target task of the curriculum
+Q_INIT = -10.0  # the pessimistic start, -1 / (1 - gamma); the preset's default is 0
+
+# %%
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from IPython.display import display
+
+import npbrs
+from npbrs.curriculum import (
+    PRESETS,
+    preset,
+    smoothed_steps,
+    threshold_reduction,
+    threshold_steps,
+    time_to_threshold,
+    transfer_metrics,
+)
+from npbrs.envs import curriculum_task, make_code_game_world, make_mdp
+from npbrs.rl import optimal_steps, train_seeds
+from npbrs.skills import OptionLibrary, initiation_starts, option_outcomes
+from npbrs.skills.figures import draw_option
+
+
+# %% [markdown]
+# ## The shipped run
+#
+# `models/` lives at the root of the repository. The notebook may be started from
+# `notebooks/` (Jupyter's default), from the root, or from anywhere inside the checkout,
+# so it looks for `models/curriculum-quick/results.json` in the working directory and
+# each of its parents, and last next to the installed package (an editable install keeps
+# the package in `src/npbrs`, two levels below the root).
+
+# %%
+def find_models(start: Path) -> Path:
+    """The repository's models/ folder, searched upwards from ``start``."""
+    package_root = Path(npbrs.__file__).resolve().parents[2]
+    for folder in (start, *start.parents, package_root):
+        if (folder / "models" / "curriculum-quick" / "results.json").is_file():
+            return folder / "models"
+    raise FileNotFoundError("no models/curriculum-quick/results.json above "
+                            f"{start} or at {package_root}: run from inside the checkout")
+
+
+RUN = find_models(Path.cwd().resolve()) / "curriculum-quick"
+results = json.loads((RUN / "results.json").read_text())
+config = results["config"]
+print(f"{RUN}: npbrs {results['npbrs_version']}, seed {results['seed']}, "
+      f"{results['wall_seconds']:.0f} s")
+print(f"{len(config['tasks'])} tasks, {config['seeds']} seeds x {config['episodes']} episodes, "
+      f"{config['demos']} demonstrations per task, NPBRS {config['chains']} chain x "
+      f"({config['warmup']} + {config['samples']}) sweeps, q_init {config['q_init']}, "
+      f"learner {config['learner']}")
+print("options after each task:", results["num_options_per_task"])
+
+# %% [markdown]
+# The library after task 8 (`OptionLibrary.load` checks its checksums and, given
+# `num_states`, that it fits code-game-world's 880 states). Each option's provenance
+# records the NPBRS skill it came from and the tasks whose segments it was fitted on.
+
+# %%
+domain = make_code_game_world(password=config["password"])
+library = OptionLibrary.load(RUN / "library", num_states=domain.num_states,
+                             num_actions=domain.num_actions, domain=results["env"])
+for record in library.provenance:
+    print(f"{record['name']}: {record['num_segments']} segments "
+          f"(mean length {record['mean_segment_length']:.1f}) from "
+          f"{record['segments_per_task']}")
+
+outcomes = option_outcomes(library.options, npbrs.envs.free_running_mdp(domain),
+                           config["max_option_steps"], initiation_starts(library.options))
+fig, axes = plt.subplots(1, library.num_options, figsize=(4.4 * library.num_options, 4.4),
+                         squeeze=False)
+for k, ax in enumerate(axes[0]):
+    initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
+    draw_option(ax, domain, initiation, policy, termination,
+                f"{library.names[k]} ({int(initiation.sum())} initiation states)",
+                acting=outcomes.visits[k, 0] > 1e-3)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## The transfer metrics
+#
+# Every learning arm runs several seeds; "samples" are primitive environment steps, also
+# those inside options. Per task, each arm is compared with the Q-learning arm (learning
+# without transfer) by the metrics of `npbrs.curriculum.metrics`:
+#
+# - **jumpstart**: mean return of the first 10 episodes minus Q-learning's;
+# - **asymptotic performance**: mean return of the last 10 episodes;
+# - **total reward**: the area under the return curve over episodes (trapezoid rule) above
+#   the return of a truncated episode (-`max_steps`), so it is never negative;
+# - **transfer ratio**: total reward over Q-learning's total reward (> 1: transfer helped);
+# - **time to threshold**: samples until the mean length of the last 5 episodes first
+#   falls to 2 x the optimal steps. A seed that never gets there is censored at its total
+#   samples, and the mean is then only a lower bound (`lower_bound`);
+# - **threshold reduction** on the last task: 1 - mean TTT(options) / mean TTT(Q-learning),
+#   the dissertation's 71.32%; `bound` says what censoring makes of it (`exact`, `lower`
+#   when only Q-learning is censored, `upper`, `unknown`).
+#
+# Each comes as `{"per_seed", "mean", "ci95"}`: `ci95` is a percentile bootstrap over
+# seeds (both arms resampled independently for comparisons), so with 3 seeds it is wide.
+# The arms: `options_before` uses the library built on the earlier tasks, `options_after`
+# the one including the task itself.
+
+# %%
+rows = []
+for task in results["tasks"]:
+    for arm in ("q_learning", "options_before", "options_after", "optimal"):
+        metrics = task["arms"].get(arm)
+        if metrics is None:
+            continue  # no library yet (task 1 has no options_before)
+        ttt, ratio = metrics["time_to_threshold"], metrics["transfer_ratio"]
+        options = {"q_learning": 0, "options_before": task["num_options_before"],
+                   "options_after": task["num_options"], "optimal": None}[arm]
+        rows.append({"task": task["task"], "arm": arm, "options": options,
+                     "TTT mean": round(ttt["mean"]),
+                     "TTT ci95": [round(v) for v in ttt["ci95"]],
+                     "censored": ttt["lower_bound"],
+                     "transfer ratio": round(ratio["mean"], 4),
+                     "jumpstart": round(metrics["jumpstart"]["mean"], 1),
+                     "asymptotic": round(metrics["asymptotic"]["mean"], 1)})
+table = pd.DataFrame(rows).set_index(["task", "arm"])
+display(table)
+
+# %%
+reduction = results["task8_reduction"]
+print(f"{reduction['task']}: threshold reduction {100 * reduction['mean']:.2f}% "
+      f"(95% CI {100 * reduction['ci95'][0]:.1f}% to {100 * reduction['ci95'][1]:.1f}%), "
+      f"bound {reduction['bound']}")
+cells = pd.DataFrame([{"q_init": c["q_init"], "learner": c["learner"],
+                       "default": c["default"],
+                       "reduction %": round(100 * c["reduction"]["mean"], 2),
+                       "ci95 %": [round(100 * v, 1) for v in c["reduction"]["ci95"]],
+                       "bound": c["reduction"]["bound"],
+                       "TTT Q-learning": round(c["ttt_q_learning_mean"]),
+                       "TTT options": round(c["ttt_options_mean"])}
+                      for c in results["sensitivity"]["cells"]])
+display(cells)
+
+# %% [markdown]
+# Reading the tables. Per task, the library that includes the task's own skills
+# (`options_after`) gives a positive jumpstart everywhere, but the total reward hardly
+# moves: every learning arm's transfer ratio is within 0.4% of 1. The area over 1500
+# episodes is dominated by the many near-optimal late episodes, so even the optimal
+# policy (`optimal`, a constant curve at the optimal steps) scores only 1.05-1.09 on
+# tasks 1-7 and 1.54 on task 8. On task 8, with the default protocol (q_init 0), the
+# options save about 0.5% of Q-learning's samples to threshold, with an interval that
+# includes 0: no measurable transfer. With q_init = -10 every untried action looks as bad as never reaching the
+# goal, Q-learning's systematic optimistic exploration is gone, and it does not reach the
+# threshold within 1500 episodes in any seed, while the option learner does: the reduction
+# is then a lower bound (`bound: lower`).
+
+# %% [markdown]
+# ## Metrics on learning curves
+#
+# The learning comparison of the sensitivity table's q_init = -10 row, on task 8, with the
+# shipped library: Q-learning (`options=None`) against SMDP Q-learning with the options.
+# `CurriculumConfig.learner_config` gives the curriculum's learner settings (gamma 0.9,
+# alpha 0.5, epsilon 0.1).
+
+# %%
+curriculum = preset("quick")
+learner = curriculum.learner_config(q_init=Q_INIT, episodes=EPISODES)
+mdp = make_mdp(domain, curriculum_task(TASK), max_steps=curriculum.max_steps)
+optimal = optimal_steps(mdp)
+threshold = threshold_steps(optimal, curriculum.threshold_factor)
+seeds = [SEED + i for i in range(SEEDS)]
+curves = {"Q-learning": train_seeds(seeds, mdp, None, learner),
+          "options": train_seeds(seeds, mdp, library.options, learner)}
+print(f"task {TASK}: optimal {optimal:g} steps, threshold {threshold:g} steps; "
+      f"{SEEDS} seeds x {EPISODES} episodes, q_init {Q_INIT}")
+
+# %%
+floor = -float(mdp.max_steps)  # the return of a truncated episode under -1 step rewards
+metrics = transfer_metrics(curves["options"], curves["Q-learning"], threshold_steps=threshold,
+                           floor=floor, seed=SEED, num_resamples=RESAMPLES)
+for name, value in metrics.items():
+    extra = {k: value[k] for k in ("reached", "lower_bound") if k in value}
+    print(f"{name:18s} mean {value['mean']:12.4g}  ci95 "
+          f"[{value['ci95'][0]:.4g}, {value['ci95'][1]:.4g}]  {extra or ''}")
+baseline_ttt = time_to_threshold(np.asarray(curves["Q-learning"].steps),
+                                 threshold_steps=threshold, seed=SEED,
+                                 num_resamples=RESAMPLES)
+print(f"Q-learning TTT: mean {baseline_ttt['mean']:.0f}, reached {baseline_ttt['reached']}")
+saved = threshold_reduction(np.asarray(curves["options"].steps),
+                            np.asarray(curves["Q-learning"].steps), threshold_steps=threshold,
+                            seed=SEED, num_resamples=RESAMPLES)
+print(f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci95'][0]:.1f}% "
+      f"to {100 * saved['ci95'][1]:.1f}%), bound {saved['bound']}")
+
+# %% [markdown]
+# With q_init = -10 Q-learning does not reach the goal within the 1000-step cap in any
+# episode of any seed (in the small run's 150 episodes as in the default 1500): its return
+# is the floor every time, its total reward 0 and the transfer ratio infinite (`inf`;
+# `"inf"` in npbrs's JSON). Its time to threshold is censored at all of its samples, so
+# the reduction is a lower bound (`bound: lower`), as in the shipped sensitivity table.
+# The option learner gets below the threshold after roughly 50 000 samples.
+
+# %% [markdown]
+# Left, the smoothed episode length that time to threshold reads (mean of the last 5
+# episodes, `smoothed_steps`) against the threshold; right, the return per episode, whose
+# area above the floor is the total reward.
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+for name, c in curves.items():
+    smooth = smoothed_steps(np.asarray(c.steps), curriculum.window)
+    x = np.arange(curriculum.window, EPISODES + 1)
+    axes[0].plot(x, smooth.mean(0), label=name)
+    axes[1].plot(np.arange(1, EPISODES + 1), np.asarray(c.returns).mean(0), label=name)
+axes[0].axhline(threshold, color="k", linestyle="--", label=f"threshold ({threshold:g})")
+axes[0].set_yscale("log")
+axes[0].set_ylabel(f"mean steps of the last {curriculum.window} episodes")
+axes[1].axhline(floor, color="grey", linestyle=":", label="floor (truncated episode)")
+axes[1].set_ylabel("return per episode (mean over seeds)")
+for ax in axes:
+    ax.set_xlabel("episode")
+    ax.legend(fontsize=8)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## Running a curriculum
+#
+# `CurriculumConfig` holds every setting of a run; `preset("quick")` and `preset("paper")`
+# are the two named scales (fields can be overridden: `preset("quick", seeds=5)`).
+# `npbrs.curriculum.run(config, out_dir)` runs Algorithm 4 and writes `results.json`,
+# `curves.npz`, the library and the figures into `out_dir`; every phase is checkpointed,
+# and `run(config, out_dir, resume=True)` continues an interrupted run to the same results.
+# From the command line: `npbrs curriculum --preset quick --out runs/curriculum`.
+#
+# ```python
+# from npbrs.curriculum import preset, run
+# results = run(preset("quick", seeds=5), "runs/curriculum", progress=True)
+# results["task8_reduction"]["mean"], results["sensitivity"]["cells"]
+# ```
+
+# %%
+print("presets:", {name: overrides or "(the defaults)" for name, overrides in PRESETS.items()})
+for name in PRESETS:
+    c = preset(name)
+    print(f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.episodes} episodes, "
+          f"{c.demos} demonstrations per task, teacher {c.teacher_episodes} episodes, NPBRS "
+          f"{c.chains} chains x ({c.warmup} + {c.samples}) sweeps, K_max {c.max_skills}, "
+          f"features {c.reward_features!r}, initiation {c.options.initiation!r}")
+print("a two-task navigation curriculum:",
+      preset("quick", tasks=("task 1", "bottom-left->top-left"), sensitivity=False).tasks)

@@ -1,0 +1,87 @@
+"""``npbrs compare``: NPBRS inference settings on the same demonstrations, several seeds."""
+
+from __future__ import annotations
+
+import argparse
+
+from npbrs.envs import DOMAINS
+from npbrs.experiments.compare import RUN_KEYS, check_run, compare, parse_setting
+
+HELP = ("compare NPBRS inference settings (birth proposal, reward update, kappa, K_max, "
+        "chains, ...) on the same demonstrations over several seeds: timing, R-hat, ESS, "
+        "K+, Hamming")
+
+EPILOG = """\
+Example (prior vs data-driven birth vs exact MALA reward updates, 3 seeds each, on 2
+processes):
+
+  npbrs synth --env four-rooms --skills 3 --trajectories 16 --length 64 --out demos.json
+  npbrs compare demos.json --env four-rooms --seeds 3 --workers 2 --out runs/compare \\
+      --setting prior:birth_proposal=prior --setting data:birth_proposal=data \\
+      --setting mala:reward_update=mala,mala_step_size=0.02
+
+A setting is NAME:key=value,key=value (NAME alone: the defaults). Keys: every field of
+NPBRSConfig (max_skills, concentration, fixed_mass/fixed_alpha/fixed_kappa (a number or
+none), reward_update (map, mala, fixed), birth_proposal (prior, data), map_steps, ...),
+its Gamma hyperpriors and soft value iteration as dotted keys (mass_prior.shape,
+kappa_prior.rate, soft_vi.discount, soft_vi.inverse_temperature, ...), and the run keys
+chains, samples, warmup (defaults: --chains, --samples, --warmup) and max_skills_limit.
+An unknown key lists the valid ones.
+
+Seed j of every setting is --seed + j (the seed `npbrs segment --seed` takes: a setting
+of default model keys reruns as `npbrs segment --seed S`). Writes DIR/comparison.md,
+comparison.csv (one row per setting and seed), comparison.json (rows, per-setting
+mean/min/max, config, version, wall time) and comparison.png. Hamming is n/a when the
+demonstrations carry no true_z. Only the timing columns (wall s, chain-sweeps/s) depend
+on the executor: local (this process with --workers 1, else a pool of processes) or ray
+(a local Ray instance of --workers CPUs, or the cluster at --address;
+pip install "npbrs[ray]").
+"""
+
+
+def add_arguments(parser):
+    from npbrs.executors import add_executor_arguments
+
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
+    parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (.json or .npz)")
+    parser.add_argument("--env", required=True, choices=list(DOMAINS))
+    parser.add_argument("--setting", action="append", dest="settings", required=True,
+                        metavar="NAME:KEY=VALUE,...",
+                        help="an inference setting, repeatable (see below)")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--seeds", type=int, default=2, help="seeds per setting (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="the first seed (default 0)")
+    parser.add_argument("--chains", type=int, default=RUN_KEYS["chains"],
+                        help="chains of a setting that does not set chains (default 4)")
+    parser.add_argument("--samples", type=int, default=RUN_KEYS["samples"],
+                        help="kept sweeps per chain, unless a setting sets samples "
+                             "(default 200)")
+    parser.add_argument("--warmup", type=int, default=RUN_KEYS["warmup"],
+                        help="warmup sweeps per chain, unless a setting sets warmup "
+                             "(default 100)")
+    add_executor_arguments(parser, "the NPBRS jobs")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from npbrs.demos import load_demonstrations
+    from npbrs.envs import make_domain
+    from npbrs.executors import executor_from_args
+    from npbrs.io import prepare_out_dir
+
+    # Everything is checked before anything runs or is written.
+    settings = [parse_setting(text, chains=args.chains, samples=args.samples,
+                              warmup=args.warmup) for text in args.settings]
+    check_run(settings, args.seeds, args.seed)
+    demos = load_demonstrations(args.demos, make_domain(args.env))
+    with executor_from_args(args) as executor:
+        out = prepare_out_dir(args.out)
+        result = compare(demos, args.env, settings, seeds=args.seeds, seed=args.seed,
+                         executor=executor, progress=True, description=Path(args.demos).name)
+    result.write(out)
+    print(result.to_markdown().split("\n## Per run")[0].rstrip())
+    print(f"\nwrote {out}/comparison.md, comparison.csv, comparison.json, comparison.png "
+          f"({result.metadata['wall_seconds']:.1f} s)")
+    return 0

@@ -1,0 +1,512 @@
+"""Inference settings of NPBRS compared on the same demonstrations, over several seeds.
+
+    settings = [parse_setting("prior:birth_proposal=prior"), parse_setting("data")]
+    with make_executor("local", workers=2) as executor:
+        result = compare("demos.json", "four-rooms", settings, seeds=3, executor=executor)
+    result.write("out/")            # comparison.md, .csv, .json and .png
+
+A setting is a name and ``key=value`` changes to the defaults (`setting_keys`): every
+scalar field of `NPBRSConfig` (``birth_proposal=prior``, ``reward_update=mala``,
+``max_skills=6``, ``fixed_kappa=none``), the fields of its Gamma hyperpriors and of its
+soft value iteration as dotted keys (``kappa_prior.shape=10``, ``soft_vi.discount=0.95``),
+and the run keys ``chains``, ``samples``, ``warmup`` and ``max_skills_limit`` (as in
+`npbrs.bphmm.segment`).
+
+Every setting runs with seeds ``seed, seed + 1, ..., seed + seeds - 1`` -- the same seeds
+for every setting, so they are compared on equal footing, and a row can be rerun alone with
+``npbrs segment --seed S``. One (setting, seed) run is one executor job
+(`npbrs.executors`), deterministic in its inputs, so every column but the timing ones
+(``wall_seconds``, ``sweeps_per_second``) is the same whatever the executor.
+
+Per run: wall seconds of the job; chain-sweeps per second (every chain's sweeps, the
+warmup included, over `segment`'s wall time, compilation included, which dominates short
+runs); R-hat and bulk ESS of the log joint and of K+ (`npbrs.diagnostics`); K+ and K_max
+of the chosen state, its log joint; the Hamming distance to the true segmentation when the
+demonstrations carry it (``n/a`` otherwise). Per setting: the mean, minimum and maximum
+over seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import re
+import sys
+import time
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
+from npbrs.demos import Demonstrations, load_demonstrations
+from npbrs.envs import make_domain
+from npbrs.errors import InputError
+from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.trajectories import Trajectories
+
+__all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
+           "setting_keys", "parse_setting", "compare", "run_job"]
+
+#: Keys of a setting that configure the run rather than the model, with their defaults.
+RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None}
+
+#: Columns of a run's row, in table order: (key, heading).
+COLUMNS = (
+    ("setting", "setting"), ("seed", "seed"),
+    ("wall_seconds", "wall s"), ("sweeps_per_second", "chain-sweeps/s"),
+    ("rhat_log_joint", "R-hat log joint"), ("ess_log_joint", "ESS log joint"),
+    ("rhat_num_skills", "R-hat K+"), ("ess_num_skills", "ESS K+"),
+    ("num_skills", "K+"), ("max_skills", "K_max"), ("log_joint", "log joint"),
+    ("hamming", "Hamming"),
+)
+#: Columns that measure time: the only ones allowed to differ between executors.
+TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second")
+METRICS = tuple(key for key, _ in COLUMNS[2:])
+
+_NESTED = {"mass_prior": GammaPrior, "alpha_prior": GammaPrior, "kappa_prior": GammaPrior,
+           "soft_vi": SoftVIConfig}
+_CHOICES = {"reward_update": "one of " + ", ".join(REWARD_UPDATES),
+            "birth_proposal": "one of prior, data"}
+_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+def _field_types(cls) -> dict:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def setting_keys() -> dict[str, str]:
+    """Every valid key of a setting -> what its value must be."""
+    keys = {}
+    for name, kind in _field_types(NPBRSConfig).items():
+        if name in _NESTED:
+            for sub, sub_kind in _field_types(_NESTED[name]).items():
+                keys[f"{name}.{sub}"] = _describe(sub_kind)
+        else:
+            keys[name] = _CHOICES.get(name) or _describe(kind)
+    keys.update({"chains": "an integer", "samples": "an integer", "warmup": "an integer",
+                 "max_skills_limit": "an integer or none"})
+    return keys
+
+
+def _describe(kind) -> str:
+    optional = type(None) in typing.get_args(kind)
+    base = next(k for k in (typing.get_args(kind) or (kind,)) if k is not type(None))
+    text = {int: "an integer", float: "a number", str: "a word"}[base]
+    return text + (" or none" if optional else "")
+
+
+def _parse_value(text: str, what: str):
+    if what.endswith(" or none"):
+        if text.lower() in ("none", "null"):
+            return None
+        what = what[: -len(" or none")]
+    if what == "an integer":
+        return int(text)  # ValueError on "2.5" or "x"
+    if what == "a number":
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError(text)
+        return value
+    return text
+
+
+def _check_name(name: str) -> None:
+    if not _NAME.match(name):
+        raise InputError(f"--setting name {name!r}: use letters, digits and _ . + - only "
+                         "(it names rows and columns)")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One inference setting: a name, the NPBRS config, and the run's size.
+
+    ``changes`` are the ``key=value`` pairs it was made from (for the tables)."""
+
+    name: str
+    config: NPBRSConfig = field(default_factory=NPBRSConfig)
+    chains: int = RUN_KEYS["chains"]
+    samples: int = RUN_KEYS["samples"]
+    warmup: int = RUN_KEYS["warmup"]
+    max_skills_limit: int | None = None
+    changes: tuple[tuple[str, object], ...] = ()
+
+    def __post_init__(self):
+        _check_name(self.name)
+        for key in ("chains", "samples"):
+            if getattr(self, key) < 1:
+                raise InputError(f"--setting {self.name}: {key} must be a positive integer, "
+                                 f"got {getattr(self, key)}")
+        if self.warmup < 0:
+            raise InputError(f"--setting {self.name}: warmup must be non-negative, got "
+                             f"{self.warmup}")
+        limit = self.max_skills_limit
+        if limit is not None and limit < self.config.max_skills:
+            raise InputError(f"--setting {self.name}: max_skills_limit ({limit}) must be at "
+                             f"least max_skills ({self.config.max_skills})")
+
+    def describe(self) -> str:
+        """``key=value, ...`` of the changes, or ``defaults``."""
+        return ", ".join(f"{k}={v}" for k, v in self.changes) or "defaults"
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "changes": dict(self.changes),
+                "config": dataclasses.asdict(self.config), "chains": self.chains,
+                "samples": self.samples, "warmup": self.warmup,
+                "max_skills_limit": self.max_skills_limit}
+
+
+def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
+                  samples: int = RUN_KEYS["samples"], warmup: int = RUN_KEYS["warmup"]) -> Setting:
+    """A `Setting` from ``NAME`` or ``NAME:key=value,key=value`` (keys: `setting_keys`).
+
+    ``chains``, ``samples`` and ``warmup`` are the defaults of the run keys.
+    """
+    name, _, body = str(text).partition(":")
+    name = name.strip()
+    if not name:
+        raise InputError(f"--setting {text!r}: give it a name, NAME:key=value,key=value")
+    _check_name(name)
+    valid = setting_keys()
+    values: dict[str, object] = {}
+    for item in filter(None, (part.strip() for part in body.split(","))):
+        key, sep, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or not raw:
+            raise InputError(f"--setting {name}: {item!r} is not key=value")
+        if key not in valid:
+            raise InputError(f"--setting {name}: unknown key {key!r}; valid keys: "
+                             + ", ".join(valid))
+        if key in values:
+            raise InputError(f"--setting {name}: key {key!r} is given twice")
+        try:
+            values[key] = _parse_value(raw, valid[key])
+        except ValueError:
+            raise InputError(f"--setting {name}: {key}={raw!r} is not valid; {key} must be "
+                             f"{valid[key]}") from None
+    run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None}
+    model: dict[str, object] = {}
+    nested: dict[str, dict] = {}
+    for key, value in values.items():
+        if key in run:
+            run[key] = value
+        elif "." in key:
+            outer, inner = key.split(".", 1)
+            nested.setdefault(outer, {})[inner] = value
+        else:
+            model[key] = value
+    try:
+        defaults = NPBRSConfig()
+        for outer, changes in nested.items():
+            model[outer] = dataclasses.replace(getattr(defaults, outer), **changes)
+        config = NPBRSConfig(**model)
+    except InputError as err:
+        raise InputError(f"--setting {name}: {err}") from None
+    return Setting(name, config, changes=tuple(values.items()), **run)
+
+
+# ---------------------------------------------------------------------- one job
+
+
+def _job(setting: Setting, demos: Demonstrations, seed: int) -> dict:
+    """The plain, picklable description of one run (NumPy arrays, no JAX arrays)."""
+    trajectories = {name: np.asarray(getattr(demos.trajectories, name))
+                    for name in Trajectories._fields}
+    return {"setting": setting, "seed": int(seed), "env": demos.env,
+            "env_params": dict(demos.env_params), "trajectories": trajectories,
+            "true_z": None if demos.true_z is None else np.asarray(demos.true_z)}
+
+
+def _number(value):
+    """A finite float, or None (an undefined R-hat, a missing Hamming distance)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def run_job(job: dict) -> dict:
+    """One (setting, seed) run of NPBRS: the row of the comparison table.
+
+    A module-level function of plain data, so any executor can run it.
+    """
+    import jax.numpy as jnp
+
+    from npbrs.bphmm.segment import segment
+    from npbrs.diagnostics import convergence_report
+    from npbrs.envs import free_running_mdp
+
+    started = time.perf_counter()
+    setting: Setting = job["setting"]
+    domain = make_domain(job["env"], **job["env_params"])
+    trajectories = Trajectories(*(jnp.asarray(job["trajectories"][name])
+                                  for name in Trajectories._fields))
+    result = segment(
+        trajectories, free_running_mdp(domain), jnp.asarray(domain.features), setting.config,
+        num_chains=setting.chains, num_samples=setting.samples, num_warmup=setting.warmup,
+        seed=job["seed"], reference_modes=job["true_z"], max_skills_limit=setting.max_skills_limit,
+        domain={"env": domain.name, "params": dict(domain.params)},
+    )  # fmt: skip
+    if result.run["interrupted"]:
+        raise KeyboardInterrupt  # a partial chain is not a row of the table
+    _, numbers = convergence_report(result.to_inference_data())
+    # Every chain's sweeps, each warmup (a K_max growth warms up again) and the kept ones.
+    warmups = len(result.run["max_skills_history"]) * result.run["num_warmup"]
+    chain_sweeps = result.run["num_chains"] * (warmups + result.run["num_samples"])
+    sampling = max(float(result.run["wall_seconds"]), 1e-9)
+    return {
+        "setting": setting.name,
+        "seed": int(job["seed"]),
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "sweeps_per_second": round(chain_sweeps / sampling, 3),
+        "rhat_log_joint": _number(numbers.get("rhat_log_joint")),
+        "ess_log_joint": _number(numbers.get("ess_log_joint")),
+        "rhat_num_skills": _number(numbers.get("rhat_num_skills")),
+        "ess_num_skills": _number(numbers.get("ess_num_skills")),
+        "num_skills": int(result.num_skills),
+        "max_skills": int(result.config.max_skills),
+        "log_joint": float(result.log_joint),
+        "hamming": _number(result.hamming()),
+    }
+
+
+# ---------------------------------------------------------------------- the comparison
+
+
+def _summary(rows: list[dict]) -> dict:
+    """Per metric: mean, min, max over the rows (None where no row has a value)."""
+    out = {}
+    for key in METRICS:
+        values = [r[key] for r in rows if r[key] is not None]
+        out[key] = (None if not values else
+                    {"mean": float(np.mean(values)), "min": float(min(values)),
+                     "max": float(max(values))})
+    return out
+
+
+def _format(value, key: str) -> str:
+    if value is None:
+        return "n/a"
+    if key == "setting":
+        return str(value)
+    if key in ("seed", "num_skills", "max_skills") and float(value).is_integer():
+        return str(int(value))
+    if key in ("num_skills", "max_skills"):  # a mean over seeds
+        return f"{value:.2f}"
+    if key in ("ess_log_joint", "ess_num_skills", "wall_seconds", "sweeps_per_second"):
+        return f"{value:.1f}"
+    if key == "log_joint":
+        return f"{value:.2f}"
+    return f"{value:.3f}"
+
+
+def _format_summary(cell, key: str) -> str:
+    """``mean (min–max)``, or the value alone when every seed gave the same."""
+    if cell is None:
+        return "n/a"
+    mean = _format(cell["mean"], key)
+    if cell["min"] == cell["max"]:
+        return mean
+    return f"{mean} ({_format(cell['min'], key)}–{_format(cell['max'], key)})"
+
+
+@dataclass
+class ComparisonResult:
+    """The rows of a comparison (one per setting and seed), per-setting summaries, and the
+    metadata of the run (`npbrs.io.run_metadata`)."""
+
+    settings: list[Setting]
+    seeds: list[int]
+    rows: list[dict]
+    metadata: dict
+    demos_description: str = ""
+    has_truth: bool = True
+
+    @property
+    def summary(self) -> dict[str, dict]:
+        """setting name -> metric -> {mean, min, max} (None where undefined)."""
+        return {s.name: _summary([r for r in self.rows if r["setting"] == s.name])
+                for s in self.settings}
+
+    def to_csv(self) -> str:
+        """One line per run; ``n/a`` for an undefined value."""
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow([key for key, _ in COLUMNS])
+        for row in self.rows:
+            writer.writerow(["n/a" if row[key] is None else row[key] for key, _ in COLUMNS])
+        return buffer.getvalue()
+
+    def to_json(self) -> dict:
+        return {**self.metadata, "demonstrations": self.demos_description,
+                "seeds": self.seeds, "settings": [s.to_json() for s in self.settings],
+                "columns": {key: heading for key, heading in COLUMNS},
+                "timing_columns": list(TIMING_COLUMNS), "rows": self.rows,
+                "summary": self.summary}
+
+    def to_markdown(self) -> str:
+        n = len(self.seeds)
+        lines = [f"# NPBRS settings compared on {self.demos_description}", "",
+                 f"{len(self.settings)} settings x {n} seeds ({', '.join(map(str, self.seeds))}"
+                 "), the same seeds for every setting.", ""]
+        lines += ["| setting | changes | chains x (warmup + samples) |", "| --- | --- | --- |"]
+        lines += [f"| {s.name} | {s.describe()} | {s.chains} x ({s.warmup} + {s.samples}) |"
+                  for s in self.settings]
+        headings = [heading for key, heading in COLUMNS if key != "seed"]
+        lines += ["", f"## Per setting: mean (min–max) over {n} seeds", "",
+                  "| " + " | ".join(headings) + " |", "|" + " --- |" * len(headings)]
+        summary = self.summary
+        for s in self.settings:
+            cells = [s.name] + [_format_summary(summary[s.name][key], key) for key in METRICS]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", "## Per run", "", "| " + " | ".join(h for _, h in COLUMNS) + " |",
+                  "|" + " --- |" * len(COLUMNS)]
+        for row in self.rows:
+            lines.append("| " + " | ".join(_format(row[key], key) for key, _ in COLUMNS) + " |")
+        lines += ["", "chain-sweeps/s: every chain's sweeps (warmup included) per second of "
+                  "NPBRS wall time, compilation included; wall s: the whole job. R-hat and "
+                  "ESS (bulk) are ArviZ's, over the kept draws of all chains; n/a: undefined "
+                  "(e.g. a value that never changed)."]
+        if not self.has_truth:
+            lines.append("Hamming: n/a, the demonstrations carry no true segmentation "
+                         "(true_z).")
+        else:
+            lines.append("Hamming: of the chosen state to the true segmentation, after the "
+                         "best relabelling.")
+        return "\n".join(lines) + "\n"
+
+    def plot(self, path) -> Path:
+        """One panel per metric; a point per seed and a bar at the mean, per setting."""
+        from npbrs.diagnostics import ESS_MIN, RHAT_MAX
+        from npbrs.io import atomic_savefig
+        from npbrs.plotting import plt
+
+        panels = [key for key in METRICS if key not in ("max_skills", "log_joint")]
+        headings = dict(COLUMNS)
+        fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(3.2 * ((len(panels) + 1)
+                                 // 2), 6.4), squeeze=False)
+        names = [s.name for s in self.settings]
+        n = len(self.seeds)
+        offsets = np.linspace(-0.15, 0.15, n) if n > 1 else np.zeros(1)  # no random jitter
+        for ax, key in zip(axes.flat, panels, strict=False):
+            ax.set_title(headings[key], fontsize=10)
+            for x, name in enumerate(names):
+                values = [r[key] for r in self.rows if r["setting"] == name]
+                for offset, value in zip(offsets, values, strict=True):
+                    if value is not None:
+                        ax.plot(x + offset, value, "o", color=f"C{x % 10}", ms=5)
+                known = [v for v in values if v is not None]
+                if known:
+                    ax.hlines(np.mean(known), x - 0.3, x + 0.3, color="k", lw=1.5)
+            if key.startswith("rhat"):
+                ax.axhline(RHAT_MAX, color="grey", ls="--", lw=1)
+            elif key.startswith("ess"):
+                ax.axhline(ESS_MIN, color="grey", ls="--", lw=1)
+            if not any(r[key] is not None for r in self.rows):
+                ax.text(0.5, 0.5, "n/a", ha="center", va="center", transform=ax.transAxes)
+            ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+            ax.set_xlim(-0.6, len(names) - 0.4)
+        for ax in list(axes.flat)[len(panels):]:
+            ax.axis("off")
+        fig.suptitle(f"NPBRS settings, {n} seeds each (points: seeds; bars: means)",
+                     fontsize=11)
+        fig.tight_layout()
+        atomic_savefig(fig, path, dpi=110)
+        plt.close(fig)
+        return Path(path)
+
+    def write(self, out_dir) -> list[Path]:
+        """``comparison.md``, ``.csv``, ``.json`` and ``.png`` in ``out_dir`` (atomically)."""
+        from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir
+
+        out = prepare_out_dir(out_dir)
+        paths = [atomic_write_text(out / "comparison.md", self.to_markdown()),
+                 atomic_write_text(out / "comparison.csv", self.to_csv()),
+                 atomic_write_json(out / "comparison.json", self.to_json())]
+        paths.append(self.plot(out / "comparison.png"))
+        return paths
+
+
+def _say(progress: bool, message: str) -> None:
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
+def check_run(settings: list[Setting], seeds, seed) -> None:
+    """Raise `InputError` unless the settings have distinct names and the seeds are valid."""
+    if not settings:
+        raise InputError("give at least one --setting NAME:key=value,...")
+    names = [s.name for s in settings]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise InputError(f"setting names must be distinct; {', '.join(repeated)} is given "
+                         "more than once")
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise InputError(f"--seeds must be a positive integer, got {seeds!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {seed!r}")
+
+
+def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executor=None,
+            progress: bool = False, description: str | None = None) -> ComparisonResult:
+    """Run every setting on ``demos`` with seeds ``seed .. seed + seeds - 1``.
+
+    Args:
+        demos: a demonstrations file (``.json``/``.npz``, `npbrs.demos`) or `Demonstrations`.
+        env: the domain name the demonstrations belong to.
+        settings: `Setting` objects (or ``"NAME:key=value,..."`` strings), distinct names.
+        seeds, seed: how many seeds, from which.
+        executor: an `npbrs.executors.Executor` (default: serial, in this process).
+        progress: a line on stderr per finished run.
+        description: how the tables name the demonstrations (default: the file's name).
+    """
+    from npbrs.executors import SerialExecutor
+    from npbrs.io import run_metadata
+
+    started = time.perf_counter()
+    settings = [s if isinstance(s, Setting) else parse_setting(s) for s in settings]
+    check_run(settings, seeds, seed)
+    if isinstance(demos, Demonstrations):
+        if demos.env != env:
+            raise InputError(f"the demonstrations are for {demos.env!r}, not {env!r}")
+        domain = make_domain(env, **demos.env_params)
+        demos.trajectories.validate(domain.num_states, domain.num_actions)
+    else:
+        description = description or Path(demos).name
+        demos = load_demonstrations(demos, make_domain(env))
+    description = description or (f"{demos.trajectories.num_trajectories} demonstrations "
+                                  f"({demos.env})")
+    seed_list = [seed + j for j in range(seeds)]
+    # Seed-major order: the first jobs are one per setting, so parallel workers compile
+    # different settings first and later seeds reuse the compiled programs.
+    order = [(s, j) for j in range(seeds) for s in range(len(settings))]
+    jobs = [_job(settings[s], demos, seed_list[j]) for s, j in order]
+    executor = SerialExecutor() if executor is None else executor
+
+    finished = [0]
+
+    def done(index: int, row: dict) -> None:
+        finished[0] += 1
+        ham = _format(row["hamming"], "hamming")
+        rhat = _format(row["rhat_log_joint"], "rhat_log_joint")
+        _say(progress, f"[{finished[0]}/{len(jobs)}] {row['setting']} seed {row['seed']}: "
+                       f"K+ {row['num_skills']}, Hamming {ham}, R-hat(log joint) {rhat}, "
+                       f"{row['wall_seconds']:.1f} s")
+
+    _say(progress, f"{len(settings)} settings x {seeds} seeds on "
+                   f"{demos.trajectories.num_trajectories} demonstrations: {len(jobs)} NPBRS "
+                   f"runs, {executor.describe()}")
+    results = executor.map(run_job, jobs, on_done=done)
+    by_key = {(row["setting"], row["seed"]): row for row in results}
+    rows = [by_key[(s.name, sd)] for s in settings for sd in seed_list]  # setting-major
+    config = {"env": env, "demonstrations": description, "seeds": seeds,
+              "settings": [s.to_json() for s in settings]}
+    # Where it ran is not part of the config: the table is the same on every executor.
+    metadata = {**run_metadata(config, seed, time.perf_counter() - started),
+                "executor": {"kind": executor.kind, "workers": executor.workers}}
+    return ComparisonResult(settings, seed_list, rows, metadata, description,
+                            has_truth=demos.true_z is not None)

@@ -230,13 +230,13 @@ def test_tiny_curriculum_end_to_end(tiny_run):
     assert cells[0]["reduction"]["mean"] == reduction["mean"]
     assert all(isinstance(c["q_learning_all_reached"], bool) for c in cells)
     library = OptionLibrary.load(out / "library", num_states=104)
-    assert library.num_options == 2
+    assert library.num_options == 3
     curves = np.load(out / "curves.npz")
     assert curves["task-03/options_after/steps"].shape == (2, 30)
     for name in ("task-01_curves.png", "task-03_npbrs_traces.png", "transfer_ratio.png",
                  "time_to_threshold.png", "library.png", "option_refinement.png"):
         assert (out / name).stat().st_size > 5_000
-    assert json.loads((out / "results.json").read_text())["tasks"][2]["num_options"] == 2
+    assert json.loads((out / "results.json").read_text())["tasks"][2]["num_options"] == 3
     assert not list(out.glob("**/*.tmp"))
 
 

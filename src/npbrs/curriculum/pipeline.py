@@ -130,19 +130,9 @@ def _load_trajectories(path: Path) -> Trajectories:
 def _successful(demos: Trajectories, mdp: TabularMDP, count: int) -> tuple[Trajectories, int]:
     """The first ``count`` rollouts that reach the goal, trimmed to their longest length."""
     lengths = np.asarray(demos.lengths)
-    states = np.asarray(demos.states)
-    final = states[np.arange(lengths.size), lengths]
+    final = np.asarray(demos.states)[np.arange(lengths.size), lengths]
     reached = np.asarray(mdp.terminal)[final] & (lengths > 0)
-    keep = np.flatnonzero(reached)[:count]
-    longest = int(lengths[keep].max()) if keep.size else 1
-    trimmed = Trajectories(
-        jnp.asarray(states[keep, : longest + 1]),
-        jnp.asarray(np.asarray(demos.actions)[keep, :longest]),
-        jnp.asarray(np.asarray(demos.rewards)[keep, :longest]),
-        jnp.asarray(lengths[keep]),
-        jnp.asarray(np.asarray(demos.decisions)[keep, :longest]),
-    )
-    return trimmed, int(reached.sum())
+    return demos.select(np.flatnonzero(reached)[:count]), int(reached.sum())
 
 
 def _describe(library: OptionLibrary) -> list[dict]:

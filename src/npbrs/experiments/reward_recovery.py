@@ -350,25 +350,8 @@ def _hallway_visits(domain, demonstrations) -> dict:
     return out
 
 
-def _draw_moves(ax, cells, actions, color="tab:cyan", scale=0.35):
-    """Arrows for the move actions (up, right, down, left) on an ``imshow`` map.
-
-    ``imshow`` puts row 0 at the top, so with ``angles="xy"`` the arrow's y component is
-    +d_row. (`npbrs.plotting.draw_policy` uses -d_row, which draws up and down swapped.)
-    """
-    from npbrs.envs.gridworld import MOVES
-
-    cells, actions = np.asarray(cells), np.asarray(actions)
-    moves = actions < len(MOVES)
-    delta = MOVES[np.where(moves, actions, 0)] * scale
-    ax.quiver(
-        cells[moves, 1], cells[moves, 0], delta[moves, 1], delta[moves, 0],
-        color=color, angles="xy", scale_units="xy", scale=1, width=0.006,
-    )  # fmt: skip
-
-
 def _figures(domain, rewards, plans, goal_state, terminal, out: Path, names) -> None:
-    from npbrs.plotting import draw_cell_values, mark_cells, plt
+    from npbrs.plotting import draw_cell_values, draw_policy, mark_cells, plt
 
     goal_cell = domain.cells[goal_state]
     live = ~terminal
@@ -387,7 +370,7 @@ def _figures(domain, rewards, plans, goal_state, terminal, out: Path, names) -> 
         fig, ax = plt.subplots(figsize=(6.2, 5.4))
         draw_cell_values(ax, domain, np.asarray(plan.values), cmap="magma",
                          title=f"{domain.name}: values and greedy policy, {TITLES[name]}")
-        _draw_moves(ax, domain.cells[live], np.asarray(plan.policy)[live])
+        draw_policy(ax, domain.cells[live], np.asarray(plan.policy)[live], color="tab:cyan")
         mark_cells(ax, goal_cell, "goal")
         ax.legend(loc="upper left", fontsize=8)
         fig.tight_layout()

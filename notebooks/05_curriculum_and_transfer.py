@@ -184,15 +184,15 @@ display(cells)
 # %% [markdown]
 # Reading the tables. Per task, the library that includes the task's own skills
 # (`options_after`) gives a positive jumpstart everywhere, but the total reward hardly
-# moves: every learning arm's transfer ratio is within 0.4% of 1. The area over 1500
+# moves: every learning arm's transfer ratio is within 0.6% of 1. The area over 1500
 # episodes is dominated by the many near-optimal late episodes, so even the optimal
 # policy (`optimal`, a constant curve at the optimal steps) scores only 1.05-1.09 on
 # tasks 1-7 and 1.54 on task 8. On task 8, with the default protocol (q_init 0), the
-# options save about 0.5% of Q-learning's samples to threshold, with an interval that
-# includes 0: no measurable transfer. With q_init = -10 every untried action looks as bad as never reaching the
-# goal, Q-learning's systematic optimistic exploration is gone, and it does not reach the
-# threshold within 1500 episodes in any seed, while the option learner does: the reduction
-# is then a lower bound (`bound: lower`).
+# options save about 0.4% of Q-learning's samples to threshold, with an interval that
+# includes 0: no measurable transfer. With q_init = -10 every untried action looks as bad
+# as never reaching the goal, Q-learning's systematic optimistic exploration is gone, and
+# it does not reach the threshold within 1500 episodes in any seed, while the option
+# learner does: the reduction is then a lower bound (`bound: lower`).
 
 # %% [markdown]
 # ## Metrics on learning curves
@@ -238,7 +238,8 @@ print(f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci9
 # is the floor every time, its total reward 0 and the transfer ratio infinite (`inf`;
 # `"inf"` in npbrs's JSON). Its time to threshold is censored at all of its samples, so
 # the reduction is a lower bound (`bound: lower`), as in the shipped sensitivity table.
-# The option learner gets below the threshold after roughly 50 000 samples.
+# With the default settings the option learner gets below the threshold after 5 000 to
+# 30 000 samples (14 500 on average over the three seeds).
 
 # %% [markdown]
 # Left, the smoothed episode length that time to threshold reads (mean of the last 5

@@ -45,15 +45,13 @@ else:
     CHAINS, WARMUP, SAMPLES = 4, 100, 200
 
 # %%
-import tempfile
 import warnings
-from pathlib import Path
 
 import arviz as az
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Image, display
+from IPython.display import display
 from matplotlib import MatplotlibDeprecationWarning
 
 from npbrs.bphmm import MOVES, NPBRSConfig
@@ -193,9 +191,8 @@ print(idata.posterior)
 # the `traces.png` of `npbrs segment`); `az.plot_trace` draws the same for any variables.
 
 # %%
-with tempfile.TemporaryDirectory() as scratch:
-    path = plot_traces(idata, Path(scratch) / "traces.png")
-    display(Image(filename=str(path)))
+plot_traces(idata)  # with a path it writes the file instead, as `npbrs segment` does
+plt.show()
 
 with warnings.catch_warnings():
     # arviz 0.23 calls a matplotlib helper that matplotlib 3.11 deprecates; harmless.

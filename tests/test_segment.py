@@ -4,6 +4,7 @@ import json
 import logging
 
 import jax
+import matplotlib.pyplot
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from interrupt import InterruptAt
 from npbrs.bphmm.segment import SegmentationResult, hamming_distance, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
+from npbrs.diagnostics import plot_traces
 from npbrs.envs import free_running_mdp, make_four_rooms
 from npbrs.errors import InputError
 
@@ -189,3 +191,11 @@ def test_birth_pool_comes_from_the_trajectories_that_can_propose(pool_size):
     iterative = prepare_data(key, both, MDP, features, config, frozen=frozen)
     np.testing.assert_array_equal(iterative.birth_pool, alone.birth_pool)
     np.testing.assert_array_equal(np.asarray(iterative.birth_sets)[5:], alone.birth_sets)
+
+
+def test_the_trace_figure_is_returned_when_no_path_is_given(first_run, tmp_path):
+    idata = first_run[1].to_inference_data()
+    fig = plot_traces(idata)
+    assert len(fig.axes) == 4  # log joint and K+: a density and a trace each
+    matplotlib.pyplot.close(fig)
+    assert plot_traces(idata, tmp_path / "t.png").stat().st_size > 5_000

@@ -9,6 +9,7 @@ import os
 import pickle
 
 import jax.numpy as jnp
+import matplotlib.pyplot
 import numpy as np
 import pytest
 
@@ -42,6 +43,7 @@ from npbrs.skills import (
     option_outcomes,
     state_starts,
 )
+from npbrs.skills.figures import plot_library
 from npbrs.skills.library import JSON_NAME, NPZ_NAME
 
 
@@ -470,3 +472,12 @@ def test_svm_inputs_are_cells_in_grid_units_with_flags_set_apart():
     assert describe_inputs(game)["flag_scale"] == 3.0
     with pytest.raises(InputError, match="flag_scale"):
         svm_inputs(game, flag_scale=0.0)
+
+
+def test_the_library_figure_is_returned_when_no_path_is_given(built, tmp_path):
+    fig = plot_library(built.library, DOMAIN)
+    drawn = [ax for ax in fig.axes if ax.axison]
+    assert len(drawn) == built.library.num_options
+    matplotlib.pyplot.close(fig)
+    path = plot_library(built.library, DOMAIN, tmp_path / "library.png")
+    assert path == tmp_path / "library.png" and path.stat().st_size > 5_000

@@ -87,10 +87,11 @@ def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
     return ax
 
 
-def plot_library(library: OptionLibrary, domain: Domain, path, max_steps: int = 100,
+def plot_library(library: OptionLibrary, domain: Domain, path=None, max_steps: int = 100,
                  columns: int = 4, title: str | None = None):
     """One panel per option; arrows where the option acts when called (exact, from its
-    initiation set, until it stops or after ``max_steps``). Written atomically to ``path``."""
+    initiation set, until it stops or after ``max_steps``). Written atomically to ``path``
+    (returned), or, without a path, the open matplotlib figure (e.g. for a notebook)."""
     library.check(domain.num_states, domain.num_actions)
     count = max(library.num_options, 1)
     columns = min(columns, count)
@@ -119,6 +120,8 @@ def plot_library(library: OptionLibrary, domain: Domain, path, max_steps: int = 
     if title:
         fig.suptitle(title)
     fig.tight_layout(rect=(0, 0.05, 1, 0.97 if title else 1))
+    if path is None:
+        return fig
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path

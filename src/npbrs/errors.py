@@ -5,8 +5,15 @@ a single line on stderr and exit code 2. Anything else that escapes is a bug and
 traceback.
 """
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "check_choice"]
 
 
 class InputError(ValueError):
     """Invalid input from a user: a bad argument, file or configuration value."""
+
+
+def check_choice(name: str, value, choices) -> None:
+    """Raise an `InputError` naming ``name`` and the valid ``choices`` unless ``value`` is
+    one of them."""
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(choices)}, got {value!r}")

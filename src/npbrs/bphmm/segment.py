@@ -33,7 +33,7 @@ from npbrs.bphmm.kernel import NPBRSKernel
 from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
 from npbrs.envs.tabular import TabularMDP
-from npbrs.errors import InputError
+from npbrs.errors import InputError, check_choice
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
@@ -356,13 +356,8 @@ def segment(
         raise InputError(f"num_warmup must be non-negative, got {num_warmup}")
     if int(block_size) < 1:
         raise InputError(f"block_size must be a positive integer, got {block_size}")
-    if iterative_start not in ITERATIVE_STARTS:
-        raise InputError(f"iterative_start must be one of {', '.join(ITERATIVE_STARTS)}, "
-                         f"got {iterative_start!r}")
-    if chain_method not in CHAIN_METHODS:
-        raise InputError(
-            f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {chain_method!r}"
-        )
+    check_choice("iterative_start", iterative_start, ITERATIVE_STARTS)
+    check_choice("chain_method", chain_method, CHAIN_METHODS)
     if previous is not None:
         if previous_trajectories is None:
             raise InputError("iterative mode needs previous_trajectories, the demonstrations "

@@ -26,7 +26,7 @@ from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import Domain
-from npbrs.errors import InputError
+from npbrs.errors import InputError, check_choice
 from npbrs.rl import LearnerConfig
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills import OptionsConfig
@@ -129,8 +129,7 @@ class CurriculumConfig:
         if not tasks or any(not t for t in tasks):
             raise InputError("tasks must name at least one task, and no empty name")
         object.__setattr__(self, "tasks", tasks)
-        if self.env not in DOMAINS:
-            raise InputError(f"env must be one of {', '.join(DOMAINS)}, got {self.env!r}")
+        check_choice("env", self.env, DOMAINS)
         object.__setattr__(self, "password", check_password(self.password))
         for name in ("seeds", "episodes", "max_steps", "max_option_steps", "teacher_episodes",
                      "demos", "chains", "samples", "max_skills", "window", "first_episodes",
@@ -147,12 +146,8 @@ class CurriculumConfig:
                                  f"({self.episodes})")
         if self.demo_tie_decimals is not None:
             _non_negative_int(self.demo_tie_decimals, "demo_tie_decimals")
-        if self.reward_features not in FEATURE_MAPS:
-            raise InputError(f"reward_features must be one of {', '.join(FEATURE_MAPS)}, got "
-                             f"{self.reward_features!r}")
-        if self.learner not in LEARNERS:
-            raise InputError(f"learner must be one of {', '.join(LEARNERS)}, got "
-                             f"{self.learner!r}")
+        check_choice("reward_features", self.reward_features, FEATURE_MAPS)
+        check_choice("learner", self.learner, LEARNERS)
         if not isinstance(self.options, OptionsConfig):
             raise InputError("options must be an npbrs.skills.OptionsConfig")
         factor = self.threshold_factor

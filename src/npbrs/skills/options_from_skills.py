@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
-from npbrs.errors import InputError
+from npbrs.errors import InputError, check_choice
 from npbrs.rl.options import Options
 from npbrs.rl.trajectories import Trajectories
 from npbrs.skills.duplicates import merge_duplicates
@@ -100,12 +100,8 @@ class OptionsConfig:
         if not 0.0 <= float(self.boundary_tolerance) < 1.0:
             raise InputError(f"boundary_tolerance must lie in [0, 1), got "
                              f"{self.boundary_tolerance}")
-        if self.initiation not in INITIATION_SOURCES:
-            raise InputError(f"initiation must be one of {', '.join(INITIATION_SOURCES)}, "
-                             f"got {self.initiation!r}")
-        if self.termination not in TERMINATION_SOURCES:
-            raise InputError(f"termination must be one of {', '.join(TERMINATION_SOURCES)}, "
-                             f"got {self.termination!r}")
+        check_choice("initiation", self.initiation, INITIATION_SOURCES)
+        check_choice("termination", self.termination, TERMINATION_SOURCES)
         for name in ("min_segments", "min_segment_length"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) < 1:

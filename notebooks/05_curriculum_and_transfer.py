@@ -24,7 +24,7 @@
 # intervals. Then the metrics are computed anew on learning curves of task 8 with the
 # shipped library, and the last section shows how to run a curriculum.
 #
-# A curriculum run compiles NPBRS once per task (about 7 minutes for the quick preset on
+# A curriculum run compiles NPBRS once per task (about 5 minutes for the quick preset on
 # two cores), so this notebook loads the shipped run instead of repeating it. The small
 # settings (`NPBRS_NOTEBOOK_SMALL=1`) learn for fewer episodes and seeds.
 
@@ -38,7 +38,7 @@ if SMALL:
 else:
     EPISODES, SEEDS, RESAMPLES = 1500, 3, 10_000  # the quick preset's protocol
 TASK = 8  # the target task of the curriculum
-Q_INIT = -10.0  # the pessimistic start, -1 / (1 - gamma); the preset's default is 0
+Q_INIT = -9.9  # the preset's default, -0.99 / (1 - gamma); the dissertation's is 0
 
 # %%
 import json
@@ -183,21 +183,23 @@ display(cells)
 
 # %% [markdown]
 # Reading the tables. Per task, the library that includes the task's own skills
-# (`options_after`) gives a positive jumpstart everywhere, but the total reward hardly
-# moves: every learning arm's transfer ratio is within 0.6% of 1. The area over 1500
-# episodes is dominated by the many near-optimal late episodes, so even the optimal
-# policy (`optimal`, a constant curve at the optimal steps) scores only 1.05-1.09 on
-# tasks 1-7 and 1.54 on task 8. On task 8, with the default protocol (q_init 0), the
-# options save about 0.4% of Q-learning's samples to threshold, with an interval that
-# includes 0: no measurable transfer. With q_init = -10 every untried action looks as bad
-# as never reaching the goal, Q-learning's systematic optimistic exploration is gone, and
-# it does not reach the threshold within 1500 episodes in any seed, while the option
-# learner does: the reduction is then a lower bound (`bound: lower`).
+# (`options_after`) gives a jumpstart close to the optimal policy's and reaches the
+# threshold with a fraction of Q-learning's samples. The transfer ratio stays near 1 on
+# tasks 1-7 (1.01-1.05, against the optimal policy's 1.04-1.06) because the area over 1500
+# episodes is dominated by the many near-optimal late episodes, and is 1.28 on task 8
+# (optimal: 1.34). On task 8, under the default protocol (SMDP Q-learning, q_init -9.9),
+# the options save about 98.6% of Q-learning's samples to threshold, and Q-learning
+# reaches the threshold in every seed. The sensitivity table shows how much the protocol
+# matters: under the dissertation's q_init 0 the same library saves 14% (SMDP; `upper`,
+# as an options seed never reaches the threshold) or 37% (intra-option), because every
+# untried primitive action then looks better than any option that has been tried once.
+# With q_init = -10 Q-learning never reaches the threshold, so those reductions are lower
+# bounds (`bound: lower`).
 
 # %% [markdown]
 # ## Metrics on learning curves
 #
-# The learning comparison of the sensitivity table's q_init = -10 row, on task 8, with the
+# The learning comparison of the default protocol (q_init -9.9), on task 8, with the
 # shipped library: Q-learning (`options=None`) against SMDP Q-learning with the options.
 # `CurriculumConfig.learner_config` gives the curriculum's learner settings (gamma 0.9,
 # alpha 0.5, epsilon 0.1).
@@ -233,13 +235,12 @@ print(f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci9
       f"to {100 * saved['ci95'][1]:.1f}%), bound {saved['bound']}")
 
 # %% [markdown]
-# With q_init = -10 Q-learning does not reach the goal within the 1000-step cap in any
-# episode of any seed (in the small run's 150 episodes as in the default 1500): its return
-# is the floor every time, its total reward 0 and the transfer ratio infinite (`inf`;
-# `"inf"` in npbrs's JSON). Its time to threshold is censored at all of its samples, so
-# the reduction is a lower bound (`bound: lower`), as in the shipped sensitivity table.
-# With the default settings the option learner gets below the threshold after 5 000 to
-# 30 000 samples (14 500 on average over the three seeds).
+# With the default settings (1500 episodes, 3 seeds) Q-learning reaches the threshold
+# after 368 000 to 382 000 samples (episodes 504-550) and the option learner after 2 400 to
+# 7 000 (episodes 12-36): a reduction of about 98.7%, with a jumpstart of 774 in return
+# per episode and a transfer ratio of 1.27. The small settings' 150 episodes are too few
+# for Q-learning to get there, so its time to threshold is censored at all its samples
+# and the reduction printed above is a lower bound (`bound: lower`).
 
 # %% [markdown]
 # Left, the smoothed episode length that time to threshold reads (mean of the last 5

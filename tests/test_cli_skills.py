@@ -58,6 +58,7 @@ def test_describe_options_reports_initiation_duration_and_termination_cells(libr
         (["discover", "--out", "OUT", "--episodes", "5"], "first_episodes"),
         (["discover", "--out", "OUT", "--nu", "0"], "nu"),
         (["discover", "--out", "OUT", "--min-segments", "0"], "min_segments"),
+        (["discover", "--out", "OUT", "--initiation-reach", "1.5"], "initiation_reach"),
         (["discover", "--out", "OUT", "--seeds", "x"], "invalid int"),
         (["discover", "--out", "FILE"], "not a directory"),
         (["discover", "--out", "/proc/npbrs-cannot-write"], "cannot write"),

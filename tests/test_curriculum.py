@@ -8,6 +8,7 @@ the learners, demonstrations, options, checkpoints, metrics, figures and the CLI
 real code. The real NPBRS end to end is the slow test at the bottom.
 """
 
+import dataclasses
 import json
 import shutil
 
@@ -142,7 +143,13 @@ def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
     config = CurriculumConfig()
     assert config.tasks == DEFAULT_TASKS and len(DEFAULT_TASKS) == 8
     assert (config.discount, config.learning_rate, config.epsilon) == (0.9, 0.5, 0.1)
+    assert config.learner == "smdp"
+    # Where the protocol departs from the dissertation (docs/decisions.md): a just-optimistic
+    # q_init and initiation sets extended to where the options work.
     assert config.pessimistic_q_init == -10.0
+    assert config.q_init == pytest.approx(0.99 * config.pessimistic_q_init)
+    assert config.options.initiation_reach == 0.9
+    assert OptionsConfig().initiation_reach is None  # the skills' own default stays Cockcroft's
     paper = preset("paper")
     assert (paper.demos, paper.seeds, paper.tasks) == (1000, 10, DEFAULT_TASKS)
     assert preset("quick", seeds=4).seeds == 4
@@ -183,8 +190,11 @@ def test_phase_seeds_depend_only_on_seed_task_and_phase():
 
 def test_config_differences_name_the_fields():
     a = to_jsonable(CurriculumConfig(**TINY))
-    b = to_jsonable(CurriculumConfig(**{**TINY, "seeds": 3, "options": OptionsConfig(nu=0.2)}))
+    options = dataclasses.replace(CurriculumConfig().options, nu=0.2)
+    b = to_jsonable(CurriculumConfig(**{**TINY, "seeds": 3, "options": options}))
     assert config_differences(a, b) == ["options.nu: 0.1 -> 0.2", "seeds: 2 -> 3"]
+    c = to_jsonable(CurriculumConfig(**{**TINY, "options": OptionsConfig()}))
+    assert config_differences(a, c) == ["options.initiation_reach: 0.9 -> None"]
 
 
 # ------------------------------------------------------------------------------ the run
@@ -225,8 +235,9 @@ def test_tiny_curriculum_end_to_end(tiny_run):
     assert reduction["mean"] == pytest.approx(expected)
     cells = results["sensitivity"]["cells"]
     assert [(c["q_init"], c["learner"]) for c in cells] == [
-        (0.0, "smdp"), (0.0, "intra-option"), (-10.0, "smdp"), (-10.0, "intra-option")]
-    assert [c["default"] for c in cells] == [True, False, False, False]
+        (-9.9, "smdp"), (-9.9, "intra-option"), (0.0, "smdp"), (0.0, "intra-option"),
+        (-10.0, "smdp"), (-10.0, "intra-option")]
+    assert [c["default"] for c in cells] == [True] + [False] * 5
     assert cells[0]["reduction"]["mean"] == reduction["mean"]
     assert all(isinstance(c["q_learning_all_reached"], bool) for c in cells)
     library = OptionLibrary.load(out / "library", num_states=104)
@@ -306,6 +317,8 @@ def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     (["--task", "moon->top-left"], "unknown position"),
     (["--seeds", "0"], "seeds must be a positive integer"),
     (["--learner", "sarsa"], "learner must be one of"),
+    (["--initiation-reach", "2"], "initiation_reach must be null or a probability"),
+    (["--initiation-reach", "often"], "expected a probability in (0, 1] or 'off'"),
 ])
 def test_cli_bad_input_prints_one_line_and_exits_2(argv, message, tmp_path, capsys):
     assert main(["curriculum", "--out", str(tmp_path / "o"), *argv]) == 2

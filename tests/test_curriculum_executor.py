@@ -82,7 +82,7 @@ def test_process_pool_gives_the_serial_results_exactly(serial_run, tmp_path, mon
     # Task 2's arms without its NPBRS run at once; so do the sensitivity cells.
     assert (f"[task 2/2 {TASKS[1]}] q_learning, options_before: 2 jobs of seeds on a pool "
             "of 2 processes") in err
-    assert "sensitivity-options-q_init=-10-intra-option: 4 jobs of seeds" in err
+    assert "sensitivity-options-q_init=-10-intra-option: 7 jobs of seeds" in err
     _same_run(tmp_path / "run", reference_dir, results, reference)
 
 
@@ -124,10 +124,11 @@ def test_resume_command_keeps_the_executor_options():
     from npbrs.cli import build_parser
     from npbrs.commands.curriculum import resume_command
 
-    args = build_parser().parse_args(["curriculum", "--out", "o", "--executor", "ray",
-                                      "--workers", "3", "--address", "head:6379"])
+    args = build_parser().parse_args(["curriculum", "--out", "o", "--initiation-reach", "off",
+                                      "--executor", "ray", "--workers", "3",
+                                      "--address", "head:6379"])
     assert resume_command(args).endswith(
-        "--executor ray --workers 3 --address head:6379 --resume")
+        "--initiation-reach off --executor ray --workers 3 --address head:6379 --resume")
     # Where a run's seeds run is no part of the config that --resume compares.
     assert not {"executor", "workers", "address"} & {
         f.name for f in dataclasses.fields(CurriculumConfig)}

@@ -46,8 +46,11 @@ OVERRIDES = [
     ("--env", "env", str, "domain (code-game-world, four-rooms, grid-world)"),
     ("--episodes", "episodes", int, "episodes of every learning arm on every task"),
     ("--max-steps", "max_steps", int, "episode cap"),
-    ("--q-init", "q_init", float, "initial Q-value of every arm (0 is optimistic)"),
+    ("--q-init", "q_init", float, "initial Q-value of every learning arm (-9.9: just "
+     "optimistic; 0: the dissertation's)"),
     ("--learner", "learner", str, f"update rule of the option arms ({', '.join(LEARNERS)})"),
+    ("--max-option-steps", "max_option_steps", int,
+     "an option runs at most this many primitive steps"),
     ("--teacher-episodes", "teacher_episodes", int,
      "Q-learning episodes that learn a task before it is demonstrated"),
     ("--demos", "demos", int, "demonstrations per task (paper: 1000)"),
@@ -59,6 +62,23 @@ OVERRIDES = [
      "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
      "cells plus the state's flags)"),
 ]
+
+
+#: `OptionsConfig` fields with a flag of their own (``--initiation-reach`` for the last).
+OPTION_FLAGS = ("initiation", "termination", "initiation_reach")
+
+
+def _reach(text: str):
+    """``--initiation-reach``: a number, or ``off`` (kept as the word until `_config`)."""
+    if text.strip().lower() in ("off", "none"):
+        return "off"
+    try:
+        return float(text)
+    except ValueError:
+        import argparse
+
+        raise argparse.ArgumentTypeError(
+            f"expected a probability in (0, 1] or 'off', got {text!r}") from None
 
 
 def add_arguments(parser):
@@ -89,6 +109,12 @@ def add_arguments(parser):
                              "the censored ones (a demonstration's last step where the skill "
                              "is seen acting elsewhere) or every end (the dissertation's) "
                              "(default: the preset's, uncensored)")
+    parser.add_argument("--initiation-reach", dest="initiation_reach", type=_reach,
+                        default=None, metavar="P",
+                        help="also let an option be called wherever it reaches its "
+                             "termination region within --max-option-steps with probability "
+                             ">= P; 'off' keeps the fitted initiation sets, the "
+                             "dissertation's (default: the preset's, 0.9)")
     add_executor_arguments(parser, "the learning arms' seeds")
 
 
@@ -99,8 +125,10 @@ def _config(args):
         overrides["tasks"] = tuple(args.tasks)
     if args.sensitivity is not None:
         overrides["sensitivity"] = args.sensitivity
-    options = {name: getattr(args, name) for name in ("initiation", "termination")
+    options = {name: getattr(args, name) for name in OPTION_FLAGS
                if getattr(args, name) is not None}
+    if options.get("initiation_reach") == "off":
+        options["initiation_reach"] = None
     if options:
         overrides["options"] = replace(preset(args.preset).options, **options)
     return preset(args.preset, **overrides)
@@ -116,9 +144,9 @@ def resume_command(args) -> str:
             words += [flag, str(getattr(args, dest))]
     if args.sensitivity is False:
         words.append("--no-sensitivity")
-    for name in ("initiation", "termination"):
+    for name in OPTION_FLAGS:
         if getattr(args, name) is not None:
-            words += [f"--{name}", getattr(args, name)]
+            words += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
     if args.executor != "local":
         words += ["--executor", args.executor]
     for flag in ("workers", "address"):

@@ -56,12 +56,18 @@ def add_arguments(parser):
                         help="segments a skill needs to become an option (default %(default)s)")
     parser.add_argument("--min-segment-length", type=int, default=options.min_segment_length,
                         help="shorter segments are ignored (default %(default)s actions)")
+    parser.add_argument("--initiation-reach", type=float, default=options.initiation_reach,
+                        metavar="P",
+                        help="also let an option be called wherever it reaches its "
+                             "termination region within --max-option-steps with probability "
+                             ">= P (default: off, the dissertation's initiation sets)")
 
 
 def run(args) -> int:
     options = OptionsConfig(nu=args.nu, rbf_gamma=args.rbf_gamma,
                             min_segments=args.min_segments,
-                            min_segment_length=args.min_segment_length)
+                            min_segment_length=args.min_segment_length,
+                            initiation_reach=args.initiation_reach)
     config = Config(seeds=args.seeds, seed=args.seed, demos=args.demos,
                     learn_episodes=args.learn_episodes, chains=args.chains,
                     samples=args.samples, warmup=args.warmup, max_skills=args.max_skills,

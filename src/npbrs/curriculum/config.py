@@ -68,10 +68,16 @@ class CurriculumConfig:
         max_steps: the episode cap.
         discount, learning_rate, epsilon: the learners' gamma, alpha, epsilon (the
             dissertation's 4.5 settings 0.9, 0.5, 0.1).
-        q_init: the initial Q-value of every arm (0 is optimistic under -1 step rewards).
+        q_init: the initial Q-value of every learning arm. Default -9.9 = -0.99 / (1 - gamma):
+            just optimistic (an untried action looks like reaching the goal in about 44
+            steps), the setting under which Q-learning, the baseline, learns fastest of
+            those measured (task 8: 374k samples to threshold, against 521k under the
+            dissertation's 0, which is optimistic by a whole step reward and makes every
+            learner try every primitive action everywhere first; docs/decisions.md). Set it
+            together with ``discount``.
         learner: the update rule of the option arms, ``"smdp"`` (the dissertation's, the
             default) or ``"intra-option"``; Q-learning has no options, where both are the
-            same. The sensitivity table reports both under both ``q_init``.
+            same. The sensitivity table reports both under each ``q_init`` of its grid.
         max_option_steps: an option runs at most this many primitive steps.
         teacher_episodes: Q-learning episodes that learn a task before it is demonstrated.
         demos: demonstrations per task (1000 in the dissertation).
@@ -79,13 +85,19 @@ class CurriculumConfig:
             demonstrations (broken at random); ``None``: exact ties only.
         chains, warmup, samples, max_skills: the NPBRS run of every task (chains, warmup
             and kept sweeps per chain, K_max).
-        options: how skills become options (`npbrs.skills.OptionsConfig`).
+        options: how skills become options (`npbrs.skills.OptionsConfig`); here with
+            ``initiation_reach`` = 0.9 by default, so an option can be called wherever it
+            reaches its termination region 9 times in 10, not only on the start cells of
+            the demonstrations it came from (every curriculum task starts in one cell).
+            A bare ``OptionsConfig(...)`` has it off: change one setting with
+            ``dataclasses.replace(CurriculumConfig().options, nu=0.2)``.
         threshold_factor: the time-to-threshold threshold is this times optimal steps.
         window: episodes in the smoothed episode length of time to threshold.
         first_episodes, last_episodes: episodes of jumpstart and asymptotic performance.
         num_resamples: bootstrap resamples of the 95% intervals.
-        sensitivity: also run the last task's learners under q_init in {0, -1/(1-gamma)}
-            x learner in {smdp, intra-option} with the final library.
+        sensitivity: also run the last task's learners under q_init in {the default, 0 (the
+            dissertation's), -1/(1-gamma) (pessimistic)} x learner in {smdp, intra-option}
+            with the final library.
         reward_features: the skills' reward features, one of
             `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
             ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
@@ -102,7 +114,7 @@ class CurriculumConfig:
     discount: float = 0.9
     learning_rate: float = 0.5
     epsilon: float = 0.1
-    q_init: float = 0.0
+    q_init: float = -9.9
     learner: str = "smdp"
     max_option_steps: int = 100
     teacher_episodes: int = 3000
@@ -112,7 +124,7 @@ class CurriculumConfig:
     warmup: int = 5
     samples: int = 5
     max_skills: int = 10
-    options: OptionsConfig = field(default_factory=OptionsConfig)
+    options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
     threshold_factor: float = 2.0
     window: int = 5
     first_episodes: int = 10

@@ -414,7 +414,8 @@ class Curriculum:
             build = build_options(segmentation, trajectories, self.skills_mdp, self.features,
                                   self.inputs, config.options, trajectory_tasks=trajectory_tasks,
                                   domain=self.description,
-                                  inputs_description=describe_inputs(self.domain))
+                                  inputs_description=describe_inputs(self.domain),
+                                  max_option_steps=config.max_option_steps)
             build.library.save(folder / "library")
             return {"skipped_skills": build.skipped, "merged_options": build.merged}
 
@@ -530,9 +531,10 @@ class Curriculum:
         return results
 
     def _sensitivity(self, index: int, library: OptionLibrary, final: dict) -> dict:
-        """The last task's reduction under q_init in {0, -1/(1-gamma)} x both learners."""
+        """The last task's reduction under q_init in {the default, 0, -1/(1-gamma)} x both
+        learners."""
         config = self.config
-        q_inits = [0.0, config.pessimistic_q_init]
+        q_inits = list(dict.fromkeys([config.q_init, 0.0, config.pessimistic_q_init]))
         learners = ("smdp", "intra-option")
         # Every cell's learners are independent: one batch of the ones not run yet.
         requests = {}

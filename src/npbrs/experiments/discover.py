@@ -248,7 +248,8 @@ def _segmentation_summary(result: SegmentationResult, first_new: int) -> dict:
 def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description, config):
     return build_options(result, trajectories, skills_mdp, jnp.asarray(domain.features),
                          inputs, config.options, trajectory_tasks=tasks, domain=description,
-                         inputs_description=describe_inputs(domain))
+                         inputs_description=describe_inputs(domain),
+                         max_option_steps=config.max_option_steps)
 
 
 def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> dict:

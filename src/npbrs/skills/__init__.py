@@ -2,12 +2,14 @@
 
 Modules: `representation` (what the SVMs see of a state), `segments` (a segmentation's
 segments grouped by skill), `oneclass` (one-class SVM regions and graded membership),
-`options_from_skills` (the build: settings, policies, the library), `duplicates` (merging
+`options_from_skills` (the build: settings, policies, the library), `competence` (where an
+option works: initiation sets extended by exact success probabilities), `duplicates` (merging
 options that behave the same from the same initiation set), `library` (`OptionLibrary`
 and its JSON + npz file format), `execution` (exact outcomes of calling an option),
 `figures` (options and segmented trajectories drawn on the map).
 """
 
+from npbrs.skills.competence import extend_initiation, success_probability
 from npbrs.skills.duplicates import duplicate_groups, merge_duplicates
 from npbrs.skills.execution import (
     OptionOutcomes,
@@ -38,6 +40,7 @@ __all__ = [
     "build_options",
     "describe_inputs",
     "duplicate_groups",
+    "extend_initiation",
     "fit_region",
     "greedy_policies",
     "initiation_starts",
@@ -45,5 +48,6 @@ __all__ = [
     "option_outcomes",
     "skill_segments",
     "state_starts",
+    "success_probability",
     "svm_inputs",
 ]

@@ -17,7 +17,9 @@ For every skill slot with enough segments (maximal runs of one mode z, see
 Options that duplicate one another (the same initiation set, and the same policy on every
 state they can act in from it) are merged (`npbrs.skills.duplicates`). Every option ends
 after at most the learner's ``max_option_steps`` primitive steps
-(`npbrs.rl.learning.LearnerConfig`).
+(`npbrs.rl.learning.LearnerConfig`). With ``initiation_reach`` set, each initiation set also
+takes every state from which the option reliably reaches its termination region
+(`npbrs.skills.competence`).
 
 Settings and their defaults (`OptionsConfig`): nu = 0.1 and gamma = 0.5, Cockcroft et
 al.'s; a skill needs ``min_segments`` = 5 segments of at least ``min_segment_length`` = 2
@@ -36,6 +38,7 @@ from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError, check_choice
 from npbrs.rl.options import Options
 from npbrs.rl.trajectories import Trajectories
+from npbrs.skills.competence import extend_initiation
 from npbrs.skills.duplicates import merge_duplicates
 from npbrs.skills.library import OptionLibrary
 from npbrs.skills.oneclass import fit_region
@@ -78,6 +81,11 @@ class OptionsConfig:
             carrying on from there, so that end is no evidence that the skill terminates (a
             skill whose every end is censored keeps them all); ``"ends"``, every segment's
             last state, is the dissertation's.
+        initiation_reach: ``None`` (default, the dissertation's) or a probability p in
+            (0, 1]: also admit to the initiation set every state from which the option,
+            run on the skills' MDP for at most ``max_option_steps`` steps, stops inside its
+            termination region with probability at least p (`npbrs.skills.competence`),
+            so an option fitted on one start cell can be called wherever it works.
     """
 
     nu: float = 0.1
@@ -89,6 +97,7 @@ class OptionsConfig:
     merge_duplicates: bool = True
     initiation: str = "starts"
     termination: str = "uncensored"
+    initiation_reach: float | None = None
 
     def __post_init__(self):
         if not 0.0 < float(self.nu) <= 1.0:
@@ -102,6 +111,11 @@ class OptionsConfig:
                              f"{self.boundary_tolerance}")
         check_choice("initiation", self.initiation, INITIATION_SOURCES)
         check_choice("termination", self.termination, TERMINATION_SOURCES)
+        reach = self.initiation_reach
+        if reach is not None and (isinstance(reach, bool) or not isinstance(reach, int | float)
+                                  or not 0.0 < float(reach) <= 1.0):
+            raise InputError(f"initiation_reach must be null or a probability in (0, 1], got "
+                             f"{reach!r}")
         for name in ("min_segments", "min_segment_length"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) < 1:
@@ -166,6 +180,7 @@ def build_options(
     trajectory_tasks=None,
     domain: dict | None = None,
     inputs_description: dict | None = None,
+    max_option_steps: int = 100,
 ) -> OptionBuild:
     """Turn a segmentation's skills into an option library.
 
@@ -185,6 +200,8 @@ def build_options(
         domain: the domain description stored with the library (default: the
             segmentation's ``domain``).
         inputs_description: how ``inputs`` were made, stored with the library's settings.
+        max_option_steps: the learner's cap on an option's steps; the horizon of
+            ``config.initiation_reach``.
     """
     config = OptionsConfig() if config is None else config
     if not isinstance(config, OptionsConfig):
@@ -261,11 +278,15 @@ def build_options(
         np.asarray(policy, np.int32).reshape(-1, num_states),
         np.asarray(termination, np.float32).reshape(-1, num_states),
     )
+    if config.initiation_reach is not None:
+        options = extend_initiation(options, mdp, max_option_steps, config.initiation_reach)
     settings = {
         "options": asdict(config),
         "inputs": dict(inputs_description or {}),
         "soft_vi": asdict(segmentation.config.soft_vi),
     }
+    if config.initiation_reach is not None:
+        settings["max_option_steps"] = int(max_option_steps)
     library = OptionLibrary(options, tuple(provenance), mdp.num_actions,
                             dict(domain if domain is not None else
                                  getattr(segmentation, "domain", {}) or {}),

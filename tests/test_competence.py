@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from handmade_skills import DOMAIN, INPUTS, MDP, PLANS, UNUSED, segmentation_of
-from npbrs.envs import TabularMDP
+from npbrs.envs import StateSet, TabularMDP, Task, make_mdp
 from npbrs.errors import InputError
 from npbrs.rl import Options
 from npbrs.skills import (
@@ -68,6 +68,22 @@ def test_stopping_by_the_beta_coin_outside_the_region_is_a_failure():
     for s in range(length - 1):
         interior = length - 2 - s
         assert success[0, s] == pytest.approx(0.75**interior, abs=1e-6)
+
+
+def test_success_probability_agrees_with_the_forward_outcomes_of_every_start():
+    segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
+    library = build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features),
+                            INPUTS, OptionsConfig(merge_duplicates=False)).library
+    # the skills' MDP, and a task MDP whose goal is terminal
+    task = make_mdp(DOMAIN, Task("t", StateSet("bottom-right"), StateSet("bottom-left")))
+    inside = (np.asarray(library.options.termination) >= 0.5).astype(float)
+    for mdp in (MDP, task):
+        for max_steps in (1, 7, 60):
+            backward = success_probability(library.options, mdp, max_steps)
+            forward = option_outcomes(library.options, mdp, max_steps,
+                                      np.eye(mdp.num_states))
+            expected = np.einsum("kms,ks->km", forward.end, inside)
+            assert np.allclose(backward, expected, atol=1e-9), max_steps
 
 
 def test_extend_initiation_adds_the_competent_states_outside_the_termination_region():

@@ -34,6 +34,7 @@ COMMANDS = {
     "show-options": "show_options",
     "curriculum": "curriculum",
     "compare": "compare",
+    "protocol": "protocol",
 }
 
 

@@ -1,0 +1,199 @@
+"""How the learning protocol decides the headline: q_init x learner on the target task.
+
+The curriculum's headline (samples to threshold on the last task, options against
+Q-learning) depends as much on the learners' initial Q-value as on the library. This
+experiment separates the two. On the target task of a curriculum it runs, for every
+q_init of a grid,
+
+- **Q-learning** (the baseline), and, optionally, Q-learning on every task of the
+  curriculum (which q_init suits the baseline);
+- the option learners (SMDP and intra-option) with **ideal options**: one per earlier
+  task, whose policy is that task's optimal greedy policy (value iteration), whose
+  termination is 1 on that task's goal set and 0 elsewhere, and whose initiation set is
+  every state outside the goal from which the policy surely reaches the goal within
+  ``max_option_steps`` (`npbrs.skills.competence`) -- the best library skill extraction
+  could produce, one skill per task;
+- the option learners with a saved library (``library``), for instance a curriculum run's.
+
+Each arm's time to threshold (mean over seeds, how many seeds reached it) and its
+reduction against Q-learning under the same q_init are written to ``protocol.json`` and
+``protocol.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from npbrs.curriculum.config import DEFAULT_TASKS, CurriculumConfig, resolve_task
+from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, time_to_threshold
+from npbrs.envs import free_running_mdp, make_domain, make_mdp
+from npbrs.errors import InputError
+from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir, run_metadata
+from npbrs.rl import Options, optimal_steps, train_seeds, value_iteration
+from npbrs.skills import OptionLibrary, extend_initiation
+
+__all__ = ["Config", "ideal_options", "run"]
+
+LEARNERS = ("smdp", "intra-option")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Settings of the protocol experiment (learner settings: `CurriculumConfig`'s defaults).
+
+    Attributes:
+        tasks: the curriculum; the last task is the target, the earlier ones give the ideal
+            options.
+        q_inits: the grid of initial Q-values.
+        seeds, seed, episodes, password: as in `CurriculumConfig`.
+        library: a saved option library to compare as well (``None``: ideal options only).
+        all_tasks: also run Q-learning on every task of the curriculum.
+    """
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    q_inits: tuple[float, ...] = (0.0, -5.0, -9.0, -9.9, -10.0)
+    seeds: int = 10
+    seed: int = 0
+    episodes: int = 1500
+    password: str = "ABC"
+    library: str | None = None
+    all_tasks: bool = False
+
+    def __post_init__(self):
+        q_inits = tuple(float(q) for q in self.q_inits)
+        if not q_inits or not all(math.isfinite(q) for q in q_inits):
+            raise InputError(f"q_inits must be finite numbers, got {self.q_inits!r}")
+        object.__setattr__(self, "q_inits", q_inits)
+        if len(tuple(self.tasks)) < 2:
+            raise InputError("tasks must name at least two tasks: earlier tasks give the "
+                             "ideal options of the last one")
+        curriculum = self.curriculum()  # validates seeds, episodes, password
+        domain = _domain(curriculum)
+        for name in curriculum.tasks:
+            resolve_task(domain, name, curriculum.max_steps)
+
+    def curriculum(self) -> CurriculumConfig:
+        return CurriculumConfig(tasks=tuple(self.tasks), seeds=self.seeds, seed=self.seed,
+                                episodes=self.episodes, password=self.password)
+
+
+def _domain(curriculum: CurriculumConfig):
+    params = {"password": curriculum.password} if curriculum.env == "code-game-world" else {}
+    return make_domain(curriculum.env, **params)
+
+
+def ideal_options(domain, mdps, discount: float, max_option_steps: int) -> Options:
+    """One option per task MDP: its optimal policy, beta = its goal, initiation = where that
+    policy surely reaches the goal within ``max_option_steps`` (outside the goal)."""
+    policies, goals = [], []
+    for mdp in mdps:
+        policies.append(np.asarray(value_iteration(mdp, discount).policy, np.int32))
+        goals.append(np.asarray(mdp.terminal, np.float32))
+    nowhere = np.zeros((len(mdps), domain.num_states), bool)
+    options = Options(nowhere, np.stack(policies), np.stack(goals))
+    return extend_initiation(options, free_running_mdp(domain), max_option_steps, 1.0)
+
+
+def run(config: Config, out_dir, progress: bool = False) -> dict:
+    """Run the grid and write ``protocol.json`` and ``protocol.md``; return the results."""
+    started = time.perf_counter()
+    curriculum = config.curriculum()
+    domain = _domain(curriculum)
+    library = None if config.library is None else OptionLibrary.load(
+        config.library, num_states=domain.num_states, num_actions=domain.num_actions)
+    out = prepare_out_dir(out_dir)
+    mdps = [make_mdp(domain, resolve_task(domain, name, curriculum.max_steps),
+                     curriculum.max_steps) for name in curriculum.tasks]
+    target = mdps[-1]
+    threshold = threshold_steps(optimal_steps(target), curriculum.threshold_factor)
+    libraries = {"ideal": ideal_options(domain, mdps[:-1], curriculum.discount,
+                                        curriculum.max_option_steps)}
+    if library is not None:
+        libraries["library"] = library.options
+    seeds = [config.seed + i for i in range(config.seeds)]
+
+    def ttt(steps, limit=threshold):
+        return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
+                                 window=curriculum.window, num_resamples=1000)
+
+    def say(text):
+        if progress:
+            import sys
+            print(text, file=sys.stderr, flush=True)
+
+    rows = []
+    for q_init in config.q_inits:
+        baseline = np.asarray(train_seeds(seeds, target, None,
+                                          curriculum.learner_config(q_init=q_init)).steps)
+        base = ttt(baseline)
+        rows.append(_row(q_init, "q_learning", "-", base, None))
+        say(f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
+        for name, options in libraries.items():
+            for learner in LEARNERS:
+                config_ = curriculum.learner_config(q_init=q_init, learner=learner)
+                steps = np.asarray(train_seeds(seeds, target, options, config_).steps)
+                reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
+                                                seed=config.seed, window=curriculum.window,
+                                                num_resamples=1000)
+                rows.append(_row(q_init, name, learner, ttt(steps), reduction))
+                say(f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
+    results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
+               "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
+    if config.all_tasks:
+        results["q_learning_per_task"] = {}
+        for name, mdp in zip(curriculum.tasks, mdps, strict=True):
+            limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
+            results["q_learning_per_task"][name] = {
+                f"{q:g}": _summary(ttt(np.asarray(train_seeds(
+                    seeds, mdp, None, curriculum.learner_config(q_init=q)).steps), limit))
+                for q in config.q_inits}
+            say(f"Q-learning on {name} done")
+    results = {**run_metadata(config, config.seed, time.perf_counter() - started),
+               "learner_settings": {k: getattr(curriculum, k) for k in (
+                   "discount", "learning_rate", "epsilon", "max_steps", "max_option_steps",
+                   "threshold_factor", "window")},
+               "seeds": seeds, **results}
+    atomic_write_json(out / "protocol.json", results)
+    atomic_write_text(out / "protocol.md", _table(results))
+    return results
+
+
+def _summary(ttt: dict) -> dict:
+    return {"mean": float(ttt["mean"]), "reached": int(np.sum(ttt["reached"]))}
+
+
+def _row(q_init, arm, learner, ttt, reduction) -> dict:
+    row = {"q_init": q_init, "arm": arm, "learner": learner, "ttt_mean": float(ttt["mean"]),
+           "ttt_ci95": [float(v) for v in ttt["ci95"]],
+           "seeds_reaching_threshold": int(np.sum(ttt["reached"])),
+           "num_seeds": len(ttt["reached"])}
+    if reduction is not None:
+        row["reduction"] = {k: reduction[k] for k in ("mean", "ci95", "bound")}
+    return row
+
+
+def _table(results: dict) -> str:
+    lines = [f"# {results['task']}: time to threshold ({results['threshold_steps']:g} steps) "
+             f"by q_init and arm, {len(results['seeds'])} seeds", "",
+             "| q_init | arm | learner | samples to threshold | seeds reaching it | "
+             "reduction vs Q-learning |", "| --- | --- | --- | --- | --- | --- |"]
+    for r in results["rows"]:
+        red = r.get("reduction")
+        text = "-" if red is None else f"{100 * red['mean']:.2f}% ({red['bound']})"
+        lines.append(f"| {r['q_init']:g} | {r['arm']} | {r['learner']} | {r['ttt_mean']:.0f} | "
+                     f"{r['seeds_reaching_threshold']}/{r['num_seeds']} | {text} |")
+    if "q_learning_per_task" in results:
+        grid = list(next(iter(results["q_learning_per_task"].values())))
+        lines += ["", "Q-learning's samples to threshold per task:", "",
+                  "| task | " + " | ".join(f"q_init {q}" for q in grid) + " |",
+                  "| --- |" + " --- |" * len(grid)]
+        for task, cells in results["q_learning_per_task"].items():
+            lines.append(f"| {task} | " + " | ".join(
+                f"{c['mean']:.0f}" + ("" if c["reached"] == len(results["seeds"])
+                                      else f" ({c['reached']} reached)")
+                for c in cells.values()) + " |")
+    return "\n".join(lines) + "\n"

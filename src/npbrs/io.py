@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import platform
+import sys
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -133,3 +134,9 @@ def run_metadata(config, seed, wall_seconds: float) -> dict:
         "python": platform.python_version(),
         "wall_seconds": round(float(wall_seconds), 3),
     }
+
+
+def say(progress: bool, message: str) -> None:
+    """A progress line on stderr, when ``progress`` is on (results go to stdout and files)."""
+    if progress:
+        print(message, file=sys.stderr, flush=True)

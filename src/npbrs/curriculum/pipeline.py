@@ -44,7 +44,6 @@ runs each arm as one `train_seeds` call, in phase order.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,7 +63,14 @@ from npbrs.envs.features import reward_features
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
 from npbrs.executors import Executor, SerialExecutor
-from npbrs.io import atomic_save_npz, atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
+from npbrs.io import (
+    atomic_save_npz,
+    atomic_write_json,
+    prepare_out_dir,
+    run_metadata,
+    say,
+    to_jsonable,
+)
 from npbrs.rl import optimal_steps, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
@@ -86,11 +92,6 @@ def task_key(index: int) -> str:
 def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
     """The learner seeds of an arm on task ``index``, derived from (seed, index, arm)."""
     return [derive_seed(config.seed, index, f"{arm}/seed-{j}") for j in range(config.seeds)]
-
-
-def _say(progress: bool, message: str) -> None:
-    if progress:
-        print(message, file=sys.stderr, flush=True)
 
 
 class _Curves(NamedTuple):
@@ -236,9 +237,9 @@ class Curriculum:
             folder, data = self.checkpoints.read(key)
             self.resumed.append(key)
             self.phase_seconds[key] = data.get("seconds")
-            _say(self.progress, f"{label}: done (checkpoint)")
+            say(self.progress, f"{label}: done (checkpoint)")
             return folder, data
-        _say(self.progress, f"{label}: {what}")
+        say(self.progress, f"{label}: {what}")
         started = time.perf_counter()
 
         def timed(folder: Path) -> dict:
@@ -320,7 +321,7 @@ class Curriculum:
                              "seeds": chunk})
                 owners.append(request.key)
         label = f"[task {index + 1}/{len(self.tasks)} {task.name}]"
-        _say(self.progress, f"{label} {', '.join(r.key for r in requests)}: {len(jobs)} jobs "
+        say(self.progress, f"{label} {', '.join(r.key for r in requests)}: {len(jobs)} jobs "
                             f"of seeds on {self.executor.describe()}")
         results = self.executor.map(train_chunk, jobs)
         computed = {}

@@ -33,7 +33,6 @@ import dataclasses
 import io
 import math
 import re
-import sys
 import time
 import typing
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations
 from npbrs.envs import make_domain
 from npbrs.errors import InputError
+from npbrs.io import say
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories
 
@@ -431,11 +431,6 @@ class ComparisonResult:
         return paths
 
 
-def _say(progress: bool, message: str) -> None:
-    if progress:
-        print(message, file=sys.stderr, flush=True)
-
-
 def check_run(settings: list[Setting], seeds, seed) -> None:
     """Raise `InputError` unless the settings have distinct names and the seeds are valid."""
     if not settings:
@@ -493,11 +488,11 @@ def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executo
         finished[0] += 1
         ham = _format(row["hamming"], "hamming")
         rhat = _format(row["rhat_log_joint"], "rhat_log_joint")
-        _say(progress, f"[{finished[0]}/{len(jobs)}] {row['setting']} seed {row['seed']}: "
+        say(progress, f"[{finished[0]}/{len(jobs)}] {row['setting']} seed {row['seed']}: "
                        f"K+ {row['num_skills']}, Hamming {ham}, R-hat(log joint) {rhat}, "
                        f"{row['wall_seconds']:.1f} s")
 
-    _say(progress, f"{len(settings)} settings x {seeds} seeds on "
+    say(progress, f"{len(settings)} settings x {seeds} seeds on "
                    f"{demos.trajectories.num_trajectories} demonstrations: {len(jobs)} NPBRS "
                    f"runs, {executor.describe()}")
     results = executor.map(run_job, jobs, on_done=done)

@@ -32,7 +32,7 @@ from npbrs.curriculum.config import DEFAULT_TASKS, CurriculumConfig, resolve_tas
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, time_to_threshold
 from npbrs.envs import free_running_mdp, make_domain, make_mdp
 from npbrs.errors import InputError
-from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir, run_metadata
+from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir, run_metadata, say
 from npbrs.rl import Options, optimal_steps, train_seeds, value_iteration
 from npbrs.skills import OptionLibrary, extend_initiation
 
@@ -120,18 +120,13 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
         return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
                                  window=curriculum.window, num_resamples=1000)
 
-    def say(text):
-        if progress:
-            import sys
-            print(text, file=sys.stderr, flush=True)
-
     rows = []
     for q_init in config.q_inits:
         baseline = np.asarray(train_seeds(seeds, target, None,
                                           curriculum.learner_config(q_init=q_init)).steps)
         base = ttt(baseline)
         rows.append(_row(q_init, "q_learning", "-", base, None))
-        say(f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
+        say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
         for name, options in libraries.items():
             for learner in LEARNERS:
                 config_ = curriculum.learner_config(q_init=q_init, learner=learner)
@@ -140,7 +135,7 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
                                                 seed=config.seed, window=curriculum.window,
                                                 num_resamples=1000)
                 rows.append(_row(q_init, name, learner, ttt(steps), reduction))
-                say(f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
+                say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
     results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
                "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
     if config.all_tasks:
@@ -151,7 +146,7 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
                 f"{q:g}": _summary(ttt(np.asarray(train_seeds(
                     seeds, mdp, None, curriculum.learner_config(q_init=q)).steps), limit))
                 for q in config.q_inits}
-            say(f"Q-learning on {name} done")
+            say(progress, f"Q-learning on {name} done")
     results = {**run_metadata(config, config.seed, time.perf_counter() - started),
                "learner_settings": {k: getattr(curriculum, k) for k in (
                    "discount", "learning_rate", "epsilon", "max_steps", "max_option_steps",

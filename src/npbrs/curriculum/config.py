@@ -22,7 +22,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task
+from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, make_domain
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import Domain
@@ -181,6 +181,11 @@ class CurriculumConfig:
             max_option_steps=int(self.max_option_steps),
             learner=self.learner if learner is None else learner,
         )
+
+    def make_domain(self) -> Domain:
+        """The run's domain (code-game-world with the run's password)."""
+        params = {"password": self.password} if self.env == "code-game-world" else {}
+        return make_domain(self.env, **params)
 
     @property
     def pessimistic_q_init(self) -> float:

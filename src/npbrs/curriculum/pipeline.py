@@ -58,7 +58,7 @@ from npbrs.bphmm.state import NPBRSConfig
 from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays
 from npbrs.curriculum.config import CurriculumConfig, resolve_task
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
-from npbrs.envs import free_running_mdp, make_domain, make_mdp
+from npbrs.envs import free_running_mdp, make_mdp
 from npbrs.envs.features import reward_features
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
@@ -205,8 +205,7 @@ class Curriculum:
         self.config = config
         self.progress = progress
         self.executor = SerialExecutor() if executor is None else executor
-        params = {"password": config.password} if config.env == "code-game-world" else {}
-        self.domain: Domain = make_domain(config.env, **params)
+        self.domain: Domain = config.make_domain()
         self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
         self.tasks = [self._task(name) for name in config.tasks]
         self.out = prepare_out_dir(out_dir)

@@ -30,7 +30,7 @@ import numpy as np
 
 from npbrs.curriculum.config import DEFAULT_TASKS, CurriculumConfig, resolve_task
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, time_to_threshold
-from npbrs.envs import free_running_mdp, make_domain, make_mdp
+from npbrs.envs import free_running_mdp, make_mdp
 from npbrs.errors import InputError
 from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir, run_metadata, say
 from npbrs.rl import Options, optimal_steps, train_seeds, value_iteration
@@ -72,18 +72,13 @@ class Config:
             raise InputError("tasks must name at least two tasks: earlier tasks give the "
                              "ideal options of the last one")
         curriculum = self.curriculum()  # validates seeds, episodes, password
-        domain = _domain(curriculum)
+        domain = curriculum.make_domain()
         for name in curriculum.tasks:
             resolve_task(domain, name, curriculum.max_steps)
 
     def curriculum(self) -> CurriculumConfig:
         return CurriculumConfig(tasks=tuple(self.tasks), seeds=self.seeds, seed=self.seed,
                                 episodes=self.episodes, password=self.password)
-
-
-def _domain(curriculum: CurriculumConfig):
-    params = {"password": curriculum.password} if curriculum.env == "code-game-world" else {}
-    return make_domain(curriculum.env, **params)
 
 
 def ideal_options(domain, mdps, discount: float, max_option_steps: int) -> Options:
@@ -102,7 +97,7 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
     """Run the grid and write ``protocol.json`` and ``protocol.md``; return the results."""
     started = time.perf_counter()
     curriculum = config.curriculum()
-    domain = _domain(curriculum)
+    domain = curriculum.make_domain()
     library = None if config.library is None else OptionLibrary.load(
         config.library, num_states=domain.num_states, num_actions=domain.num_actions)
     out = prepare_out_dir(out_dir)
@@ -120,11 +115,11 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
         return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
                                  window=curriculum.window, num_resamples=1000)
 
-    rows = []
+    rows, target_baselines = [], {}
     for q_init in config.q_inits:
         baseline = np.asarray(train_seeds(seeds, target, None,
                                           curriculum.learner_config(q_init=q_init)).steps)
-        base = ttt(baseline)
+        base = target_baselines[q_init] = ttt(baseline)
         rows.append(_row(q_init, "q_learning", "-", base, None))
         say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
         for name, options in libraries.items():
@@ -140,11 +135,12 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
                "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
     if config.all_tasks:
         results["q_learning_per_task"] = {}
-        for name, mdp in zip(curriculum.tasks, mdps, strict=True):
+        for i, (name, mdp) in enumerate(zip(curriculum.tasks, mdps, strict=True)):
             limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
-            results["q_learning_per_task"][name] = {
-                f"{q:g}": _summary(ttt(np.asarray(train_seeds(
-                    seeds, mdp, None, curriculum.learner_config(q_init=q)).steps), limit))
+            results["q_learning_per_task"][name] = {  # the target's baselines ran above
+                f"{q:g}": _summary(target_baselines[q] if i == len(mdps) - 1 else ttt(
+                    np.asarray(train_seeds(seeds, mdp, None,
+                                           curriculum.learner_config(q_init=q)).steps), limit))
                 for q in config.q_inits}
             say(progress, f"Q-learning on {name} done")
     results = {**run_metadata(config, config.seed, time.perf_counter() - started),

@@ -15,8 +15,11 @@ fixed y but here y changes every iteration (the pool would have to be refitted e
 its ratio is tested exactly in test_bphmm_ratios.py). γ's Gibbs step ignores the truncation
 K⁺ <= K_max (the chain's γ-marginal differs from the forward one by the factor
 P(K⁺ <= K_max | γ)); the mass prior Gamma(3, 6) and K_max = 5 with N = 2 make
-P(K⁺ > K_max) ≈ 1e-3, a bias far below the test's resolution (by enumeration and quadrature,
-E[K⁺] = 1.8815 under the model's prior and 1.8796 under the chain's target).
+P(K⁺ > K_max) ≈ 2e-3, a bias far below the test's resolution (by enumeration and quadrature,
+E[K⁺] = 2.1191 under the model's prior and 2.1159 under the chain's target, against a
+standard error of about 0.02 for either mean). The IBP concentration is c = 2, not 1, so
+that a move that used c = 1 somewhere (γ's harmonic sum, the flips' or births' prior
+ratios) moves the chain's marginals away from the forward ones.
 
 Test: for each test function g, z = (mean_forward − mean_chain) / sqrt(var_f/M + v_chain),
 with v_chain the larger of the batch-means and the ESS-based (arviz, over independent chains)
@@ -68,7 +71,7 @@ FAMILY_FALSE_ALARM = 0.01
 
 CONFIG = NPBRSConfig(
     max_skills=MAX_SKILLS,
-    concentration=1.0,
+    concentration=2.0,
     mass_prior=GammaPrior(3.0, 6.0),
     alpha_prior=GammaPrior(2.0, 2.0),
     kappa_prior=GammaPrior(2.0, 1.0),

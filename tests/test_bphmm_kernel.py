@@ -42,8 +42,6 @@ from npbrs.irl.maxent import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
 from ring_mdp import ring_mdp
 
-pytestmark = pytest.mark.exact
-
 NUM_STATES, N, T, MAX_SKILLS = 4, 4, 12, 5
 NUM_CHAINS, NUM_WARMUP, NUM_SAMPLES = 4, 10, 20
 # Default sampler settings ("map" rewards, "data" births, sampled γ, α, κ) on a small problem.

@@ -1,42 +1,59 @@
-"""The NPBRS sweep against the exact posterior of a problem small enough to enumerate.
+"""The NPBRS sweep against the exact posterior of problems small enough to enumerate.
 
-N = 2 trajectories of 3 steps, K_max = 3 skill slots, every hyperparameter fixed and the
-skill rewards fixed (``reward_update="fixed"``), distinct per slot. The exact posterior of
-(F, z) integrates the transition weights out analytically (Dirichlet-multinomial):
+N = 2 trajectories of 3 steps on a 3-state ring, K_max = 3 skill slots, every
+hyperparameter fixed. The exact posterior of (F, z) integrates the transition weights out
+analytically (Dirichlet-multinomial):
 
     p(F, z | a, s) ∝ exp(ibp_log_prob(F))                         slot-labelled IBP, K⁺ <= K_max
                      ∏_i 1/|f_i| ∏_{j∈f_i} Γ(A_j)/Γ(A_j + n_ij·) ∏_{k∈f_i} Γ(a_jk + n_ijk)/Γ(a_jk)
-                     ∏_{i,t} π_{z_it}(a_it | s_it),
+                     ∏_{k active} E_k(steps of k),
 
-a_jk = α + κ[j = k] over k ∈ f_i, A_j = Σ_k a_jk, n_i the transition counts of z_i. Only rows
-of F with at least one skill have mass (z_i0 ~ Uniform(f_i)); the IBP's truncation normaliser
-does not depend on F and cancels.
+a_jk = α + κ[j = k] over k ∈ f_i, A_j = Σ_k a_jk, n_i the transition counts of z_i, and
+E_k the evidence of skill k's steps. Only rows of F with at least one skill have mass
+(z_i0 ~ Uniform(f_i)); the IBP's truncation normaliser does not depend on F and cancels.
 
-**Labels.** Every slot keeps its own fixed reward, inactive slots included (the "fixed"
-update touches no slot and a "prior" birth keeps the slot's value), so slots are
-distinguishable: the chain targets p(F, z, η | data, w) over *labelled* F, and that is what
-is compared (with the IBP's slot factor (K_max − K⁺)!/K_max! included by ``ibp_log_prob``).
+**Scenarios** (each a different path through the sweep, chosen so that a bug on that path
+moves the marginals):
 
-**Design of the χ² tests.** 2 x 1500 independent chains, 20 sweeps each (2 x 6000 and 40
-sweeps in the slow variant), run in one vmapped, jitted scan. (i) *Stationarity*: chains
-start from exact posterior draws of (F, z) with η drawn from its exact conditional (written
-here in NumPy), so if every move leaves the posterior invariant, the state after every
+- ``fixed rewards``: every slot keeps its own fixed, distinct reward (the "fixed" reward
+  update touches no slot and a "prior" birth keeps the slot's value), so slots are
+  distinguishable and E_k = ∏ π_k(a | s) over k's steps; c = 1, γ = 1.5.
+- ``births on a subset``: the same, but one random trajectory of the two proposes a birth
+  or death per sweep (the path large data sets take).
+- ``c and gamma``: the same with concentration c = 2.5 and mass γ = 0.6, so that a move
+  that used c = 1 or γ = 1 anywhere (the flips' IBP ratio m / (N − 1 + c − m), the birth
+  rate λ = γc / (c + N − 1)) is caught; at c = 1 such a bug is invisible.
+- ``data births``: the data-driven birth proposal (NPBRS's default): a born skill's reward
+  w* ~ q_i = 1/2 p0 + 1/2 N(μ_i, s²), with a one-dimensional reward feature so that the
+  skills' rewards can be integrated out by quadrature: E_k = ∫ N(w; 0, σ²) ∏ π_w(a | s) dw,
+  computed on a grid with a soft value iteration written here in NumPy. The rewards are
+  otherwise fixed ("fixed" update), so the chain targets p(F, z, w_active | data) and its
+  (F, z) marginal is the enumerated one. c = 0.5, γ = 1.2.
+- ``large`` (slow): ``fixed rewards`` with 4x the chains and 2x the sweeps.
+
+**Design of the χ² tests.** Per scenario, 2 x 1500 independent chains (2 x 6000 in the slow
+variant), run in one vmapped, jitted scan. (i) *Stationarity*: chains start from exact
+posterior draws of (F, z) (and, with data births, of each active skill's reward given its
+steps, by inverse CDF on the quadrature grid), with η drawn from its exact conditional
+(written here in NumPy); if every move leaves the posterior invariant, the state after every
 sweep is again an exact posterior draw, independent across chains: the χ² test is exact,
 with no autocorrelation or burn-in to account for. The state is tested after 1 sweep and
 after the last sweep. (ii) *Convergence*: chains started from NPBRS's default state (one
-global skill, slot 0) are tested after the last sweep. Each χ² test uses the p-value
-threshold 1e-3 (categories with expected count < 5 merged); 4 statistics (F, K⁺, z_0, z_1)
-x 3 samples = 12 tests per variant; the default run has two variants (every trajectory
-proposes a birth or death each sweep; one random trajectory does, the path large data sets
-take), 24 tests, a family-wise false-alarm rate <= 2.4% (Bonferroni). The η update is
-tested on its own by KS tests (see its test).
+global skill, slot 0) are tested after the last sweep.
+
+Statistics: F (slot-labelled), each row f_i, K⁺, and each trajectory's modes z_i: 6 per
+sample x 3 samples = 18 χ² tests per scenario, each at the p-value threshold 2e-4
+(categories with expected count < 5 merged). Family-wise false-alarm rate (Bonferroni):
+4 scenarios x 18 = 72 tests, <= 1.44% in the default run; with the slow ``large``
+scenario (``-m exact`` runs it) 90 tests, <= 1.8%. The η update is tested on its own by KS
+tests (see its test; 1%).
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
-from dataclasses import replace
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -53,45 +70,107 @@ from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
-# (chains per group, sweeps); the large variant is marked slow
-SIZES = {"default": (1500, 20), "births on a subset": (1500, 20), "large": (6000, 40)}
-P_THRESHOLD = 1e-3  # per χ² test; 24 tests -> family-wise false-alarm rate <= 2.4%
+P_THRESHOLD = 2e-4  # per χ² test; 72 tests -> family-wise false-alarm rate <= 1.44% (1.8%
+#                     with the slow scenario)
 
-MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 1.0, 1.0, 2.0
+ALPHA, KAPPA = 1.0, 2.0
 MAX_SKILLS = 3
-CONFIG = NPBRSConfig(
-    max_skills=MAX_SKILLS,
-    concentration=CONCENTRATION,
-    fixed_mass=MASS,
-    fixed_alpha=ALPHA,
-    fixed_kappa=KAPPA,
-    reward_update="fixed",
-    birth_proposal="prior",
-    soft_vi=SoftVIConfig(discount=0.5, inverse_temperature=1.0, tolerance=1e-6),
-)
+SOFT_VI = SoftVIConfig(discount=0.5, inverse_temperature=1.0, tolerance=1e-6)
 # Two trajectories of 3 steps on a 3-state ring (actions: left, stay, right).
 STATES = np.array([[0, 1, 2, 0], [1, 1, 0, 0]], np.int32)
 ACTIONS = np.array([[2, 2, 2], [1, 0, 1]], np.int32)
-# Skill k's reward is 1.5 at state k: three distinct policies.
+# Fixed-reward scenarios: skill k's reward is 1.5 at state k, three distinct policies.
 REWARD_WEIGHTS = 1.5 * np.eye(MAX_SKILLS, dtype=np.float32)
+# Data-birth scenario: one reward feature phi(s) = (1, 0, -1): w > 0 heads for state 0,
+# w < 0 for state 2. Each trajectory proposes around its own pool centre.
+LINE_FEATURE = np.array([[1.0], [0.0], [-1.0]], np.float32)
+BIRTH_POOL = np.array([[1.0], [2.0]], np.float32)
+BIRTH_SETS = np.array([[0], [1]], np.int32)
+GRID = np.linspace(-8.0, 8.0, 4001)  # quadrature over w (prior std 1): tails < e^-32
 
 
-def make_data(states, actions) -> NPBRSData:
+def base_config(**changes) -> NPBRSConfig:
+    settings = dict(max_skills=MAX_SKILLS, concentration=1.0, fixed_mass=1.5,
+                    fixed_alpha=ALPHA, fixed_kappa=KAPPA, reward_update="fixed",
+                    birth_proposal="prior", soft_vi=SOFT_VI)
+    return NPBRSConfig(**{**settings, **changes})
+
+
+@dataclass(frozen=True)
+class Scenario:
+    config: NPBRSConfig
+    data_driven: bool = False
+    num_chains: int = 1500
+    num_sweeps: int = 20
+
+
+SCENARIOS = {
+    "fixed rewards": Scenario(base_config()),
+    "births on a subset": Scenario(base_config(birth_death_per_sweep=1)),
+    "c and gamma": Scenario(base_config(concentration=2.5, fixed_mass=0.6)),
+    "data births": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
+                                        birth_proposal="data", data_proposal_std=0.3),
+                            data_driven=True),
+    "large": Scenario(base_config(), num_chains=6000, num_sweeps=40),
+}
+
+
+def make_data(states, actions, data_driven: bool = False) -> NPBRSData:
     n = states.shape[0]
     return NPBRSData(
         states=jnp.asarray(states, jnp.int32),
         actions=jnp.asarray(actions, jnp.int32),
         lengths=jnp.full(n, actions.shape[1], jnp.int32),
         frozen=jnp.zeros(n, bool),
-        birth_pool=jnp.zeros((1, MAX_SKILLS), jnp.float32),
-        birth_sets=jnp.zeros((n, 1), jnp.int32),
+        birth_pool=jnp.asarray(BIRTH_POOL if data_driven else np.zeros((1, MAX_SKILLS)),
+                               jnp.float32),
+        birth_sets=jnp.asarray(BIRTH_SETS if data_driven else np.zeros((n, 1)), jnp.int32),
         mdp=ring_mdp(),
-        reward_features=jnp.eye(3, dtype=jnp.float32),
+        reward_features=jnp.asarray(LINE_FEATURE if data_driven else np.eye(3), jnp.float32),
     )
 
 
 # ------------------------------------------------------------------------------------------
 # The exact posterior by enumeration (NumPy, written independently of the sampler).
+
+
+def ring_log_policies(rewards, discount):
+    """log π(a | s) float[G, S, A] of arrival rewards float[G, S] on the ring (actions left,
+    stay, right) by soft value iteration in NumPy (τ = 1)."""
+    num_states = rewards.shape[1]
+    successor = (np.arange(num_states)[:, None] + np.array([-1, 0, 1])[None]) % num_states
+    values = np.zeros_like(rewards)
+    for _ in range(200):  # a contraction at rate 1/2: exact to float64
+        q = rewards[:, successor] + discount * values[:, successor]  # [G, S, A]
+        values = logsumexp(q, axis=2)
+    return q - values[:, :, None]
+
+
+class Evidence:
+    """log E_k of a skill given the (state, action) counts of its steps."""
+
+    def __init__(self, scenario: Scenario, table):
+        self.data_driven = scenario.data_driven
+        self.table = table  # the fixed rewards' float[S, A, K]
+        if self.data_driven:
+            rewards = GRID[:, None] * LINE_FEATURE[:, 0][None, :]
+            self.grid_log_policy = ring_log_policies(rewards, SOFT_VI.discount)  # [G, S, A]
+            std = scenario.config.reward_prior_std
+            self.grid_log_prior = (stats.norm(0, std).logpdf(GRID)
+                                   + np.log(np.gradient(GRID)))  # quadrature weights
+        self.cache = {}
+
+    def grid_log_posterior(self, counts):
+        """Unnormalised log p(w | steps) on the grid (prior x likelihood x cell width)."""
+        return self.grid_log_prior + np.einsum("gsa,sa->g", self.grid_log_policy, counts)
+
+    def __call__(self, slot, counts) -> float:
+        if not self.data_driven:
+            return float(np.sum(counts * self.table[:, :, slot]))
+        key = counts.tobytes()
+        if key not in self.cache:
+            self.cache[key] = float(logsumexp(self.grid_log_posterior(counts)))
+        return self.cache[key]
 
 
 def dirichlet_multinomial_log_prob(z, active, alpha, kappa):
@@ -109,30 +188,34 @@ def dirichlet_multinomial_log_prob(z, active, alpha, kappa):
     return total
 
 
-def exact_posterior(table, states, actions, mass, concentration, alpha, kappa, max_skills):
+def exact_posterior(evidence: Evidence, states, actions, config: NPBRSConfig):
     """Every (F, z) with positive mass and its posterior probability.
 
     Returns (features bool[M, N, K], modes int[M, N, T], probabilities float[M]).
     """
     n, t = actions.shape
+    num_states, num_actions = 3, 3
     all_features, all_modes, log_weights = [], [], []
-    for bits in itertools.product([False, True], repeat=n * max_skills):
-        features = np.array(bits).reshape(n, max_skills)
+    for bits in itertools.product([False, True], repeat=n * MAX_SKILLS):
+        features = np.array(bits).reshape(n, MAX_SKILLS)
         if not features.any(axis=1).all():
             continue
-        log_prior_f = float(ibp_log_prob(features, mass, concentration))
-        per_trajectory = []
-        for i in range(n):
-            options = []
-            for z in itertools.product(np.flatnonzero(features[i]), repeat=t):
-                emissions = sum(table[states[i, s], actions[i, s], z[s]] for s in range(t))
-                log_w = dirichlet_multinomial_log_prob(z, features[i], alpha, kappa) + emissions
-                options.append((z, log_w))
-            per_trajectory.append(options)
+        log_prior_f = float(ibp_log_prob(features, config.fixed_mass, config.concentration))
+        per_trajectory = [
+            [(np.array(z), dirichlet_multinomial_log_prob(z, features[i], ALPHA, KAPPA))
+             for z in itertools.product(np.flatnonzero(features[i]), repeat=t)]
+            for i in range(n)
+        ]
         for combo in itertools.product(*per_trajectory):
+            modes = np.array([z for z, _ in combo])
+            log_w = log_prior_f + sum(w for _, w in combo)
+            for k in np.flatnonzero(features.any(axis=0)):
+                counts = np.zeros((num_states, num_actions))
+                np.add.at(counts, (states[:, :-1][modes == k], actions[modes == k]), 1)
+                log_w += evidence(k, counts)
             all_features.append(features)
-            all_modes.append(np.array([z for z, _ in combo]))
-            log_weights.append(log_prior_f + sum(w for _, w in combo))
+            all_modes.append(modes)
+            log_weights.append(log_w)
     log_weights = np.array(log_weights)
     return (np.array(all_features), np.array(all_modes),
             np.exp(log_weights - logsumexp(log_weights)))
@@ -155,23 +238,39 @@ def exact_transition_weights(rng, features, modes, alpha, kappa):
     return np.maximum(eta, np.finfo(np.float32).tiny)
 
 
+def exact_reward_weights(rng, evidence: Evidence, features, modes, std):
+    """float[K, 1]: each active skill's w | its steps (inverse CDF on the quadrature grid,
+    uniform within a cell), every unused slot's from the prior."""
+    weights = rng.normal(0.0, std, size=(MAX_SKILLS, 1))
+    for k in np.flatnonzero(features.any(axis=0)):
+        counts = np.zeros((3, 3))
+        np.add.at(counts, (STATES[:, :-1][modes == k], ACTIONS[modes == k]), 1)
+        log_density = evidence.grid_log_posterior(counts)
+        cdf = np.cumsum(np.exp(log_density - log_density.max()))
+        cell = np.searchsorted(cdf, rng.uniform() * cdf[-1])
+        width = GRID[1] - GRID[0]
+        weights[k, 0] = GRID[cell] + width * (rng.uniform() - 0.5)
+    return weights.astype(np.float32)
+
+
 # ------------------------------------------------------------------------------------------
 # Running many chains at once.
 
 
 @functools.partial(jax.jit, static_argnames=("config", "num_sweeps"))
 def run_chains(keys, states: NPBRSState, data: NPBRSData, config, num_sweeps: int):
-    """vmap over chains of a scan over sweeps: F and z after every sweep, accepted counts."""
+    """vmap over chains of a scan over sweeps: F, z and w after every sweep, accepted
+    counts."""
 
     def one_chain(key, state):
         def body(state, key_sweep):
             state, info = sweep(key_sweep, state, data, config)
-            return state, (state.features, state.modes, info.accepted)
+            return state, (state.features, state.modes, state.reward_weights, info.accepted)
 
-        _, (features, modes, accepted) = jax.lax.scan(
+        _, (features, modes, weights, accepted) = jax.lax.scan(
             body, state, jax.random.split(key, num_sweeps)
         )
-        return features, modes, jnp.sum(accepted, axis=0)
+        return features, modes, weights, jnp.sum(accepted, axis=0)
 
     return jax.vmap(one_chain)(keys, states)
 
@@ -198,65 +297,94 @@ def encode(array, base):
     return array.reshape(array.shape[0], -1) @ (base ** np.arange(array[0].size))
 
 
-@pytest.fixture(scope="module")
-def problem():
-    data = make_data(STATES, ACTIONS)
-    table = np.asarray(skill_log_policies(data, REWARD_WEIGHTS, CONFIG))
-    features, modes, probabilities = exact_posterior(
-        table, STATES, ACTIONS, MASS, CONCENTRATION, ALPHA, KAPPA, MAX_SKILLS
-    )
-    return data, table, features, modes, probabilities
+@functools.cache
+def problem(name: str):
+    scenario = SCENARIOS[name]
+    data = make_data(STATES, ACTIONS, scenario.data_driven)
+    table = (None if scenario.data_driven
+             else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config)))
+    evidence = Evidence(scenario, table)
+    features, modes, probabilities = exact_posterior(evidence, STATES, ACTIONS,
+                                                     scenario.config)
+    return data, evidence, features, modes, probabilities
 
 
-def batched_state(features, modes, eta, table, data):
+def batched_state(features, modes, eta, weights, data, config):
     c = features.shape[0]
-    values = skill_tables(data, REWARD_WEIGHTS, CONFIG)[1]
-    state = NPBRSState(
+    tables, values = jax.vmap(lambda w: skill_tables(data, w, config))(jnp.asarray(weights))
+    return NPBRSState(
         features=jnp.asarray(features, bool),
         transition_weights=jnp.asarray(eta, jnp.float32),
         modes=jnp.asarray(modes, jnp.int32),
-        reward_weights=jnp.broadcast_to(jnp.asarray(REWARD_WEIGHTS), (c, *REWARD_WEIGHTS.shape)),
-        log_policies=jnp.broadcast_to(jnp.asarray(table), (c, *table.shape)),
-        soft_values=jnp.broadcast_to(values, (c, *values.shape)),
-        mass=jnp.full(c, MASS, jnp.float32),
+        reward_weights=jnp.asarray(weights, jnp.float32),
+        log_policies=tables,
+        soft_values=values,
+        mass=jnp.full(c, config.fixed_mass, jnp.float32),
         alpha=jnp.full(c, ALPHA, jnp.float32),
         kappa=jnp.full(c, KAPPA, jnp.float32),
         log_joint=jnp.zeros(c, jnp.float32),
     )
-    return state
 
 
 @pytest.fixture(scope="module",
-                params=["default", "births on a subset",
+                params=["fixed rewards", "births on a subset", "c and gamma", "data births",
                         pytest.param("large", marks=pytest.mark.slow)])
-def chains(problem, request):
-    num_chains, num_sweeps = SIZES[request.param]
-    # "births on a subset": one random trajectory of the two proposes a birth or death per
-    # sweep (the path large data sets take).
-    config = (replace(CONFIG, birth_death_per_sweep=1) if request.param == "births on a subset"
-              else CONFIG)
-    data, table, features, modes, probabilities = problem
+def chains(request):
+    return run_scenario(request.param)
+
+
+def run_scenario(name: str):
+    """(name, F, z and w draws, accepted counts, chains per group) of a scenario's chains:
+    the first half started at the posterior, the second at NPBRS's default state."""
+    scenario = SCENARIOS[name]
+    config, num_chains = scenario.config, scenario.num_chains
+    data, evidence, features, modes, probabilities = problem(name)
     rng = np.random.default_rng(20240604)
-    # (i) stationary start: exact posterior draws of (F, z), η from its exact conditional.
+    # (i) stationary start: exact posterior draws of (F, z), w and η from their exact
+    # conditionals.
     index = rng.choice(len(probabilities), size=num_chains, p=probabilities)
     eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
                     for m in index])
-    stationary = batched_state(features[index], modes[index], eta, table, data)
-    # (ii) NPBRS's default start: every trajectory uses slot 0 only.
-    start = initial_state(jax.random.key(0), data, CONFIG, reward_weights=REWARD_WEIGHTS)
+    if scenario.data_driven:
+        weights = np.stack([exact_reward_weights(rng, evidence, features[m], modes[m],
+                                                 config.reward_prior_std) for m in index])
+    else:
+        weights = np.broadcast_to(REWARD_WEIGHTS, (num_chains, *REWARD_WEIGHTS.shape))
+    stationary = batched_state(features[index], modes[index], eta, weights, data, config)
+    # (ii) NPBRS's default start: every trajectory uses slot 0 only (with data births, its
+    # reward the MAP fit to all the demonstrations, as `segment` starts).
+    start = (initial_state(jax.random.key(0), data, config) if scenario.data_driven
+             else initial_state(jax.random.key(0), data, config, reward_weights=REWARD_WEIGHTS))
     default = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_chains, *x.shape)), start)
     default = default._replace(transition_weights=jnp.asarray(
         rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(num_chains, 2, 3, 3)), jnp.float32))
     keys = jax.random.split(jax.random.key(1), 2 * num_chains)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stationary, default)
-    out_features, out_modes, accepted = run_chains(keys, both, data, config, num_sweeps)
-    return (np.asarray(out_features), np.asarray(out_modes), np.asarray(accepted),
-            num_chains)
+    out_features, out_modes, out_weights, accepted = run_chains(keys, both, data, config,
+                                                                scenario.num_sweeps)
+    return (name, np.asarray(out_features), np.asarray(out_modes), np.asarray(out_weights),
+            np.asarray(accepted), num_chains)
 
 
-def marginal_tests(features_draws, modes_draws, problem):
-    """p-values of the χ² tests of F (labelled), K⁺, z_0 and z_1."""
-    _, _, features, modes, probabilities = problem
+def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_draws):
+    """F(w_k) under the exact conditional p(w_k | steps of k) for every active slot of every
+    chain: independent Uniform(0, 1) draws if (F, z, w) follows the posterior."""
+    values = []
+    for features, modes, weights in zip(features_draws, modes_draws, weights_draws,
+                                        strict=True):
+        for k in np.flatnonzero(features.any(axis=0)):
+            counts = np.zeros((3, 3))
+            np.add.at(counts, (STATES[:, :-1][modes == k], ACTIONS[modes == k]), 1)
+            log_density = evidence.grid_log_posterior(counts)
+            cdf = np.cumsum(np.exp(log_density - log_density.max()))
+            values.append(np.interp(weights[k, 0], GRID, cdf / cdf[-1]))
+    return np.array(values)
+
+
+def marginal_tests(features_draws, modes_draws, weights_draws, name):
+    """p-values of the χ² tests of F (labelled), each row f_i, K⁺ and each z_i; with data
+    births also the KS test of the active skills' rewards (`reward_pit_values`)."""
+    _, evidence, features, modes, probabilities = problem(name)
     f_code = encode(features.astype(int), 2)
     k_plus = features.any(axis=1).sum(axis=1)
     p_f = np.bincount(f_code, probabilities, minlength=2 ** 6)
@@ -266,22 +394,47 @@ def marginal_tests(features_draws, modes_draws, problem):
         "K+": chi_square_p_value(features_draws.any(axis=1).sum(axis=1), p_k),
     }
     for i in range(2):
+        p_row = np.bincount(encode(features[:, i].astype(int), 2), probabilities,
+                            minlength=2 ** MAX_SKILLS)
+        out[f"f_{i}"] = chi_square_p_value(encode(features_draws[:, i].astype(int), 2), p_row)
         p_z = np.bincount(encode(modes[:, i], MAX_SKILLS), probabilities,
                           minlength=MAX_SKILLS**3)
         out[f"z_{i}"] = chi_square_p_value(encode(modes_draws[:, i], MAX_SKILLS), p_z)
+    if SCENARIOS[name].data_driven:
+        pit = reward_pit_values(evidence, features_draws, modes_draws, weights_draws)
+        out["w"] = stats.kstest(pit, "uniform").pvalue
     return out
 
 
 @pytest.mark.parametrize("sample, sweep_index", [("stationary", 0), ("stationary", -1),
                                                  ("default start", -1)])
-def test_chain_marginals_match_exact_posterior(problem, chains, sample, sweep_index):
-    features, modes, accepted, num_chains = chains
+def test_chain_marginals_match_exact_posterior(chains, sample, sweep_index):
+    name, features, modes, weights, accepted, num_chains = chains
     rows = slice(0, num_chains) if sample == "stationary" else slice(num_chains, None)
-    p_values = marginal_tests(features[rows, sweep_index], modes[rows, sweep_index], problem)
-    print(sample, sweep_index, p_values)
+    p_values = marginal_tests(features[rows, sweep_index], modes[rows, sweep_index],
+                              weights[rows, sweep_index], name)
+    print(name, sample, sweep_index, p_values)
     # Every F move is exercised (flip, birth, death accepted in some chain).
     assert np.all(accepted[rows, :3].sum(axis=0) > 0)
     assert min(p_values.values()) > P_THRESHOLD, p_values
+
+
+def test_data_births_quadrature_is_accurate():
+    """The quadrature grid integrates the prior to 1 and reproduces, for one count table,
+    the evidence from an independent adaptive integration."""
+    _, evidence, _, _, _ = problem("data births")
+    assert np.exp(logsumexp(evidence.grid_log_prior)) == pytest.approx(1.0, abs=1e-9)
+    from scipy.integrate import quad
+
+    counts = np.zeros((3, 3))
+    counts[0, 2], counts[1, 1], counts[2, 0] = 2, 1, 1
+
+    def integrand(w):
+        log_pi = ring_log_policies(np.array([[w, 0.0, -w]]), SOFT_VI.discount)[0]
+        return stats.norm.pdf(w) * np.exp(np.sum(counts * log_pi))
+
+    reference = quad(integrand, -12, 12, epsabs=1e-14, limit=200)[0]
+    assert evidence(0, counts) == pytest.approx(np.log(reference), abs=1e-6)
 
 
 # ------------------------------------------------------------------------------------------
@@ -300,16 +453,17 @@ def eta_draws(keys, state, data, config):
 
 
 def test_transition_weights_match_exact_conditional():
+    config = SCENARIOS["fixed rewards"].config
     n, t = ETA_MODES.shape
     states = np.zeros((n, t + 1), np.int32)
     data = make_data(states, np.zeros((n, t), np.int32))
-    state = initial_state(jax.random.key(4), data, CONFIG, features=ETA_FEATURES,
+    state = initial_state(jax.random.key(4), data, config, features=ETA_FEATURES,
                           modes=ETA_MODES, reward_weights=REWARD_WEIGHTS)
     # distinct α and κ from the chain's fixed values: the move reads them from the state
     alpha, kappa = 0.7, 3.0
     state = state._replace(alpha=jnp.float32(alpha), kappa=jnp.float32(kappa))
     eta = np.asarray(eta_draws(jax.random.split(jax.random.key(5), ETA_DRAWS), state, data,
-                               CONFIG), np.float64)
+                               config), np.float64)
     p_values = {}
     for i in range(n):
         idx = np.flatnonzero(ETA_FEATURES[i])

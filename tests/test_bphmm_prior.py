@@ -42,7 +42,7 @@ from npbrs.irl.maxent import SoftVIConfig
 pytestmark = pytest.mark.exact
 
 N, T, MAX_SKILLS = 3, 2, 4
-MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 1.0, 1.0, 2.0
+MASS, CONCENTRATION, ALPHA, KAPPA = 1.5, 2.0, 1.0, 2.0  # c != 1: the rate λ depends on c
 RATE = MASS * CONCENTRATION / (CONCENTRATION + N - 1)  # λ
 NUM_CHAINS = 1000
 NUM_SWEEPS = 20

@@ -441,29 +441,36 @@ def test_grow_slots_gives_a_state_of_the_larger_model(problem):
         grow_slots(jax.random.key(0), states[0], data, dataclasses.replace(config, max_skills=2))
 
 
-def test_batched_birth_death_candidates_equal_the_ratio_function(problem):
-    """The move's up-front marginals give the same log rho as `birth_death_log_ratio`."""
-    data, states, _ = problem
-    config = CONFIGS["prior"]
+@pytest.mark.parametrize("proposal", ["prior", "data"])
+def test_batched_birth_death_candidates_equal_the_ratio_function(problem, proposal):
+    """The move's up-front marginals give the same log rho as `birth_death_log_ratio`: with
+    prior births the slot's own weights, with data births each proposer's own w*."""
+    data, states, rng = problem
+    config = CONFIGS[proposal]
     for state in states[:4]:
         counts = np.asarray(state.features).sum(axis=0)
         unique = np.asarray(state.features) & (counts == 1)
         dying = np.argmax(unique, axis=1)
         # The proposers in a shuffled order, so positions p differ from trajectories i.
         proposers = np.array([2, 0, 1])
+        born = born_columns = None
+        if proposal == "data":
+            born = rng.normal(size=(len(proposers), DIM)).astype(np.float32)
+            born_columns = skill_tables(data, born, config)[0]  # [S, A, P]
         current, births, deaths = jax.jit(_candidate_marginals)(
-            state, data, jnp.asarray(proposers), None, jnp.asarray(dying[proposers]))
+            state, data, jnp.asarray(proposers), born_columns, jnp.asarray(dying[proposers]))
         for p, i in enumerate(proposers):
             for slot, is_birth in [(j, True) for j in np.flatnonzero(counts == 0)] + (
                 [(int(dying[i]), False)] if unique[i].any() and state.features[i].sum() > 1
                 else []
             ):
-                column = state.log_policies[..., slot]
+                weights, column = state.reward_weights[slot], state.log_policies[..., slot]
+                if proposal == "data" and is_birth:
+                    weights, column = born[p], born_columns[..., p]
                 expected = jit_birth_death_log_ratio(state, data, config, i, is_birth, slot,
-                                                     state.reward_weights[slot], column)
+                                                     weights, column)
                 candidate = births[p, slot] if is_birth else deaths[p]
-                terms = birth_death_terms(state, data, config, i, is_birth, slot,
-                                          state.reward_weights[slot])
+                terms = birth_death_terms(state, data, config, i, is_birth, slot, weights)
                 got = float(candidate - current[p] + terms)
                 assert got == pytest.approx(float(expected), abs=ATOL)
 

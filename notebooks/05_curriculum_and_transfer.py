@@ -24,8 +24,9 @@
 # intervals. Then the metrics are computed anew on learning curves of task 8 with the
 # shipped library, and the last section shows how to run a curriculum.
 #
-# A curriculum run compiles NPBRS once per task (about 5 minutes for the quick preset on
-# two cores), so this notebook loads the shipped run instead of repeating it. The small
+# A curriculum run samples NPBRS on every task with 4 chains until they converge (R-hat
+# <= 1.05, bulk ESS >= 100; minutes on two cores), so this notebook loads the shipped run
+# instead of repeating it. The small
 # settings (`NPBRS_NOTEBOOK_SMALL=1`) learn for fewer episodes and seeds.
 
 # %%
@@ -91,10 +92,15 @@ config = results["config"]
 print(f"{RUN}: npbrs {results['npbrs_version']}, seed {results['seed']}, "
       f"{results['wall_seconds']:.0f} s")
 print(f"{len(config['tasks'])} tasks, {config['seeds']} seeds x {config['episodes']} episodes, "
-      f"{config['demos']} demonstrations per task, NPBRS {config['chains']} chain x "
-      f"({config['warmup']} + {config['samples']}) sweeps, q_init {config['q_init']}, "
+      f"{config['demos']} demonstrations per task, NPBRS {config['chains']} chains until "
+      f"R-hat <= {config.get('until_rhat')}, q_init {config['q_init']}, "
       f"learner {config['learner']}")
 print("options after each task:", results["num_options_per_task"])
+for task in results["tasks"]:  # every task's posterior: chains, kept draws, R-hats
+    seg = task["segmentation"]
+    print(f"  {task['task']}: K+ {seg['num_skills']}, {seg.get('chains')} chains x "
+          f"{seg.get('samples')} kept, R-hat log joint {seg.get('rhat_log_joint')}, "
+          f"K+ {seg.get('rhat_num_skills')}, converged {seg.get('converged')}")
 
 # %% [markdown]
 # The library after task 8 (`OptionLibrary.load` checks its checksums and, given
@@ -287,7 +293,8 @@ for name in PRESETS:
     c = preset(name)
     print(f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.episodes} episodes, "
           f"{c.demos} demonstrations per task, teacher {c.teacher_episodes} episodes, NPBRS "
-          f"{c.chains} chains x ({c.warmup} + {c.samples}) sweeps, K_max {c.max_skills}, "
+          f"{c.chains} chains until R-hat <= {c.until_rhat} (at most {c.max_sweeps} sweeps), "
+          f"K_max {c.max_skills}, "
           f"features {c.reward_features!r}, initiation {c.options.initiation!r}")
 print("a two-task navigation curriculum:",
       preset("quick", tasks=("task 1", "bottom-left->top-left"), sensitivity=False).tasks)

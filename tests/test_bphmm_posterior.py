@@ -29,6 +29,10 @@ moves the marginals):
   computed on a grid with a soft value iteration written here in NumPy. The rewards are
   otherwise fixed ("fixed" update), so the chain targets p(F, z, w_active | data) and its
   (F, z) marginal is the enumerated one. c = 0.5, γ = 1.2.
+- ``padded``: ``c and gamma`` on data padded (`npbrs.bphmm.data.pad_data`) to 4 rows of 5
+  steps, with the padding rows' (zero) frozen statistics stored, as a curriculum run pads
+  every task to one compiled shape: the two padding rows and the padded steps must change
+  nothing (the IBP's N stays 2, no move visits or counts them).
 - ``large`` (slow): ``fixed rewards`` with 4x the chains and 2x the sweeps.
 
 **Design of the χ² tests.** Per scenario, 2 x 1500 independent chains (2 x 6000 in the slow
@@ -44,9 +48,9 @@ global skill, slot 0) are tested after the last sweep.
 Statistics: F (slot-labelled), each row f_i, K⁺, and each trajectory's modes z_i: 6 per
 sample x 3 samples = 18 χ² tests per scenario, each at the p-value threshold 2e-4
 (categories with expected count < 5 merged). Family-wise false-alarm rate (Bonferroni):
-4 scenarios x 18 = 72 tests, <= 1.44% in the default run; with the slow ``large``
-scenario (``-m exact`` runs it) 90 tests, <= 1.8%. The η update is tested on its own by KS
-tests (see its test; 1%).
+5 scenarios x 18 + 3 KS tests of w = 93 tests, <= 1.86% in the default run; with the slow
+``large`` scenario (``-m exact`` runs it) 111 tests, <= 2.22%. The η update is tested on
+its own by KS tests (see its test; 1%).
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ from scipy import stats
 from scipy.special import gammaln, logsumexp
 
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initial_state, sweep
+from npbrs.bphmm.data import pad_data, with_frozen_statistics
 from npbrs.bphmm.likelihood import skill_log_policies, skill_tables
 from npbrs.bphmm.moves import sample_transition_weights
 from npbrs.irl.maxent import SoftVIConfig
@@ -70,7 +75,7 @@ from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
-P_THRESHOLD = 2e-4  # per χ² test; 72 tests -> family-wise false-alarm rate <= 1.44% (1.8%
+P_THRESHOLD = 2e-4  # per test; 93 tests -> family-wise false-alarm rate <= 1.86% (2.22%
 #                     with the slow scenario)
 
 ALPHA, KAPPA = 1.0, 2.0
@@ -102,6 +107,7 @@ class Scenario:
     data_driven: bool = False
     num_chains: int = 1500
     num_sweeps: int = 20
+    padded: bool = False
 
 
 SCENARIOS = {
@@ -111,8 +117,10 @@ SCENARIOS = {
     "data births": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
                                         birth_proposal="data", data_proposal_std=0.3),
                             data_driven=True),
+    "padded": Scenario(base_config(concentration=2.5, fixed_mass=0.6), padded=True),
     "large": Scenario(base_config(), num_chains=6000, num_sweeps=40),
 }
+PADDED_SHAPE = (4, 5)  # rows, steps of the "padded" scenario's data
 
 
 def make_data(states, actions, data_driven: bool = False) -> NPBRSData:
@@ -297,10 +305,27 @@ def encode(array, base):
     return array.reshape(array.shape[0], -1) @ (base ** np.arange(array[0].size))
 
 
+def pad_states(states: NPBRSState, data: NPBRSData) -> NPBRSState:
+    """Chains' states (leading chain axis) of the real rows, padded as ``data``: no skill,
+    modes -1, and transition weights for the padding rows (never read)."""
+    rows = data.num_trajectories - states.features.shape[1]
+    steps = data.max_length - states.modes.shape[2]
+    return states._replace(
+        features=jnp.pad(states.features, ((0, 0), (0, rows), (0, 0))),
+        modes=jnp.pad(states.modes, ((0, 0), (0, rows), (0, steps)), constant_values=-1),
+        transition_weights=jnp.pad(states.transition_weights, ((0, 0), (0, rows), (0, 0),
+                                                               (0, 0)), constant_values=1.0))
+
+
 @functools.cache
 def problem(name: str):
     scenario = SCENARIOS[name]
     data = make_data(STATES, ACTIONS, scenario.data_driven)
+    if scenario.padded:
+        data = pad_data(data, *PADDED_SHAPE)
+        start = initial_state(jax.random.key(0), data, scenario.config,
+                              reward_weights=REWARD_WEIGHTS)
+        data = with_frozen_statistics(data, start)  # the padding rows' (zero) statistics
     table = (None if scenario.data_driven
              else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config)))
     evidence = Evidence(scenario, table)
@@ -328,7 +353,7 @@ def batched_state(features, modes, eta, weights, data, config):
 
 @pytest.fixture(scope="module",
                 params=["fixed rewards", "births on a subset", "c and gamma", "data births",
-                        pytest.param("large", marks=pytest.mark.slow)])
+                        "padded", pytest.param("large", marks=pytest.mark.slow)])
 def chains(request):
     return run_scenario(request.param)
 
@@ -351,19 +376,27 @@ def run_scenario(name: str):
     else:
         weights = np.broadcast_to(REWARD_WEIGHTS, (num_chains, *REWARD_WEIGHTS.shape))
     stationary = batched_state(features[index], modes[index], eta, weights, data, config)
+    if scenario.padded:
+        stationary = pad_states(stationary, data)
     # (ii) NPBRS's default start: every trajectory uses slot 0 only (with data births, its
     # reward the MAP fit to all the demonstrations, as `segment` starts).
     start = (initial_state(jax.random.key(0), data, config) if scenario.data_driven
              else initial_state(jax.random.key(0), data, config, reward_weights=REWARD_WEIGHTS))
     default = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_chains, *x.shape)), start)
     default = default._replace(transition_weights=jnp.asarray(
-        rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(num_chains, 2, 3, 3)), jnp.float32))
+        rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS),
+                  size=(num_chains, data.num_trajectories, 3, 3)), jnp.float32))
     keys = jax.random.split(jax.random.key(1), 2 * num_chains)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stationary, default)
     out_features, out_modes, out_weights, accepted = run_chains(keys, both, data, config,
                                                                 scenario.num_sweeps)
-    return (name, np.asarray(out_features), np.asarray(out_modes), np.asarray(out_weights),
-            np.asarray(accepted), num_chains)
+    out_features, out_modes = np.asarray(out_features), np.asarray(out_modes)
+    if scenario.padded:  # the padding stays empty; the tests read the real rows and steps
+        assert not out_features[:, :, 2:].any() and (out_modes[:, :, 2:] == -1).all()
+        assert (out_modes[:, :, :2, 3:] == -1).all()
+        out_features, out_modes = out_features[:, :, :2], out_modes[:, :, :2, :3]
+    return (name, out_features, out_modes, np.asarray(out_weights), np.asarray(accepted),
+            num_chains)
 
 
 def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_draws):

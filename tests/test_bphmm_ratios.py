@@ -253,6 +253,23 @@ def test_log_joint_equals_model_log_joint(problem):
             independent_log_joint(state, data, CONFIGS["prior"]), abs=ATOL)
 
 
+def model_collapsed_log_joint(state, data, config) -> float:
+    """The model's log joint with log p(eta) + log p(z | eta) replaced by the Polya-urn
+    log p(z | F, alpha, kappa), minus the unused slots' reward prior."""
+    used = np.asarray(state.features).any(axis=0)
+    w = np.asarray(state.reward_weights, np.float64)[~used] / config.reward_prior_std
+    unused_prior = float(np.sum(-0.5 * w**2 - np.log(config.reward_prior_std)
+                                - 0.5 * np.log(2 * np.pi)))
+    eta_terms = float(transition_weights_log_prior(state.transition_weights, state.alpha,
+                                                   state.kappa)
+                      + jnp.sum(modes_log_prob(state.modes, state.features,
+                                               state.transition_weights, data.lengths)))
+    urn = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features),
+                             np.asarray(data.lengths), float(state.alpha), float(state.kappa),
+                             state.features.shape[1])
+    return float(jit_model_log_joint(state, data, config)) - eta_terms + urn - unused_prior
+
+
 def test_collapsed_log_joint_integrates_eta_out_and_drops_the_padding(problem):
     """The recorded score: the model's log joint with log p(eta) + log p(z | eta) replaced
     by the Polya-urn log p(z | F, alpha, kappa), minus the unused slots' reward prior; and
@@ -261,17 +278,7 @@ def test_collapsed_log_joint_integrates_eta_out_and_drops_the_padding(problem):
     config = CONFIGS["prior"]
     rng = np.random.default_rng(5)
     for state in states:
-        used = np.asarray(state.features).any(axis=0)
-        w = np.asarray(state.reward_weights, np.float64)[~used] / config.reward_prior_std
-        unused_prior = float(np.sum(-0.5 * w**2 - np.log(config.reward_prior_std)
-                                    - 0.5 * np.log(2 * np.pi)))
-        eta_terms = float(transition_weights_log_prior(state.transition_weights, state.alpha,
-                                                       state.kappa)
-                          + jnp.sum(modes_log_prob(state.modes, state.features,
-                                                   state.transition_weights, data.lengths)))
-        urn = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features), LENGTHS,
-                                 float(state.alpha), float(state.kappa))
-        expected = float(jit_model_log_joint(state, data, config)) - eta_terms + urn - unused_prior
+        expected = model_collapsed_log_joint(state, data, config)
         got = collapsed_log_joint(state, data, config)
         assert float(got) == pytest.approx(expected, abs=ATOL)
         other = state._replace(transition_weights=jnp.asarray(
@@ -419,7 +426,8 @@ def test_birth_proposal_draws_follow_its_density(problem):
 
 def test_grow_slots_gives_a_state_of_the_larger_model(problem):
     """A K_max re-pad keeps every value, adds unused slots, and the padded state's log joint
-    (and its log-policy cache) is that of the larger NumPyro model."""
+    (the recorded, collapsed score) and its log-policy cache are those of the larger NumPyro
+    model."""
     data, states, _ = problem
     config = CONFIGS["prior"]
     larger = dataclasses.replace(config, max_skills=K + 3)
@@ -435,7 +443,7 @@ def test_grow_slots_gives_a_state_of_the_larger_model(problem):
         np.testing.assert_allclose(grown.log_policies,
                                    skill_log_policies(data, grown.reward_weights, larger),
                                    atol=1e-5)
-        expected = float(jit_model_log_joint(grown, data, larger))
+        expected = model_collapsed_log_joint(grown, data, larger)
         assert float(grown.log_joint) == pytest.approx(expected, abs=ATOL)
     with pytest.raises(InputError, match="shrink"):
         grow_slots(jax.random.key(0), states[0], data, dataclasses.replace(config, max_skills=2))
@@ -475,14 +483,14 @@ def test_batched_birth_death_candidates_equal_the_ratio_function(problem, propos
                 assert got == pytest.approx(float(expected), abs=ATOL)
 
 
-def polya_urn_log_prob(modes, features, lengths, alpha, kappa) -> float:
+def polya_urn_log_prob(modes, features, lengths, alpha, kappa, num_skills=K) -> float:
     """log p(z | F, alpha, kappa), eta integrated out, as a Polya urn: the t-th transition
     out of j goes to k w.p. (a_jk + n_jk so far) / (A_j + n_j so far), a_jk = alpha +
     kappa [j = k] over f_i; z_i0 is uniform on f_i."""
     total = 0.0
     for i in range(modes.shape[0]):
         active = np.flatnonzero(features[i])
-        counts = np.zeros((K, K))
+        counts = np.zeros((num_skills, num_skills))
         total -= np.log(len(active))
         for t in range(1, int(lengths[i])):
             j, k = modes[i, t - 1], modes[i, t]

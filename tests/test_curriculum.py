@@ -35,10 +35,12 @@ from npbrs.skills import OptionLibrary, OptionsConfig
 
 TASKS = ("bottom-right->bottom-left", "bottom-right->top-right", "bottom-right->top-left")
 TINY = dict(tasks=TASKS, env="four-rooms", seeds=2, episodes=30, max_steps=200,
-            teacher_episodes=400, demos=6, chains=1, warmup=1, samples=1, max_skills=6)
+            teacher_episodes=400, demos=6, chains=1, warmup=1, samples=1, max_skills=6,
+            until_rhat=None)
 TINY_ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
-             "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--warmup", "1",
-             "--samples", "1", "--max-skills", "6"] + [a for t in TASKS for a in ("--task", t)]
+             "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--until-rhat",
+             "none", "--warmup", "1", "--samples", "1", "--max-skills", "6"] + [
+                 a for t in TASKS for a in ("--task", t)]
 
 
 def stand_in_segment(trajectories, mdp, features, config=None, previous=None, *,
@@ -77,7 +79,11 @@ def stand_in_segment(trajectories, mdp, features, config=None, previous=None, *,
              "segments_per_trajectory": np.ones((1, 2, n)),
              "mass": np.ones((1, 2)), "alpha": np.ones((1, 2)), "kappa": np.ones((1, 2))}
     return SegmentationResult(
-        config=config, run={"seed": int(seed), "interrupted": False, "births_blocked": 0},
+        config=config, run={"seed": int(seed), "interrupted": False, "births_blocked": 0,
+                            "num_chains": 1, "num_warmup": 0, "num_samples": 2,
+                            "converged": False, "until_rhat": None,
+                            "chosen": {"chain": 0, "sweep": 2}, "compile_seconds": 0.0,
+                            "wall_seconds": 0.0},
         features=features_, modes=modes.astype(np.int32), reward_weights=weights,
         lengths=lengths.astype(np.int32), frozen=frozen, mass=1.0, alpha=1.0, kappa=10.0,
         log_joint=-float(seed % 97), draws=draws, proposed=np.ones((1, 2, len(MOVES))),
@@ -152,6 +158,8 @@ def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
     assert OptionsConfig().initiation_reach is None  # the skills' own default stays Cockcroft's
     paper = preset("paper")
     assert (paper.demos, paper.seeds, paper.tasks) == (1000, 10, DEFAULT_TASKS)
+    for name in ("quick", "paper"):  # real inference on every task (4 chains, converged)
+        assert (preset(name).chains, preset(name).until_rhat) == (4, 1.05)
     assert preset("quick", seeds=4).seeds == 4
 
 
@@ -162,6 +170,9 @@ def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
     ({"demo_tie_decimals": -1}, "demo_tie_decimals"), ({"threshold_factor": 0.5},
                                                         "threshold_factor"),
     ({"reward_features": "pixels"}, "reward_features"),
+    ({"until_rhat": 1.0}, "until_rhat"), ({"until_rhat": 2.5}, "until_rhat"),
+    ({"max_sweeps": 0}, "max_sweeps"), ({"chains": 0}, "chains"),
+    ({"chains": 1}, "at least 2"), ({"max_sweeps": 100}, "warmup \\+ samples"),
 ])
 def test_bad_config_fields_are_named(changes, field):
     with pytest.raises(InputError, match=field):

@@ -24,8 +24,9 @@ from test_curriculum import TASKS, TINY, interrupting_segment, stand_in_segment,
 
 CONFIG = CurriculumConfig(**{**TINY, "tasks": TASKS[:2]})
 ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
-        "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--warmup", "1",
-        "--samples", "1", "--max-skills", "6", "--task", TASKS[0], "--task", TASKS[1]]
+        "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--until-rhat",
+        "none", "--warmup", "1", "--samples", "1", "--max-skills", "6", "--task", TASKS[0],
+        "--task", TASKS[1]]
 
 
 def test_train_seeds_on_chunks_equals_the_seeds_in_one_batch():

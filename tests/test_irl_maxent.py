@@ -260,7 +260,11 @@ def test_maxent_recovers_the_goal_and_warm_starts():
     assert bool(fit.converged) and float(fit.gradient_max_abs) < config.tolerance
     assert domain.decode(int(np.argmax(fit.rewards)))[:2] == (11, 11)
     again = maxent_irl(mdp, domain.features, demos, config, initial_weights=fit.weights)
-    assert int(again.iterations) == 0 and bool(again.converged)
+    # Started at the answer, the fit stops at once: at most one step, because the first fit
+    # stopped just below the gradient threshold and the two solve their fixed points from
+    # different starts (equal only to the solvers' tolerance).
+    assert int(again.iterations) <= 1 and bool(again.converged)
+    np.testing.assert_allclose(again.weights, fit.weights, atol=0.05)
     assert float(learning_rate(MaxEntConfig(), 4)) == pytest.approx(0.2 / 5)
 
 

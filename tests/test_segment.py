@@ -199,3 +199,33 @@ def test_the_trace_figure_is_returned_when_no_path_is_given(first_run, tmp_path)
     assert len(fig.axes) == 4  # log joint and K+: a density and a trace each
     matplotlib.pyplot.close(fig)
     assert plot_traces(idata, tmp_path / "t.png").stat().st_size > 5_000
+
+
+def test_run_until_converged_on_padded_data(first_run):
+    """Run-until-converged stops at the first block whose last half passes, or at the cap;
+    padding (as a curriculum pads every task) leaves no trace in the result."""
+    from npbrs.bphmm.convergence import convergence
+
+    data, first, _ = first_run
+    n, t = data.true_modes.shape
+    result = segment(data.trajectories, MDP, DOMAIN.features, first.config, num_chains=2,
+                     num_samples=10, num_warmup=10, seed=4, block_size=10, until_rhat=1.5,
+                     max_sweeps=120, min_ess=10, padded_shape=(n + 3, t + 5),
+                     max_skills_limit=first.config.max_skills)
+    run = result.run
+    assert result.modes.shape == (n, t) and result.features.shape[0] == n
+    assert result.draws["skills_per_trajectory"].shape == (2, run["num_samples"], n)
+    assert run["padded_shape"] == [n + 3, t + 5]
+    done = run["num_warmup"] + run["num_samples"]
+    assert done <= 120 and run["num_warmup"] == max(10, done // 2)
+    numbers = convergence(result.draws)
+    for name, value in numbers.items():
+        assert run[name] == pytest.approx(value)
+    assert run["converged"] == numbers.passes(1.5, 10)
+    if not run["converged"]:
+        assert done == 120  # only the cap stops an unconverged run
+    assert 0 <= run["chosen"]["chain"] < 2 and 10 < run["chosen"]["sweep"] <= done
+    with pytest.raises(InputError, match="until_rhat"):
+        segment(data.trajectories, MDP, DOMAIN.features, until_rhat=0.9, max_sweeps=100)
+    with pytest.raises(InputError, match="padded_shape"):
+        segment(data.trajectories, MDP, DOMAIN.features, padded_shape=(n - 1, t))

@@ -19,6 +19,7 @@ the same kernel, see `npbrs.bphmm.kernel`), for three reasons:
 
 from __future__ import annotations
 
+import time
 from functools import partial
 from typing import NamedTuple
 
@@ -30,7 +31,7 @@ from npbrs.bphmm.kernel import KernelState, NPBRSKernel, kernel_step
 from npbrs.bphmm.state import SweepInfo
 from npbrs.errors import InputError
 
-__all__ = ["CHAIN_METHODS", "ChainRun", "init_chains", "run_chains"]
+__all__ = ["CHAIN_METHODS", "ChainRun", "init_chains", "run_chains", "will_compile"]
 
 CHAIN_METHODS = ("vectorized", "sequential")
 
@@ -38,13 +39,35 @@ CHAIN_METHODS = ("vectorized", "sequential")
 class ChainRun(NamedTuple):
     """states: the chains' `KernelState`s (leading chain axis); draws: dict of
     [chain, draw, ...] arrays (NumPy); info: `SweepInfo` of [chain, draw, ...] arrays;
-    num_sweeps: sweeps done per chain; interrupted: Ctrl-C stopped the run early."""
+    num_sweeps: sweeps done per chain; interrupted: Ctrl-C stopped the run early;
+    seconds: wall time; compile_seconds: the part of it spent compiling the block (0 when
+    this process had compiled it already)."""
 
     states: KernelState
     draws: dict
     info: SweepInfo
     num_sweeps: int
     interrupted: bool
+    seconds: float = 0.0
+    compile_seconds: float = 0.0
+
+
+# Signatures of the blocks this process has compiled, so that a caller can be told before a
+# call that it will compile (which takes far longer than running a block).
+_COMPILED: set = set()
+
+
+def _signature(states, kernel: NPBRSKernel, block_size: int, chain_method: str):
+    shapes = jax.tree.map(lambda x: (getattr(x, "shape", ()), str(getattr(x, "dtype", type(x)))),
+                          (states, kernel.data))
+    return (str(jax.tree.structure((states, kernel.data))), str(jax.tree.leaves(shapes)),
+            kernel.config, kernel.record_latents, kernel.num_reference, block_size, chain_method)
+
+
+def will_compile(kernel: NPBRSKernel, states: KernelState, block_size: int = 25,
+                 chain_method: str = "vectorized") -> bool:
+    """Will `run_chains` compile its block for these chains (first use in this process)?"""
+    return _signature(states, kernel, int(block_size), chain_method) not in _COMPILED
 
 
 def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,
@@ -96,20 +119,33 @@ def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
         num_sweeps: sweeps per chain.
         block_size: sweeps per compiled call (the granularity of progress and of Ctrl-C).
         chain_method: ``"vectorized"`` (one ``jax.vmap``) or ``"sequential"``.
-        progress: an object with ``update(n)`` (e.g. a ``tqdm`` bar), told after each block.
+        progress: an object with ``update(n)`` (e.g. a ``tqdm`` bar), told after each block,
+            and, if it has one, ``compiling()``, called before a block that will compile.
         keep_draws: collect the draws (off for warmup); the per-sweep info is always kept.
 
     Returns:
         `ChainRun`; after Ctrl-C, the blocks finished so far with ``interrupted=True``.
+        A block that compiles runs one sweep, so that ``compile_seconds`` is its time less
+        one sweep's (measured by the next block).
     """
     if chain_method not in CHAIN_METHODS:
         raise InputError(
             f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {chain_method!r}"
         )
+    started = time.perf_counter()
     draws, infos, done, interrupted = [], [], 0, False
+    compile_call = None  # seconds of the call that compiled
+    sweep_seconds = 0.0
     try:
         while done < num_sweeps:
             count = min(int(block_size), num_sweeps - done)
+            signature = _signature(states, kernel, int(block_size), chain_method)
+            compiles = signature not in _COMPILED
+            if compiles:
+                count = 1
+                if hasattr(progress, "compiling"):
+                    progress.compiling()
+            call_started = time.perf_counter()
             states, (block_draws, block_info) = _block(
                 states, count, kernel.data, kernel.config, kernel.num_warmup,
                 kernel.record_latents, kernel.reference_modes, kernel.num_reference,
@@ -118,17 +154,26 @@ def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
             infos.append(jax.tree.map(lambda x, n=count: np.asarray(x[:, :n]), block_info))
             if keep_draws:
                 draws.append(jax.tree.map(lambda x, n=count: np.asarray(x[:, :n]), block_draws))
+            seconds = time.perf_counter() - call_started
+            if compiles:
+                _COMPILED.add(signature)
+                compile_call = seconds
+            elif not sweep_seconds:
+                sweep_seconds = seconds / count
             done += count
             if progress is not None:
                 progress.update(count)
     except KeyboardInterrupt:
         interrupted = True
+    compile_seconds = 0.0 if compile_call is None else max(compile_call - sweep_seconds, 0.0)
     return ChainRun(
         states=states,
         draws=_concatenate(draws),
         info=_concatenate(infos),
         num_sweeps=done,
         interrupted=interrupted,
+        seconds=time.perf_counter() - started,
+        compile_seconds=compile_seconds,
     )
 
 

@@ -6,14 +6,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.likelihood import log_joint, skill_tables
+from npbrs.bphmm.gamma import gamma
+from npbrs.bphmm.likelihood import (
+    collapsed_log_joint,
+    frozen_statistics,
+    skill_tables,
+    step_counts,
+)
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.maxent import MaxEntConfig, maxent_irl_from_counts
 from npbrs.rl.trajectories import Trajectories
 
-__all__ = ["prepare_data", "initial_state", "global_skill_weights", "window_counts"]
+__all__ = ["prepare_data", "pad_data", "initial_state", "global_skill_weights",
+           "window_counts", "with_frozen_statistics"]
 
 
 def window_counts(trajectories: Trajectories, owners, starts, window: int, num_states: int,
@@ -31,11 +38,19 @@ def window_counts(trajectories: Trajectories, owners, starts, window: int, num_s
     return table.T.reshape(num_states, num_actions, -1)
 
 
-def _birth_pool(key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig,
-                frozen: np.ndarray):
-    """MAP fits to windows of the trajectories that can propose births (the non-frozen
-    ones: in iterative mode the new skills are in the new demonstrations), and each
-    trajectory's set of pool rows. A frozen trajectory never proposes; its set is row 0."""
+#: Gradient steps of the MaxEnt-IRL fits `prepare_data` makes (the birth pool's windows and
+#: the global skill, together). They need not converge: the pool only centres a proposal
+#: (any fixed pool keeps the move exact) and the global skill only starts the chain, whose
+#: reward updates go on from there. Under the fits' decaying learning rate lr0 / (1 + k),
+#: 100 steps cover 87% of the distance 300 would.
+SETUP_FIT_STEPS = 100
+
+
+def _window_owners(key, trajectories: Trajectories, config: NPBRSConfig, frozen: np.ndarray):
+    """(owners, starts, sets) of the birth pool's windows: MAP fits to windows of the
+    trajectories that can propose births (the non-frozen ones: in iterative mode the new
+    skills are in the new demonstrations), and each trajectory's set of pool rows. A frozen
+    trajectory never proposes; its set is row 0."""
     n = trajectories.num_trajectories
     movable = np.flatnonzero(~frozen)
     if movable.size == 0:  # nothing can move: any pool will do
@@ -54,17 +69,70 @@ def _birth_pool(key, trajectories: Trajectories, mdp, reward_features, config: N
     lengths = np.asarray(trajectories.lengths)[owners]
     span = np.maximum(lengths - config.data_window, 0)
     starts = np.floor(np.asarray(jax.random.uniform(key, (len(owners),))) * (span + 1))
-    counts = window_counts(trajectories, owners, starts.astype(np.int32), config.data_window,
-                           mdp.num_states, mdp.num_actions)
+    return owners, starts.astype(np.int32), jnp.asarray(sets, jnp.int32)
+
+
+def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig,
+                frozen: np.ndarray):
+    """One batched MaxEnt-IRL fit of the birth pool's windows (``"data"`` births) and of the
+    global skill, which takes every step of the non-frozen trajectories: (pool float[M, d],
+    sets int32[N, W], global weights float[d])."""
+    n = trajectories.num_trajectories
+    real = jnp.arange(trajectories.max_length)[None, :] < trajectories.lengths[:, None]
+    moving = jnp.asarray(~frozen) if (~frozen).any() else jnp.ones(n, bool)
+    modes = jnp.where(real & moving[:, None], 0, -1)
+    all_steps = step_counts(trajectories.states, trajectories.actions, trajectories.lengths,
+                            modes, mdp.num_states, mdp.num_actions, 1)  # [S, A, 1]
+    counts, uses = all_steps, jnp.sum(moving)[None].astype(jnp.float32)
+    sets = jnp.zeros((n, 1), jnp.int32)
+    if config.birth_proposal == "data":
+        owners, starts, sets = _window_owners(key, trajectories, config, frozen)
+        windows = window_counts(trajectories, owners, starts, config.data_window,
+                                mdp.num_states, mdp.num_actions)
+        counts = jnp.concatenate([windows, all_steps], axis=2)
+        uses = jnp.concatenate([jnp.ones(len(owners)), uses])
     fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                              max_iterations=200)
-    fits = maxent_irl_from_counts(mdp, reward_features, counts, jnp.ones(len(owners)), fit_config)
-    return fits.weights, jnp.asarray(sets, jnp.int32)
+                              max_iterations=SETUP_FIT_STEPS)
+    weights = maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
+    pool = weights[:-1] if config.birth_proposal == "data" else jnp.zeros_like(weights)
+    return pool, sets, weights[-1]
+
+
+def pad_data(data: NPBRSData, num_rows: int, max_length: int) -> NPBRSData:
+    """``data`` padded to ``num_rows`` rows of ``max_length`` actions, so that data sets of
+    different sizes share one compiled sweep (`npbrs.bphmm.chains` compiles one block per
+    array shape).
+
+    Added rows are not demonstrations (``present`` False): length 0, frozen, proposal set
+    row 0, never visited by a move and not counted by the model. Steps beyond a row's length
+    are already padding. ``present`` is set even when nothing is added, so that the padded
+    data of every size has one pytree structure.
+    """
+    n, t = data.states.shape[0], data.max_length
+    if num_rows < n or max_length < t:
+        raise InputError(f"cannot pad {n} rows of {t} steps to {num_rows} rows of "
+                         f"{max_length} steps: padding only adds")
+    if data.frozen_modes is not None:
+        raise InputError("pad the data before storing its frozen statistics")
+    rows, steps = num_rows - n, max_length - t
+
+    def pad(x, value, time_axis=True):
+        return jnp.pad(x, ((0, rows),) + ((0, steps),) * time_axis, constant_values=value)
+
+    present = jnp.ones(n, bool) if data.present is None else data.present
+    return data._replace(
+        states=pad(data.states, 0), actions=pad(data.actions, 0),
+        lengths=pad(data.lengths, 0, False), frozen=pad(data.frozen, True, False),
+        birth_sets=jnp.pad(data.birth_sets, ((0, rows), (0, 0))),
+        free=data.free_rows, present=pad(present, False, False),
+    )
 
 
 def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_features,
-                 config: NPBRSConfig, frozen=None) -> NPBRSData:
-    """Validate demonstrations and build `NPBRSData` (fits the data-driven birth pool).
+                 config: NPBRSConfig, frozen=None, padded_shape=None) -> NPBRSData:
+    """Validate demonstrations and build `NPBRSData`: one batched MaxEnt-IRL fit gives the
+    data-driven birth pool and the global skill (`NPBRSData.global_weights`), and the
+    pool's soft values are computed for warm starts.
 
     Args:
         key: PRNG key (window positions of the birth pool).
@@ -73,6 +141,7 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
         reward_features: float[S, d], phi.
         config: `NPBRSConfig`.
         frozen: bool[N] trajectories to keep fixed (iterative mode); none by default.
+        padded_shape: (rows, steps) to pad the data to (`pad_data`), or None.
     """
     if not isinstance(trajectories, Trajectories):
         raise InputError(f"trajectories must be a Trajectories, got {type(trajectories).__name__}")
@@ -89,13 +158,9 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
     frozen = jnp.zeros(n, bool) if frozen is None else jnp.asarray(frozen, bool)
     if frozen.shape != (n,):
         raise InputError(f"frozen must have shape ({n},), got {tuple(frozen.shape)}")
-    if config.birth_proposal == "data":
-        pool, sets = _birth_pool(key, trajectories, mdp, reward_features, config,
-                                 np.asarray(frozen))
-    else:
-        pool = jnp.zeros((1, reward_features.shape[1]), jnp.float32)
-        sets = jnp.zeros((n, 1), jnp.int32)
-    return NPBRSData(
+    pool, sets, global_weights = _setup_fits(key, trajectories, mdp, reward_features, config,
+                                             np.asarray(frozen))
+    data = NPBRSData(
         states=trajectories.states,
         actions=trajectories.actions,
         lengths=trajectories.lengths,
@@ -105,35 +170,42 @@ def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_featur
         birth_sets=sets,
         mdp=mdp,
         reward_features=reward_features,
+        global_weights=global_weights,
     )
+    if config.birth_proposal == "data":
+        data = data._replace(birth_pool_values=skill_tables(data, pool, config)[1])
+    if padded_shape is not None:
+        data = pad_data(data, *(int(v) for v in padded_shape))
+    return data
+
+
+def global_skill_weights(data: NPBRSData, config: NPBRSConfig) -> jax.Array:
+    """float[d]: the MAP MaxEnt-IRL reward of one skill that takes every step of the
+    non-frozen demonstrations: ``data.global_weights`` (fitted by `prepare_data`), or the same
+    fit made now for data built otherwise."""
+    if data.global_weights is not None:
+        return data.global_weights
+    rows = ~data.frozen if bool(jnp.any(~data.frozen)) else jnp.ones_like(data.frozen)
+    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
+    counts = step_counts(data.states, data.actions, data.lengths,
+                         jnp.where(real & rows[:, None], 0, -1), data.mdp.num_states,
+                         data.mdp.num_actions, 1)
+    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
+                              max_iterations=SETUP_FIT_STEPS)
+    return maxent_irl_from_counts(data.mdp, data.reward_features, counts,
+                                  jnp.sum(rows)[None].astype(jnp.float32), fit_config).weights[0]
 
 
 def _start_value(fixed, prior):
     return jnp.float32(prior.shape / prior.rate if fixed is None else fixed)
 
 
-def global_skill_weights(data: NPBRSData, config: NPBRSConfig, rows=None) -> jax.Array:
-    """float[d]: the MAP MaxEnt-IRL reward of one skill that takes every step of the
-    trajectories ``rows`` (bool[N]; default all of them)."""
-    from npbrs.bphmm.moves.rewards import reward_counts
-
-    n = data.states.shape[0]
-    rows = jnp.ones(n, bool) if rows is None else jnp.asarray(rows, bool)
-    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
-    counts = reward_counts(data, jnp.where(real & rows[:, None], 0, -1), 1)
-    fit = maxent_irl_from_counts(
-        data.mdp, data.reward_features, counts, jnp.ones(1) * jnp.sum(rows),
-        MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                     max_iterations=300),
-    )  # fmt: skip
-    return fit.weights[0]
-
-
 def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, modes=None,
                   reward_weights=None, fit_global_skill: bool = True) -> NPBRSState:
     """A starting state: by default NPBRS's, one global skill (slot 0) used everywhere.
 
-    The global skill's reward is the MAP MaxEnt-IRL fit to all demonstrations; other slots,
+    The global skill's reward is the MAP MaxEnt-IRL fit to all demonstrations
+    (`NPBRSData.global_weights`, fitted by `prepare_data`); other slots,
     and the transition weights, are prior draws; hyperparameters start at their fixed value
     or prior mean. ``features`` (bool[N, K]), ``modes`` (int[N, T]) and ``reward_weights``
     (float[K, d]) override the defaults, e.g. to seed the chain from an earlier result.
@@ -145,10 +217,11 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
     alpha = _start_value(config.fixed_alpha, config.alpha_prior)
     kappa = _start_value(config.fixed_kappa, config.kappa_prior)
     real = jnp.arange(t)[None, :] < data.lengths[:, None]
+    present = jnp.ones(n, bool) if data.present is None else data.present
     if features is None:
         features = jnp.zeros((n, k), bool).at[:, 0].set(True)
-    features = jnp.asarray(features, bool)
-    if features.shape != (n, k) or not bool(jnp.all(jnp.any(features, axis=1))):
+    features = jnp.asarray(features, bool) & present[:, None]
+    if features.shape != (n, k) or not bool(jnp.all(jnp.any(features, axis=1) | ~present)):
         raise InputError(f"features must be bool[{n}, {k}] with every row non-empty")
     if modes is None:
         modes = jnp.where(real, jnp.argmax(features, axis=1)[:, None], -1)
@@ -161,7 +234,7 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
     elif fit_global_skill:
         weights = weights.at[0].set(global_skill_weights(data, config))
     shape = alpha + kappa * jnp.eye(k)
-    eta = jax.random.gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
+    eta = gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
     table, values = skill_tables(data, weights, config)
     state = NPBRSState(
@@ -176,4 +249,19 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
         kappa=kappa,
         log_joint=jnp.float32(0.0),
     )
-    return state._replace(log_joint=log_joint(state, data, config))
+    return state._replace(log_joint=_collapsed_log_joint(state, data, config))
+
+
+# one compiled program, not one per array operation (compiling those took seconds)
+_collapsed_log_joint = jax.jit(collapsed_log_joint, static_argnames="config")
+
+
+def with_frozen_statistics(data: NPBRSData, state: NPBRSState) -> NPBRSData:
+    """``data`` holding the frozen rows' sufficient statistics (their F and z in ``state``,
+    which no move changes), so that each sweep counts only the free rows. The statistics
+    depend on K_max: compute them again after a re-pad. Padded data always holds them (zero
+    when no real row is frozen), so that its pytree structure does not depend on that."""
+    if data.present is None and not bool(jnp.any(data.frozen)):
+        return data._replace(frozen_modes=None, frozen_steps=None)
+    modes, steps = frozen_statistics(state, data)
+    return data._replace(frozen_modes=modes, frozen_steps=steps)

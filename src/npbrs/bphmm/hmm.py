@@ -1,4 +1,4 @@
-"""Hidden-Markov-model inference for one trajectory: forward filtering, backward sampling.
+"""Hidden-Markov-model inference for trajectories: forward filtering, backward sampling.
 
 The hidden state z_t ∈ {0, …, K−1} is the skill active at time t; K is the padded number of
 skill slots (``K_max``) and a boolean mask ``active[K]`` says which slots belong to the
@@ -7,8 +7,6 @@ trajectory's feature row f_i. The model for one trajectory of ``length`` real st
     p(z_0 = k)               = initial[k]                 (0 unless active[k])
     p(z_t = k | z_{t−1} = j) = transition[j, k]           (0 unless active[j] and active[k])
     log p(a_t | z_t = k)     = log_likelihoods[t, k]      (the emission cache)
-
-and everything is computed in log space with ``logsumexp``.
 
 Conventions shared by every function here:
 
@@ -23,16 +21,28 @@ Conventions shared by every function here:
   negative lengths as 0.
 - **No NaN ever**: an active skill may have −inf likelihood at some step. If *every*
   active skill is impossible at some step (or no slot is active), the log marginal
-  likelihood is −inf and the filtered distribution of that step falls back to uniform over
-  the active slots (likewise in backward sampling when no state can reach z_{t+1}), so that
-  draws stay valid active states and nothing is NaN. Finite inputs never hit the fallback.
+  likelihood is −inf and the filtered probabilities from that step on are 0 (log −inf);
+  backward sampling then falls back to uniform over the active slots (likewise when no
+  state can reach z_{t+1}), so that draws stay valid active states and nothing is NaN.
+  Finite inputs never hit the fallback.
 - Padded steps of a draw hold ``PADDING_STATE = -1``. ``jax.nn.one_hot(-1, K)`` is the
   zero vector, so one-hot statistics of a draw ignore padding without extra masking. A
   trajectory with no active slot gets ``PADDING_STATE`` everywhere.
 
-Single-trajectory functions are batched by ``jax.vmap``; ``forward_filter_batch`` and
-``ffbs_batch`` are the vmapped versions over N trajectories with per-trajectory active
-masks [N, K], transitions [N, K, K], initial distributions [N, K] and lengths [N].
+**Two layers.** The sampler's moves call the *batch-last core*: every array carries the
+batch of B trajectories as its last axis (emission weights float[T, K, B], transition
+probabilities float[K, K, B]), and the K x K matrix-vector product of each step is written
+out as K vector updates. On the CPU that layout is what makes the recursion fast (about
+ten times a ``jax.vmap`` over trajectories of a [K] @ [K, K] product, and a hundred times a
+reduction over a middle or leading axis, which XLA evaluates element by element). The
+public single-trajectory functions (`forward_filter`, `backward_sample`, `ffbs`) and their
+batched forms (`forward_filter_batch`, `ffbs_batch`) validate their inputs and call the
+same core, so the tests against enumeration check the code the sampler runs.
+
+The recursion is the scaled forward algorithm: probabilities renormalised at every step,
+the emissions shifted by their largest active entry before exponentiating (the shift is
+added back to the log normaliser). Backward sampling draws each z_t by inverting the
+cumulative weights with one uniform per step.
 """
 
 from __future__ import annotations
@@ -42,7 +52,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import logsumexp
 
 from npbrs.errors import InputError
 
@@ -57,6 +66,12 @@ __all__ = [
     "forward_filter_batch",
     "ffbs_batch",
     "segment_counts",
+    "emission_weights",
+    "mask_weights",
+    "transition_probabilities",
+    "initial_probabilities",
+    "scaled_forward",
+    "sample_backward",
 ]
 
 PADDING_STATE = -1
@@ -102,6 +117,160 @@ class SegmentCounts(NamedTuple):
     initial_state: jax.Array
 
 
+# --------------------------------------------------------------------------------------------
+# The batch-last core.
+
+
+def _float_dtype(*arrays):
+    dtype = jnp.result_type(*arrays)
+    return dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.result_type(float)
+
+
+def _uniform_over_active(active, dtype):
+    """Probabilities of the uniform distribution over the active slots (axis 0); all 0 if
+    none is active."""
+    count = jnp.sum(active, axis=0)
+    return jnp.where(active, 1.0 / jnp.maximum(count, 1).astype(dtype), jnp.zeros((), dtype))
+
+
+def transition_probabilities(log_transition, active):
+    """float[K, K, B] transition probabilities from log_transition float[K, K, B]: entries
+    that involve an inactive slot (active bool[K, B]) are 0 whatever they held."""
+    both = active[:, None, :] & active[None, :, :]
+    return jnp.where(both, jnp.exp(jnp.where(both, log_transition, 0.0)), 0.0)
+
+
+def initial_probabilities(log_initial, active):
+    """float[K, B] from log_initial float[K, B], 0 on the inactive slots."""
+    return jnp.where(active, jnp.exp(jnp.where(active, log_initial, 0.0)), 0.0)
+
+
+def emission_weights(log_likelihoods, active, lengths, shift_slots=None):
+    """(weights float[T, K, B], shift float[T, B]): the emission probabilities of the
+    recursion, p(a_t | z_t = k) = weights[t, k] exp(shift[t]) for active k, 0 for inactive,
+    from log-likelihoods float[T, B, K] (the layout a gather of rows of the emission table
+    produces: the maximum over slots is then a reduction over the minor axis, and the
+    transposition to the recursion's layout is fused into the exponentials).
+
+    ``shift`` is the largest entry of each step over ``shift_slots`` (bool[K, B]; default the
+    active slots), 0 where all of those are −inf. A caller that evaluates several active
+    sets on the same steps (the flips' rounds) computes the exponentials once with
+    ``shift_slots`` all true and masks them per set (`mask_weights`): float32 then reads an
+    active probability below e^-87 times the step's best slot as 0.
+
+    Padded steps (t >= lengths) get weight 1 on every active slot and shift 0: a step that
+    emits nothing, so the recursion's normaliser there is exactly 1 and it needs no mask.
+    """
+    slots = active if shift_slots is None else shift_slots
+    masked = jnp.where(slots.T[None], log_likelihoods, -jnp.inf)  # [T, B, K]
+    peak = jnp.max(masked, axis=-1)
+    real = jnp.arange(log_likelihoods.shape[0])[:, None] < lengths[None, :]
+    shift = jnp.where(jnp.isfinite(peak) & real, peak, 0.0)
+    weights = jnp.where(real[..., None], jnp.exp(masked - shift[..., None]), 1.0)
+    return mask_weights(jnp.transpose(weights, (0, 2, 1)), active), shift
+
+
+def mask_weights(weights, active):
+    """``weights`` float[T, K, B] with the slots outside ``active`` bool[K, B] set to 0."""
+    return jnp.where(active[None], weights, 0.0)
+
+
+def _push(filtered, transition):
+    """sum_j filtered[j] transition[j, :], batch-last: float[K, B] x float[K, K, B]."""
+    out = filtered[0][None] * transition[0]
+    for j in range(1, transition.shape[0]):
+        out = out + filtered[j][None] * transition[j]
+    return out
+
+
+def _sum_slots(x):
+    """Sum over the leading (slot) axis of float[K, B] (fast on the CPU for 2-d arrays; a
+    3-d reduction over a leading or middle axis is not, hence `_push` is written out)."""
+    return jnp.sum(x, axis=0)
+
+
+def _normalise(joint):
+    """(joint / total, log total) over the slot axis; zeros and −inf when the total is 0."""
+    total = _sum_slots(joint)
+    inverse = jnp.where(total > 0, 1.0 / total, 0.0)
+    return joint * inverse[None], jnp.log(total)
+
+
+def scaled_forward(weights, shift, transition, initial, keep_filtered: bool = True):
+    """The forward recursion over a batch: log marginals and, optionally, the filter.
+
+    Args:
+        weights, shift: from `emission_weights` (float[T, K, B], float[T, B]).
+        transition: float[K, K, B] (`transition_probabilities`), rows normalised over the
+            active slots; initial: float[K, B] (`initial_probabilities`).
+        keep_filtered: also return the filter (the memory of T x K x B floats).
+
+    Returns:
+        (log_marginal float[B], filtered float[T, K, B] or None): filtered probabilities
+        p(z_t | a_{0:t}) at the real steps (padded steps hold the prediction pushed on).
+        Once a step is impossible (every active emission 0) the log marginal is −inf and
+        the filter is 0 from there on.
+    """
+    first, log_first = _normalise(initial * weights[0])
+
+    def step(previous, weights_t):
+        filtered, log_normalizer = _normalise(_push(previous, transition) * weights_t)
+        return filtered, (filtered if keep_filtered else None, log_normalizer)
+
+    _, (filtered, log_normalizers) = jax.lax.scan(step, first, weights[1:])
+    log_marginal = log_first + jnp.sum(log_normalizers, axis=0) + jnp.sum(shift, axis=0)
+    if keep_filtered:
+        filtered = jnp.concatenate([first[None], filtered])
+    return log_marginal, filtered
+
+
+def sample_backward(uniforms, filtered, transition, active, lengths):
+    """Draw z from p(z | a) given the filter: int32[T, B] (``PADDING_STATE`` for t ≥ length).
+
+    z_{length−1} ~ filtered_{length−1}; for t < length − 1,
+    p(z_t = j | z_{t+1}, a) ∝ filtered_t[j] · transition[j, z_{t+1}]; each draw inverts the
+    cumulative weights at ``uniforms[t]`` (float[T, B] in [0, 1)). Where the weights are all
+    0 (observations of probability 0: z_{t+1} unreachable, or an impossible step), the draw
+    falls back to the filter, then to uniform over the active slots.
+    """
+    dtype = filtered.dtype
+    num_slots = filtered.shape[1]
+    uniform = _uniform_over_active(active, dtype)
+
+    def step(next_state, inputs):
+        t, uniform_t, filtered_t = inputs
+        into_next = transition[:, 0]
+        for k in range(1, num_slots):  # column z_{t+1} of the transition, trajectory-wise
+            into_next = jnp.where(next_state[None] == k, transition[:, k], into_next)
+        weights = jnp.where(t == lengths - 1, filtered_t, filtered_t * into_next)
+        total = _sum_slots(weights)
+        weights = jnp.where(total[None] > 0, weights, filtered_t)
+        total = _sum_slots(weights)
+        weights = jnp.where(total[None] > 0, weights, uniform)
+        threshold = uniform_t * _sum_slots(weights)
+        # drawn = #{k : weights[0] + ... + weights[k] <= threshold}, written out over k (a
+        # cumulative sum over the leading axis is slow on the CPU); should rounding put the
+        # threshold on the total, the last slot of positive weight.
+        cumulative = weights[0]
+        drawn = (cumulative <= threshold).astype(jnp.int32)
+        last = jnp.zeros(threshold.shape, jnp.int32)
+        for k in range(1, num_slots):
+            cumulative = cumulative + weights[k]
+            drawn = drawn + (cumulative <= threshold)
+            last = jnp.where(weights[k] > 0, k, last)
+        state = jnp.where(t < lengths, jnp.minimum(drawn, last), PADDING_STATE)
+        return state, state
+
+    start = jnp.full(filtered.shape[2], PADDING_STATE, jnp.int32)
+    steps = jnp.arange(filtered.shape[0])
+    _, states = jax.lax.scan(step, start, (steps, uniforms, filtered), reverse=True)
+    return jnp.where(jnp.any(active, axis=0)[None], states, PADDING_STATE)
+
+
+# --------------------------------------------------------------------------------------------
+# Input checks and the public functions.
+
+
 def _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank: int):
     """Raise ``InputError`` unless the shapes are [*B, T, K], [*B, K, K], [*B, K], [*B, K]."""
     log_likelihoods = jnp.asarray(log_likelihoods)
@@ -131,35 +300,6 @@ def _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_ra
     return log_likelihoods, log_transition, log_initial, active
 
 
-def _float_dtype(*arrays):
-    dtype = jnp.result_type(*arrays)
-    return dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.result_type(float)
-
-
-def _masked_parameters(log_transition, log_initial, active, dtype):
-    """Replace every entry that involves an inactive slot by −inf (no NaN can leak)."""
-    negative_infinity = jnp.array(-jnp.inf, dtype)
-    pair_active = active[:, None] & active[None, :]
-    masked_transition = jnp.where(pair_active, log_transition.astype(dtype), negative_infinity)
-    masked_initial = jnp.where(active, log_initial.astype(dtype), negative_infinity)
-    return masked_transition, masked_initial
-
-
-def _uniform_over_active(active, dtype):
-    """log of the uniform distribution over the active slots; all −inf if none is active."""
-    num_active = jnp.sum(active)
-    log_uniform = -jnp.log(jnp.maximum(num_active, 1).astype(dtype))
-    return jnp.where(active, log_uniform, jnp.array(-jnp.inf, dtype))
-
-
-def _safe_log_normalize(log_weights, fallback):
-    """Normalise ``log_weights`` [K]; return ``fallback`` [K] if their total is 0 (or ∞)."""
-    log_total = logsumexp(log_weights)
-    is_finite = jnp.isfinite(log_total)
-    normalised = log_weights - jnp.where(is_finite, log_total, 0.0)
-    return jnp.where(is_finite, normalised, fallback), log_total
-
-
 def _resolve_length(length, num_timesteps):
     if length is None:
         return jnp.asarray(num_timesteps, jnp.int32)
@@ -171,43 +311,76 @@ def _resolve_length(length, num_timesteps):
     return jnp.clip(length.astype(jnp.int32), 0, num_timesteps)
 
 
-@jax.jit
-def _forward_filter(log_likelihoods, log_transition, log_initial, active, length):
-    # The recursion runs on probabilities rescaled at every step (the scaled forward
-    # algorithm): a K-vector times a K x K matrix instead of a logsumexp over K x K
-    # exponentials, ten times less work at K = 10. The emissions are shifted by their
-    # largest active entry before exponentiating, and the log normaliser adds it back.
+def _resolve_lengths(lengths, num_trajectories, num_timesteps):
+    if lengths is None:
+        return jnp.full((num_trajectories,), num_timesteps, jnp.int32)
+    lengths = jnp.asarray(lengths)
+    if lengths.shape != (num_trajectories,) or not jnp.issubdtype(lengths.dtype, jnp.integer):
+        raise InputError(
+            f"lengths must be integers of shape ({num_trajectories},), got dtype "
+            f"{lengths.dtype} and shape {lengths.shape}"
+        )
+    return jnp.clip(lengths.astype(jnp.int32), 0, num_timesteps)
+
+
+def _batch_last(log_likelihoods, log_transition, log_initial, active, lengths):
+    """[N, T, K], [N, K, K], [N, K], [N, K] -> the core's probabilities, batch last."""
     dtype = _float_dtype(log_likelihoods, log_transition, log_initial)
-    num_timesteps = log_likelihoods.shape[0]
-    log_transition, log_initial = _masked_parameters(log_transition, log_initial, active, dtype)
-    transition, initial = jnp.exp(log_transition), jnp.exp(log_initial)
-    negative_infinity = jnp.array(-jnp.inf, dtype)
-    fallback = jnp.exp(_uniform_over_active(active, dtype))
+    active_bl = active.T
+    weights, shift = emission_weights(
+        jnp.transpose(log_likelihoods.astype(dtype), (1, 0, 2)), active_bl, lengths)
+    transition = transition_probabilities(jnp.transpose(log_transition.astype(dtype), (1, 2, 0)),
+                                          active_bl)
+    initial = initial_probabilities(log_initial.astype(dtype).T, active_bl)
+    return weights, shift, transition, initial, active_bl
 
-    def step(filtered_previous, inputs):
-        t, log_likelihood_t = inputs
-        is_real = t < length
-        # p(z_t | a_{0:t-1}): the prior at t = 0, else the filter pushed through the chain.
-        predicted = jnp.where(t == 0, initial, filtered_previous @ transition)
-        emission = jnp.where(active & is_real, log_likelihood_t.astype(dtype), negative_infinity)
-        peak = jnp.max(emission)
-        shift = jnp.where(jnp.isfinite(peak), peak, jnp.zeros((), dtype))
-        weights = predicted * jnp.exp(emission - shift)
-        total = jnp.sum(weights)
-        possible = (total > 0) & jnp.isfinite(total)
-        filtered = jnp.where(possible, weights / jnp.where(possible, total, 1.0), fallback)
-        log_normalizer = jnp.where(possible, jnp.log(jnp.where(possible, total, 1.0)) + shift,
-                                   negative_infinity)
-        filtered = jnp.where(is_real, filtered, filtered_previous)
-        log_increment = jnp.where(is_real, log_normalizer, jnp.zeros((), dtype))
-        return filtered, (filtered, log_increment)
 
-    timesteps = jnp.arange(num_timesteps)
-    _, (filtered_probs, log_increments) = jax.lax.scan(
-        step, initial, (timesteps, log_likelihoods)
-    )
-    filtered_log_probs = jnp.where(active, jnp.log(filtered_probs), negative_infinity)
-    return FilterResult(jnp.sum(log_increments), filtered_log_probs)
+def _log_filtered(filtered, active_bl, initial, lengths):
+    """The public filter: [T, K, B] probabilities -> [B, T, K] log-probabilities, −inf on
+    inactive slots, padded steps repeating the last real one (``initial`` at length 0)."""
+    steps = jnp.arange(filtered.shape[0])[:, None]
+    last = jnp.take_along_axis(filtered, jnp.maximum(lengths - 1, 0)[None, None], axis=0)
+    last = jnp.where(lengths[None] > 0, last, initial[None])
+    filtered = jnp.where((steps < lengths[None])[:, None], filtered, last)
+    log = jnp.where(active_bl[None] & (filtered > 0), jnp.log(jnp.where(filtered > 0, filtered,
+                                                                         1.0)), -jnp.inf)
+    return jnp.transpose(log, (2, 0, 1))
+
+
+@jax.jit
+def _filter_batch(log_likelihoods, log_transition, log_initial, active, lengths):
+    weights, shift, transition, initial, active_bl = _batch_last(
+        log_likelihoods, log_transition, log_initial, active, lengths)
+    log_marginal, filtered = scaled_forward(weights, shift, transition, initial)
+    return FilterResult(log_marginal, _log_filtered(filtered, active_bl, initial, lengths))
+
+
+def _uniforms(keys, num_timesteps, dtype):
+    """float[T, B]: trajectory b's uniforms from its own key (so a batch draws what the
+    single-trajectory calls with the same keys draw)."""
+    return jax.vmap(lambda key: jax.random.uniform(key, (num_timesteps,), dtype))(keys).T
+
+
+@jax.jit
+def _sample_batch(keys, filtered_log_probs, log_transition, active, lengths):
+    dtype = _float_dtype(filtered_log_probs, log_transition)
+    active_bl = active.T
+    filtered = jnp.transpose(jnp.where(active[:, None, :], jnp.exp(filtered_log_probs.astype(
+        dtype)), 0.0), (1, 2, 0))
+    transition = transition_probabilities(jnp.transpose(log_transition.astype(dtype), (1, 2, 0)),
+                                          active_bl)
+    uniforms = _uniforms(keys, filtered.shape[0], dtype)
+    return sample_backward(uniforms, filtered, transition, active_bl, lengths).T
+
+
+@jax.jit
+def _ffbs_batch(keys, log_likelihoods, log_transition, log_initial, active, lengths):
+    weights, shift, transition, initial, active_bl = _batch_last(
+        log_likelihoods, log_transition, log_initial, active, lengths)
+    log_marginal, filtered = scaled_forward(weights, shift, transition, initial)
+    uniforms = _uniforms(keys, weights.shape[0], weights.dtype)
+    states = sample_backward(uniforms, filtered, transition, active_bl, lengths)
+    return PosteriorSample(states.T, log_marginal)
 
 
 def forward_filter(
@@ -217,14 +390,16 @@ def forward_filter(
     active: jax.Array,
     length: jax.Array | int | None = None,
 ) -> FilterResult:
-    """Forward algorithm in log space for one (possibly padded) trajectory.
+    """Forward algorithm for one (possibly padded) trajectory.
 
     With predicted_0 = log_initial and, for t ≥ 1,
     predicted_t[k] = logsumexp_j(filtered_{t−1}[j] + log_transition[j, k]):
 
         c_t           = logsumexp_k(predicted_t[k] + log_likelihoods[t, k])
         filtered_t[k] = predicted_t[k] + log_likelihoods[t, k] − c_t
-        log p(a_{0:length−1}) = Σ_{t < length} c_t.
+        log p(a_{0:length−1}) = Σ_{t < length} c_t
+
+    (computed on rescaled probabilities, see the module docstring).
 
     Args:
         log_likelihoods: float[T, K] — log p(a_t | s_t, z_t = k).
@@ -238,40 +413,8 @@ def forward_filter(
     """
     arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=0)
     length = _resolve_length(length, arrays[0].shape[0])
-    return _forward_filter(*arrays, length)
-
-
-@jax.jit
-def _backward_sample(key, filtered_log_probs, log_transition, active, length):
-    dtype = filtered_log_probs.dtype
-    num_timesteps = filtered_log_probs.shape[0]
-    log_transition, _ = _masked_parameters(
-        log_transition, jnp.zeros(active.shape, dtype), active, dtype
-    )
-    fallback = _uniform_over_active(active, dtype)
-    # Gumbel-max sampling: argmax_j(log_weights[j] + G_j) ~ Categorical(softmax(log_weights)).
-    gumbel_noise = jax.random.gumbel(key, filtered_log_probs.shape, dtype)
-
-    def step(next_state, inputs):
-        t, gumbel_t, filtered_t = inputs
-        filtered_t = jnp.where(active, filtered_t, jnp.array(-jnp.inf, dtype))
-        # p(z_t | z_{t+1}, a_{0:t}) ∝ filtered_t[j] · π[j, z_{t+1}]; the last real step
-        # samples from the filter itself.
-        is_last = t == length - 1
-        into_next = log_transition[:, jnp.maximum(next_state, 0)]
-        log_weights = jnp.where(is_last, filtered_t, filtered_t + into_next)
-        # If z_{t+1} cannot be reached from any state (only possible when the observations
-        # have probability 0), fall back to the filter, then to uniform over the active.
-        log_weights, _ = _safe_log_normalize(
-            log_weights, _safe_log_normalize(filtered_t, fallback)[0]
-        )
-        drawn = jnp.argmax(log_weights + gumbel_t).astype(jnp.int32)
-        state = jnp.where(t < length, drawn, jnp.int32(PADDING_STATE))
-        return state, state
-
-    inputs = (jnp.arange(num_timesteps), gumbel_noise, filtered_log_probs)
-    _, states = jax.lax.scan(step, jnp.int32(PADDING_STATE), inputs, reverse=True)
-    return jnp.where(jnp.any(active), states, jnp.int32(PADDING_STATE))
+    result = _filter_batch(*(x[None] for x in arrays), length[None])
+    return FilterResult(result.log_marginal_likelihood[0], result.filtered_log_probs[0])
 
 
 def backward_sample(
@@ -306,7 +449,8 @@ def backward_sample(
         filtered_log_probs, log_transition, jnp.zeros(num_states), active, batch_rank=0
     )
     length = _resolve_length(length, num_timesteps)
-    return _backward_sample(key, arrays[0], arrays[1], arrays[3], length)
+    return _sample_batch(key[None], arrays[0][None], arrays[1][None], arrays[3][None],
+                         length[None])[0]
 
 
 def ffbs(
@@ -330,21 +474,10 @@ def ffbs(
     Returns:
         ``PosteriorSample(states int32[T], log_marginal_likelihood float[])``.
     """
-    filter_result = forward_filter(log_likelihoods, log_transition, log_initial, active, length)
-    states = backward_sample(key, filter_result.filtered_log_probs, log_transition, active, length)
-    return PosteriorSample(states, filter_result.log_marginal_likelihood)
-
-
-def _resolve_lengths(lengths, num_trajectories, num_timesteps):
-    if lengths is None:
-        return jnp.full((num_trajectories,), num_timesteps, jnp.int32)
-    lengths = jnp.asarray(lengths)
-    if lengths.shape != (num_trajectories,) or not jnp.issubdtype(lengths.dtype, jnp.integer):
-        raise InputError(
-            f"lengths must be integers of shape ({num_trajectories},), got dtype "
-            f"{lengths.dtype} and shape {lengths.shape}"
-        )
-    return jnp.clip(lengths.astype(jnp.int32), 0, num_timesteps)
+    arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=0)
+    length = _resolve_length(length, arrays[0].shape[0])
+    draw = _ffbs_batch(key[None], *(x[None] for x in arrays), length[None])
+    return PosteriorSample(draw.states[0], draw.log_marginal_likelihood[0])
 
 
 def forward_filter_batch(
@@ -369,7 +502,7 @@ def forward_filter_batch(
     arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=1)
     num_trajectories, num_timesteps, _ = arrays[0].shape
     lengths = _resolve_lengths(lengths, num_trajectories, num_timesteps)
-    return jax.vmap(_forward_filter)(*arrays, lengths)
+    return _filter_batch(*arrays, lengths)
 
 
 def ffbs_batch(
@@ -396,19 +529,7 @@ def ffbs_batch(
     arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=1)
     num_trajectories, num_timesteps, _ = arrays[0].shape
     lengths = _resolve_lengths(lengths, num_trajectories, num_timesteps)
-    log_likelihoods, log_transition, log_initial, active = arrays
-
-    def one(key_i, log_likelihoods_i, log_transition_i, log_initial_i, active_i, length_i):
-        filter_result = _forward_filter(
-            log_likelihoods_i, log_transition_i, log_initial_i, active_i, length_i
-        )
-        states = _backward_sample(
-            key_i, filter_result.filtered_log_probs, log_transition_i, active_i, length_i
-        )
-        return PosteriorSample(states, filter_result.log_marginal_likelihood)
-
-    keys = jax.random.split(key, num_trajectories)
-    return jax.vmap(one)(keys, log_likelihoods, log_transition, log_initial, active, lengths)
+    return _ffbs_batch(jax.random.split(key, num_trajectories), *arrays, lengths)
 
 
 @functools.partial(jax.jit, static_argnames="num_states")

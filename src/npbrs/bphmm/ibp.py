@@ -133,38 +133,42 @@ def _float(*values):
     return jnp.result_type(*values, float)
 
 
-@functools.partial(jax.jit, static_argnames="num_rows")
-def ibp_harmonic_sum(concentration, num_rows: int) -> jax.Array:
+def ibp_harmonic_sum(concentration, num_rows, max_rows: int | None = None) -> jax.Array:
     """H = Σ_{n=1..N} c / (c + n − 1): E[K⁺] = γH; the rate term of γ's Gamma Gibbs update.
 
     Args:
         concentration: float[...] — c > 0.
-        num_rows: N (static).
+        num_rows: N: a static int, or a traced one with ``max_rows`` (static) >= N.
 
     Returns:
         float[...].
     """
     concentration = jnp.asarray(concentration, _float(concentration))
-    customers = jnp.arange(num_rows, dtype=concentration.dtype)
+    length = num_rows if max_rows is None else max_rows
+    customers = jnp.arange(length, dtype=concentration.dtype)
     terms = concentration[..., None] / (concentration[..., None] + customers)
+    if max_rows is not None:
+        terms = jnp.where(jnp.arange(length) < num_rows, terms, 0.0)
     return jnp.sum(terms, axis=-1)
 
 
 @jax.jit
-def ibp_log_prob(features, mass, concentration) -> jax.Array:
+def ibp_log_prob(features, mass, concentration, num_rows=None) -> jax.Array:
     """Slot-labelled two-parameter IBP log density of DESIGN §7 (unnormalised under truncation).
 
     log p(F) = K⁺ log(γc) − γH + Σ_{k: m_k>0} [lgamma(m_k) + lgamma(N − m_k + c) − lgamma(N + c)]
                + lgamma(K_max − K⁺ + 1) − lgamma(K_max + 1).
 
     Summed over all binary matrices this is P(K⁺ ≤ K_max) = exp(``ibp_truncated_log_normalizer``);
-    subtract that for the exactly normalised truncated density. Jit-able; N and K_max are
-    taken from the shape of ``features``.
+    subtract that for the exactly normalised truncated density. Jit-able; K_max is taken
+    from the shape of ``features``, and so is N unless ``num_rows`` is given.
 
     Args:
         features: bool/int/float[..., N, K_max] — a binary matrix (entries 0/1).
         mass: float[...] — γ > 0, broadcast against the leading dimensions of ``features``.
         concentration: float[...] — c > 0, likewise.
+        num_rows: N, if the matrix has more rows than that (padding rows, all 0, that are
+            not customers of the buffet); int, possibly traced.
 
     Returns:
         float[...] — log p(F).
@@ -172,7 +176,8 @@ def ibp_log_prob(features, mass, concentration) -> jax.Array:
     features = jnp.asarray(features)
     if features.ndim < 2:
         raise InputError(f"features must have shape [..., N, K_max], got {features.shape}")
-    num_rows, max_features = features.shape[-2:]
+    max_rows, max_features = features.shape[-2:]
+    num_rows = max_rows if num_rows is None else num_rows
     dtype = _float(mass, concentration)
     mass = jnp.asarray(mass, dtype)
     concentration = jnp.asarray(concentration, dtype)
@@ -187,7 +192,7 @@ def ibp_log_prob(features, mass, concentration) -> jax.Array:
     column_sum = jnp.sum(jnp.where(is_active, column_terms, 0.0), axis=-1)
     return (
         num_active * jnp.log(mass * concentration)
-        - mass * ibp_harmonic_sum(concentration, num_rows)
+        - mass * ibp_harmonic_sum(concentration, num_rows, max_rows)
         + column_sum
         + gammaln(max_features - num_active + 1.0)
         - gammaln(max_features + 1.0)

@@ -45,14 +45,15 @@ __all__ = [
 
 class KernelState(NamedTuple):
     """draw: the collected sample (dict); info: the sweep's `SweepInfo`; chain: the state;
-    best: the post-warmup state of highest `collapsed_log_joint` so far (``best_score``);
-    iteration: sweeps done."""
+    best: the post-warmup state of highest `collapsed_log_joint` so far (``best_score``),
+    reached by sweep ``best_iteration`` (1-based, warmup included); iteration: sweeps done."""
 
     draw: dict
     info: SweepInfo
     chain: NPBRSState
     best: NPBRSState
     best_score: jax.Array
+    best_iteration: jax.Array
     iteration: jax.Array
     rng_key: jax.Array
 
@@ -74,13 +75,14 @@ def confusion_counts(modes, reference_modes, num_skills: int, num_reference: int
 
 def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                 record_latents: bool = True, reference_modes=None, num_reference: int = 0) -> dict:
-    """What one draw records: the log joint with eta integrated out (`collapsed_log_joint`), K+,
+    """What one draw records: the state's log joint (eta integrated out, `collapsed_log_joint`:
+    a sweep leaves it in ``state.log_joint``), K+,
     skills and segments per trajectory, hyperparameters; F, z and w when
     ``record_latents``; the confusion counts against ``reference_modes`` (int[N, T], values
     < ``num_reference``) when given."""
     active = jnp.any(state.features, axis=0)
     fields = {
-        "log_joint": collapsed_log_joint(state, data, config),
+        "log_joint": state.log_joint,
         "num_skills": jnp.sum(active).astype(jnp.int32),
         "skills_per_trajectory": jnp.sum(state.features, axis=1).astype(jnp.int32),
         "segments_per_trajectory": segments_per_trajectory(state.modes, data.lengths),
@@ -98,6 +100,15 @@ def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "num_reference"))
+def _start(chain: NPBRSState, data: NPBRSData, config: NPBRSConfig, record_latents: bool,
+           reference_modes, num_reference: int):
+    """A chain's starting state with its recorded log joint, and its draw (one program)."""
+    chain = chain._replace(log_joint=collapsed_log_joint(chain, data, config))
+    return chain, draw_fields(chain, data, config, record_latents, reference_modes,
+                              num_reference)
+
+
+@partial(jax.jit, static_argnames=("config", "record_latents", "num_reference"))
 def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_warmup,
           record_latents: bool, reference_modes, num_reference: int):
     """One sweep of one chain, with the draw's fields and the best-state bookkeeping."""
@@ -111,7 +122,8 @@ def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_wa
     )
     best = jax.tree.map(lambda new, old: jnp.where(better, new, old), chain, state.best)
     best_score = jnp.where(better, score, state.best_score)
-    return KernelState(draw, info, chain, best, best_score, iteration, rng_key)
+    best_iteration = jnp.where(better, iteration, state.best_iteration)
+    return KernelState(draw, info, chain, best, best_score, best_iteration, iteration, rng_key)
 
 
 class NPBRSKernel(MCMCKernel):
@@ -176,9 +188,10 @@ class NPBRSKernel(MCMCKernel):
         self._num_warmup = int(num_warmup)
         info = SweepInfo(jnp.zeros(len(MOVES), jnp.int32), jnp.zeros(len(MOVES), jnp.int32),
                          jnp.int32(0))
-        draw = draw_fields(chain, self.data, self.config, self.record_latents,
-                           self.reference_modes, self.num_reference)
-        return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0), key_run)
+        chain, draw = _start(chain, self.data, self.config, self.record_latents,
+                             self.reference_modes, self.num_reference)
+        return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0),
+                           jnp.int32(0), key_run)
 
     def sample(self, state: KernelState, model_args, model_kwargs) -> KernelState:
         return kernel_step(state, self.data, self.config, self._num_warmup, self.record_latents,

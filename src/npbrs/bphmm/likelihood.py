@@ -14,11 +14,18 @@ check the two agree.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln, logsumexp
 
-from npbrs.bphmm.hmm import forward_filter, segment_counts
+from npbrs.bphmm.hmm import (
+    emission_weights,
+    forward_filter,
+    mask_weights,
+    scaled_forward,
+)
 from npbrs.bphmm.ibp import ibp_log_prob
 from npbrs.bphmm.state import GammaPrior, NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.irl.maxent import log_policies, log_policies_and_values
@@ -28,6 +35,10 @@ __all__ = [
     "log_transition_matrix",
     "log_initial_distribution",
     "trajectory_log_marginal",
+    "rows_log_likelihoods",
+    "rows_transitions",
+    "rows_initial",
+    "rows_log_marginals",
     "skill_log_policies",
     "skill_tables",
     "gamma_log_density",
@@ -38,6 +49,16 @@ __all__ = [
     "hyperparameters_log_prior",
     "log_joint",
     "modes_log_marginal",
+    "transition_counts",
+    "ModeStatistics",
+    "mode_statistics",
+    "add_mode_statistics",
+    "mode_statistics_log_marginal",
+    "mode_statistics_log_ratio",
+    "step_counts",
+    "SweepStatistics",
+    "frozen_statistics",
+    "sweep_statistics",
     "collapsed_log_joint",
 ]
 
@@ -82,6 +103,49 @@ def trajectory_log_marginal(log_likelihoods, transition_weights, active, length)
         active,
         length,
     ).log_marginal_likelihood
+
+
+def rows_log_likelihoods(log_policy_table, states, actions) -> jax.Array:
+    """float[T, B, K]: log pi_k(a_t | s_t) of B trajectories, time-major (the input layout of
+    the HMM core's `npbrs.bphmm.hmm.emission_weights`); ``states`` int[B, T + 1],
+    ``actions`` int[B, T]. One gather of table rows with time-major indices."""
+    num_states, num_actions, num_skills = log_policy_table.shape
+    rows = log_policy_table.reshape(num_states * num_actions, num_skills)
+    return rows[(states[:, :-1] * num_actions + actions).T]
+
+
+def rows_transitions(transition_weights, active) -> jax.Array:
+    """float[K, K, B]: pi[j, k] = eta[j, k] / sum_{k' active} eta[j, k'] for j, k active, 0
+    elsewhere, of B trajectories (``transition_weights`` float[B, K, K], ``active``
+    bool[K, B])."""
+    eta = jnp.transpose(transition_weights, (1, 2, 0))  # [K, K, B]
+    both = active[:, None, :] & active[None, :, :]
+    eta = jnp.where(both, eta, 0.0)
+    row_sums = eta[:, 0]
+    for k in range(1, eta.shape[1]):  # a reduction over a middle axis is slow on the CPU
+        row_sums = row_sums + eta[:, k]
+    return eta / jnp.where(row_sums > 0, row_sums, 1.0)[:, None, :]
+
+
+def rows_initial(active) -> jax.Array:
+    """float[K, B]: z_0 uniform over each trajectory's active slots (bool[K, B])."""
+    count = jnp.sum(active, axis=0)
+    return jnp.where(active, 1.0 / jnp.maximum(count, 1).astype(jnp.float32), 0.0)
+
+
+def rows_log_marginals(log_likelihoods, transitions, active, lengths, weights=None,
+                       shift=None) -> jax.Array:
+    """float[B]: log p(a_i | s_i, f_i, eta_i, w) with the modes summed out, for B
+    trajectories at once (batch last: `rows_log_likelihoods`, `rows_transitions`, active
+    bool[K, B], lengths int[B]); z_i0 is uniform on f_i. ``weights``, ``shift``: emission
+    weights already exponentiated over all slots (`npbrs.bphmm.hmm.emission_weights` with
+    every slot in ``shift_slots``), masked here to ``active``."""
+    if weights is None:
+        weights, shift = emission_weights(log_likelihoods, active, lengths)
+    else:
+        weights = mask_weights(weights, active)
+    return scaled_forward(weights, shift, transitions, rows_initial(active),
+                          keep_filtered=False)[0]
 
 
 def gamma_log_density(value, shape, rate):
@@ -154,44 +218,207 @@ def log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Ar
     )
 
 
-def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
-    """log p(z | F, alpha, kappa) with the transition weights integrated out (the
-    Dirichlet-multinomial of the module docstring; the uniform first mode included)."""
+def transition_counts(modes, lengths, num_skills: int) -> jax.Array:
+    """float[N, K, K]: N_ijk = #{t : t + 1 < length_i, z_it = j, z_i,t+1 = k} (one scatter-add
+    for all rows)."""
+    num_rows, num_steps = modes.shape
+    pair = (jnp.arange(num_steps - 1)[None, :] + 1) < lengths[:, None]
+    flat = jnp.clip(modes[:, :-1], 0) * num_skills + jnp.clip(modes[:, 1:], 0)
+    flat = flat + (jnp.arange(num_rows) * num_skills * num_skills)[:, None]
+    counts = jnp.bincount(flat.ravel(), weights=pair.ravel().astype(jnp.float32),
+                          length=num_rows * num_skills * num_skills)
+    return counts.reshape(num_rows, num_skills, num_skills)
+
+
+class ModeStatistics(NamedTuple):
+    """What log p(z | F, alpha, kappa) (eta integrated out) depends on, for a set of rows;
+    additive over rows, so the frozen rows' part is computed once per run.
+
+    With n_ijk the transition counts of z_i and a_jk = alpha + kappa [j = k] (see
+    `modes_log_marginal`):
+
+    Attributes:
+        rows: float[K + 1, L], rows[f, n] = #{(i, j) : j in f_i, |f_i| = f, n_ij. = n}.
+        diagonal: float[L], #{(i, j) : j in f_i, n_ijj = n}.
+        off_diagonal: float[L], #{(i, j, k) : j != k both in f_i, n_ijk = n}.
+        log_row_sizes: float[], sum of log |f_i| over the rows with a real step.
+
+    L (the bins of n) is at least the longest trajectory.
+    """
+
+    rows: jax.Array
+    diagonal: jax.Array
+    off_diagonal: jax.Array
+    log_row_sizes: jax.Array
+
+
+def mode_statistics(counts, features, lengths, num_bins: int) -> ModeStatistics:
+    """`ModeStatistics` of rows with transition counts float[N, K, K] (`transition_counts`),
+    feature rows bool[N, K] and lengths int[N]; ``num_bins`` > the largest count."""
     num_skills = features.shape[1]
-    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
-        modes, lengths, num_skills
-    ).transition_counts.astype(jnp.float32)  # [N, K, K]
     both = features[:, :, None] & features[:, None, :]
-    prior = alpha + kappa * jnp.eye(num_skills, dtype=jnp.float32)  # [K, K]
-    a = jnp.where(both, prior, 1.0)  # 1.0 keeps gammaln finite where masked
-    n = jnp.where(both, counts, 0.0)
-    row_a = jnp.where(features, jnp.sum(jnp.where(both, a, 0.0), axis=2), 1.0)
-    row_n = jnp.sum(n, axis=2)
-    rows = gammaln(row_a) - gammaln(row_a + row_n) + jnp.sum(
-        jnp.where(both, gammaln(a + n) - gammaln(a), 0.0), axis=2
-    )
-    first = -jnp.log(jnp.sum(features, axis=1).astype(jnp.float32))  # z_i0 uniform on f_i
-    return jnp.sum(jnp.where(features, rows, 0.0)) + jnp.sum(jnp.where(lengths > 0, first, 0.0))
+    counts = jnp.where(both, counts, 0.0).astype(jnp.int32)
+    diagonal_mask = jnp.eye(num_skills, dtype=bool)[None]
+    size = jnp.sum(features, axis=1)  # [N]
+    out_of_row = jnp.sum(counts, axis=2)  # n_ij., [N, K]
+    rows = jnp.bincount((size[:, None] * num_bins + out_of_row).ravel(),
+                        weights=features.ravel().astype(jnp.float32),
+                        length=(num_skills + 1) * num_bins).reshape(num_skills + 1, num_bins)
+    diagonal = jnp.bincount(jnp.diagonal(counts, axis1=1, axis2=2).ravel(),
+                            weights=features.ravel().astype(jnp.float32), length=num_bins)
+    off = (both & ~diagonal_mask).ravel().astype(jnp.float32)
+    off_diagonal = jnp.bincount(counts.ravel(), weights=off, length=num_bins)
+    real = lengths > 0
+    log_sizes = jnp.sum(jnp.where(real & (size > 0),
+                                  jnp.log(jnp.maximum(size, 1).astype(jnp.float32)), 0.0))
+    return ModeStatistics(rows, diagonal, off_diagonal, log_sizes)
 
 
-def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Array:
+def add_mode_statistics(a: ModeStatistics, b: ModeStatistics) -> ModeStatistics:
+    return ModeStatistics(*(x + y for x, y in zip(a, b, strict=True)))
+
+
+def _rising_log(a, num_bins: int):
+    """float[..., L]: log Gamma(a + n) - log Gamma(a) = sum_{m < n} log(a + m), n = 0..L-1."""
+    steps = jnp.log(a[..., None] + jnp.arange(num_bins - 1, dtype=jnp.float32))
+    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)],
+                           axis=-1)
+
+
+def _rising_log_ratio(a, a_new, num_bins: int):
+    """float[..., L]: [log Gamma(a' + n) - log Gamma(a')] - [log Gamma(a + n) - log Gamma(a)]
+    = sum_{m < n} log1p((a' - a) / (a + m)), accurate when a' is near a."""
+    m = jnp.arange(num_bins - 1, dtype=jnp.float32)
+    steps = jnp.log1p((a_new - a)[..., None] / (a[..., None] + m))
+    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)],
+                           axis=-1)
+
+
+def _row_sizes(statistics: ModeStatistics):
+    return jnp.arange(statistics.rows.shape[0], dtype=jnp.float32)
+
+
+def mode_statistics_log_marginal(statistics: ModeStatistics, alpha, kappa) -> jax.Array:
+    """log p(z | F, alpha, kappa) with eta integrated out, from `ModeStatistics`."""
+    num_bins = statistics.diagonal.shape[0]
+    row_prior = _row_sizes(statistics) * alpha + kappa  # A = |f| alpha + kappa, [K + 1]
+    return (-jnp.sum(statistics.rows * _rising_log(row_prior, num_bins))
+            + jnp.sum(statistics.diagonal * _rising_log(alpha + kappa, num_bins))
+            + jnp.sum(statistics.off_diagonal * _rising_log(alpha, num_bins))
+            - statistics.log_row_sizes)
+
+
+def mode_statistics_log_ratio(statistics: ModeStatistics, alpha, kappa, alpha_new,
+                              kappa_new) -> jax.Array:
+    """log p(z | F, alpha', kappa') - log p(z | F, alpha, kappa), summed term by term as
+    log1p of small numbers (a difference of two float32 sums of tens of thousands of terms
+    would lose the few nats an MH step needs)."""
+    num_bins = statistics.diagonal.shape[0]
+    sizes = _row_sizes(statistics)
+    return (-jnp.sum(statistics.rows * _rising_log_ratio(sizes * alpha + kappa,
+                                                          sizes * alpha_new + kappa_new,
+                                                          num_bins))
+            + jnp.sum(statistics.diagonal * _rising_log_ratio(alpha + kappa,
+                                                              alpha_new + kappa_new,
+                                                              num_bins))
+            + jnp.sum(statistics.off_diagonal * _rising_log_ratio(alpha, alpha_new, num_bins)))
+
+
+def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
+    """log p(z | F, alpha, kappa) with the transition weights integrated out: per row i and
+    j in f_i a Dirichlet-multinomial,
+
+        Gamma(A_i) / Gamma(A_i + n_ij.) prod_{k in f_i} Gamma(a_jk + n_ijk) / Gamma(a_jk),
+
+    a_jk = alpha + kappa [j = k], A_i = |f_i| alpha + kappa, times 1 / |f_i| for the uniform
+    first mode (computed through `ModeStatistics`)."""
+    counts = transition_counts(modes, lengths, features.shape[1])
+    statistics = mode_statistics(counts, features, lengths, modes.shape[1] + 1)
+    return mode_statistics_log_marginal(statistics, alpha, kappa)
+
+
+def step_counts(states, actions, lengths, modes, num_states: int, num_actions: int,
+                num_skills: int) -> jax.Array:
+    """float[S, A, K]: how often skill k took action a in state s over the real steps of the
+    rows ``states`` int[B, T + 1], ``actions`` int[B, T], ``modes`` int[B, T] (a step with
+    mode -1 belongs to no skill)."""
+    real = (jnp.arange(actions.shape[1])[None, :] < lengths[:, None]) & (modes >= 0)
+    flat = (states[:, :-1] * num_actions + actions) * num_skills + jnp.clip(modes, 0)
+    table = jnp.bincount(flat.ravel(), weights=real.ravel().astype(jnp.float32),
+                         length=num_states * num_actions * num_skills)
+    return table.reshape(num_states, num_actions, num_skills)
+
+
+class SweepStatistics(NamedTuple):
+    """Sufficient statistics of the modes, computed once after they are drawn and shared by
+    the moves that follow them in a sweep (and by the recorded log joint).
+
+    Attributes:
+        transition_counts: float[N_free, K, K] of the free rows (`NPBRSData.free_rows`).
+        modes: `ModeStatistics` of every row.
+        step_counts: float[S, A, K] of every row (`step_counts`).
+    """
+
+    transition_counts: jax.Array
+    modes: ModeStatistics
+    step_counts: jax.Array
+
+
+def frozen_statistics(state: NPBRSState, data: NPBRSData) -> tuple[ModeStatistics, jax.Array]:
+    """(`ModeStatistics`, step counts float[S, A, K]) of the frozen rows, which no move
+    changes: `segment` stores them in `NPBRSData` (``frozen_modes``, ``frozen_steps``) so
+    that a sweep only counts the free rows."""
+    num_skills = state.features.shape[1]
+    lengths = jnp.where(data.frozen, data.lengths, 0)
+    features = state.features & data.frozen[:, None]
+    counts = transition_counts(state.modes, lengths, num_skills)
+    modes = mode_statistics(counts, features, lengths, data.max_length + 1)
+    steps = step_counts(data.states, data.actions, lengths, state.modes, data.mdp.num_states,
+                        data.mdp.num_actions, num_skills)
+    return modes, steps
+
+
+def sweep_statistics(state: NPBRSState, data: NPBRSData) -> SweepStatistics:
+    """`SweepStatistics` of ``state``: the free rows counted now, the frozen ones taken from
+    ``data`` when it holds them (else counted too)."""
+    num_skills = state.features.shape[1]
+    rows = data.free_rows
+    lengths = data.lengths[rows]
+    counts = transition_counts(state.modes[rows], lengths, num_skills)
+    modes = mode_statistics(counts, state.features[rows], lengths, data.max_length + 1)
+    steps = step_counts(data.states[rows], data.actions[rows], lengths, state.modes[rows],
+                        data.mdp.num_states, data.mdp.num_actions, num_skills)
+    if rows.shape[0] == data.states.shape[0]:  # no frozen row
+        return SweepStatistics(counts, modes, steps)
+    if data.frozen_modes is None:
+        frozen_modes, frozen_steps = frozen_statistics(state, data)
+    else:
+        frozen_modes, frozen_steps = data.frozen_modes, data.frozen_steps
+    return SweepStatistics(counts, add_mode_statistics(modes, frozen_modes),
+                           steps + frozen_steps)
+
+
+def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                        statistics: SweepStatistics | None = None) -> jax.Array:
     """log p(F, z, used w, hyperparameters, actions | states) with the transition weights
     integrated out (`modes_log_marginal`) and the product-space padding left out.
 
     This is what the sampler records and what picks the chosen state. The joint with the
     transition weights is a poor score: eta is a nuisance whose density is unbounded when
     alpha < 1 (a Gamma(alpha) density at 0), so near-zero draws of rarely used switches
-    would outweigh the fit to the data.
+    would outweigh the fit to the data. ``statistics`` (`sweep_statistics` of this state)
+    saves counting the modes again.
     """
+    if statistics is None:
+        statistics = sweep_statistics(state, data)
     used = jnp.any(state.features, axis=0)
     per_slot = jax.vmap(reward_weights_log_prior, in_axes=(0, None))(
         state.reward_weights, config.reward_prior_std)
     weights_prior = jnp.sum(jnp.where(used, per_slot, 0.0))
     return (
         hyperparameters_log_prior(state.mass, state.alpha, state.kappa, config)
-        + ibp_log_prob(state.features, state.mass, config.concentration)
+        + ibp_log_prob(state.features, state.mass, config.concentration, data.num_present)
         + weights_prior
-        + modes_log_marginal(state.modes, state.features, data.lengths, state.alpha,
-                             state.kappa)
-        + jnp.sum(emissions_log_likelihood(state.log_policies, data, state.modes))
+        + mode_statistics_log_marginal(statistics.modes, state.alpha, state.kappa)
+        + jnp.sum(statistics.step_counts * state.log_policies)
     )

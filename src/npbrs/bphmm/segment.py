@@ -28,7 +28,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from npbrs.bphmm.chains import CHAIN_METHODS, init_chains, run_chains
-from npbrs.bphmm.data import global_skill_weights, initial_state, prepare_data
+from npbrs.bphmm.convergence import ESS_MIN, RHAT_MAX, check_convergence_settings, convergence
+from npbrs.bphmm.data import initial_state, prepare_data, with_frozen_statistics
 from npbrs.bphmm.kernel import NPBRSKernel
 from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
@@ -311,6 +312,10 @@ def segment(
     max_skills_limit: int | None = None,
     domain: dict | None = None,
     iterative_start: str = "new-skill",
+    until_rhat: float | None = None,
+    max_sweeps: int | None = None,
+    min_ess: float = ESS_MIN,
+    padded_shape: tuple[int, int] | None = None,
 ) -> SegmentationResult:
     """Segment demonstrations into skills with NPBRS.
 
@@ -343,6 +348,20 @@ def segment(
             with few sweeps the start decides much: from "known-skills" a new task's
             behaviour is absorbed into an old skill, whose reward the shared update then
             bends towards it.
+        until_rhat, max_sweeps, min_ess: run-until-converged mode when ``until_rhat`` is
+            given (in (1, 2]): after the warmup, blocks of ``block_size`` sweeps until
+            R-hat(log joint) and R-hat(K+) are at most ``until_rhat`` and both bulk ESS at
+            least ``min_ess`` on the last half of the sweeps (at least ``num_samples`` of
+            them), or until ``max_sweeps`` sweeps per chain (warmup included, required).
+            The first half is discarded as warmup (`npbrs.bphmm.convergence`).
+        padded_shape: (rows, steps): pad the data (`npbrs.bphmm.data.pad_data`) so that runs
+            on data sets up to that size reuse one compiled sweep (a curriculum pads every
+            task to its last task's size). The result has no padding.
+
+    ``result.run`` records the kept draws (``num_warmup`` discarded, ``num_samples`` kept per
+    chain), R-hat and bulk ESS of the log joint and K+ (``rhat_log_joint``, ...), whether
+    they pass (``converged``: R-hat <= ``until_rhat``, or 1.05 for a fixed-length run, and
+    ESS >= ``min_ess``), the chosen state's chain and sweep, and the compile seconds.
 
     Ctrl-C during sampling returns the draws of the blocks finished so far (marked
     ``run["interrupted"]``); during the warmup, or before any draw, it re-raises
@@ -357,6 +376,8 @@ def segment(
     if int(block_size) < 1:
         raise InputError(f"block_size must be a positive integer, got {block_size}")
     check_choice("iterative_start", iterative_start, ITERATIVE_STARTS)
+    check_convergence_settings(until_rhat, max_sweeps, min_ess, num_warmup, num_samples,
+                               num_chains)
     check_choice("chain_method", chain_method, CHAIN_METHODS)
     if previous is not None:
         if previous_trajectories is None:
@@ -396,11 +417,21 @@ def segment(
     else:
         all_trajectories = concatenate_trajectories([previous_trajectories, trajectories])
         frozen = np.concatenate([np.ones(previous.modes.shape[0], bool), np.zeros(num_new, bool)])
-    data = prepare_data(key_data, all_trajectories, mdp, features, config, frozen=frozen)
+    if padded_shape is not None and (
+            int(padded_shape[0]) < all_trajectories.num_trajectories
+            or int(padded_shape[1]) < all_trajectories.max_length):
+        raise InputError(
+            f"padded_shape {tuple(padded_shape)} is smaller than the data "
+            f"({all_trajectories.num_trajectories} trajectories of up to "
+            f"{all_trajectories.max_length} steps)")
+    data = prepare_data(key_data, all_trajectories, mdp, features, config, frozen=frozen,
+                        padded_shape=padded_shape)
     length = data.max_length
+    num_padding = data.num_trajectories - all_trajectories.num_trajectories
     if reference is not None:
         reference = np.concatenate(
-            [np.full((int(frozen.sum()), length), -1, np.int32), _pad_modes(reference, length)]
+            [np.full((int(frozen.sum()), length), -1, np.int32), _pad_modes(reference, length),
+             np.full((num_padding, length), -1, np.int32)]
         )
 
     if previous is None:
@@ -418,12 +449,14 @@ def segment(
             # chains then move their steps to the known skills where those explain them.
             start_slot = int(unused[0])
             new_rows[:, start_slot] = True
-            weights[start_slot] = np.asarray(global_skill_weights(data, config, ~frozen))
+            weights[start_slot] = np.asarray(data.global_weights)  # fit to the new rows
         else:
             start_slot = int(np.flatnonzero(known)[0])
-        init_features = np.concatenate([previous.features, new_rows])
+        init_features = np.concatenate([previous.features, new_rows,
+                                        np.zeros((num_padding, previous_slots), bool)])
         new_modes = np.full((num_new, length), start_slot, np.int32)
-        init_modes = np.concatenate([_pad_modes(previous.modes, length), new_modes])
+        init_modes = np.concatenate([_pad_modes(previous.modes, length), new_modes,
+                                     np.full((num_padding, length), -1, np.int32)])
         previous_config = replace(config, max_skills=previous_slots)
         key_init, key_pad = jax.random.split(key_init)
         init = initial_state(key_init, data, previous_config, features=init_features,
@@ -436,16 +469,20 @@ def segment(
     if limit < config.max_skills:
         raise InputError(f"max_skills_limit ({limit}) must be at least max_skills "
                          f"(K_max = {config.max_skills})")
+    data = with_frozen_statistics(data, init)
     kernel = NPBRSKernel(data, config, init_state=init, record_latents=False,
                          reference_modes=reference)
     key_chains, key_grow = jax.random.split(key_run)
     states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup))
-    bar = _progress_bar(int(num_warmup) + int(num_samples)) if progress_bar else None
+    total = int(num_warmup) + int(num_samples) if until_rhat is None else int(max_sweeps)
+    bar = _progress_bar(total) if progress_bar else None
     history = [config.max_skills]
+    compile_seconds = 0.0
     try:
         while True:
             warm = run_chains(kernel, states, int(num_warmup), block_size=block_size,
                               chain_method=chain_method, progress=bar, keep_draws=False)
+            compile_seconds += warm.compile_seconds
             if warm.interrupted:
                 raise KeyboardInterrupt
             if not _needs_more_slots(warm, int(num_warmup)) or config.max_skills >= limit:
@@ -463,30 +500,51 @@ def segment(
             padded = [grow_slots(k, jax.tree.map(lambda x, c=c: x[c], chains), data, config)
                       for c, k in enumerate(jax.random.split(key_pad, int(num_chains)))]
             padded = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
+            data = with_frozen_statistics(data._replace(frozen_modes=None, frozen_steps=None),
+                                          jax.tree.map(lambda x: x[0], padded))
             kernel = NPBRSKernel(data, config, record_latents=False, reference_modes=reference)
             states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup),
                                  init_states=padded)
             history.append(grown)
             if bar is not None:
-                bar.total += int(num_warmup)
-                bar.refresh()
-        sampled = run_chains(kernel, warm.states, int(num_samples),
-                             block_size=block_size, chain_method=chain_method, progress=bar)
+                bar.grow(int(num_warmup))
+        sampled, warmup_kept, diagnostics = _sample(
+            kernel, warm.states, int(num_warmup), int(num_samples), until_rhat, max_sweeps,
+            min_ess, block_size, chain_method, bar)
+        compile_seconds += sampled.compile_seconds
     finally:
         if bar is not None:
             bar.close()
     if sampled.num_sweeps == 0:
         raise KeyboardInterrupt
     draws, info = sampled.draws, sampled.info
-    best, best_score = _best_state(sampled.states)
-    run = {"num_chains": int(num_chains), "num_samples": int(sampled.num_sweeps),
-           "num_warmup": int(num_warmup), "seed": int(seed),
+    best, best_score, best_chain, best_sweep = _best_state(sampled.states)
+    num_real = all_trajectories.num_trajectories
+    if num_real < data.num_trajectories or all_trajectories.max_length < data.max_length:
+        # strip the padding: the result describes the demonstrations only
+        best = best._replace(features=best.features[:num_real],
+                             modes=best.modes[:num_real, : all_trajectories.max_length])
+        draws = {k: (v[:, :, :num_real] if k in PER_TRAJECTORY_DRAWS else v)
+                 for k, v in draws.items()}
+        if reference is not None:
+            reference = reference[:num_real, : all_trajectories.max_length]
+    run = {"num_chains": int(num_chains), "num_samples": int(draws["log_joint"].shape[1]),
+           "num_warmup": int(warmup_kept), "seed": int(seed),
            "chain_method": chain_method,
            "num_previous_trajectories": int(frozen.sum()),
            "iterative_start": iterative_start if previous is not None else None,
            "max_skills_history": history,
            "births_blocked": int(np.asarray(info.births_blocked).sum()),
-           "interrupted": bool(sampled.interrupted)}
+           "interrupted": bool(sampled.interrupted),
+           "until_rhat": None if until_rhat is None else float(until_rhat),
+           "max_sweeps": None if until_rhat is None else int(max_sweeps),
+           "min_ess": None if until_rhat is None else float(min_ess),
+           "converged": diagnostics.passes(RHAT_MAX if until_rhat is None else until_rhat,
+                                           min_ess) if diagnostics else False,
+           **({k: _finite_or_none(v) for k, v in diagnostics.items()} if diagnostics else {}),
+           "chosen": {"chain": best_chain, "sweep": best_sweep},
+           "padded_shape": None if padded_shape is None else [int(v) for v in padded_shape],
+           "compile_seconds": round(compile_seconds, 3)}
     run["wall_seconds"] = round(time.perf_counter() - started, 3)
     return SegmentationResult(
         config=config,
@@ -494,7 +552,7 @@ def segment(
         features=np.asarray(best.features),
         modes=np.asarray(best.modes),
         reward_weights=np.asarray(best.reward_weights),
-        lengths=np.asarray(data.lengths),
+        lengths=np.asarray(all_trajectories.lengths),
         frozen=frozen,
         mass=float(best.mass),
         alpha=float(best.alpha),
@@ -506,6 +564,64 @@ def segment(
         reference_modes=reference,
         domain=dict(domain or {}),
     )
+
+
+#: Draws with a trajectory axis (stripped of padding rows).
+PER_TRAJECTORY_DRAWS = ("skills_per_trajectory", "segments_per_trajectory")
+
+def _finite_or_none(value: float):
+    return float(value) if np.isfinite(value) else None
+
+
+def _sample(kernel, states, num_warmup: int, num_samples: int, until_rhat, max_sweeps,
+            min_ess, block_size: int, chain_method: str, bar):
+    """The sampling phase: (`ChainRun` of the kept draws, sweeps discarded per chain,
+    `Convergence` of the kept draws or None when there are too few).
+
+    Fixed length (``until_rhat`` None): ``num_samples`` sweeps after the warmup, all kept.
+    Run-until-converged: blocks of ``block_size`` sweeps; after each, the draws of the last
+    half of all sweeps so far (never fewer discarded than ``num_warmup``) are checked, and
+    sampling stops when they pass (`Convergence.passes` with ``until_rhat`` and ``min_ess``,
+    at least ``num_samples`` of them) or when ``max_sweeps`` sweeps per chain are done. The
+    discarded first half is a longer warmup: the chains started far from the posterior.
+    """
+    if until_rhat is None:
+        run = run_chains(kernel, states, num_samples, block_size=block_size,
+                         chain_method=chain_method, progress=bar)
+        checked = run.draws if run.num_sweeps >= 4 else None
+        return run, num_warmup, None if checked is None else convergence(checked)
+    runs, done, diagnostics = [], num_warmup, None
+    while done < max_sweeps:
+        run = run_chains(kernel, states, min(block_size, max_sweeps - done),
+                         block_size=block_size, chain_method=chain_method, progress=bar)
+        states, done = run.states, done + run.num_sweeps
+        runs.append(run)
+        if run.interrupted:
+            break
+        window = _window(runs, done, num_warmup)
+        if window.num_sweeps >= max(num_samples, 4):
+            diagnostics = convergence(window.draws)
+            if bar is not None:
+                bar.convergence(diagnostics)
+            if diagnostics.passes(until_rhat, min_ess):
+                break
+    window = _window(runs, done, num_warmup)
+    if diagnostics is None and window.num_sweeps >= 4:
+        diagnostics = convergence(window.draws)
+    return window, done - window.num_sweeps, diagnostics
+
+
+def _window(runs, done: int, num_warmup: int):
+    """The runs' last ``done - max(num_warmup, done // 2)`` sweeps as one `ChainRun`."""
+    keep = done - max(num_warmup, done // 2)
+    draws = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:, -keep:] if keep else
+                         np.concatenate(xs, axis=1)[:, :0], *[r.draws for r in runs])
+    info = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:, -keep:] if keep else
+                        np.concatenate(xs, axis=1)[:, :0], *[r.info for r in runs])
+    last = runs[-1]
+    return last._replace(draws=draws, info=info, num_sweeps=keep,
+                         interrupted=any(r.interrupted for r in runs),
+                         compile_seconds=sum(r.compile_seconds for r in runs))
 
 
 def _needs_more_slots(warm, num_warmup: int) -> bool:
@@ -521,14 +637,63 @@ def _needs_more_slots(warm, num_warmup: int) -> bool:
     return bool(blocked[:, num_warmup // 2:].sum() > 0)
 
 
-def _progress_bar(total: int):
-    from tqdm import tqdm
+class _Progress:
+    """The sweeps bar on stderr: says when the sweep is being compiled, shows sweeps/s
+    measured on compiled blocks only and, in run-until-converged mode, the last R-hats."""
 
-    return tqdm(total=total, desc="NPBRS sweeps", unit="sweep", file=sys.stderr)
+    def __init__(self, total: int):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="NPBRS sweeps", unit="sweep", file=sys.stderr,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
+                                   "{postfix}")
+        self.compiling_since = None
+        self.last = time.perf_counter()
+        self.rate = None
+        self.text = ""
+
+    def compiling(self):
+        self.compiling_since = time.perf_counter()
+        self.bar.set_description_str("NPBRS compiling the sweep (once per run shape)")
+
+    def update(self, count: int):
+        now = time.perf_counter()
+        if self.compiling_since is not None:
+            self.bar.set_description_str(
+                f"NPBRS sweeps (compiled in {now - self.compiling_since:.0f} s)")
+            self.compiling_since = None
+        else:
+            rate = count / max(now - self.last, 1e-9)
+            self.rate = rate if self.rate is None else 0.7 * self.rate + 0.3 * rate
+        self.last = now
+        self._postfix()
+        self.bar.update(count)
+
+    def convergence(self, diagnostics):
+        self.text = diagnostics.line()
+        self._postfix()
+
+    def _postfix(self):
+        parts = [] if self.rate is None else [f"{self.rate:.1f} sweeps/s"]
+        self.bar.set_postfix_str(", ".join(parts + ([self.text] if self.text else [])),
+                                 refresh=False)
+
+    def grow(self, count: int):
+        self.bar.total += count
+        self.bar.refresh()
+
+    def close(self):
+        self.bar.close()
 
 
-def _best_state(states) -> tuple[NPBRSState, float]:
-    """The chosen state: of the chains' best post-warmup states, the highest log joint."""
+def _progress_bar(total: int) -> _Progress:
+    return _Progress(total)
+
+
+def _best_state(states) -> tuple[NPBRSState, float, int, int]:
+    """The chosen state: of the chains' best post-warmup states, the highest log joint;
+    with its chain and the sweep (1-based, warmup included) that reached it."""
     scores = np.asarray(states.best_score)
     chain = int(np.argmax(scores))
-    return jax.tree.map(lambda x: x[chain], states.best), float(scores[chain])
+    return (jax.tree.map(lambda x: x[chain], states.best), float(scores[chain]), chain,
+            int(np.asarray(states.best_iteration)[chain]))

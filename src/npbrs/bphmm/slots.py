@@ -13,7 +13,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.likelihood import log_joint, skill_tables
+from npbrs.bphmm.gamma import gamma
+from npbrs.bphmm.likelihood import collapsed_log_joint, skill_tables
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.errors import InputError
 
@@ -29,7 +30,8 @@ def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
     """``state`` with ``config.max_skills`` slots (>= its own): new slots unused, prior draws.
 
     The log-policies of the new slots are computed and the log joint is that of the larger
-    model (its IBP truncation normaliser changes with K_max).
+    model (its IBP slot factor changes with K_max). The frozen statistics of ``data`` are
+    per slot: compute them again for the grown state (`npbrs.bphmm.data.with_frozen_statistics`).
     """
     num_trajectories, old = state.features.shape
     new = int(config.max_skills)
@@ -42,7 +44,7 @@ def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
     key_w, key_eta = jax.random.split(key)
     new_weights = config.reward_prior_std * jax.random.normal(key_w, (extra, dim))
     shape = state.alpha + state.kappa * jnp.eye(new)
-    eta = jax.random.gamma(key_eta, jnp.broadcast_to(shape, (num_trajectories, new, new)))
+    eta = gamma(key_eta, jnp.broadcast_to(shape, (num_trajectories, new, new)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
     eta = eta.at[:, :old, :old].set(state.transition_weights)
     new_table, new_values = skill_tables(data, new_weights, config)
@@ -58,4 +60,6 @@ def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
         kappa=state.kappa,
         log_joint=state.log_joint,
     )
-    return grown._replace(log_joint=log_joint(grown, data, config))
+    if data.frozen_steps is not None and data.frozen_steps.shape[-1] != new:
+        data = data._replace(frozen_modes=None, frozen_steps=None)  # counted for the old K
+    return grown._replace(log_joint=collapsed_log_joint(grown, data, config))

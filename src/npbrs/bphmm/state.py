@@ -73,7 +73,7 @@ class NPBRSConfig:
     reward_prior_std: float = 1.0
     soft_vi: SoftVIConfig = SoftVIConfig(discount=0.9, inverse_temperature=1.0, tolerance=1e-5)
     reward_update: str = "map"
-    map_steps: int = 5
+    map_steps: int = 1
     map_learning_rate: float = 0.5
     mala_step_size: float = 0.05
     birth_proposal: str = "data"
@@ -81,7 +81,7 @@ class NPBRSConfig:
     data_windows_per_trajectory: int = 2
     data_pool_size: int = 64
     data_proposal_std: float = 0.3
-    birth_death_per_sweep: int = 64
+    birth_death_per_sweep: int = 16
     hyper_step_size: float = 0.4
 
     def __post_init__(self):
@@ -146,6 +146,17 @@ class NPBRSData(NamedTuple):
             it; None means every row). The per-trajectory moves (modes, flips, transition
             weights) run on these rows only, so a sweep of iterative mode costs what the
             new demonstrations cost, however many earlier ones are kept.
+        present: bool[N], the rows that are demonstrations (None: all of them). Rows that
+            are not are padding, so that one compiled sweep serves data sets of different
+            sizes: they are frozen, have length 0 and an empty feature row, and the model
+            does not count them (N in the IBP is `num_present`).
+        frozen_modes, frozen_steps: the frozen rows' `npbrs.bphmm.likelihood.ModeStatistics`
+            and step counts float[S, A, K] (`npbrs.bphmm.data.with_frozen_statistics`), so
+            that a sweep counts only the free rows; None: counted every sweep.
+        global_weights: float[d], the MAP MaxEnt-IRL reward of one skill that takes every
+            step of the non-frozen demonstrations (the chain's start, `prepare_data`).
+        birth_pool_values: float[S, M], the soft values of the birth pool's rewards (the
+            warm start of a data-driven birth's soft value iteration), or None.
     """
 
     states: jax.Array
@@ -157,6 +168,19 @@ class NPBRSData(NamedTuple):
     mdp: TabularMDP
     reward_features: jax.Array
     free: jax.Array | None = None
+    present: jax.Array | None = None
+    frozen_modes: tuple | None = None
+    frozen_steps: jax.Array | None = None
+    global_weights: jax.Array | None = None
+    birth_pool_values: jax.Array | None = None
+
+    @property
+    def num_present(self):
+        """N, the number of demonstrations (rows that are not padding): an int, or a traced
+        int32 scalar when rows may be padding."""
+        if self.present is None:
+            return self.states.shape[0]
+        return jnp.sum(self.present).astype(jnp.int32)
 
     @property
     def free_rows(self) -> jax.Array:
@@ -191,7 +215,9 @@ class NPBRSState(NamedTuple):
         soft_values: float[S, K], the soft values V_k of ``reward_weights`` (a cache: the
             warm start of the next soft value iteration of each slot).
         mass, alpha, kappa: float[] hyperparameters (gamma, alpha, kappa).
-        log_joint: float[], log p(F, eta, z, w, hyperparameters, actions | states).
+        log_joint: float[], the recorded score of the state:
+            `npbrs.bphmm.likelihood.collapsed_log_joint` (eta integrated out, unused slots
+            left out), refreshed by every sweep.
     """
 
     features: jax.Array

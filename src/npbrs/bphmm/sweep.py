@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.likelihood import log_joint
+from npbrs.bphmm.likelihood import collapsed_log_joint, sweep_statistics
 from npbrs.bphmm.moves import (
     birth_death,
     sample_modes,
@@ -29,17 +29,24 @@ __all__ = ["sweep"]
 
 
 def sweep(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
-    """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able."""
+    """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able.
+
+    The modes' sufficient statistics (`npbrs.bphmm.likelihood.sweep_statistics`) are
+    counted once, after the modes are drawn, and shared by every later move (none of which
+    changes the modes or F) and by the recorded log joint, which the new state carries in
+    ``log_joint`` (`collapsed_log_joint`).
+    """
     keys = jax.random.split(key, 8)
     state, flips = shared_feature_flips(keys[0], state, data, config)
     state, (bd_proposed, bd_accepted, blocked) = birth_death(keys[1], state, data, config)
     state, modes = sample_modes(keys[2], state, data, config)
-    state, rewards = update_rewards(keys[4], state, data, config)
+    statistics = sweep_statistics(state, data)
+    state, rewards = update_rewards(keys[4], state, data, config, statistics)
     state, _ = update_mass(keys[5], state, data, config)
-    state, alpha = update_alpha(keys[6], state, data, config)
-    state, kappa = update_kappa(keys[7], state, data, config)
-    state, transitions = sample_transition_weights(keys[3], state, data, config)
-    state = state._replace(log_joint=log_joint(state, data, config))
+    state, alpha = update_alpha(keys[6], state, data, config, statistics)
+    state, kappa = update_kappa(keys[7], state, data, config, statistics)
+    state, transitions = sample_transition_weights(keys[3], state, data, config, statistics)
+    state = state._replace(log_joint=collapsed_log_joint(state, data, config, statistics))
     proposed = jnp.stack([flips[0], bd_proposed[0], bd_proposed[1], modes[0], transitions[0],
                           rewards[0], alpha[0], kappa[0]]).astype(jnp.int32)
     accepted = jnp.stack([flips[1], bd_accepted[0], bd_accepted[1], modes[1], transitions[1],

@@ -14,9 +14,10 @@ HELP = ("experiment 4.5: Algorithm 4 over the code-game-world curriculum (Q-lear
         "options before/after each task, the optimal policy); transfer metrics")
 
 EPILOG = """\
-Presets: quick (all eight tasks, 10 demonstrations per task, NPBRS 1 chain x (5 + 5)
-sweeps, 3 seeds; about 7 minutes on two cores, NPBRS compilation most of it) and paper
-(the dissertation's 1000 demonstrations per task, 10 seeds).
+Presets: quick (all eight tasks, 10 demonstrations per task, 3 seeds) and paper (the
+dissertation's 1000 demonstrations per task, 10 seeds). Both run NPBRS on every task with
+4 chains until R-hat <= 1.05 on the log joint and K+ with bulk ESS >= 100 (at most 600
+sweeps per chain); --until-rhat none runs exactly --warmup + --samples sweeps instead.
 Options given on the command line override the preset's values.
 
 Tasks (--task, repeatable, in curriculum order): 'task N' or N for task N of Appendix C.1
@@ -56,7 +57,11 @@ OVERRIDES = [
     ("--demos", "demos", int, "demonstrations per task (paper: 1000)"),
     ("--chains", "chains", int, "NPBRS chains"),
     ("--warmup", "warmup", int, "NPBRS warmup sweeps per chain"),
-    ("--samples", "samples", int, "NPBRS kept sweeps per chain"),
+    ("--samples", "samples", int, "NPBRS kept sweeps per chain (with --until-rhat: at least "
+     "this many)"),
+    ("--until-rhat", "until_rhat", "rhat", "NPBRS runs blocks of sweeps until R-hat of the log "
+     "joint and of K+ is at most this (in (1, 2]) and both bulk ESS >= 100, or --max-sweeps"),
+    ("--max-sweeps", "max_sweeps", int, "cap on NPBRS sweeps per chain with --until-rhat"),
     ("--max-skills", "max_skills", int, "NPBRS K_max"),
     ("--reward-features", "reward_features", str,
      "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
@@ -81,6 +86,19 @@ def _reach(text: str):
             f"expected a probability in (0, 1] or 'off', got {text!r}") from None
 
 
+def _rhat(text: str):
+    """``--until-rhat``: a number, or ``none`` (kept as the word until `_config`)."""
+    if text.strip().lower() == "none":
+        return "none"
+    try:
+        return float(text)
+    except ValueError:
+        import argparse
+
+        raise argparse.ArgumentTypeError(
+            f"expected an R-hat in (1, 2] or 'none', got {text!r}") from None
+
+
 def add_arguments(parser):
     import argparse
 
@@ -96,7 +114,7 @@ def add_arguments(parser):
     parser.add_argument("--task", action="append", dest="tasks", metavar="TASK",
                         help="a curriculum task, repeatable, in order (default: tasks 1-8)")
     for flag, dest, kind, text in OVERRIDES:
-        parser.add_argument(flag, dest=dest, type=kind, default=None,
+        parser.add_argument(flag, dest=dest, type=_rhat if kind == "rhat" else kind, default=None,
                             help=f"{text} (default: the preset's)")
     parser.add_argument("--no-sensitivity", dest="sensitivity", action="store_false",
                         default=None, help="skip the q_init x learner table of the last task")
@@ -121,6 +139,8 @@ def add_arguments(parser):
 def _config(args):
     overrides = {dest: getattr(args, dest) for _, dest, _, _ in OVERRIDES
                  if getattr(args, dest) is not None}
+    if overrides.get("until_rhat") == "none":
+        overrides["until_rhat"] = None
     if args.tasks:
         overrides["tasks"] = tuple(args.tasks)
     if args.sensitivity is not None:
@@ -185,6 +205,11 @@ def run(args) -> int:
                         for arm in arms)
         print(f"{task['task']}: {task['num_options']} options; time to threshold "
               f"({task['threshold_steps']:g} steps): {ttt}")
+    unconverged = results["npbrs_unconverged_tasks"]
+    tasks = len(results["tasks"])
+    print(f"NPBRS converged (R-hat <= {config.until_rhat or 1.05:g}, ESS >= 100) on "
+          f"{tasks - len(unconverged)} of {tasks} tasks"
+          + (f"; NOT on {', '.join(unconverged)}" if unconverged else ""))
     reduction = results["task8_reduction"]
     if reduction is not None:
         bound = {"exact": "", "lower": " (a lower bound: Q-learning missed the threshold in "
@@ -202,5 +227,6 @@ def run(args) -> int:
               f"Q-learning reached threshold in every seed: {cell['q_learning_all_reached']})"
               + (" [default]" if cell["default"] else ""))
     print(f"wrote {args.out}/results.json, curves.npz, library/ and figures "
-          f"({results['wall_seconds']:.1f} s)")
+          f"({results['wall_seconds']:.1f} s); NPBRS converged on "
+          f"{tasks - len(unconverged)}/{tasks} tasks")
     return 0

@@ -8,6 +8,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import MOVES, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
@@ -32,6 +33,13 @@ def add_arguments(parser):
     parser.add_argument("--max-skills-limit", type=int, default=None,
                         help="how far K_max may grow when births find every slot in use late in "
                              "the warmup (default 4 x --max-skills)")
+    parser.add_argument("--until-rhat", type=float, default=None, metavar="R",
+                        help="run-until-converged: after --warmup, blocks of sweeps until "
+                             "R-hat of the log joint and of K+ are <= R (in (1, 2]) and both "
+                             "bulk ESS >= 100 on the last half of the sweeps, or --max-sweeps")
+    parser.add_argument("--max-sweeps", type=int, default=None,
+                        help="cap on sweeps per chain with --until-rhat (default 10 x "
+                             "(--warmup + --samples))")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--previous", metavar="DIR",
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
@@ -46,6 +54,12 @@ def run(args) -> int:
         raise InputError("--max-skills-limit must be at least --max-skills")
     if args.warmup < 0:
         raise InputError("--warmup must be non-negative")
+    if args.max_sweeps is not None and args.until_rhat is None:
+        raise InputError("--max-sweeps caps --until-rhat sampling: give --until-rhat too")
+    if args.until_rhat is not None and args.max_sweeps is None:
+        args.max_sweeps = 10 * (args.warmup + args.samples)
+    check_convergence_settings(args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup,
+                               args.samples, args.chains)
     demos = load_demonstrations(args.demos, make_domain(args.env))
     domain = make_domain(args.env, **demos.env_params)
     description = {"env": domain.name, "params": dict(domain.params)}
@@ -65,7 +79,8 @@ def run(args) -> int:
         previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
         num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
         reference_modes=demos.true_z, progress_bar=True, domain=description,
-        max_skills_limit=args.max_skills_limit,
+        max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
+        max_sweeps=args.max_sweeps,
     )  # fmt: skip
     write_outputs(out, result, demos, previous_trajectories, args, time.perf_counter() - started)
     done = f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, posterior.nc"
@@ -124,6 +139,11 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
             f"interrupted: {result.run['num_samples']} of {args.samples} draws per chain were "
             "kept; diagnostics use only those."
         )
+    if args.until_rhat is not None and not result.run["converged"]:
+        messages.append(
+            f"not converged after --max-sweeps {args.max_sweeps} sweeps per chain "
+            f"(R-hat <= {args.until_rhat:g} and ESS >= {ESS_MIN} were the target)."
+        )
     rates = result.acceptance_rates()
     summary = {
         **run_metadata({"args": _arguments(args), "npbrs": result.config}, args.seed,
@@ -138,6 +158,12 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         "births_blocked": result.run["births_blocked"],
         "max_skills_history": result.run["max_skills_history"],
         "interrupted": result.run["interrupted"],
+        "converged": result.run["converged"],
+        "until_rhat": result.run["until_rhat"],
+        "num_warmup": result.run["num_warmup"],
+        "num_samples": result.run["num_samples"],
+        "chosen": result.run["chosen"],
+        "compile_seconds": result.run["compile_seconds"],
         "warnings": messages,
         "sampling_seconds": result.run["wall_seconds"],
     }

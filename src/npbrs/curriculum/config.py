@@ -22,6 +22,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, make_domain
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
@@ -83,8 +84,15 @@ class CurriculumConfig:
         demos: demonstrations per task (1000 in the dissertation).
         demo_tie_decimals: Q-values equal to this many decimals are ties in the
             demonstrations (broken at random); ``None``: exact ties only.
-        chains, warmup, samples, max_skills: the NPBRS run of every task (chains, warmup
-            and kept sweeps per chain, K_max).
+        chains, warmup, samples, max_skills: the NPBRS run of every task (vectorized
+            chains, warmup and kept sweeps per chain, K_max).
+        until_rhat, max_sweeps: run-until-converged NPBRS (`npbrs.bphmm.segment.segment`):
+            after the warmup, blocks of sweeps until R-hat(log joint) and R-hat(K+) are at
+            most ``until_rhat`` and both bulk ESS at least 100 on the last half of the
+            sweeps (at least ``samples`` of them), or ``max_sweeps`` sweeps per chain;
+            ``until_rhat=None``: exactly ``warmup + samples`` sweeps. Either way every
+            task's R-hats and ESS are in results.json, and a task whose chains did not pass
+            is flagged there and counted in the run's last line.
         options: how skills become options (`npbrs.skills.OptionsConfig`); here with
             ``initiation_reach`` = 0.9 by default, so an option can be called wherever it
             reaches its termination region 9 times in 10, not only on the start cells of
@@ -120,10 +128,12 @@ class CurriculumConfig:
     teacher_episodes: int = 3000
     demos: int = 10
     demo_tie_decimals: int | None = 4
-    chains: int = 1
-    warmup: int = 5
-    samples: int = 5
+    chains: int = 4
+    warmup: int = 50
+    samples: int = 100
     max_skills: int = 10
+    until_rhat: float | None = 1.05
+    max_sweeps: int = 600
     options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
     threshold_factor: float = 2.0
     window: int = 5
@@ -149,6 +159,10 @@ class CurriculumConfig:
             _positive_int(getattr(self, name), name)
         for name in ("seed", "warmup"):
             _non_negative_int(getattr(self, name), name)
+        _positive_int(self.max_sweeps, "max_sweeps")
+        check_convergence_settings(self.until_rhat, None if self.until_rhat is None
+                                   else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
+                                   self.chains)
         if self.episodes < 2:
             raise InputError(f"episodes must be at least 2 (an area under a curve), got "
                              f"{self.episodes}")
@@ -196,13 +210,13 @@ class CurriculumConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, NPBRS
-#: 1 chain x (5 + 5) sweeps, 3 seeds (about 7 minutes on two cores, mostly NPBRS
-#: compilation). ``paper``: the dissertation's 1000
-#: demonstrations per task and 10 seeds per arm.
+#: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, 3 seeds.
+#: ``paper``: the dissertation's 1000 demonstrations per task and 10 seeds per arm. Both
+#: run NPBRS on every task with 4 chains until R-hat <= 1.05 and ESS >= 100 (the
+#: defaults above).
 PRESETS: dict[str, dict] = {
     "quick": {},
-    "paper": {"seeds": 10, "demos": 1000, "chains": 2, "warmup": 50, "samples": 50},
+    "paper": {"seeds": 10, "demos": 1000},
 }
 
 

@@ -78,6 +78,10 @@ def _bars(plt, path: Path, names: list[str], values: dict, ylabel: str, title: s
     plt.close(fig)
 
 
+def _rhat_text(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
 def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries: list,
                   segmentations) -> list[str]:
     """Write every figure of the run; return their file names. ``libraries``: the option
@@ -110,7 +114,13 @@ def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries:
                                     window=config.window, num_resamples=1000)
             ratios[arm].append((ratio["mean"], ratio["ci95"]))
             ttts[arm].append((ttt["mean"], ttt["ci95"]))
-        plot_traces(segmentations[index].to_inference_data(), out / f"{name}_npbrs_traces.png")
+        segmentation = segmentations[index]
+        run = segmentation.run
+        plot_traces(segmentation.to_inference_data(), out / f"{name}_npbrs_traces.png",
+                    title=f"{task.name}: NPBRS, {segmentation.num_chains} chains x "
+                          f"{run['num_samples']} kept sweeps; R-hat log joint "
+                          f"{_rhat_text(run.get('rhat_log_joint'))}, K+ "
+                          f"{_rhat_text(run.get('rhat_num_skills'))}")
         written.append(f"{name}_npbrs_traces.png")
     names = [t.name for t in tasks]
     _bars(plt, out / "transfer_ratio.png", names, ratios, "transfer ratio (AUC / AUC Q-learning)",

@@ -84,6 +84,10 @@ LEARNING_ARMS = ("q_learning", "options_before", "options_after")
 METRICS = ("time_to_threshold", "transfer_ratio", "jumpstart", "asymptotic", "total_reward")
 
 
+def _number(value, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
 def task_key(index: int) -> str:
     """The checkpoint folder of task ``index`` (0-based): ``task-01``, ``task-02``, ..."""
     return f"task-{index + 1:02d}"
@@ -373,7 +377,8 @@ class Curriculum:
         return demos, {k: v for k, v in data.items() if k != "seconds"}
 
     def _segment(self, index: int, demos: Trajectories, previous: SegmentationResult | None,
-                 previous_trajectories: Trajectories | None) -> tuple[SegmentationResult, dict]:
+                 previous_trajectories: Trajectories | None,
+                 padded_shape: tuple[int, int]) -> tuple[SegmentationResult, dict]:
         config = self.config
 
         def writer(folder: Path) -> dict:
@@ -384,11 +389,16 @@ class Curriculum:
                 num_chains=config.chains, num_samples=config.samples,
                 num_warmup=config.warmup, seed=derive_seed(config.seed, index, "npbrs"),
                 progress_bar=self.progress, domain=self.description,
+                until_rhat=config.until_rhat,
+                max_sweeps=None if config.until_rhat is None else config.max_sweeps,
+                padded_shape=padded_shape,
             )  # fmt: skip
             if result.run.get("interrupted"):
                 raise KeyboardInterrupt  # a partial chain is not a finished phase
             result.save(folder / "segmentation")
+            run = result.run
             new = range(result.modes.shape[0] - demos.num_trajectories, result.modes.shape[0])
+            k_plus = np.asarray(result.draws["num_skills"]).ravel()
             return {
                 "num_skills": result.num_skills,
                 "active_skills": [int(k) for k in result.active_skills],
@@ -396,15 +406,36 @@ class Curriculum:
                 "log_joint": float(result.log_joint),
                 "mean_segments_per_new_trajectory": round(float(np.mean(
                     [len(result.segments(i)) for i in new])), 4),
-                "births_blocked": int(result.run.get("births_blocked", 0)),
+                "births_blocked": int(run.get("births_blocked", 0)),
+                "chains": int(run["num_chains"]),
+                "warmup": int(run["num_warmup"]),
+                "samples": int(run["num_samples"]),
+                **{name: run.get(name) for name in ("rhat_log_joint", "rhat_num_skills",
+                                                    "ess_log_joint", "ess_num_skills")},
+                "num_skills_posterior": {str(k): int(n) for k, n in
+                                         zip(*np.unique(k_plus, return_counts=True),
+                                             strict=True)},
+                "converged": bool(run["converged"]),
+                "until_rhat": run.get("until_rhat"),
+                "chosen": run["chosen"],
+                "compile_seconds": run["compile_seconds"],
+                "seconds": run["wall_seconds"],
             }
 
         what = (f"NPBRS on {demos.num_trajectories} new demonstrations"
                 + (f" (+{previous.modes.shape[0]} earlier, kept)" if previous is not None else "")
-                + f", {config.chains} chain(s) x ({config.warmup} + {config.samples}) sweeps")
+                + f", {config.chains} chains, " + (
+                    f"{config.warmup} + {config.samples} sweeps" if config.until_rhat is None
+                    else f"until R-hat <= {config.until_rhat:g} (at most {config.max_sweeps} "
+                         "sweeps)"))
         folder, data = self._phase(index, "npbrs", writer, what)
-        return SegmentationResult.load(folder / "segmentation"), {
-            k: v for k, v in data.items() if k != "seconds"}
+        summary = dict(data)
+        if not summary.get("converged", True):
+            say(self.progress, f"task {index + 1}: NPBRS did NOT converge: R-hat log joint "
+                f"{_number(summary['rhat_log_joint'])}, K+ {_number(summary['rhat_num_skills'])}"
+                f"; ESS {_number(summary['ess_log_joint'], 0)}, "
+                f"{_number(summary['ess_num_skills'], 0)}")
+        return SegmentationResult.load(folder / "segmentation"), summary
 
     def _options(self, index: int, segmentation: SegmentationResult,
                  trajectories: Trajectories, trajectory_tasks: list[str]):
@@ -465,13 +496,19 @@ class Curriculum:
         trajectory_tasks: list[str] = []
         library: OptionLibrary | None = None
         segmentations, libraries = [], []
+        # Every task's demonstrations first (no task's teacher depends on another task), so
+        # that NPBRS can pad every task's data to the last task's size and compile once.
+        demonstrations = [self._demonstrate(index) for index in range(len(self.tasks))]
+        padded_shape = (sum(d.num_trajectories for d, _ in demonstrations),
+                        max(d.max_length for d, _ in demonstrations))
         for index, task in enumerate(self.tasks):
             arms = [_Arm("q_learning", None)]
             if library is not None and library.num_options:
                 arms.append(_Arm("options_before", library))
             curves = self._learn_arms(index, arms)  # independent of this task's NPBRS
-            demos, demo_summary = self._demonstrate(index)
-            previous, seg_summary = self._segment(index, demos, previous, trajectories)
+            demos, demo_summary = demonstrations[index]
+            previous, seg_summary = self._segment(index, demos, previous, trajectories,
+                                                  padded_shape)
             segmentations.append(previous)
             trajectories = demos if trajectories is None else concatenate_trajectories(
                 [trajectories, demos])
@@ -523,6 +560,8 @@ class Curriculum:
             "task8_reduction": reduction,
             "sensitivity": sensitivity,
             "num_options_per_task": [t["num_options"] for t in tasks_out],
+            "npbrs_unconverged_tasks": [t["task"] for t in tasks_out
+                                        if not t["segmentation"].get("converged", False)],
             "library": "library",
             "curves": "curves.npz",
             "phase_seconds": self.phase_seconds,

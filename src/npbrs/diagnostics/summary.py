@@ -7,10 +7,11 @@ import warnings
 import arviz as az
 import numpy as np
 
+from npbrs.bphmm.convergence import CHECKED, ESS_MIN, RHAT_MAX, bulk_ess
+from npbrs.bphmm.convergence import rhat as converged_rhat
+
 __all__ = ["RHAT_MAX", "ESS_MIN", "scalar_variables", "summary_table", "convergence_report"]
 
-RHAT_MAX = 1.05
-ESS_MIN = 100
 
 _ORDER = ("log_joint", "num_skills", "hamming", "mass", "alpha", "kappa")
 
@@ -47,13 +48,16 @@ def convergence_report(idata) -> tuple[list[str], dict]:
     messages, numbers = [], {}
     for name in table.index:
         rhat, ess = _value(table, name, "r_hat"), _value(table, name, "ess_bulk")
+        if name in CHECKED:  # the convention for a value that never changes in any chain
+            draws = idata.posterior[name].values
+            rhat, ess = converged_rhat(draws), bulk_ess(draws)
         numbers[f"rhat_{name}"], numbers[f"ess_{name}"] = rhat, ess
         if chains > 1 and np.isnan(rhat):
             messages.append(
                 f"{name}: R-hat is undefined because the value never changed within the "
                 "chains; run longer before trusting it."
             )
-        elif chains > 1 and not rhat <= RHAT_MAX:
+        elif chains > 1 and not rhat <= RHAT_MAX:  # inf: constant chains that disagree
             messages.append(
                 f"{name}: R-hat is {rhat:.3f} (above {RHAT_MAX}). The {chains} chains do not "
                 "agree yet, so they have not converged to the same distribution; run more "

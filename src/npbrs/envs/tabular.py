@@ -130,6 +130,12 @@ class TabularMDP:
         rewards: float32[num_states, num_actions, num_branches], r(s, a, s') per branch.
         terminal: bool[num_states]; terminal states are absorbing with value 0.
         start_probs: float32[num_states], the start-state distribution.
+        arrivals: int32[num_states, M], the branches that arrive in each state, as flat
+            indices into the (state, action, branch) arrays, -1 where a state has fewer
+            than M (the largest in-degree); shape (num_states, 0) when some state has more
+            than `MAX_ARRIVAL_TABLE` times num_actions x num_branches of them. Computed
+            by `create`. It turns sums over predecessors (occupancies, expected arrivals)
+            into gathers, several times faster than a scatter on the CPU.
         max_steps: episode cap (static); an episode truncates after this many steps.
     """
 
@@ -138,6 +144,7 @@ class TabularMDP:
     rewards: jax.Array
     terminal: jax.Array
     start_probs: jax.Array
+    arrivals: jax.Array
     max_steps: int = field(metadata=dict(static=True), default=1000)
 
     @property
@@ -182,5 +189,28 @@ class TabularMDP:
             rewards=jnp.asarray(rewards),
             terminal=jnp.asarray(terminal),
             start_probs=jnp.asarray(start_probs),
+            arrivals=jnp.asarray(_arrival_table(next_states)),
             max_steps=int(max_steps),
         )
+
+
+#: `TabularMDP.arrivals` is built when the largest in-degree is at most this many times
+#: num_actions x num_branches (a gather of that width stays cheaper than a scatter).
+MAX_ARRIVAL_TABLE = 4
+
+
+def _arrival_table(next_states: np.ndarray) -> np.ndarray:
+    """int32[S, M]: for each state the flat indices of the (s, a, b) branches that arrive in
+    it, in increasing order, padded with -1 (see `TabularMDP.arrivals`)."""
+    num_states = next_states.shape[0]
+    targets = next_states.reshape(-1)
+    in_degree = np.bincount(targets, minlength=num_states)
+    width = int(in_degree.max(initial=0))
+    if width > MAX_ARRIVAL_TABLE * next_states.shape[1] * next_states.shape[2]:
+        return np.zeros((num_states, 0), np.int32)
+    order = np.argsort(targets, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(in_degree)[:-1]])
+    position = np.arange(targets.size) - np.repeat(starts, in_degree)
+    table = np.full((num_states, width), -1, np.int32)
+    table[targets[order], position] = order
+    return table

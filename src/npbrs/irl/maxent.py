@@ -106,6 +106,8 @@ __all__ = [
     "learning_rate",
     "maxent_irl",
     "maxent_irl_from_counts",
+    "maxent_steps",
+    "MaxEntSteps",
 ]
 
 STOP_RULES = ("gradient", "step")
@@ -324,14 +326,25 @@ def _check_counts(mdp: TabularMDP, counts) -> jax.Array:
 def _arrivals(mdp: TabularMDP, per_state_action: jax.Array) -> jax.Array:
     """Push mass on (s, a) to next states: float[S, A, K] -> float[S, K].
 
-    out[x] = sum_{s,a,b} p(b | s, a) m[s, a] [next(s, a, b) = x] (a transposed gather).
+    out[x] = sum_{s,a,b} p(b | s, a) m[s, a] [next(s, a, b) = x] (a transposed gather: one
+    gather per column of ``mdp.arrivals``, or a scatter when the MDP has no arrival table).
     """
-    num_states = mdp.num_states
     batch = per_state_action.shape[-1]
-    mass = mdp.next_probs[..., None] * per_state_action[:, :, None, :]  # [S, A, B, K]
-    return jax.ops.segment_sum(
-        mass.reshape(-1, batch), mdp.next_states.reshape(-1), num_segments=num_states
-    )
+    mass = (mdp.next_probs[..., None] * per_state_action[:, :, None, :]).reshape(-1, batch)
+    return _sum_arrivals(mdp, mass)
+
+
+def _sum_arrivals(mdp: TabularMDP, mass: jax.Array) -> jax.Array:
+    """float[S, K]: sum over the branches arriving in each state of ``mass`` float[S*A*B, K]
+    (flat (state, action, branch) rows)."""
+    table = mdp.arrivals
+    if table.shape[1] == 0:
+        return jax.ops.segment_sum(mass, mdp.next_states.reshape(-1),
+                                   num_segments=mdp.num_states)
+    total = jnp.where(table[:, 0:1] >= 0, mass[table[:, 0]], 0.0)
+    for m in range(1, table.shape[1]):
+        total = total + jnp.where(table[:, m:m + 1] >= 0, mass[table[:, m]], 0.0)
+    return total
 
 
 def _expected_next(mdp: TabularMDP, per_state: jax.Array) -> jax.Array:
@@ -371,8 +384,17 @@ def _soft_v(mdp, q, inverse_temperature):
 
 
 def _converged(new, old, tolerance):
+    # A relative change below a few rounding errors is not reachable in the array's
+    # precision: such a tolerance would run every loop to its cap.
+    tolerance = max(float(tolerance), _PRECISION_FLOOR * float(jnp.finfo(new.dtype).eps))
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(new)))
     return jnp.max(jnp.abs(new - old)) <= tolerance * scale
+
+
+#: The smallest relative tolerance a fixed-point test uses, in units of the machine epsilon
+#: (about 3.8e-6 in float32): soft values carry rounding errors of a few eps times their
+#: scale, so a finer test never passes.
+_PRECISION_FLOOR = 32
 
 
 def _fixed_point_loop(step, start, tolerance, max_iterations):
@@ -399,17 +421,79 @@ def _fixed_point(step, start, tolerance, max_iterations):
     return _fixed_point_loop(step, start, tolerance, max_iterations)[0]
 
 
-def _solve_soft(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start=None):
-    """(Q float[S, A, K], V float[S, K]) at the soft-Bellman fixed point, from V = start."""
-    discount, tau = config.discount, config.inverse_temperature
+# Policy-evaluation sweeps per improvement step of `_solve_soft` (modified policy iteration).
+_EVALUATION_SWEEPS = 16
 
-    def sweep(values):
-        return _soft_v(mdp, _soft_q(mdp, rewards, values, discount), tau)
+
+def _expected_next_by_action(mdp: TabularMDP, per_state: jax.Array) -> list[jax.Array]:
+    """E[f(s') | s, a] for f float[S, K], one float[S, K] per action: the [S, A, K] gather of
+    `_expected_next` written as A gathers of whole rows, several times faster on the CPU
+    inside a loop."""
+    out = []
+    for a in range(mdp.next_states.shape[1]):
+        total = mdp.next_probs[:, a, 0, None] * per_state[mdp.next_states[:, a, 0]]
+        for b in range(1, mdp.next_states.shape[2]):
+            total = total + mdp.next_probs[:, a, b, None] * per_state[mdp.next_states[:, a, b]]
+        out.append(total)
+    return out
+
+
+#: Modified policy iteration steps of `_solve_soft` before it falls back on value iteration.
+_MPI_STEPS = 32
+
+
+def _solve_soft(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start=None):
+    """(Q float[S, A, K], V float[S, K]) at the soft-Bellman fixed point, from V = start.
+
+    Modified policy iteration: each step applies the soft Bellman operator T once (the
+    exponentials), stops if max |T V - V| <= tolerance * max(1, max |T V|) (the test of
+    plain soft value iteration, so the answer is as accurate), and otherwise moves V on by
+    ``_EVALUATION_SWEEPS`` sweeps of the linear evaluation of the soft-greedy policy pi:
+
+        W <- r_pi + gamma P_pi W,   r_pi(s) = sum_a pi(a|s) (E[R(s') | s, a] - log pi(a|s) / tau),
+
+    which cost a few multiply-adds per (state, action) instead of an exponential. It
+    converges to the same fixed point as value iteration (Puterman 1994, section 6.5; for
+    the entropy-regularised operator, Geist, Scherrer & Pietquin 2019), in 3-5 times fewer
+    exponentials here. In float32 the evaluation can keep it from settling (seen on
+    rewards drawn from a wide prior: the residual stayed near 1 for 10^4 steps), so after
+    ``_MPI_STEPS`` steps it goes on as plain soft value iteration, a contraction whose
+    test passes after a few tens of steps more. ``max_iterations`` caps the steps.
+    """
+    discount, tau = config.discount, config.inverse_temperature
+    live = ~mdp.terminal[:, None]
+    expected_rewards = _expected_next_by_action(mdp, rewards)
+
+    def improve(values):
+        q = _soft_q(mdp, rewards, values, discount)
+        return q, _soft_v(mdp, q, tau)
+
+    def body(carry):
+        values, _, steps = carry
+        q, improved = improve(values)
+        done = _converged(improved, values, config.tolerance)
+        pi = jnp.where(live[:, None], jnp.exp(tau * (q - improved[:, None, :])), 0.0)
+        pi_by_action = [pi[:, a] for a in range(mdp.num_actions)]
+        reward_pi = 0.0
+        for a, pi_a in enumerate(pi_by_action):
+            reward_pi = reward_pi + pi_a * (expected_rewards[a] - (q[:, a] - improved))
+
+        def evaluation_sweep(_, w):
+            total = reward_pi
+            for pi_a, next_w in zip(pi_by_action, _expected_next_by_action(mdp, w),
+                                    strict=True):
+                total = total + discount * pi_a * next_w
+            return jnp.where(live, total, 0.0)
+
+        evaluated = jax.lax.fori_loop(0, _EVALUATION_SWEEPS, evaluation_sweep, improved)
+        evaluated = jnp.where(steps < _MPI_STEPS, evaluated, improved)
+        return jnp.where(done, values, evaluated), done, steps + 1
 
     start = jnp.zeros_like(rewards) if start is None else start
-    values = _fixed_point(sweep, start, config.tolerance, config.max_iterations)
-    q = _soft_q(mdp, rewards, values, discount)
-    return q, _soft_v(mdp, q, tau)
+    values, _, _ = jax.lax.while_loop(
+        lambda carry: ~carry[1] & (carry[2] < config.max_iterations), body,
+        (start, jnp.bool_(False), jnp.int32(0)))
+    return improve(values)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
@@ -434,42 +518,64 @@ class _LoopSettings(NamedTuple):
     max_iterations: int
 
 
+def _transposed_push(mdp: TabularMDP, pi: jax.Array):
+    """x float[S, K] -> P_pi^T x, y(s') = sum_{s,a,b} pi(a|s) p(b|s,a) [next(s,a,b) = s'] x(s):
+    with an arrival table the weights are gathered once and each call is a few gathers."""
+    num_states, num_actions, num_branches = mdp.next_states.shape
+    table = mdp.arrivals
+    mass = (pi[:, :, None, :] * mdp.next_probs[..., None]).reshape(-1, pi.shape[-1])
+    if table.shape[1] == 0:
+        return lambda x: _sum_arrivals(
+            mdp, (mass.reshape(num_states, num_actions * num_branches, -1) * x[:, None, :])
+            .reshape(mass.shape))
+    weights = [jnp.where(table[:, m:m + 1] >= 0, mass[table[:, m]], 0.0)
+               for m in range(table.shape[1])]
+    sources = [jnp.maximum(table[:, m], 0) // (num_actions * num_branches)
+               for m in range(table.shape[1])]
+
+    def push(x):
+        total = weights[0] * x[sources[0]]
+        for weight, source in zip(weights[1:], sources[1:], strict=True):
+            total = total + weight * x[source]
+        return total
+
+    return push
+
+
 def _occupancy(config, mdp, pi, source, start=None):
     """D = source + gamma P_pi^T D on non-terminal states (terminal entries 0): float[S, K].
 
     ``config`` supplies discount (1 is allowed when pi terminates), tolerance and
-    max_iterations; ``start`` is a warm start. The system is linear, so each column is
-    solved by BiCGSTAB: plain sweeps converge at the rate of pi's survival probability
-    (thousands of sweeps for a diffuse policy at discount 1) and their change-per-sweep
-    test stops far from the solution; a few sweeps then polish the Krylov answer (and
-    stand in for it should BiCGSTAB break down or diverge). If those sweeps have not
-    converged after ``_PLAIN_SWEEPS``, MDPs of at most ``_BLOCKED_MAX_STATES`` states go
-    on with `_blocked_sweeps` (the answer of the plain loop, in a 32nd of the loop
-    iterations); larger ones go on sweeping.
+    max_iterations; ``start`` is a warm start. The system is linear, so it is solved by
+    BiCGSTAB, all columns at once (`_bicgstab_columns`): plain sweeps converge at the rate
+    of pi's survival probability (thousands of sweeps for a diffuse policy at discount 1)
+    and their change-per-sweep test stops far from the solution; a few sweeps then polish
+    the Krylov answer (and stand in for it, column by column, should BiCGSTAB break down or
+    diverge). If those sweeps have not converged after ``_PLAIN_SWEEPS``, MDPs of at most
+    ``_BLOCKED_MAX_STATES`` states go on with `_blocked_sweeps` (the answer of the plain
+    loop, in a 32nd of the loop iterations); larger ones go on sweeping.
     """
     live = ~mdp.terminal[:, None]
     source = jnp.where(live, source, 0.0)
-    start = source if start is None else start
+    start = source if start is None else jnp.where(live, start, 0.0)
+    push_transposed = _transposed_push(mdp, pi)
 
     def push(occupancy):
-        return config.discount * jnp.where(live, _arrivals(mdp, pi * occupancy[:, None, :]), 0.0)
+        return config.discount * jnp.where(live, push_transposed(occupancy), 0.0)
 
-    def solve_column(column_pi, column_source, column_start):
-        def operator(x):
-            pushed = _arrivals(mdp, (column_pi * x[:, None])[:, :, None])[:, 0]
-            return x - config.discount * jnp.where(live[:, 0], pushed, 0.0)
+    def operator(x):
+        return x - push(x)
 
-        x = _bicgstab(operator, column_source, column_start, config.tolerance,
-                      config.max_iterations)  # fmt: skip
-        # Keep the Krylov answer only if it is at least as good as the start (in float32
-        # BiCGSTAB can stagnate on the badly conditioned discount-1 systems).
-        def residual(y):
-            return jnp.max(jnp.abs(operator(y) - column_source))
+    x = _bicgstab_columns(operator, source, start, config.tolerance,
+                          min(config.max_iterations, _KRYLOV_ITERATIONS))
 
-        better = jnp.all(jnp.isfinite(x)) & (residual(x) <= residual(column_start))
-        return jnp.where(better, x, column_start)
+    # Keep a column's Krylov answer only if it is at least as good as its start (in float32
+    # BiCGSTAB can stagnate on the badly conditioned discount-1 systems).
+    def residual(y):
+        return jnp.max(jnp.abs(operator(y) - source), axis=0)
 
-    krylov = jax.vmap(solve_column, in_axes=(2, 1, 1), out_axes=1)(pi, source, start)
+    better = jnp.all(jnp.isfinite(x), axis=0) & (residual(x) <= residual(start))
+    krylov = jnp.where(better[None], x, start)
 
     def sweep(occupancy):
         return source + push(occupancy)
@@ -490,6 +596,11 @@ def _occupancy(config, mdp, pi, source, start=None):
         lambda: _blocked_sweeps(config, mdp, pi, source, sweep, occupancy, done, sweeps),
     )
 
+
+# BiCGSTAB's cap. It converges in tens of iterations or not at all: in float32 it can
+# stagnate just above the tolerance, and then ran to max_iterations (10^4 iterations, ten
+# seconds of a sweep); the sweeps after it finish the solve to the same tolerance.
+_KRYLOV_ITERATIONS = 200
 
 # Blocked sweeps of the occupancy loop (see `_blocked_sweeps`): used for MDPs with at most
 # _BLOCKED_MAX_STATES states once _PLAIN_SWEEPS plain sweeps have not converged.
@@ -566,47 +677,58 @@ def _blocked_sweeps(config, mdp, pi, source, sweep, occupancy, done, sweeps):
     return jax.lax.while_loop(cond, body, (occupancy, done, sweeps))[0]
 
 
-def _bicgstab(operator, b, x0, tolerance, max_iterations):
-    """BiCGSTAB for ``operator(x) = b`` from ``x0``: `jax.scipy.sparse.linalg.bicgstab`'s
-    iteration (unpreconditioned, the same operations in the same order, so the same
-    iterates), with one more stop: when the residual has grown past max(|b|, |r_0|) / eps.
+def _bicgstab_columns(operator, b, x0, tolerance, max_iterations):
+    """BiCGSTAB for ``operator(x) = b`` from ``x0``, float[S, K]: K independent systems
+    (``operator`` acts column by column) solved together, each with its own scalars.
 
-    Krylov methods cannot get the true residual below about eps times the largest
-    residual they have passed through, so from there on the answer is no better than
-    x = 0 or x0 and the caller falls back on its start. (On a chain that hardly terminates at
-    discount 1 the residual grows without bound until it overflows to NaN: hundreds of
-    iterations, where the guard stops after about a hundred.)
+    The iteration of `jax.scipy.sparse.linalg.bicgstab` (unpreconditioned), per column,
+    stopping a column when its residual is below ``tolerance`` times |b|, when it breaks
+    down, or when its residual has grown past max(|b|, |r_0|) / eps: Krylov methods cannot
+    get the true residual below about eps times the largest residual they have passed
+    through, so from there on the answer is no better than x0 and the caller falls back
+    on its start. (On a chain that hardly terminates at discount 1 the residual grows
+    without bound until it overflows to NaN: hundreds of iterations, where the guard stops
+    after about a hundred.) The loop runs while any column goes on.
     """
-    vdot = partial(jnp.vdot, precision=jax.lax.Precision.HIGHEST)
-    b_squared = vdot(b, b)
+
+    def dot(u, v):
+        return jnp.sum(u * v, axis=0)
+
+    b_squared = dot(b, b)
     target = jnp.square(tolerance) * b_squared
     r0 = b - operator(x0)
-    diverged = jnp.maximum(b_squared, vdot(r0, r0)) / jnp.square(jnp.finfo(b.dtype).eps)
+    diverged = jnp.maximum(b_squared, dot(r0, r0)) / jnp.square(jnp.finfo(b.dtype).eps)
 
-    def cond(value):
+    def going(value):
         _, r, *_, k = value
-        r_squared = vdot(r, r)
+        r_squared = dot(r, r)
         return (r_squared > target) & (k < max_iterations) & (k >= 0) & (r_squared <= diverged)
+
+    def safe_divide(num, den):
+        return num / jnp.where(den == 0, 1.0, den)
 
     def body(value):
         x, r, r_hat, alpha, omega, rho, p, q, k = value
-        rho_ = vdot(r_hat, r)
-        beta = rho_ / rho * alpha / omega
+        on = going(value)
+        rho_ = dot(r_hat, r)
+        beta = safe_divide(rho_, rho) * safe_divide(alpha, omega)
         p_ = r + beta * (p - omega * q)
         q_ = operator(p_)
-        alpha_ = rho_ / vdot(r_hat, q_)
+        alpha_ = safe_divide(rho_, dot(r_hat, q_))
         s = r - alpha_ * q_
-        exit_early = vdot(s, s) < target
+        exit_early = dot(s, s) < target
         t = operator(s)
-        omega_ = vdot(t, s) / vdot(t, t)
+        omega_ = safe_divide(dot(t, s), dot(t, t))
         x_ = jnp.where(exit_early, x + alpha_ * p_, x + (alpha_ * p_ + omega_ * s))
         r_ = jnp.where(exit_early, s, s - omega_ * t)
         k_ = jnp.where((omega_ == 0) | (alpha_ == 0), -11, k + 1)  # breakdown
         k_ = jnp.where(rho_ == 0, -10, k_)
-        return x_, r_, r_hat, alpha_, omega_, rho_, p_, q_, k_
+        new = (x_, r_, r_hat, alpha_, omega_, rho_, p_, q_, k_)
+        return tuple(jnp.where(on, n, o) for n, o in zip(new, value, strict=True))
 
-    one = jnp.ones((), b.dtype)
-    return jax.lax.while_loop(cond, body, (x0, r0, r0, one, one, one, r0, r0, 0))[0]
+    ones = jnp.ones(b.shape[1:], b.dtype)
+    start = (x0, r0, r0, ones, ones, ones, r0, r0, jnp.zeros(b.shape[1:], jnp.int32))
+    return jax.lax.while_loop(lambda value: jnp.any(going(value)), body, start)[0]
 
 
 def _soft_fixed_point_bwd(config, residuals, cotangents):
@@ -1071,6 +1193,80 @@ def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_val
         iterations=state.iterations,
         converged=state.converged,
     )
+
+
+class MaxEntSteps(NamedTuple):
+    """The result of `maxent_steps` (batch-last tables, leading axis K for weights).
+
+    Attributes:
+        weights: float[K, d] after the steps.
+        log_policy: float[S, A, K], log pi of the new weights (-log A at terminal states).
+        values: float[S, K], their soft values (the warm start of the next solve).
+        occupancy: float[S, K], the gradient's occupancy at the last step's start.
+    """
+
+    weights: jax.Array
+    log_policy: jax.Array
+    values: jax.Array
+    occupancy: jax.Array
+
+
+def maxent_steps(mdp: TabularMDP, features, counts, num_demonstrations, weights, log_policy,
+                 values, config: MaxEntConfig, num_steps: int, moving=None,
+                 occupancy=None) -> MaxEntSteps:
+    """``num_steps`` gradient-ascent steps of the MaxEnt objective from a known solution.
+
+    The steps of `maxent_irl_from_counts` (the per-demonstration objective, the prior if
+    ``config.prior_std`` is set, learning rate ``config.learning_rate``, no decay and no
+    stopping rule), for callers that already hold the log-policy and soft values of
+    ``weights``: each step solves the gradient's occupancy once and the new weights' soft
+    values once, both warm-started from the previous solution, and the last solve is the
+    returned table, so ``num_steps`` steps cost ``num_steps`` solves of each kind. Pure and
+    jit-able (no input checks; use `maxent_irl_from_counts` for a validated fit).
+
+    Args:
+        mdp, features: the dynamics and phi float[S, d].
+        counts: float[S, A, K] (state, action) counts of each problem.
+        num_demonstrations: float[K] > 0, the objective's normaliser.
+        weights: float[K, d]; log_policy: float[S, A, K] and values: float[S, K] of them.
+        config: `MaxEntConfig` (soft VI, learning rate, prior).
+        num_steps: steps to take (an int, possibly traced).
+        moving: bool[K], the problems that move (default all); the others keep their
+            weights, and their solves, started at the answer, converge at once.
+        occupancy: float[S, K] warm start of the first occupancy solve (default: the
+            source c of the module docstring).
+
+    Returns:
+        `MaxEntSteps`.
+    """
+    soft = config.soft_vi
+    tau = soft.inverse_temperature
+    live = ~mdp.terminal
+    scale = 1.0 / num_demonstrations[:, None]
+    demonstrated = _arrivals(mdp, counts)  # nu
+    loop = _LoopSettings(soft.discount, soft.tolerance, soft.max_iterations)
+    source = jnp.sum(counts, axis=1) - soft.discount * demonstrated
+    moving = jnp.ones(weights.shape[0], bool) if moving is None else moving
+    occupancy = jnp.where(live[:, None], source, 0.0) if occupancy is None else occupancy
+    uniform = -jnp.log(jnp.asarray(mdp.num_actions, dtype=log_policy.dtype))
+
+    def step(_, carry):
+        weights, log_policy, values, occupancy = carry
+        pi = jnp.where(live[:, None, None], jnp.exp(log_policy), 0.0)
+        occupancy = _occupancy(loop, mdp, pi, source, occupancy)
+        reward_grad = tau * (demonstrated - _arrivals(mdp, pi * occupancy[:, None, :]))
+        grad = (features.T @ reward_grad).T
+        if config.prior_std is not None:
+            grad = grad - weights / config.prior_std**2
+        weights = jnp.where(moving[:, None], weights + config.learning_rate * grad * scale,
+                            weights)
+        q, values = _solve_soft(soft, mdp, features @ weights.T, values)
+        log_policy = jnp.where(live[:, None, None], tau * (q - values[:, None, :]), uniform)
+        return weights, log_policy, values, occupancy
+
+    # a loop, not an unrolled sequence: one compiled step however many are taken
+    carry = jax.lax.fori_loop(0, num_steps, step, (weights, log_policy, values, occupancy))
+    return MaxEntSteps(*carry)
 
 
 def maxent_irl_from_counts(

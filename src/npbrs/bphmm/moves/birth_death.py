@@ -1,8 +1,8 @@
 """Unique features: reversible-jump birth and death of skills used by one trajectory only.
 
-For each proposing trajectory i (random order; all of them, or a random subset of
-``birth_death_per_sweep`` non-frozen ones on large data sets) with u unique skills (used
-by i alone):
+For each proposing trajectory i (random order; all non-frozen ones, or a random subset of
+``birth_death_per_sweep`` of them on large data sets) with u unique skills (used by i
+alone):
 propose a *birth* with probability p_birth(i) (1 when no death is possible, else 1/2) or a
 *death* otherwise. A death is possible when u >= 1 and i keeps at least one skill.
 
@@ -13,7 +13,8 @@ blocked and counted), with reward weights w*:
 - ``"data"`` proposal: w* ~ q_i = 1/2 p0 + 1/2 (1/W) sum_w N(mu_iw, s^2 I), mu_iw MAP
   MaxEnt-IRL fits to W windows of the demonstrations (trajectory i's own, or a shared pool)
   computed once before sampling, so q_i is a fixed, real density and the move stays exact.
-  The reverse death redraws the dying slot from p0.
+  The weights of an unused slot are then read by no move, so they are not part of the
+  chain's state (the reverse death leaves whatever the slot held).
 
     log rho_birth = [log p(a_i | f_i') - log p(a_i | f_i)] + [log p(F') - log p(F)]
                     + log(K_max - K+) - log(u + 1)          slot choice vs dying-skill choice
@@ -33,6 +34,9 @@ from jax.scipy.special import logsumexp
 from npbrs.bphmm.ibp import birth_log_prior_ratio
 from npbrs.bphmm.likelihood import (
     reward_weights_log_prior,
+    rows_log_likelihoods,
+    rows_log_marginals,
+    rows_transitions,
     skill_tables,
     trajectory_log_marginal,
 )
@@ -43,7 +47,9 @@ __all__ = [
     "birth_death_log_ratio",
     "birth_death_terms",
     "birth_proposal_log_density",
+    "move_prior_terms",
     "move_type_log_probability",
+    "proposal_terms",
 ]
 
 
@@ -58,6 +64,37 @@ def birth_proposal_log_density(weights, means, config: NPBRSConfig):
     log_data = logsumexp(log_gauss) - jnp.log(means.shape[0])
     log_prior = reward_weights_log_prior(weights, config.reward_prior_std)
     return jnp.logaddexp(log_prior, log_data) - jnp.log(2.0)
+
+
+def _pool_log_densities(weights, pool, sets, config: NPBRSConfig):
+    """log q_i(w_p) for proposers p with weights float[P, d] and proposal sets int[P, W]
+    into the pool float[M, d]: `birth_proposal_log_density` without gathering a [P, W, d]
+    array of means (with a shared pool every proposer's set is the whole pool)."""
+    std = config.data_proposal_std
+    d = weights.shape[-1]
+    squared = jnp.sum(((weights[:, None, :] - pool[None, :, :]) / std) ** 2, axis=-1)  # [P, M]
+    log_gauss = (-0.5 * jnp.take_along_axis(squared, sets, axis=1)
+                 - d * jnp.log(std) - 0.5 * d * jnp.log(2.0 * jnp.pi))  # [P, W]
+    log_data = logsumexp(log_gauss, axis=1) - jnp.log(sets.shape[1])
+    log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))(weights,
+                                                                      config.reward_prior_std)
+    return jnp.logaddexp(log_prior, log_data) - jnp.log(2.0)
+
+
+def _draw_proposals(key, pool, sets, config: NPBRSConfig):
+    """(w* float[P, d], pool row int[P] or -1): w*_p ~ q_p, the mixture of `_draw_proposal`
+    with the means pool[sets[p]], and the pool row it was drawn around (-1: from the prior
+    component)."""
+    num_proposing, num_windows = sets.shape
+    key_mix, key_mean, key_noise = jax.random.split(key, 3)
+    noise = jax.random.normal(key_noise, (num_proposing, pool.shape[1]))
+    component = jax.random.randint(key_mean, (num_proposing,), 0, num_windows)
+    row = sets[jnp.arange(num_proposing), component]
+    from_data = pool[row] + config.data_proposal_std * noise
+    from_prior = config.reward_prior_std * noise
+    use_prior = jax.random.uniform(key_mix, (num_proposing,)) < 0.5
+    return (jnp.where(use_prior[:, None], from_prior, from_data),
+            jnp.where(use_prior, -1, row))
 
 
 def _death_possible(num_unique, row_size):
@@ -88,8 +125,8 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     Args:
         state, data, config: the chain.
         i: the trajectory; is_birth: bool[]; slot: int[].
-        slot_weights: float[d], the slot's reward weights after the move (w* for a birth; a
-            fresh prior draw for a death under the ``"data"`` proposal; unchanged otherwise).
+        slot_weights: float[d], w* for a birth (under ``"prior"`` the slot's own weights);
+            not read for a death.
         slot_column: float[S, A], the log-policy of ``slot_weights``.
 
     Returns:
@@ -108,19 +145,12 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
                                                    slot_weights)
 
 
-def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i, is_birth,
-                      slot, slot_weights):
-    """Everything in log rho but the likelihood ratio: IBP, slot and move-type choices, and
-    the data-driven proposal's density (see the module docstring)."""
-    num_trajectories, num_skills = state.features.shape
-    features = state.features
-    row = features[i]
-    counts = jnp.sum(features, axis=0)
-    unique = row & (counts == 1)
-    num_unique, row_size = jnp.sum(unique), jnp.sum(row)
-    num_active = jnp.sum(counts > 0)
+def move_prior_terms(is_birth, num_active, num_unique, row_size, mass, concentration,
+                     num_trajectories, num_skills):
+    """The IBP, slot-choice and move-type terms of log rho (see the module docstring) for a
+    row with ``num_unique`` unique of ``row_size`` skills when ``num_active`` slots are used."""
     num_free = num_skills - num_active
-    ibp_terms = (state.mass, config.concentration, num_trajectories, num_skills)
+    ibp_terms = (mass, concentration, num_trajectories, num_skills)
     birth_terms = (
         birth_log_prior_ratio(num_active, *ibp_terms)
         + jnp.log(num_free) - jnp.log(num_unique + 1)
@@ -133,22 +163,35 @@ def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i
         + move_type_log_probability(True, num_unique - 1, row_size - 1)
         - move_type_log_probability(False, num_unique, row_size)
     )  # fmt: skip
-    proposal = 0.0
-    if config.birth_proposal == "data":
-        means_i = data.birth_pool[data.birth_sets[i]]
-        std = config.reward_prior_std
-        w_born, w_dying = slot_weights, state.reward_weights[slot]
-        birth_proposal = reward_weights_log_prior(w_born, std) - birth_proposal_log_density(
-            w_born, means_i, config
-        )
-        death_proposal = birth_proposal_log_density(
-            w_dying, means_i, config
-        ) - reward_weights_log_prior(w_dying, std)
-        proposal = jnp.where(is_birth, birth_proposal, death_proposal)
-    return jnp.where(is_birth, birth_terms, death_terms) + proposal
+    return jnp.where(is_birth, birth_terms, death_terms)
 
 
-_marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
+def proposal_terms(born, dying, means, config: NPBRSConfig):
+    """(birth, death) terms of the data-driven proposal: log p0(w*) - log q_i(w*) for the
+    born weights, log q_i(w) - log p0(w) for the dying skill's (``means`` float[W, d], the
+    centres of trajectory i's q_i)."""
+    std = config.reward_prior_std
+    birth = reward_weights_log_prior(born, std) - birth_proposal_log_density(born, means, config)
+    death = birth_proposal_log_density(dying, means, config) - reward_weights_log_prior(dying,
+                                                                                        std)
+    return birth, death
+
+
+def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i, is_birth,
+                      slot, slot_weights):
+    """Everything in log rho but the likelihood ratio: IBP, slot and move-type choices, and
+    the data-driven proposal's density (see the module docstring)."""
+    num_skills = state.features.shape[1]
+    row = state.features[i]
+    counts = jnp.sum(state.features, axis=0)
+    terms = move_prior_terms(is_birth, jnp.sum(counts > 0), jnp.sum(row & (counts == 1)),
+                             jnp.sum(row), state.mass, config.concentration, data.num_present,
+                             num_skills)
+    if config.birth_proposal != "data":
+        return terms
+    birth, death = proposal_terms(slot_weights, state.reward_weights[slot],
+                                  data.birth_pool[data.birth_sets[i]], config)
+    return terms + jnp.where(is_birth, birth, death)
 
 
 def _candidate_marginals(state: NPBRSState, data: NPBRSData, proposers, born_columns, dying):
@@ -159,142 +202,150 @@ def _candidate_marginals(state: NPBRSState, data: NPBRSData, proposers, born_col
     then, its unique skills stay unique (others only add fresh slots or drop their own
     unique ones), and the born skill's column does not depend on the slot (``"data"``: w*
     drawn up front, ``born_columns[..., p]``; ``"prior"``: the slot's own weights, which no
-    move of the pass changes).
+    move of the pass changes). All (K + 2) P of them are one batched forward pass.
     """
     num_skills = state.features.shape[1]
-    states, actions = data.states[proposers, :-1], data.actions[proposers]
-    ll = state.log_policies[states, actions]  # [P, T, K]
-    eta, rows = state.transition_weights[proposers], state.features[proposers]
-    lengths = data.lengths[proposers]
     num_proposing = proposers.shape[0]
-    current = _marginals(ll, eta, rows, lengths)
+    log_likelihoods = rows_log_likelihoods(state.log_policies, data.states[proposers],
+                                           data.actions[proposers])  # [T, P, K]
+    rows = state.features[proposers].T  # [K, P]
+    eta = state.transition_weights[proposers]
+    lengths = data.lengths[proposers]
     slots = jnp.arange(num_skills)
-
-    def births_of(ll_i, eta_i, row_i, length, born_i):  # born_i: float[T] or None
-        def one(j):
-            column = ll_i[:, j] if born_i is None else born_i
-            return trajectory_log_marginal(ll_i.at[:, j].set(column), eta_i,
-                                           row_i.at[j].set(True), length)
-
-        return jax.vmap(one)(slots)
-
-    born_steps = None
-    if born_columns is not None:  # float[S, A, P] -> each proposer's own born column
-        born_steps = jax.vmap(lambda s, a, p: born_columns[s, a, p])(
-            states, actions, jnp.arange(num_proposing)
-        )  # [P, T]
-    births = jax.vmap(births_of, in_axes=(0, 0, 0, 0, None if born_steps is None else 0))(
-        ll, eta, rows, lengths, born_steps
-    )
-    deaths = _marginals(ll, eta, rows.at[jnp.arange(num_proposing), dying].set(False),
-                        lengths)
+    # batch layout: births into slot 0 (P), ..., into slot K-1 (P), deaths (P), current (P)
+    born_rows = [rows | (slots[:, None] == j) for j in range(num_skills)]
+    dead_rows = rows & (slots[:, None] != dying[None, :])
+    active = jnp.concatenate(born_rows + [dead_rows, rows], axis=1)
+    if born_columns is None:
+        born_likelihoods = [log_likelihoods] * num_skills
+    else:
+        born_steps = born_columns[data.states[proposers, :-1], data.actions[proposers],
+                                  jnp.arange(num_proposing)[:, None]].T  # [T, P]
+        born_likelihoods = [log_likelihoods.at[..., j].set(born_steps)
+                            for j in range(num_skills)]
+    likelihoods = jnp.concatenate(born_likelihoods + [log_likelihoods] * 2, axis=1)
+    copies = num_skills + 2
+    marginals = rows_log_marginals(
+        likelihoods, rows_transitions(jnp.tile(eta, (copies, 1, 1)), active), active,
+        jnp.tile(lengths, copies))
+    births = marginals[: num_skills * num_proposing].reshape(num_skills, num_proposing).T
+    deaths = marginals[num_skills * num_proposing: (num_skills + 1) * num_proposing]
+    current = marginals[(num_skills + 1) * num_proposing:]
     return current, births, deaths
 
 
-def _proposing_trajectories(key, data: NPBRSData, config: NPBRSConfig, num_trajectories: int):
+def _proposing_trajectories(key, data: NPBRSData, config: NPBRSConfig):
     """(proposers int[P], visit int[P]): which trajectories propose this sweep, and the
     random order in which the pass visits them (positions into ``proposers``).
 
-    All of them when there are at most ``config.birth_death_per_sweep``, else that many
-    drawn uniformly without replacement among the non-frozen ones (frozen rows never move,
-    so drawing them would waste the pass). The subset does not depend on the chain's state,
-    so each sweep is a mixture of exact moves.
+    The non-frozen rows (``data.free_rows``; frozen and padding rows never move, so
+    proposing for them would waste the pass): all of them when there are at most
+    ``config.birth_death_per_sweep``, else that many drawn uniformly without replacement.
+    The subset does not depend on the chain's state, so each sweep is a mixture of exact
+    moves.
     """
-    if num_trajectories <= config.birth_death_per_sweep:
-        return jnp.arange(num_trajectories), jax.random.permutation(key, num_trajectories)
-    scores = jnp.where(data.frozen, -jnp.inf, jax.random.gumbel(key, (num_trajectories,)))
-    proposers = jax.lax.top_k(scores, config.birth_death_per_sweep)[1]
-    return proposers, jnp.arange(config.birth_death_per_sweep)
+    free = data.free_rows
+    if free.shape[0] <= config.birth_death_per_sweep:
+        return free, jax.random.permutation(key, free.shape[0])
+    picks = jax.lax.top_k(jax.random.gumbel(key, free.shape), config.birth_death_per_sweep)[1]
+    return free[picks], jnp.arange(config.birth_death_per_sweep)
 
 
 def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """One birth-or-death proposal per proposing trajectory (`_proposing_trajectories`).
 
-    The likelihood ratios come from `_candidate_marginals`, one batched forward pass before
-    the sequential pass, which then only does the choices and the bookkeeping.
+    Everything trajectory i's move needs that no earlier move of the pass can change is
+    decided up front: the move type (it depends on i's own row: its unique skills stay
+    unique and its size changes only by its own move), the skill a death would remove, the
+    reward weights w* of a data-driven birth with their log-policies (one batched soft value
+    iteration), and every candidate likelihood (`_candidate_marginals`). The sequential pass
+    then carries only the column counts m_k, which decide the free slots, K+ and the IBP
+    terms, and the accepted moves are written into the state after it.
+
+    Under the ``"data"`` proposal the weights of an unused slot are read by no move (a birth
+    draws new ones), so they are not part of the chain's state: a death leaves the dying
+    skill's weights in its slot instead of redrawing them from the prior, and its ratio is
+    the inverse of the birth's (``log q_i(w) - log p0(w)``). Under ``"prior"`` an unused
+    slot's weights are a prior draw of the product space, which a birth takes as w* and a
+    death leaves in place.
 
     info: (proposed int32[2], accepted int32[2]) over (birth, death), and the number of
     births blocked because every slot was in use.
     """
-    num_trajectories, num_skills = state.features.shape
+    num_skills = state.features.shape[1]
     data_driven = config.birth_proposal == "data"
-    key_order, key_steps, key_born, key_fresh, key_dying = jax.random.split(key, 5)
-    proposers, visit = _proposing_trajectories(key_order, data, config, num_trajectories)
+    key_order, key_type, key_slot, key_born, key_dying, key_accept = jax.random.split(key, 6)
+    proposers, visit = _proposing_trajectories(key_order, data, config)
     num_proposing = proposers.shape[0]
-    step_keys = jax.random.split(key_steps, num_trajectories)
-    counts = jnp.sum(state.features, axis=0)
-    # The skill trajectory i would lose in a death, drawn up front among its unique skills
-    # (that set does not change before i's own move).
-    unique = state.features & (counts == 1)[None, :]
-    dying_all = jnp.argmax(
-        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape), -jnp.inf), axis=1
-    )
-    born_columns = born = fresh_prior = fresh_columns = born_values = fresh_values = None
+    counts = jnp.sum(state.features, axis=0).astype(jnp.int32)
+    rows = state.features[proposers]  # [P, K]
+    unique = rows & (counts == 1)[None, :]
+    num_unique, row_size = jnp.sum(unique, axis=1), jnp.sum(rows, axis=1)
+    is_birth = jax.random.uniform(key_type, (num_proposing,)) < jnp.exp(
+        move_type_log_probability(True, num_unique, row_size))
+    dying = jnp.argmax(
+        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape), -jnp.inf), axis=1)
+    # A birth takes the free slot of highest score: uniform over the slots free at its turn.
+    slot_scores = jax.random.gumbel(key_slot, (num_proposing, num_skills))
+    born_columns = born = born_values = None
+    proposal = jnp.zeros((2, num_proposing))
     if data_driven:
-        # The candidates do not depend on the chain, so they are drawn up front and their
-        # log-policies come from one batched soft value iteration instead of one per move.
-        means = data.birth_pool[data.birth_sets[proposers]]  # [P, W, d]
-        born = jax.vmap(lambda k, m: _draw_proposal(k, m, config))(
-            jax.random.split(key_born, num_proposing), means
-        )
-        fresh_prior = config.reward_prior_std * jax.random.normal(
-            key_fresh, (num_proposing, state.reward_weights.shape[1])
-        )
-        columns, values = skill_tables(data, jnp.concatenate([born, fresh_prior]), config)
-        born_columns, born_values = columns[..., :num_proposing], values[:, :num_proposing]
-        fresh_columns, fresh_values = columns[..., num_proposing:], values[:, num_proposing:]
-    current, births, deaths = _candidate_marginals(state, data, proposers, born_columns,
-                                                   dying_all[proposers])
+        sets = data.birth_sets[proposers]  # [P, W] into the pool
+        born, row = _draw_proposals(key_born, data.birth_pool, sets, config)
+        start = None  # soft value iteration from the values of the pool row drawn around
+        if data.birth_pool_values is not None:
+            start = jnp.where(row[None] >= 0, data.birth_pool_values[:, jnp.maximum(row, 0)],
+                              0.0)
+        born_columns, born_values = skill_tables(data, born, config, start)
+        std = config.reward_prior_std
+        log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))
+        dying_weights = state.reward_weights[dying]
+        proposal = jnp.stack([
+            log_prior(born, std) - _pool_log_densities(born, data.birth_pool, sets, config),
+            _pool_log_densities(dying_weights, data.birth_pool, sets, config)
+            - log_prior(dying_weights, std)])
+    current, births, deaths = _candidate_marginals(state, data, proposers, born_columns, dying)
+    movable = ~data.frozen[proposers]
+    log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_proposing,)))
 
-    def trajectory(carry, inputs):
-        state, proposed, accepted, blocked = carry
-        p, i, key_i = inputs
-        key_type, key_slot, key_accept = jax.random.split(key_i, 3)
-        row = state.features[i]
-        counts = jnp.sum(state.features, axis=0)
+    def trajectory(counts, p):
         active = counts > 0
-        num_unique, num_free = jnp.sum(row & (counts == 1)), num_skills - jnp.sum(active)
-        is_birth = jax.random.uniform(key_type) < jnp.exp(
-            move_type_log_probability(True, num_unique, jnp.sum(row))
-        )
-        free_slot = jnp.argmax(jnp.where(~active, jax.random.gumbel(key_slot, (num_skills,)),
-                                         -jnp.inf))
-        slot = jnp.where(is_birth, free_slot, dying_all[i])
-        can_move = ~data.frozen[i] & jnp.where(is_birth, num_free > 0, num_unique > 0)
-        if data_driven:
-            fresh = jnp.where(is_birth, born[p], fresh_prior[p])
-            column = jnp.where(is_birth, born_columns[..., p], fresh_columns[..., p])
-            values = jnp.where(is_birth, born_values[:, p], fresh_values[:, p])
-        else:  # the slot keeps its weights: an inactive slot's are already a prior draw
-            fresh = state.reward_weights[slot]
-            column = state.log_policies[..., slot]
-            values = state.soft_values[:, slot]
-        candidate = jnp.where(is_birth, births[p, slot], deaths[p])
-        ratio = candidate - current[p] + birth_death_terms(state, data, config, i, is_birth,
-                                                           slot, fresh)
-        ratio = jnp.where(can_move, ratio, -jnp.inf)
-        accept = can_move & (jnp.log(jax.random.uniform(key_accept)) < ratio)
-        features = state.features.at[i, slot].set(jnp.where(accept, is_birth, row[slot]))
-        weights = state.reward_weights.at[slot].set(
-            jnp.where(accept, fresh, state.reward_weights[slot])
-        )
-        table = state.log_policies.at[..., slot].set(
-            jnp.where(accept, column, state.log_policies[..., slot])
-        )
-        soft_values = state.soft_values.at[:, slot].set(
-            jnp.where(accept, values, state.soft_values[:, slot])
-        )
-        state = state._replace(features=features, reward_weights=weights, log_policies=table,
-                               soft_values=soft_values)
-        move = jnp.where(is_birth, 0, 1)
-        proposed = proposed.at[move].add(can_move.astype(jnp.int32))
-        accepted = accepted.at[move].add(accept.astype(jnp.int32))
-        blocked = blocked + (is_birth & (num_free == 0) & ~data.frozen[i])
-        return (state, proposed, accepted, blocked), None
+        num_active = jnp.sum(active)
+        free_slot = jnp.argmax(jnp.where(active, -jnp.inf, slot_scores[p]))
+        slot = jnp.where(is_birth[p], free_slot, dying[p])
+        can_move = movable[p] & jnp.where(is_birth[p], num_active < num_skills, True)
+        terms = move_prior_terms(is_birth[p], num_active, num_unique[p], row_size[p],
+                                 state.mass, config.concentration, data.num_present,
+                                 num_skills)
+        terms = terms + jnp.where(is_birth[p], proposal[0, p], proposal[1, p])
+        candidate = jnp.where(is_birth[p], births[p, slot], deaths[p])
+        ratio = jnp.where(can_move, candidate - current[p] + terms, -jnp.inf)
+        accept = can_move & (log_uniforms[p] < ratio)
+        counts = counts.at[slot].add(jnp.where(accept, jnp.where(is_birth[p], 1, -1), 0))
+        blocked = is_birth[p] & movable[p] & (num_active == num_skills)
+        return counts, (slot, accept, can_move, blocked)
 
-    zeros = jnp.zeros(2, jnp.int32)
-    (state, proposed, accepted, blocked), _ = jax.lax.scan(
-        trajectory, (state, zeros, zeros, jnp.int32(0)),
-        (visit, proposers[visit], step_keys[proposers[visit]]),
-    )
-    return state, (proposed, accepted, blocked)
+    _, (slots_visited, accepted_visited, moved_visited, blocked_visited) = jax.lax.scan(
+        trajectory, counts, visit)
+    slots = jnp.zeros(num_proposing, jnp.int32).at[visit].set(slots_visited)
+    accepted = jnp.zeros(num_proposing, bool).at[visit].set(accepted_visited)
+    moved = jnp.zeros(num_proposing, bool).at[visit].set(moved_visited)
+    features = state.features.at[proposers, slots].set(
+        jnp.where(accepted, is_birth, rows[jnp.arange(num_proposing), slots]))
+    state = state._replace(features=features)
+    if data_driven:
+        # Accepted births went into distinct slots (a newborn skill is unique to its
+        # trajectory, which moves once, so its slot is never free again in the pass).
+        into = accepted & is_birth
+        hits = into[:, None] & (slots[:, None] == jnp.arange(num_skills)[None, :])  # [P, K]
+        source = jnp.argmax(hits, axis=0)
+        born_into = jnp.any(hits, axis=0)
+        state = state._replace(
+            reward_weights=jnp.where(born_into[:, None], born[source], state.reward_weights),
+            log_policies=jnp.where(born_into, born_columns[..., source], state.log_policies),
+            soft_values=jnp.where(born_into, born_values[:, source], state.soft_values),
+        )
+    proposed_counts = jnp.stack([jnp.sum(moved & is_birth), jnp.sum(moved & ~is_birth)])
+    accepted_counts = jnp.stack([jnp.sum(accepted & is_birth), jnp.sum(accepted & ~is_birth)])
+    return state, (proposed_counts.astype(jnp.int32), accepted_counts.astype(jnp.int32),
+                   jnp.sum(blocked_visited).astype(jnp.int32))

@@ -9,14 +9,17 @@ enabled skill are already in the state as prior draws (product space), so they c
 
 with the IBP ratio m / (N - 1 + c - m) for 0 -> 1 (its inverse for 1 -> 0). A flip that
 would leave trajectory i without any skill is not proposed. Frozen trajectories are skipped
-(the scan visits the free rows, `NPBRSData.free_rows`, only).
+(the pass visits the free rows, `NPBRSData.free_rows`, only).
 
 Skills are the outer loop: within the round of skill k, trajectory i's row changes only by
-its own flip of f_ik, so the candidate marginals of all N trajectories come from one
-batched forward pass at the start of the round, and the sequential part is scalar
-bookkeeping (K forward passes per sweep instead of N K, with no data-dependent control
-flow, so vectorized chains stay cheap). Each step is the same single-site MH update as in
-an i-outer scan; only the order of the systematic scan differs.
+its own flip of f_ik, so the candidate marginals of all trajectories come from one batched
+forward pass at the start of the round, and the sequential part is a scan over scalars
+(the column count m_k, the only quantity one trajectory's flip changes for the next). Each
+step is the same single-site MH update as in an i-outer scan; only the order of the
+systematic scan differs. Rounds run for the active skills only: a shared flip can neither
+activate an unused slot nor empty a used one, so the round of an unused skill proposes
+nothing (skipping it leaves the move unchanged), and the active skills keep the random
+order they have in a uniformly random permutation of all slots.
 """
 
 from __future__ import annotations
@@ -24,21 +27,28 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from npbrs.bphmm.hmm import emission_weights
 from npbrs.bphmm.ibp import shared_flip_log_prior_ratio
-from npbrs.bphmm.likelihood import emission_log_likelihoods, trajectory_log_marginal
+from npbrs.bphmm.likelihood import (
+    rows_log_likelihoods,
+    rows_log_marginals,
+    rows_transitions,
+    trajectory_log_marginal,
+)
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
-__all__ = ["shared_feature_flips", "flip_log_ratio"]
+__all__ = ["shared_feature_flips", "flip_log_ratio", "flip_terms"]
 
 
 def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i, k,
-                   concentration, current=None):
+                   concentration, current=None, num_trajectories=None):
     """Log acceptance ratio of flipping f_ik, and whether the flip may be proposed.
 
     Args:
         features: bool[N, K], the current F.
         transition_weights_i: float[K, K], eta_i; log_likelihoods_i: float[T, K] of trajectory i.
         current: log p(a_i | f_i, ...) if already known (saves one forward pass).
+        num_trajectories: N of the IBP (default: the rows of ``features``).
 
     Returns:
         (log_ratio, eligible, candidate log marginal likelihood of trajectory i).
@@ -48,69 +58,78 @@ def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i,
         current = trajectory_log_marginal(log_likelihoods_i, transition_weights_i, row, length)
     candidate = trajectory_log_marginal(log_likelihoods_i, transition_weights_i,
                                         row.at[k].set(~row[k]), length)
-    log_ratio, eligible = flip_terms(features, i, k, candidate, current, concentration)
+    n = features.shape[0] if num_trajectories is None else num_trajectories
+    log_ratio, eligible = flip_terms(row[k], jnp.sum(row), jnp.sum(features[:, k]),
+                                     candidate - current, concentration, n)
     return log_ratio, eligible, jnp.where(eligible, candidate, -jnp.inf)
 
 
-def flip_terms(features, i, k, candidate, current, concentration, column_count=None):
-    """(log rho, eligible) of flipping f_ik given the candidate and current log marginals
-    (``column_count``: m_k = sum_i f_ik when the caller keeps it, else it is summed)."""
-    num_trajectories = features.shape[0]
-    row = features[i]
-    if column_count is None:
-        column_count = jnp.sum(features[:, k])
-    others = column_count - row[k]
-    eligible = (others > 0) & ~(row[k] & (jnp.sum(row) == 1))
+def flip_terms(has_skill, row_size, column_count, log_likelihood_ratio, concentration,
+               num_trajectories):
+    """(log rho, eligible) of flipping f_ik of a row that has (``has_skill``) or lacks skill
+    k, with ``row_size`` skills, m_k = ``column_count`` and the given likelihood ratio."""
+    others = column_count - has_skill
+    eligible = (others > 0) & ~(has_skill & (row_size == 1))
     prior = shared_flip_log_prior_ratio(others, concentration, num_trajectories)
-    log_ratio = candidate - current + jnp.where(row[k], -prior, prior)
+    log_ratio = log_likelihood_ratio + jnp.where(has_skill, -prior, prior)
     return jnp.where(eligible, log_ratio, -jnp.inf), eligible
-
-
-_marginals = jax.vmap(trajectory_log_marginal)  # over trajectories
 
 
 def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     num_skills = state.features.shape[1]
-    rows = data.free_rows  # position j of the scan is trajectory rows[j]
+    rows = data.free_rows  # position j of a round's scan order is trajectory rows[j]
     num_free = rows.shape[0]
+    num_trajectories = data.num_present
     lengths = data.lengths[rows]
-    log_likelihoods = emission_log_likelihoods(state.log_policies, data.states[rows],
-                                               data.actions[rows])
+    log_likelihoods = rows_log_likelihoods(state.log_policies, data.states[rows],
+                                           data.actions[rows])  # [T, B, K]
     eta = state.transition_weights[rows]
-    key_skills, key_order, key_accept = jax.random.split(key, 3)
-    skills = jax.random.permutation(key_skills, num_skills)
-    orders = jax.vmap(lambda k: jax.random.permutation(k, num_free))(
-        jax.random.split(key_order, num_skills)
-    )
-    uniforms = jax.random.uniform(key_accept, (num_skills, num_free))
-    current = _marginals(log_likelihoods, eta, state.features[rows], lengths)
+    movable = ~data.frozen[rows]
+    features = state.features[rows].T  # [K, B]
+    counts = jnp.sum(state.features, axis=0).astype(jnp.int32)  # m_k over every row
+    # The emissions exponentiated once for every round (shifted by each step's best slot)
+    weights, shift = emission_weights(log_likelihoods, jnp.ones_like(features), lengths)
+    current = rows_log_marginals(log_likelihoods, rows_transitions(eta, features), features,
+                                 lengths, weights, shift)
+    key_skills, key_rounds = jax.random.split(key)
+    permutation = jax.random.permutation(key_skills, num_skills)
+    # The active skills first, in their order in the permutation (a stable sort).
+    order = permutation[jnp.argsort(counts[permutation] == 0, stable=True)]
+    num_rounds = jnp.sum(counts > 0)
 
-    def skill_round(carry, inputs):
-        features, current, proposed, accepted = carry
-        k, order, u = inputs
-        flipped = features[rows].at[:, k].set(~features[rows, k])
-        candidates = _marginals(log_likelihoods, eta, flipped, lengths)
+    def skill_round(carry):
+        r, features, counts, current, proposed, accepted = carry
+        k = order[r]
+        key_order, key_accept = jax.random.split(jax.random.fold_in(key_rounds, r))
+        visit = jax.random.permutation(key_order, num_free)
+        log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_free,)))
+        flipped = features.at[k].set(~features[k])
+        candidates = rows_log_marginals(log_likelihoods, rows_transitions(eta, flipped),
+                                        flipped, lengths, weights, shift)
+        row_sizes = jnp.sum(features, axis=0)
+        # the scan's inputs in visiting order, so that a step reads no array by index
+        inputs = (features[k][visit], row_sizes[visit], (candidates - current)[visit],
+                  movable[visit], log_uniforms)
 
-        def trajectory(inner, j):
-            # m_k is carried, not summed over all N rows at every step
-            features, count, current, proposed, accepted = inner
-            i = rows[j]
-            log_ratio, eligible = flip_terms(features, i, k, candidates[j], current[j],
-                                             config.concentration, count)
-            eligible = eligible & ~data.frozen[i]
-            accept = eligible & (jnp.log(u[j]) < log_ratio)
-            count = count + jnp.where(accept, jnp.where(features[i, k], -1, 1), 0)
-            features = features.at[i, k].set(features[i, k] ^ accept)
-            current = current.at[j].set(jnp.where(accept, candidates[j], current[j]))
-            return (features, count, current, proposed + eligible, accepted + accept), None
+        def trajectory(count, step):
+            has_skill, row_size, likelihood_ratio, can_move, log_uniform = step
+            log_ratio, eligible = flip_terms(has_skill, row_size, count, likelihood_ratio,
+                                             config.concentration, num_trajectories)
+            eligible = eligible & can_move
+            accept = eligible & (log_uniform < log_ratio)
+            count = count + jnp.where(accept, jnp.where(has_skill, -1, 1), 0)
+            return count, (accept, eligible)
 
-        count = jnp.sum(features[:, k]).astype(jnp.int32)
-        (features, _, current, proposed, accepted), _ = jax.lax.scan(
-            trajectory, (features, count, current, proposed, accepted), order)
-        return (features, current, proposed, accepted), None
+        count, (accepts, eligibles) = jax.lax.scan(trajectory, counts[k], inputs)
+        accept = jnp.zeros(num_free, bool).at[visit].set(accepts)
+        features = features.at[k].set(features[k] ^ accept)
+        current = jnp.where(accept, candidates, current)
+        return (r + 1, features, counts.at[k].set(count), current,
+                proposed + jnp.sum(eligibles), accepted + jnp.sum(accepts))
 
     zero = jnp.int32(0)
-    (features, _, proposed, accepted), _ = jax.lax.scan(
-        skill_round, (state.features, current, zero, zero), (skills, orders, uniforms)
-    )
-    return state._replace(features=features), (proposed, accepted)
+    _, features, _, _, proposed, accepted = jax.lax.while_loop(
+        lambda carry: carry[0] < num_rounds, skill_round,
+        (zero, features, counts, current, zero, zero))
+    return (state._replace(features=state.features.at[rows].set(features.T)),
+            (proposed, accepted))

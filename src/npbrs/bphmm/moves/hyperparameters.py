@@ -26,7 +26,13 @@ import jax
 import jax.numpy as jnp
 
 from npbrs.bphmm.ibp import ibp_harmonic_sum
-from npbrs.bphmm.likelihood import gamma_log_density, modes_log_marginal
+from npbrs.bphmm.likelihood import (
+    SweepStatistics,
+    gamma_log_density,
+    mode_statistics_log_ratio,
+    modes_log_marginal,
+    sweep_statistics,
+)
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
 __all__ = ["update_mass", "update_alpha", "update_kappa", "modes_log_marginal"]
@@ -36,47 +42,57 @@ def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     if config.fixed_mass is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     num_active = jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32)
-    harmonic = ibp_harmonic_sum(config.concentration, state.features.shape[0])
+    harmonic = ibp_harmonic_sum(config.concentration, data.num_present,
+                                state.features.shape[0])
     shape = config.mass_prior.shape + num_active
     rate = config.mass_prior.rate + harmonic
     mass = jax.random.gamma(key, shape) / rate
     return state._replace(mass=mass.astype(jnp.float32)), (jnp.int32(1), jnp.int32(1))
 
 
-def _random_walk(key, value, log_target, step_size):
+def _random_walk(key, value, log_ratio, step_size):
+    """One log-scale random-walk MH step; ``log_ratio(proposal)`` = log target(proposal) -
+    log target(value)."""
     key_step, key_accept = jax.random.split(key)
     proposal = value * jnp.exp(step_size * jax.random.normal(key_step))
     # log-scale walk: the Jacobian adds log(proposal) - log(value)
-    log_ratio = log_target(proposal) - log_target(value) + jnp.log(proposal) - jnp.log(value)
-    accept = jnp.log(jax.random.uniform(key_accept)) < log_ratio
+    ratio = log_ratio(proposal) + jnp.log(proposal) - jnp.log(value)
+    accept = jnp.log(jax.random.uniform(key_accept)) < ratio
     return jnp.where(accept, proposal, value), accept
 
 
-def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
-    """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards)."""
+def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                 statistics: SweepStatistics | None = None):
+    """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards).
+    ``statistics``: `sweep_statistics` of ``state`` (computed if not given)."""
     if config.fixed_alpha is not None:
         return state, (jnp.int32(0), jnp.int32(0))
+    modes = (sweep_statistics(state, data) if statistics is None else statistics).modes
     prior = config.alpha_prior
 
-    def log_target(alpha):
-        return gamma_log_density(alpha, prior.shape, prior.rate) + modes_log_marginal(
-            state.modes, state.features, data.lengths, alpha, state.kappa
-        )
+    def log_ratio(alpha):
+        return (gamma_log_density(alpha, prior.shape, prior.rate)
+                - gamma_log_density(state.alpha, prior.shape, prior.rate)
+                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, alpha,
+                                            state.kappa))
 
-    alpha, accept = _random_walk(key, state.alpha, log_target, config.hyper_step_size)
+    alpha, accept = _random_walk(key, state.alpha, log_ratio, config.hyper_step_size)
     return state._replace(alpha=alpha), (jnp.int32(1), accept.astype(jnp.int32))
 
 
-def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                 statistics: SweepStatistics | None = None):
     """kappa | z, F, alpha (transition weights integrated out; redraw them afterwards)."""
     if config.fixed_kappa is not None:
         return state, (jnp.int32(0), jnp.int32(0))
+    modes = (sweep_statistics(state, data) if statistics is None else statistics).modes
     prior = config.kappa_prior
 
-    def log_target(kappa):
-        return gamma_log_density(kappa, prior.shape, prior.rate) + modes_log_marginal(
-            state.modes, state.features, data.lengths, state.alpha, kappa
-        )
+    def log_ratio(kappa):
+        return (gamma_log_density(kappa, prior.shape, prior.rate)
+                - gamma_log_density(state.kappa, prior.shape, prior.rate)
+                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, state.alpha,
+                                            kappa))
 
-    kappa, accept = _random_walk(key, state.kappa, log_target, config.hyper_step_size)
+    kappa, accept = _random_walk(key, state.kappa, log_ratio, config.hyper_step_size)
     return state._replace(kappa=kappa), (jnp.int32(1), accept.astype(jnp.int32))

@@ -25,23 +25,17 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.likelihood import skill_tables
+from npbrs.bphmm.likelihood import SweepStatistics, skill_tables, step_counts
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
-from npbrs.irl.maxent import log_likelihood_and_gradient, maxent_irl_from_counts
+from npbrs.irl.maxent import log_likelihood_and_gradient, maxent_steps
 
 __all__ = ["reward_counts", "update_rewards"]
 
 
 def reward_counts(data: NPBRSData, modes, num_skills: int) -> jax.Array:
     """float[S, A, K]: how often skill k took action a in state s (real steps only)."""
-    num_states, num_actions = data.mdp.num_states, data.mdp.num_actions
-    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
-    weights = jax.nn.one_hot(jnp.where(real, modes, -1), num_skills)  # [N, T, K]
-    flat = (data.states[:, :-1] * num_actions + data.actions).reshape(-1)
-    table = jax.ops.segment_sum(
-        weights.reshape(-1, num_skills), flat, num_segments=num_states * num_actions
-    )
-    return table.reshape(num_states, num_actions, num_skills)
+    return step_counts(data.states, data.actions, data.lengths, modes, data.mdp.num_states,
+                       data.mdp.num_actions, num_skills)
 
 
 def _log_target(data, weights, counts, config: NPBRSConfig):
@@ -52,35 +46,47 @@ def _log_target(data, weights, counts, config: NPBRSConfig):
     return ll - 0.5 * jnp.sum(weights**2, axis=1) / var, grad - weights / var
 
 
-def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                   statistics: SweepStatistics | None = None):
+    """``statistics``: `npbrs.bphmm.likelihood.sweep_statistics` of ``state`` (its step
+    counts; counted here if not given)."""
     if config.reward_update == "fixed":
         return state, (jnp.int32(0), jnp.int32(0))
     num_skills, dim = state.reward_weights.shape
-    counts = reward_counts(data, state.modes, num_skills)
+    if statistics is None:
+        counts = reward_counts(data, state.modes, num_skills)
+    else:
+        counts = statistics.step_counts
     used = jnp.any(state.features, axis=0)
     key_prior, key_noise, key_accept = jax.random.split(key, 3)
+    info = (jnp.sum(used).astype(jnp.int32), jnp.sum(used).astype(jnp.int32))
     if config.reward_update == "map":
         uses = jnp.maximum(jnp.sum(state.features, axis=0), 1).astype(jnp.float32)
-        fit = maxent_irl_from_counts(
-            data.mdp, data.reward_features, counts, uses, config.map_config(),
-            initial_weights=state.reward_weights, initial_values=state.soft_values,
-        )  # fmt: skip
-        proposal = fit.weights
-        accept = used
-    else:
-        eps = config.mala_step_size
-        current, grad = _log_target(data, state.reward_weights, counts, config)
-        noise = jax.random.normal(key_noise, (num_skills, dim))
-        proposal = state.reward_weights + 0.5 * eps**2 * grad + eps * noise
-        target, grad_new = _log_target(data, proposal, counts, config)
+        steps = maxent_steps(
+            data.mdp, data.reward_features, counts, uses, state.reward_weights,
+            state.log_policies, state.soft_values, config.map_config(), config.map_steps,
+            moving=used)  # fmt: skip
+        weights, table, values = steps.weights, steps.log_policy, steps.values
+        if config.birth_proposal == "prior":  # unused slots: fresh prior draws, see above
+            prior_draw = config.reward_prior_std * jax.random.normal(key_prior,
+                                                                     (num_skills, dim))
+            weights = jnp.where(used[:, None], weights, prior_draw)
+            table, values = skill_tables(data, weights, config, values)
+        return state._replace(reward_weights=weights, log_policies=table,
+                              soft_values=values), info
+    eps = config.mala_step_size
+    current, grad = _log_target(data, state.reward_weights, counts, config)
+    noise = jax.random.normal(key_noise, (num_skills, dim))
+    proposal = state.reward_weights + 0.5 * eps**2 * grad + eps * noise
+    target, grad_new = _log_target(data, proposal, counts, config)
 
-        def log_q(to, frm, g):  # log N(to; frm + eps^2/2 g, eps^2 I), constants cancel
-            return -0.5 * jnp.sum((to - frm - 0.5 * eps**2 * g) ** 2, axis=1) / eps**2
+    def log_q(to, frm, g):  # log N(to; frm + eps^2/2 g, eps^2 I), constants cancel
+        return -0.5 * jnp.sum((to - frm - 0.5 * eps**2 * g) ** 2, axis=1) / eps**2
 
-        log_ratio = (target - current + log_q(state.reward_weights, proposal, grad_new)
-                     - log_q(proposal, state.reward_weights, grad))
-        uniform = jax.random.uniform(key_accept, (num_skills,))
-        accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
+    log_ratio = (target - current + log_q(state.reward_weights, proposal, grad_new)
+                 - log_q(proposal, state.reward_weights, grad))
+    uniform = jax.random.uniform(key_accept, (num_skills,))
+    accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
     weights = jnp.where(accept[:, None], proposal, state.reward_weights)
     if config.birth_proposal == "prior":
         prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim))

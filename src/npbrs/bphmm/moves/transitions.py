@@ -13,23 +13,27 @@ integrated out), so leaving it is the same chain as integrating it out.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
-from npbrs.bphmm.hmm import segment_counts
+from npbrs.bphmm.gamma import gamma
+from npbrs.bphmm.likelihood import SweepStatistics, transition_counts
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
 __all__ = ["sample_transition_weights"]
 
 
-def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                              statistics: SweepStatistics | None = None):
+    """``statistics``: `sweep_statistics` of ``state`` (its free rows' transition counts;
+    counted here if not given)."""
     del config
     rows = data.free_rows
     features = state.features[rows]
     num_trajectories, num_skills = features.shape
-    counts = jax.vmap(segment_counts, in_axes=(0, 0, None))(
-        state.modes[rows], data.lengths[rows], num_skills
-    ).transition_counts.astype(jnp.float32)
+    if statistics is None:
+        counts = transition_counts(state.modes[rows], data.lengths[rows], num_skills)
+    else:
+        counts = statistics.transition_counts
     eye = jnp.eye(num_skills, dtype=jnp.float32)
     prior_shape = state.alpha + state.kappa * eye  # [K, K]
     shape = (num_trajectories, num_skills, num_skills)
@@ -37,10 +41,10 @@ def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: N
     scale_shape = jnp.broadcast_to((row_size * state.alpha + state.kappa)[:, None],
                                    (num_trajectories, num_skills))
     both = features[:, :, None] & features[:, None, :]
-    # One Gamma call for all draws (jax.random.gamma is slow to compile and to run): an
-    # entry in f_i x f_i gets its posterior direction's shape, any other its prior's.
+    # One Gamma call for all draws (`npbrs.bphmm.gamma`): an entry in f_i x f_i gets its
+    # posterior direction's shape, any other its prior's.
     entry_shapes = prior_shape + jnp.where(both, counts, 0.0)
-    draws = jax.random.gamma(key, jnp.concatenate([entry_shapes.ravel(), scale_shape.ravel()]))
+    draws = gamma(key, jnp.concatenate([entry_shapes.ravel(), scale_shape.ravel()]))
     size = num_trajectories * num_skills * num_skills
     entries = draws[:size].reshape(shape)
     scale = draws[size:].reshape(scale_shape.shape)

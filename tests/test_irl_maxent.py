@@ -26,6 +26,7 @@ from npbrs.irl import (
     soft_value_iteration,
     state_action_counts,
 )
+from npbrs.irl.maxent import fixed_point_tolerance
 from npbrs.rl import Trajectories, rollout, trajectories_from_lists, value_iteration
 
 
@@ -210,9 +211,11 @@ def test_warm_started_tables_equal_cold_ones():
     _, start = log_policies_and_values(mdp, features, nearby, config)
     warm_table, warm_values = log_policies_and_values(mdp, features, weights, config, start)
     cold = soft_value_iteration(mdp, features @ weights.T, config)
-    # Each solve stops within tol * max(1, |V|) * gamma / (1 - gamma) of the fixed point; a
-    # difference of two solves doubles that, and log pi = tau (Q - V) doubles it again.
-    bound = 2 * config.tolerance * max(1.0, float(jnp.max(jnp.abs(cold.values)))) * 9.0
+    # Each solve stops within tol * max(1, |V|) * gamma / (1 - gamma) of the fixed point
+    # (tol as the test applies it: float32 cannot reach 1e-6), a difference of two solves
+    # doubles that, and log pi = tau (Q - V) doubles it again.
+    tolerance = fixed_point_tolerance(config.tolerance)
+    bound = 2 * tolerance * max(1.0, float(jnp.max(jnp.abs(cold.values)))) * 9.0
     np.testing.assert_allclose(warm_values, cold.values, rtol=0, atol=bound)
     np.testing.assert_allclose(warm_table, log_policies(mdp, features, weights, config),
                                rtol=0, atol=2 * bound)
@@ -495,14 +498,18 @@ def test_guarded_bicgstab_is_jax_bicgstab_until_it_diverges():
     def operator(x):
         return matrix @ x
 
-    ours = jax.jit(lambda: maxent._bicgstab(operator, b, b, 1e-6, 1000))()
+    # Two columns solved together (one system twice): each is jax's iteration.
+    columns = jnp.stack([b, b], axis=1)
+    ours = jax.jit(lambda: maxent._bicgstab_columns(operator, columns, columns, 1e-6, 1000))()
     theirs = jax.jit(lambda: bicgstab(operator, b, x0=b, tol=1e-6, maxiter=1000)[0])()
-    np.testing.assert_array_equal(ours, theirs)
-    assert float(jnp.max(jnp.abs(operator(ours) - b))) < 1e-4
+    for column in range(2):  # the same iterates, up to the order of float32 sums
+        np.testing.assert_allclose(ours[:, column], theirs, rtol=1e-5, atol=1e-6)
+    assert float(jnp.max(jnp.abs(operator(ours) - columns))) < 1e-4
     # A singular system, where the residual grows until it overflows (jax's ends in NaN):
     # stopped while still finite.
     singular = jnp.asarray(np.eye(40) - np.roll(np.eye(40), 1, axis=0), jnp.float32)
-    x = jax.jit(lambda: maxent._bicgstab(lambda v: singular @ v, b, b, 1e-6, 10_000))()
+    x = jax.jit(lambda: maxent._bicgstab_columns(lambda v: singular @ v, b[:, None], b[:, None],
+                                                 1e-6, 10_000))()
     assert bool(jnp.all(jnp.isfinite(x)))
 
 

@@ -93,6 +93,7 @@ __all__ = [
     "SoftVIConfig",
     "MaxEntConfig",
     "SoftValues",
+    "fixed_point_tolerance",
     "MaxEntResult",
     "soft_value_iteration",
     "state_action_counts",
@@ -383,10 +384,16 @@ def _soft_v(mdp, q, inverse_temperature):
     return jnp.where(mdp.terminal[:, None], 0.0, v)
 
 
+def fixed_point_tolerance(tolerance: float, dtype=jnp.float32) -> float:
+    """The relative tolerance every fixed-point test applies: ``tolerance``, raised to
+    ``_PRECISION_FLOOR`` machine epsilons of ``dtype`` (a relative change below a few
+    rounding errors is not reachable in that precision, and such a test ran its loop to
+    the cap)."""
+    return max(float(tolerance), _PRECISION_FLOOR * float(jnp.finfo(dtype).eps))
+
+
 def _converged(new, old, tolerance):
-    # A relative change below a few rounding errors is not reachable in the array's
-    # precision: such a tolerance would run every loop to its cap.
-    tolerance = max(float(tolerance), _PRECISION_FLOOR * float(jnp.finfo(new.dtype).eps))
+    tolerance = fixed_point_tolerance(tolerance, new.dtype)
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(new)))
     return jnp.max(jnp.abs(new - old)) <= tolerance * scale
 

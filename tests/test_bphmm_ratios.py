@@ -46,7 +46,7 @@ from npbrs.bphmm.likelihood import (
 )
 from npbrs.bphmm.moves.birth_death import (
     _candidate_marginals,
-    _draw_proposal,
+    _draw_proposals,
     birth_death_log_ratio,
     birth_death_terms,
     birth_proposal_log_density,
@@ -413,7 +413,9 @@ def test_birth_proposal_draws_follow_its_density(problem):
     config = CONFIGS["data"]
     means = data.birth_pool[data.birth_sets[0]]
     keys = jax.random.split(jax.random.key(11), 4000)
-    draws = np.asarray(jax.jit(jax.vmap(lambda key: _draw_proposal(key, means, config)))(keys))
+    # the sampler's batched draw, for proposer 0 (trajectory 0's proposal set)
+    draws = np.asarray(jax.jit(jax.vmap(lambda key: _draw_proposals(
+        key, data.birth_pool, data.birth_sets[:1], config)[0][0]))(keys))
     means = np.asarray(means)
     for d in range(DIM):
         def cdf(x, d=d):

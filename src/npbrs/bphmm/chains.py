@@ -31,7 +31,7 @@ from npbrs.bphmm.kernel import KernelState, NPBRSKernel, kernel_step
 from npbrs.bphmm.state import SweepInfo
 from npbrs.errors import InputError
 
-__all__ = ["CHAIN_METHODS", "ChainRun", "init_chains", "run_chains", "will_compile"]
+__all__ = ["CHAIN_METHODS", "ChainRun", "init_chains", "run_chains"]
 
 CHAIN_METHODS = ("vectorized", "sequential")
 
@@ -52,8 +52,8 @@ class ChainRun(NamedTuple):
     compile_seconds: float = 0.0
 
 
-# Signatures of the blocks this process has compiled, so that a caller can be told before a
-# call that it will compile (which takes far longer than running a block).
+# Signatures of the blocks this process has compiled: `run_chains` tells its progress
+# object before a call that will compile (far longer than running a block).
 _COMPILED: set = set()
 
 
@@ -62,12 +62,6 @@ def _signature(states, kernel: NPBRSKernel, block_size: int, chain_method: str):
                           (states, kernel.data))
     return (str(jax.tree.structure((states, kernel.data))), str(jax.tree.leaves(shapes)),
             kernel.config, kernel.record_latents, kernel.num_reference, block_size, chain_method)
-
-
-def will_compile(kernel: NPBRSKernel, states: KernelState, block_size: int = 25,
-                 chain_method: str = "vectorized") -> bool:
-    """Will `run_chains` compile its block for these chains (first use in this process)?"""
-    return _signature(states, kernel, int(block_size), chain_method) not in _COMPILED
 
 
 def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,

@@ -20,6 +20,7 @@ import logging
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -28,7 +29,13 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from npbrs.bphmm.chains import CHAIN_METHODS, init_chains, run_chains
-from npbrs.bphmm.convergence import ESS_MIN, RHAT_MAX, check_convergence_settings, convergence
+from npbrs.bphmm.convergence import (
+    CHECKED,
+    ESS_MIN,
+    RHAT_MAX,
+    check_convergence_settings,
+    convergence,
+)
 from npbrs.bphmm.data import initial_state, prepare_data, with_frozen_statistics
 from npbrs.bphmm.kernel import NPBRSKernel
 from npbrs.bphmm.slots import grow_slots, next_max_skills
@@ -598,9 +605,10 @@ def _sample(kernel, states, num_warmup: int, num_samples: int, until_rhat, max_s
         runs.append(run)
         if run.interrupted:
             break
-        window = _window(runs, done, num_warmup)
-        if window.num_sweeps >= max(num_samples, 4):
-            diagnostics = convergence(window.draws)
+        keep = _kept(done, num_warmup)
+        if keep >= max(num_samples, 4):  # only the checked draws, not every trajectory's
+            diagnostics = convergence({name: _last(keep, *[r.draws[name] for r in runs])
+                                       for name in CHECKED})
             if bar is not None:
                 bar.convergence(diagnostics)
             if diagnostics.passes(until_rhat, min_ess):
@@ -611,17 +619,24 @@ def _sample(kernel, states, num_warmup: int, num_samples: int, until_rhat, max_s
     return window, done - window.num_sweeps, diagnostics
 
 
+def _kept(done: int, num_warmup: int) -> int:
+    """Sweeps per chain run-until-converged keeps: the last half, after the warmup."""
+    return done - max(num_warmup, done // 2)
+
+
+def _last(keep: int, *blocks):
+    joined = np.concatenate(blocks, axis=1)
+    return joined[:, joined.shape[1] - keep:]
+
+
 def _window(runs, done: int, num_warmup: int):
-    """The runs' last ``done - max(num_warmup, done // 2)`` sweeps as one `ChainRun`."""
-    keep = done - max(num_warmup, done // 2)
-    draws = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:, -keep:] if keep else
-                         np.concatenate(xs, axis=1)[:, :0], *[r.draws for r in runs])
-    info = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:, -keep:] if keep else
-                        np.concatenate(xs, axis=1)[:, :0], *[r.info for r in runs])
-    last = runs[-1]
-    return last._replace(draws=draws, info=info, num_sweeps=keep,
-                         interrupted=any(r.interrupted for r in runs),
-                         compile_seconds=sum(r.compile_seconds for r in runs))
+    """The runs' kept sweeps (`_kept`) as one `ChainRun`."""
+    keep = _kept(done, num_warmup)
+    return runs[-1]._replace(
+        draws=jax.tree.map(partial(_last, keep), *[r.draws for r in runs]),
+        info=jax.tree.map(partial(_last, keep), *[r.info for r in runs]), num_sweeps=keep,
+        interrupted=any(r.interrupted for r in runs),
+        compile_seconds=sum(r.compile_seconds for r in runs))
 
 
 def _needs_more_slots(warm, num_warmup: int) -> bool:

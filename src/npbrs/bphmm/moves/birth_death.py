@@ -55,15 +55,8 @@ __all__ = [
 
 def birth_proposal_log_density(weights, means, config: NPBRSConfig):
     """log q_i(w) of the data-driven proposal; ``means`` float[W, d] of trajectory i."""
-    std = config.data_proposal_std
-    d = weights.shape[-1]
-    log_gauss = (
-        -0.5 * jnp.sum(((weights[None, :] - means) / std) ** 2, axis=1)
-        - d * jnp.log(std) - 0.5 * d * jnp.log(2.0 * jnp.pi)
-    )  # fmt: skip
-    log_data = logsumexp(log_gauss) - jnp.log(means.shape[0])
-    log_prior = reward_weights_log_prior(weights, config.reward_prior_std)
-    return jnp.logaddexp(log_prior, log_data) - jnp.log(2.0)
+    every_mean = jnp.arange(means.shape[0])[None, :]
+    return _pool_log_densities(weights[None], means, every_mean, config)[0]
 
 
 def _pool_log_densities(weights, pool, sets, config: NPBRSConfig):
@@ -82,8 +75,8 @@ def _pool_log_densities(weights, pool, sets, config: NPBRSConfig):
 
 
 def _draw_proposals(key, pool, sets, config: NPBRSConfig):
-    """(w* float[P, d], pool row int[P] or -1): w*_p ~ q_p, the mixture of `_draw_proposal`
-    with the means pool[sets[p]], and the pool row it was drawn around (-1: from the prior
+    """(w* float[P, d], pool row int[P] or -1): w*_p ~ q_p = 1/2 p0 + 1/2 (1/W) sum_w
+    N(pool[sets[p, w]], s^2 I), and the pool row it was drawn around (-1: from the prior
     component)."""
     num_proposing, num_windows = sets.shape
     key_mix, key_mean, key_noise = jax.random.split(key, 3)
@@ -106,16 +99,6 @@ def move_type_log_probability(is_birth, num_unique, row_size):
     possible = _death_possible(num_unique, row_size)
     p_birth = jnp.where(possible, 0.5, 1.0)
     return jnp.where(is_birth, jnp.log(p_birth), jnp.log(1.0 - p_birth))
-
-
-def _draw_proposal(key, means, config: NPBRSConfig):
-    key_mix, key_mean, key_noise = jax.random.split(key, 3)
-    d = means.shape[1]
-    noise = jax.random.normal(key_noise, (d,))
-    component = jax.random.randint(key_mean, (), 0, means.shape[0])
-    from_data = means[component] + config.data_proposal_std * noise
-    from_prior = config.reward_prior_std * noise
-    return jnp.where(jax.random.uniform(key_mix) < 0.5, from_prior, from_data)
 
 
 def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i,

@@ -1,4 +1,5 @@
-"""`npbrs compare`: the same table through a process pool and a local Ray instance.
+"""`npbrs compare`: its outputs, and the same table through a process pool and a local Ray
+instance (`-m slow`; the default run compares in this process).
 
 The acceptance test of issue #8: 3 settings x 2 seeds of NPBRS on tiny synthetic
 demonstrations, through ``--executor local --workers 2`` and ``--executor ray --workers
@@ -42,16 +43,15 @@ def demos(tmp_path_factory):
     return path
 
 
+def _compare(demos, out, *executor) -> None:
+    assert main(["compare", str(demos), *RUN, "--out", str(out), *executor]) == 0
+
+
 @pytest.fixture(scope="module")
-def local_and_ray(demos, tmp_path_factory):
-    root = tmp_path_factory.mktemp("compare")
-    outputs = {}
-    for name, executor in (("local", ["--workers", "2"]),
-                           ("ray", ["--executor", "ray", "--workers", "2"])):
-        out = root / name
-        assert main(["compare", str(demos), *RUN, "--out", str(out), *executor]) == 0
-        outputs[name] = out
-    return outputs
+def local_run(demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare") / "local"
+    _compare(demos, out)  # in this process: the executors have their own tests
+    return out
 
 
 def _without_timing_columns(markdown: str) -> list[str]:
@@ -71,8 +71,13 @@ def _without_timing_columns(markdown: str) -> list[str]:
     return lines
 
 
-def test_local_pool_and_ray_give_identical_tables(local_and_ray):
-    local, ray = local_and_ray["local"], local_and_ray["ray"]
+# Slow (two comparisons, compiling NPBRS in fresh workers); the default run keeps
+# tests/test_executors.py's check that both executors give the serial results.
+@pytest.mark.slow
+def test_local_pool_and_ray_give_identical_tables(demos, tmp_path):
+    local, ray = tmp_path / "local", tmp_path / "ray"
+    _compare(demos, local, "--workers", "2")
+    _compare(demos, ray, "--executor", "ray", "--workers", "2")
     a, b = (json.loads((d / "comparison.json").read_text()) for d in (local, ray))
     assert [(r["setting"], r["seed"]) for r in a["rows"]] == [
         (s, seed) for s in NAMES for seed in (0, 1)]
@@ -97,8 +102,8 @@ def test_local_pool_and_ray_give_identical_tables(local_and_ray):
         _without_timing_columns((ray / "comparison.md").read_text()))
 
 
-def test_outputs_carry_every_column_metadata_and_a_figure(local_and_ray):
-    out = local_and_ray["local"]
+def test_outputs_carry_every_column_metadata_and_a_figure(local_run):
+    out = local_run
     results = json.loads((out / "comparison.json").read_text())
     for field in ("config", "seed", "npbrs_version", "wall_seconds"):
         assert field in results
@@ -119,9 +124,9 @@ def test_outputs_carry_every_column_metadata_and_a_figure(local_and_ray):
     assert not list(out.glob(".*.tmp"))
 
 
-def test_without_ground_truth_hamming_is_n_a(local_and_ray):
+def test_without_ground_truth_hamming_is_n_a(local_run):
     """Rows of demonstrations without true_z: n/a in Markdown and CSV, null in JSON."""
-    saved = json.loads((local_and_ray["local"] / "comparison.json").read_text())
+    saved = json.loads((local_run / "comparison.json").read_text())
     settings = [parse_setting("base", chains=2, samples=5, warmup=2)]
     rows = [{**r, "hamming": None} for r in saved["rows"] if r["setting"] == "base"]
     result = ComparisonResult(settings, [0, 1], rows, {"seed": 0}, "demos.json",

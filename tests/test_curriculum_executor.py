@@ -73,6 +73,9 @@ def _same_run(out, reference_dir, results, reference) -> None:
         assert np.array_equal(x["returns"], y["returns"])
 
 
+# Slow (fresh worker processes compile every learner again); the default run keeps the
+# chunked-seeds identity below and tests/test_executors.py's process-pool check.
+@pytest.mark.slow
 def test_process_pool_gives_the_serial_results_exactly(serial_run, tmp_path, monkeypatch,
                                                        capsys):
     reference_dir, reference = serial_run

@@ -46,13 +46,14 @@ class _Records(logging.Handler):
 
 @pytest.fixture(scope="module")
 def first_run():
-    """Two skills with K_max = 2 slots: births find every slot in use, so K_max grows."""
+    """Two skills with K_max = 2 slots: births find every slot in use, so K_max grows (to
+    its limit 4 at once: each growth compiles the sweep again)."""
     data = demos("AB", seed=1)
     records = _Records()
     logging.getLogger("npbrs").addHandler(records)
     try:
         result = segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=2),
-                         num_chains=2, num_samples=40, num_warmup=40, seed=0,
+                         num_chains=2, num_samples=40, num_warmup=40, seed=0, max_skills_limit=4,
                          reference_modes=data.true_modes, domain={"env": "four-rooms"})
     finally:
         logging.getLogger("npbrs").removeHandler(records)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -78,24 +80,38 @@ def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: N
     global skill, which takes every step of the non-frozen trajectories: (pool float[M, d],
     sets int32[N, W], global weights float[d])."""
     n = trajectories.num_trajectories
-    real = jnp.arange(trajectories.max_length)[None, :] < trajectories.lengths[:, None]
     moving = jnp.asarray(~frozen) if (~frozen).any() else jnp.ones(n, bool)
-    modes = jnp.where(real & moving[:, None], 0, -1)
-    all_steps = step_counts(trajectories.states, trajectories.actions, trajectories.lengths,
-                            modes, mdp.num_states, mdp.num_actions, 1)  # [S, A, 1]
-    counts, uses = all_steps, jnp.sum(moving)[None].astype(jnp.float32)
-    sets = jnp.zeros((n, 1), jnp.int32)
     if config.birth_proposal == "data":
         owners, starts, sets = _window_owners(key, trajectories, config, frozen)
-        windows = window_counts(trajectories, owners, starts, config.data_window,
-                                mdp.num_states, mdp.num_actions)
-        counts = jnp.concatenate([windows, all_steps], axis=2)
-        uses = jnp.concatenate([jnp.ones(len(owners)), uses])
-    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                              max_iterations=SETUP_FIT_STEPS)
-    weights = maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
+        owners, starts = jnp.asarray(owners), jnp.asarray(starts)
+    else:
+        owners = starts = None
+        sets = jnp.zeros((n, 1), jnp.int32)
+    weights = _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features,
+                                 config)
     pool = weights[:-1] if config.birth_proposal == "data" else jnp.zeros_like(weights)
     return pool, sets, weights[-1]
+
+
+# one compiled program for the counts and the fit (as array operations one by one, their
+# compilations took seconds of every new data set's setup)
+@partial(jax.jit, static_argnames="config")
+def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features,
+                       config: NPBRSConfig):
+    """float[M + 1, d]: the windows' fits, then the global skill's."""
+    real = jnp.arange(trajectories.max_length)[None, :] < trajectories.lengths[:, None]
+    modes = jnp.where(real & moving[:, None], 0, -1)
+    counts = step_counts(trajectories.states, trajectories.actions, trajectories.lengths,
+                         modes, mdp.num_states, mdp.num_actions, 1)  # [S, A, 1]
+    uses = jnp.sum(moving)[None].astype(jnp.float32)
+    if owners is not None:
+        windows = window_counts(trajectories, owners, starts, config.data_window,
+                                mdp.num_states, mdp.num_actions)
+        counts = jnp.concatenate([windows, counts], axis=2)
+        uses = jnp.concatenate([jnp.ones(owners.shape[0]), uses])
+    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
+                              max_iterations=SETUP_FIT_STEPS)
+    return maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
 
 
 def pad_data(data: NPBRSData, num_rows: int, max_length: int) -> NPBRSData:
@@ -212,6 +228,32 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
     """
     n, t = data.states.shape[0], data.actions.shape[1]
     k, d = config.max_skills, data.reward_features.shape[1]
+    present = np.ones(n, bool) if data.present is None else np.asarray(data.present)
+    if features is not None:
+        features = np.asarray(features, bool)
+        if features.shape != (n, k) or not np.all((features & present[:, None]).any(axis=1)
+                                                  | ~present):
+            raise InputError(f"features must be bool[{n}, {k}] with every row non-empty")
+    if modes is not None:
+        modes = jnp.asarray(modes, jnp.int32)
+        if modes.shape != (n, t):
+            raise InputError(f"modes must be int[{n}, {t}], got {tuple(modes.shape)}")
+    global_weights = None
+    if reward_weights is not None:
+        reward_weights = jnp.asarray(reward_weights, jnp.float32)
+        if reward_weights.shape != (k, d) or not bool(jnp.all(jnp.isfinite(reward_weights))):
+            raise InputError(f"reward_weights must be finite float[{k}, {d}]")
+    elif fit_global_skill:
+        global_weights = global_skill_weights(data, config)
+    return _initial_state(key, data, config, features, modes, reward_weights, global_weights)
+
+
+# one compiled program, not one per array operation (compiling those took seconds)
+@partial(jax.jit, static_argnames="config")
+def _initial_state(key, data: NPBRSData, config: NPBRSConfig, features, modes, reward_weights,
+                   global_weights) -> NPBRSState:
+    n, t = data.states.shape[0], data.actions.shape[1]
+    k, d = config.max_skills, data.reward_features.shape[1]
     key_w, key_eta = jax.random.split(key)
     mass = _start_value(config.fixed_mass, config.mass_prior)
     alpha = _start_value(config.fixed_alpha, config.alpha_prior)
@@ -220,19 +262,15 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
     present = jnp.ones(n, bool) if data.present is None else data.present
     if features is None:
         features = jnp.zeros((n, k), bool).at[:, 0].set(True)
-    features = jnp.asarray(features, bool) & present[:, None]
-    if features.shape != (n, k) or not bool(jnp.all(jnp.any(features, axis=1) | ~present)):
-        raise InputError(f"features must be bool[{n}, {k}] with every row non-empty")
+    features = features & present[:, None]
     if modes is None:
         modes = jnp.where(real, jnp.argmax(features, axis=1)[:, None], -1)
-    modes = jnp.where(real, jnp.asarray(modes, jnp.int32), -1)
+    modes = jnp.where(real, modes, -1)
     weights = config.reward_prior_std * jax.random.normal(key_w, (k, d))
     if reward_weights is not None:
-        weights = jnp.asarray(reward_weights, jnp.float32)
-        if weights.shape != (k, d) or not bool(jnp.all(jnp.isfinite(weights))):
-            raise InputError(f"reward_weights must be finite float[{k}, {d}]")
-    elif fit_global_skill:
-        weights = weights.at[0].set(global_skill_weights(data, config))
+        weights = reward_weights
+    elif global_weights is not None:
+        weights = weights.at[0].set(global_weights)
     shape = alpha + kappa * jnp.eye(k)
     eta = gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
@@ -249,11 +287,7 @@ def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, mode
         kappa=kappa,
         log_joint=jnp.float32(0.0),
     )
-    return state._replace(log_joint=_collapsed_log_joint(state, data, config))
-
-
-# one compiled program, not one per array operation (compiling those took seconds)
-_collapsed_log_joint = jax.jit(collapsed_log_joint, static_argnames="config")
+    return state._replace(log_joint=collapsed_log_joint(state, data, config))
 
 
 def with_frozen_statistics(data: NPBRSData, state: NPBRSState) -> NPBRSData:

@@ -1,5 +1,6 @@
 """The README's two set-up commands: CI must run the same test command."""
 
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,3 +21,31 @@ def test_readme_begins_with_an_install_and_run_command_and_a_test_command():
 def test_ci_runs_the_readme_test_command():
     _, tests = readme_commands()
     assert tests in (ROOT / ".ci" / "run").read_text().splitlines()
+
+
+def curriculum_table_rows(results: dict) -> list[str]:
+    """The README's per-task NPBRS table, as `models/curriculum-quick/results.json` gives it."""
+    rows = []
+    for number, task in enumerate(results["tasks"], start=1):
+        seg = task["segmentation"]
+        seconds = f"{seg['seconds']:.0f}"
+        if seg["compile_seconds"]:
+            seconds += f" ({seg['compile_seconds']:.0f} compiling)"
+        rows.append(
+            f"| task {number} | {seg['num_skills']} | {seg['chains']} x {seg['samples']} "
+            f"({seg['warmup']}) | {seg['rhat_log_joint']:.3f} | {seg['rhat_num_skills']:.3f} "
+            f"| {seg['ess_log_joint']:.0f} | {seg['ess_num_skills']:.0f} | "
+            f"{'yes' if seg['converged'] else '**no**'} | {seconds} |")
+    return rows
+
+
+def test_readme_npbrs_table_and_headline_are_the_shipped_quick_run():
+    import json
+
+    results = json.loads((ROOT / "models" / "curriculum-quick" / "results.json").read_text())
+    readme = (ROOT / "README.md").read_text().splitlines()
+    expected = curriculum_table_rows(results)
+    shown = [line for line in readme if re.match(r"\| task \d \| \d", line)]
+    assert shown == expected, "README table should read:\n" + "\n".join(expected)
+    reduction = f"{100 * results['task8_reduction']['mean']:.2f}%"
+    assert any(reduction in line for line in readme), reduction

@@ -80,7 +80,7 @@ def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: N
     global skill, which takes every step of the non-frozen trajectories: (pool float[M, d],
     sets int32[N, W], global weights float[d])."""
     n = trajectories.num_trajectories
-    moving = jnp.asarray(~frozen) if (~frozen).any() else jnp.ones(n, bool)
+    moving = _moving_rows(frozen)
     if config.birth_proposal == "data":
         owners, starts, sets = _window_owners(key, trajectories, config, frozen)
         owners, starts = jnp.asarray(owners), jnp.asarray(starts)
@@ -93,12 +93,18 @@ def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: N
     return pool, sets, weights[-1]
 
 
+def _moving_rows(frozen: np.ndarray) -> jax.Array:
+    """bool[N]: the rows the global skill is fitted to: the non-frozen ones, or all."""
+    return jnp.asarray(~frozen) if (~frozen).any() else jnp.ones(frozen.shape, bool)
+
+
 # one compiled program for the counts and the fit (as array operations one by one, their
 # compilations took seconds of every new data set's setup)
 @partial(jax.jit, static_argnames="config")
 def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features,
                        config: NPBRSConfig):
-    """float[M + 1, d]: the windows' fits, then the global skill's."""
+    """float[M + 1, d]: the windows' fits, then the global skill's (``trajectories``:
+    anything with their arrays, e.g. `NPBRSData`)."""
     real = jnp.arange(trajectories.max_length)[None, :] < trajectories.lengths[:, None]
     modes = jnp.where(real & moving[:, None], 0, -1)
     counts = step_counts(trajectories.states, trajectories.actions, trajectories.lengths,
@@ -201,15 +207,9 @@ def global_skill_weights(data: NPBRSData, config: NPBRSConfig) -> jax.Array:
     fit made now for data built otherwise."""
     if data.global_weights is not None:
         return data.global_weights
-    rows = ~data.frozen if bool(jnp.any(~data.frozen)) else jnp.ones_like(data.frozen)
-    real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
-    counts = step_counts(data.states, data.actions, data.lengths,
-                         jnp.where(real & rows[:, None], 0, -1), data.mdp.num_states,
-                         data.mdp.num_actions, 1)
-    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                              max_iterations=SETUP_FIT_STEPS)
-    return maxent_irl_from_counts(data.mdp, data.reward_features, counts,
-                                  jnp.sum(rows)[None].astype(jnp.float32), fit_config).weights[0]
+    moving = _moving_rows(np.asarray(data.frozen))
+    return _fit_setup_weights(data, moving, None, None, data.mdp, data.reward_features,
+                              config)[0]
 
 
 def _start_value(fixed, prior):

@@ -66,6 +66,12 @@ def _problem(name: str, seed: int):
     return domain, mdp, _ready(demos)  # generated before anything is timed
 
 
+def _overrides(args) -> dict:
+    """Settings away from `NPBRSConfig`'s defaults (only those given, so that a baseline
+    commit that predates a setting still runs without it)."""
+    return {"split_merge_per_sweep": args.split_merge} if args.split_merge else {}
+
+
 def _ready(tree):
     import jax
 
@@ -94,6 +100,8 @@ def _move_breakdown(states, data, config, repeats: int) -> dict:
         "rewards": ["update_rewards"],
         "hyperparameters": ["update_mass", "update_alpha", "update_kappa"],
     }
+    if getattr(config, "split_merge_per_sweep", 0):
+        groups["split-merge"] = ["split_merge"]
     keys = jax.random.split(jax.random.key(7), states.features.shape[0])
     out = {}
     for group, names in groups.items():
@@ -133,7 +141,7 @@ def speed_worker(args) -> dict:
     from npbrs.bphmm.chains import init_chains, run_chains
 
     domain, mdp, demos = _problem(args.problem, args.seed)
-    config = NPBRSConfig()
+    config = NPBRSConfig(**_overrides(args))
     start = time.perf_counter()
     data = prepare_data(jax.random.key(1), demos.trajectories, mdp, domain.features, config)
     init = _ready(initial_state(jax.random.key(2), data, config))
@@ -177,7 +185,7 @@ def convergence_worker(args) -> dict:
     out = []
     for seed in args.data_seeds:
         domain, mdp, demos = _problem(args.problem, seed)
-        config = NPBRSConfig()
+        config = NPBRSConfig(**_overrides(args))
         data = prepare_data(jax.random.key(1), demos.trajectories, mdp, domain.features, config)
         kernel = NPBRSKernel(data, config, init_state=initial_state(jax.random.key(2), data,
                                                                     config),
@@ -217,7 +225,8 @@ def _worker_command(args, source: Path) -> list[str]:
     command = [sys.executable, __file__, "--worker", str(source), "--problem", args.problem,
                "--chains", str(args.chains), "--sweeps", str(args.sweeps),
                "--warm-sweeps", str(args.warm_sweeps), "--repeats", str(args.repeats),
-               "--block", str(args.block), "--seed", str(args.seed)]
+               "--block", str(args.block), "--seed", str(args.seed),
+               "--split-merge", str(args.split_merge)]
     if not args.breakdown:
         command.append("--no-breakdown")
     if args.convergence:
@@ -284,6 +293,8 @@ def main():
     parser.add_argument("--data-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--warmup", type=int, default=100)
     parser.add_argument("--max-seconds", type=float, default=300.0)
+    parser.add_argument("--split-merge", type=int, default=0, metavar="N",
+                        help="split-or-merge proposals per sweep (default 0: the move off)")
     parser.add_argument("--worker", metavar="SRC", help=argparse.SUPPRESS)
     args = parser.parse_args()
 

@@ -35,6 +35,7 @@ from npbrs.bphmm.likelihood import reward_weights_log_prior, skill_tables  # noq
 from npbrs.bphmm.state import MOVES  # noqa: E402
 
 birth_death = importlib.import_module("npbrs.bphmm.moves.birth_death")
+reward_proposal = importlib.import_module("npbrs.bphmm.moves.reward_proposal")
 setup = importlib.import_module("npbrs.bphmm.data")
 
 PROPOSALS = 16
@@ -65,9 +66,9 @@ def main():
     # The sampler's own proposal, for the first proposers.
     proposers = data.free_rows[:PROPOSALS]
     sets = data.birth_sets[proposers]
-    born, row = birth_death._draw_proposals(jax.random.key(5), data.birth_pool, sets, config)
+    born, row = reward_proposal.draw_proposals(jax.random.key(5), data.birth_pool, sets, config)
     log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))
-    terms = log_prior(born, sigma) - birth_death._pool_log_densities(born, data.birth_pool,
+    terms = log_prior(born, sigma) - reward_proposal.pool_log_densities(born, data.birth_pool,
                                                                      sets, config)
     from_data = np.asarray(row) >= 0
     print(f"proposal terms, data component: {_rounded(terms[from_data])}")

@@ -8,7 +8,8 @@ leaves p(θ | y) invariant, the chain's stationary law is p(θ, y), and its marg
 forward sample's. The chains start from forward draws, so they are stationary from the first
 iteration (no burn-in).
 
-Configuration: every move of the sweep runs, with the exact MALA reward step
+Configuration: every move of the sweep runs (split-merge included, one proposal a sweep),
+with the exact MALA reward step
 (``reward_update="mala"``), α and κ by MH and γ by Gibbs. The birth proposal is "prior":
 "data" fits its proposal pool to the data set once before sampling, which is valid for a
 fixed y but here y changes every iteration (the pool would have to be refitted each time;
@@ -80,6 +81,7 @@ CONFIG = NPBRSConfig(
     reward_update="mala",
     mala_step_size=1.0,
     birth_proposal="prior",
+    split_merge_per_sweep=1,
     hyper_step_size=0.4,
 )
 
@@ -258,7 +260,7 @@ def test_forward_number_of_skills_matches_exact_law(samples):
 
 def test_every_move_is_exercised(samples):
     _, _, accepted = samples
-    total = accepted.sum(axis=0)  # MOVES order: flip, birth, death, modes, η, rewards, α, κ
+    total = accepted.sum(axis=0)  # every move of `MOVES`, split and merge included
     assert np.all(total > 0), total
 
 

@@ -33,6 +33,10 @@ moves the marginals):
   steps, with the padding rows' (zero) frozen statistics stored, as a curriculum run pads
   every task to one compiled shape: the two padding rows and the padded steps must change
   nothing (the IBP's N stays 2, no move visits or counts them).
+- ``split-merge``: ``c and gamma`` with two split-or-merge proposals per sweep
+  (`npbrs.bphmm.moves.split_merge`, the new skill taking the free slot's fixed reward);
+- ``split-merge data``: ``data births`` with two split-or-merge proposals per sweep, a
+  split drawing the new skill's reward from anchor j's q_j.
 - ``large`` (slow): ``fixed rewards`` with 4x the chains and 2x the sweeps.
 
 **Design of the χ² tests.** Per scenario, 2 x 1500 independent chains (2 x 6000 in the slow
@@ -48,8 +52,8 @@ global skill, slot 0) are tested after the last sweep.
 Statistics: F (slot-labelled), each row f_i, K⁺, and each trajectory's modes z_i: 6 per
 sample x 3 samples = 18 χ² tests per scenario, each at the p-value threshold 2e-4
 (categories with expected count < 5 merged). Family-wise false-alarm rate (Bonferroni):
-5 scenarios x 18 + 3 KS tests of w = 93 tests, <= 1.86% in the default run; with the slow
-``large`` scenario (``-m exact`` runs it) 111 tests, <= 2.22%. The η update is tested on
+7 scenarios x 18 + 6 KS tests of w = 132 tests, <= 2.64% in the default run; with the slow
+``large`` scenario (``-m exact`` runs it) 150 tests, <= 3.0%. The η update is tested on
 its own by KS tests (see its test; 1%).
 """
 
@@ -75,7 +79,7 @@ from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
-P_THRESHOLD = 2e-4  # per test; 93 tests -> family-wise false-alarm rate <= 1.86% (2.22%
+P_THRESHOLD = 2e-4  # per test; 132 tests -> family-wise false-alarm rate <= 2.64% (3.0%
 #                     with the slow scenario)
 
 ALPHA, KAPPA = 1.0, 2.0
@@ -118,6 +122,12 @@ SCENARIOS = {
                                         birth_proposal="data", data_proposal_std=0.3),
                             data_driven=True),
     "padded": Scenario(base_config(concentration=2.5, fixed_mass=0.6), padded=True),
+    "split-merge": Scenario(base_config(concentration=2.5, fixed_mass=0.6,
+                                        split_merge_per_sweep=2)),
+    "split-merge data": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
+                                             birth_proposal="data", data_proposal_std=0.3,
+                                             split_merge_per_sweep=2),
+                                 data_driven=True),
     "large": Scenario(base_config(), num_chains=6000, num_sweeps=40),
 }
 PADDED_SHAPE = (4, 5)  # rows, steps of the "padded" scenario's data
@@ -353,7 +363,8 @@ def batched_state(features, modes, eta, weights, data, config):
 
 @pytest.fixture(scope="module",
                 params=["fixed rewards", "births on a subset", "c and gamma", "data births",
-                        "padded", pytest.param("large", marks=pytest.mark.slow)])
+                        "padded", "split-merge", "split-merge data",
+                        pytest.param("large", marks=pytest.mark.slow)])
 def chains(request):
     return run_scenario(request.param)
 
@@ -447,8 +458,11 @@ def test_chain_marginals_match_exact_posterior(chains, sample, sweep_index):
     p_values = marginal_tests(features[rows, sweep_index], modes[rows, sweep_index],
                               weights[rows, sweep_index], name)
     print(name, sample, sweep_index, p_values)
-    # Every F move is exercised (flip, birth, death accepted in some chain).
+    # Every F move is exercised (flip, birth, death, and split and merge where on, accepted
+    # in some chain).
     assert np.all(accepted[rows, :3].sum(axis=0) > 0)
+    if SCENARIOS[name].config.split_merge_per_sweep:
+        assert np.all(accepted[rows, 8:].sum(axis=0) > 0)
     assert min(p_values.values()) > P_THRESHOLD, p_values
 
 

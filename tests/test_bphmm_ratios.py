@@ -46,13 +46,12 @@ from npbrs.bphmm.likelihood import (
 )
 from npbrs.bphmm.moves.birth_death import (
     _candidate_marginals,
-    _draw_proposals,
     birth_death_log_ratio,
     birth_death_terms,
-    birth_proposal_log_density,
 )
 from npbrs.bphmm.moves.flips import flip_log_ratio
 from npbrs.bphmm.moves.hyperparameters import modes_log_marginal
+from npbrs.bphmm.moves.reward_proposal import draw_proposals, proposal_log_density
 from npbrs.bphmm.slots import grow_slots
 from npbrs.bphmm.state import GammaPrior
 from npbrs.errors import InputError
@@ -398,7 +397,7 @@ def test_birth_proposal_log_density_is_the_stated_mixture(problem):
     means = np.asarray(data.birth_pool)[np.asarray(data.birth_sets)[0]]
     for _ in range(10):
         w = rng.normal(scale=1.5, size=DIM).astype(np.float32)
-        value = jax.jit(birth_proposal_log_density, static_argnames="config")(
+        value = jax.jit(proposal_log_density, static_argnames="config")(
             jnp.asarray(w), jnp.asarray(means), config)
         assert float(value) == pytest.approx(log_q(w, means, config), abs=1e-4)
 
@@ -414,7 +413,7 @@ def test_birth_proposal_draws_follow_its_density(problem):
     means = data.birth_pool[data.birth_sets[0]]
     keys = jax.random.split(jax.random.key(11), 4000)
     # the sampler's batched draw, for proposer 0 (trajectory 0's proposal set)
-    draws = np.asarray(jax.jit(jax.vmap(lambda key: _draw_proposals(
+    draws = np.asarray(jax.jit(jax.vmap(lambda key: draw_proposals(
         key, data.birth_pool, data.birth_sets[:1], config)[0][0]))(keys))
     means = np.asarray(means)
     for d in range(DIM):

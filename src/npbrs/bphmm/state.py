@@ -26,7 +26,8 @@ __all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", 
 REWARD_UPDATES = ("map", "mala", "fixed")
 
 #: The moves of one sweep, in order; each reports (proposed, accepted) counts.
-MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa")
+MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa",
+         "split", "merge")
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,9 @@ class NPBRSConfig:
     or one shared pool of ``data_pool_size`` windows when that would take more fits), how
     many trajectories propose a birth or death per sweep (``birth_death_per_sweep``: all
     of them up to that many, else a random subset of the non-frozen ones, so a sweep's
-    cost stays bounded on curriculum-sized data), and random-walk step sizes.
+    cost stays bounded on curriculum-sized data), how many split-or-merge proposals a sweep
+    makes (``split_merge_per_sweep``, 0: none; `npbrs.bphmm.moves.split_merge`), and
+    random-walk step sizes.
     """
 
     max_skills: int = 10
@@ -82,6 +85,7 @@ class NPBRSConfig:
     data_pool_size: int = 64
     data_proposal_std: float = 0.3
     birth_death_per_sweep: int = 16
+    split_merge_per_sweep: int = 0
     hyper_step_size: float = 0.4
 
     def __post_init__(self):
@@ -116,6 +120,9 @@ class NPBRSConfig:
                      "data_pool_size", "birth_death_per_sweep"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if int(self.split_merge_per_sweep) < 0:
+            raise InputError("split_merge_per_sweep must be a non-negative integer (0: no "
+                             f"split-merge moves), got {self.split_merge_per_sweep}")
 
     def map_config(self) -> MaxEntConfig:
         """The MaxEnt-IRL settings of the ``"map"`` reward step (constant learning rate)."""
@@ -233,7 +240,7 @@ class NPBRSState(NamedTuple):
 
 
 class SweepInfo(NamedTuple):
-    """Diagnostics of one sweep: per move in `MOVES`, proposals and acceptances (int32[8]).
+    """Diagnostics of one sweep: per move in `MOVES`, proposals and acceptances (int32[10]).
 
     ``births_blocked`` counts births that found no free slot (K_max exhausted).
     """

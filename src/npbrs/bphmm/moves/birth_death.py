@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import logsumexp
 
 from npbrs.bphmm.ibp import birth_log_prior_ratio
 from npbrs.bphmm.likelihood import (
@@ -40,54 +39,21 @@ from npbrs.bphmm.likelihood import (
     skill_tables,
     trajectory_log_marginal,
 )
+from npbrs.bphmm.moves.reward_proposal import (
+    draw_proposals,
+    pool_log_densities,
+    proposal_log_density,
+)
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 
 __all__ = [
     "birth_death",
     "birth_death_log_ratio",
     "birth_death_terms",
-    "birth_proposal_log_density",
     "move_prior_terms",
     "move_type_log_probability",
     "proposal_terms",
 ]
-
-
-def birth_proposal_log_density(weights, means, config: NPBRSConfig):
-    """log q_i(w) of the data-driven proposal; ``means`` float[W, d] of trajectory i."""
-    every_mean = jnp.arange(means.shape[0])[None, :]
-    return _pool_log_densities(weights[None], means, every_mean, config)[0]
-
-
-def _pool_log_densities(weights, pool, sets, config: NPBRSConfig):
-    """log q_i(w_p) for proposers p with weights float[P, d] and proposal sets int[P, W]
-    into the pool float[M, d]: `birth_proposal_log_density` without gathering a [P, W, d]
-    array of means (with a shared pool every proposer's set is the whole pool)."""
-    std = config.data_proposal_std
-    d = weights.shape[-1]
-    squared = jnp.sum(((weights[:, None, :] - pool[None, :, :]) / std) ** 2, axis=-1)  # [P, M]
-    log_gauss = (-0.5 * jnp.take_along_axis(squared, sets, axis=1)
-                 - d * jnp.log(std) - 0.5 * d * jnp.log(2.0 * jnp.pi))  # [P, W]
-    log_data = logsumexp(log_gauss, axis=1) - jnp.log(sets.shape[1])
-    log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))(weights,
-                                                                      config.reward_prior_std)
-    return jnp.logaddexp(log_prior, log_data) - jnp.log(2.0)
-
-
-def _draw_proposals(key, pool, sets, config: NPBRSConfig):
-    """(w* float[P, d], pool row int[P] or -1): w*_p ~ q_p = 1/2 p0 + 1/2 (1/W) sum_w
-    N(pool[sets[p, w]], s^2 I), and the pool row it was drawn around (-1: from the prior
-    component)."""
-    num_proposing, num_windows = sets.shape
-    key_mix, key_mean, key_noise = jax.random.split(key, 3)
-    noise = jax.random.normal(key_noise, (num_proposing, pool.shape[1]))
-    component = jax.random.randint(key_mean, (num_proposing,), 0, num_windows)
-    row = sets[jnp.arange(num_proposing), component]
-    from_data = pool[row] + config.data_proposal_std * noise
-    from_prior = config.reward_prior_std * noise
-    use_prior = jax.random.uniform(key_mix, (num_proposing,)) < 0.5
-    return (jnp.where(use_prior[:, None], from_prior, from_data),
-            jnp.where(use_prior, -1, row))
 
 
 def _death_possible(num_unique, row_size):
@@ -154,8 +120,8 @@ def proposal_terms(born, dying, means, config: NPBRSConfig):
     born weights, log q_i(w) - log p0(w) for the dying skill's (``means`` float[W, d], the
     centres of trajectory i's q_i)."""
     std = config.reward_prior_std
-    birth = reward_weights_log_prior(born, std) - birth_proposal_log_density(born, means, config)
-    death = birth_proposal_log_density(dying, means, config) - reward_weights_log_prior(dying,
+    birth = reward_weights_log_prior(born, std) - proposal_log_density(born, means, config)
+    death = proposal_log_density(dying, means, config) - reward_weights_log_prior(dying,
                                                                                         std)
     return birth, death
 
@@ -274,7 +240,7 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     proposal = jnp.zeros((2, num_proposing))
     if data_driven:
         sets = data.birth_sets[proposers]  # [P, W] into the pool
-        born, row = _draw_proposals(key_born, data.birth_pool, sets, config)
+        born, row = draw_proposals(key_born, data.birth_pool, sets, config)
         start = None  # soft value iteration from the values of the pool row drawn around
         if data.birth_pool_values is not None:
             start = jnp.where(row[None] >= 0, data.birth_pool_values[:, jnp.maximum(row, 0)],
@@ -284,8 +250,8 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))
         dying_weights = state.reward_weights[dying]
         proposal = jnp.stack([
-            log_prior(born, std) - _pool_log_densities(born, data.birth_pool, sets, config),
-            _pool_log_densities(dying_weights, data.birth_pool, sets, config)
+            log_prior(born, std) - pool_log_densities(born, data.birth_pool, sets, config),
+            pool_log_densities(dying_weights, data.birth_pool, sets, config)
             - log_prior(dying_weights, std)])
     current, births, deaths = _candidate_marginals(state, data, proposers, born_columns, dying)
     movable = ~data.frozen[proposers]

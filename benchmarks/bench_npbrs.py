@@ -18,7 +18,8 @@ last line is the ratio:
 
 Convergence (``--convergence``): for each of ``--data-seeds``, `npbrs segment`'s run on
 that data set (its defaults, or ``--until-rhat``), and the seconds after compilation until
-R-hat <= 1.05 on the log joint and on K+ (blocks of ``--block`` sweeps after ``--warmup``;
+R-hat <= 1.05 and bulk ESS >= ``--min-ess`` (100) on the log joint and on K+ (blocks of
+``--block`` sweeps after ``--warmup``; R-hat alone can pass on the first 25 draws by chance;
 the paper problem's reference point: the NPBRS paper ran 10 chains of 40 minutes).
 
     python benchmarks/bench_npbrs.py --problem curriculum --chains 4 --baseline de6c2ed
@@ -182,6 +183,12 @@ def convergence_worker(args) -> dict:
     def rhat(draws):
         return float(az.rhat(az.convert_to_dataset(np.asarray(draws, float))).to_array().max())
 
+    def ess(draws):  # a value constant over every draw: as many effective draws as draws
+        if draws.min() == draws.max():
+            return float(draws.size)
+        return float(az.ess(az.convert_to_dataset(np.asarray(draws, float)),
+                            method="bulk").to_array().min())
+
     out = []
     for seed in args.data_seeds:
         domain, mdp, demos = _problem(args.problem, seed)
@@ -207,12 +214,14 @@ def convergence_worker(args) -> dict:
             lj, ks = np.concatenate(log_joint, 1), np.concatenate(num_skills, 1)
             r_lj = rhat(lj)
             r_k = 1.0 if ks.min() == ks.max() else rhat(ks)  # constant across all draws
-            done = r_lj <= 1.05 and r_k <= 1.05
+            e_lj, e_k = ess(lj), ess(ks)
+            done = r_lj <= 1.05 and r_k <= 1.05 and min(e_lj, e_k) >= args.min_ess
             if done or elapsed > args.max_seconds:
                 break
         out.append({"data_seed": seed, "seconds": elapsed, "compile_seconds": compile_seconds,
                     "draws_per_chain": int(lj.shape[1]), "rhat_log_joint": r_lj,
-                    "rhat_num_skills": r_k, "converged": bool(done),
+                    "rhat_num_skills": r_k, "ess_log_joint": e_lj, "ess_num_skills": e_k,
+                    "converged": bool(done),
                     "num_skills_mean": float(ks.mean())})
     return {"convergence": out}
 
@@ -231,7 +240,8 @@ def _worker_command(args, source: Path) -> list[str]:
         command.append("--no-breakdown")
     if args.convergence:
         command += ["--convergence", "--warmup", str(args.warmup), "--max-seconds",
-                    str(args.max_seconds), "--data-seeds", *map(str, args.data_seeds)]
+                    str(args.max_seconds), "--min-ess", str(args.min_ess),
+                    "--data-seeds", *map(str, args.data_seeds)]
     return command
 
 
@@ -246,14 +256,18 @@ def _measure(args, source: Path, label: str) -> dict:
     return json.loads(completed.stdout.strip().splitlines()[-1])
 
 
-def _report(label: str, result: dict, chains: int) -> None:
+def _report(label: str, result: dict, chains: int, min_ess: float) -> None:
     if "convergence" in result:
         for row in result["convergence"]:
             print(f"[{label}] data seed {row['data_seed']}: "
-                  + ("R-hat <= 1.05 on log joint and K+" if row["converged"] else "not converged")
+                  + (f"R-hat <= 1.05 and bulk ESS >= {min_ess:g} on log joint and K+"
+                     if row["converged"] else "not converged")
                   + f" after {row['seconds']:.1f} s ({row['draws_per_chain']} draws per chain "
                     f"after the warmup; R-hat log joint {row['rhat_log_joint']:.3f}, K+ "
-                    f"{row['rhat_num_skills']:.3f}; compile {row['compile_seconds']:.1f} s)")
+                    f"{row['rhat_num_skills']:.3f}; ESS "
+                    f"{row.get('ess_log_joint', float('nan')):.0f}, "
+                    f"{row.get('ess_num_skills', float('nan')):.0f}; compile "
+                    f"{row['compile_seconds']:.1f} s)")
         return
     print(f"[{label}] setup {result['setup_seconds']:.1f} s, compile "
           f"{result['compile_seconds']:.1f} s, {result['chain_sweeps_per_second']:.2f} "
@@ -293,6 +307,8 @@ def main():
     parser.add_argument("--data-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--warmup", type=int, default=100)
     parser.add_argument("--max-seconds", type=float, default=300.0)
+    parser.add_argument("--min-ess", type=float, default=100.0,
+                        help="converged also needs this bulk ESS of both (0: R-hat only)")
     parser.add_argument("--split-merge", type=int, default=0, metavar="N",
                         help="split-or-merge proposals per sweep (default 0: the move off)")
     parser.add_argument("--worker", metavar="SRC", help=argparse.SUPPRESS)
@@ -310,7 +326,7 @@ def main():
 
     sys.stdout.reconfigure(line_buffering=True)
     current = _measure(args, REPOSITORY / "src", "this tree")
-    _report("this tree", current, args.chains)
+    _report("this tree", current, args.chains, args.min_ess)
     if args.baseline is None:
         return
     directory, tree = _worktree(args.baseline)
@@ -320,7 +336,7 @@ def main():
         subprocess.run(["git", "-C", str(REPOSITORY), "worktree", "remove", "--force",
                         str(tree)], capture_output=True)
         subprocess.run(["rm", "-rf", str(directory)])
-    _report(args.baseline, baseline, args.chains)
+    _report(args.baseline, baseline, args.chains, args.min_ess)
     if args.convergence:
         return
     x, y = current["chain_sweeps_per_second"], baseline["chain_sweeps_per_second"]

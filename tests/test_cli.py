@@ -76,11 +76,13 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
                  "--length", "30", "--out", str(demos)]) == 0
     out = tmp_path / "seg"
     assert main(["segment", str(demos), "--env", "four-rooms", "--out", str(out),
-                 "--chains", "2", "--samples", "5", "--warmup", "2"]) == 0
+                 "--chains", "2", "--samples", "5", "--warmup", "2", "--split-merge", "2"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     for key in ("num_skills", "rhat_log_joint", "rhat_num_skills", "ess_log_joint", "hamming",
                 "acceptance", "wall_seconds", "config", "seed", "npbrs_version"):
         assert key in summary
+    assert summary["config"]["npbrs"]["split_merge_per_sweep"] == 2
+    assert {"split", "merge"} <= set(summary["acceptance"])
     segments = json.loads((out / "segments.json").read_text())
     assert len(segments["trajectories"]) == 4 and segments["skills"]
     for name in ("posterior.nc", "traces.png", "state.json", "state.npz"):
@@ -94,8 +96,11 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     assert main(["segment", str(tmp_path / "none.json"), "--env", "four-rooms",
                  "--out", str(tmp_path / "y")]) == 2
     assert main(["diagnose", str(tmp_path)]) == 2
+    assert main(["segment", str(demos), "--env", "four-rooms", "--split-merge", "-1",
+                 "--out", str(tmp_path / "z")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 3 and "Traceback" not in err
+    assert err.count("\n") == 4 and "Traceback" not in err
+    assert "split_merge_per_sweep must be a non-negative integer" in err
 
 
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):

@@ -327,6 +327,7 @@ def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     (["--task", "task 9"], "undefined task 'task 9'"),
     (["--task", "moon->top-left"], "unknown position"),
     (["--seeds", "0"], "seeds must be a positive integer"),
+    (["--split-merge", "-1"], "split_merge must be a non-negative integer"),
     (["--learner", "sarsa"], "learner must be one of"),
     (["--initiation-reach", "2"], "initiation_reach must be null or a probability"),
     (["--initiation-reach", "often"], "expected a probability in (0, 1] or 'off'"),

@@ -63,6 +63,7 @@ OVERRIDES = [
      "joint and of K+ is at most this (in (1, 2]) and both bulk ESS >= 100, or --max-sweeps"),
     ("--max-sweeps", "max_sweeps", int, "cap on NPBRS sweeps per chain with --until-rhat"),
     ("--max-skills", "max_skills", int, "NPBRS K_max"),
+    ("--split-merge", "split_merge", int, "NPBRS split-or-merge proposals per sweep (0: off)"),
     ("--reward-features", "reward_features", str,
      "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
      "cells plus the state's flags)"),

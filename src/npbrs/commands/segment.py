@@ -40,6 +40,9 @@ def add_arguments(parser):
     parser.add_argument("--max-sweeps", type=int, default=None,
                         help="cap on sweeps per chain with --until-rhat (default 10 x "
                              "(--warmup + --samples))")
+    parser.add_argument("--split-merge", type=int, default=0, metavar="N",
+                        help="split-or-merge proposals per sweep (default 0: off; about 4 "
+                             "converged the paper protocol faster, see docs/decisions.md)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--previous", metavar="DIR",
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
@@ -64,7 +67,7 @@ def run(args) -> int:
     domain = make_domain(args.env, **demos.env_params)
     description = {"env": domain.name, "params": dict(domain.params)}
     previous = previous_trajectories = None
-    config = NPBRSConfig(max_skills=args.max_skills)
+    config = NPBRSConfig(max_skills=args.max_skills, split_merge_per_sweep=args.split_merge)
     if args.previous:
         previous = SegmentationResult.load(args.previous)
         if previous.domain != description:

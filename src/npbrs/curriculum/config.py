@@ -86,6 +86,8 @@ class CurriculumConfig:
             demonstrations (broken at random); ``None``: exact ties only.
         chains, warmup, samples, max_skills: the NPBRS run of every task (vectorized
             chains, warmup and kept sweeps per chain, K_max).
+        split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
+            `npbrs.bphmm.moves.split_merge`).
         until_rhat, max_sweeps: run-until-converged NPBRS (`npbrs.bphmm.segment.segment`):
             after the warmup, blocks of sweeps until R-hat(log joint) and R-hat(K+) are at
             most ``until_rhat`` and both bulk ESS at least 100 on the last half of the
@@ -132,6 +134,7 @@ class CurriculumConfig:
     warmup: int = 50
     samples: int = 100
     max_skills: int = 10
+    split_merge: int = 0
     until_rhat: float | None = 1.05
     max_sweeps: int = 600
     options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
@@ -157,7 +160,7 @@ class CurriculumConfig:
                      "demos", "chains", "samples", "max_skills", "window", "first_episodes",
                      "last_episodes", "num_resamples"):
             _positive_int(getattr(self, name), name)
-        for name in ("seed", "warmup"):
+        for name in ("seed", "warmup", "split_merge"):
             _non_negative_int(getattr(self, name), name)
         _positive_int(self.max_sweeps, "max_sweeps")
         check_convergence_settings(self.until_rhat, None if self.until_rhat is None

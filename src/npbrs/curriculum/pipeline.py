@@ -384,7 +384,9 @@ class Curriculum:
         def writer(folder: Path) -> dict:
             result = segment(
                 demos, self.skills_mdp, self.features,
-                NPBRSConfig(max_skills=config.max_skills) if previous is None else None,
+                NPBRSConfig(max_skills=config.max_skills,
+                            split_merge_per_sweep=config.split_merge)
+                if previous is None else None,
                 previous, previous_trajectories=previous_trajectories,
                 num_chains=config.chains, num_samples=config.samples,
                 num_warmup=config.warmup, seed=derive_seed(config.seed, index, "npbrs"),

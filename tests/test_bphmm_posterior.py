@@ -37,7 +37,9 @@ moves the marginals):
   (`npbrs.bphmm.moves.split_merge`, the new skill taking the free slot's fixed reward);
 - ``split-merge data``: ``data births`` with two split-or-merge proposals per sweep, a
   split drawing the new skill's reward from anchor j's q_j.
-- ``large`` (slow): ``fixed rewards`` with 4x the chains and 2x the sweeps.
+- ``large``: ``fixed rewards`` with 4x the chains and 2x the sweeps.
+
+The last three are marked slow (``-m exact`` runs them).
 
 **Design of the χ² tests.** Per scenario, 2 x 1500 independent chains (2 x 6000 in the slow
 variant), run in one vmapped, jitted scan. (i) *Stationarity*: chains start from exact
@@ -52,8 +54,9 @@ global skill, slot 0) are tested after the last sweep.
 Statistics: F (slot-labelled), each row f_i, K⁺, and each trajectory's modes z_i: 6 per
 sample x 3 samples = 18 χ² tests per scenario, each at the p-value threshold 2e-4
 (categories with expected count < 5 merged). Family-wise false-alarm rate (Bonferroni):
-7 scenarios x 18 + 6 KS tests of w = 132 tests, <= 2.64% in the default run; with the slow
-``large`` scenario (``-m exact`` runs it) 150 tests, <= 3.0%. The η update is tested on
+5 scenarios x 18 + 3 KS tests of w = 93 tests, <= 1.86% in the default run; with the slow
+scenarios (``split-merge``, ``split-merge data`` and ``large``; ``-m exact`` runs them) 150
+tests, <= 3.0%. The η update is tested on
 its own by KS tests (see its test; 1%).
 """
 
@@ -79,8 +82,8 @@ from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact
 
-P_THRESHOLD = 2e-4  # per test; 132 tests -> family-wise false-alarm rate <= 2.64% (3.0%
-#                     with the slow scenario)
+P_THRESHOLD = 2e-4  # per test; 93 tests -> family-wise false-alarm rate <= 1.86% (3.0%
+#                     with the slow scenarios, 150 tests)
 
 ALPHA, KAPPA = 1.0, 2.0
 MAX_SKILLS = 3
@@ -363,7 +366,11 @@ def batched_state(features, modes, eta, weights, data, config):
 
 @pytest.fixture(scope="module",
                 params=["fixed rewards", "births on a subset", "c and gamma", "data births",
-                        "padded", "split-merge", "split-merge data",
+                        "padded",
+                        # the move alone is tested in the default run
+                        # (test_bphmm_split_merge.py); the whole sweep with it under -m exact
+                        pytest.param("split-merge", marks=pytest.mark.slow),
+                        pytest.param("split-merge data", marks=pytest.mark.slow),
                         pytest.param("large", marks=pytest.mark.slow)])
 def chains(request):
     return run_scenario(request.param)

@@ -204,12 +204,10 @@ def brute_force_log_ratio(merged_state, split_state, data, config, a, b, anchors
     split_f, split_z = np.asarray(split_state.features), np.asarray(split_state.modes)
 
     def row_joint(i, row, z):
-        one = data._replace(states=data.states[i][None], actions=data.actions[i][None],
-                            lengths=data.lengths[i][None])
-        z = jnp.asarray(z)[None]
-        return float(modes_log_prob(z, jnp.asarray(row)[None],
-                                    merged_state.transition_weights[i][None], one.lengths)[0]
-                     + emissions_log_likelihood(merged_state.log_policies, one, z)[0])
+        return float(_row_joint(jnp.asarray(row), jnp.asarray(z),
+                                merged_state.transition_weights[i], data.states[i],
+                                data.actions[i], data.lengths[i], merged_state.log_policies,
+                                data))
 
     log_q = -np.log(MAX_SKILLS - merged_f.any(axis=0).sum())  # the free slot b
     for i in np.flatnonzero(merged_f[:, a]):
@@ -229,8 +227,19 @@ def brute_force_log_ratio(merged_state, split_state, data, config, a, b, anchors
         # the allocation is drawn with probability L_i(c) / sum_c L_i(c), the modes given it
         # with probability joint / L_i(c)
         log_q += row_joint(i, split_f[i], split_z[i]) - logsumexp(totals)
-    return (float(log_joint(split_state, data, config))
-            - float(log_joint(merged_state, data, config)) - log_q)
+    return (float(_log_joint(split_state, data, config))
+            - float(_log_joint(merged_state, data, config)) - log_q)
+
+
+_log_joint = jax.jit(log_joint, static_argnames="config")
+
+
+@jax.jit
+def _row_joint(row, z, eta, states, actions, length, table, data):
+    """log p(z | f, eta) + log p(a | z, w) of one trajectory, scored step by step."""
+    one = data._replace(states=states[None], actions=actions[None], lengths=length[None])
+    return (modes_log_prob(z[None], row[None], eta[None], one.lengths)[0]
+            + emissions_log_likelihood(table, one, z[None])[0])
 
 
 def random_split(rng, features, modes, a, b, anchors):

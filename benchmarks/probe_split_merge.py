@@ -74,8 +74,7 @@ def main():
                          split_merge._ibp_difference(features, merged, state, data, config),
                          split_modes)
         log_prior = reward_weights_log_prior(born, config.reward_prior_std)
-        proposal = log_prior - split_merge._proposal_log_density(born, centre, log_prior,
-                                                                 config)
+        proposal = log_prior - split_merge.proposal_log_density(born, centre, config)
         return out, proposal
 
     for p in range(args.proposals):

@@ -259,13 +259,14 @@ def exact_transition_weights(rng, features, modes, alpha, kappa):
     return np.maximum(eta, np.finfo(np.float32).tiny)
 
 
-def exact_reward_weights(rng, evidence: Evidence, features, modes, std):
+def exact_reward_weights(rng, evidence: Evidence, features, modes, std, states=STATES,
+                         actions=ACTIONS):
     """float[K, 1]: each active skill's w | its steps (inverse CDF on the quadrature grid,
     uniform within a cell), every unused slot's from the prior."""
     weights = rng.normal(0.0, std, size=(MAX_SKILLS, 1))
     for k in np.flatnonzero(features.any(axis=0)):
         counts = np.zeros((3, 3))
-        np.add.at(counts, (STATES[:, :-1][modes == k], ACTIONS[modes == k]), 1)
+        np.add.at(counts, (states[:, :-1][modes == k], actions[modes == k]), 1)
         log_density = evidence.grid_log_posterior(counts)
         cdf = np.cumsum(np.exp(log_density - log_density.max()))
         cell = np.searchsorted(cdf, rng.uniform() * cdf[-1])
@@ -376,6 +377,23 @@ def chains(request):
     return run_scenario(request.param)
 
 
+def stationary_states(rng, scenario: Scenario, data, evidence: Evidence, features, modes,
+                      probabilities, num_chains: int, states=STATES, actions=ACTIONS):
+    """Chains' states (leading chain axis) at exact posterior draws of (F, z), with w (data
+    births) and η drawn from their exact conditionals."""
+    config = scenario.config
+    index = rng.choice(len(probabilities), size=num_chains, p=probabilities)
+    eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
+                    for m in index])
+    if scenario.data_driven:
+        weights = np.stack([exact_reward_weights(rng, evidence, features[m], modes[m],
+                                                 config.reward_prior_std, states, actions)
+                            for m in index])
+    else:
+        weights = np.broadcast_to(REWARD_WEIGHTS, (num_chains, *REWARD_WEIGHTS.shape))
+    return batched_state(features[index], modes[index], eta, weights, data, config)
+
+
 def run_scenario(name: str):
     """(name, F, z and w draws, accepted counts, chains per group) of a scenario's chains:
     the first half started at the posterior, the second at NPBRS's default state."""
@@ -383,17 +401,9 @@ def run_scenario(name: str):
     config, num_chains = scenario.config, scenario.num_chains
     data, evidence, features, modes, probabilities = problem(name)
     rng = np.random.default_rng(20240604)
-    # (i) stationary start: exact posterior draws of (F, z), w and η from their exact
-    # conditionals.
-    index = rng.choice(len(probabilities), size=num_chains, p=probabilities)
-    eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
-                    for m in index])
-    if scenario.data_driven:
-        weights = np.stack([exact_reward_weights(rng, evidence, features[m], modes[m],
-                                                 config.reward_prior_std) for m in index])
-    else:
-        weights = np.broadcast_to(REWARD_WEIGHTS, (num_chains, *REWARD_WEIGHTS.shape))
-    stationary = batched_state(features[index], modes[index], eta, weights, data, config)
+    # (i) stationary start
+    stationary = stationary_states(rng, scenario, data, evidence, features, modes,
+                                   probabilities, num_chains)
     if scenario.padded:
         stationary = pad_states(stationary, data)
     # (ii) NPBRS's default start: every trajectory uses slot 0 only (with data births, its
@@ -417,7 +427,8 @@ def run_scenario(name: str):
             num_chains)
 
 
-def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_draws):
+def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_draws,
+                      states=STATES, actions=ACTIONS):
     """F(w_k) under the exact conditional p(w_k | steps of k) for every active slot of every
     chain: independent Uniform(0, 1) draws if (F, z, w) follows the posterior."""
     values = []
@@ -425,7 +436,7 @@ def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_d
                                         strict=True):
         for k in np.flatnonzero(features.any(axis=0)):
             counts = np.zeros((3, 3))
-            np.add.at(counts, (STATES[:, :-1][modes == k], ACTIONS[modes == k]), 1)
+            np.add.at(counts, (states[:, :-1][modes == k], actions[modes == k]), 1)
             log_density = evidence.grid_log_posterior(counts)
             cdf = np.cumsum(np.exp(log_density - log_density.max()))
             values.append(np.interp(weights[k, 0], GRID, cdf / cdf[-1]))

@@ -45,7 +45,6 @@ from npbrs.bphmm.moves.split_merge import split_merge_log_ratio
 from ring_mdp import ring_mdp
 from test_bphmm_posterior import (
     ALPHA,
-    GRID,
     KAPPA,
     LINE_FEATURE,
     MAX_SKILLS,
@@ -57,7 +56,8 @@ from test_bphmm_posterior import (
     chi_square_p_value,
     encode,
     exact_posterior,
-    exact_transition_weights,
+    reward_pit_values,
+    stationary_states,
 )
 
 pytestmark = pytest.mark.exact
@@ -95,29 +95,6 @@ def make_data(data_driven: bool) -> NPBRSData:
     )
 
 
-def skill_counts(features, modes, k):
-    counts = np.zeros((3, 3))
-    np.add.at(counts, (STATES[:, :-1][modes == k], ACTIONS[modes == k]), 1)
-    return counts
-
-
-def grid_cdf(evidence: Evidence, counts):
-    log_density = evidence.grid_log_posterior(counts)
-    cdf = np.cumsum(np.exp(log_density - log_density.max()))
-    return cdf / cdf[-1]
-
-
-def exact_rewards(rng, evidence: Evidence, features, modes, std):
-    """float[K, 1]: every active skill's w | its steps by inverse CDF on the grid, every
-    unused slot's from the prior (it is read by no move under the data proposal)."""
-    weights = rng.normal(0.0, std, size=(MAX_SKILLS, 1))
-    for k in np.flatnonzero(features.any(axis=0)):
-        cdf = grid_cdf(evidence, skill_counts(features, modes, k))
-        cell = np.searchsorted(cdf, rng.uniform())
-        weights[k, 0] = GRID[cell] + (GRID[1] - GRID[0]) * (rng.uniform() - 0.5)
-    return weights.astype(np.float32)
-
-
 @functools.cache
 def problem(name: str):
     scenario = SCENARIOS[name]
@@ -145,15 +122,8 @@ def moved(request):
     config = scenario.config
     data, evidence, features, modes, probabilities = problem(name)
     rng = np.random.default_rng(20261221)
-    index = rng.choice(len(probabilities), size=NUM_CHAINS, p=probabilities)
-    eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
-                    for m in index])
-    if scenario.data_driven:
-        weights = np.stack([exact_rewards(rng, evidence, features[m], modes[m],
-                                          config.reward_prior_std) for m in index])
-    else:
-        weights = np.broadcast_to(REWARD_WEIGHTS, (NUM_CHAINS, *REWARD_WEIGHTS.shape))
-    start = batched_state(features[index], modes[index], eta, weights, data, config)
+    start = stationary_states(rng, scenario, data, evidence, features, modes, probabilities,
+                              NUM_CHAINS, STATES, ACTIONS)
     keys = jax.random.split(jax.random.key(7), NUM_CHAINS)
     out = [np.asarray(x) for x in apply_move(keys, start, data, config)]
     return name, out
@@ -184,9 +154,8 @@ def test_split_merge_leaves_the_exact_posterior_invariant(moved):
             np.bincount(encode(modes[:, i], MAX_SKILLS), probabilities,
                         minlength=MAX_SKILLS ** ACTIONS.shape[1]))
     if SCENARIOS[name].data_driven:
-        pit = [np.interp(w[k, 0], GRID, grid_cdf(evidence, skill_counts(f, z, k)))
-               for f, z, w in zip(out_features, out_modes, out_weights, strict=True)
-               for k in np.flatnonzero(f.any(axis=0))]
+        pit = reward_pit_values(evidence, out_features, out_modes, out_weights, STATES,
+                                ACTIONS)
         p_values["w"] = stats.kstest(pit, "uniform").pvalue
     print(name, proposed.sum(axis=0), accepted.sum(axis=0), p_values)
     assert min(p_values.values()) > P_THRESHOLD, p_values

@@ -2,11 +2,12 @@
 
     q_i(w) = 1/2 p0(w) + 1/2 (1/W) sum_w N(w; mu_iw, s^2 I),
 
-p0 = N(0, sigma^2 I) the reward prior and mu_iw the MAP MaxEnt-IRL fits to W windows of the
-demonstrations (`npbrs.bphmm.data`), computed once before sampling, so q_i is a fixed
-density and a move that draws from it stays exact. The prior component keeps
-log p0(w) - log q_i(w) <= log 2, so the reverse of a move that proposed w (a death, a merge)
-is never penalised by more than that.
+p0 = N(0, sigma^2 I) the reward prior and mu_iw the means: for a birth the MAP MaxEnt-IRL
+fits to W windows of the demonstrations (`npbrs.bphmm.data`), computed once before
+sampling, so q_i is a fixed density; for a split one mean, the centre of its launch
+(`npbrs.bphmm.moves.split_merge`). Either way a move that draws from it stays exact. The
+prior component keeps log p0(w) - log q_i(w) <= log 2, so the reverse of a move that
+proposed w (a death, a merge) is never penalised by more than that.
 """
 
 from __future__ import annotations

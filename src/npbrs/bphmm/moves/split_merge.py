@@ -75,6 +75,7 @@ from npbrs.bphmm.likelihood import (
     skill_tables,
     step_counts,
 )
+from npbrs.bphmm.moves.reward_proposal import draw_proposals, pool_log_densities
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.irl.maxent import maxent_steps
 
@@ -171,16 +172,14 @@ def _other_terms(merged, rows, log_l, log_j, config: NPBRSConfig, a, w_b, centre
              + jnp.sum(jnp.where(in_s, logsumexp(log_l, axis=0) - log_j, 0.0)))
     if config.birth_proposal == "data":
         log_prior = reward_weights_log_prior(w_b, config.reward_prior_std)
-        terms = terms + log_prior - _proposal_log_density(w_b, centre, log_prior, config)
+        terms = terms + log_prior - proposal_log_density(w_b, centre, config)
     return terms
 
 
-def _proposal_log_density(w, centre, log_prior, config: NPBRSConfig):
-    """log q(w) = log(1/2 p0(w) + 1/2 N(w; centre, s^2 I)), given log p0(w)."""
-    std = config.data_proposal_std
-    log_gauss = (-0.5 * jnp.sum(((w - centre) / std) ** 2)
-                 - w.shape[0] * (jnp.log(std) + 0.5 * jnp.log(2.0 * jnp.pi)))
-    return jnp.logaddexp(log_prior, log_gauss) - jnp.log(2.0)
+def proposal_log_density(w, centre, config: NPBRSConfig):
+    """log q(w) = log(1/2 p0(w) + 1/2 N(w; centre, s^2 I)): the data-driven proposal of
+    `npbrs.bphmm.moves.reward_proposal` with the launch's centre as its one mean."""
+    return pool_log_densities(w[None], centre[None], jnp.zeros((1, 1), jnp.int32), config)[0]
 
 
 def _pick(x, allocation):
@@ -254,13 +253,11 @@ def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     if config.birth_proposal == "data":
         centre, centre_values = _launch_centre(key_launch, state, data, config, merged,
                                                merged_modes, a, b, positions, steps)
-        key_mix, key_noise = jax.random.split(key_born)
-        noise = jax.random.normal(key_noise, centre.shape)
-        from_prior = jax.random.uniform(key_mix) < 0.5
-        born = jnp.where(from_prior, config.reward_prior_std * noise,
-                         centre + config.data_proposal_std * noise)
+        born, component = draw_proposals(key_born, centre[None],
+                                         jnp.zeros((1, 1), jnp.int32), config)
+        born = born[0]
         born_column, born_values = skill_tables(
-            data, born[None], config, jnp.where(from_prior, 0.0, centre_values)[:, None])
+            data, born[None], config, jnp.where(component >= 0, centre_values[:, None], 0.0))
         w_b = jnp.where(is_split, born, w_b)
         column = jnp.where(is_split, born_column[..., 0], column)
         values = jnp.where(is_split, born_values[:, 0], values)

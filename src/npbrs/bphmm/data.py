@@ -114,7 +114,7 @@ def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_feature
         windows = window_counts(trajectories, owners, starts, config.data_window,
                                 mdp.num_states, mdp.num_actions)
         counts = jnp.concatenate([windows, counts], axis=2)
-        uses = jnp.concatenate([jnp.ones(owners.shape[0]), uses])
+        uses = jnp.concatenate([jnp.ones(owners.shape[0], uses.dtype), uses])
     fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
                               max_iterations=SETUP_FIT_STEPS)
     return maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
@@ -264,14 +264,15 @@ def _initial_state(key, data: NPBRSData, config: NPBRSConfig, features, modes, r
         features = jnp.zeros((n, k), bool).at[:, 0].set(True)
     features = features & present[:, None]
     if modes is None:
-        modes = jnp.where(real, jnp.argmax(features, axis=1)[:, None], -1)
+        modes = jnp.where(real, jnp.argmax(features, axis=1).astype(jnp.int32)[:, None], -1)
     modes = jnp.where(real, modes, -1)
-    weights = config.reward_prior_std * jax.random.normal(key_w, (k, d))
+    weights = config.reward_prior_std * jax.random.normal(key_w, (k, d),
+                                                          data.reward_features.dtype)
     if reward_weights is not None:
         weights = reward_weights
     elif global_weights is not None:
         weights = weights.at[0].set(global_weights)
-    shape = alpha + kappa * jnp.eye(k)
+    shape = alpha + kappa * jnp.eye(k, dtype=kappa.dtype)
     eta = gamma(key_eta, jnp.broadcast_to(shape, (n, k, k)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
     table, values = skill_tables(data, weights, config)

@@ -195,7 +195,7 @@ def ibp_log_prob(features, mass, concentration, num_rows=None) -> jax.Array:
         - mass * ibp_harmonic_sum(concentration, num_rows, max_rows)
         + column_sum
         + gammaln(max_features - num_active + 1.0)
-        - gammaln(max_features + 1.0)
+        - gammaln(jnp.asarray(max_features + 1.0, dtype))  # not float64 under x64
     )
 
 

@@ -42,8 +42,9 @@ def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
     extra = new - old
     dim = state.reward_weights.shape[1]
     key_w, key_eta = jax.random.split(key)
-    new_weights = config.reward_prior_std * jax.random.normal(key_w, (extra, dim))
-    shape = state.alpha + state.kappa * jnp.eye(new)
+    new_weights = config.reward_prior_std * jax.random.normal(key_w, (extra, dim),
+                                                              state.reward_weights.dtype)
+    shape = state.alpha + state.kappa * jnp.eye(new, dtype=state.kappa.dtype)
     eta = gamma(key_eta, jnp.broadcast_to(shape, (num_trajectories, new, new)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)
     eta = eta.at[:, :old, :old].set(state.transition_weights)

@@ -60,8 +60,10 @@ def synthetic_demonstrations(key, mdp: TabularMDP, rewards, num_trajectories: in
 
     def one(key_i):
         key_s, key_z, key_steps = jax.random.split(key_i, 3)
-        s0 = jax.random.randint(key_s, (), 0, mdp.num_states)
-        z0 = jax.random.randint(key_z, (), 0, num_skills)
+        # the carry's ints are the MDP's state ids' and int32 modes (a default-int draw would
+        # be int64 under x64); the uniforms are the policies' dtype
+        s0 = jax.random.randint(key_s, (), 0, mdp.num_states, mdp.next_states.dtype)
+        z0 = jax.random.randint(key_z, (), 0, num_skills, jnp.int32)
 
         def step(carry, key_t):
             s, z = carry
@@ -69,8 +71,9 @@ def synthetic_demonstrations(key, mdp: TabularMDP, rewards, num_trajectories: in
             a = jax.random.categorical(key_a, log_policy[s, :, z])
             b = jax.random.categorical(key_b, jnp.log(mdp.next_probs[s, a]))
             s_next = mdp.next_states[s, a, b]
-            shift = jax.random.randint(key_other, (), 1, max(num_skills, 2))
-            switch = (jax.random.uniform(key_switch) < switch_prob) & (num_skills > 1)
+            shift = jax.random.randint(key_other, (), 1, max(num_skills, 2), z.dtype)
+            switch = ((jax.random.uniform(key_switch, dtype=log_policy.dtype) < switch_prob)
+                      & (num_skills > 1))
             z_next = jnp.where(switch, (z + shift) % num_skills, z)
             return (s_next, z_next), (s, a, z)
 
@@ -82,7 +85,8 @@ def synthetic_demonstrations(key, mdp: TabularMDP, rewards, num_trajectories: in
     states, actions, modes = jax.vmap(one)(jax.random.split(key, num_trajectories))
     trajectories = Trajectories(
         states.astype(jnp.int32), actions.astype(jnp.int32),
-        jnp.zeros((num_trajectories, length)), jnp.full(num_trajectories, length, jnp.int32),
+        jnp.zeros((num_trajectories, length), jnp.float32),
+        jnp.full(num_trajectories, length, jnp.int32),
         jnp.full((num_trajectories, length), -1, jnp.int32),
     )
     return SyntheticDemonstrations(trajectories, modes.astype(jnp.int32), rewards)

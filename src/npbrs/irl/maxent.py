@@ -496,7 +496,10 @@ def _solve_soft(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start
         evaluated = jnp.where(steps < _MPI_STEPS, evaluated, improved)
         return jnp.where(done, values, evaluated), done, steps + 1
 
-    start = jnp.zeros_like(rewards) if start is None else start
+    # The loop carries V in the dtype a sweep produces (the widest of the rewards, the
+    # dynamics and the start), or a float32 start would become float64 under x64.
+    dtype = jnp.result_type(rewards, mdp.next_probs, *(() if start is None else (start,)))
+    start = jnp.zeros_like(rewards, dtype) if start is None else start.astype(dtype)
     values, _, _ = jax.lax.while_loop(
         lambda carry: ~carry[1] & (carry[2] < config.max_iterations), body,
         (start, jnp.bool_(False), jnp.int32(0)))
@@ -563,8 +566,12 @@ def _occupancy(config, mdp, pi, source, start=None):
     loop, in a 32nd of the loop iterations); larger ones go on sweeping.
     """
     live = ~mdp.terminal[:, None]
-    source = jnp.where(live, source, 0.0)
-    start = source if start is None else jnp.where(live, start, 0.0)
+    # Every loop below carries D in one dtype, the one a sweep produces (the widest of the
+    # source, the start, pi and the dynamics): float32 and float64 mixed under x64 would
+    # otherwise change a carry's dtype.
+    dtype = jnp.result_type(source, pi, mdp.next_probs, *(() if start is None else (start,)))
+    source = jnp.where(live, source, 0.0).astype(dtype)
+    start = source if start is None else jnp.where(live, start, 0.0).astype(dtype)
     push_transposed = _transposed_push(mdp, pi)
 
     def push(occupancy):
@@ -702,7 +709,7 @@ def _bicgstab_columns(operator, b, x0, tolerance, max_iterations):
         return jnp.sum(u * v, axis=0)
 
     b_squared = dot(b, b)
-    target = jnp.square(tolerance) * b_squared
+    target = jnp.square(jnp.asarray(tolerance, b.dtype)) * b_squared  # not float64 under x64
     r0 = b - operator(x0)
     diverged = jnp.maximum(b_squared, dot(r0, r0)) / jnp.square(jnp.finfo(b.dtype).eps)
 
@@ -826,12 +833,13 @@ def _check_step_weights(trajectories: Trajectories, step_weights) -> jax.Array:
     return step_weights
 
 
-@partial(jax.jit, static_argnames=("num_states", "num_actions"))
-def _counts(states, actions, lengths, step_weights, num_states, num_actions):
-    """Counts and demonstrations per problem; ``step_weights=None`` is one problem of ones."""
+@partial(jax.jit, static_argnames=("num_states", "num_actions", "dtype"))
+def _counts(states, actions, lengths, step_weights, num_states, num_actions, dtype):
+    """Counts and demonstrations per problem; ``step_weights=None`` is one problem of ones
+    of ``dtype``."""
     mask = jnp.arange(actions.shape[1])[None, :] < lengths[:, None]
     if step_weights is None:
-        step_weights = jnp.ones((1, *actions.shape))
+        step_weights = jnp.ones((1, *actions.shape), dtype)
     weights = step_weights * mask.astype(step_weights.dtype)[None]  # [K, N, T]
     flat = (states[:, :-1] * num_actions + actions).reshape(-1)
     table = jax.ops.segment_sum(
@@ -858,7 +866,9 @@ def state_action_counts(
 
     Returns:
         (counts float[S, A, K], num_demonstrations float[K]); the second is the objective's
-        normaliser: each trajectory counts by its largest step weight.
+        normaliser: each trajectory counts by its largest step weight. Both have the dtype
+        of ``step_weights``, or without them that of ``mdp.next_probs`` (float32 unless
+        the MDP was made float64 under x64).
     """
     _check_mdp(mdp)
     trajectories = _check_trajectories(mdp, trajectories)
@@ -876,7 +886,8 @@ def state_action_counts(
             if step_weights is not None:
                 step_weights = step_weights[:, :, :keep]
     counts, demos = _counts(
-        states, actions, trajectories.lengths, step_weights, mdp.num_states, mdp.num_actions
+        states, actions, trajectories.lengths, step_weights, mdp.num_states, mdp.num_actions,
+        np.dtype(mdp.next_probs.dtype),
     )
     return _check_counts(mdp, counts), demos
 
@@ -1124,6 +1135,11 @@ def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_val
          config: MaxEntConfig):
     soft = config.soft_vi
     tau = soft.inverse_temperature
+    # The fit runs in the widest dtype of its inputs (all float32 unless some were made
+    # float64 under x64), so that no step turns a float32 carry into a float64 one.
+    dtype = jnp.result_type(initial_weights, features, counts, num_demonstrations,
+                            mdp.next_probs)
+    initial_weights = initial_weights.astype(dtype)
     scale = 1.0 / num_demonstrations[:, None]  # per-demonstration objective
     # The gradient's data terms (see the module docstring) do not change with w.
     demonstrated = _arrivals(mdp, counts)  # nu
@@ -1176,7 +1192,6 @@ def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_val
         return jnp.any(~state.converged) & (state.sweep < config.max_iterations)
 
     num_problems = initial_weights.shape[0]
-    dtype = initial_weights.dtype
     start = _FitState(
         weights=initial_weights,
         values=(jnp.zeros((mdp.num_states, num_problems), dtype) if initial_values is None
@@ -1255,6 +1270,12 @@ def maxent_steps(mdp: TabularMDP, features, counts, num_demonstrations, weights,
     source = jnp.sum(counts, axis=1) - soft.discount * demonstrated
     moving = jnp.ones(weights.shape[0], bool) if moving is None else moving
     occupancy = jnp.where(live[:, None], source, 0.0) if occupancy is None else occupancy
+    # The loop carries every table in one dtype, the widest of the inputs' (float32 and
+    # float64 mixed under x64 would otherwise change a carry's dtype).
+    dtype = jnp.result_type(weights, log_policy, values, occupancy, features, counts,
+                            num_demonstrations, mdp.next_probs)
+    weights, log_policy, values, occupancy = (
+        x.astype(dtype) for x in (weights, log_policy, values, occupancy))
     uniform = -jnp.log(jnp.asarray(mdp.num_actions, dtype=log_policy.dtype))
 
     def step(_, carry):

@@ -126,7 +126,12 @@ class LearningCurves(NamedTuple):
 
 
 def smdp_target(discounted_reward, duration, discount, next_value, next_terminal):
-    """R + gamma^k max Q(s', .), with the bootstrap dropped at a terminal s'."""
+    """R + gamma^k max Q(s', .), with the bootstrap dropped at a terminal s'.
+
+    gamma^k is formed in ``next_value``'s dtype (a Python-float gamma to an int32 power k
+    would otherwise be the default float, float64 under x64).
+    """
+    discount = jnp.asarray(discount, jnp.result_type(next_value))
     return discounted_reward + jnp.where(next_terminal, 0.0, discount**duration * next_value)
 
 
@@ -142,7 +147,8 @@ def intra_option_update(q, state, action, reward, next_state, next_terminal, opt
 
     0 bootstrap if ``next_terminal``; a primitive action has beta = 1. ``options`` must have
     as many options as ``q`` has option columns (``A + K == q.shape[1]``), ``availability``
-    is bool[S, A + K] and ``learn`` a boolean gate (no change when False).
+    is bool[S, A + K] and ``learn`` a boolean gate (no change when False). The table keeps
+    its dtype (a float32 table learning from float64 rewards under x64 stays float32).
     """
     num_actions = q.shape[1] - options.num_options
     next_row = q[next_state]
@@ -150,7 +156,7 @@ def intra_option_update(q, state, action, reward, next_state, next_terminal, opt
     target = smdp_target(reward, 1, discount, best_next, next_terminal)
     old = q[state, action]
     q_new = q.at[state, action].set(
-        jnp.where(learn, old + learning_rate * (target - old), old)
+        jnp.where(learn, old + learning_rate * (target - old), old).astype(q.dtype)
     )
     if options.num_options == 0:
         return q_new
@@ -165,7 +171,7 @@ def intra_option_update(q, state, action, reward, next_state, next_terminal, opt
         consistent & learn, old_options + learning_rate * (option_targets - old_options),
         old_options,
     )
-    return q_new.at[state, num_actions:].set(new_options)
+    return q_new.at[state, num_actions:].set(new_options.astype(q.dtype))
 
 
 def availability_table(options: Options, num_actions: int) -> jax.Array:
@@ -194,7 +200,8 @@ def _pad_library(options: Options) -> Options:
     if options.num_options:
         return options
     s = options.num_states
-    return Options(jnp.zeros((1, s), bool), jnp.zeros((1, s), jnp.int32), jnp.ones((1, s)))
+    return Options(jnp.zeros((1, s), bool), jnp.zeros((1, s), jnp.int32),
+                   jnp.ones((1, s), options.termination.dtype))
 
 
 def _empty_like(library: Options) -> Options:
@@ -202,8 +209,9 @@ def _empty_like(library: Options) -> Options:
 
 
 def initial_q(mdp: TabularMDP, num_options: int, q_init: float) -> jax.Array:
-    """float[S, A + K]: ``q_init`` everywhere except terminal states (0)."""
-    q = jnp.full((mdp.num_states, mdp.num_actions + num_options), q_init, jnp.float32)
+    """float[S, A + K] in the dtype of ``mdp.rewards`` (float32 unless the MDP was made
+    float64 under x64): ``q_init`` everywhere except terminal states (0)."""
+    q = jnp.full((mdp.num_states, mdp.num_actions + num_options), q_init, mdp.rewards.dtype)
     return jnp.where(mdp.terminal[:, None], 0.0, q)
 
 
@@ -231,8 +239,10 @@ class _Transition(NamedTuple):
     next_state: jax.Array
 
 
-def _start(q, state):
-    i0, f0 = jnp.int32(0), jnp.float32(0.0)
+def _start(q, state, reward_dtype):
+    """An agent at the start of an episode; its return and reward sum are ``reward_dtype``
+    (the MDP's rewards'), the dtype `_advance` accumulates them in."""
+    i0, f0 = jnp.int32(0), jnp.zeros((), reward_dtype)
     return _Agent(q, state, i0, f0, jnp.bool_(False), i0, state, f0, i0, i0)
 
 
@@ -263,7 +273,10 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availab
         branch = jnp.minimum(jnp.searchsorted(cdf, uniforms[1] * cdf[-1]), cdf.shape[0] - 1)
     next_state = mdp.next_states[agent.state, action, branch]
     reward = mdp.rewards[agent.state, action, branch]
-    reward_sum = reward_sum + config.discount**duration * reward
+    # gamma^duration in the rewards' dtype: a Python float to an int32 power would be the
+    # default float (float64 under x64) and turn the float32 carry into a float64 one.
+    discount = jnp.asarray(config.discount, reward.dtype)
+    reward_sum = reward_sum + discount**duration * reward
     duration = duration + 1
     t = agent.t + 1
     terminal = mdp.terminal[next_state]
@@ -284,8 +297,9 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availab
         next_value = jnp.max(jnp.where(availability[next_state], q[next_state], -jnp.inf))
         target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
         old = q[origin, decision]
-        q = q.at[origin, decision].set(
+        q = q.at[origin, decision].set(  # the table's dtype, whatever the rewards'
             jnp.where(ends & learn, old + config.learning_rate * (target - old), old)
+            .astype(q.dtype)
         )
     agent = _Agent(q, next_state, t, agent.ret + reward, ~ends, decision, origin, reward_sum,
                    duration, agent.num_decisions + jnp.where(running, 0, 1))
@@ -316,9 +330,14 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
     q0 = initial_q(mdp, options.num_options, config.q_init) if q_start is None else q_start
     start_cdf = jnp.cumsum(mdp.start_probs)
     episodes = config.episodes
+    # Uniforms in the dtype of the probabilities they sample (float32 for every MDP made by
+    # `TabularMDP.create`, also under x64, where the default float would be float64).
+    uniform_dtype = mdp.next_probs.dtype
+    reward_dtype = mdp.rewards.dtype
     key, key_first = jax.random.split(key)
-    first = _sample_start(jax.random.uniform(key_first), start_cdf).astype(jnp.int32)
-    records = (jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, jnp.float32),
+    first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype),
+                          start_cdf).astype(jnp.int32)
+    records = (jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, reward_dtype),
                jnp.zeros(episodes, jnp.int32))
 
     def step(uniforms, carry):
@@ -330,21 +349,22 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
         steps = steps.at[index].set(agent.t, mode="drop")
         returns = returns.at[index].set(agent.ret, mode="drop")
         decisions = decisions.at[index].set(agent.num_decisions, mode="drop")
-        restart = _start(agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32))
+        restart = _start(agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32),
+                         reward_dtype)
         agent = jax.tree.map(lambda a, b: jnp.where(over, a, b), restart, agent)
         return agent, episode + over.astype(jnp.int32), (steps, returns, decisions)
 
     def body(carry):
         key, *rest = carry
         key, key_block = jax.random.split(key)
-        block = jax.random.uniform(key_block, (_BLOCK, 4 + num_decisions))
+        block = jax.random.uniform(key_block, (_BLOCK, 4 + num_decisions), uniform_dtype)
         rest = jax.lax.fori_loop(0, _BLOCK, lambda i, c: step(block[i], c), tuple(rest))
         return (key, *rest)
 
     def cond(carry):
         return carry[2] < episodes
 
-    carry = (key, _start(q0, first), jnp.int32(0), records)
+    carry = (key, _start(q0, first, reward_dtype), jnp.int32(0), records)
     _, agent, _, (steps, returns, decisions) = jax.lax.while_loop(cond, body, carry)
     return LearningCurves(agent.q, steps, returns, decisions)
 
@@ -371,23 +391,26 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
     availability = availability_table(options, mdp.num_actions)
     start_cdf = jnp.cumsum(mdp.start_probs)
     max_steps = mdp.max_steps
+    uniform_dtype = mdp.next_probs.dtype  # as in `train`
 
     def one(key_episode):
         key_episode, key_first = jax.random.split(key_episode)
-        first = _sample_start(jax.random.uniform(key_first), start_cdf).astype(jnp.int32)
+        first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype),
+                              start_cdf).astype(jnp.int32)
         zeros_i = jnp.zeros(max_steps, jnp.int32)
+        # rewards are stored float32, the dtype of `Trajectories.rewards`, whatever the MDP's
         record = (zeros_i, zeros_i, jnp.zeros(max_steps, jnp.float32), zeros_i)
 
         def body(carry):
             key, agent, over, (rs, ra, rr, rd) = carry
             key, key_step = jax.random.split(key)
-            uniforms = jax.random.uniform(key_step, (4 + num_decisions,))
+            uniforms = jax.random.uniform(key_step, (4 + num_decisions,), uniform_dtype)
             t = agent.t
             state = agent.state
             agent, step = _advance(uniforms, agent, mdp, library, availability, config,
                                    epsilon, False)
             record = (rs.at[t].set(state), ra.at[t].set(step.action),
-                      rr.at[t].set(step.reward), rd.at[t].set(step.decision))
+                      rr.at[t].set(step.reward.astype(rr.dtype)), rd.at[t].set(step.decision))
             return key, agent, step.episode_over, record
 
         def cond(carry):
@@ -395,7 +418,7 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
 
         over0 = mdp.terminal[first]
         _, agent, _, record = jax.lax.while_loop(
-            cond, body, (key_episode, _start(q_values, first), over0, record)
+            cond, body, (key_episode, _start(q_values, first, mdp.rewards.dtype), over0, record)
         )
         return agent.t, agent.state, record
 
@@ -425,9 +448,12 @@ def rollout(key, mdp: TabularMDP, q_values, num_episodes: int, options: Options 
     options = no_options(mdp.num_states) if options is None else check_options(
         options, mdp.num_states, mdp.num_actions
     )
-    q_values = jnp.asarray(q_values, jnp.float32)
+    q_values = jnp.asarray(q_values)
+    # float32, or float64 for a float64 table under x64 (not rounded to float32 first)
+    q_values = q_values.astype(jnp.promote_types(q_values.dtype, jnp.float32))
     expected = (mdp.num_states, mdp.num_actions + options.num_options)
     if q_values.shape != expected:
         raise InputError(f"q_values must have shape {expected}, got {q_values.shape}")
     config = config or LearnerConfig()
-    return _rollouts(key, mdp, options, q_values, int(num_episodes), config, jnp.float32(epsilon))
+    epsilon = jnp.asarray(epsilon, mdp.next_probs.dtype)  # the uniforms' dtype (`_rollouts`)
+    return _rollouts(key, mdp, options, q_values, int(num_episodes), config, epsilon)

@@ -133,8 +133,9 @@ def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i
     num_skills = state.features.shape[1]
     row = state.features[i]
     counts = jnp.sum(state.features, axis=0)
+    concentration = jnp.asarray(config.concentration, state.log_policies.dtype)
     terms = move_prior_terms(is_birth, jnp.sum(counts > 0), jnp.sum(row & (counts == 1)),
-                             jnp.sum(row), state.mass, config.concentration, data.num_present,
+                             jnp.sum(row), state.mass, concentration, data.num_present,
                              num_skills)
     if config.birth_proposal != "data":
         return terms
@@ -196,7 +197,8 @@ def _proposing_trajectories(key, data: NPBRSData, config: NPBRSConfig):
     free = data.free_rows
     if free.shape[0] <= config.birth_death_per_sweep:
         return free, jax.random.permutation(key, free.shape[0])
-    picks = jax.lax.top_k(jax.random.gumbel(key, free.shape), config.birth_death_per_sweep)[1]
+    scores = jax.random.gumbel(key, free.shape, data.reward_features.dtype)
+    picks = jax.lax.top_k(scores, config.birth_death_per_sweep)[1]
     return free[picks], jnp.arange(config.birth_death_per_sweep)
 
 
@@ -223,6 +225,8 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """
     num_skills = state.features.shape[1]
     data_driven = config.birth_proposal == "data"
+    # every draw and term in the state's float dtype (the default float is float64 under x64)
+    dtype = state.log_policies.dtype
     key_order, key_type, key_slot, key_born, key_dying, key_accept = jax.random.split(key, 6)
     proposers, visit = _proposing_trajectories(key_order, data, config)
     num_proposing = proposers.shape[0]
@@ -230,14 +234,14 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     rows = state.features[proposers]  # [P, K]
     unique = rows & (counts == 1)[None, :]
     num_unique, row_size = jnp.sum(unique, axis=1), jnp.sum(rows, axis=1)
-    is_birth = jax.random.uniform(key_type, (num_proposing,)) < jnp.exp(
+    is_birth = jax.random.uniform(key_type, (num_proposing,), dtype) < jnp.exp(
         move_type_log_probability(True, num_unique, row_size))
     dying = jnp.argmax(
-        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape), -jnp.inf), axis=1)
+        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape, dtype), -jnp.inf), axis=1)
     # A birth takes the free slot of highest score: uniform over the slots free at its turn.
-    slot_scores = jax.random.gumbel(key_slot, (num_proposing, num_skills))
+    slot_scores = jax.random.gumbel(key_slot, (num_proposing, num_skills), dtype)
     born_columns = born = born_values = None
-    proposal = jnp.zeros((2, num_proposing))
+    proposal = jnp.zeros((2, num_proposing), dtype)
     if data_driven:
         sets = data.birth_sets[proposers]  # [P, W] into the pool
         born, row = draw_proposals(key_born, data.birth_pool, sets, config)
@@ -255,7 +259,7 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
             - log_prior(dying_weights, std)])
     current, births, deaths = _candidate_marginals(state, data, proposers, born_columns, dying)
     movable = ~data.frozen[proposers]
-    log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_proposing,)))
+    log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_proposing,), dtype))
 
     def trajectory(counts, p):
         active = counts > 0
@@ -263,9 +267,11 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         free_slot = jnp.argmax(jnp.where(active, -jnp.inf, slot_scores[p]))
         slot = jnp.where(is_birth[p], free_slot, dying[p])
         can_move = movable[p] & jnp.where(is_birth[p], num_active < num_skills, True)
+        # c in the state's dtype, made in the loop body, where it stays an inline constant
+        # as the Python float was (a constant from outside would become a loop operand)
+        concentration = jnp.asarray(config.concentration, dtype)
         terms = move_prior_terms(is_birth[p], num_active, num_unique[p], row_size[p],
-                                 state.mass, config.concentration, data.num_present,
-                                 num_skills)
+                                 state.mass, concentration, data.num_present, num_skills)
         terms = terms + jnp.where(is_birth[p], proposal[0, p], proposal[1, p])
         candidate = jnp.where(is_birth[p], births[p, slot], deaths[p])
         ratio = jnp.where(can_move, candidate - current[p] + terms, -jnp.inf)
@@ -276,7 +282,8 @@ def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
 
     _, (slots_visited, accepted_visited, moved_visited, blocked_visited) = jax.lax.scan(
         trajectory, counts, visit)
-    slots = jnp.zeros(num_proposing, jnp.int32).at[visit].set(slots_visited)
+    slots = jnp.zeros(num_proposing, jnp.int32).at[visit].set(
+        slots_visited.astype(jnp.int32))  # argmax's default int is int64 under x64
     accepted = jnp.zeros(num_proposing, bool).at[visit].set(accepted_visited)
     moved = jnp.zeros(num_proposing, bool).at[visit].set(moved_visited)
     features = state.features.at[proposers, slots].set(

@@ -102,7 +102,7 @@ def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSC
         k = order[r]
         key_order, key_accept = jax.random.split(jax.random.fold_in(key_rounds, r))
         visit = jax.random.permutation(key_order, num_free)
-        log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_free,)))
+        log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_free,), current.dtype))
         flipped = features.at[k].set(~features[k])
         candidates = rows_log_marginals(log_likelihoods, rows_transitions(eta, flipped),
                                         flipped, lengths, weights, shift)
@@ -113,8 +113,12 @@ def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSC
 
         def trajectory(count, step):
             has_skill, row_size, likelihood_ratio, can_move, log_uniform = step
+            # c in the likelihoods' dtype (a Python float makes the IBP terms float64 under
+            # x64), made in the loop body, where it stays an inline constant as the Python
+            # float was (a constant from outside the loop would become a loop operand)
+            concentration = jnp.asarray(config.concentration, current.dtype)
             log_ratio, eligible = flip_terms(has_skill, row_size, count, likelihood_ratio,
-                                             config.concentration, num_trajectories)
+                                             concentration, num_trajectories)
             eligible = eligible & can_move
             accept = eligible & (log_uniform < log_ratio)
             count = count + jnp.where(accept, jnp.where(has_skill, -1, 1), 0)
@@ -124,8 +128,10 @@ def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSC
         accept = jnp.zeros(num_free, bool).at[visit].set(accepts)
         features = features.at[k].set(features[k] ^ accept)
         current = jnp.where(accept, candidates, current)
+        # the sums in the carry's int32 (a bool sum is the default int, int64 under x64)
         return (r + 1, features, counts.at[k].set(count), current,
-                proposed + jnp.sum(eligibles), accepted + jnp.sum(accepts))
+                proposed + jnp.sum(eligibles, dtype=proposed.dtype),
+                accepted + jnp.sum(accepts, dtype=accepted.dtype))
 
     zero = jnp.int32(0)
     _, features, _, _, proposed, accepted = jax.lax.while_loop(

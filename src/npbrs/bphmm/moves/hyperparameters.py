@@ -42,11 +42,12 @@ def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     if config.fixed_mass is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     num_active = jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32)
-    harmonic = ibp_harmonic_sum(config.concentration, data.num_present,
-                                state.features.shape[0])
+    # c and the draw in the state's dtype (the default float is float64 under x64)
+    harmonic = ibp_harmonic_sum(jnp.asarray(config.concentration, state.mass.dtype),
+                                data.num_present, state.features.shape[0])
     shape = config.mass_prior.shape + num_active
     rate = config.mass_prior.rate + harmonic
-    mass = jax.random.gamma(key, shape) / rate
+    mass = jax.random.gamma(key, shape, dtype=state.mass.dtype) / rate
     return state._replace(mass=mass.astype(jnp.float32)), (jnp.int32(1), jnp.int32(1))
 
 
@@ -54,10 +55,10 @@ def _random_walk(key, value, log_ratio, step_size):
     """One log-scale random-walk MH step; ``log_ratio(proposal)`` = log target(proposal) -
     log target(value)."""
     key_step, key_accept = jax.random.split(key)
-    proposal = value * jnp.exp(step_size * jax.random.normal(key_step))
+    proposal = value * jnp.exp(step_size * jax.random.normal(key_step, dtype=value.dtype))
     # log-scale walk: the Jacobian adds log(proposal) - log(value)
     ratio = log_ratio(proposal) + jnp.log(proposal) - jnp.log(value)
-    accept = jnp.log(jax.random.uniform(key_accept)) < ratio
+    accept = jnp.log(jax.random.uniform(key_accept, dtype=value.dtype)) < ratio
     return jnp.where(accept, proposal, value), accept
 
 

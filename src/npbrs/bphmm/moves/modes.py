@@ -27,7 +27,8 @@ def sample_modes(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
         lengths)
     transitions = rows_transitions(state.transition_weights[rows], active)
     _, filtered = scaled_forward(weights, shift, transitions, rows_initial(active))
-    uniforms = jax.random.uniform(key, (weights.shape[0], lengths.shape[0]))  # [T, B]
+    uniforms = jax.random.uniform(key, (weights.shape[0], lengths.shape[0]),
+                                  filtered.dtype)  # [T, B]
     draw = sample_backward(uniforms, filtered, transitions, active, lengths).T  # [B, T]
     kept = state.modes[rows]
     modes = state.modes.at[rows].set(jnp.where(data.frozen[rows, None], kept, draw))

@@ -49,11 +49,11 @@ def draw_proposals(key, pool, sets, config: NPBRSConfig):
     component)."""
     num_proposing, num_windows = sets.shape
     key_mix, key_mean, key_noise = jax.random.split(key, 3)
-    noise = jax.random.normal(key_noise, (num_proposing, pool.shape[1]))
+    noise = jax.random.normal(key_noise, (num_proposing, pool.shape[1]), pool.dtype)
     component = jax.random.randint(key_mean, (num_proposing,), 0, num_windows)
     row = sets[jnp.arange(num_proposing), component]
     from_data = pool[row] + config.data_proposal_std * noise
     from_prior = config.reward_prior_std * noise
-    use_prior = jax.random.uniform(key_mix, (num_proposing,)) < 0.5
+    use_prior = jax.random.uniform(key_mix, (num_proposing,), pool.dtype) < 0.5
     return (jnp.where(use_prior[:, None], from_prior, from_data),
             jnp.where(use_prior, -1, row))

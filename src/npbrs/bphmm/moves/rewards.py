@@ -68,15 +68,15 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
             moving=used)  # fmt: skip
         weights, table, values = steps.weights, steps.log_policy, steps.values
         if config.birth_proposal == "prior":  # unused slots: fresh prior draws, see above
-            prior_draw = config.reward_prior_std * jax.random.normal(key_prior,
-                                                                     (num_skills, dim))
+            prior_draw = config.reward_prior_std * jax.random.normal(
+                key_prior, (num_skills, dim), state.reward_weights.dtype)
             weights = jnp.where(used[:, None], weights, prior_draw)
             table, values = skill_tables(data, weights, config, values)
         return state._replace(reward_weights=weights, log_policies=table,
                               soft_values=values), info
     eps = config.mala_step_size
     current, grad = _log_target(data, state.reward_weights, counts, config)
-    noise = jax.random.normal(key_noise, (num_skills, dim))
+    noise = jax.random.normal(key_noise, (num_skills, dim), state.reward_weights.dtype)
     proposal = state.reward_weights + 0.5 * eps**2 * grad + eps * noise
     target, grad_new = _log_target(data, proposal, counts, config)
 
@@ -85,11 +85,12 @@ def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
 
     log_ratio = (target - current + log_q(state.reward_weights, proposal, grad_new)
                  - log_q(proposal, state.reward_weights, grad))
-    uniform = jax.random.uniform(key_accept, (num_skills,))
+    uniform = jax.random.uniform(key_accept, (num_skills,), state.reward_weights.dtype)
     accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
     weights = jnp.where(accept[:, None], proposal, state.reward_weights)
     if config.birth_proposal == "prior":
-        prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim))
+        prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim),
+                                                                 state.reward_weights.dtype)
         weights = jnp.where(used[:, None], weights, prior_draw)
     table, values = skill_tables(data, weights, config, state.soft_values)
     info = (jnp.sum(used).astype(jnp.int32), jnp.sum(accept).astype(jnp.int32))

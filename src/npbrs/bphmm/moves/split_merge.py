@@ -94,7 +94,8 @@ def _anchors(key, data: NPBRSData):
     lengths = data.lengths[data.free_rows]
     num_steps = data.max_length
     real = jnp.arange(num_steps)[None, :] < lengths[:, None]
-    scores = jnp.where(real, jax.random.gumbel(key, real.shape), -jnp.inf)
+    scores = jnp.where(real, jax.random.gumbel(key, real.shape, data.reward_features.dtype),
+                       -jnp.inf)
     _, flat = jax.lax.top_k(scores.ravel(), 2)
     return flat // num_steps, flat % num_steps, jnp.sum(real) >= 2
 
@@ -194,8 +195,10 @@ def _draw_split(key, passes, merged, merged_modes, data: NPBRSData, a, b):
     log_l, _, filtered, transitions, active = passes
     rows = data.free_rows
     key_allocate, key_modes = jax.random.split(key)
-    allocation = jnp.argmax(log_l + jax.random.gumbel(key_allocate, log_l.shape), axis=0)
-    uniforms = jax.random.uniform(key_modes, (data.max_length, rows.shape[0]))
+    # draws in the likelihoods' dtype (the default float is float64 under x64)
+    allocation = jnp.argmax(log_l + jax.random.gumbel(key_allocate, log_l.shape, log_l.dtype),
+                            axis=0)
+    uniforms = jax.random.uniform(key_modes, (data.max_length, rows.shape[0]), filtered.dtype)
     drawn = sample_backward(uniforms, _pick(filtered, allocation),
                             _pick(transitions, allocation), _pick(active, allocation),
                             data.lengths[rows]).T
@@ -241,7 +244,8 @@ def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     a = state.modes[first, steps[0]]
     is_split = a == state.modes[second, steps[1]]
     used = jnp.any(state.features, axis=0)
-    slot_scores = jax.random.gumbel(key_slot, (num_skills,))
+    dtype = state.log_policies.dtype  # of every draw (the default float is float64 under x64)
+    slot_scores = jax.random.gumbel(key_slot, (num_skills,), dtype)
     free_slot = jnp.argmax(jnp.where(used, -jnp.inf, slot_scores))
     b = jnp.where(is_split, free_slot, state.modes[second, steps[1]])
     merged, merged_modes = _merge(state.features, state.modes, a, b)
@@ -272,7 +276,7 @@ def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     log_ratio = jnp.nan_to_num(jnp.where(is_split, log_ratio, -log_ratio), nan=-jnp.inf)
     possible = (anchored & ~jnp.any(merged[:, a] & data.frozen)
                 & (~is_split | (jnp.sum(used) < num_skills)))
-    accept = possible & (jnp.log(jax.random.uniform(key_accept)) < log_ratio)
+    accept = possible & (jnp.log(jax.random.uniform(key_accept, dtype=dtype)) < log_ratio)
     born_in = accept & is_split
     state = state._replace(
         features=jnp.where(accept, jnp.where(is_split, proposed, merged), state.features),

@@ -284,3 +284,60 @@ fig.tight_layout()
 plt.show()
 print(f"chosen state {result.hamming():.3f}; last kept draw per chain "
       f"{np.round(hamming[:, -1], 3).tolist()}")
+
+# %% [markdown]
+# ## The posterior over segmentations
+#
+# The chosen state is one segmentation; the kept draws hold many. Two summaries of them
+# do not depend on the skill labels (`npbrs.bphmm.segmentation_posterior`):
+#
+# - `result.switch_probabilities[i, t]`: the posterior probability that trajectory i
+#   switches skill between steps t and t + 1;
+# - `result.cosegmentation[r]`: for a few trajectories (`result.cosegmentation_rows`), the
+#   matrix P(z_t = z_u) that steps t and u belong to one skill.
+#
+# Both are also in `idata.segmentation` (and `posterior.nc`). `plot_change_points` draws
+# the switch probabilities with the chosen state's switches (red) and the truth (dotted):
+# where the actions near a boundary fit both skills, the posterior spreads the switch over
+# neighbouring steps instead of committing to one. `result.switches(i)` lists the chosen
+# state's switches with their probabilities, as `segments.json` does.
+
+# %%
+from npbrs.diagnostics import plot_change_points
+
+plot_change_points(result, rows=shown)
+plt.show()
+print(result.switches(0))
+
+truth = np.diff(true_modes, axis=1) != 0
+p = result.switch_probabilities
+print(f"true switches with P(switch) >= 0.5 at that step: {np.mean(p[truth] >= 0.5):.2f}; "
+      f"non-switch steps with P(switch) < 0.1: {np.mean(p[~truth] < 0.1):.3f}")
+
+fig, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.4), squeeze=False)
+for ax, i in zip(axes[0], shown, strict=True):
+    row = int(np.flatnonzero(result.cosegmentation_rows == i)[0])
+    ax.imshow(result.cosegmentation[row], vmin=0, vmax=1, cmap="Greys", origin="upper")
+    ax.set_title(f"trajectory {i}: P(z_t = z_u)", fontsize=9)
+    ax.set_xlabel("u")
+    ax.set_ylabel("t")
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## Predictive fit: PSIS-LOO over trajectories
+#
+# Every draw also records each trajectory's log-likelihood log p(a_i | s_i, f_i, eta_i, w),
+# its actions given its states with the modes summed out by the forward filter. It is the
+# `log_likelihood` group of the InferenceData, so ArviZ's `loo`, `waic` and `compare` work
+# on it (`npbrs compare` ranks inference settings by it). Leaving one trajectory out keeps
+# its own skill set and switching weights as drawn with it (a conditional predictive; see
+# `npbrs.diagnostics.predictive_fit`), and one trajectory carries 128 actions, so its
+# removal moves the posterior far: expect Pareto k above 0.7 for many trajectories, which
+# says the PSIS estimate of elpd is rough, not that the model is wrong.
+
+# %%
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", UserWarning)  # ArviZ's Pareto k warning: shown below
+    loo = az.loo(idata, pointwise=True)
+print(loo)

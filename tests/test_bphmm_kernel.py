@@ -2,12 +2,17 @@
 
 - Shapes stay fixed through births and deaths: the sweep is traced (hence compiled) once per
   configuration: the trace count of `sweep` over a 4-chain sequential run in which births
-  and deaths are accepted is 1, and a ``jax.vmap`` run adds at most one more trace.
+  and deaths are accepted is 1, and a vectorized run adds at most one more trace.
 - A 4-chain run on prior-predictive data of a 3-skill model (`simulate` with the features
   pinned to 3 active skills), with the default sampler settings (MAP reward steps,
   data-driven births, every hyperparameter sampled), completes through
-  ``chain_method="sequential"`` and ``chain_method=jax.vmap``; per-move counts are in
-  ``get_extra_fields()["info"]``; `arviz.from_numpyro` reads the run.
+  ``chain_method="sequential"`` (latents recorded) and ``"vectorized"`` (not recorded),
+  with the same draws; per-move counts are in ``get_extra_fields()["info"]``.
+- NumPyro's and ArviZ's standard calls: ``az.from_numpyro`` reads the chain's recorded
+  per-trajectory log-likelihood, with or without ``record_latents``, equal to the model's
+  log-likelihood (`numpyro.infer.log_likelihood`) on the recorded states, and `az.loo`
+  runs on it; ``print_summary()`` works; `Predictive` gives prior- and posterior-predictive
+  demonstrations that are valid rollouts of the MDP from the demonstrated start states.
 - Bad input raises `InputError` with a message saying what is valid.
 
 (numpyro note, not an npbrs matter: with ``progress_bar=False`` numpyro's sequential
@@ -18,6 +23,8 @@ bar on, the loop body is jitted once. The runs here keep the progress bar on.)
 
 from __future__ import annotations
 
+import contextlib
+import io
 import warnings
 
 import arviz as az
@@ -34,6 +41,7 @@ from npbrs.bphmm import (
     NPBRSConfig,
     NPBRSKernel,
     initial_state,
+    npbrs_model,
     prepare_data,
     simulate,
 )
@@ -79,7 +87,8 @@ def demonstrations():
 
 @pytest.fixture(scope="module")
 def runs(demonstrations):
-    """Sequential and vmapped 4-chain runs, with the number of times `sweep` was traced."""
+    """Sequential (latents recorded) and vectorized (not) 4-chain runs, with the number of
+    times `sweep` was traced."""
     _, _, data = demonstrations
     traces = []
     original = kernel_module.sweep
@@ -91,8 +100,9 @@ def runs(demonstrations):
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(kernel_module, "sweep", counting_sweep)
         results = {}
-        for name, method in (("sequential", "sequential"), ("vmap", jax.vmap)):
-            mcmc = numpyro.infer.MCMC(NPBRSKernel(data, CONFIG), num_warmup=NUM_WARMUP,
+        for method in ("sequential", "vectorized"):
+            kernel = NPBRSKernel(data, CONFIG, record_latents=method == "sequential")
+            mcmc = numpyro.infer.MCMC(kernel, num_warmup=NUM_WARMUP,
                                       num_samples=NUM_SAMPLES, num_chains=NUM_CHAINS,
                                       chain_method=method, progress_bar=method == "sequential")
             with warnings.catch_warnings():
@@ -100,7 +110,7 @@ def runs(demonstrations):
                 warnings.filterwarnings("ignore", "Some donated buffers were not usable",
                                         UserWarning)
                 mcmc.run(jax.random.key(3))
-            results[name] = (mcmc, len(traces))
+            results[method] = (mcmc, len(traces))
     return results
 
 
@@ -114,24 +124,27 @@ def test_simulated_data_has_three_skills(demonstrations):
 
 def test_sweep_is_traced_once_per_configuration(runs):
     mcmc, traces_sequential = runs["sequential"]
-    _, traces_total = runs["vmap"]
+    _, traces_total = runs["vectorized"]
     info = mcmc.get_extra_fields()["info"]
     accepted = np.asarray(info.accepted).sum(axis=0)
     # births and deaths were accepted (K+ changed), yet the sweep was traced once for all
-    # 4 sequential chains; the vmapped run batches that same trace (1) or retraces once (2)
+    # 4 sequential chains; the vectorized run batches that same trace (1) or retraces once (2)
     assert accepted[MOVES.index("birth")] > 0 and accepted[MOVES.index("death")] > 0, accepted
     assert traces_sequential == 1
     assert traces_total in (1, 2)
 
 
-@pytest.mark.parametrize("method", ["sequential", "vmap"])
+@pytest.mark.parametrize("method", ["sequential", "vectorized"])
 def test_four_chain_run(runs, method):
     mcmc, _ = runs[method]
     samples = mcmc.get_samples(group_by_chain=True)
     assert samples["log_joint"].shape == (NUM_CHAINS, NUM_SAMPLES)
     assert np.all(np.isfinite(np.asarray(samples["log_joint"])))
-    assert samples["features"].shape == (NUM_CHAINS, NUM_SAMPLES, N, MAX_SKILLS)
-    assert np.all(np.asarray(samples["features"]).any(axis=-1))  # rows stay non-empty
+    if method == "sequential":
+        assert samples["features"].shape == (NUM_CHAINS, NUM_SAMPLES, N, MAX_SKILLS)
+        assert np.all(np.asarray(samples["features"]).any(axis=-1))  # rows stay non-empty
+    else:
+        assert "features" not in samples
     num_skills = np.asarray(samples["num_skills"])
     assert np.all((num_skills >= 1) & (num_skills <= MAX_SKILLS))
     # the chains differ (each has its own random stream)
@@ -155,12 +168,76 @@ def test_arviz_reads_the_run(runs):
     assert posterior["num_skills"].shape == (NUM_CHAINS, NUM_SAMPLES)
 
 
-def test_arviz_default_log_likelihood(runs):
-    # ArviZ's default substitutes each draw into kernel.model; the model is seeded so the
-    # sites a draw does not record (the transition weights) can still sample.
-    mcmc, _ = runs["sequential"]
-    idata = az.from_numpyro(mcmc)
-    assert idata.posterior["log_joint"].shape == (NUM_CHAINS, NUM_SAMPLES)
+def test_vectorized_chains_equal_sequential_chains(runs):
+    sequential = runs["sequential"][0].get_samples(group_by_chain=True)
+    vectorized = runs["vectorized"][0].get_samples(group_by_chain=True)
+    for name in ("num_skills", "skills_per_trajectory", "segments_per_trajectory"):
+        np.testing.assert_array_equal(vectorized[name], sequential[name])
+    np.testing.assert_allclose(vectorized["log_joint"], sequential["log_joint"], rtol=1e-5)
+
+
+LATENTS = ("mass", "alpha", "kappa", "features", "transition_weights", "reward_weights")
+
+
+def test_arviz_log_likelihood_is_the_chains_with_or_without_latents(runs, demonstrations):
+    data = demonstrations[2]
+    with_latents, without = runs["sequential"][0], runs["vectorized"][0]
+    recorded = np.asarray(with_latents.get_samples(group_by_chain=True)["log_likelihood"])
+    assert recorded.shape == (NUM_CHAINS, NUM_SAMPLES, N)
+    for mcmc in (with_latents, without):
+        idata = az.from_numpyro(mcmc)
+        np.testing.assert_allclose(idata.log_likelihood["actions"].values, recorded,
+                                   rtol=1e-6)
+        assert idata.log_likelihood["actions"].dims == ("chain", "draw", "trajectory")
+    # the model's own log-likelihood on the recorded states (modes summed out; seeded: the
+    # modes are not substituted, and the observed site does not read them)
+    samples = with_latents.get_samples()
+    states = {name: samples[name] for name in LATENTS}
+    states["features"] = states["features"].astype(bool)
+    model = numpyro.infer.log_likelihood(numpyro.handlers.seed(npbrs_model, 0), states, data,
+                                         CONFIG)["actions"]
+    np.testing.assert_allclose(np.asarray(model).reshape(recorded.shape), recorded,
+                               rtol=1e-5, atol=1e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Pareto k warnings on a short run
+        loo = az.loo(az.from_numpyro(without), pointwise=True)
+    assert np.isfinite(loo.elpd_loo) and loo.loo_i.shape == (N,)
+
+
+def test_print_summary_runs(runs):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # constant sites: n_eff is NaN
+        runs["sequential"][0].print_summary()
+    assert "log_joint" in out.getvalue() and "features[0,0]" in out.getvalue()
+
+
+def assert_valid_rollouts(draws, data):
+    states, actions = np.asarray(draws["states"]), np.asarray(draws["actions"])
+    assert states.shape[1:] == (N, T + 1) and actions.shape[1:] == (N, T)
+    np.testing.assert_array_equal(states[:, :, 0], np.broadcast_to(data.states[:, 0],
+                                                                    states[:, :, 0].shape))
+    next_states = np.asarray(MDP.next_states)[states[:, :, :-1], actions, 0]
+    np.testing.assert_array_equal(states[:, :, 1:], next_states)  # the ring is deterministic
+    assert np.all((actions >= 0) & (actions < 3))
+
+
+def test_predictive_gives_prior_and_posterior_demonstrations(runs, demonstrations):
+    data = demonstrations[2]
+    prior = numpyro.infer.Predictive(npbrs_model, num_samples=4)(
+        jax.random.key(5), data, CONFIG, predictive=True)
+    assert {"states", "actions", "modes", "features"} <= set(prior)
+    # (a prior draw of F with an empty row has probability 0 under the model: `simulate`
+    # rejects it; Predictive draws ancestrally, so such draws are left out here)
+    valid = np.asarray(prior["features"]).any(axis=-1).all(axis=-1)
+    assert_valid_rollouts({k: prior[k][valid] for k in ("states", "actions")}, data)
+    samples = runs["sequential"][0].get_samples()
+    posterior = {name: samples[name] for name in LATENTS + ("modes",)}
+    posterior["features"] = posterior["features"].astype(bool)
+    replicated = numpyro.infer.Predictive(npbrs_model, posterior_samples=posterior)(
+        jax.random.key(6), data, CONFIG, predictive=True)
+    assert replicated["actions"].shape == (NUM_CHAINS * NUM_SAMPLES, N, T)
+    assert_valid_rollouts(replicated, data)
 
 
 # ------------------------------------------------------------------------------------------

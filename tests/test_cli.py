@@ -1,7 +1,10 @@
 """The ``npbrs`` command: outputs, and one-line errors with exit code 2 on bad input."""
 
 import json
+import warnings
 
+import arviz as az
+import numpy as np
 import pytest
 
 from interrupt import InterruptAt
@@ -83,13 +86,27 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
         assert key in summary
     assert summary["config"]["npbrs"]["split_merge_per_sweep"] == 2
     assert {"split", "merge"} <= set(summary["acceptance"])
+    assert summary["loo"]["num_trajectories"] == 4 and np.isfinite(summary["loo"]["elpd_loo"])
     segments = json.loads((out / "segments.json").read_text())
     assert len(segments["trajectories"]) == 4 and segments["skills"]
-    for name in ("posterior.nc", "traces.png", "state.json", "state.npz"):
+    for trajectory in segments["trajectories"]:  # the chosen switches, with P(switch)
+        switches = [s[1] for s in trajectory["segments"][1:]]
+        assert [w["step"] + 1 for w in trajectory["switches"]] == switches
+        assert all(0.0 <= w["probability"] <= 1.0 for w in trajectory["switches"])
+    for name in ("posterior.nc", "traces.png", "change_points.png", "state.json", "state.npz"):
         assert (out / name).is_file()
+    # the saved posterior is one ArviZ reads for LOO and WAIC
+    idata = az.from_netcdf(out / "posterior.nc")
+    assert idata.log_likelihood["actions"].dims == ("chain", "draw", "trajectory")
+    assert {"states", "actions", "lengths"} <= set(idata.observed_data)
+    assert idata.segmentation["switch_probability"].shape == (4, 29)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Pareto k on 10 draws
+        assert np.isfinite(az.waic(idata).elpd_waic) and np.isfinite(az.loo(idata).elpd_loo)
     capsys.readouterr()
     assert main(["diagnose", str(out)]) == 0
-    assert "log_joint" in capsys.readouterr().out
+    report = capsys.readouterr().out
+    assert "log_joint" in report and "Predictive fit (PSIS-LOO over 4 trajectories)" in report
     _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys)
     # bad input: another env, a missing file, a folder that is not a segment run
     assert main(["segment", str(demos), "--env", "grid-world", "--out", str(tmp_path / "x")]) == 2

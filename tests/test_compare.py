@@ -120,6 +120,19 @@ def test_outputs_carry_every_column_metadata_and_a_figure(local_run):
     assert "## Per setting: mean (min–max) over 2 seeds" in markdown
     assert "| more-samples | samples=10 | 2 x (2 + 10) |" in markdown
     assert "| base | defaults | 2 x (2 + 5) |" in markdown
+    # predictive fit: PSIS-LOO per run, and the settings ranked by arviz.compare per seed
+    for row in results["rows"]:
+        assert row["elpd_loo"] < 0 and row["elpd_loo_se"] > 0 and 0 <= row["pareto_k_bad"] <= 4
+    for seed in ("0", "1"):
+        ranking = results["rankings"][seed]
+        assert sorted(r["setting"] for r in ranking) == sorted(NAMES)
+        assert [r["rank"] for r in ranking] == [0, 1, 2]
+        elpd = [r["elpd_loo"] for r in ranking]
+        assert elpd == sorted(elpd, reverse=True) and ranking[0]["elpd_diff"] == 0.0
+        by_name = {r["setting"]: r for r in results["rows"] if r["seed"] == int(seed)}
+        for r in ranking:  # the same PSIS-LOO as the row's
+            assert r["elpd_loo"] == pytest.approx(by_name[r["setting"]]["elpd_loo"], abs=1e-3)
+    assert "## Predictive fit: settings ranked by arviz.compare, per seed" in markdown
     assert (out / "comparison.png").stat().st_size > 5_000
     assert not list(out.glob(".*.tmp"))
 
@@ -133,11 +146,39 @@ def test_without_ground_truth_hamming_is_n_a(local_run):
                               has_truth=False)
     assert "Hamming: n/a, the demonstrations carry no true segmentation" in result.to_markdown()
     per_run = result.to_markdown().split("## Per run")[1]
-    assert all(line.rstrip().endswith("| n/a |") for line in per_run.splitlines()
-               if line.startswith("| base"))
+    hamming = [key for key, _ in COLUMNS].index("hamming")
+    assert all(line.strip("|").split("|")[hamming].strip() == "n/a"
+               for line in per_run.splitlines() if line.startswith("| base"))
     assert [r["hamming"] for r in csv.DictReader(io.StringIO(result.to_csv()))] == ["n/a"] * 2
     assert result.to_json()["summary"]["base"]["hamming"] is None
     assert all(r["hamming"] is None for r in result.to_json()["rows"])
+
+
+def test_loo_needs_a_log_likelihood_group():
+    import arviz as az
+    import numpy as np
+
+    from npbrs.diagnostics import loo_summary
+    from npbrs.errors import InputError
+
+    old = az.from_dict(posterior={"log_joint": np.zeros((2, 5))})  # as saved before
+    with pytest.raises(InputError, match="no per-trajectory log-likelihood"):
+        loo_summary(old, "seg/posterior.nc")
+
+
+def test_loo_of_float32_log_likelihoods_spanning_hundreds_of_nats():
+    # ArviZ's PSIS returns NaN on this array in float32 (an unconverged run's values)
+    import arviz as az
+    import numpy as np
+
+    from npbrs.diagnostics import loo_summary
+
+    rng = np.random.default_rng(0)
+    values = rng.normal(-1000, 5, size=(4, 200, 3))
+    values[..., 0] = -1000 - 700 * rng.random((4, 200)) ** 4
+    idata = az.from_dict(posterior={"log_joint": values.sum(-1)},
+                         log_likelihood={"actions": values.astype(np.float32)})
+    assert np.isfinite(loo_summary(idata)["elpd_loo"])
 
 
 def test_setting_keys_cover_npbrs_config_and_the_run():
@@ -149,6 +190,7 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
                             "chains=3", chains=2, samples=5, warmup=1)
     assert setting.config.kappa_prior.shape == 10.0 and setting.config.fixed_alpha is None
     assert (setting.config.reward_update, setting.chains, setting.samples) == ("mala", 3, 5)
+    assert parse_setting("t:reward_features=tiles2").reward_features == "tiles2"
     assert parse_setting("plain").describe() == "defaults"
 
 
@@ -164,6 +206,8 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
     (["a", "a:max_skills=3"], "setting names must be distinct; a is given more than once"),
     ([":max_skills=3"], "give it a name"),
     (["a b"], "--setting name 'a b'"),
+    (["a:reward_features=pixels"], "--setting a: reward_features must be one of states, "
+                                   "cells+flags, tiles2, tiles3, got 'pixels'"),
 ])
 def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tmp_path, capsys):
     argv = ["compare", str(demos), "--env", "four-rooms", "--out", str(tmp_path / "out")]

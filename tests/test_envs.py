@@ -196,3 +196,16 @@ def test_cell_and_flag_features_share_a_cell_across_flags(world):
     assert np.array_equal(reward_features(world, "states"), np.eye(world.num_states))
     with pytest.raises(InputError, match="unknown reward features 'pixels'; valid: states"):
         reward_features(world, "pixels")
+
+
+def test_tile_features_group_the_cells_of_a_tile():
+    from npbrs.envs.features import reward_features
+
+    rooms = make_domain("four-rooms")
+    for kind, size, num_tiles in (("tiles2", 2, 36), ("tiles3", 3, 16)):
+        features = reward_features(rooms, kind)
+        assert features.shape == (rooms.num_states, num_tiles)  # no flags in four-rooms
+        assert np.all(features.sum(axis=1) == 1) and np.all(features.sum(axis=0) >= 1)
+        tiles = np.asarray(rooms.state_table)[:, :2] // size
+        same = (tiles[:, None] == tiles[None, :]).all(axis=-1)
+        np.testing.assert_array_equal(features @ features.T, same)  # one column per tile

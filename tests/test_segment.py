@@ -98,13 +98,37 @@ def test_inference_data_has_label_invariant_quantities(first_run):
         assert f"accept_rate_{move}" in idata.sample_stats
     rates = result.acceptance_rates()
     assert rates["modes"] == 1.0 and 0.0 <= rates["flip"] <= 1.0
+    # the per-trajectory log-likelihood, the demonstrations and the segmentation posterior
+    assert idata.log_likelihood["actions"].dims == ("chain", "draw", "trajectory")
+    assert idata.log_likelihood["actions"].shape == (2, 40, 6)
+    assert np.all(idata.log_likelihood["actions"].values < 0)
+    np.testing.assert_array_equal(idata.observed_data["actions"], result.actions)
+    assert idata.segmentation["switch_probability"].shape == (6, 47)
+    assert idata.segmentation["cosegmentation"].shape == (6, 48, 48)
+
+
+def test_segmentation_posterior_of_a_run(first_run):
+    data, result, _ = first_run
+    p, c = result.switch_probabilities, result.cosegmentation
+    assert p.shape == (6, 47) and np.all((p >= 0) & (p <= 1))
+    np.testing.assert_array_equal(result.cosegmentation_rows, np.arange(6))
+    np.testing.assert_allclose(np.diagonal(c, axis1=1, axis2=2), 1.0)
+    np.testing.assert_allclose(c, np.swapaxes(c, 1, 2))
+    np.testing.assert_allclose(np.diagonal(c, 1, axis1=1, axis2=2), 1 - p, atol=1e-6)
+    for i in range(6):  # the chosen state's switches carry their posterior probability
+        for switch in result.switches(i):
+            assert switch["probability"] == pytest.approx(p[i, switch["step"]])
+    # the true switches are far likelier switch points than the other steps
+    truth = np.diff(np.asarray(data.true_modes), axis=1) != 0
+    assert p[truth].mean() > 0.5 > 0.1 > p[~truth].mean()
 
 
 def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
     _, result, _ = first_run
     result.save(tmp_path / "run")
     loaded = SegmentationResult.load(tmp_path / "run")
-    for name in ("features", "modes", "reward_weights", "lengths", "proposed", "accepted"):
+    for name in ("features", "modes", "reward_weights", "lengths", "proposed", "accepted",
+                 "states", "actions", "switch_probabilities", "cosegmentation"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(result, name))
     assert loaded.config == result.config and loaded.log_joint == result.log_joint
     np.testing.assert_array_equal(loaded.draws["log_joint"], result.draws["log_joint"])

@@ -8,6 +8,14 @@ traceback.
 Compiled JAX programs are cached on disk (``$NPBRS_CACHE_DIR``, default
 ``~/.cache/npbrs/jax``; ``NPBRS_CACHE_DIR=off`` disables it), so a second run of a command
 with the same shapes skips most of its compilation (tens of seconds for NPBRS).
+
+FutureWarning and DeprecationWarning raised from within the third-party packages in
+`QUIET_PACKAGES` (e.g. ArviZ's daily notice of its coming refactor, at import) are kept off
+the terminal while a command runs: they are addressed to whoever writes code against those
+packages, not to a user of the command. Warnings from npbrs itself, every other category and
+logging are untouched, and so is library use (``import npbrs``): the filters are installed
+by `main`, before it imports the commands, and removed when it returns. An explicit choice
+(``python -W ...`` or ``PYTHONWARNINGS``) turns the filters off.
 """
 
 from __future__ import annotations
@@ -15,7 +23,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
+import warnings
 from pathlib import Path
 
 from npbrs.errors import InputError
@@ -36,6 +46,23 @@ COMMANDS = {
     "compare": "compare",
     "protocol": "protocol",
 }
+
+#: Third-party packages (top-level module names) whose FutureWarning / DeprecationWarning the
+#: command line does not show.
+QUIET_PACKAGES = ("arviz", "xarray", "xarray_einstats", "numpyro", "jax", "jaxlib",
+                  "matplotlib", "sklearn", "scipy", "pandas", "gymnasium", "h5netcdf",
+                  "netCDF4", "tqdm", "ray")
+
+
+def _quiet_third_party_warnings() -> None:
+    """Ignore FutureWarning and DeprecationWarning (and subclasses, e.g. matplotlib's)
+    attributed to a module of `QUIET_PACKAGES`, unless the user chose filters with -W or
+    PYTHONWARNINGS."""
+    if sys.warnoptions:
+        return
+    modules = "|".join(re.escape(name) for name in QUIET_PACKAGES)
+    for category in (FutureWarning, DeprecationWarning):
+        warnings.filterwarnings("ignore", category=category, module=rf"(?:{modules})(?:\.|$)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -81,6 +108,12 @@ def _use_compilation_cache() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    with warnings.catch_warnings():  # the filters end with the command (e.g. in a test)
+        _quiet_third_party_warnings()
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -3,10 +3,13 @@
 Modules: `hmm` (forward filtering, backward sampling, segment counts over padded
 trajectories), `ibp` (the Indian-buffet feature prior on K_max slots and the prior ratios
 of the feature moves), `state` (data, settings, chain state), `likelihood` (the terms of the
-log joint), `model` (the NumPyro model, prior-predictive simulation), `moves` (one module
+log joint, the per-trajectory log-likelihood), `model` (the NumPyro model in its observed
+and predictive orders, simulation), `moves` (one module
 per move), `sweep` (one sweep), `data` (inputs and the starting state), `kernel` (the
 `numpyro.infer.MCMC` adapter), `chains` (vectorized chains in compiled blocks), `slots`
-(growing K_max), `segment` (the user-facing run), `synthetic` (goal-skill demonstrations).
+(growing K_max), `segment` (the user-facing run), `segmentation_posterior` (switch
+probabilities and co-segmentation from draws of z), `synthetic` (goal-skill
+demonstrations).
 """
 
 from npbrs.bphmm.data import initial_state, prepare_data
@@ -33,7 +36,14 @@ from npbrs.bphmm.ibp import (
 )
 from npbrs.bphmm.kernel import KernelState, NPBRSKernel, draw_fields, segments_per_trajectory
 from npbrs.bphmm.likelihood import log_joint
-from npbrs.bphmm.model import ModeSequences, model_log_joint, npbrs_model, simulate
+from npbrs.bphmm.model import (
+    Demonstrations,
+    ModePosterior,
+    ModeSequences,
+    model_log_joint,
+    npbrs_model,
+    simulate,
+)
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
 from npbrs.bphmm.sweep import sweep
 
@@ -41,6 +51,8 @@ __all__ = [
     "MOVES",
     "GammaPrior",
     "KernelState",
+    "Demonstrations",
+    "ModePosterior",
     "ModeSequences",
     "NPBRSConfig",
     "NPBRSData",

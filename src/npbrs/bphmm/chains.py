@@ -61,7 +61,8 @@ def _signature(states, kernel: NPBRSKernel, block_size: int, chain_method: str):
     shapes = jax.tree.map(lambda x: (getattr(x, "shape", ()), str(getattr(x, "dtype", type(x)))),
                           (states, kernel.data))
     return (str(jax.tree.structure((states, kernel.data))), str(jax.tree.leaves(shapes)),
-            kernel.config, kernel.record_latents, kernel.num_reference, block_size, chain_method)
+            kernel.config, kernel.record_latents, kernel.record_modes, kernel.num_reference,
+            block_size, chain_method)
 
 
 def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,
@@ -79,9 +80,9 @@ def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,
     return jax.tree.map(lambda *xs: jnp.stack(xs), *chains)
 
 
-@partial(jax.jit, static_argnames=("config", "record_latents", "num_reference", "block_size",
-                                   "chain_method"))
-def _block(states: KernelState, count, data, config, num_warmup, record_latents,
+@partial(jax.jit, static_argnames=("config", "record_latents", "record_modes", "num_reference",
+                                   "block_size", "chain_method"))
+def _block(states: KernelState, count, data, config, num_warmup, record_latents, record_modes,
            reference_modes, num_reference, block_size, chain_method):
     def one_chain(state: KernelState):
         buffers = jax.tree.map(lambda x: jnp.zeros((block_size,) + x.shape, x.dtype),
@@ -90,7 +91,7 @@ def _block(states: KernelState, count, data, config, num_warmup, record_latents,
         def body(i, carry):
             state, buffers = carry
             state = kernel_step(state, data, config, num_warmup, record_latents, reference_modes,
-                          num_reference)
+                                num_reference, record_modes)
             buffers = jax.tree.map(lambda buffer, x: buffer.at[i].set(x), buffers,
                                    (state.draw, state.info))
             return state, buffers
@@ -142,7 +143,8 @@ def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
             call_started = time.perf_counter()
             states, (block_draws, block_info) = _block(
                 states, count, kernel.data, kernel.config, kernel.num_warmup,
-                kernel.record_latents, kernel.reference_modes, kernel.num_reference,
+                kernel.record_latents, kernel.record_modes, kernel.reference_modes,
+                kernel.num_reference,
                 int(block_size), chain_method,
             )  # fmt: skip
             infos.append(jax.tree.map(lambda x, n=count: np.asarray(x[:, :n]), block_info))

@@ -39,6 +39,7 @@ __all__ = [
     "rows_transitions",
     "rows_initial",
     "rows_log_marginals",
+    "trajectory_log_likelihoods",
     "skill_log_policies",
     "skill_tables",
     "gamma_log_density",
@@ -148,7 +149,25 @@ def rows_log_marginals(log_likelihoods, transitions, active, lengths, weights=No
                           keep_filtered=False)[0]
 
 
+def trajectory_log_likelihoods(log_policy_table, data: NPBRSData, features,
+                               transition_weights) -> jax.Array:
+    """float[N]: log p(a_i | s_i, f_i, eta_i, w) of every trajectory, the modes summed out by
+    the forward filter (z_i0 uniform on f_i); 0 for rows without steps (padding rows).
+
+    This is the per-trajectory log-likelihood that the kernel records at every draw and
+    that the model's observed site ``actions`` holds: the density of the demonstrated
+    actions given the demonstrated states. The dynamics log P(s' | s, a) are left out: they
+    do not depend on any parameter."""
+    active = jnp.asarray(features, bool).T
+    log_likelihoods = rows_log_likelihoods(log_policy_table, data.states, data.actions)
+    marginals = rows_log_marginals(log_likelihoods, rows_transitions(transition_weights, active),
+                                   active, data.lengths)
+    return jnp.where(data.lengths > 0, marginals, 0.0)
+
+
 def gamma_log_density(value, shape, rate):
+    # a Python-float rate in the dtype of value and shape (its log would be float64 under x64)
+    rate = jnp.asarray(rate, jnp.result_type(value, shape, rate))
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(value) - rate * value
 
 
@@ -160,9 +179,11 @@ def transition_weights_log_prior(transition_weights, alpha, kappa) -> jax.Array:
 
 
 def reward_weights_log_prior(reward_weights, std) -> jax.Array:
-    return jnp.sum(
-        -0.5 * (reward_weights / std) ** 2 - jnp.log(std) - 0.5 * jnp.log(2.0 * jnp.pi)
-    )
+    # the constants in the weights' dtype (a Python float's log is float64 under x64)
+    dtype = reward_weights.dtype
+    std = jnp.asarray(std, dtype)
+    return jnp.sum(-0.5 * (reward_weights / std) ** 2 - jnp.log(std)
+                   - 0.5 * jnp.log(jnp.asarray(2.0 * jnp.pi, dtype)))
 
 
 def modes_log_prob(modes, features, transition_weights, lengths) -> jax.Array:

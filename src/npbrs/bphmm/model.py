@@ -5,12 +5,27 @@
     eta_i[j, k] ~ Gamma(alpha + kappa [j = k], 1)            every slot (product space)
     w_k ~ N(0, sigma_w^2 I)                                   every slot
     z_i ~ ModeSequences(f_i, eta_i): uniform start over f_i, pi_i = eta_i | f_i normalised
-    factor: sum_{i,t} log pi_{z_it}(a_it | s_it), pi_k the soft-VI policy of R_k = phi w_k
+    a_it ~ pi_{z_it}(. | s_it), pi_k the soft-VI policy of R_k = phi w_k
 
-The state dynamics are known and independent of z, so they cancel and are left out. The
-model serves three purposes: prior-predictive simulation (`simulate`), the log joint of a
-state through `numpyro.infer.util.log_density` (`model_log_joint`), and the reference that
-the sampler's fast ratios are tested against. `NPBRSKernel` exposes it as its ``model``.
+`npbrs_model` writes the same joint in two orders:
+
+- **observed** (the default): the demonstrations are data. Per trajectory, the observed
+  site ``actions`` (plate ``trajectory``) holds log p(a_i | s_i, f_i, eta_i, w), the modes
+  summed out by the forward filter (also the deterministic site ``log_likelihood``); then
+  ``modes`` ~ `ModePosterior`, p(z | a, s, F, eta, w), drawn by FFBS. The product of the
+  two is the complete-data density p(z | F, eta) p(a | s, z, w), so the log density is
+  unchanged, and ArviZ's log-likelihood of a trajectory is the marginal one.
+- **predictive** (``predictive=True``): ``modes`` ~ `ModeSequences`, then every
+  trajectory is rolled out from its demonstrated start state for its length
+  (`Demonstrations`: a_t ~ pi_{z_t}(. | s_t), s_{t+1} ~ P(. | s_t, a_t)); the sites
+  ``states`` and ``actions`` are the simulated demonstrations, so
+  `numpyro.infer.Predictive` gives prior- and posterior-predictive demonstrations.
+
+The state dynamics are known and independent of every parameter, so the observed branch
+leaves them out. The model serves prior- and posterior-predictive simulation
+(`Predictive`, `simulate`), the log joint of a state through
+`numpyro.infer.util.log_density` (`model_log_joint`), and the reference that the sampler's
+fast ratios are tested against. `NPBRSKernel` exposes it as its ``model``.
 """
 
 from __future__ import annotations
@@ -24,26 +39,37 @@ import numpyro.distributions as dist
 from numpyro.distributions import constraints
 from numpyro.infer.util import log_density
 
+from npbrs.bphmm.hmm import ffbs_batch
 from npbrs.bphmm.ibp import IndianBuffet
 from npbrs.bphmm.likelihood import (
-    emissions_log_likelihood,
+    emission_log_likelihoods,
     log_initial_distribution,
     log_transition_matrix,
     modes_log_prob,
     skill_log_policies,
+    trajectory_log_likelihoods,
 )
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.envs.tabular import TabularMDP
 from npbrs.rl.trajectories import Trajectories
 
-__all__ = ["ModeSequences", "npbrs_model", "model_log_joint", "state_to_sites", "simulate"]
+__all__ = [
+    "Demonstrations",
+    "ModePosterior",
+    "ModeSequences",
+    "npbrs_model",
+    "model_log_joint",
+    "state_to_sites",
+    "simulate",
+]
 
 
 class ModeSequences(dist.Distribution):
     """Markov mode sequences z[N, T] given features F[N, K] and transition weights eta[N, K, K].
 
     z_i0 is uniform over f_i; z_it | z_i,t-1 = j ~ eta_i[j] restricted to f_i, normalised.
-    Steps t >= lengths[i] are padding and hold -1.
+    Steps t >= lengths[i] are padding and hold -1. A row with no skill has no mode sequence
+    (probability 0 under the model): its draw is all -1.
     """
 
     arg_constraints = {}
@@ -84,7 +110,114 @@ class ModeSequences(dist.Distribution):
 
         _, rest = jax.lax.scan(step, first, jax.random.split(key_rest, self.max_length - 1))
         z = jnp.concatenate([first[None], rest]).astype(jnp.int32)
-        return jnp.where(jnp.arange(self.max_length) < length, z, -1)
+        return jnp.where((jnp.arange(self.max_length) < length) & jnp.any(active), z, -1)
+
+
+class ModePosterior(dist.Distribution):
+    """p(z | a, s, F, eta, w): the mode sequences given the demonstrations, drawn by FFBS.
+
+    ``step_log_likelihoods`` float[N, T, K] holds log pi_k(a_it | s_it). log_prob(z) is
+    sum_i log p(z_i | f_i, eta_i) + sum_t log pi_{z_it}(a_it | s_it) - log p(a_i | s_i, f_i,
+    eta_i, w), so that this site and the marginal ``actions`` site of `npbrs_model` add up to
+    the complete-data density.
+    """
+
+    arg_constraints = {}
+    support = constraints.independent(constraints.integer_greater_than(-2), 2)  # -1 = padding
+    pytree_data_fields = ("step_log_likelihoods", "features", "transition_weights", "lengths",
+                          "log_marginals")
+
+    def __init__(self, step_log_likelihoods, features, transition_weights, lengths,
+                 log_marginals, validate_args=None):
+        self.step_log_likelihoods = jnp.asarray(step_log_likelihoods)
+        self.features = jnp.asarray(features, bool)
+        self.transition_weights = jnp.asarray(transition_weights)
+        self.lengths = jnp.asarray(lengths, jnp.int32)
+        self.log_marginals = jnp.asarray(log_marginals)
+        super().__init__(event_shape=self.step_log_likelihoods.shape[:2],
+                         validate_args=validate_args)
+
+    def log_prob(self, value):
+        safe = jnp.clip(value, 0, self.features.shape[1] - 1)
+        per_step = jnp.take_along_axis(self.step_log_likelihoods, safe[..., None], axis=-1)[..., 0]
+        real = jnp.arange(value.shape[-1]) < self.lengths[:, None]
+        emissions = jnp.sum(jnp.where(real, per_step, 0.0), axis=-1)
+        prior = modes_log_prob(value, self.features, self.transition_weights, self.lengths)
+        return jnp.sum(prior + emissions - self.log_marginals)
+
+    def sample(self, key, sample_shape=()):
+        if sample_shape:
+            keys = jax.random.split(key, int(jnp.prod(jnp.array(sample_shape))))
+            draws = jax.vmap(lambda k: self.sample(k))(keys)
+            return draws.reshape(*sample_shape, *self.event_shape)
+        log_pi = jax.vmap(log_transition_matrix)(self.transition_weights, self.features)
+        log_init = jax.vmap(log_initial_distribution)(self.features)
+        return ffbs_batch(key, self.step_log_likelihoods, log_pi, log_init, self.features,
+                          self.lengths).states
+
+
+class Demonstrations(dist.Distribution):
+    """Rollouts of switching skill policies in a tabular MDP, one per trajectory (batch N).
+
+    From start state s_i0, for t < lengths[i]: a_t ~ pi_{z_it}(. | s_t) (the log-policy
+    table float[S, A, K]), s_{t+1} ~ P(. | s_t, a_t). A value is int[T + 1, 2] per
+    trajectory: row t is (s_t, a_t); a_T and every entry past the length are -1. A row whose
+    modes are all -1 (no skill) is its start state alone. log_prob adds the policy and the
+    dynamics terms and is -inf for a value that does not start at s_i0.
+    """
+
+    arg_constraints = {}
+    support = constraints.independent(constraints.integer_greater_than(-2), 2)
+    pytree_data_fields = ("log_policy_table", "next_states", "next_probs", "start_states",
+                          "modes")
+
+    def __init__(self, log_policy_table, next_states, next_probs, start_states, modes,
+                 validate_args=None):
+        self.log_policy_table = jnp.asarray(log_policy_table)
+        self.next_states = jnp.asarray(next_states, jnp.int32)
+        self.next_probs = jnp.asarray(next_probs)
+        self.start_states = jnp.asarray(start_states, jnp.int32)
+        self.modes = jnp.asarray(modes, jnp.int32)
+        num_trajectories, length = self.modes.shape
+        super().__init__(batch_shape=(num_trajectories,), event_shape=(length + 1, 2),
+                         validate_args=validate_args)
+
+    def sample(self, key, sample_shape=()):
+        if sample_shape:
+            keys = jax.random.split(key, int(jnp.prod(jnp.array(sample_shape))))
+            draws = jax.vmap(lambda k: self.sample(k))(keys)
+            return draws.reshape(*sample_shape, *self.batch_shape, *self.event_shape)
+        keys = jax.random.split(key, self.modes.shape[0])
+        return jax.vmap(self._rollout)(keys, self.start_states, self.modes)
+
+    def _rollout(self, key, start, modes):
+        def step(s, inputs):
+            key_t, z_t = inputs
+            key_a, key_b = jax.random.split(key_t)
+            real = z_t >= 0
+            a = jax.random.categorical(key_a, self.log_policy_table[s, :, jnp.maximum(z_t, 0)])
+            branch = jax.random.categorical(key_b, jnp.log(self.next_probs[s, a]))
+            s_next = self.next_states[s, a, branch]
+            return jnp.where(real, s_next, s), (jnp.where(real, a, -1),
+                                                jnp.where(real, s_next, -1))
+
+        keys = jax.random.split(key, modes.shape[0])
+        _, (actions, successors) = jax.lax.scan(step, start, (keys, modes))
+        states = jnp.concatenate([start[None], successors])
+        actions = jnp.concatenate([actions, jnp.array([-1], actions.dtype)])
+        return jnp.stack([states, actions], axis=-1).astype(jnp.int32)
+
+    def log_prob(self, value):
+        states, actions = value[..., 0], value[..., 1]
+        s, a, s_next = states[..., :-1], actions[..., :-1], states[..., 1:]
+        real = (self.modes >= 0) & (a >= 0)
+        safe_s, safe_a = jnp.maximum(s, 0), jnp.maximum(a, 0)
+        z = jnp.maximum(self.modes, 0)
+        policy = self.log_policy_table[safe_s, safe_a, z]
+        reach = jnp.sum(jnp.where(self.next_states[safe_s, safe_a] == s_next[..., None],
+                                  self.next_probs[safe_s, safe_a], 0.0), axis=-1)
+        terms = jnp.where(real, policy + jnp.log(reach), 0.0)
+        return jnp.where(states[..., 0] == self.start_states, jnp.sum(terms, axis=-1), -jnp.inf)
 
 
 def _hyperparameter(name, fixed, prior):
@@ -93,8 +226,16 @@ def _hyperparameter(name, fixed, prior):
     return numpyro.sample(name, dist.Gamma(prior.shape, prior.rate))
 
 
-def npbrs_model(data: NPBRSData, config: NPBRSConfig):
-    """The NPBRS generative model; the actions enter through one ``numpyro.factor``."""
+def npbrs_model(data: NPBRSData, config: NPBRSConfig, predictive: bool = False):
+    """The NPBRS generative model (see the module docstring for its two orders).
+
+    Args:
+        data: `NPBRSData`; with ``predictive`` only its start states (``states[:, 0]``),
+            lengths, MDP and reward features are read.
+        config: `NPBRSConfig`.
+        predictive: simulate the demonstrations (sites ``demonstrations``, ``states``,
+            ``actions``) instead of conditioning on them.
+    """
     num_trajectories = data.states.shape[0]
     num_skills, dim = config.max_skills, data.reward_features.shape[1]
     mass = _hyperparameter("mass", config.fixed_mass, config.mass_prior)
@@ -103,7 +244,7 @@ def npbrs_model(data: NPBRSData, config: NPBRSConfig):
     features = numpyro.sample(
         "features", IndianBuffet(mass, config.concentration, num_trajectories, num_skills)
     )
-    shape = alpha + kappa * jnp.eye(num_skills)
+    shape = alpha + kappa * jnp.eye(num_skills, dtype=jnp.result_type(kappa))
     eta = numpyro.sample(
         "transition_weights",
         dist.Gamma(jnp.broadcast_to(shape, (num_trajectories, num_skills, num_skills)), 1.0)
@@ -111,13 +252,28 @@ def npbrs_model(data: NPBRSData, config: NPBRSConfig):
     )
     weights = numpyro.sample(
         "reward_weights",
-        dist.Normal(jnp.zeros((num_skills, dim)), config.reward_prior_std).to_event(2),
-    )
-    modes = numpyro.sample(
-        "modes", ModeSequences(features, eta, data.lengths, data.actions.shape[1])
+        dist.Normal(jnp.zeros((num_skills, dim), data.reward_features.dtype),
+                    config.reward_prior_std).to_event(2),
     )
     table = skill_log_policies(data, weights, config)
-    numpyro.factor("emissions", jnp.sum(emissions_log_likelihood(table, data, modes)))
+    if predictive:
+        modes = numpyro.sample(
+            "modes", ModeSequences(features, eta, data.lengths, data.actions.shape[1])
+        )
+        with numpyro.plate("trajectory", num_trajectories):
+            demonstrations = numpyro.sample("demonstrations", Demonstrations(
+                table, data.mdp.next_states, data.mdp.next_probs, data.states[:, 0], modes))
+        numpyro.deterministic("states", demonstrations[..., 0])
+        numpyro.deterministic("actions", demonstrations[:, :-1, 1])
+        return
+    log_likelihood = numpyro.deterministic(
+        "log_likelihood", trajectory_log_likelihoods(table, data, features, eta))
+    with numpyro.plate("trajectory", num_trajectories):
+        # an observed site: ArviZ's per-trajectory log-likelihood (LOO, WAIC)
+        numpyro.factor("actions", log_likelihood)
+    numpyro.sample("modes", ModePosterior(
+        emission_log_likelihoods(table, data.states, data.actions), features, eta,
+        data.lengths, log_likelihood))
 
 
 def state_to_sites(state: NPBRSState, config: NPBRSConfig) -> dict:
@@ -142,8 +298,9 @@ def model_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> 
 
 
 @partial(jax.jit, static_argnames="config")
-def _draw_latents(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> dict:
-    """The model's sample sites (``sites`` pinned), redrawn until every row of F is non-empty.
+def _predictive_draw(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> dict:
+    """One draw of the predictive branch of `npbrs_model` (``sites`` pinned): its sample and
+    deterministic sites, redrawn until every row of F is non-empty.
 
     Every trajectory needs a skill (z_i0 ~ Uniform(f_i)), so the model gives an F with an
     empty row probability 0; rejecting such joint draws samples the model exactly.
@@ -153,8 +310,9 @@ def _draw_latents(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> dic
         model = numpyro.handlers.seed(npbrs_model, key_draw)
         if sites:
             model = numpyro.handlers.condition(model, data=sites)
-        trace = numpyro.handlers.trace(model).get_trace(stub, config)
-        return {name: site["value"] for name, site in trace.items() if site["type"] == "sample"}
+        trace = numpyro.handlers.trace(model).get_trace(stub, config, predictive=True)
+        return {name: site["value"] for name, site in trace.items()
+                if site["type"] in ("sample", "deterministic")}
 
     def redraw(carry):
         key_next, key_draw = jax.random.split(carry[0])
@@ -169,26 +327,33 @@ def _draw_latents(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> dic
     return jax.lax.while_loop(has_empty_row, redraw, (key, empty))[1]
 
 
+#: The predictive branch's sites that are not demonstrations.
+LATENT_SITES = ("mass", "alpha", "kappa", "features", "transition_weights", "reward_weights",
+                "modes")
+
+
 def simulate(key, mdp: TabularMDP, reward_features, config: NPBRSConfig,
              num_trajectories: int, length: int, start_probs=None, sites: dict | None = None):
-    """Prior-predictive demonstrations: latent variables from the model, then rollouts.
+    """Prior-predictive demonstrations: one draw of `npbrs_model` with ``predictive=True``.
 
-    Draws (gamma, alpha, kappa, F, eta, w, z) from `npbrs_model` (any of them can be pinned
-    through ``sites``, e.g. ``{"features": F}``; unless F is pinned, joint draws with an
-    empty row of F, which the model gives probability 0, are rejected), then for each
-    trajectory s_0 ~ ``start_probs`` (default ``mdp.start_probs``), a_t ~ pi_{z_t}(. | s_t),
-    s_{t+1} ~ P(. | s_t, a_t) for ``length`` steps.
+    The start states are drawn from ``start_probs`` (default ``mdp.start_probs``); then
+    (gamma, alpha, kappa, F, eta, w, z) and the rollouts of ``length`` steps come from the
+    model. Any latent site can be pinned through ``sites`` (e.g. ``{"features": F}``);
+    unless F is pinned, joint draws with an empty row of F, which the model gives
+    probability 0, are rejected.
 
     Returns:
-        (Trajectories, truth) with truth the dict of the model's sites.
+        (Trajectories, truth) with truth the dict of the model's latent sites.
     """
     from npbrs.bphmm.state import NPBRSData
 
-    key_latent, key_roll = jax.random.split(key)
+    key_start, key_model = jax.random.split(key)
     n, t = int(num_trajectories), int(length)
     reward_features = jnp.asarray(reward_features, jnp.float32)
+    start = mdp.start_probs if start_probs is None else jnp.asarray(start_probs)
+    starts = jax.random.choice(key_start, mdp.num_states, shape=(n,), p=start)
     stub = NPBRSData(
-        states=jnp.zeros((n, t + 1), jnp.int32),
+        states=jnp.zeros((n, t + 1), jnp.int32).at[:, 0].set(starts.astype(jnp.int32)),
         actions=jnp.zeros((n, t), jnp.int32),
         lengths=jnp.full(n, t, jnp.int32),
         frozen=jnp.zeros(n, bool),
@@ -197,28 +362,9 @@ def simulate(key, mdp: TabularMDP, reward_features, config: NPBRSConfig,
         mdp=mdp,
         reward_features=reward_features,
     )
-    truth = _draw_latents(key_latent, stub, config, dict(sites or {}))
-    table = skill_log_policies(stub, truth["reward_weights"], config)  # [S, A, K]
-    start = mdp.start_probs if start_probs is None else jnp.asarray(start_probs)
-
-    def one(key_i, z):
-        key_start, key_steps = jax.random.split(key_i)
-        s0 = jax.random.choice(key_start, mdp.num_states, p=start)
-
-        def step(s, inputs):
-            key_t, z_t = inputs
-            key_a, key_b = jax.random.split(key_t)
-            a = jax.random.categorical(key_a, table[s, :, z_t])
-            b = jax.random.categorical(key_b, jnp.log(mdp.next_probs[s, a]))
-            s_next = mdp.next_states[s, a, b]
-            return s_next, (s, a)
-
-        last, (states, actions) = jax.lax.scan(step, s0, (jax.random.split(key_steps, t), z))
-        return jnp.concatenate([states, last[None]]), actions
-
-    states, actions = jax.vmap(one)(jax.random.split(key_roll, n), truth["modes"])
+    draw = _predictive_draw(key_model, stub, config, dict(sites or {}))
     trajectories = Trajectories(
-        states.astype(jnp.int32), actions.astype(jnp.int32), jnp.zeros((n, t)),
-        jnp.full(n, t, jnp.int32), jnp.full((n, t), -1, jnp.int32),
+        draw["states"], draw["actions"], jnp.zeros((n, t), jnp.float32), jnp.full(n, t, jnp.int32),
+        jnp.full((n, t), -1, jnp.int32),
     )
-    return trajectories, truth
+    return trajectories, {name: draw[name] for name in LATENT_SITES if name in draw}

@@ -38,6 +38,11 @@ from npbrs.bphmm.convergence import (
 )
 from npbrs.bphmm.data import initial_state, prepare_data, with_frozen_statistics
 from npbrs.bphmm.kernel import NPBRSKernel
+from npbrs.bphmm.segmentation_posterior import (
+    cosegmentation,
+    cosegmentation_rows,
+    switch_probabilities,
+)
 from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
 from npbrs.envs.tabular import TabularMDP
@@ -89,8 +94,17 @@ class SegmentationResult:
         draws: per-draw quantities (log_joint, num_skills, skills/segments per trajectory,
             hyperparameters, confusion counts against a reference when one was given).
         proposed, accepted: int[chain, draw, len(MOVES)] per-move counts.
+            ``log_likelihood`` is float[chain, draw, N], log p(a_i | s_i, f_i, eta_i, w)
+            with the modes summed out (the ArviZ ``log_likelihood`` group).
+        proposed, accepted: int[chain, draw, len(MOVES)] per-move counts.
         reference_modes: int[N, T] or None.
         domain: optional description of the MDP (name and parameters) for checks on reuse.
+        states, actions: the demonstrations segmented (int[N, T + 1], int[N, T]; the ArviZ
+            ``observed_data``), or None for a result saved without them.
+        switch_probabilities: float[N, T - 1], the posterior probability of a skill switch
+            between t and t + 1 (NaN past the length), or None.
+        cosegmentation: float[R, T, T], P(z_t = z_u) for the trajectories
+            ``cosegmentation_rows`` (`npbrs.bphmm.segmentation_posterior`), or None.
     """
 
     config: NPBRSConfig
@@ -109,6 +123,11 @@ class SegmentationResult:
     accepted: np.ndarray
     reference_modes: np.ndarray | None = None
     domain: dict = field(default_factory=dict)
+    states: np.ndarray | None = None
+    actions: np.ndarray | None = None
+    switch_probabilities: np.ndarray | None = None
+    cosegmentation: np.ndarray | None = None
+    cosegmentation_rows: np.ndarray | None = None
 
     @property
     def active_skills(self) -> np.ndarray:
@@ -158,9 +177,28 @@ class SegmentationResult:
             rates = accepted / proposed
         return {move: float(r) for move, r in zip(MOVES, rates, strict=True)}
 
+    def switches(self, i: int) -> list[dict]:
+        """Trajectory i's skill switches in the chosen state: the step t (a switch between t
+        and t + 1), the skills on either side, and the posterior switch probability there
+        (None without a segmentation posterior)."""
+        z = self.modes[i, : int(self.lengths[i])]
+        found = []
+        for t in np.flatnonzero(np.diff(z)):
+            probability = None
+            if self.switch_probabilities is not None:
+                probability = float(self.switch_probabilities[i, t])
+            found.append({"step": int(t), "from": int(z[t]), "to": int(z[t + 1]),
+                          "probability": probability})
+        return found
+
     def to_inference_data(self):
-        """`arviz.InferenceData`: label-invariant posterior quantities and move statistics."""
+        """`arviz.InferenceData`: label-invariant posterior quantities, move statistics, the
+        per-trajectory log-likelihood (group ``log_likelihood``, variable ``actions``, dims
+        ``chain, draw, trajectory``; `arviz.loo` and `arviz.waic` read it), the
+        demonstrations (``observed_data``) and, in a group ``segmentation``, the switch
+        probabilities and co-segmentation matrices."""
         import arviz as az
+        import xarray as xr
 
         posterior = {
             "log_joint": self.draws["log_joint"],
@@ -179,13 +217,33 @@ class SegmentationResult:
                              np.nan)
         sample_stats = {f"accept_rate_{move}": rates[..., k] for k, move in enumerate(MOVES)}
         sample_stats["lp"] = self.draws["log_joint"]
-        return az.from_dict(
+        dims = {name: ["trajectory"] for name in PER_TRAJECTORY_DRAWS}
+        groups = {}
+        if "log_likelihood" in self.draws:  # float64: ArviZ's PSIS can fail in float32
+            groups["log_likelihood"] = {
+                "actions": np.asarray(self.draws["log_likelihood"], np.float64)}
+        if self.states is not None:
+            groups["observed_data"] = {"states": self.states, "actions": self.actions,
+                                       "lengths": self.lengths}
+            dims.update(states=["trajectory", "state_step"], actions=["trajectory", "step"],
+                        lengths=["trajectory"])
+        idata = az.from_dict(
             posterior=posterior,
             sample_stats=sample_stats,
-            dims={name: ["trajectory"] for name in ("skills_per_trajectory",
-                                                    "segments_per_trajectory")},
+            dims=dims,
             attrs={"inference_library": "npbrs", "npbrs_version": package_version()},
+            **groups,
         )
+        if self.switch_probabilities is not None:
+            segmentation = {"switch_probability": (("trajectory", "switch"),
+                                                   self.switch_probabilities)}
+            if self.cosegmentation is not None:
+                segmentation["cosegmentation"] = (("cosegmented", "step", "step_other"),
+                                                  self.cosegmentation)
+                segmentation["cosegmented_trajectory"] = (("cosegmented",),
+                                                          self.cosegmentation_rows)
+            idata.add_groups({"segmentation": xr.Dataset(segmentation)})
+        return idata
 
     # ------------------------------------------------------------------ save / load
 
@@ -199,8 +257,9 @@ class SegmentationResult:
             "frozen": self.frozen, "proposed": self.proposed, "accepted": self.accepted,
         }  # fmt: skip
         arrays.update({f"draw_{k}": v for k, v in self.draws.items()})
-        if self.reference_modes is not None:
-            arrays["reference_modes"] = self.reference_modes
+        for name in OPTIONAL_ARRAYS:
+            if getattr(self, name) is not None:
+                arrays[name] = getattr(self, name)
         atomic_save_npz(directory / "state.npz", **arrays)
         meta = {
             "schema_version": SCHEMA_VERSION,
@@ -270,8 +329,8 @@ class SegmentationResult:
             draws={k[5:]: v for k, v in arrays.items() if k.startswith("draw_")},
             proposed=arrays["proposed"],
             accepted=arrays["accepted"],
-            reference_modes=arrays.get("reference_modes"),
             domain=meta.get("domain", {}),
+            **{name: arrays.get(name) for name in OPTIONAL_ARRAYS},
         )
 
 
@@ -478,7 +537,7 @@ def segment(
                          f"(K_max = {config.max_skills})")
     data = with_frozen_statistics(data, init)
     kernel = NPBRSKernel(data, config, init_state=init, record_latents=False,
-                         reference_modes=reference)
+                         reference_modes=reference, record_modes=True)
     key_chains, key_grow = jax.random.split(key_run)
     states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup))
     total = int(num_warmup) + int(num_samples) if until_rhat is None else int(max_sweeps)
@@ -509,7 +568,8 @@ def segment(
             padded = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
             data = with_frozen_statistics(data._replace(frozen_modes=None, frozen_steps=None),
                                           jax.tree.map(lambda x: x[0], padded))
-            kernel = NPBRSKernel(data, config, record_latents=False, reference_modes=reference)
+            kernel = NPBRSKernel(data, config, record_latents=False, reference_modes=reference,
+                                 record_modes=True)
             states = init_chains(kernel, key_chains, int(num_chains), int(num_warmup),
                                  init_states=padded)
             history.append(grown)
@@ -533,8 +593,14 @@ def segment(
                              modes=best.modes[:num_real, : all_trajectories.max_length])
         draws = {k: (v[:, :, :num_real] if k in PER_TRAJECTORY_DRAWS else v)
                  for k, v in draws.items()}
+        draws["modes"] = draws["modes"][:, :, :num_real, : all_trajectories.max_length]
         if reference is not None:
             reference = reference[:num_real, : all_trajectories.max_length]
+    # the segmentation posterior, then the per-draw modes go (N*T per draw)
+    mode_draws = np.asarray(draws.pop("modes"))
+    mode_draws = mode_draws.reshape(-1, *mode_draws.shape[2:])
+    lengths = np.asarray(all_trajectories.lengths)
+    coseg_rows = cosegmentation_rows(frozen)
     run = {"num_chains": int(num_chains), "num_samples": int(draws["log_joint"].shape[1]),
            "num_warmup": int(warmup_kept), "seed": int(seed),
            "chain_method": chain_method,
@@ -570,11 +636,19 @@ def segment(
         accepted=np.asarray(info.accepted),
         reference_modes=reference,
         domain=dict(domain or {}),
+        states=np.asarray(all_trajectories.states),
+        actions=np.asarray(all_trajectories.actions),
+        switch_probabilities=switch_probabilities(mode_draws, lengths).astype(np.float32),
+        cosegmentation=cosegmentation(mode_draws, lengths, coseg_rows).astype(np.float32),
+        cosegmentation_rows=coseg_rows,
     )
 
 
 #: Draws with a trajectory axis (stripped of padding rows).
-PER_TRAJECTORY_DRAWS = ("skills_per_trajectory", "segments_per_trajectory")
+PER_TRAJECTORY_DRAWS = ("skills_per_trajectory", "segments_per_trajectory", "log_likelihood")
+#: Arrays a saved result may lack (older results, or no reference).
+OPTIONAL_ARRAYS = ("reference_modes", "states", "actions", "switch_probabilities",
+                   "cosegmentation", "cosegmentation_rows")
 
 def _finite_or_none(value: float):
     return float(value) if np.isfinite(value) else None

@@ -12,7 +12,7 @@ from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import MOVES, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
-from npbrs.diagnostics import convergence_report, plot_traces
+from npbrs.diagnostics import convergence_report, loo_summary, plot_change_points, plot_traces
 from npbrs.envs import DOMAINS, free_running_mdp, make_domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
@@ -86,7 +86,8 @@ def run(args) -> int:
         max_sweeps=args.max_sweeps,
     )  # fmt: skip
     write_outputs(out, result, demos, previous_trajectories, args, time.perf_counter() - started)
-    done = f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, posterior.nc"
+    done = (f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, "
+            "posterior.nc, traces.png, change_points.png")
     if result.run["interrupted"]:
         done = (f"interrupted after {result.run['num_samples']} of {args.samples} draws per "
                 f"chain; {done}")
@@ -112,7 +113,8 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         "trajectories": [
             {"index": i, "previous": bool(result.frozen[i]),
              "z": result.modes[i, : int(result.lengths[i])].tolist(),
-             "segments": [list(s) for s in result.segments(i)]}
+             "segments": [list(s) for s in result.segments(i)],
+             "switches": result.switches(i)}
             for i in range(n)
         ],
     }
@@ -125,6 +127,7 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
     save_demonstrations(out / "demonstrations.npz",
                         Demonstrations(demos.env, demos.env_params, trajectories))
     plot_traces(idata, out / "traces.png")
+    plot_change_points(result, out / "change_points.png")
     history = result.run["max_skills_history"]
     if len(history) > 1:
         messages.append(
@@ -157,6 +160,7 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         "ess_log_joint": numbers.get("ess_log_joint"),
         "ess_num_skills": numbers.get("ess_num_skills"),
         "hamming": result.hamming(),
+        "loo": loo_summary(idata),
         "acceptance": {m: (None if np.isnan(rates[m]) else rates[m]) for m in MOVES},
         "births_blocked": result.run["births_blocked"],
         "max_skills_history": result.run["max_skills_history"],

@@ -9,6 +9,10 @@
   whatever the flags, so its policy carries over to every flag setting, and a code-game
   skill can reward a game's ``done`` flag. Without flags (grid-world, four-rooms) it
   equals ``"states"``.
+- ``"tiles2"``, ``"tiles3"``: coarser: one-hot over the 2 x 2 (3 x 3) tiles of the grid
+  that hold a free cell, plus the flags as in ``"cells+flags"``. Every cell of a tile
+  gets one reward weight, so a skill's reward is smoother and has fewer parameters (in
+  four-rooms 104 cells become 36 or 16 tiles); the policies it can express are fewer.
 """
 
 from __future__ import annotations
@@ -18,9 +22,10 @@ import numpy as np
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 
-__all__ = ["FEATURE_MAPS", "cell_flag_features", "reward_features", "state_features"]
+__all__ = ["FEATURE_MAPS", "cell_flag_features", "reward_features", "state_features",
+           "tile_flag_features"]
 
-FEATURE_MAPS = ("states", "cells+flags")
+FEATURE_MAPS = ("states", "cells+flags", "tiles2", "tiles3")
 
 
 def state_features(domain: Domain) -> np.ndarray:
@@ -30,12 +35,18 @@ def state_features(domain: Domain) -> np.ndarray:
 
 def cell_flag_features(domain: Domain) -> np.ndarray:
     """float32[S, num_cells + num_flags]: one-hot of the state's cell, then its flags."""
+    return tile_flag_features(domain, 1)
+
+
+def tile_flag_features(domain: Domain, size: int) -> np.ndarray:
+    """float32[S, num_tiles + num_flags]: one-hot of the ``size`` x ``size`` tile of the
+    state's cell (tiles without a free cell are left out), then its flags."""
     table = np.asarray(domain.state_table)
-    cells = np.asarray(domain.cells)
-    cell_index = {tuple(int(v) for v in c): j for j, c in enumerate(cells)}
-    one_hot = np.zeros((domain.num_states, len(cells)), np.float32)
+    tiles = sorted({(int(r) // size, int(c) // size) for r, c in np.asarray(domain.cells)})
+    tile_index = {tile: j for j, tile in enumerate(tiles)}
+    one_hot = np.zeros((domain.num_states, len(tiles)), np.float32)
     for s, row in enumerate(table):
-        one_hot[s, cell_index[(int(row[0]), int(row[1]))]] = 1.0
+        one_hot[s, tile_index[(int(row[0]) // size, int(row[1]) // size)]] = 1.0
     flags = (table[:, 2:] != 0).astype(np.float32)
     return np.concatenate([one_hot, flags], axis=1)
 
@@ -46,4 +57,6 @@ def reward_features(domain: Domain, kind: str) -> np.ndarray:
         return state_features(domain)
     if kind == "cells+flags":
         return cell_flag_features(domain)
+    if kind in ("tiles2", "tiles3"):
+        return tile_flag_features(domain, int(kind[-1]))
     raise InputError(f"unknown reward features {kind!r}; valid: {', '.join(FEATURE_MAPS)}")

@@ -9,8 +9,10 @@ A setting is a name and ``key=value`` changes to the defaults (`setting_keys`): 
 scalar field of `NPBRSConfig` (``birth_proposal=prior``, ``reward_update=mala``,
 ``max_skills=6``, ``fixed_kappa=none``), the fields of its Gamma hyperpriors and of its
 soft value iteration as dotted keys (``kappa_prior.shape=10``, ``soft_vi.discount=0.95``),
-and the run keys ``chains``, ``samples``, ``warmup`` and ``max_skills_limit`` (as in
-`npbrs.bphmm.segment`).
+the run keys ``chains``, ``samples``, ``warmup`` and ``max_skills_limit`` (as in
+`npbrs.bphmm.segment`), and ``reward_features``, the feature map phi of the skills' rewards
+(`npbrs.envs.features.FEATURE_MAPS`: ``states`` one-hot, the default, or the coarser
+``tiles2``, ``tiles3``).
 
 Every setting runs with seeds ``seed, seed + 1, ..., seed + seeds - 1`` -- the same seeds
 for every setting, so they are compared on equal footing, and a row can be rerun alone with
@@ -22,8 +24,11 @@ Per run: wall seconds of the job; chain-sweeps per second (every chain's sweeps,
 warmup included, over `segment`'s wall time, compilation included, which dominates short
 runs); R-hat and bulk ESS of the log joint and of K+ (`npbrs.diagnostics`); K+ and K_max
 of the chosen state, its log joint; the Hamming distance to the true segmentation when the
-demonstrations carry it (``n/a`` otherwise). Per setting: the mean, minimum and maximum
-over seeds.
+demonstrations carry it (``n/a`` otherwise); the predictive fit, PSIS-LOO over
+trajectories (`npbrs.diagnostics.predictive_fit`): elpd_loo with its standard error, p_loo
+and the number of trajectories with Pareto k > 0.7. Per setting: the mean, minimum and
+maximum over seeds. Per seed: the settings ranked by `arviz.compare` (elpd_loo, its
+difference to the best and that difference's standard error, stacking weights).
 """
 
 from __future__ import annotations
@@ -43,16 +48,18 @@ import numpy as np
 from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations
 from npbrs.envs import make_domain
-from npbrs.errors import InputError
+from npbrs.envs.features import FEATURE_MAPS
+from npbrs.errors import InputError, check_choice
 from npbrs.io import say
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
-           "setting_keys", "parse_setting", "compare", "run_job"]
+           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
 
 #: Keys of a setting that configure the run rather than the model, with their defaults.
-RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None}
+RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
+            "reward_features": "states"}
 
 #: Columns of a run's row, in table order: (key, heading).
 COLUMNS = (
@@ -62,6 +69,8 @@ COLUMNS = (
     ("rhat_num_skills", "R-hat K+"), ("ess_num_skills", "ESS K+"),
     ("num_skills", "K+"), ("max_skills", "K_max"), ("log_joint", "log joint"),
     ("hamming", "Hamming"),
+    ("elpd_loo", "elpd_loo"), ("elpd_loo_se", "elpd_loo se"), ("p_loo", "p_loo"),
+    ("pareto_k_bad", "Pareto k > 0.7"),
 )
 #: Columns that measure time: the only ones allowed to differ between executors.
 TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second")
@@ -70,7 +79,8 @@ METRICS = tuple(key for key, _ in COLUMNS[2:])
 _NESTED = {"mass_prior": GammaPrior, "alpha_prior": GammaPrior, "kappa_prior": GammaPrior,
            "soft_vi": SoftVIConfig}
 _CHOICES = {"reward_update": "one of " + ", ".join(REWARD_UPDATES),
-            "birth_proposal": "one of prior, data"}
+            "birth_proposal": "one of prior, data",
+            "reward_features": "one of " + ", ".join(FEATURE_MAPS)}
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
 
@@ -89,7 +99,8 @@ def setting_keys() -> dict[str, str]:
         else:
             keys[name] = _CHOICES.get(name) or _describe(kind)
     keys.update({"chains": "an integer", "samples": "an integer", "warmup": "an integer",
-                 "max_skills_limit": "an integer or none"})
+                 "max_skills_limit": "an integer or none",
+                 "reward_features": _CHOICES["reward_features"]})
     return keys
 
 
@@ -133,10 +144,13 @@ class Setting:
     samples: int = RUN_KEYS["samples"]
     warmup: int = RUN_KEYS["warmup"]
     max_skills_limit: int | None = None
+    reward_features: str = RUN_KEYS["reward_features"]
     changes: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self):
         _check_name(self.name)
+        check_choice(f"--setting {self.name}: reward_features", self.reward_features,
+                     FEATURE_MAPS)
         for key in ("chains", "samples"):
             if getattr(self, key) < 1:
                 raise InputError(f"--setting {self.name}: {key} must be a positive integer, "
@@ -157,7 +171,8 @@ class Setting:
         return {"name": self.name, "changes": dict(self.changes),
                 "config": dataclasses.asdict(self.config), "chains": self.chains,
                 "samples": self.samples, "warmup": self.warmup,
-                "max_skills_limit": self.max_skills_limit}
+                "max_skills_limit": self.max_skills_limit,
+                "reward_features": self.reward_features}
 
 
 def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
@@ -188,7 +203,8 @@ def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
         except ValueError:
             raise InputError(f"--setting {name}: {key}={raw!r} is not valid; {key} must be "
                              f"{valid[key]}") from None
-    run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None}
+    run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None,
+           "reward_features": RUN_KEYS["reward_features"]}
     model: dict[str, object] = {}
     nested: dict[str, dict] = {}
     for key, value in values.items():
@@ -230,15 +246,18 @@ def _number(value):
 
 
 def run_job(job: dict) -> dict:
-    """One (setting, seed) run of NPBRS: the row of the comparison table.
+    """One (setting, seed) run of NPBRS: the row of the comparison table, and under
+    ``"log_likelihood"`` its pointwise log-likelihood float[chain, draw, trajectory] (for
+    `arviz.compare`; not a column).
 
     A module-level function of plain data, so any executor can run it.
     """
     import jax.numpy as jnp
 
     from npbrs.bphmm.segment import segment
-    from npbrs.diagnostics import convergence_report
+    from npbrs.diagnostics import convergence_report, loo_summary
     from npbrs.envs import free_running_mdp
+    from npbrs.envs.features import reward_features
 
     started = time.perf_counter()
     setting: Setting = job["setting"]
@@ -246,14 +265,17 @@ def run_job(job: dict) -> dict:
     trajectories = Trajectories(*(jnp.asarray(job["trajectories"][name])
                                   for name in Trajectories._fields))
     result = segment(
-        trajectories, free_running_mdp(domain), jnp.asarray(domain.features), setting.config,
+        trajectories, free_running_mdp(domain),
+        jnp.asarray(reward_features(domain, setting.reward_features)), setting.config,
         num_chains=setting.chains, num_samples=setting.samples, num_warmup=setting.warmup,
         seed=job["seed"], reference_modes=job["true_z"], max_skills_limit=setting.max_skills_limit,
         domain={"env": domain.name, "params": dict(domain.params)},
     )  # fmt: skip
     if result.run["interrupted"]:
         raise KeyboardInterrupt  # a partial chain is not a row of the table
-    _, numbers = convergence_report(result.to_inference_data())
+    idata = result.to_inference_data()
+    _, numbers = convergence_report(idata)
+    loo = loo_summary(idata, f"setting {setting.name}")
     # Every chain's sweeps, each warmup (a K_max growth warms up again) and the kept ones.
     warmups = len(result.run["max_skills_history"]) * result.run["num_warmup"]
     chain_sweeps = result.run["num_chains"] * (warmups + result.run["num_samples"])
@@ -271,7 +293,33 @@ def run_job(job: dict) -> dict:
         "max_skills": int(result.config.max_skills),
         "log_joint": float(result.log_joint),
         "hamming": _number(result.hamming()),
+        "elpd_loo": _number(loo["elpd_loo"]),
+        "elpd_loo_se": _number(loo["se"]),
+        "p_loo": _number(loo["p_loo"]),
+        "pareto_k_bad": loo["pareto_k_bad"],
+        "log_likelihood": np.asarray(result.draws["log_likelihood"], np.float32),
     }
+
+
+def rank_by_predictive_fit(log_likelihoods: dict[str, np.ndarray]) -> list[dict]:
+    """`arviz.compare` of runs on the same demonstrations, from their pointwise
+    log-likelihoods (setting name -> float[chain, draw, trajectory]): one dict per setting,
+    best first, with rank, elpd_loo, se, elpd_diff (to the best), dse (its standard
+    error), p_loo, stacking weight and ArviZ's warning flag (Pareto k > 0.7 somewhere)."""
+    import warnings
+
+    import arviz as az
+
+    from npbrs.diagnostics.predictive_fit import LOG_LIKELIHOOD_VARIABLE, loo_inference_data
+
+    runs = {name: loo_inference_data(ll) for name, ll in log_likelihoods.items()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Pareto k: reported per setting
+        table = az.compare(runs, var_name=LOG_LIKELIHOOD_VARIABLE)
+    return [{"setting": str(name), "rank": int(row["rank"]),
+             **{key: _number(row[key]) for key in ("elpd_loo", "se", "elpd_diff", "dse",
+                                                    "p_loo", "weight")},
+             "warning": bool(row["warning"])} for name, row in table.iterrows()]
 
 
 # ---------------------------------------------------------------------- the comparison
@@ -293,13 +341,13 @@ def _format(value, key: str) -> str:
         return "n/a"
     if key == "setting":
         return str(value)
-    if key in ("seed", "num_skills", "max_skills") and float(value).is_integer():
+    if key in ("seed", "num_skills", "max_skills", "pareto_k_bad") and float(value).is_integer():
         return str(int(value))
-    if key in ("num_skills", "max_skills"):  # a mean over seeds
+    if key in ("num_skills", "max_skills", "pareto_k_bad"):  # a mean over seeds
         return f"{value:.2f}"
     if key in ("ess_log_joint", "ess_num_skills", "wall_seconds", "sweeps_per_second"):
         return f"{value:.1f}"
-    if key == "log_joint":
+    if key in ("log_joint", "elpd_loo", "elpd_loo_se", "p_loo"):
         return f"{value:.2f}"
     return f"{value:.3f}"
 
@@ -325,6 +373,7 @@ class ComparisonResult:
     metadata: dict
     demos_description: str = ""
     has_truth: bool = True
+    rankings: dict[int, list[dict]] = field(default_factory=dict)
 
     @property
     def summary(self) -> dict[str, dict]:
@@ -346,7 +395,8 @@ class ComparisonResult:
                 "seeds": self.seeds, "settings": [s.to_json() for s in self.settings],
                 "columns": {key: heading for key, heading in COLUMNS},
                 "timing_columns": list(TIMING_COLUMNS), "rows": self.rows,
-                "summary": self.summary}
+                "summary": self.summary,
+                "rankings": {str(seed): ranking for seed, ranking in self.rankings.items()}}
 
     def to_markdown(self) -> str:
         n = len(self.seeds)
@@ -377,7 +427,29 @@ class ComparisonResult:
         else:
             lines.append("Hamming: of the chosen state to the true segmentation, after the "
                          "best relabelling.")
+        lines.append("elpd_loo: PSIS-LOO over trajectories of log p(a_i | s_i, f_i, eta_i, w), "
+                     "the modes summed out (higher is better); p_loo: the effective number "
+                     "of parameters; Pareto k > 0.7: trajectories whose estimate is "
+                     "unreliable.")
+        lines += self._ranking_markdown()
         return "\n".join(lines) + "\n"
+
+    def _ranking_markdown(self) -> list[str]:
+        if not self.rankings:
+            return []
+        lines = ["", "## Predictive fit: settings ranked by arviz.compare, per seed", "",
+                 "| seed | rank | setting | elpd_loo | se | elpd_diff | dse | p_loo | weight "
+                 "| Pareto k warning |", "|" + " --- |" * 10]
+        for seed, ranking in self.rankings.items():
+            for entry in ranking:
+                cells = [str(seed), str(entry["rank"]), entry["setting"]] + [
+                    "n/a" if entry[key] is None else f"{entry[key]:.2f}"
+                    for key in ("elpd_loo", "se", "elpd_diff", "dse", "p_loo", "weight")]
+                lines.append("| " + " | ".join(cells + ["yes" if entry["warning"] else "no"])
+                             + " |")
+        lines += ["", "elpd_diff is to the best setting of the seed and dse its standard error: "
+                  "a difference of a few dse or less does not separate two settings."]
+        return lines
 
     def plot(self, path) -> Path:
         """One panel per metric; a point per seed and a bar at the mean, per setting."""
@@ -385,7 +457,8 @@ class ComparisonResult:
         from npbrs.io import atomic_savefig
         from npbrs.plotting import plt
 
-        panels = [key for key in METRICS if key not in ("max_skills", "log_joint")]
+        panels = [key for key in METRICS
+                  if key not in ("max_skills", "log_joint", "elpd_loo_se", "pareto_k_bad")]
         headings = dict(COLUMNS)
         fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(3.2 * ((len(panels) + 1)
                                  // 2), 6.4), squeeze=False)
@@ -396,9 +469,12 @@ class ComparisonResult:
             ax.set_title(headings[key], fontsize=10)
             for x, name in enumerate(names):
                 values = [r[key] for r in self.rows if r["setting"] == name]
-                for offset, value in zip(offsets, values, strict=True):
+                errors = [r["elpd_loo_se"] if key == "elpd_loo" else None
+                          for r in self.rows if r["setting"] == name]
+                for offset, value, error in zip(offsets, values, errors, strict=True):
                     if value is not None:
-                        ax.plot(x + offset, value, "o", color=f"C{x % 10}", ms=5)
+                        ax.errorbar(x + offset, value, yerr=error, fmt="o", color=f"C{x % 10}",
+                                    ms=5, capsize=2)
                 known = [v for v in values if v is not None]
                 if known:
                     ax.hlines(np.mean(known), x - 0.3, x + 0.3, color="k", lw=1.5)
@@ -496,12 +572,18 @@ def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executo
                    f"{demos.trajectories.num_trajectories} demonstrations: {len(jobs)} NPBRS "
                    f"runs, {executor.describe()}")
     results = executor.map(run_job, jobs, on_done=done)
+    log_likelihoods = {(row["setting"], row["seed"]): row.pop("log_likelihood")
+                       for row in results}
     by_key = {(row["setting"], row["seed"]): row for row in results}
     rows = [by_key[(s.name, sd)] for s in settings for sd in seed_list]  # setting-major
+    rankings = {}
+    if len(settings) > 1:
+        rankings = {sd: rank_by_predictive_fit({s.name: log_likelihoods[(s.name, sd)]
+                                                for s in settings}) for sd in seed_list}
     config = {"env": env, "demonstrations": description, "seeds": seeds,
               "settings": [s.to_json() for s in settings]}
     # Where it ran is not part of the config: the table is the same on every executor.
     metadata = {**run_metadata(config, seed, time.perf_counter() - started),
                 "executor": {"kind": executor.kind, "workers": executor.workers}}
     return ComparisonResult(settings, seed_list, rows, metadata, description,
-                            has_truth=demos.true_z is not None)
+                            has_truth=demos.true_z is not None, rankings=rankings)

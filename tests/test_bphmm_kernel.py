@@ -189,6 +189,7 @@ def test_arviz_log_likelihood_is_the_chains_with_or_without_latents(runs, demons
         np.testing.assert_allclose(idata.log_likelihood["actions"].values, recorded,
                                    rtol=1e-6)
         assert idata.log_likelihood["actions"].dims == ("chain", "draw", "trajectory")
+        np.testing.assert_array_equal(idata.observed_data["actions"].values, data.actions)
     # the model's own log-likelihood on the recorded states (modes summed out; seeded: the
     # modes are not substituted, and the observed site does not read them)
     samples = with_latents.get_samples()

@@ -56,6 +56,7 @@ from npbrs.rl.trajectories import Trajectories
 __all__ = [
     "Demonstrations",
     "ModePosterior",
+    "ObservedActions",
     "ModeSequences",
     "npbrs_model",
     "model_log_joint",
@@ -154,6 +155,35 @@ class ModePosterior(dist.Distribution):
         log_init = jax.vmap(log_initial_distribution)(self.features)
         return ffbs_batch(key, self.step_log_likelihoods, log_pi, log_init, self.features,
                           self.lengths).states
+
+
+class ObservedActions(dist.Distribution):
+    """The observed actions of N trajectories (batch N, event T) with the log density
+    ``log_likelihood`` float[N], log p(a_i | s_i, f_i, eta_i, w), computed from those
+    actions by the forward filter (`npbrs.bphmm.likelihood.trajectory_log_likelihoods`).
+
+    A factor that keeps the observation as its value, so that ArviZ's ``observed_data``
+    holds the demonstrations. It is only ever observed (``log_prob`` does not read its
+    argument; drawing actions is the predictive branch's `Demonstrations`).
+    """
+
+    arg_constraints = {}
+    support = constraints.independent(constraints.integer_greater_than(-2), 1)  # -1 = padding
+    pytree_data_fields = ("log_likelihood",)
+    pytree_aux_fields = ("length",)
+
+    def __init__(self, log_likelihood, length: int, validate_args=None):
+        self.log_likelihood = jnp.asarray(log_likelihood)
+        self.length = int(length)
+        super().__init__(batch_shape=self.log_likelihood.shape, event_shape=(self.length,),
+                         validate_args=validate_args)
+
+    def log_prob(self, value):
+        return self.log_likelihood
+
+    def sample(self, key, sample_shape=()):
+        raise NotImplementedError("ObservedActions is only observed; simulate demonstrations "
+                                  "with npbrs_model(..., predictive=True)")
 
 
 class Demonstrations(dist.Distribution):
@@ -269,8 +299,9 @@ def npbrs_model(data: NPBRSData, config: NPBRSConfig, predictive: bool = False):
     log_likelihood = numpyro.deterministic(
         "log_likelihood", trajectory_log_likelihoods(table, data, features, eta))
     with numpyro.plate("trajectory", num_trajectories):
-        # an observed site: ArviZ's per-trajectory log-likelihood (LOO, WAIC)
-        numpyro.factor("actions", log_likelihood)
+        # the observed site ArviZ reads: its value the actions, its density the marginal
+        numpyro.sample("actions", ObservedActions(log_likelihood, data.actions.shape[1]),
+                       obs=data.actions)
     numpyro.sample("modes", ModePosterior(
         emission_log_likelihoods(table, data.states, data.actions), features, eta,
         data.lengths, log_likelihood))

@@ -30,6 +30,7 @@ fast ratios are tested against. `NPBRSKernel` exposes it as its ``model``.
 
 from __future__ import annotations
 
+import math
 from functools import partial
 
 import jax
@@ -65,6 +66,13 @@ __all__ = [
 ]
 
 
+def _sample_many(distribution, key, sample_shape):
+    """``sample_shape`` independent draws of ``distribution``, one key each."""
+    keys = jax.random.split(key, math.prod(sample_shape))
+    draws = jax.vmap(distribution.sample)(keys)
+    return draws.reshape(*sample_shape, *distribution.batch_shape, *distribution.event_shape)
+
+
 class ModeSequences(dist.Distribution):
     """Markov mode sequences z[N, T] given features F[N, K] and transition weights eta[N, K, K].
 
@@ -93,9 +101,7 @@ class ModeSequences(dist.Distribution):
 
     def sample(self, key, sample_shape=()):
         if sample_shape:
-            keys = jax.random.split(key, int(jnp.prod(jnp.array(sample_shape))))
-            draws = jax.vmap(lambda k: self.sample(k))(keys)
-            return draws.reshape(*sample_shape, *self.event_shape)
+            return _sample_many(self, key, sample_shape)
         keys = jax.random.split(key, self.features.shape[0])
         return jax.vmap(self._sample_one)(keys, self.features, self.transition_weights,
                                           self.lengths)
@@ -148,9 +154,7 @@ class ModePosterior(dist.Distribution):
 
     def sample(self, key, sample_shape=()):
         if sample_shape:
-            keys = jax.random.split(key, int(jnp.prod(jnp.array(sample_shape))))
-            draws = jax.vmap(lambda k: self.sample(k))(keys)
-            return draws.reshape(*sample_shape, *self.event_shape)
+            return _sample_many(self, key, sample_shape)
         log_pi = jax.vmap(log_transition_matrix)(self.transition_weights, self.features)
         log_init = jax.vmap(log_initial_distribution)(self.features)
         return ffbs_batch(key, self.step_log_likelihoods, log_pi, log_init, self.features,
@@ -214,9 +218,7 @@ class Demonstrations(dist.Distribution):
 
     def sample(self, key, sample_shape=()):
         if sample_shape:
-            keys = jax.random.split(key, int(jnp.prod(jnp.array(sample_shape))))
-            draws = jax.vmap(lambda k: self.sample(k))(keys)
-            return draws.reshape(*sample_shape, *self.batch_shape, *self.event_shape)
+            return _sample_many(self, key, sample_shape)
         keys = jax.random.split(key, self.modes.shape[0])
         return jax.vmap(self._rollout)(keys, self.start_states, self.modes)
 

@@ -15,6 +15,7 @@ new segments of a shared skill take the previous label.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import sys
@@ -104,7 +105,8 @@ class SegmentationResult:
         switch_probabilities: float[N, T - 1], the posterior probability of a skill switch
             between t and t + 1 (NaN past the length), or None.
         cosegmentation: float[R, T, T], P(z_t = z_u) for the trajectories
-            ``cosegmentation_rows`` (`npbrs.bphmm.segmentation_posterior`), or None.
+            ``cosegmentation_rows`` (the first R moving ones,
+            `npbrs.bphmm.segmentation_posterior`), or None.
     """
 
     config: NPBRSConfig
@@ -127,7 +129,6 @@ class SegmentationResult:
     actions: np.ndarray | None = None
     switch_probabilities: np.ndarray | None = None
     cosegmentation: np.ndarray | None = None
-    cosegmentation_rows: np.ndarray | None = None
 
     @property
     def active_skills(self) -> np.ndarray:
@@ -181,15 +182,22 @@ class SegmentationResult:
         """Trajectory i's skill switches in the chosen state: the step t (a switch between t
         and t + 1), the skills on either side, and the posterior switch probability there
         (None without a segmentation posterior)."""
-        z = self.modes[i, : int(self.lengths[i])]
         found = []
-        for t in np.flatnonzero(np.diff(z)):
+        for (before, _, end), (after, _, _) in itertools.pairwise(self.segments(i)):
+            t = end - 1
             probability = None
             if self.switch_probabilities is not None:
                 probability = float(self.switch_probabilities[i, t])
-            found.append({"step": int(t), "from": int(z[t]), "to": int(z[t + 1]),
-                          "probability": probability})
+            found.append({"step": t, "from": before, "to": after, "probability": probability})
         return found
+
+    @property
+    def cosegmentation_rows(self) -> np.ndarray | None:
+        """int[R]: the trajectories ``cosegmentation`` holds (`cosegmentation_rows` of the
+        frozen mask), or None without it."""
+        if self.cosegmentation is None:
+            return None
+        return cosegmentation_rows(self.frozen)[: len(self.cosegmentation)]
 
     def to_inference_data(self):
         """`arviz.InferenceData`: label-invariant posterior quantities, move statistics, the
@@ -600,7 +608,6 @@ def segment(
     mode_draws = np.asarray(draws.pop("modes"))
     mode_draws = mode_draws.reshape(-1, *mode_draws.shape[2:])
     lengths = np.asarray(all_trajectories.lengths)
-    coseg_rows = cosegmentation_rows(frozen)
     run = {"num_chains": int(num_chains), "num_samples": int(draws["log_joint"].shape[1]),
            "num_warmup": int(warmup_kept), "seed": int(seed),
            "chain_method": chain_method,
@@ -639,8 +646,8 @@ def segment(
         states=np.asarray(all_trajectories.states),
         actions=np.asarray(all_trajectories.actions),
         switch_probabilities=switch_probabilities(mode_draws, lengths).astype(np.float32),
-        cosegmentation=cosegmentation(mode_draws, lengths, coseg_rows).astype(np.float32),
-        cosegmentation_rows=coseg_rows,
+        cosegmentation=cosegmentation(mode_draws, lengths,
+                                      cosegmentation_rows(frozen)).astype(np.float32),
     )
 
 
@@ -648,7 +655,7 @@ def segment(
 PER_TRAJECTORY_DRAWS = ("skills_per_trajectory", "segments_per_trajectory", "log_likelihood")
 #: Arrays a saved result may lack (older results, or no reference).
 OPTIONAL_ARRAYS = ("reference_modes", "states", "actions", "switch_probabilities",
-                   "cosegmentation", "cosegmentation_rows")
+                   "cosegmentation")
 
 def _finite_or_none(value: float):
     return float(value) if np.isfinite(value) else None

@@ -29,8 +29,8 @@ def test_tasks_with_another_password(capsys):
     [
         (["tasks", "--password", "ABA"], "permutation"),
         (["tasks", "--password", "ABCD"], "permutation"),
-        (["tasks", "--task", "9"], "unknown task"),
-        (["tasks", "--task", "x"], "invalid int"),
+        (["tasks", "--task", "9"], "argument --task: must be an integer in [1, 8], got 9"),
+        (["tasks", "--task", "x"], "argument --task: must be an integer in [1, 8], got 'x'"),
         (["hallway-options", "--out", "OUT", "--seeds", "0"], "seeds"),
         (["hallway-options", "--out", "OUT", "--seeds", "-3"], "seeds"),
         (["hallway-options", "--out", "OUT", "--episodes", "0"], "episodes"),
@@ -117,7 +117,7 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
                  "--out", str(tmp_path / "z")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 4 and "Traceback" not in err
-    assert "split_merge_per_sweep must be a non-negative integer" in err
+    assert "argument --split-merge: must be an integer in [0, 1000], got -1" in err
 
 
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
@@ -128,7 +128,7 @@ def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
     assert main([*command, "--warmup", "2", "--out", str(tmp_path / "early")]) == 130
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "interrupted" in err
-    assert not any((tmp_path / "early").iterdir())
+    assert not (tmp_path / "early").exists()
     # after the first block of draws: the draws so far are written and marked
     monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
     assert main([*command, "--warmup", "0", "--out", str(tmp_path / "late")]) == 0

@@ -200,7 +200,7 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
                             "an integer"),
     (["a:reward_update=gibbs"], "reward_update must be one of map, mala, fixed, got 'gibbs'"),
     (["a:fixed_kappa=-1"], "--setting a: fixed_kappa must be positive and finite"),
-    (["a:chains=0"], "--setting a: chains must be a positive integer"),
+    (["a:chains=0"], "--setting a: chains must be an integer in [1, 64], got 0"),
     (["a:max_skills=3,max_skills=4"], "key 'max_skills' is given twice"),
     (["a:max_skills"], "'max_skills' is not key=value"),
     (["a", "a:max_skills=3"], "setting names must be distinct; a is given more than once"),
@@ -220,7 +220,7 @@ def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tm
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--seeds", "0"], "--seeds must be a positive integer"),
+    (["--seeds", "0"], "argument --seeds: must be an integer in [1, 100], got 0"),
     (["--env", "grid-world"], "the demonstrations are for 'four-rooms', not 'grid-world'"),
     (["--executor", "local", "--address", "127.0.0.1:6379"], "--address is for --executor ray"),
 ])

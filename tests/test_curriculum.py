@@ -16,12 +16,14 @@ import numpy as np
 import pytest
 
 from interrupt import InterruptAt
+from npbrs import signals
 from npbrs.bphmm.segment import SegmentationResult
 from npbrs.bphmm.state import MOVES
 from npbrs.cli import main
 from npbrs.curriculum import pipeline
 from npbrs.curriculum.checkpoint import Checkpoints, derive_seed
 from npbrs.curriculum.config import (
+    BOUNDS,
     DEFAULT_TASKS,
     CurriculumConfig,
     config_differences,
@@ -32,6 +34,7 @@ from npbrs.envs import make_code_game_world, make_four_rooms
 from npbrs.errors import InputError
 from npbrs.io import to_jsonable
 from npbrs.skills import OptionLibrary, OptionsConfig
+from test_checkpoints import lose_a_ctrl_c
 
 TASKS = ("bottom-right->bottom-left", "bottom-right->top-right", "bottom-right->top-left")
 TINY = dict(tasks=TASKS, env="four-rooms", seeds=2, episodes=30, max_steps=200,
@@ -86,8 +89,9 @@ def stand_in_segment(trajectories, mdp, features, config=None, previous=None, *,
                             "wall_seconds": 0.0},
         features=features_, modes=modes.astype(np.int32), reward_weights=weights,
         lengths=lengths.astype(np.int32), frozen=frozen, mass=1.0, alpha=1.0, kappa=10.0,
-        log_joint=-float(seed % 97), draws=draws, proposed=np.ones((1, 2, len(MOVES))),
-        accepted=np.ones((1, 2, len(MOVES))), domain=dict(domain or {}))
+        log_joint=-float(seed % 97), draws=draws,
+        proposed=np.ones((1, 2, len(MOVES)), np.int32),
+        accepted=np.ones((1, 2, len(MOVES)), np.int32), domain=dict(domain or {}))
 
 
 def interrupting_segment(calls: int):
@@ -303,6 +307,69 @@ def test_resume_refuses_another_config_and_corrupted_checkpoints(tiny_run, tmp_p
         pipeline.run(CurriculumConfig(**TINY), tmp_path / "empty", resume=True)
 
 
+def test_resume_refuses_an_edited_data_record(tiny_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run[0], out)
+    done = out / "checkpoints" / "task-02" / "demos" / "done.json"
+    record = json.loads(done.read_text())
+    record["data"]["mean_demonstration_length"] = 99
+    done.write_text(json.dumps(record, indent=2))
+    with pytest.raises(InputError, match="corrupted checkpoint .*task-02/demos/done.json: its "
+                                         "record does not match"):
+        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+
+
+def test_phases_made_under_another_config_are_refused(tiny_run, tmp_path):
+    other = CurriculumConfig(**{**TINY, "seeds": 3})
+    out = tmp_path / "run"
+    # run.json of the other config beside task 1's phases of this one (e.g. copied in)
+    Checkpoints(out / "checkpoints", to_jsonable(other), resume=False)
+    shutil.copytree(tiny_run[0] / "checkpoints" / "task-01", out / "checkpoints" / "task-01")
+    with pytest.raises(InputError) as refused:
+        pipeline.run(other, out, resume=True)
+    message = str(refused.value)
+    assert "task-01/demos: this phase was computed under another config" in message
+    assert "delete" in message and "--out" in message and len(message.splitlines()) == 1
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_phases_without_run_json_are_not_reused_by_a_run_with_other_settings(tiny_run,
+                                                                             tmp_path, resume):
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run[0], out)
+    (out / "checkpoints" / "run.json").unlink()
+    with pytest.raises(InputError, match="holds finished phases but no run.json"):
+        pipeline.run(CurriculumConfig(**{**TINY, "seeds": 3}), out, resume=resume)
+    assert not (out / "checkpoints" / "run.json").exists()
+
+
+def test_a_lost_ctrl_c_stops_the_run_before_the_next_phase_is_committed(tmp_path,
+                                                                        monkeypatch):
+    def segment_losing_a_ctrl_c(*args, **kwargs):
+        lose_a_ctrl_c()  # as if in JAX's gc callback: the run goes on to the phase's end
+        return stand_in_segment(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "segment", segment_losing_a_ctrl_c)
+    out = tmp_path / "run"
+    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:1], "sensitivity": False})
+    with signals.handle_signals(), pytest.raises(KeyboardInterrupt):
+        pipeline.run(config, out)
+    checkpoints = out / "checkpoints"
+    assert (checkpoints / "task-01" / "q_learning" / "done.json").is_file()
+    assert not (checkpoints / "task-01" / "npbrs").exists()
+    assert not list(checkpoints.rglob("*.tmp")) and not (out / "results.json").exists()
+
+
+def test_a_lost_ctrl_c_stops_a_resumed_run_at_its_first_phase(tiny_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run[0], out)
+    curriculum = pipeline.Curriculum(CurriculumConfig(**TINY), out, resume=True)
+    with signals.handle_signals(), pytest.raises(KeyboardInterrupt):
+        lose_a_ctrl_c()
+        curriculum.run()
+    assert curriculum.resumed == []
+
+
 def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "segment", stand_in_segment)
     config = CurriculumConfig(tasks=("task 5",), password="B-C-A", seeds=1, episodes=20,
@@ -326,8 +393,16 @@ def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     (["--preset", "huge"], "invalid choice: 'huge'"),
     (["--task", "task 9"], "undefined task 'task 9'"),
     (["--task", "moon->top-left"], "unknown position"),
-    (["--seeds", "0"], "seeds must be a positive integer"),
-    (["--split-merge", "-1"], "split_merge must be a non-negative integer"),
+    (["--seeds", "0"], "seeds must be an integer in [1, 100], got 0"),
+    (["--seeds", "100000000000000000000"], "seeds must be an integer in [1, 100]"),
+    (["--episodes", str(10**20)], "episodes must be an integer in [2, 100000]"),
+    (["--max-steps", "10001"], "max_steps must be an integer in [1, 10000]"),
+    (["--seed", str(2**32)], "seed must be an integer in [0, 4294967295]"),
+    (["--demos", "5001"], "demos must be an integer in [1, 5000]"),
+    (["--chains", "65"], "chains must be an integer in [1, 64]"),
+    (["--samples", "10001"], "samples must be an integer in [1, 10000]"),
+    (["--max-sweeps", str(10**20)], "max_sweeps must be an integer in [1, 10000]"),
+    (["--split-merge", "-1"], "split_merge must be an integer in [0, 1000]"),
     (["--learner", "sarsa"], "learner must be one of"),
     (["--initiation-reach", "2"], "initiation_reach must be null or a probability"),
     (["--initiation-reach", "often"], "expected a probability in (0, 1] or 'off'"),
@@ -336,6 +411,19 @@ def test_cli_bad_input_prints_one_line_and_exits_2(argv, message, tmp_path, caps
     assert main(["curriculum", "--out", str(tmp_path / "o"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []  # refused before anything is written
+
+
+def test_every_count_is_bounded_and_its_bounds_are_in_the_help(capsys):
+    for name, (low, high) in BOUNDS.items():
+        for value in (low - 1, high + 1):
+            with pytest.raises(InputError, match=rf"^{name} must be an integer in \[{low}, "
+                                                 rf"{high}\], got {value}$"):
+                CurriculumConfig(**{"until_rhat": None, name: value})
+    assert main(["curriculum", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "learner seeds per arm (1 to 100;" in text
+    assert "NPBRS chains (1 to 64;" in text and "episode cap (1 to 10,000;" in text
 
 
 def test_cli_resume_with_another_config_or_a_corrupted_checkpoint_exits_2(tiny_run, tmp_path,

@@ -102,7 +102,7 @@ def test_missing_ray_says_how_to_install_it(monkeypatch):
 
 @pytest.mark.parametrize("kind, workers, address, message", [
     ("dask", None, None, "--executor must be one of local, ray"),
-    ("local", 0, None, "--workers must be a positive integer"),
+    ("local", 0, None, "--workers must be an integer in"),
     ("local", 2, "127.0.0.1:6379", "--address is for --executor ray"),
 ])
 def test_bad_executor_settings_are_named(kind, workers, address, message):

@@ -43,7 +43,7 @@ def test_cli_writes_results_and_figures_for_four_rooms(tmp_path, capsys):
         (["--seed", "-1"], "seed"),
         (["--out", "/proc/npbrs-cannot-write"], "cannot write"),
         (["--out", "FILE"], "not a directory"),
-        (["--demonstrations", "many"], "invalid int"),
+        (["--demonstrations", "many"], "argument --demonstrations: must be an integer"),
     ],
 )
 def test_bad_input_prints_one_line_and_exits_2(argv, message, tmp_path, capsys):

@@ -3,7 +3,8 @@
 Each subcommand lives in its own module under `npbrs.commands` with ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``. Bad input (an `InputError` or an
 unwritable path) prints one line on stderr and exits 2; anything else is a bug and keeps its
-traceback.
+traceback. SIGINT and SIGTERM are handled by `npbrs.signals` while a command runs: one line,
+and exit status 128 + the signal (130, 143), never a lost interrupt.
 
 Compiled JAX programs are cached on disk (``$NPBRS_CACHE_DIR``, default
 ``~/.cache/npbrs/jax``; ``NPBRS_CACHE_DIR=off`` disables it), so a second run of a command
@@ -24,13 +25,14 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
 import warnings
 from pathlib import Path
 
 from npbrs.errors import InputError
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "console_main", "build_parser", "COMMANDS"]
 
 #: subcommand -> module under npbrs.commands
 COMMANDS = {
@@ -128,8 +130,22 @@ def _main(argv: list[str] | None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
+    from npbrs.folders import committed
+    from npbrs.signals import exit_status, handle_signals, interrupted_by
+
+    committed(reset=True)
     try:
-        return int(args._run(args) or 0)
+        with handle_signals():
+            try:
+                code = int(args._run(args) or 0)
+            except KeyboardInterrupt:
+                written = ", ".join(str(path) for path in committed())
+                print(f"npbrs {args.command}: interrupted; "
+                      + (f"after writing {written}" if written else "no results were written"),
+                      file=sys.stderr)
+                return exit_status()
+            # interrupted, but the command kept what it had (e.g. NPBRS's draws so far)
+            return exit_status() if interrupted_by() is not None else code
     except InputError as err:
         print(f"npbrs {args.command}: error: {err}", file=sys.stderr)
         return 2
@@ -137,10 +153,15 @@ def _main(argv: list[str] | None) -> int:
         where = f" {err.filename!r}" if getattr(err, "filename", None) else ""
         print(f"npbrs {args.command}: error:{where} {err.strerror or err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"npbrs {args.command}: interrupted; no results were written", file=sys.stderr)
-        return 130
 
+
+def console_main() -> None:
+    """The ``npbrs`` executable: `main`, then exit, a late Ctrl-C ending the process quietly
+    (not with a traceback from an exit handler, e.g. JAX's)."""
+    code = main()
+    for handled in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(handled, signal.SIG_DFL)
+    sys.exit(code)
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -9,11 +9,23 @@ JSON::
         {"observations": [[row, col, ...], ...], "actions": [...]},   # or observation tuples
         ...]}
 
-``true_z`` (the skill behind each action) is optional and enables Hamming distances.
+``true_z`` (the skill behind each action) is optional and enables Hamming distances; it is
+given for every trajectory or for none.
 
 NPZ (``numpy.savez``; loaded with ``allow_pickle=False``): ``states`` int[N, T+1],
 ``actions`` int[N, T], ``lengths`` int[N] (default: all T), optional ``true_z`` int[N, T],
-and ``env`` (a string array) naming the environment.
+``env`` (a string array) naming the environment and optional ``env_params`` (a string
+array holding the JSON object).
+
+Loading is strict: a file is loaded exactly as written or refused with one `InputError`
+naming the file, the trajectory, the field and the offending value. Ids and labels are
+integers (in JSON, integers as written: not ``true``, not ``29.0``, not ``"30"``; in NPZ,
+arrays of an integer dtype), in [0, 2**31) as they are stored as int32, states in
+[0, num_states) and actions in [0, num_actions) when the domain is known; ``env_params``
+are the environment's constructor arguments, each of its type; no field is unknown. The
+one transformation: the ``true_z`` labels are renumbered 0..L-1 in their order (labels 3,
+7, 40 become 0, 1, 2), so the reference stays as small as the number of skills it names;
+the Hamming distances it serves are invariant to relabelling.
 """
 
 from __future__ import annotations
@@ -24,16 +36,23 @@ from pathlib import Path
 
 import numpy as np
 
-from npbrs.envs.registry import DOMAINS
+from npbrs.envs.registry import DOMAINS, check_env_params
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json
+from npbrs.loading import parse_json, read_json, read_npz
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
 
 __all__ = ["Demonstrations", "load_demonstrations", "save_demonstrations"]
 
 FORMAT = "npbrs-demonstrations"
 VERSION = 1
+JSON_FIELDS = ("format", "version", "env", "env_params", "trajectories")
+TRAJECTORY_FIELDS = ("states", "observations", "actions", "true_z")
+NPZ_ARRAYS = ("states", "actions", "lengths", "true_z", "env", "env_params")
+#: The largest id or label a file may hold: they are stored as int32.
+INT32_MAX = int(np.iinfo(np.int32).max)
+_WHAT = {"states": "a state id", "actions": "an action id", "true_z": "a skill label"}
 
 
 @dataclass
@@ -43,13 +62,7 @@ class Demonstrations:
     env: str
     env_params: dict
     trajectories: Trajectories
-    true_z: np.ndarray | None = None  # int[N, T], -1 in the padding
-
-
-def _check_env(env, where) -> str:
-    if env not in DOMAINS:
-        raise InputError(f"{where}: unknown env {env!r}; valid: {', '.join(DOMAINS)}")
-    return env
+    true_z: np.ndarray | None = None  # int[N, T], labels 0..L-1, -1 in the padding
 
 
 def load_demonstrations(path, domain: Domain | None = None) -> Demonstrations:
@@ -57,123 +70,213 @@ def load_demonstrations(path, domain: Domain | None = None) -> Demonstrations:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such demonstrations file")
+    highest = {"states": INT32_MAX if domain is None else domain.num_states - 1,
+               "actions": INT32_MAX if domain is None else domain.num_actions - 1,
+               "true_z": INT32_MAX}
     if path.suffix == ".npz":
-        demos = _load_npz(path)
-    elif path.suffix == ".json":
-        demos = _load_json(path, domain)
-    else:
-        raise InputError(f"{path}: demonstrations must be a .json or .npz file")
-    if domain is not None:
-        if demos.env != domain.name:
-            raise InputError(
-                f"{path}: the demonstrations are for {demos.env!r}, not {domain.name!r}"
-            )
-        try:
-            demos.trajectories.validate(domain.num_states, domain.num_actions)
-        except InputError as err:
-            raise InputError(f"{path}: {err}") from None
-    return demos
+        return _load_npz(path, domain, highest)
+    if path.suffix == ".json":
+        return _load_json(path, domain, highest)
+    raise InputError(f"{path}: demonstrations must be a .json or .npz file")
 
 
-def _true_z(values, trajectories: Trajectories, where) -> np.ndarray | None:
-    if values is None:
-        return None
-    lengths = np.asarray(trajectories.lengths)
-    out = np.full(tuple(trajectories.actions.shape), -1, np.int32)
-    for i, z in enumerate(values):
-        try:
-            z = np.asarray(z, np.int64).ravel()
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: trajectory {i}: true_z must be integers") from None
-        if len(z) != lengths[i]:
-            raise InputError(f"{where}: trajectory {i} has {lengths[i]} actions but "
-                             f"{len(z)} true_z entries")
-        if len(z) and z.min() < 0:
-            raise InputError(f"{where}: trajectory {i}: true_z must be non-negative skill ids")
-        out[i, : lengths[i]] = z
-    return out
+def _shown(value) -> str:
+    """A JSON value as written, shortened."""
+    text = json.dumps(value)
+    return text if len(text) <= 40 else f"{text[:37]}..."
 
 
-def _load_json(path: Path, domain: Domain | None) -> Demonstrations:
+def _bad_value(where: str, field: str, t: int, shown, highest: int) -> InputError:
+    return InputError(f"{where}: {field}[{t}] = {shown} is not {_WHAT[field]} "
+                      f"(valid: integers 0..{highest})")
+
+
+def _env(env, path: Path, domain: Domain | None) -> str:
+    if not isinstance(env, str) or env not in DOMAINS:
+        raise InputError(f"{path}: unknown env {env!r}; valid: {', '.join(DOMAINS)}")
+    if domain is not None and env != domain.name:
+        raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")
+    return env
+
+
+def _env_params(env: str, params, path: Path) -> dict:
     try:
-        doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
+        return check_env_params(env, params)
+    except InputError as err:
+        raise InputError(f"{path}: env_params: {err}") from None
+
+
+def _unknown(names, known, where) -> None:
+    unknown = sorted(set(names) - set(known))
+    if unknown:
+        raise InputError(f"{where}: unknown field {unknown[0]!r}; valid: {', '.join(known)}")
+
+
+def _demonstrations(path: Path, env: str, params: dict, rows) -> Demonstrations:
+    """Demonstrations of ``rows`` of checked (states, actions, true_z or None) arrays."""
+    try:
+        trajectories = trajectories_from_lists([r[0] for r in rows], [r[1] for r in rows])
+    except InputError as err:
+        raise InputError(f"{path}: {err}") from None
+    z_list = [r[2] for r in rows]
+    given = [z is not None for z in z_list]
+    if not any(given):
+        return Demonstrations(env, params, trajectories)
+    if not all(given):
+        raise InputError(f"{path}: trajectory {given.index(False)} has no true_z; true_z "
+                         "must be given for every trajectory or for none")
+    lengths = np.asarray(trajectories.lengths)
+    for i, z in enumerate(z_list):
+        if len(z) != lengths[i]:
+            raise InputError(f"{path}: trajectory {i} has {lengths[i]} actions but "
+                             f"{len(z)} true_z entries")
+    # the documented relabelling: 0..L-1 in the labels' order
+    _, labels = np.unique(np.concatenate(z_list), return_inverse=True)
+    true_z = np.full(tuple(trajectories.actions.shape), -1, np.int32)
+    real = np.arange(true_z.shape[1])[None, :] < lengths[:, None]  # NumPy: no JAX compile
+    true_z[real] = labels
+    return Demonstrations(env, params, trajectories, true_z)
+
+
+# ---------------------------------------------------------------------- JSON
+
+
+def _load_json(path: Path, domain: Domain | None, highest: dict) -> Demonstrations:
+    doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(
             f"{path}: not an npbrs demonstrations file (need \"format\": \"{FORMAT}\")"
         )
-    if doc.get("version") != VERSION:
-        raise InputError(f"{path}: version {doc.get('version')!r} is not {VERSION}")
-    env = _check_env(doc.get("env"), path)
+    _unknown(doc, JSON_FIELDS, path)
+    version = doc.get("version")
+    if type(version) is not int or version != VERSION:  # not true, not 1.0
+        raise InputError(f"{path}: version {_shown(version)} is not {VERSION}")
+    env = _env(doc.get("env"), path, domain)
+    params = _env_params(env, doc.get("env_params", {}), path)
     items = doc.get("trajectories")
     if not isinstance(items, list) or not items:
         raise InputError(f"{path}: \"trajectories\" must be a non-empty list")
-    states_list, actions_list, z_list = [], [], []
-    for i, item in enumerate(items):
-        if not isinstance(item, dict) or "actions" not in item:
-            raise InputError(f"{path}: trajectory {i} needs \"actions\" and \"states\" or "
-                             "\"observations\"")
-        if "states" in item:
-            states = item["states"]
-        elif "observations" in item:
-            if domain is None:
-                raise InputError(f"{path}: observation tuples need the env to decode them")
-            try:
-                states = [domain.encode(o) for o in item["observations"]]
-            except InputError as err:
-                raise InputError(f"{path}: trajectory {i}: {err}") from None
-        else:
-            raise InputError(f"{path}: trajectory {i} needs \"states\" or \"observations\"")
+    rows = [_json_trajectory(item, f"{path}: trajectory {i}", domain, highest)
+            for i, item in enumerate(items)]
+    return _demonstrations(path, env, params, rows)
+
+
+def _json_trajectory(item, where: str, domain: Domain | None, highest: dict):
+    if not isinstance(item, dict):
+        raise InputError(f"{where} must be an object, got {_shown(item)}")
+    _unknown(item, TRAJECTORY_FIELDS, where)
+    if "actions" not in item or ("states" in item) == ("observations" in item):
+        raise InputError(f"{where} needs \"actions\" and one of \"states\" or "
+                         "\"observations\"")
+    if "states" in item:
+        states = _json_integers(item["states"], where, "states", highest["states"])
+    else:
+        states = _json_observations(item["observations"], where, domain)
+    actions = _json_integers(item["actions"], where, "actions", highest["actions"])
+    true_z = None
+    if "true_z" in item:
+        true_z = _json_integers(item["true_z"], where, "true_z", highest["true_z"])
+    return states, actions, true_z
+
+
+def _json_integers(values, where: str, field: str, highest: int) -> np.ndarray:
+    if not isinstance(values, list):
+        raise InputError(f"{where}: {field} must be a list of integers, got {_shown(values)}")
+    for t, v in enumerate(values):
+        if type(v) is not int or not 0 <= v <= highest:  # type: bool is an int subclass
+            raise _bad_value(where, field, t, _shown(v), highest)
+    return np.array(values, np.int64)
+
+
+def _json_observations(observations, where: str, domain: Domain | None) -> np.ndarray:
+    if domain is None:
+        raise InputError(f"{where}: observation tuples need the env to decode them")
+    if not isinstance(observations, list):
+        raise InputError(f"{where}: observations must be a list of observation tuples, got "
+                         f"{_shown(observations)}")
+    states = []
+    for t, observation in enumerate(observations):
+        if not isinstance(observation, list) or any(type(v) is not int for v in observation):
+            raise InputError(f"{where}: observations[{t}] = {_shown(observation)} is not a "
+                             f"list of integers ({', '.join(domain.state_fields)})")
         try:
-            states_list.append(np.asarray(states, np.int64))
-            actions_list.append(np.asarray(item["actions"], np.int64))
-        except (TypeError, ValueError):
-            raise InputError(
-                f"{path}: trajectory {i}: states and actions must be integers"
-            ) from None
-        z_list.append(item.get("true_z"))
-    try:
-        trajectories = trajectories_from_lists(states_list, actions_list)
-    except InputError as err:
-        raise InputError(f"{path}: {err}") from None
-    has_z = [z is not None for z in z_list]
-    if any(has_z) and not all(has_z):
-        raise InputError(f"{path}: true_z must be given for every trajectory or for none")
-    true_z = _true_z(z_list, trajectories, path) if all(has_z) else None
-    return Demonstrations(env, dict(doc.get("env_params") or {}), trajectories, true_z)
+            states.append(domain.encode(observation))
+        except InputError as err:
+            raise InputError(f"{where}: observations[{t}]: {err}") from None
+    return np.array(states, np.int64)
 
 
-def _load_npz(path: Path) -> Demonstrations:
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (ValueError, OSError) as err:
-        raise InputError(f"{path}: not a readable .npz without pickles ({err})") from None
-    for key in ("states", "actions", "env"):
-        if key not in arrays:
-            raise InputError(f"{path}: missing array {key!r} (need states, actions, env)")
-    env = _check_env(str(arrays["env"]), path)
-    states, actions = arrays["states"], arrays["actions"]
+# ---------------------------------------------------------------------- NPZ
+
+
+def _load_npz(path: Path, domain: Domain | None, highest: dict) -> Demonstrations:
+    arrays = read_npz(path)
+    _unknown(arrays, NPZ_ARRAYS, path)
+    for name in ("states", "actions", "env"):
+        if name not in arrays:
+            raise InputError(f"{path}: missing array {name!r} (need states, actions, env)")
+    env = _env(_npz_string(arrays, "env", path), path, domain)
+    params = {}
+    if "env_params" in arrays:
+        try:
+            params = parse_json(_npz_string(arrays, "env_params", path))
+        except (ValueError, RecursionError) as err:
+            raise InputError(f"{path}: env_params is not valid JSON ({err})") from None
+    params = _env_params(env, params, path)
+    states, actions = _npz_integers(arrays, "states", path), _npz_integers(arrays, "actions", path)
     if states.ndim != 2 or actions.ndim != 2 or states.shape != (actions.shape[0],
                                                                  actions.shape[1] + 1):
         raise InputError(f"{path}: states must be int[N, T+1] and actions int[N, T], got "
                          f"{states.shape} and {actions.shape}")
-    lengths = arrays.get("lengths", np.full(actions.shape[0], actions.shape[1]))
-    bad_lengths = lengths.min() < 1 or lengths.max() > actions.shape[1]
-    if lengths.shape != (actions.shape[0],) or bad_lengths:
-        raise InputError(f"{path}: lengths must be int[N] in [1, T]")
-    states_list = [states[i, : n + 1] for i, n in enumerate(lengths)]
-    actions_list = [actions[i, :n] for i, n in enumerate(lengths)]
-    trajectories = trajectories_from_lists(states_list, actions_list)
+    num, steps = actions.shape
+    if num == 0 or steps == 0:
+        raise InputError(f"{path}: holds no trajectories or no actions (actions has shape "
+                         f"{actions.shape})")
+    lengths = np.full(num, steps)
+    if "lengths" in arrays:
+        lengths = _npz_integers(arrays, "lengths", path)
+        if lengths.shape != (num,):
+            raise InputError(f"{path}: lengths must be int[N] = int[{num}], got shape "
+                             f"{lengths.shape}")
     true_z = None
     if "true_z" in arrays:
-        if arrays["true_z"].shape != actions.shape:
-            raise InputError(f"{path}: true_z must have the shape of actions {actions.shape}")
-        true_z = _true_z([arrays["true_z"][i, :n] for i, n in enumerate(lengths)], trajectories,
-                         path)
-    params = json.loads(str(arrays["env_params"])) if "env_params" in arrays else {}
-    return Demonstrations(env, params, trajectories, true_z)
+        true_z = _npz_integers(arrays, "true_z", path)
+        if true_z.shape != actions.shape:
+            raise InputError(f"{path}: true_z must have the shape of actions {actions.shape}, "
+                             f"got {true_z.shape}")
+    rows = []
+    for i, n in enumerate(lengths):
+        where = f"{path}: trajectory {i}"
+        if not 1 <= n <= steps:
+            raise InputError(f"{where}: lengths[{i}] = {n} is not a length (valid: 1..{steps})")
+        rows.append((_npz_row(states[i, : n + 1], where, "states", highest["states"]),
+                     _npz_row(actions[i, :n], where, "actions", highest["actions"]),
+                     None if true_z is None else _npz_row(true_z[i, :n], where, "true_z",
+                                                          highest["true_z"])))
+    return _demonstrations(path, env, params, rows)
+
+
+def _npz_string(arrays: dict, name: str, path: Path) -> str:
+    value = arrays[name]
+    if value.ndim != 0 or value.dtype.kind != "U":
+        raise InputError(f"{path}: {name} must be a string array (numpy.array(str)), got "
+                         f"dtype {value.dtype} and shape {value.shape}")
+    return str(value)
+
+
+def _npz_integers(arrays: dict, name: str, path: Path) -> np.ndarray:
+    value = arrays[name]
+    if value.dtype.kind not in "iu":  # not bool, float, complex, string or object
+        raise InputError(f"{path}: {name} must be an integer array, got dtype {value.dtype}")
+    return value
+
+
+def _npz_row(row: np.ndarray, where: str, field: str, highest: int) -> np.ndarray:
+    bad = (row < 0) | (row > highest)
+    if bad.any():
+        t = int(np.argmax(bad))
+        raise _bad_value(where, field, t, int(row[t]), highest)
+    return row.astype(np.int64)
 
 
 def save_demonstrations(path, demos: Demonstrations) -> Path:

@@ -44,11 +44,15 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from npbrs.errors import InputError
+from npbrs.limits import check_int
 
 __all__ = ["EXECUTORS", "CONNECT_TIMEOUT", "Executor", "make_executor", "add_executor_arguments",
            "executor_from_args", "check_reachable", "check_ray_cluster", "worker_environment"]
 
 EXECUTORS = ("local", "ray")
+
+#: Processes or Ray CPUs at most (each local process holds its own JAX and data).
+MAX_WORKERS = 1024
 
 #: Seconds to wait for a Ray cluster at an address to answer before giving up.
 CONNECT_TIMEOUT = 15.0
@@ -110,9 +114,7 @@ def _call(fn, job, settings):
 
 
 def _positive_workers(workers) -> int:
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"--workers must be a positive integer, got {workers!r}")
-    return workers
+    return check_int("--workers", workers, 1, MAX_WORKERS)
 
 
 class Executor:
@@ -379,9 +381,13 @@ def add_executor_arguments(parser, what: str) -> None:
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help=f"where {what} run: local (processes on this machine) or ray "
                              '(Ray tasks; pip install "npbrs[ray]") (default %(default)s)')
-    parser.add_argument("--workers", type=int, default=None,
-                        help="processes (local) or CPUs of a local Ray instance (ray); local "
-                             "default 1, in this process; ray default: every CPU")
+    from npbrs.commands.arguments import count, with_bounds
+
+    workers = count(1, MAX_WORKERS)
+    parser.add_argument("--workers", type=workers, default=None,
+                        help=with_bounds("processes (local) or CPUs of a local Ray instance "
+                                         "(ray); local default 1, in this process; ray default: "
+                                         "every CPU", workers))
     parser.add_argument("--address", default=None,
                         help="a running Ray cluster (HOST:PORT, ray://HOST:PORT or auto) for "
                              "--executor ray (default: start a local instance)")

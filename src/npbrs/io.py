@@ -1,8 +1,10 @@
-"""Writing results safely: atomic files, output folders, and the metadata every result carries."""
+"""Writing results safely: atomic files, and the metadata every result carries (output
+folders as units: `npbrs.folders`)."""
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
 import platform
@@ -13,11 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from npbrs.errors import InputError
-
 __all__ = [
     "package_version",
-    "prepare_out_dir",
     "atomic_write_text",
     "atomic_write_json",
     "atomic_savefig",
@@ -34,20 +33,6 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def prepare_out_dir(path) -> Path:
-    """Create ``path`` (and parents) and check it is a writable directory."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise InputError(f"--out {str(path)!r} exists and is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
-        probe.close()
-    except OSError as err:
-        raise InputError(f"cannot write to --out {str(path)!r}: {err.strerror or err}") from None
-    return path
-
-
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -61,15 +46,23 @@ def _atomic(path: Path, write) -> Path:
     umask), not mkstemp's private 0600.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a directory, not a file", str(path))
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as err:
+        raise type(err)(err.errno, err.strerror, str(path)) from None
     try:
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError) and err.errno is not None:
+            # name the file the caller asked for, not our temporary (e.g. on a full disk)
+            raise type(err)(err.errno, err.strerror, str(path)) from None
         raise
     return path
 

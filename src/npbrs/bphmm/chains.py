@@ -30,6 +30,7 @@ import numpy as np
 from npbrs.bphmm.kernel import KernelState, NPBRSKernel, kernel_step
 from npbrs.bphmm.state import SweepInfo
 from npbrs.errors import InputError
+from npbrs.signals import raise_if_interrupted
 
 __all__ = ["CHAIN_METHODS", "ChainRun", "init_chains", "run_chains"]
 
@@ -119,7 +120,8 @@ def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
         keep_draws: collect the draws (off for warmup); the per-sweep info is always kept.
 
     Returns:
-        `ChainRun`; after Ctrl-C, the blocks finished so far with ``interrupted=True``.
+        `ChainRun`; after Ctrl-C or SIGTERM (`npbrs.signals`), the blocks finished so far
+        with ``interrupted=True``; the signal stays pending until the caller acknowledges it.
         A block that compiles runs one sweep, so that ``compile_seconds`` is its time less
         one sweep's (measured by the next block).
     """
@@ -133,6 +135,7 @@ def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
     sweep_seconds = 0.0
     try:
         while done < num_sweeps:
+            raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was swallowed elsewhere
             count = min(int(block_size), num_sweeps - done)
             signature = _signature(states, kernel, int(block_size), chain_method)
             compiles = signature not in _COMPILED

@@ -15,10 +15,12 @@ new segments of a shared skill take the previous label.
 
 from __future__ import annotations
 
+import errno
 import itertools
-import json
 import logging
+import os
 import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass, field, replace
 from functools import partial
@@ -50,6 +52,7 @@ from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError, check_choice
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version
 from npbrs.irl.maxent import SoftVIConfig
+from npbrs.loading import read_json, read_npz
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
 __all__ = ["SegmentationResult", "segment", "hamming_distance", "config_from_dict"]
@@ -279,57 +282,33 @@ class SegmentationResult:
             "domain": self.domain,
         }
         atomic_write_json(directory / "state.json", meta)
-        idata = self.to_inference_data()
-        tmp = directory / ".posterior.nc.tmp"
-        idata.to_netcdf(str(tmp))
-        tmp.replace(directory / "posterior.nc")
+        _write_netcdf(self.to_inference_data(), directory / "posterior.nc")
         return directory
 
     @classmethod
     def load(cls, directory) -> SegmentationResult:
-        """Read a result written by `save`; rejects missing, foreign or altered files."""
+        """Read a result written by `save`; rejects missing, foreign or altered files with
+        one `InputError` naming the file."""
         directory = Path(directory)
         meta_path, npz_path = directory / "state.json", directory / "state.npz"
         for path in (meta_path, npz_path):
             if not path.is_file():
                 raise InputError(f"{directory}: not an npbrs segmentation ({path.name} missing)")
+        meta = _read_meta(meta_path)
         try:
-            meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise InputError(f"{meta_path}: not valid JSON ({err})") from None
-        if meta.get("schema_version") != SCHEMA_VERSION:
-            raise InputError(
-                f"{meta_path}: schema_version {meta.get('schema_version')!r} is not "
-                f"{SCHEMA_VERSION}, the version this npbrs reads"
-            )
-        try:
-            with np.load(npz_path, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except (ValueError, OSError) as err:
-            raise InputError(f"{npz_path}: unreadable ({err})") from None
-        needed = ("features", "modes", "reward_weights", "lengths", "frozen", "proposed",
-                  "accepted", "draw_log_joint")
-        missing = [k for k in needed if k not in arrays]
-        if missing:
-            raise InputError(f"{npz_path}: missing arrays {', '.join(missing)}")
-        config = config_from_dict(meta["config"])
-        n, k = arrays["features"].shape
-        if k != config.max_skills or arrays["modes"].shape[0] != n or (
-            arrays["reward_weights"].shape[0] != k
-        ):
-            raise InputError(f"{npz_path}: array shapes disagree with each other or the config")
-        weights_finite = np.all(np.isfinite(arrays["reward_weights"]))
-        if arrays["modes"].max(initial=-1) >= k or not weights_finite:
-            raise InputError(f"{npz_path}: modes or reward weights out of range")
+            config = config_from_dict(meta["config"])
+        except InputError as err:
+            raise InputError(f"{meta_path}: {err}") from None
+        arrays = _read_state_arrays(npz_path, config)
         scalars = meta["scalars"]
         return cls(
             config=config,
             run=meta["run"],
-            features=arrays["features"].astype(bool),
+            features=arrays["features"],
             modes=arrays["modes"],
             reward_weights=arrays["reward_weights"],
             lengths=arrays["lengths"],
-            frozen=arrays["frozen"].astype(bool),
+            frozen=arrays["frozen"],
             mass=float(scalars["mass"]),
             alpha=float(scalars["alpha"]),
             kappa=float(scalars["kappa"]),
@@ -340,6 +319,115 @@ class SegmentationResult:
             domain=meta.get("domain", {}),
             **{name: arrays.get(name) for name in OPTIONAL_ARRAYS},
         )
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_netcdf(idata, path: Path) -> None:
+    """Write ``idata`` to ``path`` through a unique temporary name beside it, so writers
+    into one folder never share a file; the result has the permissions of a plain write.
+    A failed write leaves no temporary and raises `OSError` naming ``path`` (h5netcdf and
+    netCDF4 raise `RuntimeError` on a full disk)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    failed = "writing the posterior failed: "
+    try:
+        try:
+            idata.to_netcdf(tmp)
+        except OSError as err:
+            detail = err.strerror or str(err).replace(tmp, str(path))
+            raise OSError(err.errno or errno.ENOSPC, failed + detail, str(path)) from None
+        except RuntimeError as err:  # what the netCDF libraries raise on a full disk
+            raise OSError(errno.ENOSPC, f"{failed}{err} (is the disk full?)", str(path)) from None
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+#: The JSON objects in state.json (``domain`` may be absent: an older result).
+_META_OBJECTS = ("config", "run", "scalars", "domain")
+_SCALARS = ("mass", "alpha", "kappa", "log_joint")
+
+
+def _read_meta(path: Path) -> dict:
+    meta = read_json(path)
+    if not isinstance(meta, dict):
+        raise InputError(f"{path}: not an npbrs segmentation state (a JSON object), got a "
+                         f"{type(meta).__name__}")
+    version = meta.get("schema_version")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise InputError(f"{path}: schema_version {version!r} is not {SCHEMA_VERSION}, the "
+                         "version this npbrs reads")
+    for name in _META_OBJECTS:
+        if not isinstance(meta.get(name, {} if name == "domain" else None), dict):
+            raise InputError(f"{path}: field {name!r} is missing or not a JSON object")
+    for name in _SCALARS:
+        value = meta["scalars"].get(name)
+        if type(value) not in (int, float) or not np.isfinite(value):
+            raise InputError(f"{path}: scalars.{name} = {value!r} is not a finite number")
+    return meta
+
+
+#: state.npz's arrays: the dtype kinds and number of dimensions each may have.
+_REQUIRED_ARRAYS = {"features": ("b", 2), "modes": ("iu", 2), "reward_weights": ("f", 2),
+                    "lengths": ("iu", 1), "frozen": ("b", 1), "proposed": ("iu", 3),
+                    "accepted": ("iu", 3), "draw_log_joint": ("f", 2)}
+_OPTIONAL_KINDS = {"reference_modes": ("iu", 2), "states": ("iu", 2), "actions": ("iu", 2),
+                   "switch_probabilities": ("f", 2), "cosegmentation": ("f", 3)}
+_KIND_NAMES = {"b": "booleans", "iu": "integers", "f": "floats", "biuf": "numbers"}
+
+
+def _read_state_arrays(path: Path, config: NPBRSConfig) -> dict:
+    """state.npz's arrays, checked for their dtypes, their shapes against each other and
+    the config, and their ranges."""
+    arrays = read_npz(path)
+    missing = [k for k in _REQUIRED_ARRAYS if k not in arrays]
+    if missing:
+        raise InputError(f"{path}: missing arrays {', '.join(missing)}")
+    unknown = [k for k in arrays if k not in _REQUIRED_ARRAYS and k not in _OPTIONAL_KINDS
+               and not k.startswith("draw_")]
+    if unknown:
+        raise InputError(f"{path}: unknown arrays {', '.join(unknown)}")
+    for name, value in arrays.items():
+        kinds, ndim = _REQUIRED_ARRAYS.get(name) or _OPTIONAL_KINDS.get(name) or ("biuf", None)
+        if value.dtype.kind not in kinds or (ndim is not None and value.ndim != ndim):
+            raise InputError(f"{path}: {name} must be an array of {_KIND_NAMES[kinds]}"
+                             + ("" if ndim is None else f" ({ndim}-d)")
+                             + f", got dtype {value.dtype} and shape {value.shape}")
+    n, k = arrays["features"].shape
+    steps = arrays["modes"].shape[1]
+    if n == 0 or steps == 0:
+        raise InputError(f"{path}: holds no trajectories or no steps (modes has shape "
+                         f"{arrays['modes'].shape})")
+    draws = arrays["draw_log_joint"].shape
+    rows = arrays["cosegmentation"].shape[0] if "cosegmentation" in arrays else 0
+    # the leading axes each array must have; the other draw_* arrays lead with draws
+    shapes = {"features": (n, config.max_skills), "modes": (n, steps), "lengths": (n,),
+              "frozen": (n,), "reward_weights": (k,), "proposed": (*draws, len(MOVES)),
+              "accepted": (*draws, len(MOVES)), "reference_modes": (n, steps),
+              "states": (n, steps + 1), "actions": (n, steps),
+              "switch_probabilities": (n, steps - 1), "cosegmentation": (rows, steps, steps)}
+    for name, value in arrays.items():
+        expected = shapes.get(name, draws)
+        if value.shape[: len(expected)] != expected:
+            raise InputError(f"{path}: {name} has shape {value.shape}, which disagrees with "
+                             f"the other arrays or the config (K_max = {config.max_skills})")
+    lengths = arrays["lengths"]
+    if lengths.min() < 1 or lengths.max() > steps:
+        raise InputError(f"{path}: lengths must lie in [1, {steps}]")
+    modes = arrays["modes"]
+    if modes.min() < -1 or modes.max() >= k:
+        raise InputError(f"{path}: modes must be skill slots in [0, {k}) or -1 (padding)")
+    if not np.all(np.isfinite(arrays["reward_weights"])):
+        raise InputError(f"{path}: reward_weights must be finite")
+    return arrays
 
 
 def _config_to_dict(config: NPBRSConfig) -> dict:
@@ -356,7 +444,9 @@ def config_from_dict(values: dict) -> NPBRSConfig:
         if isinstance(values.get("soft_vi"), dict):
             values["soft_vi"] = SoftVIConfig(**values["soft_vi"])
         return NPBRSConfig(**values)
-    except TypeError as err:
+    except InputError:
+        raise
+    except (TypeError, ValueError) as err:  # a missing field, a string for a number, ...
         raise InputError(f"invalid NPBRS config: {err}") from None
 
 

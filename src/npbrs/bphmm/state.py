@@ -18,8 +18,10 @@ import numpy as np
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig
+from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TRAJECTORIES, check_int
 
-__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", "MOVES"]
+__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", "MOVES",
+           "MAX_SPLIT_MERGE"]
 
 #: Skill-reward updates: approximate MAP steps (NPBRS), exact MALA, or none (rewards held
 #: fixed, e.g. to test the other moves against an exact posterior).
@@ -28,6 +30,16 @@ REWARD_UPDATES = ("map", "mala", "fixed")
 #: The moves of one sweep, in order; each reports (proposed, accepted) counts.
 MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa",
          "split", "merge")
+
+#: Split-or-merge proposals per sweep at most (each is a sequential step of every sweep).
+MAX_SPLIT_MERGE = 1000
+#: (smallest, largest) of `NPBRSConfig`'s counts: each sizes a loop or an array of every sweep
+#: (the birth pool is data_pool_size fits; a window or a subset of trajectories is at most
+#: the data), and must fit the int32 counters of the compiled sweep.
+COUNTS = {"max_skills": (1, MAX_SKILLS), "map_steps": (1, 1000), "data_window": (1, MAX_LENGTH),
+          "data_windows_per_trajectory": (1, 1000), "data_pool_size": (1, 10_000),
+          "birth_death_per_sweep": (1, MAX_TRAJECTORIES),
+          "split_merge_per_sweep": (0, MAX_SPLIT_MERGE)}
 
 
 @dataclass(frozen=True)
@@ -89,10 +101,8 @@ class NPBRSConfig:
     hyper_step_size: float = 0.4
 
     def __post_init__(self):
-        if int(self.max_skills) < 1:
-            raise InputError(
-                f"max_skills (K_max) must be a positive integer, got {self.max_skills}"
-            )
+        for name, (low, high) in COUNTS.items():
+            check_int(name, getattr(self, name), low, high)
         positive = {
             "concentration": self.concentration,
             "reward_prior_std": self.reward_prior_std,
@@ -116,13 +126,6 @@ class NPBRSConfig:
             raise InputError(
                 f"birth_proposal must be 'prior' or 'data', got {self.birth_proposal!r}"
             )
-        for name in ("map_steps", "data_window", "data_windows_per_trajectory",
-                     "data_pool_size", "birth_death_per_sweep"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if int(self.split_merge_per_sweep) < 0:
-            raise InputError("split_merge_per_sweep must be a non-negative integer (0: no "
-                             f"split-merge moves), got {self.split_merge_per_sweep}")
 
     def map_config(self) -> MaxEntConfig:
         """The MaxEnt-IRL settings of the ``"map"`` reward step (constant learning rate)."""

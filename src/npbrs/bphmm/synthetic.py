@@ -16,6 +16,7 @@ import numpy as np
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.maxent import SoftVIConfig, soft_value_iteration
+from npbrs.limits import MAX_LENGTH, MAX_TOTAL_STEPS, MAX_TRAJECTORIES, check_int
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["SyntheticDemonstrations", "goal_rewards", "synthetic_demonstrations"]
@@ -53,8 +54,11 @@ def synthetic_demonstrations(key, mdp: TabularMDP, rewards, num_trajectories: in
         raise InputError(f"rewards must have shape (K, num_states={mdp.num_states})")
     if not 0.0 <= switch_prob <= 1.0:
         raise InputError(f"switch_prob must lie in [0, 1], got {switch_prob}")
-    if num_trajectories < 1 or length < 1:
-        raise InputError("num_trajectories and length must be positive")
+    check_int("num_trajectories", num_trajectories, 1, MAX_TRAJECTORIES)
+    check_int("length", length, 1, MAX_LENGTH)
+    if num_trajectories * length > MAX_TOTAL_STEPS:  # each step holds a key and 3 ids
+        raise InputError(f"num_trajectories x length must be at most {MAX_TOTAL_STEPS:,} "
+                         f"steps, got {num_trajectories:,} x {length:,}")
     num_skills = rewards.shape[0]
     log_policy = soft_value_iteration(mdp, rewards.T, soft_vi).log_policy  # [S, A, K]
 

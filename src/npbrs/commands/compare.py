@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from npbrs.commands.arguments import count, seed, with_bounds
 from npbrs.envs import DOMAINS
-from npbrs.experiments.compare import RUN_KEYS, check_run, compare, parse_setting
+from npbrs.experiments.compare import MAX_SETTINGS, RUN_KEYS, check_run, compare, parse_setting
+from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SWEEPS
 
 HELP = ("compare NPBRS inference settings (birth proposal, reward update, kappa, K_max, "
         "chains, ...) on the same demonstrations over several seeds: timing, R-hat, ESS, "
@@ -48,18 +50,24 @@ def add_arguments(parser):
     parser.add_argument("--env", required=True, choices=list(DOMAINS))
     parser.add_argument("--setting", action="append", dest="settings", required=True,
                         metavar="NAME:KEY=VALUE,...",
-                        help="an inference setting, repeatable (see below)")
+                        help=f"an inference setting, repeatable up to {MAX_SETTINGS} "
+                             "times (see below)")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--seeds", type=int, default=2, help="seeds per setting (default 2)")
-    parser.add_argument("--seed", type=int, default=0, help="the first seed (default 0)")
-    parser.add_argument("--chains", type=int, default=RUN_KEYS["chains"],
-                        help="chains of a setting that does not set chains (default 4)")
-    parser.add_argument("--samples", type=int, default=RUN_KEYS["samples"],
-                        help="kept sweeps per chain, unless a setting sets samples "
-                             "(default 200)")
-    parser.add_argument("--warmup", type=int, default=RUN_KEYS["warmup"],
-                        help="warmup sweeps per chain, unless a setting sets warmup "
-                             "(default 100)")
+    seeds, first, chains = count(1, MAX_SEEDS), seed(), count(1, MAX_CHAINS)
+    samples, warmup = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS)
+    parser.add_argument("--seeds", type=seeds, default=2,
+                        help=with_bounds("seeds per setting (default 2)", seeds))
+    parser.add_argument("--seed", type=first, default=0,
+                        help=with_bounds("the first seed (default 0)", first))
+    parser.add_argument("--chains", type=chains, default=RUN_KEYS["chains"],
+                        help=with_bounds("chains of a setting that does not set chains "
+                                         "(default 4)", chains))
+    parser.add_argument("--samples", type=samples, default=RUN_KEYS["samples"],
+                        help=with_bounds("kept sweeps per chain, unless a setting sets samples "
+                                         "(default 200)", samples))
+    parser.add_argument("--warmup", type=warmup, default=RUN_KEYS["warmup"],
+                        help=with_bounds("warmup sweeps per chain, unless a setting sets "
+                                         "warmup (default 100)", warmup))
     add_executor_arguments(parser, "the NPBRS jobs")
 
 
@@ -69,18 +77,18 @@ def run(args) -> int:
     from npbrs.demos import load_demonstrations
     from npbrs.envs import make_domain
     from npbrs.executors import executor_from_args
-    from npbrs.io import prepare_out_dir
+    from npbrs.folders import claim
 
     # Everything is checked before anything runs or is written.
     settings = [parse_setting(text, chains=args.chains, samples=args.samples,
                               warmup=args.warmup) for text in args.settings]
     check_run(settings, args.seeds, args.seed)
     demos = load_demonstrations(args.demos, make_domain(args.env))
-    with executor_from_args(args) as executor:
-        out = prepare_out_dir(args.out)
+    out = Path(args.out)
+    with claim(out), executor_from_args(args) as executor:  # refuse a second writer up front
         result = compare(demos, args.env, settings, seeds=args.seeds, seed=args.seed,
                          executor=executor, progress=True, description=Path(args.demos).name)
-    result.write(out)
+        result.write(out)
     print(result.to_markdown().split("\n## Per run")[0].rstrip())
     print(f"\nwrote {out}/comparison.md, comparison.csv, comparison.json, comparison.png "
           f"({result.metadata['wall_seconds']:.1f} s)")

@@ -6,7 +6,7 @@ import shlex
 import sys
 from dataclasses import replace
 
-from npbrs.curriculum.config import PRESETS, preset
+from npbrs.curriculum.config import BOUNDS, PRESETS, preset
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills.options_from_skills import INITIATION_SOURCES, TERMINATION_SOURCES
 
@@ -115,8 +115,10 @@ def add_arguments(parser):
     parser.add_argument("--task", action="append", dest="tasks", metavar="TASK",
                         help="a curriculum task, repeatable, in order (default: tasks 1-8)")
     for flag, dest, kind, text in OVERRIDES:
+        # A count's bounds are checked with the config, before anything is run or written.
+        limits = f"{BOUNDS[dest][0]} to {BOUNDS[dest][1]:,}; " if dest in BOUNDS else ""
         parser.add_argument(flag, dest=dest, type=_rhat if kind == "rhat" else kind, default=None,
-                            help=f"{text} (default: the preset's)")
+                            help=f"{text} ({limits}default: the preset's)")
     parser.add_argument("--no-sensitivity", dest="sensitivity", action="store_false",
                         default=None, help="skip the q_init x learner table of the last task")
     parser.add_argument("--initiation", default=None, choices=list(INITIATION_SOURCES),
@@ -185,9 +187,12 @@ def _cell(summary) -> str:
 def run(args) -> int:
     from npbrs.curriculum.pipeline import Curriculum
     from npbrs.executors import executor_from_args
+    from npbrs.folders import claim
+    from npbrs.signals import exit_status
 
     config = _config(args)
-    with executor_from_args(args) as executor:
+    # one writer per folder (`npbrs.folders`), refused before any work
+    with claim(args.out), executor_from_args(args) as executor:
         curriculum = Curriculum(config, args.out, resume=args.resume, progress=True,
                                 executor=executor)
         try:
@@ -197,7 +202,7 @@ def run(args) -> int:
             print(f"npbrs curriculum: interrupted; {done} finished phases are checkpointed in "
                   f"{curriculum.checkpoints.root}; continue with: {resume_command(args)}",
                   file=sys.stderr)
-            return 130
+            return exit_status()
     print(f"protocol: q_init {config.q_init:g}, option learner {config.learner}, "
           f"{config.episodes} episodes, cap {config.max_steps}, {config.seeds} seeds")
     for task in results["tasks"]:

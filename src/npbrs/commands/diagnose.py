@@ -56,17 +56,36 @@ def strict_failures(numbers: dict) -> list[str]:
     return lines
 
 
+def _open_posterior(path: Path):
+    """The `arviz.InferenceData` of an `npbrs segment` posterior, or an `InputError` naming
+    the file: it must hold the groups ``posterior`` and ``sample_stats``, and every quantity
+    diagnose reports must be numeric with dims (chain, draw)."""
+    try:
+        idata = az.from_netcdf(str(path))
+    except (OSError, ValueError, KeyError, RuntimeError) as err:
+        raise InputError(f"{path}: unreadable ({err})") from None
+    for group in ("posterior", "sample_stats"):
+        if group not in idata.groups():
+            raise InputError(f"{path}: no {group} group (is it an `npbrs segment` posterior?)")
+    if not scalar_variables(idata):
+        raise InputError(f"{path}: no log_joint, num_skills or other quantity diagnose "
+                         "reports (is it an `npbrs segment` posterior?)")
+    reported = [("posterior", name) for name in scalar_variables(idata)] + [
+        ("sample_stats", name) for name in idata.sample_stats.data_vars
+        if name.startswith("accept_rate_")]
+    for group, name in reported:
+        variable = idata[group][name]
+        if variable.dims != ("chain", "draw") or variable.dtype.kind not in "biuf":
+            raise InputError(f"{path}: {group}.{name} must be numbers with dims (chain, draw), "
+                             f"got dtype {variable.dtype} with dims {variable.dims}")
+    return idata
+
+
 def run(args) -> int:
     path = Path(args.run_dir) / "posterior.nc"
     if not path.is_file():
         raise InputError(f"{args.run_dir}: no posterior.nc (is it an `npbrs segment` output?)")
-    try:
-        idata = az.from_netcdf(str(path))
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: unreadable ({err})") from None
-    if "posterior" not in idata.groups() or not scalar_variables(idata):
-        raise InputError(f"{path}: no log_joint, num_skills or other quantity diagnose "
-                         "reports (is it an `npbrs segment` posterior?)")
+    idata = _open_posterior(path)
     table = summary_table(idata)
     print(table.to_string())
     messages, numbers = convergence_report(idata)
@@ -77,9 +96,8 @@ def run(args) -> int:
             print(f"- {message}")
     else:
         print(f"All checks pass: every R-hat <= {RHAT_MAX} and every bulk ESS >= {ESS_MIN}.")
-    stats = idata.sample_stats.data_vars if "sample_stats" in idata.groups() else {}
     rates = {k.removeprefix("accept_rate_"): float(idata.sample_stats[k].mean())
-             for k in stats if k.startswith("accept_rate_")}
+             for k in idata.sample_stats.data_vars if k.startswith("accept_rate_")}
     print("\nAcceptance rates per move: "
           + ", ".join(f"{k} {v:.3f}" for k, v in rates.items()))
     try:

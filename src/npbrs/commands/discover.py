@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+from npbrs.commands.arguments import count, number, probability, seed, with_bounds
 from npbrs.experiments.discover import Config
 from npbrs.experiments.discover import run as run_experiment
+from npbrs.limits import (
+    MAX_CHAINS,
+    MAX_DEMOS,
+    MAX_EPISODES,
+    MAX_OPTION_STEPS,
+    MAX_SEEDS,
+    MAX_SKILLS,
+    MAX_STEPS,
+    MAX_SWEEPS,
+)
 from npbrs.skills import OptionsConfig
 
 HELP = ("experiment 4.4: NPBRS skills from two four-rooms tasks become options "
@@ -27,40 +38,41 @@ def add_arguments(parser):
     parser.epilog = EPILOG
     defaults, options = Config(), OptionsConfig()
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--seeds", type=int, default=defaults.seeds,
-                        help="learner seeds of the comparison (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=defaults.seed,
-                        help="root seed (default %(default)s)")
-    parser.add_argument("--demos", type=int, default=defaults.demos,
-                        help="demonstrations per task (default %(default)s; paper: 1000)")
-    parser.add_argument("--learn-episodes", type=int, default=defaults.learn_episodes,
-                        help="Q-learning episodes that learn each task before it is "
-                             "demonstrated (default %(default)s)")
-    parser.add_argument("--chains", type=int, default=defaults.chains,
-                        help="NPBRS chains (default %(default)s)")
-    parser.add_argument("--samples", type=int, default=defaults.samples,
-                        help="NPBRS sweeps kept per chain (default %(default)s)")
-    parser.add_argument("--warmup", type=int, default=defaults.warmup,
-                        help="NPBRS warmup sweeps per chain (default %(default)s)")
-    parser.add_argument("--max-skills", type=int, default=defaults.max_skills,
-                        help="NPBRS K_max (default %(default)s)")
-    parser.add_argument("--episodes", type=int, default=defaults.episodes,
-                        help="episodes per comparison run (default %(default)s)")
-    parser.add_argument("--max-option-steps", type=int, default=defaults.max_option_steps,
-                        help="an option runs at most this many steps (default %(default)s)")
-    parser.add_argument("--nu", type=float, default=options.nu,
-                        help="one-class SVM nu (default %(default)s, Cockcroft et al. 2020)")
-    parser.add_argument("--rbf-gamma", type=float, default=options.rbf_gamma,
-                        help="one-class SVM RBF gamma, per cell^2 (default %(default)s)")
-    parser.add_argument("--min-segments", type=int, default=options.min_segments,
-                        help="segments a skill needs to become an option (default %(default)s)")
-    parser.add_argument("--min-segment-length", type=int, default=options.min_segment_length,
-                        help="shorter segments are ignored (default %(default)s actions)")
-    parser.add_argument("--initiation-reach", type=float, default=options.initiation_reach,
-                        metavar="P",
-                        help="also let an option be called wherever it reaches its "
-                             "termination region within --max-option-steps with probability "
-                             ">= P (default: off, the dissertation's initiation sets)")
+    def add(flag, kind, default, text, **kwargs):
+        parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
+                            **kwargs)
+
+    add("--seeds", count(1, MAX_SEEDS), defaults.seeds,
+        "learner seeds of the comparison (default %(default)s)")
+    add("--seed", seed(), defaults.seed, "root seed (default %(default)s)")
+    add("--demos", count(1, MAX_DEMOS), defaults.demos,
+        "demonstrations per task (default %(default)s; paper: 1000)")
+    add("--learn-episodes", count(1, MAX_EPISODES), defaults.learn_episodes,
+        "Q-learning episodes that learn each task before it is demonstrated "
+        "(default %(default)s)")
+    add("--chains", count(1, MAX_CHAINS), defaults.chains, "NPBRS chains (default %(default)s)")
+    add("--samples", count(1, MAX_SWEEPS), defaults.samples,
+        "NPBRS sweeps kept per chain (default %(default)s)")
+    add("--warmup", count(0, MAX_SWEEPS), defaults.warmup,
+        "NPBRS warmup sweeps per chain (default %(default)s)")
+    add("--max-skills", count(1, MAX_SKILLS), defaults.max_skills,
+        "NPBRS K_max (default %(default)s)")
+    add("--episodes", count(1, MAX_EPISODES), defaults.episodes,
+        "episodes per comparison run (default %(default)s)")
+    add("--max-option-steps", count(1, MAX_OPTION_STEPS), defaults.max_option_steps,
+        "an option runs at most this many steps (default %(default)s)")
+    add("--nu", probability(low_open=True), options.nu,
+        "one-class SVM nu (default %(default)s, Cockcroft et al. 2020)")
+    add("--rbf-gamma", number(0.0, low_open=True), options.rbf_gamma,
+        "one-class SVM RBF gamma, per cell^2 (default %(default)s)")
+    add("--min-segments", count(1, MAX_DEMOS * MAX_STEPS), options.min_segments,
+        "segments a skill needs to become an option (default %(default)s)")
+    add("--min-segment-length", count(1, MAX_STEPS), options.min_segment_length,
+        "shorter segments are ignored (default %(default)s actions)")
+    add("--initiation-reach", probability(low_open=True), options.initiation_reach,
+        "also let an option be called wherever it reaches its termination region within "
+        "--max-option-steps with probability >= P (default: off, the dissertation's "
+        "initiation sets)", metavar="P")
 
 
 def run(args) -> int:

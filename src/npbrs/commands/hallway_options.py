@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from npbrs.commands.arguments import count, seed, with_bounds
 from npbrs.experiments.hallway_options import GOALS, Config
 from npbrs.experiments.hallway_options import run as run_experiment
+from npbrs.limits import MAX_EPISODES, MAX_SEEDS, MAX_STEPS
 
 HELP = "experiment 4.3: SMDP Q-learning with hallway options vs primitives (four-rooms)"
 
@@ -11,10 +13,16 @@ HELP = "experiment 4.3: SMDP Q-learning with hallway options vs primitives (four
 def add_arguments(parser):
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder for figures and results.json")
-    parser.add_argument("--seeds", type=int, default=defaults.seeds, help="number of seeds")
-    parser.add_argument("--seed", type=int, default=defaults.seed, help="first seed")
-    parser.add_argument("--episodes", type=int, default=defaults.episodes, help="episodes per run")
-    parser.add_argument("--max-steps", type=int, default=defaults.max_steps, help="episode cap")
+    seeds, first, episodes, cap = (count(1, MAX_SEEDS), seed(), count(1, MAX_EPISODES),
+                                   count(1, MAX_STEPS))
+    parser.add_argument("--seeds", type=seeds, default=defaults.seeds,
+                        help=with_bounds("number of seeds", seeds))
+    parser.add_argument("--seed", type=first, default=defaults.seed,
+                        help=with_bounds("first seed", first))
+    parser.add_argument("--episodes", type=episodes, default=defaults.episodes,
+                        help=with_bounds("episodes per run", episodes))
+    parser.add_argument("--max-steps", type=cap, default=defaults.max_steps,
+                        help=with_bounds("episode cap", cap))
 
 
 def run(args) -> int:

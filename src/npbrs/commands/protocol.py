@@ -4,21 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from npbrs.experiments.protocol import Config
+from npbrs.commands.arguments import CommaSeparated, count, number, seed, with_bounds
+from npbrs.experiments.protocol import MAX_Q_INITS, MAX_TASKS, Q_INIT_MAX, Config
 from npbrs.experiments.protocol import run as run_experiment
+from npbrs.limits import MAX_EPISODES, MAX_SEEDS
 
 HELP = ("q_init x learner on the curriculum's target task: Q-learning, ideal options, and "
         "optionally a saved library")
-
-
-def _grid(text: str) -> tuple[float, ...]:
-    import argparse
-
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers such as 0,-9.9,-10, got {text!r}") from None
 
 
 def add_arguments(parser):
@@ -28,18 +20,21 @@ def add_arguments(parser):
                         help="a saved option library to compare too (e.g. a curriculum run's "
                              "DIR/library)")
     parser.add_argument("--task", action="append", dest="tasks", metavar="TASK",
-                        help="a curriculum task, repeatable, in order; the last is the target "
-                             "(default: tasks 1-8)")
-    parser.add_argument("--q-init", type=_grid, default=defaults.q_inits, dest="q_inits",
+                        help=f"a curriculum task, repeatable up to {MAX_TASKS} times, in "
+                             "order; the last is the target (default: tasks 1-8)")
+    grid = CommaSeparated(number(-Q_INIT_MAX, Q_INIT_MAX), MAX_Q_INITS)
+    seeds, first, episodes = count(1, MAX_SEEDS), seed(), count(2, MAX_EPISODES)
+    parser.add_argument("--q-init", type=grid, default=defaults.q_inits, dest="q_inits",
                         metavar="Q,Q,...",
-                        help="the q_init grid (default: "
-                             f"{','.join(f'{q:g}' for q in defaults.q_inits)})")
-    parser.add_argument("--seeds", type=int, default=defaults.seeds,
-                        help="learner seeds (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=defaults.seed,
-                        help="first seed (default %(default)s)")
-    parser.add_argument("--episodes", type=int, default=defaults.episodes,
-                        help="episodes per run (default %(default)s)")
+                        help=with_bounds("the q_init grid (default: "
+                                         f"{','.join(f'{q:g}' for q in defaults.q_inits)})",
+                                         grid))
+    parser.add_argument("--seeds", type=seeds, default=defaults.seeds,
+                        help=with_bounds("learner seeds (default %(default)s)", seeds))
+    parser.add_argument("--seed", type=first, default=defaults.seed,
+                        help=with_bounds("first seed (default %(default)s)", first))
+    parser.add_argument("--episodes", type=episodes, default=defaults.episodes,
+                        help=with_bounds("episodes per run (default %(default)s)", episodes))
     parser.add_argument("--password", default=defaults.password,
                         help="code-game password (default %(default)s)")
     parser.add_argument("--all-tasks", action="store_true",

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from npbrs.commands.arguments import count, seed, with_bounds
 from npbrs.experiments.reward_recovery import ENVS, Config
 from npbrs.experiments.reward_recovery import run as run_experiment
+from npbrs.limits import MAX_DEMOS
 
 HELP = "experiment 4.2: recover the goal reward with Linear IRL and MaxEnt IRL"
 
@@ -15,12 +17,13 @@ def add_arguments(parser):
         help=f"environment, one of {', '.join(ENVS)} (default {defaults.env})",
     )  # fmt: skip
     parser.add_argument("--out", required=True, help="output folder for figures and results.json")
+    first, demonstrations = seed(), count(1, MAX_DEMOS)
+    parser.add_argument("--seed", type=first, default=defaults.seed,
+                        help=with_bounds("seed of the demonstrations", first))
     parser.add_argument(
-        "--seed", type=int, default=defaults.seed, help="seed of the demonstrations"
-    )
-    parser.add_argument(
-        "--demonstrations", type=int, default=defaults.demonstrations,
-        help=f"number of MaxEnt demonstrations (default {defaults.demonstrations})",
+        "--demonstrations", type=demonstrations, default=defaults.demonstrations,
+        help=with_bounds(f"number of MaxEnt demonstrations (default {defaults.demonstrations})",
+                         demonstrations),
     )  # fmt: skip
 
 

@@ -9,54 +9,68 @@ import jax.numpy as jnp
 import numpy as np
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
+from npbrs.bphmm.footprint import check_footprint, segment_footprint
 from npbrs.bphmm.segment import SegmentationResult, segment
-from npbrs.bphmm.state import MOVES, NPBRSConfig
+from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
+from npbrs.commands.arguments import count, number, seed, with_bounds
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
 from npbrs.diagnostics import convergence_report, loo_summary, plot_change_points, plot_traces
+from npbrs.diagnostics.plots import default_title
 from npbrs.envs import DOMAINS, free_running_mdp, make_domain
 from npbrs.errors import InputError
-from npbrs.io import atomic_write_json, prepare_out_dir, run_metadata, to_jsonable
+from npbrs.folders import output_folder
+from npbrs.io import atomic_write_json, run_metadata, say, to_jsonable
+from npbrs.limits import MAX_CHAINS, MAX_SKILLS, MAX_SWEEPS
 from npbrs.rl.trajectories import concatenate_trajectories
+from npbrs.signals import acknowledge
 
 HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ diagnostics)"
+
+#: Demonstrated steps from which the setup before the first sweep takes minutes (10**5
+#: one-step trajectories: about 45 s of fits and 80 s of compilation), so it is announced.
+LONG_SETUP_STEPS = 10**5
 
 
 def add_arguments(parser):
     parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (.json or .npz)")
     parser.add_argument("--env", required=True, choices=list(DOMAINS))
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--chains", type=int, default=4)
-    parser.add_argument("--samples", type=int, default=200, help="sweeps kept per chain")
-    parser.add_argument("--warmup", type=int, default=100, help="sweeps discarded per chain")
-    parser.add_argument("--max-skills", type=int, default=NPBRSConfig().max_skills,
-                        help="K_max, the number of skill slots")
-    parser.add_argument("--max-skills-limit", type=int, default=None,
-                        help="how far K_max may grow when births find every slot in use late in "
-                             "the warmup (default 4 x --max-skills)")
-    parser.add_argument("--until-rhat", type=float, default=None, metavar="R",
-                        help="run-until-converged: after --warmup, blocks of sweeps until "
-                             "R-hat of the log joint and of K+ are <= R (in (1, 2]) and both "
-                             "bulk ESS >= 100 on the last half of the sweeps, or --max-sweeps")
-    parser.add_argument("--max-sweeps", type=int, default=None,
-                        help="cap on sweeps per chain with --until-rhat (default 10 x "
-                             "(--warmup + --samples))")
-    parser.add_argument("--split-merge", type=int, default=0, metavar="N",
-                        help="split-or-merge proposals per sweep (default 0: off; about 4 "
-                             "converged the paper protocol faster, see docs/decisions.md)")
-    parser.add_argument("--seed", type=int, default=0)
+    chains, skills, first = count(1, MAX_CHAINS), count(1, MAX_SKILLS), seed()
+    samples, warmup, sweeps = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS), count(1, MAX_SWEEPS)
+    rhat, split_merge = number(1.0, 2.0, low_open=True), count(0, MAX_SPLIT_MERGE)
+    parser.add_argument("--chains", type=chains, default=4,
+                        help=with_bounds("chains (default %(default)s)", chains))
+    parser.add_argument("--samples", type=samples, default=200,
+                        help=with_bounds("sweeps kept per chain", samples))
+    parser.add_argument("--warmup", type=warmup, default=100,
+                        help=with_bounds("sweeps discarded per chain", warmup))
+    parser.add_argument("--max-skills", type=skills, default=NPBRSConfig().max_skills,
+                        help=with_bounds("K_max, the number of skill slots", skills))
+    parser.add_argument("--max-skills-limit", type=skills, default=None,
+                        help=with_bounds("how far K_max may grow when births find every slot "
+                                         "in use late in the warmup (default 4 x --max-skills)",
+                                         skills))
+    parser.add_argument("--until-rhat", type=rhat, default=None, metavar="R",
+                        help=with_bounds("run-until-converged: after --warmup, blocks of sweeps "
+                                         "until R-hat of the log joint and of K+ are <= R and "
+                                         "both bulk ESS >= 100 on the last half of the sweeps, "
+                                         "or --max-sweeps", rhat))
+    parser.add_argument("--max-sweeps", type=sweeps, default=None,
+                        help=with_bounds("cap on sweeps per chain with --until-rhat (default "
+                                         "10 x (--warmup + --samples))", sweeps))
+    parser.add_argument("--split-merge", type=split_merge, default=0, metavar="N",
+                        help=with_bounds("split-or-merge proposals per sweep (default 0: off; "
+                                         "about 4 converged the paper protocol faster, see "
+                                         "docs/decisions.md)", split_merge))
+    parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
     parser.add_argument("--previous", metavar="DIR",
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
 
 
 def run(args) -> int:
     started = time.perf_counter()
-    for name in ("chains", "samples", "max_skills"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name.replace('_', '-')} must be a positive integer")
     if args.max_skills_limit is not None and args.max_skills_limit < args.max_skills:
         raise InputError("--max-skills-limit must be at least --max-skills")
-    if args.warmup < 0:
-        raise InputError("--warmup must be non-negative")
     if args.max_sweeps is not None and args.until_rhat is None:
         raise InputError("--max-sweeps caps --until-rhat sampling: give --until-rhat too")
     if args.until_rhat is not None and args.max_sweeps is None:
@@ -76,16 +90,27 @@ def run(args) -> int:
         previous_trajectories = load_demonstrations(Path(args.previous) / "demonstrations.npz",
                                                     domain).trajectories
         config = previous.config
-    out = prepare_out_dir(args.out)
-    result = segment(
-        demos.trajectories, free_running_mdp(domain), jnp.asarray(domain.features), config,
-        previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
-        num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
-        reference_modes=demos.true_z, progress_bar=True, domain=description,
-        max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
-        max_sweeps=args.max_sweeps,
-    )  # fmt: skip
-    write_outputs(out, result, demos, previous_trajectories, args, time.perf_counter() - started)
+    parts = [demos.trajectories] + ([] if previous is None else [previous_trajectories])
+    _check_memory(args, config, parts)
+    steps = sum(int(p.lengths.sum()) for p in parts)
+    say(steps >= LONG_SETUP_STEPS,
+        f"NPBRS on {steps} steps: fitting the birth pool and the starting skill, then "
+        "compiling the sweep (minutes on data this large)")
+    # The result set replaces --out as a unit: old results until the new ones are complete.
+    with output_folder(args.out, command="segment") as staging:
+        result = segment(
+            demos.trajectories, free_running_mdp(domain), jnp.asarray(domain.features), config,
+            previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
+            num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
+            reference_modes=demos.true_z, progress_bar=True, domain=description,
+            max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
+            max_sweeps=args.max_sweeps,
+        )  # fmt: skip
+        if result.run["interrupted"]:
+            acknowledge()  # the draws so far are the result: write them
+        write_outputs(staging, result, demos, previous_trajectories, args,
+                      time.perf_counter() - started)
+    out = Path(args.out)
     done = (f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, "
             "posterior.nc, traces.png, change_points.png")
     if result.run["interrupted"]:
@@ -93,6 +118,19 @@ def run(args) -> int:
                 f"chain; {done}")
     print(done)
     return 0
+
+
+def _check_memory(args, config: NPBRSConfig, parts) -> None:
+    """Refuse a run whose estimated peak memory (`npbrs.bphmm.footprint`) exceeds what the
+    machine has, before any work: K_max may grow to the limit, and run-until-converged
+    holds every sweep after the warmup."""
+    limit = args.max_skills_limit or 4 * config.max_skills
+    draws = args.samples if args.until_rhat is None else args.max_sweeps - args.warmup
+    need = segment_footprint(sum(p.num_trajectories for p in parts),
+                             max(p.max_length for p in parts), limit, args.chains, draws)
+    check_footprint(need, f"--chains, --{'samples' if args.until_rhat is None else 'max-sweeps'}"
+                          f", --max-skills-limit (K_max may grow to {limit}) or the "
+                          "demonstrations")
 
 
 def _arguments(args) -> dict:
@@ -126,7 +164,9 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         trajectories = concatenate_trajectories([previous_trajectories, demos.trajectories])
     save_demonstrations(out / "demonstrations.npz",
                         Demonstrations(demos.env, demos.env_params, trajectories))
-    plot_traces(idata, out / "traces.png")
+    # titled by the folder the user named (``out`` is its staging folder)
+    plot_traces(idata, out / "traces.png",
+                title=default_title(idata, Path(args.out) / "traces.png"))
     plot_change_points(result, out / "change_points.png")
     history = result.run["max_skills_history"]
     if len(history) > 1:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from npbrs.commands.arguments import count, with_bounds
 from npbrs.envs import DOMAINS, make_domain
 from npbrs.errors import InputError
-from npbrs.io import prepare_out_dir
+from npbrs.limits import MAX_OPTION_STEPS
 from npbrs.skills import OptionLibrary
 
 HELP = ("draw a saved option library: initiation sets shaded, termination probability as "
@@ -22,9 +23,10 @@ def add_arguments(parser):
     parser.add_argument("--env", required=True, choices=list(DOMAINS),
                         help="the domain the library was built on")
     parser.add_argument("--out", required=True, help="figure file (.png, .pdf or .svg)")
-    parser.add_argument("--max-option-steps", type=int, default=100,
-                        help="an option's arrows cover the states it acts in within this "
-                             "many steps (default %(default)s)")
+    steps = count(1, MAX_OPTION_STEPS)
+    parser.add_argument("--max-option-steps", type=steps, default=100,
+                        help=with_bounds("an option's arrows cover the states it acts in within "
+                                         "this many steps (default %(default)s)", steps))
 
 
 def run(args) -> int:
@@ -33,9 +35,6 @@ def run(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in FORMATS:
         raise InputError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
-    if args.max_option_steps < 1:
-        raise InputError(f"--max-option-steps must be a positive integer, got "
-                         f"{args.max_option_steps}")
     library = OptionLibrary.load(args.library)
     params = dict(library.domain.get("params", {})) if library.domain else {}
     if library.domain and library.domain.get("env") != args.env:
@@ -43,11 +42,11 @@ def run(args) -> int:
                          f"not on --env {args.env}")
     try:
         domain = make_domain(args.env, **params)
-    except TypeError:
-        raise InputError(f"{args.library}: its domain parameters {params} do not fit "
-                         f"{args.env}") from None
+    except InputError as err:
+        raise InputError(f"{args.library}: its domain parameters do not fit {args.env} "
+                         f"({err})") from None
     library.check(domain.num_states, domain.num_actions)
-    prepare_out_dir(out.parent if str(out.parent) else ".")
+    out.parent.mkdir(parents=True, exist_ok=True)  # the figure itself is written atomically
     count = f"{library.num_options} option{'' if library.num_options == 1 else 's'}"
     plot_library(library, domain, out, args.max_option_steps, title=f"{count} ({args.env})")
     print(f"wrote {out} ({count})")

@@ -6,32 +6,37 @@ import jax
 import numpy as np
 
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
+from npbrs.commands.arguments import count, number, probability, seed, with_bounds
 from npbrs.demos import Demonstrations, save_demonstrations
 from npbrs.envs import DOMAINS, free_running_mdp, make_domain
 from npbrs.errors import InputError
+from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TOTAL_STEPS, MAX_TRAJECTORIES
 
 HELP = "write synthetic demonstrations of K skills with the true segmentation (JSON or .npz)"
 
 
 def add_arguments(parser):
+    skills, trajectories, length = (count(1, MAX_SKILLS), count(1, MAX_TRAJECTORIES),
+                                    count(1, MAX_LENGTH))
+    switch, reward, first = probability(), number(-1000.0, 1000.0), seed()
     parser.add_argument("--env", required=True, choices=list(DOMAINS))
-    parser.add_argument("--skills", type=int, default=3, help="number of expert skills K")
-    parser.add_argument("--trajectories", type=int, default=16, help="number of trajectories N")
-    parser.add_argument("--length", type=int, default=128, help="actions per trajectory T")
-    parser.add_argument("--switch-prob", type=float, default=0.02,
-                        help="probability per step of switching to another skill")
-    parser.add_argument("--reward", type=float, default=5.0,
-                        help="reward of each skill's goal state")
+    parser.add_argument("--skills", type=skills, default=3,
+                        help=with_bounds("number of expert skills K, at most the states", skills))
+    parser.add_argument("--trajectories", type=trajectories, default=16,
+                        help=with_bounds("number of trajectories N", trajectories))
+    parser.add_argument("--length", type=length, default=128,
+                        help=with_bounds(f"actions per trajectory T (N x T at most "
+                                         f"{MAX_TOTAL_STEPS:,})", length))
+    parser.add_argument("--switch-prob", type=switch, default=0.02,
+                        help=with_bounds("probability per step of switching to another skill",
+                                         switch))
+    parser.add_argument("--reward", type=reward, default=5.0,
+                        help=with_bounds("reward of each skill's goal state", reward))
     parser.add_argument("--out", required=True, help="output file (.json or .npz)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
 
 
 def run(args) -> int:
-    for name in ("skills", "trajectories", "length"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name} must be a positive integer, got {getattr(args, name)}")
-    if not 0.0 <= args.switch_prob <= 1.0:
-        raise InputError(f"--switch-prob must lie in [0, 1], got {args.switch_prob}")
     if not str(args.out).endswith((".json", ".npz")):
         raise InputError(f"--out must end in .json or .npz, got {args.out!r}")
     domain = make_domain(args.env)

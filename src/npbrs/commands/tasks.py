@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from npbrs.commands.arguments import count, with_bounds
 from npbrs.envs import CURRICULUM, curriculum_task, make_code_game_world, make_mdp
 from npbrs.envs.codegame import check_password
 from npbrs.rl import optimal_steps
@@ -15,10 +16,9 @@ def add_arguments(parser):
     parser.add_argument(
         "--password", default="ABC", help="code-game password, a permutation of ABC"
     )
-    parser.add_argument(
-        "--task", type=int, action="append", metavar="N",
-        help=f"only task N ({min(CURRICULUM)}-{max(CURRICULUM)}); repeatable",
-    )  # fmt: skip
+    task = count(min(CURRICULUM), max(CURRICULUM))
+    parser.add_argument("--task", type=task, action="append", metavar="N",
+                        help=with_bounds("only task N, repeatable", task))
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 

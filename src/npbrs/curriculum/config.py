@@ -28,32 +28,63 @@ from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError, check_choice
+from npbrs.limits import (
+    MAX_CHAINS,
+    MAX_EPISODES,
+    MAX_OPTION_STEPS,
+    MAX_SEEDS,
+    MAX_SKILLS,
+    MAX_STEPS,
+    SEED_MAX,
+    check_int,
+)
 from npbrs.rl import LearnerConfig
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills import OptionsConfig
 
-__all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "preset", "resolve_task",
+__all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "resolve_task",
            "config_differences"]
 
 #: The code-game-world curriculum of Appendix C.1, in order.
 DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
 
 
-def _positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise InputError(f"{name} must be a positive integer, got {value!r}")
-    return value
+#: (smallest, largest) of every count of `CurriculumConfig`: the bounds the command line and
+#: the other experiments share (`npbrs.limits`), tighter where a curriculum multiplies them
+#: (it keeps every task's demonstrations, per chain and draw). With the other fields at the
+#: presets', a run stays within the memory of a 24 GB machine; nothing is run or written
+#: outside them.
+BOUNDS: dict[str, tuple[int, int]] = {
+    "seed": (0, SEED_MAX),
+    "seeds": (1, MAX_SEEDS),  # curves, Q-tables and bootstrap resamples grow with it
+    "episodes": (2, MAX_EPISODES),  # two at least: an area under a curve
+    "max_steps": (1, MAX_STEPS),  # demonstrations are 2 x demos rollouts of max_steps
+    "max_option_steps": (1, MAX_OPTION_STEPS),
+    "teacher_episodes": (1, MAX_EPISODES),
+    "demos": (1, 5_000),  # NPBRS keeps every task's demonstrations, per chain and draw
+    "demo_tie_decimals": (0, 15),  # float64 has no more decimals
+    "chains": (1, MAX_CHAINS),
+    "warmup": (0, 10_000),
+    "samples": (1, 10_000),  # NPBRS keeps every sample's modes
+    "max_sweeps": (1, 10_000),
+    "max_skills": (1, MAX_SKILLS),
+    "split_merge": (0, 1000),
+    "window": (1, MAX_EPISODES),
+    "first_episodes": (1, MAX_EPISODES),
+    "last_episodes": (1, MAX_EPISODES),
+    "num_resamples": (1, 100_000),  # a [resamples, seeds] array per metric
+}
 
 
-def _non_negative_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise InputError(f"{name} must be a non-negative integer, got {value!r}")
-    return value
+def _count(value, name: str) -> int:
+    return check_int(name, value, *BOUNDS[name])
 
 
 @dataclass(frozen=True)
 class CurriculumConfig:
     """Settings of one curriculum run (defaults: the ``quick`` preset's protocol).
+
+    Every count is an integer within its `BOUNDS`, checked here, before any work.
 
     Attributes:
         tasks: the curriculum, task names in order (see the module docstring); the last
@@ -156,25 +187,16 @@ class CurriculumConfig:
         object.__setattr__(self, "tasks", tasks)
         check_choice("env", self.env, DOMAINS)
         object.__setattr__(self, "password", check_password(self.password))
-        for name in ("seeds", "episodes", "max_steps", "max_option_steps", "teacher_episodes",
-                     "demos", "chains", "samples", "max_skills", "window", "first_episodes",
-                     "last_episodes", "num_resamples"):
-            _positive_int(getattr(self, name), name)
-        for name in ("seed", "warmup", "split_merge"):
-            _non_negative_int(getattr(self, name), name)
-        _positive_int(self.max_sweeps, "max_sweeps")
+        for name in BOUNDS:  # before any work, and before anything is written
+            if name != "demo_tie_decimals" or self.demo_tie_decimals is not None:
+                _count(getattr(self, name), name)
         check_convergence_settings(self.until_rhat, None if self.until_rhat is None
                                    else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
                                    self.chains)
-        if self.episodes < 2:
-            raise InputError(f"episodes must be at least 2 (an area under a curve), got "
-                             f"{self.episodes}")
         for name in ("window", "first_episodes", "last_episodes"):
             if getattr(self, name) > self.episodes:
                 raise InputError(f"{name} ({getattr(self, name)}) cannot exceed episodes "
                                  f"({self.episodes})")
-        if self.demo_tie_decimals is not None:
-            _non_negative_int(self.demo_tie_decimals, "demo_tie_decimals")
         check_choice("reward_features", self.reward_features, FEATURE_MAPS)
         check_choice("learner", self.learner, LEARNERS)
         if not isinstance(self.options, OptionsConfig):

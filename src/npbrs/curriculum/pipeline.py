@@ -63,16 +63,17 @@ from npbrs.envs.features import reward_features
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
 from npbrs.executors import Executor, SerialExecutor
+from npbrs.folders import claim
 from npbrs.io import (
     atomic_save_npz,
     atomic_write_json,
-    prepare_out_dir,
     run_metadata,
     say,
     to_jsonable,
 )
 from npbrs.rl import optimal_steps, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
+from npbrs.signals import raise_if_interrupted
 from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
 
 __all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum",
@@ -212,7 +213,10 @@ class Curriculum:
         self.domain: Domain = config.make_domain()
         self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
         self.tasks = [self._task(name) for name in config.tasks]
-        self.out = prepare_out_dir(out_dir)
+        self.out = Path(out_dir)
+        if self.out.exists() and not self.out.is_dir():
+            raise InputError(f"--out {str(out_dir)!r} exists and is not a directory")
+        # created by the checkpoints once they accept the run (not on a refused --resume)
         self.checkpoints = Checkpoints(self.out / "checkpoints", to_jsonable(config), resume)
         self.skills_mdp = free_running_mdp(self.domain)
         self.features = jnp.asarray(reward_features(self.domain, config.reward_features))
@@ -234,6 +238,7 @@ class Curriculum:
 
     def _phase(self, index: int, phase: str, writer, what: str):
         """(folder, data) of a phase: from its checkpoint if finished, else run and save."""
+        raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was swallowed stops here
         key = f"{task_key(index)}/{phase}"
         label = f"[task {index + 1}/{len(self.tasks)} {self.tasks[index].name}] {phase}"
         if self.checkpoints.done(key):
@@ -278,6 +283,7 @@ class Curriculum:
         pending = [r for r in requests
                    if not self.checkpoints.done(f"{task_key(index)}/{r.key}")]
         if pending and not isinstance(self.executor, SerialExecutor):
+            raise_if_interrupted()  # a batch runs before its phases' own checks
             computed = self._run_batch(index, pending)
         return {r.key: self._learn_phase(index, r, computed.get(r.key)) for r in requests}
 
@@ -550,6 +556,7 @@ class Curriculum:
             reduction = {"task": self.tasks[last].name, **reduction}
         sensitivity = self._sensitivity(last, library, final) if config.sensitivity else None
 
+        raise_if_interrupted()
         self._write_outputs(all_curves, libraries, segmentations)
         results = {
             **run_metadata(config, config.seed, time.perf_counter() - started),
@@ -644,9 +651,12 @@ def run(config: CurriculumConfig, out_dir, *, resume: bool = False,
 
     ``resume=True`` continues a run in ``out_dir`` made with the same config, skipping its
     finished phases (an `InputError` names the fields that differ otherwise). Ctrl-C
-    (``KeyboardInterrupt``) propagates; the phases finished so far stay checkpointed.
+    (``KeyboardInterrupt``) propagates; the phases finished so far stay checkpointed. Under
+    `npbrs.signals.handle_signals`, a signal whose ``KeyboardInterrupt`` was lost stops the
+    run at the next phase boundary, and no phase is committed after it.
     ``executor`` (`npbrs.executors.make_executor`; default serial, in this process) runs
     the learning arms' seeds; the results do not depend on it.
     """
-    return Curriculum(config, out_dir, resume=resume, progress=progress,
-                      executor=executor).run()
+    with claim(out_dir):  # one writer per folder (`npbrs.folders`)
+        return Curriculum(config, out_dir, resume=resume, progress=progress,
+                          executor=executor).run()

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from npbrs.envs.codegame import make_code_game_world
-from npbrs.envs.gridworld import make_four_rooms, make_grid_world
+import inspect
+import numbers
+
+from npbrs.envs.codegame import check_password, make_code_game_world
+from npbrs.envs.gridworld import _check_slip, make_four_rooms, make_grid_world
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 
-__all__ = ["DOMAINS", "make_domain"]
+__all__ = ["DOMAINS", "check_env_params", "make_domain"]
 
 DOMAINS = {
     "grid-world": make_grid_world,
@@ -16,10 +19,42 @@ DOMAINS = {
 }
 
 
-def make_domain(name: str, **params) -> Domain:
-    """Build a domain by name with its constructor arguments (``password``, ``slip``)."""
+def _slip(value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputError(f"slip must be a number in [0, 1], got {value!r}")
+    return _check_slip(value)
+
+
+def _password(value) -> str:
+    if not isinstance(value, str):
+        raise InputError(f"password must be a string (a permutation of 'ABC'), got {value!r}")
+    return check_password(value)
+
+
+#: Every constructor argument's check: its type (a file may hold anything), then its range.
+_CHECKS = {"slip": _slip, "password": _password}
+
+
+def check_env_params(name: str, params) -> dict:
+    """``params`` checked as `make_domain` takes them: a dict of the constructor arguments of
+    env ``name``, each of its type and range (a ``password`` given to an env without one is
+    dropped, as a code-game-world description carries it). Raises `InputError`."""
     if name not in DOMAINS:
         raise InputError(f"unknown env {name!r}; valid: {', '.join(DOMAINS)}")
-    if "password" in params and name != "code-game-world":
-        params = {k: v for k, v in params.items() if k != "password"}
+    if not isinstance(params, dict):
+        raise InputError(f"env parameters must be a dict, got {params!r}")
+    accepted = inspect.signature(DOMAINS[name]).parameters
+    checked = {}
+    for key, value in params.items():
+        if key == "password" and key not in accepted:
+            continue
+        if key not in accepted:
+            raise InputError(f"unknown parameter {key!r} of {name}; valid: {', '.join(accepted)}")
+        checked[key] = _CHECKS[key](value)
+    return checked
+
+
+def make_domain(name: str, **params) -> Domain:
+    """Build a domain by name with its constructor arguments (``password``, ``slip``)."""
+    params = check_env_params(name, params)
     return DOMAINS[name](**params)

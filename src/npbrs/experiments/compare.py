@@ -52,6 +52,7 @@ from npbrs.envs.features import FEATURE_MAPS
 from npbrs.errors import InputError, check_choice
 from npbrs.io import say
 from npbrs.irl.maxent import SoftVIConfig
+from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SKILLS, MAX_SWEEPS, check_int, check_seeds
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
@@ -82,6 +83,8 @@ _CHOICES = {"reward_update": "one of " + ", ".join(REWARD_UPDATES),
             "birth_proposal": "one of prior, data",
             "reward_features": "one of " + ", ".join(FEATURE_MAPS)}
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+#: Settings of one comparison at most (each runs --seeds times).
+MAX_SETTINGS = 100
 
 
 def _field_types(cls) -> dict:
@@ -151,13 +154,14 @@ class Setting:
         _check_name(self.name)
         check_choice(f"--setting {self.name}: reward_features", self.reward_features,
                      FEATURE_MAPS)
-        for key in ("chains", "samples"):
-            if getattr(self, key) < 1:
-                raise InputError(f"--setting {self.name}: {key} must be a positive integer, "
-                                 f"got {getattr(self, key)}")
-        if self.warmup < 0:
-            raise InputError(f"--setting {self.name}: warmup must be non-negative, got "
-                             f"{self.warmup}")
+        try:
+            check_int("chains", self.chains, 1, MAX_CHAINS)
+            check_int("samples", self.samples, 1, MAX_SWEEPS)
+            check_int("warmup", self.warmup, 0, MAX_SWEEPS)
+            if self.max_skills_limit is not None:
+                check_int("max_skills_limit", self.max_skills_limit, 1, MAX_SKILLS)
+        except InputError as err:
+            raise InputError(f"--setting {self.name}: {err}") from None
         limit = self.max_skills_limit
         if limit is not None and limit < self.config.max_skills:
             raise InputError(f"--setting {self.name}: max_skills_limit ({limit}) must be at "
@@ -496,15 +500,18 @@ class ComparisonResult:
         return Path(path)
 
     def write(self, out_dir) -> list[Path]:
-        """``comparison.md``, ``.csv``, ``.json`` and ``.png`` in ``out_dir`` (atomically)."""
-        from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir
+        """``comparison.md``, ``.csv``, ``.json`` and ``.png`` in ``out_dir``, written as a
+        unit (`npbrs.folders.output_folder`)."""
+        from npbrs.folders import output_folder
+        from npbrs.io import atomic_write_json, atomic_write_text
 
-        out = prepare_out_dir(out_dir)
-        paths = [atomic_write_text(out / "comparison.md", self.to_markdown()),
-                 atomic_write_text(out / "comparison.csv", self.to_csv()),
-                 atomic_write_json(out / "comparison.json", self.to_json())]
-        paths.append(self.plot(out / "comparison.png"))
-        return paths
+        names = ["comparison.md", "comparison.csv", "comparison.json", "comparison.png"]
+        with output_folder(out_dir, command="compare") as out:
+            atomic_write_text(out / names[0], self.to_markdown())
+            atomic_write_text(out / names[1], self.to_csv())
+            atomic_write_json(out / names[2], self.to_json())
+            self.plot(out / names[3])
+        return [Path(out_dir) / name for name in names]
 
 
 def check_run(settings: list[Setting], seeds, seed) -> None:
@@ -516,10 +523,10 @@ def check_run(settings: list[Setting], seeds, seed) -> None:
     if repeated:
         raise InputError(f"setting names must be distinct; {', '.join(repeated)} is given "
                          "more than once")
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise InputError(f"--seeds must be a positive integer, got {seeds!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {seed!r}")
+    if len(settings) > MAX_SETTINGS:
+        raise InputError(f"at most {MAX_SETTINGS} settings, got {len(settings)}")
+    check_int("--seeds", seeds, 1, MAX_SEEDS)
+    check_seeds(seeds, seed)
 
 
 def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executor=None,

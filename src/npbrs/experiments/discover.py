@@ -54,7 +54,20 @@ from npbrs.envs import (
 )
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
-from npbrs.io import atomic_savefig, atomic_write_json, prepare_out_dir, run_metadata
+from npbrs.folders import output_folder
+from npbrs.io import atomic_savefig, atomic_write_json, run_metadata
+from npbrs.limits import (
+    MAX_CHAINS,
+    MAX_DEMOS,
+    MAX_EPISODES,
+    MAX_OPTION_STEPS,
+    MAX_SEEDS,
+    MAX_SKILLS,
+    MAX_STEPS,
+    MAX_SWEEPS,
+    check_int,
+    check_seeds,
+)
 from npbrs.rl import LearnerConfig, optimal_steps, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 from npbrs.skills import (
@@ -118,14 +131,15 @@ class Config:
     figure_trajectories: int = 2
 
     def __post_init__(self):
-        for name in ("seeds", "demos", "learn_episodes", "chains", "samples", "max_skills",
-                     "episodes", "first_episodes", "max_steps", "max_option_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or int(value) < 1:
-                raise InputError(f"{name} must be a positive integer, got {value}")
-        for name in ("seed", "warmup", "figure_trajectories"):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"{name} must be non-negative, got {getattr(self, name)}")
+        counts = {"seeds": MAX_SEEDS, "demos": MAX_DEMOS, "learn_episodes": MAX_EPISODES,
+                  "chains": MAX_CHAINS, "samples": MAX_SWEEPS, "max_skills": MAX_SKILLS,
+                  "episodes": MAX_EPISODES, "first_episodes": MAX_EPISODES,
+                  "max_steps": MAX_STEPS, "max_option_steps": MAX_OPTION_STEPS}
+        for name, high in counts.items():
+            check_int(name, getattr(self, name), 1, high)
+        check_int("warmup", self.warmup, 0, MAX_SWEEPS)
+        check_int("figure_trajectories", self.figure_trajectories, 0, MAX_DEMOS)
+        check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1
         if self.first_episodes > self.episodes:
             raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed episodes "
                              f"({self.episodes})")
@@ -270,7 +284,11 @@ def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> d
 
 def run(config: Config, out_dir, progress: bool = False) -> dict:
     """Run experiment 4.4, write figures, the libraries and ``results.json``; return results."""
-    out = prepare_out_dir(out_dir)
+    with output_folder(out_dir, command="discover") as out:
+        return _run(config, out, progress)
+
+
+def _run(config: Config, out: Path, progress: bool = False) -> dict:
     started = time.perf_counter()
     domain = make_four_rooms()
     description = {"env": domain.name, "params": dict(domain.params)}

@@ -16,8 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from npbrs.envs import HALLWAYS, StateSet, Task, make_four_rooms, make_mdp
-from npbrs.errors import InputError
-from npbrs.io import atomic_savefig, atomic_write_json, prepare_out_dir, run_metadata
+from npbrs.folders import output_folder
+from npbrs.io import atomic_savefig, atomic_write_json, run_metadata
+from npbrs.limits import (
+    MAX_EPISODES,
+    MAX_OPTION_STEPS,
+    MAX_SEEDS,
+    MAX_STEPS,
+    check_int,
+    check_seeds,
+)
 from npbrs.rl import LearnerConfig, hallway_options, optimal_steps, train_seeds
 
 __all__ = ["Config", "GOALS", "run"]
@@ -44,13 +52,12 @@ class Config:
     first_episodes: int = 10
 
     def __post_init__(self):
-        for name in ("seeds", "episodes", "max_steps", "first_episodes"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if self.seed < 0:
-            raise InputError(f"seed must be non-negative, got {self.seed}")
-        if self.first_episodes > self.episodes:
-            raise InputError("first_episodes cannot exceed episodes")
+        check_int("seeds", self.seeds, 1, MAX_SEEDS)
+        check_seeds(self.seeds, self.seed)
+        check_int("episodes", self.episodes, 1, MAX_EPISODES)
+        check_int("max_steps", self.max_steps, 1, MAX_STEPS)
+        check_int("max_option_steps", self.max_option_steps, 1, MAX_OPTION_STEPS)
+        check_int("first_episodes (at most episodes)", self.first_episodes, 1, self.episodes)
 
     def learner(self) -> LearnerConfig:
         return LearnerConfig(
@@ -70,7 +77,11 @@ def goal_task(name: str, max_steps: int) -> Task:
 
 def run(config: Config, out_dir, progress: bool = False) -> dict:
     """Run both arms on both goals, write figures and ``results.json``; return the results."""
-    out = prepare_out_dir(out_dir)
+    with output_folder(out_dir, command="hallway-options") as out:
+        return _run(config, out, progress)
+
+
+def _run(config: Config, out: Path, progress: bool = False) -> dict:
     started = time.perf_counter()
     domain = make_four_rooms()
     options = hallway_options(domain)

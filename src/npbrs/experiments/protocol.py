@@ -22,7 +22,6 @@ reduction against Q-learning under the same q_init are written to ``protocol.jso
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -32,13 +31,20 @@ from npbrs.curriculum.config import DEFAULT_TASKS, CurriculumConfig, resolve_tas
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, time_to_threshold
 from npbrs.envs import free_running_mdp, make_mdp
 from npbrs.errors import InputError
-from npbrs.io import atomic_write_json, atomic_write_text, prepare_out_dir, run_metadata, say
+from npbrs.folders import output_folder
+from npbrs.io import atomic_write_json, atomic_write_text, run_metadata, say
+from npbrs.limits import MAX_EPISODES, MAX_SEEDS, check_int, check_seeds
 from npbrs.rl import Options, optimal_steps, train_seeds, value_iteration
 from npbrs.skills import OptionLibrary, extend_initiation
 
 __all__ = ["Config", "ideal_options", "run"]
 
 LEARNERS = ("smdp", "intra-option")
+#: The q_init grid: at most MAX_Q_INITS values (each is a row of runs), |q_init| <= Q_INIT_MAX.
+MAX_Q_INITS = 20
+Q_INIT_MAX = 1e6
+#: Tasks at most (every earlier task is an ideal option of the last).
+MAX_TASKS = 100
 
 
 @dataclass(frozen=True)
@@ -64,13 +70,24 @@ class Config:
     all_tasks: bool = False
 
     def __post_init__(self):
-        q_inits = tuple(float(q) for q in self.q_inits)
-        if not q_inits or not all(math.isfinite(q) for q in q_inits):
-            raise InputError(f"q_inits must be finite numbers, got {self.q_inits!r}")
+        try:
+            q_inits = tuple(float(q) for q in self.q_inits)
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an int past float's
+            q_inits = None
+        if q_inits is None or not 1 <= len(q_inits) <= MAX_Q_INITS or not all(
+                abs(q) <= Q_INIT_MAX for q in q_inits):  # NaN fails too
+            raise InputError(f"q_inits must be 1 to {MAX_Q_INITS} finite numbers in "
+                             f"[-{Q_INIT_MAX:g}, {Q_INIT_MAX:g}], got {self.q_inits!r}")
         object.__setattr__(self, "q_inits", q_inits)
         if len(tuple(self.tasks)) < 2:
             raise InputError("tasks must name at least two tasks: earlier tasks give the "
                              "ideal options of the last one")
+        if len(tuple(self.tasks)) > MAX_TASKS:
+            raise InputError(f"tasks must name at most {MAX_TASKS} tasks, got "
+                             f"{len(tuple(self.tasks))}")
+        check_int("seeds", self.seeds, 1, MAX_SEEDS)
+        check_int("episodes", self.episodes, 2, MAX_EPISODES)
+        check_seeds(self.seeds, self.seed)
         curriculum = self.curriculum()  # validates seeds, episodes, password
         domain = curriculum.make_domain()
         for name in curriculum.tasks:
@@ -100,57 +117,57 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
     domain = curriculum.make_domain()
     library = None if config.library is None else OptionLibrary.load(
         config.library, num_states=domain.num_states, num_actions=domain.num_actions)
-    out = prepare_out_dir(out_dir)
-    mdps = [make_mdp(domain, resolve_task(domain, name, curriculum.max_steps),
-                     curriculum.max_steps) for name in curriculum.tasks]
-    target = mdps[-1]
-    threshold = threshold_steps(optimal_steps(target), curriculum.threshold_factor)
-    libraries = {"ideal": ideal_options(domain, mdps[:-1], curriculum.discount,
-                                        curriculum.max_option_steps)}
-    if library is not None:
-        libraries["library"] = library.options
-    seeds = [config.seed + i for i in range(config.seeds)]
+    with output_folder(out_dir, command="protocol") as out:
+        mdps = [make_mdp(domain, resolve_task(domain, name, curriculum.max_steps),
+                         curriculum.max_steps) for name in curriculum.tasks]
+        target = mdps[-1]
+        threshold = threshold_steps(optimal_steps(target), curriculum.threshold_factor)
+        libraries = {"ideal": ideal_options(domain, mdps[:-1], curriculum.discount,
+                                            curriculum.max_option_steps)}
+        if library is not None:
+            libraries["library"] = library.options
+        seeds = [config.seed + i for i in range(config.seeds)]
 
-    def ttt(steps, limit=threshold):
-        return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
-                                 window=curriculum.window, num_resamples=1000)
+        def ttt(steps, limit=threshold):
+            return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
+                                     window=curriculum.window, num_resamples=1000)
 
-    rows, target_baselines = [], {}
-    for q_init in config.q_inits:
-        baseline = np.asarray(train_seeds(seeds, target, None,
-                                          curriculum.learner_config(q_init=q_init)).steps)
-        base = target_baselines[q_init] = ttt(baseline)
-        rows.append(_row(q_init, "q_learning", "-", base, None))
-        say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
-        for name, options in libraries.items():
-            for learner in LEARNERS:
-                config_ = curriculum.learner_config(q_init=q_init, learner=learner)
-                steps = np.asarray(train_seeds(seeds, target, options, config_).steps)
-                reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
-                                                seed=config.seed, window=curriculum.window,
-                                                num_resamples=1000)
-                rows.append(_row(q_init, name, learner, ttt(steps), reduction))
-                say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
-    results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
-               "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
-    if config.all_tasks:
-        results["q_learning_per_task"] = {}
-        for i, (name, mdp) in enumerate(zip(curriculum.tasks, mdps, strict=True)):
-            limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
-            results["q_learning_per_task"][name] = {  # the target's baselines ran above
-                f"{q:g}": _summary(target_baselines[q] if i == len(mdps) - 1 else ttt(
-                    np.asarray(train_seeds(seeds, mdp, None,
-                                           curriculum.learner_config(q_init=q)).steps), limit))
-                for q in config.q_inits}
-            say(progress, f"Q-learning on {name} done")
-    results = {**run_metadata(config, config.seed, time.perf_counter() - started),
-               "learner_settings": {k: getattr(curriculum, k) for k in (
-                   "discount", "learning_rate", "epsilon", "max_steps", "max_option_steps",
-                   "threshold_factor", "window")},
-               "seeds": seeds, **results}
-    atomic_write_json(out / "protocol.json", results)
-    atomic_write_text(out / "protocol.md", _table(results))
-    return results
+        rows, target_baselines = [], {}
+        for q_init in config.q_inits:
+            baseline = np.asarray(train_seeds(seeds, target, None,
+                                              curriculum.learner_config(q_init=q_init)).steps)
+            base = target_baselines[q_init] = ttt(baseline)
+            rows.append(_row(q_init, "q_learning", "-", base, None))
+            say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
+            for name, options in libraries.items():
+                for learner in LEARNERS:
+                    config_ = curriculum.learner_config(q_init=q_init, learner=learner)
+                    steps = np.asarray(train_seeds(seeds, target, options, config_).steps)
+                    reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
+                                                    seed=config.seed, window=curriculum.window,
+                                                    num_resamples=1000)
+                    rows.append(_row(q_init, name, learner, ttt(steps), reduction))
+                    say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
+        results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
+                   "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
+        if config.all_tasks:
+            results["q_learning_per_task"] = {}
+            for i, (name, mdp) in enumerate(zip(curriculum.tasks, mdps, strict=True)):
+                limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
+                results["q_learning_per_task"][name] = {  # the target's baselines ran above
+                    f"{q:g}": _summary(target_baselines[q] if i == len(mdps) - 1 else ttt(
+                        np.asarray(train_seeds(seeds, mdp, None,
+                                               curriculum.learner_config(q_init=q)).steps), limit))
+                    for q in config.q_inits}
+                say(progress, f"Q-learning on {name} done")
+        results = {**run_metadata(config, config.seed, time.perf_counter() - started),
+                   "learner_settings": {k: getattr(curriculum, k) for k in (
+                       "discount", "learning_rate", "epsilon", "max_steps", "max_option_steps",
+                       "threshold_factor", "window")},
+                   "seeds": seeds, **results}
+        atomic_write_json(out / "protocol.json", results)
+        atomic_write_text(out / "protocol.md", _table(results))
+        return results
 
 
 def _summary(ttt: dict) -> dict:

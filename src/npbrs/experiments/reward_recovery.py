@@ -50,15 +50,16 @@ import numpy as np
 
 from npbrs.envs import HALLWAYS, StateSet, TabularMDP, Task, make_domain, make_mdp
 from npbrs.errors import InputError
+from npbrs.folders import output_folder
 from npbrs.io import (
     atomic_save_npz,
     atomic_savefig,
     atomic_write_json,
-    prepare_out_dir,
     run_metadata,
 )
 from npbrs.irl.linear import LinearIRLConfig, l1_penalty_threshold, linear_irl
 from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig, maxent_irl
+from npbrs.limits import MAX_DEMOS, MAX_STEPS, SEED_MAX, check_int
 from npbrs.rl import rollout, value_iteration
 
 __all__ = ["Config", "ENVS", "FIGURES", "run", "state_reward_mdp", "policy_agreement"]
@@ -131,12 +132,10 @@ class Config:
     def __post_init__(self):
         if self.env not in ENVS:
             raise InputError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
-        for name in ("demonstrations", "max_steps", "maxent_max_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or int(value) < 1:
-                raise InputError(f"{name} must be a positive integer, got {value}")
-        if isinstance(self.seed, bool) or int(self.seed) != self.seed or int(self.seed) < 0:
-            raise InputError(f"seed must be a non-negative integer, got {self.seed}")
+        check_int("demonstrations", self.demonstrations, 1, MAX_DEMOS)
+        check_int("max_steps", self.max_steps, 1, MAX_STEPS)
+        check_int("maxent_max_iterations", self.maxent_max_iterations, 1, 10**6)
+        check_int("seed", self.seed, 0, SEED_MAX)
         if not 0.0 <= float(self.planning_discount) < 1.0:
             raise InputError(f"planning_discount must lie in [0, 1), got {self.planning_discount}")
         if not 0.0 < float(self.linear_l1_fraction) < 1.0:
@@ -214,7 +213,11 @@ def policy_agreement(policy, true_q_values, terminal, tolerance: float = 1e-4) -
 
 def run(config: Config, out_dir) -> dict:
     """Run experiment 4.2 on ``config.env``; write figures, ``rewards.npz``, ``results.json``."""
-    out = prepare_out_dir(out_dir)
+    with output_folder(out_dir, command="reward-recovery") as out:
+        return _run(config, out)
+
+
+def _run(config: Config, out: Path) -> dict:
     started = time.perf_counter()
     domain = make_domain(config.env)
     if not domain.is_free(*config.goal):

@@ -97,8 +97,19 @@ class Trajectories(NamedTuple):
         return self
 
 
+def _check_int32(ids: np.ndarray, where: str) -> None:
+    """Raise `InputError` unless ``ids`` are integers that int32 holds (a cast would wrap
+    larger ones and truncate floats without a word)."""
+    if ids.dtype.kind not in "iu":
+        raise InputError(f"{where} must be integers, got dtype {ids.dtype}")
+    info = np.iinfo(np.int32)
+    if ids.min() < info.min or ids.max() > info.max:
+        raise InputError(f"{where} must fit in int32, got values {ids.min()}..{ids.max()}")
+
+
 def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Trajectories:
-    """Pad lists of per-trajectory arrays (states has one more entry than actions)."""
+    """Pad lists of per-trajectory arrays (states has one more entry than actions); ids must
+    be integers that fit in int32."""
     if len(states_list) == 0:
         raise InputError("no trajectories given")
     if len(states_list) != len(actions_list):
@@ -115,6 +126,8 @@ def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Tra
             )
         if len(a) == 0:
             raise InputError(f"trajectory {i} is empty; every trajectory needs an action")
+        for name, ids in (("states", s), ("actions", a)):
+            _check_int32(ids, f"trajectory {i}: {name}")
         lengths.append(len(a))
     n, t = len(lengths), max(lengths)
     states = np.zeros((n, t + 1), np.int32)
@@ -128,13 +141,10 @@ def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Tra
         actions[i, :k] = a
         if rewards_list is not None:
             rewards[i, :k] = rewards_list[i]
-    return Trajectories(
-        jnp.asarray(states),
-        jnp.asarray(actions),
-        jnp.asarray(rewards),
-        jnp.asarray(np.array(lengths, np.int32)),
-        jnp.asarray(decisions),
-    )
+    # device_put, not jnp.asarray: the same arrays, without a program compiled per shape
+    # (about 0.1 s each, five per new shape of demonstrations)
+    return Trajectories(*jax.device_put(
+        (states, actions, rewards, np.array(lengths, np.int32), decisions)))
 
 
 def concatenate_trajectories(parts) -> Trajectories:

@@ -37,6 +37,7 @@ import numpy as np
 
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version, to_jsonable
+from npbrs.loading import parse_json
 from npbrs.rl.options import Options
 
 __all__ = ["OptionLibrary", "SCHEMA_VERSION", "FORMAT", "JSON_NAME", "NPZ_NAME"]
@@ -260,11 +261,13 @@ _FIELDS = {
 def _read_meta(json_path: Path) -> dict:
     foreign = f"{json_path}: not an npbrs option library"
     try:
-        meta = json.loads(json_path.read_text(encoding="utf-8"))
+        meta = parse_json(json_path.read_text(encoding="utf-8"))
     except UnicodeDecodeError:
         raise InputError(f"{foreign} (not a text file)") from None
     except json.JSONDecodeError as err:
         raise InputError(f"{foreign} (not valid JSON, possibly truncated: {err})") from None
+    except (ValueError, RecursionError) as err:  # NaN or infinity, or nested too deeply
+        raise InputError(f"{json_path}: not valid JSON ({err})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError(f'{foreign} (no "format": "{FORMAT}" field)')
     version = meta.get("schema_version")

@@ -1,0 +1,104 @@
+"""Bounded numeric options: argparse ``type=`` factories that state their bounds.
+
+    seeds = count(1, MAX_SEEDS)
+    parser.add_argument("--seeds", type=seeds, default=10, help=with_bounds("seeds", seeds))
+
+A value that is not a number, not a whole number where an integer is due, NaN, infinite or
+out of range is refused while the arguments are parsed -- before any work and before
+``--out`` exists -- as one line, ``npbrs CMD: error: argument --seeds: must be an integer
+in [1, 100], got 100000000000000000000``, and exit 2 (argparse reports an
+``ArgumentTypeError`` so). The bounds themselves are `npbrs.limits`', so the command line
+and the Python API refuse the same values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from npbrs.limits import SEED_MAX
+
+__all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
+           "with_bounds"]
+
+
+def _shown(text: str) -> str:
+    return text if len(text) <= 40 else f"{text[:37]}..."
+
+
+class Bounded:
+    """An argparse ``type``: the text of an option -> an int or a finite float within the
+    bounds; ``bounds`` says which, for ``--help``."""
+
+    def __init__(self, low, high, *, integer: bool, low_open: bool = False):
+        self.low, self.high, self.integer, self.low_open = low, high, integer, low_open
+        if integer:
+            self.bounds = f"{low}-{high}"
+        elif math.isinf(high):
+            self.bounds = f"{'>' if low_open else '>='} {low:g}"
+        else:
+            self.bounds = f"in {'(' if low_open else '['}{low:g}, {high:g}]"
+        self.__name__ = "integer" if integer else "number"  # what argparse's usage names
+
+    def __call__(self, text: str):
+        if self.integer:
+            what = f"an integer in [{self.low}, {self.high}]"
+        else:
+            what = f"a finite number {self.bounds}"
+        try:
+            value = int(text) if self.integer else float(text)
+        except ValueError:  # int("1e20"), int("2.5"), float("x"); also > 4300 digits
+            raise argparse.ArgumentTypeError(f"must be {what}, got {_shown(text)!r}") from None
+        above = value > self.low if self.low_open else value >= self.low
+        finite = self.integer or math.isfinite(value)  # (isfinite(10**400) would overflow)
+        if not (finite and above and value <= self.high):  # NaN compares False
+            raise argparse.ArgumentTypeError(f"must be {what}, got {_shown(text)}")
+        return value
+
+
+class CommaSeparated:
+    """An argparse ``type``: ``"a,b,c"`` -> a tuple of 1 to ``most`` values of ``kind``."""
+
+    def __init__(self, kind: Bounded, most: int):
+        self.kind, self.most = kind, int(most)
+        self.bounds = f"1-{most} values, each {kind.bounds}"
+        self.__name__ = "list"
+
+    def __call__(self, text: str) -> tuple:
+        parts = [part for part in text.split(",") if part.strip()]
+        if 1 <= len(parts) <= self.most:
+            try:
+                return tuple(self.kind(part) for part in parts)
+            except argparse.ArgumentTypeError:
+                pass  # reported below, with the whole list
+        noun = "integers" if self.kind.integer else "numbers"
+        raise argparse.ArgumentTypeError(f"must be 1 to {self.most} comma-separated {noun}, "
+                                         f"each {self.kind.bounds}, got {_shown(text)!r}")
+
+
+def count(low: int, high: int) -> Bounded:
+    """Integers in [low, high]."""
+    return Bounded(int(low), int(high), integer=True)
+
+
+def seed() -> Bounded:
+    """A seed: 0 .. 2**32 - 1, what `jax.random.key` and NumPy take without wrapping."""
+    return count(0, SEED_MAX)
+
+
+def number(low: float, high: float = math.inf, *, low_open: bool = False) -> Bounded:
+    """Finite floats in [low, high], or (low, high] with ``low_open`` (NaN and inf never)."""
+    return Bounded(float(low), float(high), integer=False, low_open=low_open)
+
+
+def probability(*, low_open: bool = False) -> Bounded:
+    """A probability in [0, 1], or (0, 1] with ``low_open``."""
+    return number(0.0, 1.0, low_open=low_open)
+
+
+def with_bounds(text: str, kind: Bounded | CommaSeparated) -> str:
+    """``text`` ending with the bounds: ``"seeds (default 2)"`` -> ``"seeds (default 2;
+    1-100)"``, ``"seeds"`` -> ``"seeds (1-100)"``."""
+    if text.endswith(")"):
+        return f"{text[:-1]}; {kind.bounds})"
+    return f"{text} ({kind.bounds})"

@@ -1,4 +1,4 @@
-"""A stand-in progress bar that presses Ctrl-C: for the tests of interrupted NPBRS runs."""
+"""Stand-ins for Ctrl-C: a progress bar that presses it, and children that can receive it."""
 
 
 class InterruptAt:
@@ -17,3 +17,11 @@ class InterruptAt:
 
     def close(self):
         pass
+
+
+
+#: The first line of a child script that must see Ctrl-C: SIGINT as an interactive shell
+#: starts a command. (pytest-xdist workers ignore SIGINT, an ignored signal stays ignored
+#: across exec, and `npbrs.signals` respects that; a ``preexec_fn`` would make subprocess
+#: fork a multithreaded JAX process.)
+FROM_A_TERMINAL = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"

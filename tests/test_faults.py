@@ -18,10 +18,11 @@ import arviz as az
 import numpy as np
 import pytest
 
+from interrupt import FROM_A_TERMINAL
 from npbrs.cli import main
 from npbrs.folders import MARKER
 
-DRIVER = textwrap.dedent("""
+DRIVER = FROM_A_TERMINAL + textwrap.dedent("""
     import os, signal, sys
     from npbrs import folders
     from npbrs.bphmm.segment import SegmentationResult
@@ -137,3 +138,81 @@ def test_a_fault_at_any_point_leaves_the_old_set_or_the_new_set(runs, tmp_path, 
     assert _fault(root, demos, "none", signame, out).returncode == 0
     assert _snapshot(out) == new
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seg"]
+
+
+PHASE_DRIVER = FROM_A_TERMINAL + textwrap.dedent("""
+    import os, signal, sys
+    from pathlib import Path
+    from npbrs.curriculum.checkpoint import Checkpoints
+    from npbrs.io import atomic_write_text
+
+    root, point, signame = sys.argv[1:4]
+    checkpoints = Checkpoints(root, {"run": 1}, resume=Path(root, "run.json").exists())
+    fault = lambda: os.kill(os.getpid(), getattr(signal, signame))
+
+    def writer(folder):
+        atomic_write_text(folder / "one.txt", "1")
+        if point == "between-files":
+            fault()
+        atomic_write_text(folder / "two.txt", "2")
+        return {"files": 2}
+
+    rename = Path.rename
+    def renamed(self, target):
+        if point == "before-commit" and Path(target).name == "q_learning":
+            fault()
+        done = rename(self, target)
+        if point == "after-commit" and Path(target).name == "q_learning":
+            fault()
+        return done
+
+    Path.rename = renamed
+    checkpoints.write("task-01/q_learning", writer)
+""")
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGKILL"])
+def test_a_fault_in_a_curriculum_phase_write_leaves_no_phase_or_the_whole_phase(tmp_path,
+                                                                               signame):
+    from npbrs.curriculum.checkpoint import Checkpoints
+
+    key = "task-01/q_learning"
+    for point in ("between-files", "before-commit", "after-commit"):
+        root = tmp_path / point / "checkpoints"
+        done = subprocess.run([sys.executable, "-c", PHASE_DRIVER, str(root), point, signame],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode != 0, point
+        if signame == "SIGINT":  # the interrupted write removed its staging folder
+            assert not list((root / "task-01").glob(".*")), point
+        reopened = Checkpoints(root, {"run": 1}, resume=True)  # removes a killed run's staging
+        assert not list((root / "task-01").glob(".*")), point
+        if point == "after-commit":
+            folder, data = reopened.read(key)  # whole, and verified by its hashes
+            assert data == {"files": 2} and (folder / "two.txt").read_text() == "2"
+        else:
+            assert not reopened.done(key) and reopened.finished() == [], point
+
+
+def test_sigterm_during_real_sampling_keeps_the_draws_so_far_and_exits_143(runs, tmp_path):
+    import os
+    import time
+
+    _, demos, _ = runs
+    out = tmp_path / "seg"
+    child = subprocess.Popen(
+        [sys.executable, "-c", FROM_A_TERMINAL + "from npbrs.cli import console_main; "
+         "console_main()", "segment", str(demos), "--env", "four-rooms", "--chains", "2",
+         "--warmup", "0", "--samples", "100000", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen, deadline = b"", time.monotonic() + 600
+    while b"sweeps/s" not in seen and time.monotonic() < deadline:  # a block of draws is done
+        chunk = os.read(child.stderr.fileno(), 4096)
+        if not chunk:
+            break
+        seen += chunk
+    child.send_signal(signal.SIGTERM)
+    stdout, _ = child.communicate(timeout=300)
+    assert child.returncode == 143 and b"interrupted after" in stdout, seen[-500:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and 0 < summary["num_samples"] < 100000
+    assert sorted(p.name for p in out.iterdir()) == sorted(FILES)

@@ -15,6 +15,7 @@ import time
 
 import pytest
 
+from interrupt import FROM_A_TERMINAL
 from npbrs import folders, signals
 from npbrs.errors import InputError
 from npbrs.folders import MARKER, claim, output_folder
@@ -199,24 +200,26 @@ def test_atomic_files_name_the_file_asked_for_when_they_fail(tmp_path):
 
 
 def _swallowing_callback():
-    """Like JAX's gc callback: whatever it raises is printed and ignored."""
+    """Like JAX's gc callback: whatever it raises is printed and ignored. (SIGTERM: pytest-xdist
+    workers are started with SIGINT ignored, which `handle_signals` respects.)"""
     try:
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(0.5)  # the handler runs here and raises KeyboardInterrupt
     except BaseException:
         pass
 
 
 def test_an_interrupt_swallowed_by_a_callback_is_raised_at_the_next_check():
+    before = signal.getsignal(signal.SIGTERM)
     with signals.handle_signals():
         _swallowing_callback()
-        assert signals.interrupted_by() == signal.SIGINT
+        assert signals.interrupted_by() == signal.SIGTERM
         with pytest.raises(KeyboardInterrupt):
             signals.raise_if_interrupted()
         signals.acknowledge()  # turned into a result: later checks pass
         signals.raise_if_interrupted()
-        assert signals.exit_status() == 130
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+        assert signals.exit_status() == 143
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
     signals.raise_if_interrupted()  # outside the block: nothing recorded
 
 
@@ -230,7 +233,7 @@ def test_an_unacknowledged_signal_keeps_the_old_results(tmp_path):
     assert (out / "a.txt").read_text() == "old"
 
 
-SIGNALLED = textwrap.dedent("""
+SIGNALLED = FROM_A_TERMINAL + textwrap.dedent("""
     import os, signal, sys, time
     from npbrs.cli import main
     import npbrs.commands.tasks as tasks
@@ -256,7 +259,7 @@ def test_the_command_exits_128_plus_the_signal_with_one_line(signum, status):
     assert err == "npbrs tasks: interrupted; no results were written\n"
 
 
-SECOND = textwrap.dedent("""
+SECOND = FROM_A_TERMINAL + textwrap.dedent("""
     import os, signal, sys, time
     from npbrs.cli import main
     import npbrs.commands.tasks as tasks
@@ -294,4 +297,41 @@ def test_a_signal_during_a_deferred_step_is_recorded_not_raised():
             time.sleep(0.2)  # the handler runs here: it must not raise
         assert signals.interrupted_by() == signal.SIGTERM and signals.exit_status() == 143
         signals.raise_if_interrupted()  # the step finished: nothing left to stop
-        assert signal.getsignal(signal.SIGINT) is signal.SIG_DFL  # a second one ends it
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # a second one ends it
+
+
+LATE = FROM_A_TERMINAL + textwrap.dedent("""
+    import atexit, os, signal, sys, time
+
+    def late():  # Ctrl-C while the interpreter shuts down (e.g. in JAX's exit handler)
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+
+    atexit.register(late)
+    sys.argv = ["npbrs", "tasks", "--json"]
+    from npbrs.cli import console_main
+    console_main()
+""")
+
+
+def test_a_ctrl_c_during_exit_ends_the_process_quietly():
+    done = subprocess.run([sys.executable, "-c", LATE], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == -signal.SIGINT and done.stderr == ""
+
+
+IGNORED = textwrap.dedent("""
+    import os, signal, sys, time
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as for a background job or nohup
+    from npbrs import signals
+    with signals.handle_signals():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+        print(signals.interrupted_by(), signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
+""")
+
+
+def test_a_signal_the_process_ignores_stays_ignored():
+    done = subprocess.run([sys.executable, "-c", IGNORED], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0 and done.stdout.split() == ["None", "True"], done.stderr

@@ -37,31 +37,38 @@ _received: int | None = None  # the signal that interrupted this command, if any
 _pending = False  # recorded and not yet turned into a result by `acknowledge`
 
 
+_installed: tuple = ()  # the signals handled here (not those the process was told to ignore)
+
+
 def _on_signal(signum, frame):
     global _received, _pending
     _received, _pending = signum, True
-    for handled in HANDLED:  # a second signal takes the default action: the process ends
+    for handled in _installed:  # a second signal takes the default action: the process ends
         signal.signal(handled, signal.SIG_DFL)
     raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
 def handle_signals():
-    """Record SIGINT / SIGTERM while the block runs (main thread only; elsewhere a no-op)."""
-    global _received, _pending
+    """Record SIGINT / SIGTERM while the block runs (main thread only; elsewhere a no-op).
+
+    A signal the process was started to ignore (``nohup``, a background job's SIGINT) stays
+    ignored, as Python itself leaves it."""
+    global _received, _pending, _installed
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {s: signal.getsignal(s) for s in HANDLED}
     _received, _pending = None, False
-    for handled in HANDLED:
+    _installed = tuple(s for s in HANDLED if previous[s] is not signal.SIG_IGN)
+    for handled in _installed:
         signal.signal(handled, _on_signal)
     try:
         yield
     finally:
         for handled, handler in previous.items():
             signal.signal(handled, handler)
-        _received, _pending = None, False
+        _received, _pending, _installed = None, False, ()
 
 
 def _record_only(signum, frame):
@@ -77,9 +84,9 @@ def deferred():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.getsignal(s) for s in HANDLED}
+    previous = {s: signal.getsignal(s) for s in _installed}
     before = _received
-    for handled in HANDLED:
+    for handled in _installed:
         signal.signal(handled, _record_only)
     try:
         yield

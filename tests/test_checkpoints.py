@@ -135,10 +135,11 @@ def test_a_new_run_removes_stale_staging_folders_and_counts_them_as_no_phase(tmp
     assert not stale.exists() and (root / "run.json").is_file()
 
 
-def lose_a_ctrl_c():
-    """Press Ctrl-C and swallow its KeyboardInterrupt, as JAX's gc callback can."""
+def lose_an_interrupt():
+    """Send SIGTERM and swallow its KeyboardInterrupt, as JAX's gc callback can. (SIGTERM
+    takes Ctrl-C's path; pytest-xdist workers ignore SIGINT, which `npbrs.signals` respects.)"""
     try:
-        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGTERM)
     except KeyboardInterrupt:
         pass
 
@@ -148,7 +149,7 @@ def test_no_phase_is_committed_after_a_signal_whose_interrupt_was_lost(tmp_path)
 
     def writer(folder):
         data = _writer(folder)
-        lose_a_ctrl_c()
+        lose_an_interrupt()
         return data
 
     with signals.handle_signals(), pytest.raises(KeyboardInterrupt):

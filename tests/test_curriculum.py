@@ -34,7 +34,7 @@ from npbrs.envs import make_code_game_world, make_four_rooms
 from npbrs.errors import InputError
 from npbrs.io import to_jsonable
 from npbrs.skills import OptionLibrary, OptionsConfig
-from test_checkpoints import lose_a_ctrl_c
+from test_checkpoints import lose_an_interrupt
 
 TASKS = ("bottom-right->bottom-left", "bottom-right->top-right", "bottom-right->top-left")
 TINY = dict(tasks=TASKS, env="four-rooms", seeds=2, episodes=30, max_steps=200,
@@ -346,7 +346,7 @@ def test_phases_without_run_json_are_not_reused_by_a_run_with_other_settings(tin
 def test_a_lost_ctrl_c_stops_the_run_before_the_next_phase_is_committed(tmp_path,
                                                                         monkeypatch):
     def segment_losing_a_ctrl_c(*args, **kwargs):
-        lose_a_ctrl_c()  # as if in JAX's gc callback: the run goes on to the phase's end
+        lose_an_interrupt()  # as if in JAX's gc callback: the run goes on to the phase's end
         return stand_in_segment(*args, **kwargs)
 
     monkeypatch.setattr(pipeline, "segment", segment_losing_a_ctrl_c)
@@ -365,7 +365,7 @@ def test_a_lost_ctrl_c_stops_a_resumed_run_at_its_first_phase(tiny_run, tmp_path
     shutil.copytree(tiny_run[0], out)
     curriculum = pipeline.Curriculum(CurriculumConfig(**TINY), out, resume=True)
     with signals.handle_signals(), pytest.raises(KeyboardInterrupt):
-        lose_a_ctrl_c()
+        lose_an_interrupt()
         curriculum.run()
     assert curriculum.resumed == []
 

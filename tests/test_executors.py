@@ -9,14 +9,16 @@ import math
 import os
 import socket
 import sys
+import threading
 import time
+from contextlib import contextmanager
 
 import pytest
 
 from npbrs.cli import main
 from npbrs.envs import make_domain
 from npbrs.errors import InputError
-from npbrs.executors import RAY_MISSING, make_executor, worker_environment
+from npbrs.executors import RAY_MISSING, make_executor, speaks_grpc, worker_environment
 
 JOBS = [7, 0, 12, 3, 5, 1]
 EXPECTED = [math.factorial(n) for n in JOBS]
@@ -93,6 +95,80 @@ def test_unreachable_ray_address_is_an_input_error_within_the_timeout():
             make_executor("ray", address=bad)
 
 
+# A gRPC server's first frame: SETTINGS (type 4) on stream 0, with one setting.
+HTTP2_SETTINGS = bytes([0, 0, 6, 4, 0, 0, 0, 0, 0]) + bytes([0, 3, 0, 0, 0, 100])
+
+
+@contextmanager
+def listening(answer: bytes | None, greet: bool = False):
+    """A local server that answers each connection's first bytes with ``answer`` (sent at
+    once when ``greet``, as SSH does; never when None: a silent port)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    stop = threading.Event()
+
+    def serve():
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            with conn:
+                conn.settimeout(5)
+                try:
+                    if answer is not None and greet:
+                        conn.sendall(answer)
+                    conn.recv(64)
+                    if answer is not None and not greet:
+                        conn.sendall(answer)
+                    stop.wait(0.5 if answer is not None else 3)
+                except OSError:
+                    pass
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield f"127.0.0.1:{server.getsockname()[1]}"
+    finally:
+        stop.set()
+        server.close()
+        thread.join(timeout=5)
+
+
+def test_only_a_grpc_server_passes_the_handshake_check():
+    with listening(HTTP2_SETTINGS) as address:
+        assert speaks_grpc(address)
+    with listening(b"HTTP/1.0 400 Bad Request\r\n\r\n") as address:
+        assert not speaks_grpc(address)
+    with listening(b"SSH-2.0-OpenSSH_9.6\r\n", greet=True) as address:
+        assert not speaks_grpc(address)
+    with listening(b"") as address:  # closes after reading
+        assert not speaks_grpc(address)
+    with listening(None) as address:  # reads, never answers
+        assert not speaks_grpc(address, timeout=0.5)
+    assert not speaks_grpc(f"127.0.0.1:{closed_port()}")
+    # A ping frame (type 6) is HTTP/2 but not a server's opening SETTINGS.
+    with listening(bytes([0, 0, 8, 6, 0, 0, 0, 0, 0]) + bytes(8)) as address:
+        assert not speaks_grpc(address)
+
+
+@pytest.mark.parametrize("answer, greet", [(b"HTTP/1.0 200 OK\r\n\r\nhello", False),
+                                           (b"SSH-2.0-OpenSSH_9.6\r\n", True)])
+def test_a_port_that_is_not_ray_is_named_so_not_as_an_authentication_error(answer, greet):
+    """Ray's own client fails on any address with a token-authentication error when it has
+    no token (its default here); a web server's or SSH's port must not be reported so."""
+    with listening(answer, greet) as address:
+        started = time.perf_counter()
+        with pytest.raises(InputError) as err:
+            make_executor("ray", address=address)
+        assert time.perf_counter() - started < 10
+    message = str(err.value)
+    assert message.startswith(f"no Ray cluster at --address {address}: the port accepts "
+                              "connections but does not speak Ray's protocol (gRPC)")
+    assert "token" not in message.lower()
+
+
 def test_missing_ray_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
     with pytest.raises(InputError) as err:
@@ -130,14 +206,27 @@ def test_cli_unreachable_address_and_missing_ray_print_one_line(tmp_path, capsys
 
 @pytest.mark.slow
 def test_ray_cluster_at_an_address_runs_the_jobs(tmp_path):
-    """A real `ray start --head` cluster, joined with --address (stopped by its own pid)."""
+    """A real `ray start --head` cluster, joined with --address from a fresh process (stopped
+    by its own pid). Token authentication is off on both sides: Ray's default turns it on,
+    then the head needs a token generated for it, and a process that has used Ray reads the
+    mode once, so the client runs in its own process with the head's environment."""
+    import json
     import subprocess
 
+    environment = {**os.environ, "RAY_AUTH_MODE": "disabled"}
     port = closed_port()
     head = subprocess.Popen(
         ["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
-         "--include-dashboard=false", "--disable-usage-stats"],
+         "--include-dashboard=false", "--disable-usage-stats"], env=environment,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    client = f"""
+import json, math, os
+from npbrs.executors import make_executor, speaks_grpc
+assert speaks_grpc("127.0.0.1:{port}")
+with make_executor("ray", 2, address="127.0.0.1:{port}") as executor:
+    print(json.dumps([executor.map(math.factorial, {JOBS}),
+                      executor.map(os.getenv, ["JAX_PLATFORMS"])]))
+"""
     try:
         deadline = time.time() + 60
         while time.time() < deadline:
@@ -146,9 +235,10 @@ def test_ray_cluster_at_an_address_runs_the_jobs(tmp_path):
                 break
             except OSError:
                 time.sleep(0.5)
-        with make_executor("ray", 2, address=f"127.0.0.1:{port}") as executor:
-            assert executor.map(math.factorial, JOBS) == EXPECTED
-            assert executor.map(os.getenv, ["JAX_PLATFORMS"]) == ["cpu"]
+        run = subprocess.run([sys.executable, "-c", client], env=environment,
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        assert json.loads(run.stdout.splitlines()[-1]) == [EXPECTED, ["cpu"]]
     finally:
         head.terminate()  # `ray start --block` stops the cluster's processes on SIGTERM
         head.wait(timeout=60)

@@ -47,7 +47,8 @@ from npbrs.errors import InputError
 from npbrs.limits import check_int
 
 __all__ = ["EXECUTORS", "CONNECT_TIMEOUT", "Executor", "make_executor", "add_executor_arguments",
-           "executor_from_args", "check_reachable", "check_ray_cluster", "worker_environment"]
+           "executor_from_args", "check_reachable", "check_ray_cluster", "speaks_grpc",
+           "worker_environment"]
 
 EXECUTORS = ("local", "ray")
 
@@ -234,6 +235,34 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
                          "the address") from None
 
 
+# The HTTP/2 client preface and an empty SETTINGS frame: a gRPC server (Ray's GCS and its
+# client server are gRPC) answers with a SETTINGS frame of its own (frame type 4, stream 0).
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def speaks_grpc(address: str, timeout: float = 5.0) -> bool:
+    """Whether ``address`` answers an HTTP/2 handshake as a gRPC server does.
+
+    Ray's client refuses before it connects when its token settings do not fit (Ray 2.61
+    turns token authentication on by default), so its error cannot tell a Ray port from
+    any other; this check can: an HTTP/1 server, an SSH banner, a closed or silent socket
+    all fail it."""
+    host, port = _host_port(address)
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            sock.settimeout(timeout)
+            sock.sendall(_HTTP2_PREFACE)
+            header = b""
+            while len(header) < 9:
+                chunk = sock.recv(9 - len(header))
+                if not chunk:
+                    return False
+                header += chunk
+    except OSError:
+        return False
+    return header[3] == 4 and int.from_bytes(header[5:9], "big") & 0x7FFFFFFF == 0
+
+
 # Joins the cluster and leaves; run in a child process so that a hang can be cut short and
 # Ray's retry logs stay out of the command's output.
 _PROBE = """
@@ -251,6 +280,13 @@ def check_ray_cluster(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
     that accepts connections need not be Ray's, and Ray retries such a port for long)."""
     if address != "auto":
         check_reachable(address, min(timeout, 5.0))
+        # A TLS cluster (RAY_USE_TLS) answers the handshake in TLS, not in plain HTTP/2.
+        if os.environ.get("RAY_USE_TLS", "0").lower() in ("0", "false", "") and not (
+                speaks_grpc(address, min(timeout, 5.0))):
+            raise InputError(f"no Ray cluster at --address {address}: the port accepts "
+                             "connections but does not speak Ray's protocol (gRPC); check the "
+                             "address (the head's GCS port, 6379 by default, or "
+                             "ray://HOST:10001)")
     try:
         probe = subprocess.run([sys.executable, "-c", _PROBE, address], capture_output=True,
                                text=True, timeout=timeout, env={**os.environ,
@@ -262,6 +298,7 @@ def check_ray_cluster(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
     if probe.returncode != 0:
         lines = [line for line in probe.stderr.splitlines() if line.strip()]
         reason = lines[-1].strip() if lines else f"exit code {probe.returncode}"
+        reason = reason.removeprefix("ray.exceptions.AuthenticationError: ")
         raise InputError(f"cannot join the Ray cluster at --address {address}: {reason}")
 
 

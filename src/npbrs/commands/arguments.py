@@ -14,12 +14,16 @@ and the Python API refuse the same values.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
+from npbrs.envs.registry import ENV_CHOICES, check_env_name, check_env_params
+from npbrs.errors import InputError
 from npbrs.limits import SEED_MAX
+from npbrs.loading import parse_json
 
 __all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
-           "with_bounds"]
+           "with_bounds", "add_env_arguments", "env_from_args"]
 
 
 def _shown(text: str) -> str:
@@ -102,3 +106,49 @@ def with_bounds(text: str, kind: Bounded | CommaSeparated) -> str:
     if text.endswith(")"):
         return f"{text[:-1]}; {kind.bounds})"
     return f"{text} ({kind.bounds})"
+
+
+def _env_name(text: str) -> str:
+    try:
+        return check_env_name(text)
+    except InputError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix("unknown env ")) from None
+
+
+def _env_kwargs(text: str) -> dict:
+    try:
+        value = parse_json(text)
+    except (ValueError, RecursionError) as err:
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {_shown(text)!r} "
+                                         f"({err})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {_shown(text)!r}")
+    return value
+
+
+_env_name.__name__, _env_kwargs.__name__ = "env", "JSON object"  # what argparse's usage names
+
+
+def add_env_arguments(parser, required: bool = True, what: str = "the environment") -> None:
+    """``--env NAME`` and ``--env-kwargs JSON``, read back with `env_from_args`."""
+    parser.add_argument("--env", required=required, type=_env_name, metavar="ENV",
+                        help=f"{what}: {ENV_CHOICES}, e.g. gymnasium:Taxi-v4")
+    parser.add_argument("--env-kwargs", type=_env_kwargs, default=None, metavar="JSON",
+                        help="the env's parameters as a JSON object: gymnasium.make's keyword "
+                             "arguments for gymnasium:ID (e.g. '{\"is_slippery\": false}'), "
+                             "slip or password for the built-in worlds")
+
+
+def env_from_args(args, recorded: dict | None = None, where: str = "") -> tuple[str, dict]:
+    """(name, params) of ``--env`` and ``--env-kwargs``, checked (`InputError`).
+
+    ``recorded``: the parameters a file was written with (its ``env_params``); they are used
+    when ``--env-kwargs`` is not given, and must equal it when it is."""
+    params = args.env_kwargs
+    if recorded is not None:
+        if params is not None and check_env_params(args.env, params) != recorded:
+            raise InputError(f"{where}was made with env parameters "
+                             f"{json.dumps(recorded, sort_keys=True)}, not --env-kwargs "
+                             f"{json.dumps(params, sort_keys=True)}")
+        params = recorded
+    return args.env, check_env_params(args.env, params or {})

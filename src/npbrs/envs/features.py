@@ -13,6 +13,15 @@
   that hold a free cell, plus the flags as in ``"cells+flags"``. Every cell of a tile
   gets one reward weight, so a skill's reward is smoother and has fewer parameters (in
   four-rooms 104 cells become 36 or 16 tiles); the policies it can express are fewer.
+- ``"variables"``: one-hot per state variable (each column of the state table: row, col,
+  then the flags or, for Taxi, passenger and destination), R(s) = sum_v w_v[value_v(s)].
+  Far fewer weights than states (Taxi: 5 + 5 + 5 + 4 = 19 for 500 states); a reward can
+  then say "be at row 0" or "the passenger in the taxi" but not "at (0, 0) with the
+  passenger in the taxi". Needs a domain whose state table is its own variables
+  (``Domain.decoded``).
+
+``"cells+flags"`` and the tiles treat each flag as 0/1, so they refuse a domain whose
+variables after (row, col) take other values (Taxi's passenger 0-4): use ``"variables"``.
 """
 
 from __future__ import annotations
@@ -23,9 +32,9 @@ from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 
 __all__ = ["FEATURE_MAPS", "cell_flag_features", "reward_features", "state_features",
-           "tile_flag_features"]
+           "tile_flag_features", "variable_features"]
 
-FEATURE_MAPS = ("states", "cells+flags", "tiles2", "tiles3")
+FEATURE_MAPS = ("states", "cells+flags", "tiles2", "tiles3", "variables")
 
 
 def state_features(domain: Domain) -> np.ndarray:
@@ -47,8 +56,23 @@ def tile_flag_features(domain: Domain, size: int) -> np.ndarray:
     one_hot = np.zeros((domain.num_states, len(tiles)), np.float32)
     for s, row in enumerate(table):
         one_hot[s, tile_index[(int(row[0]) // size, int(row[1]) // size)]] = 1.0
-    flags = (table[:, 2:] != 0).astype(np.float32)
-    return np.concatenate([one_hot, flags], axis=1)
+    flags = table[:, 2:]
+    if not np.isin(flags, (0, 1)).all():
+        column = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=0))[0])
+        raise InputError(f"{domain.name}: its variable {domain.state_fields[2 + column]!r} "
+                         "is not a 0/1 flag; use the reward features 'variables'")
+    return np.concatenate([one_hot, flags.astype(np.float32)], axis=1)
+
+
+def variable_features(domain: Domain) -> np.ndarray:
+    """float32[S, sum_v |values of v|]: one-hot of each state variable's value, in the order
+    of ``domain.state_fields`` (only the values some state takes get a column)."""
+    if not domain.decoded:
+        raise InputError(f"{domain.name} has no known decoder: its states are not variables, "
+                         "so the reward features 'variables' mean nothing; use 'states'")
+    table = np.asarray(domain.state_table)
+    columns = [(table[:, [v]] == np.unique(table[:, v])[None, :]) for v in range(table.shape[1])]
+    return np.concatenate(columns, axis=1).astype(np.float32)
 
 
 def reward_features(domain: Domain, kind: str) -> np.ndarray:
@@ -59,4 +83,6 @@ def reward_features(domain: Domain, kind: str) -> np.ndarray:
         return cell_flag_features(domain)
     if kind in ("tiles2", "tiles3"):
         return tile_flag_features(domain, int(kind[-1]))
+    if kind == "variables":
+        return variable_features(domain)
     raise InputError(f"unknown reward features {kind!r}; valid: {', '.join(FEATURE_MAPS)}")

@@ -1,4 +1,6 @@
-"""Domains by name, as the CLI and saved files refer to them."""
+"""Domains by name, as the CLI and saved files refer to them: the built-in worlds
+(`DOMAINS`) and any Gymnasium env with a tabular model, as ``gymnasium:ID`` (its
+parameters are the keyword arguments of ``gymnasium.make``; see `npbrs.envs.toy_text`)."""
 
 from __future__ import annotations
 
@@ -8,15 +10,28 @@ import numbers
 from npbrs.envs.codegame import check_password, make_code_game_world
 from npbrs.envs.gridworld import _check_slip, make_four_rooms, make_grid_world
 from npbrs.envs.tabular import Domain
+from npbrs.envs.toy_text import gymnasium_model, is_gymnasium_name
 from npbrs.errors import InputError
 
-__all__ = ["DOMAINS", "check_env_params", "make_domain"]
+__all__ = ["DOMAINS", "ENV_CHOICES", "check_env_name", "check_env_params", "make_domain"]
 
 DOMAINS = {
     "grid-world": make_grid_world,
     "four-rooms": make_four_rooms,
     "code-game-world": make_code_game_world,
 }
+
+
+#: What ``--env`` accepts, as error messages and help texts say it.
+ENV_CHOICES = ", ".join(DOMAINS) + ", or gymnasium:ID (a Gymnasium env with a tabular model)"
+
+
+def check_env_name(name) -> str:
+    """``name`` if it names a domain; `InputError` naming the valid ones otherwise."""
+    if isinstance(name, str) and (
+            name in DOMAINS or (is_gymnasium_name(name) and name != "gymnasium:")):
+        return name
+    raise InputError(f"unknown env {name!r}; valid: {ENV_CHOICES}")
 
 
 def _slip(value) -> float:
@@ -39,10 +54,12 @@ def check_env_params(name: str, params) -> dict:
     """``params`` checked as `make_domain` takes them: a dict of the constructor arguments of
     env ``name``, each of its type and range (a ``password`` given to an env without one is
     dropped, as a code-game-world description carries it). Raises `InputError`."""
-    if name not in DOMAINS:
-        raise InputError(f"unknown env {name!r}; valid: {', '.join(DOMAINS)}")
+    check_env_name(name)
     if not isinstance(params, dict):
         raise InputError(f"env parameters must be a dict, got {params!r}")
+    if is_gymnasium_name(name):  # the env itself is the judge of its keyword arguments
+        gymnasium_model(name, **params)
+        return dict(params)
     accepted = inspect.signature(DOMAINS[name]).parameters
     checked = {}
     for key, value in params.items():
@@ -55,6 +72,9 @@ def check_env_params(name: str, params) -> dict:
 
 
 def make_domain(name: str, **params) -> Domain:
-    """Build a domain by name with its constructor arguments (``password``, ``slip``)."""
+    """Build a domain by name with its constructor arguments (``password``, ``slip``; for
+    ``gymnasium:ID`` the keyword arguments of ``gymnasium.make``)."""
     params = check_env_params(name, params)
+    if is_gymnasium_name(name):
+        return gymnasium_model(name, **params).domain
     return DOMAINS[name](**params)

@@ -40,6 +40,9 @@ class Domain:
         action_names: one name per action.
         params: the constructor arguments that built it (e.g. ``{"password": "ABC"}``), so a
             saved result can name the exact domain it belongs to.
+        decoded: whether ``state_table`` holds the env's own variables; False for an env
+            without a known decoder, whose states are only laid out in reading order for
+            figures (features built from the table would then mean nothing).
     """
 
     name: str
@@ -52,6 +55,7 @@ class Domain:
     features: np.ndarray
     action_names: tuple[str, ...]
     params: dict = field(default_factory=dict)
+    decoded: bool = True
     _index: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):

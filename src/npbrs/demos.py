@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from npbrs.envs.registry import DOMAINS, check_env_params
+from npbrs.envs.registry import check_env_name, check_env_params
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json
@@ -92,8 +92,10 @@ def _bad_value(where: str, field: str, t: int, shown, highest: int) -> InputErro
 
 
 def _env(env, path: Path, domain: Domain | None) -> str:
-    if not isinstance(env, str) or env not in DOMAINS:
-        raise InputError(f"{path}: unknown env {env!r}; valid: {', '.join(DOMAINS)}")
+    try:
+        check_env_name(env)
+    except InputError as err:
+        raise InputError(f"{path}: {err}") from None
     if domain is not None and env != domain.name:
         raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")
     return env

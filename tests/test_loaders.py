@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from npbrs.bphmm.segment import SegmentationResult
 from npbrs.bphmm.state import MOVES, NPBRSConfig
 from npbrs.cli import main
-from npbrs.demos import FORMAT, load_demonstrations
+from npbrs.demos import FORMAT, Demonstrations, load_demonstrations, save_demonstrations
 from npbrs.envs import make_four_rooms
 from npbrs.envs.registry import make_domain
 from npbrs.errors import InputError
@@ -171,6 +171,61 @@ def test_observation_tuples_are_decoded_exactly(tmp_path):
     path = write_json(tmp_path, document({"observations": cells, "actions": [1, 1]}))
     demos = load_demonstrations(path, DOMAIN)
     np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2]])
+
+
+def test_states_and_observations_given_together_must_agree(tmp_path):
+    cells = [list(DOMAIN.decode(s)) for s in (0, 1, 2)]
+    item = {"states": [0, 1, 2], "observations": cells, "actions": [1, 1]}
+    demos = load_demonstrations(write_json(tmp_path, document(item)), DOMAIN)
+    np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2]])
+    other = dict(item, observations=[cells[0], cells[1], cells[1]])
+    assert (f"trajectory 0: observations[2] = {cells[1]} does not match states[2] = 2, whose "
+            f"observation is {cells[2]} (row, col)") in refused(
+        write_json(tmp_path, document(other)))
+    short = dict(item, observations=cells[:2])
+    assert "trajectory 0 has 3 states but 2 observations" in refused(
+        write_json(tmp_path, document(short)))
+    assert "observations[0] = [0, 0] does not match" in refused(  # a wall: no state at all
+        write_json(tmp_path, document(dict(item, observations=[[0, 0], *cells[1:]]))))
+    assert "observation tuples need the env" in refused(write_json(tmp_path, document(item)),
+                                                        None)
+
+
+def test_npz_observations_are_checked_against_the_states(tmp_path):
+    states = npz_arrays()["states"]
+    observations = DOMAIN.state_table[states].copy()
+    observations[1, 2] = -5  # padding (trajectory 1 has one action): ignored
+    demos = load_demonstrations(write_npz(tmp_path, observations=observations), DOMAIN)
+    np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2], [5, 6, 6]])
+    wrong = observations.copy()
+    wrong[1, 1, 0] += 1
+    assert "trajectory 1: observations[1] = " in refused(write_npz(tmp_path, observations=wrong))
+    huge = observations.clip(0).astype(np.uint64)
+    huge[0, 2, 1] += np.uint64(2**64 - 2**32)  # a cast to int32 would give the same value
+    assert "trajectory 0: observations[2] = " in refused(write_npz(tmp_path, observations=huge))
+    assert "observations must be int[N, T+1, F] = int[2, 3, 2] (F: row, col)" in refused(
+        write_npz(tmp_path, observations=observations[..., :1]))
+    assert "observations must be an integer array" in refused(
+        write_npz(tmp_path, observations=observations.astype(float)))
+    assert "observation tuples need the env" in refused(
+        write_npz(tmp_path, observations=observations), None)
+
+
+@pytest.mark.parametrize("name", ["demos.json", "demos.npz"])
+def test_saved_observations_are_the_decoded_states_and_load_back(tmp_path, name):
+    trajectories = trajectories_from_lists([np.array([0, 1, 2]), np.array([5, 6])],
+                                           [np.array([1, 1]), np.array([3])])
+    path = save_demonstrations(tmp_path / name, Demonstrations("four-rooms", {}, trajectories),
+                               observations=True)
+    if name.endswith(".json"):
+        written = [item["observations"] for item in json.loads(path.read_text())["trajectories"]]
+        assert written == [[list(DOMAIN.decode(s)) for s in row] for row in ([0, 1, 2], [5, 6])]
+    else:
+        with np.load(path) as arrays:
+            np.testing.assert_array_equal(arrays["observations"],
+                                          DOMAIN.state_table[[[0, 1, 2], [5, 6, 6]]])
+    demos = load_demonstrations(path, DOMAIN)
+    np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2], [5, 6, 6]])
 
 
 def test_the_python_api_refuses_ids_an_int32_cast_would_change():

@@ -40,6 +40,7 @@ COMMANDS = {
     "hallway-options": "hallway_options",
     "reward-recovery": "reward_recovery",
     "synth": "synth",
+    "demonstrate": "demonstrate",
     "segment": "segment",
     "diagnose": "diagnose",
     "discover": "discover",

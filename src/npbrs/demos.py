@@ -7,15 +7,23 @@ JSON::
      "trajectories": [
         {"states": [s0, s1, ..., sT], "actions": [a0, ..., aT-1], "true_z": [z0, ...]},
         {"observations": [[row, col, ...], ...], "actions": [...]},   # or observation tuples
+        {"states": [...], "observations": [...], "actions": [...]},   # or both
         ...]}
 
-``true_z`` (the skill behind each action) is optional and enables Hamming distances; it is
-given for every trajectory or for none.
+A trajectory gives its states as ids, as observation tuples (the env's state variables,
+``domain.state_fields``: (row, col) of FrozenLake, (row, col, passenger, destination) of
+Taxi) or as both; given both, every observation must be the tuple of the state at its step
+(``domain.decode``), so a file stays one trajectory however it is read. ``true_z`` (the
+skill behind each action) is optional and enables Hamming distances; it is given for every
+trajectory or for none.
 
 NPZ (``numpy.savez``; loaded with ``allow_pickle=False``): ``states`` int[N, T+1],
 ``actions`` int[N, T], ``lengths`` int[N] (default: all T), optional ``true_z`` int[N, T],
-``env`` (a string array) naming the environment and optional ``env_params`` (a string
-array holding the JSON object).
+optional ``observations`` int[N, T+1, F] (F = the number of state fields; each step's
+observation tuple, checked against ``states`` as in JSON), ``env`` (a string array) naming
+the environment and optional ``env_params`` (a string array holding the JSON object).
+Observation tuples are read with the domain only (`load_demonstrations` refuses them
+without one); padding beyond a trajectory's length is ignored in every array.
 
 Loading is strict: a file is loaded exactly as written or refused with one `InputError`
 naming the file, the trajectory, the field and the offending value. Ids and labels are
@@ -36,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from npbrs.envs.registry import check_env_name, check_env_params
+from npbrs.envs.registry import check_env_name, check_env_params, make_domain
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json
@@ -49,7 +57,7 @@ FORMAT = "npbrs-demonstrations"
 VERSION = 1
 JSON_FIELDS = ("format", "version", "env", "env_params", "trajectories")
 TRAJECTORY_FIELDS = ("states", "observations", "actions", "true_z")
-NPZ_ARRAYS = ("states", "actions", "lengths", "true_z", "env", "env_params")
+NPZ_ARRAYS = ("states", "actions", "lengths", "true_z", "observations", "env", "env_params")
 #: The largest id or label a file may hold: they are stored as int32.
 INT32_MAX = int(np.iinfo(np.int32).max)
 _WHAT = {"states": "a state id", "actions": "an action id", "true_z": "a skill label"}
@@ -167,11 +175,19 @@ def _json_trajectory(item, where: str, domain: Domain | None, highest: dict):
     if not isinstance(item, dict):
         raise InputError(f"{where} must be an object, got {_shown(item)}")
     _unknown(item, TRAJECTORY_FIELDS, where)
-    if "actions" not in item or ("states" in item) == ("observations" in item):
-        raise InputError(f"{where} needs \"actions\" and one of \"states\" or "
-                         "\"observations\"")
+    if "actions" not in item or ("states" not in item and "observations" not in item):
+        raise InputError(f"{where} needs \"actions\" and \"states\" or \"observations\" "
+                         "(or both)")
     if "states" in item:
         states = _json_integers(item["states"], where, "states", highest["states"])
+        if "observations" in item:
+            observations = _json_tuples(item["observations"], where, domain)
+            if len(observations) != len(states):
+                raise InputError(f"{where} has {len(states)} states but {len(observations)} "
+                                 "observations")
+            for t, (observation, state) in enumerate(zip(observations, states, strict=True)):
+                if tuple(observation) != domain.decode(state):
+                    raise _mismatch(where, t, observation, state, domain)
     else:
         states = _json_observations(item["observations"], where, domain)
     actions = _json_integers(item["actions"], where, "actions", highest["actions"])
@@ -190,22 +206,35 @@ def _json_integers(values, where: str, field: str, highest: int) -> np.ndarray:
     return np.array(values, np.int64)
 
 
-def _json_observations(observations, where: str, domain: Domain | None) -> np.ndarray:
+def _json_tuples(observations, where: str, domain: Domain | None) -> list[list[int]]:
+    """``observations`` checked to be a list of lists of integers (not yet of states)."""
     if domain is None:
         raise InputError(f"{where}: observation tuples need the env to decode them")
     if not isinstance(observations, list):
         raise InputError(f"{where}: observations must be a list of observation tuples, got "
                          f"{_shown(observations)}")
-    states = []
     for t, observation in enumerate(observations):
         if not isinstance(observation, list) or any(type(v) is not int for v in observation):
             raise InputError(f"{where}: observations[{t}] = {_shown(observation)} is not a "
                              f"list of integers ({', '.join(domain.state_fields)})")
+    return observations
+
+
+def _json_observations(observations, where: str, domain: Domain | None) -> np.ndarray:
+    states = []
+    for t, observation in enumerate(_json_tuples(observations, where, domain)):
         try:
             states.append(domain.encode(observation))
         except InputError as err:
             raise InputError(f"{where}: observations[{t}]: {err}") from None
     return np.array(states, np.int64)
+
+
+def _mismatch(where: str, t: int, observation, state: int, domain: Domain) -> InputError:
+    return InputError(f"{where}: observations[{t}] = {_shown(list(observation))} does not "
+                      f"match states[{t}] = {state}, whose observation is "
+                      f"{_shown(list(domain.decode(state)))} "
+                      f"({', '.join(domain.state_fields)})")
 
 
 # ---------------------------------------------------------------------- NPZ
@@ -246,13 +275,32 @@ def _load_npz(path: Path, domain: Domain | None, highest: dict) -> Demonstration
         if true_z.shape != actions.shape:
             raise InputError(f"{path}: true_z must have the shape of actions {actions.shape}, "
                              f"got {true_z.shape}")
+    observations = None
+    if "observations" in arrays:
+        if domain is None:
+            raise InputError(f"{path}: observation tuples need the env to decode them")
+        observations = _npz_integers(arrays, "observations", path)
+        shape = (*states.shape, len(domain.state_fields))
+        if observations.shape != shape:
+            raise InputError(f"{path}: observations must be int[N, T+1, F] = int{list(shape)} "
+                             f"(F: {', '.join(domain.state_fields)}), got shape "
+                             f"{observations.shape}")
     rows = []
     for i, n in enumerate(lengths):
         where = f"{path}: trajectory {i}"
         if not 1 <= n <= steps:
             raise InputError(f"{where}: lengths[{i}] = {n} is not a length (valid: 1..{steps})")
-        rows.append((_npz_row(states[i, : n + 1], where, "states", highest["states"]),
-                     _npz_row(actions[i, :n], where, "actions", highest["actions"]),
+        row = _npz_row(states[i, : n + 1], where, "states", highest["states"])
+        if observations is not None:
+            given = observations[i, : n + 1]
+            # a value outside int32 matches no state field (and a cast would wrap it)
+            fits = (given >= -INT32_MAX - 1) & (given <= INT32_MAX)
+            wrong = np.any(~fits | (np.where(fits, given, 0).astype(np.int64)
+                                    != domain.state_table[row]), axis=1)
+            if wrong.any():
+                t = int(np.argmax(wrong))
+                raise _mismatch(where, t, observations[i, t].tolist(), int(row[t]), domain)
+        rows.append((row, _npz_row(actions[i, :n], where, "actions", highest["actions"]),
                      None if true_z is None else _npz_row(true_z[i, :n], where, "true_z",
                                                           highest["true_z"])))
     return _demonstrations(path, env, params, rows)
@@ -281,24 +329,36 @@ def _npz_row(row: np.ndarray, where: str, field: str, highest: int) -> np.ndarra
     return row.astype(np.int64)
 
 
-def save_demonstrations(path, demos: Demonstrations) -> Path:
-    """Write ``demos`` as JSON (``.json``) or NPZ (``.npz``), atomically."""
+def save_demonstrations(path, demos: Demonstrations, *, observations: bool = False) -> Path:
+    """Write ``demos`` as JSON (``.json``) or NPZ (``.npz``), atomically.
+
+    ``observations``: also write each step's observation tuple (the env's state variables,
+    decoded by the domain that ``demos.env`` and ``demos.env_params`` name, the one
+    `load_demonstrations` checks them with); refused for a domain without a decoder, whose
+    state table is only a layout for figures.
+    """
     path = Path(path)
+    if path.suffix not in (".json", ".npz"):
+        raise InputError(f"{path}: demonstrations are written as .json or .npz")
     t = demos.trajectories
     lengths = np.asarray(t.lengths)
+    states = np.asarray(t.states)
+    table = _observation_table(demos, states) if observations else None
     if path.suffix == ".npz":
-        arrays = {"states": np.asarray(t.states), "actions": np.asarray(t.actions),
+        arrays = {"states": states, "actions": np.asarray(t.actions),
                   "lengths": lengths, "env": np.array(demos.env),
                   "env_params": np.array(json.dumps(demos.env_params))}
         if demos.true_z is not None:
             arrays["true_z"] = np.asarray(demos.true_z)
+        if table is not None:
+            arrays["observations"] = table[states].astype(np.int32)
         return atomic_save_npz(path, **arrays)
-    if path.suffix != ".json":
-        raise InputError(f"{path}: demonstrations are written as .json or .npz")
     items = []
     for i, n in enumerate(lengths):
-        item = {"states": np.asarray(t.states[i, : n + 1]).tolist(),
+        item = {"states": states[i, : n + 1].tolist(),
                 "actions": np.asarray(t.actions[i, :n]).tolist()}
+        if table is not None:
+            item["observations"] = table[states[i, : n + 1]].tolist()
         if demos.true_z is not None:
             item["true_z"] = np.asarray(demos.true_z[i, :n]).tolist()
         items.append(item)
@@ -306,3 +366,14 @@ def save_demonstrations(path, demos: Demonstrations) -> Path:
            "env_params": demos.env_params, "trajectories": items}
     return atomic_write_json(path, doc)
 
+
+def _observation_table(demos: Demonstrations, states: np.ndarray) -> np.ndarray:
+    """The state table of the domain ``demos`` names, checked to decode ``states``."""
+    domain = make_domain(demos.env, **demos.env_params)
+    if not domain.decoded:
+        raise InputError(f"{demos.env}: npbrs knows no decoder of its states into the env's "
+                         "own variables, so it has no observations to write")
+    if states.min() < 0 or states.max() >= domain.num_states:
+        raise InputError(f"state ids must lie in [0, {domain.num_states}) to be decoded, got "
+                         f"{states.min()}..{states.max()}")
+    return np.asarray(domain.state_table, np.int64)

@@ -9,6 +9,11 @@
   whatever the flags, so its policy carries over to every flag setting, and a code-game
   skill can reward a game's ``done`` flag. Without flags (grid-world, four-rooms) it
   equals ``"states"``.
+- ``"cells"``: one-hot over the free cells only, the other variables ignored: every skill
+  is a navigation skill, "be at these cells", whatever the flags (in Taxi, whatever the
+  passenger and destination). A reward over the whole task then cannot be written when
+  the task depends on more than the position, so a demonstration that visits several
+  targets must be explained by several skills.
 - ``"tiles2"``, ``"tiles3"``: coarser: one-hot over the 2 x 2 (3 x 3) tiles of the grid
   that hold a free cell, plus the flags as in ``"cells+flags"``. Every cell of a tile
   gets one reward weight, so a skill's reward is smoother and has fewer parameters (in
@@ -31,10 +36,11 @@ import numpy as np
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 
-__all__ = ["FEATURE_MAPS", "cell_flag_features", "reward_features", "state_features",
+__all__ = ["FEATURE_MAPS", "cell_features", "cell_flag_features", "reward_features",
+           "state_features",
            "tile_flag_features", "variable_features"]
 
-FEATURE_MAPS = ("states", "cells+flags", "tiles2", "tiles3", "variables")
+FEATURE_MAPS = ("states", "cells", "cells+flags", "tiles2", "tiles3", "variables")
 
 
 def state_features(domain: Domain) -> np.ndarray:
@@ -42,20 +48,28 @@ def state_features(domain: Domain) -> np.ndarray:
     return np.eye(domain.num_states, dtype=np.float32)
 
 
+def cell_features(domain: Domain) -> np.ndarray:
+    """float32[S, num_cells]: one-hot of the state's cell (row, col) alone."""
+    return tile_flag_features(domain, 1, flags=False)
+
+
 def cell_flag_features(domain: Domain) -> np.ndarray:
     """float32[S, num_cells + num_flags]: one-hot of the state's cell, then its flags."""
     return tile_flag_features(domain, 1)
 
 
-def tile_flag_features(domain: Domain, size: int) -> np.ndarray:
+def tile_flag_features(domain: Domain, size: int, flags: bool = True) -> np.ndarray:
     """float32[S, num_tiles + num_flags]: one-hot of the ``size`` x ``size`` tile of the
-    state's cell (tiles without a free cell are left out), then its flags."""
+    state's cell (tiles without a free cell are left out), then its flags (unless not
+    ``flags``)."""
     table = np.asarray(domain.state_table)
     tiles = sorted({(int(r) // size, int(c) // size) for r, c in np.asarray(domain.cells)})
     tile_index = {tile: j for j, tile in enumerate(tiles)}
     one_hot = np.zeros((domain.num_states, len(tiles)), np.float32)
     for s, row in enumerate(table):
         one_hot[s, tile_index[(int(row[0]) // size, int(row[1]) // size)]] = 1.0
+    if not flags:
+        return one_hot
     flags = table[:, 2:]
     if not np.isin(flags, (0, 1)).all():
         column = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=0))[0])
@@ -79,6 +93,8 @@ def reward_features(domain: Domain, kind: str) -> np.ndarray:
     """The feature map ``kind`` (one of `FEATURE_MAPS`) of ``domain``."""
     if kind == "states":
         return state_features(domain)
+    if kind == "cells":
+        return cell_features(domain)
     if kind == "cells+flags":
         return cell_flag_features(domain)
     if kind in ("tiles2", "tiles3"):

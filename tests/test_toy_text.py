@@ -249,3 +249,15 @@ def test_termination_that_is_not_a_property_of_the_state_is_refused():
     model[1][0] = [(1.0, 1, 0.0, False)]
     assert np.asarray(from_gymnasium(ModelEnv(model, num_states=3)).mdp.terminal).tolist() == [
         False, False, True]
+
+
+def test_npbrs_own_gymnasium_envs_come_back_as_their_domain():
+    from npbrs.envs import make_four_rooms
+
+    model = gymnasium_model("gymnasium:npbrs.envs.gym:npbrs/FourRooms-v0", goal=[7, 9])
+    rooms = make_four_rooms()
+    assert model.domain.decoded and model.domain.state_fields == rooms.state_fields
+    assert np.array_equal(model.domain.state_table, rooms.state_table)
+    assert model.domain.grid == rooms.grid
+    goal = rooms.encode((7, 9))
+    assert np.flatnonzero(np.asarray(model.mdp.terminal)).tolist() == [goal]

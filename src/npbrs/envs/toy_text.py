@@ -6,7 +6,8 @@ carry their whole model. `from_gymnasium` turns one into a `GymnasiumModel`:
 
 - ``domain``: the dynamics (every branch kept, so slippery FrozenLake stays stochastic),
   with a state table from the env's own decoder where npbrs knows it (FrozenLake and
-  CliffWalking: (row, col); Taxi: (row, col, passenger, destination), as ``env.decode``);
+  CliffWalking: (row, col); Taxi: (row, col, passenger, destination), as ``env.decode``;
+  npbrs's own envs of `npbrs.envs.gym`: their domain's);
 - ``mdp``: the env's own task as a `TabularMDP`: its rewards per branch, its terminal
   states, its start distribution (``initial_state_distrib``, or the older ``isd``) and
   its time limit (``spec.max_episode_steps``; `DEFAULT_MAX_STEPS` when it has none).
@@ -247,6 +248,9 @@ def _state_table(unwrapped, num_states: int):
     else the states in reading order on a near-square layout (for figures only)."""
     kind = type(unwrapped).__name__
     states = np.arange(num_states)
+    own = getattr(unwrapped, "domain", None)  # npbrs's own Gymnasium envs carry their domain
+    if isinstance(own, Domain) and own.num_states == num_states:
+        return own.state_fields, np.asarray(own.state_table, np.int32), own.grid, own.decoded
     if kind == "TaxiEnv":
         table = np.array([list(unwrapped.decode(s)) for s in states], np.int32)
         rows, cols = int(table[:, 0].max()) + 1, int(table[:, 1].max()) + 1

@@ -48,6 +48,7 @@ COMMANDS = {
     "curriculum": "curriculum",
     "compare": "compare",
     "protocol": "protocol",
+    "taxi": "taxi",
 }
 
 #: Third-party packages (top-level module names) whose FutureWarning / DeprecationWarning the

@@ -1,0 +1,443 @@
+"""Taxi's sub-tasks found by NPBRS from plain demonstrations, and options made of them.
+
+Taxi-v4 (Dietterich's MAXQ example): the taxi fetches a passenger waiting at one of four
+landmarks (R, G, Y, B), picks them up, drives to their destination (another landmark) and
+drops them off; -1 per step, -10 for an illegal pickup or dropoff, +20 for the delivery.
+MAXQ writes the task as Get and Put, both made of Navigate(t) to a landmark t. The run:
+
+1. **demonstrate**: ``demos`` episodes of the optimal policy (ties broken at random) from
+   Taxi's random starts, in the real env (`npbrs.envs.expert.roll_out`);
+2. **segment** them with NPBRS (`npbrs.bphmm.segment.segment`) on the reward features
+   ``features`` (`npbrs.envs.features`), run until R-hat <= ``until_rhat``;
+3. **score** the chosen segmentation against Taxi's sub-tasks, known from the states: the
+   *phase* of each action (fetch while the passenger waits, deliver while they ride) and
+   its *target* landmark (the passenger's in fetch, the destination in deliver):
+   - the switch at the pickup: per demonstration, the skill switch nearest to the boundary
+     between the pickup action and the next one; "within 1 step" when it is at most one
+     action from that boundary;
+   - purity against a labelling c (the target; the phase and target): each skill's most
+     frequent label, the fraction of all actions that carry their skill's label,
+     sum_k max_c n_kc / sum_kc n_kc. Its converse, sum_c max_k n_kc / n, is 1 when every
+     label is served by one skill (a segmentation with a skill per label has both 1);
+4. **options** from the skills (`npbrs.skills.build_options`: one-class SVMs on the
+   decoded state (row, col, passenger, destination)), then SMDP Q-learning with them
+   against Q-learning over primitives on Taxi's own task, ``seeds`` seeds: time to the
+   threshold of 2 x the optimal policy's mean episode length, and the jumpstart, with
+   bootstrap 95% intervals (`npbrs.curriculum.metrics`).
+
+Why the default features are ``"cells"`` (rewards over the taxi's position only): with
+``"states"`` one reward, on the delivered states, explains a whole optimal episode, and
+with ``"variables"`` one reward per destination does (a reward on "passenger at d" makes
+the soft-optimal policy fetch the passenger first), so neither posterior needs a switch at
+the pickup. A reward over cells cannot see the passenger, so fetch and deliver must be
+different skills whenever their landmarks differ -- and the same skill when they are the
+same landmark, which is MAXQ's Navigate(t), shared by Get and Put.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
+from npbrs.demos import Demonstrations, save_demonstrations
+from npbrs.envs import free_running_mdp
+from npbrs.envs.expert import roll_out
+from npbrs.envs.features import FEATURE_MAPS, reward_features
+from npbrs.envs.toy_text import gymnasium_model
+from npbrs.errors import InputError
+from npbrs.folders import output_folder
+from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
+from npbrs.limits import (
+    MAX_CHAINS,
+    MAX_DEMOS,
+    MAX_EPISODES,
+    MAX_OPTION_STEPS,
+    MAX_SEEDS,
+    MAX_SKILLS,
+    MAX_SWEEPS,
+    check_int,
+    check_seeds,
+)
+from npbrs.rl import LearnerConfig, optimal_steps, train_seeds
+from npbrs.rl.trajectories import trajectories_from_lists
+from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
+
+__all__ = ["ENV", "LANDMARKS", "Config", "run", "subtask_labels", "pickup_steps",
+           "switches_at_pickup", "purity"]
+
+ENV = "gymnasium:Taxi-v4"
+#: Taxi's landmarks in the order of its passenger and destination indices.
+LANDMARKS = ("R", "G", "Y", "B")
+IN_TAXI = 4  # the passenger index while they ride
+PHASES = ("fetch", "deliver")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Settings of the Taxi experiment (the defaults are the run the README reports).
+
+    Attributes:
+        demos: optimal demonstrations from Taxi's random starts.
+        seed: root seed: demonstrations, NPBRS, and the first learner seed.
+        features: the skills' reward features (`npbrs.envs.features.FEATURE_MAPS`).
+        chains, warmup, samples: NPBRS's chains and sweeps; with ``until_rhat`` the run
+            goes on in blocks until R-hat of the log joint and of K+ is at most it (and
+            their bulk ESS at least 100), or ``max_sweeps`` per chain.
+        max_skills: K_max.
+        seeds, episodes: the learners' seeds and episodes.
+        discount, learning_rate, epsilon, q_init, max_option_steps: the tabular learners.
+        options: how skills become options.
+        discount_expert: the discount of the demonstrator's value iteration.
+    """
+
+    demos: int = 300
+    seed: int = 0
+    features: str = "cells"
+    chains: int = 4
+    warmup: int = 200
+    samples: int = 400
+    until_rhat: float | None = 1.05
+    max_sweeps: int | None = 3000
+    max_skills: int = 10
+    seeds: int = 10
+    episodes: int = 1000
+    discount: float = 0.99
+    learning_rate: float = 0.1
+    epsilon: float = 0.1
+    q_init: float = 0.0
+    max_option_steps: int = 50
+    options: OptionsConfig = field(default_factory=OptionsConfig)
+    discount_expert: float = 0.99
+
+    def __post_init__(self):
+        counts = {"demos": MAX_DEMOS, "chains": MAX_CHAINS, "samples": MAX_SWEEPS,
+                  "max_skills": MAX_SKILLS, "seeds": MAX_SEEDS, "episodes": MAX_EPISODES,
+                  "max_option_steps": MAX_OPTION_STEPS}
+        for name, high in counts.items():
+            check_int(name, getattr(self, name), 1, high)
+        check_int("warmup", self.warmup, 0, MAX_SWEEPS)
+        if self.max_sweeps is not None:
+            check_int("max_sweeps", self.max_sweeps, 1, MAX_SWEEPS)
+        check_seeds(self.seeds, self.seed)
+        if self.features not in FEATURE_MAPS:
+            raise InputError(f"features must be one of {', '.join(FEATURE_MAPS)}, got "
+                             f"{self.features!r}")
+        if self.until_rhat is not None and not 1.0 < float(self.until_rhat) <= 2.0:
+            raise InputError(f"until_rhat must be in (1, 2] or None, got {self.until_rhat}")
+        if not 0.0 < float(self.discount_expert) < 1.0:
+            raise InputError(f"discount_expert must be in (0, 1), got {self.discount_expert}")
+        if not isinstance(self.options, OptionsConfig):
+            raise InputError("options must be an OptionsConfig")
+        self.learner()  # validates the learner's settings
+
+    def learner(self) -> LearnerConfig:
+        return LearnerConfig(discount=self.discount, learning_rate=self.learning_rate,
+                             epsilon=self.epsilon, episodes=self.episodes, q_init=self.q_init,
+                             max_option_steps=self.max_option_steps)
+
+
+# ---------------------------------------------------------------- Taxi's sub-tasks
+
+
+def subtask_labels(state_table: np.ndarray, states: np.ndarray, lengths: np.ndarray):
+    """(phase, target): int[N, T] each, per action: phase 0 fetch / 1 deliver, target the
+    landmark index 0-3 (the passenger's in fetch, the destination in deliver); -1 in the
+    padding. ``states`` int[N, T + 1] of Taxi (fields row, col, passenger, destination)."""
+    states = np.asarray(states)
+    lengths = np.asarray(lengths)
+    acting = states[:, :-1]
+    passenger, destination = state_table[acting, 2], state_table[acting, 3]
+    riding = passenger == IN_TAXI
+    phase = riding.astype(np.int32)
+    target = np.where(riding, destination, passenger).astype(np.int32)
+    real = np.arange(acting.shape[1])[None, :] < lengths[:, None]
+    return np.where(real, phase, -1), np.where(real, target, -1)
+
+
+def pickup_steps(state_table: np.ndarray, states: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """int[N]: per demonstration the step of its (first) successful pickup action, -1 if none."""
+    states = np.asarray(states)
+    riding = state_table[states, 2] == IN_TAXI  # [N, T + 1]
+    picks = ~riding[:, :-1] & riding[:, 1:]
+    real = np.arange(picks.shape[1])[None, :] < np.asarray(lengths)[:, None]
+    picks &= real
+    return np.where(picks.any(axis=1), np.argmax(picks, axis=1), -1)
+
+
+def switches_at_pickup(modes: np.ndarray, pickups: np.ndarray, lengths: np.ndarray,
+                       tolerance: int = 1) -> dict:
+    """How close the skill switches come to the pickups.
+
+    A switch at u (1 <= u < length) means the skill of action u differs from that of action
+    u - 1; a pickup at step p has its boundary at p + 1. Per demonstration with a pickup:
+    the offset u - (p + 1) of the switch nearest the boundary (None without any switch);
+    ``within`` counts the offsets of at most ``tolerance`` in size.
+    """
+    offsets = []
+    for i in np.flatnonzero(np.asarray(pickups) >= 0):
+        z = np.asarray(modes[i, : lengths[i]])
+        switches = np.flatnonzero(z[1:] != z[:-1]) + 1
+        if switches.size == 0:
+            offsets.append(None)
+            continue
+        shifted = switches - (int(pickups[i]) + 1)
+        offsets.append(int(shifted[np.argmin(np.abs(shifted))]))
+    near = [o for o in offsets if o is not None and abs(o) <= tolerance]
+    values, counts = np.unique([o for o in offsets if o is not None], return_counts=True)
+    return {
+        "demonstrations_with_pickup": len(offsets),
+        "within": len(near),
+        "fraction_within": len(near) / len(offsets) if offsets else float("nan"),
+        "tolerance": int(tolerance),
+        "without_any_switch": sum(o is None for o in offsets),
+        "offset_counts": {str(int(v)): int(c) for v, c in zip(values, counts, strict=True)},
+    }
+
+
+def purity(modes: np.ndarray, labels: np.ndarray, lengths: np.ndarray) -> dict:
+    """Purity of the skills against ``labels`` (both int[N, T], -1 padding) and its converse.
+
+    ``purity``: sum_k max_c n_kc / n; ``converse``: sum_c max_k n_kc / n; ``table``: n_kc as
+    {skill: {label: count}}, with n_kc the actions of skill k that carry label c.
+    """
+    real = np.arange(modes.shape[1])[None, :] < np.asarray(lengths)[:, None]
+    skills, classes = np.asarray(modes)[real], np.asarray(labels)[real]
+    skill_ids, skill_index = np.unique(skills, return_inverse=True)
+    class_ids, class_index = np.unique(classes, return_inverse=True)
+    counts = np.zeros((skill_ids.size, class_ids.size), np.int64)
+    np.add.at(counts, (skill_index, class_index), 1)
+    total = max(int(counts.sum()), 1)
+    return {
+        "purity": float(counts.max(axis=1).sum() / total),
+        "converse": float(counts.max(axis=0).sum() / total),
+        "table": {str(int(k)): {str(int(c)): int(counts[a, b]) for b, c in enumerate(class_ids)
+                                if counts[a, b]} for a, k in enumerate(skill_ids)},
+    }
+
+
+def _label_names(phase: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """(phase, target) as one label 0..7 (phase * 4 + target) and the names of the 8."""
+    joint = np.where(phase >= 0, phase * len(LANDMARKS) + target, -1)
+    names = [f"{p} {t}" for p in PHASES for t in LANDMARKS]
+    return joint, names
+
+
+def score_segmentation(result: SegmentationResult, state_table: np.ndarray, states,
+                       lengths) -> dict:
+    """The chosen segmentation against Taxi's sub-tasks (see the module docstring)."""
+    phase, target = subtask_labels(state_table, states, lengths)
+    joint, names = _label_names(phase, target)
+    modes = np.asarray(result.modes)
+    by_target = purity(modes, target, lengths)
+    by_phase_target = purity(modes, joint, lengths)
+    skills = []
+    for k, row in by_target["table"].items():
+        share = max(row.values()) / sum(row.values())
+        main = LANDMARKS[int(max(row, key=row.get))]
+        joint_row = by_phase_target["table"][k]
+        skills.append({"skill": int(k), "actions": sum(row.values()), "target": main,
+                       "target_share": round(share, 4),
+                       "by_phase_and_target": {names[int(c)]: n for c, n in joint_row.items()}})
+    return {
+        "switch_at_pickup": switches_at_pickup(modes, pickup_steps(state_table, states,
+                                                                   lengths), lengths),
+        "purity_target": round(by_target["purity"], 4),
+        "converse_purity_target": round(by_target["converse"], 4),
+        "purity_phase_and_target": round(by_phase_target["purity"], 4),
+        "converse_purity_phase_and_target": round(by_phase_target["converse"], 4),
+        "skills": skills,
+    }
+
+
+# ---------------------------------------------------------------- the run
+
+
+def run(config: Config, out_dir, progress: bool = False) -> dict:
+    """Run the experiment; write ``results.json``, the figures, the demonstrations, the
+    segmentation and the option library into ``out_dir`` (as one unit); return the results."""
+    with output_folder(out_dir, command="taxi") as out:
+        return _run(config, out, progress)
+
+
+def _run(config: Config, out: Path, progress: bool) -> dict:
+    started = time.perf_counter()
+    model = gymnasium_model(ENV)
+    domain, mdp = model.domain, model.mdp
+    description = {"env": domain.name, "params": dict(domain.params)}
+    stages: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def lap(stage: str) -> None:
+        now = time.perf_counter()
+        stages[stage] = round(now - clock[0], 3)
+        clock[0] = now
+
+    say(progress, f"{config.demos} optimal Taxi demonstrations")
+    rollouts = roll_out(model, 0.0, config.demos, config.seed, config.discount_expert)
+    trajectories = trajectories_from_lists(rollouts.states, rollouts.actions)
+    save_demonstrations(out / "demonstrations.json",
+                        Demonstrations(domain.name, dict(domain.params), trajectories),
+                        observations=True)
+    lap("demonstrate")
+
+    say(progress, f"NPBRS: {config.chains} chains, features {config.features!r}")
+    features = reward_features(domain, config.features)
+    skills_mdp = free_running_mdp(domain)
+    result = segment(trajectories, skills_mdp, jnp.asarray(features),
+                     NPBRSConfig(max_skills=config.max_skills), num_chains=config.chains,
+                     num_warmup=config.warmup, num_samples=config.samples, seed=config.seed,
+                     progress_bar=progress, domain=description, until_rhat=config.until_rhat,
+                     max_sweeps=config.max_sweeps if config.until_rhat is not None else None)
+    result.save(out / "segmentation")
+    lap("segment")
+
+    states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
+    scores = score_segmentation(result, domain.state_table, states, lengths)
+
+    say(progress, f"options, then SMDP Q-learning vs Q-learning ({config.seeds} seeds)")
+    build = build_options(result, trajectories, skills_mdp, jnp.asarray(features),
+                          svm_inputs(domain), config.options, domain=description,
+                          inputs_description=describe_inputs(domain),
+                          max_option_steps=config.max_option_steps)
+    build.library.save(out / "library")
+    seeds = [config.seed + j for j in range(config.seeds)]
+    learner = config.learner()
+    with_options = train_seeds(seeds, mdp, build.library.options, learner)
+    primitives = train_seeds(seeds, mdp, None, learner)
+    optimum = optimal_steps(mdp)
+    threshold = threshold_steps(optimum)
+    floor = -10.0 * mdp.max_steps  # every step an illegal action: the lowest return
+    metrics = transfer_metrics(with_options, primitives, threshold_steps=threshold, floor=floor,
+                               seed=config.seed)
+    baseline = transfer_metrics(primitives, primitives, threshold_steps=threshold, floor=floor,
+                                seed=config.seed)["time_to_threshold"]
+    reduction = threshold_reduction(with_options.steps, primitives.steps,
+                                    threshold_steps=threshold, seed=config.seed)
+    lap("options_and_learning")
+
+    _figures(out, domain, result, scores, with_options, primitives, threshold, config)
+    lap("figures")
+    results = {
+        **run_metadata(config, config.seed, time.perf_counter() - started),
+        "env": description,
+        "stage_seconds": stages,
+        "demonstrations": {"episodes": config.demos,
+                           "mean_length": round(float(rollouts.lengths.mean()), 4),
+                           "all_terminated": bool(rollouts.terminated.all()),
+                           "mean_return": round(float(rollouts.returns.mean()), 4)},
+        "segmentation": {"num_skills": result.num_skills, "features": config.features,
+                         "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
+                         **{key: result.run.get(key) for key in (
+                             "num_chains", "converged", "rhat_log_joint", "rhat_num_skills",
+                             "ess_log_joint", "ess_num_skills", "wall_seconds")}},
+        "subtasks": scores,
+        "options": {"num_options": build.library.num_options, "skipped_skills": build.skipped,
+                    "merged_options": build.merged, "names": list(build.library.names)},
+        "learning": {"seeds": seeds, "optimal_mean_steps": round(optimum, 4),
+                     "threshold_steps": round(threshold, 4),
+                     "options_vs_q_learning": metrics,
+                     "q_learning_time_to_threshold": baseline,
+                     "threshold_reduction": reduction},
+    }
+    atomic_write_json(out / "results.json", results)
+    return results
+
+
+# ---------------------------------------------------------------- figures
+
+#: Taxi's moves as (d_row, d_col): south, north, east, west; pickup and dropoff stay.
+_TAXI_MOVES = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0), (0, 0)])
+
+
+def _taxi_walls(ax, desc) -> None:
+    """Taxi's thin walls: a ``|`` in its map between two cells of a row."""
+    for r, line in enumerate(desc[1:-1]):
+        for j, ch in enumerate(line):
+            if ch == b"|" and 0 < j < len(line) - 1:
+                x = j / 2 - 0.5  # between cells j / 2 - 1 and j / 2
+                ax.plot([x, x], [r - 0.5, r + 0.5], color="k", lw=3)
+
+
+def _skill_panel(ax, domain, log_policy, passenger: int, destination: int, title: str,
+                 desc, locs) -> None:
+    from npbrs.plotting import draw_map
+
+    draw_map(ax, domain, title)
+    _taxi_walls(ax, desc)
+    for j, (r, c) in enumerate(locs):
+        ax.text(c, r, LANDMARKS[j], ha="center", va="center", fontsize=14, zorder=0,
+                color="tab:red" if title.startswith("skill") and f": {LANDMARKS[j]} " in title
+                else "0.75")
+    table = domain.state_table
+    for r in range(len(domain.grid)):
+        for c in range(len(domain.grid[0])):
+            s = int(np.flatnonzero((table[:, 0] == r) & (table[:, 1] == c)
+                                   & (table[:, 2] == passenger)
+                                   & (table[:, 3] == destination))[0])
+            a = int(np.argmax(log_policy[s]))
+            dr, dc = _TAXI_MOVES[a]
+            if dr or dc:
+                ax.arrow(c - 0.3 * dc, r - 0.3 * dr, 0.45 * dc, 0.45 * dr, head_width=0.15,
+                         length_includes_head=True, color="tab:blue")
+            else:
+                ax.text(c, r, "P" if a == 4 else "D", ha="center", va="center",
+                        color="tab:red", fontsize=9)
+
+
+def _figures(out: Path, domain, result, scores, with_options, primitives, threshold,
+             config: Config) -> None:
+    import gymnasium
+
+    from npbrs.plotting import plot_curves, plt
+
+    unwrapped = gymnasium.make("Taxi-v4").unwrapped
+    desc, locs = unwrapped.desc, unwrapped.locs
+    skills = scores["skills"]
+    features = reward_features(domain, config.features)
+    # [S, A, K]
+    log_policies = result.skill_log_policies(free_running_mdp(domain), jnp.asarray(features))
+    figure, axes = plt.subplots(2, max(len(skills), 1), figsize=(3 * max(len(skills), 1), 6.4),
+                                squeeze=False)
+    for col, skill in enumerate(skills):
+        k = skill["skill"]
+        target = LANDMARKS.index(skill["target"])
+        # fetch: the passenger waits at the skill's landmark; deliver: riding, bound there
+        waiting_for = (target, (target + 1) % len(LANDMARKS))
+        settings = {"fetch": waiting_for, "deliver": (IN_TAXI, target)}
+        for row, (phase, (passenger, destination)) in enumerate(settings.items()):
+            title = (f"skill {k}: {skill['target']} ({skill['target_share']:.0%})\n{phase}"
+                     if row == 0 else phase)
+            _skill_panel(axes[row, col], domain, log_policies[:, :, k], passenger,
+                         destination, title, desc, locs)
+    figure.suptitle(f"Taxi: the skills' greedy actions (purity against the target "
+                    f"{scores['purity_target']:.2f})")
+    figure.tight_layout()
+    atomic_savefig(figure, out / "skills.png")
+    plt.close(figure)
+
+    offsets = scores["switch_at_pickup"]["offset_counts"]
+    figure, ax = plt.subplots(figsize=(5, 3.2))
+    keys = sorted(offsets, key=int)
+    ax.bar([int(k) for k in keys], [offsets[k] for k in keys], color="tab:blue")
+    ax.set_xlabel("nearest skill switch - (pickup step + 1)")
+    ax.set_ylabel("demonstrations")
+    ax.set_title("Switches against the pickup")
+    figure.tight_layout()
+    atomic_savefig(figure, out / "switches.png")
+    plt.close(figure)
+
+    figure, ax = plt.subplots(figsize=(6, 3.6))
+    plot_curves(ax, {"SMDP Q-learning with the skills' options": np.asarray(with_options.steps),
+                     "Q-learning": np.asarray(primitives.steps)}, "steps per episode", log=True)
+    ax.axhline(threshold, color="k", ls=":", lw=1, label="threshold")
+    ax.legend()
+    figure.tight_layout()
+    atomic_savefig(figure, out / "learning.png")
+    plt.close(figure)

@@ -21,6 +21,7 @@ import json
 import pytest
 
 from npbrs.cli import main
+from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.compare import (
     COLUMNS,
     TIMING_COLUMNS,
@@ -206,8 +207,8 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
     (["a", "a:max_skills=3"], "setting names must be distinct; a is given more than once"),
     ([":max_skills=3"], "give it a name"),
     (["a b"], "--setting name 'a b'"),
-    (["a:reward_features=pixels"], "--setting a: reward_features must be one of states, "
-                                   "cells+flags, tiles2, tiles3, got 'pixels'"),
+    (["a:reward_features=pixels"], "--setting a: reward_features must be one of "
+                                   f"{', '.join(FEATURE_MAPS)}, got 'pixels'"),
 ])
 def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tmp_path, capsys):
     argv = ["compare", str(demos), "--env", "four-rooms", "--out", str(tmp_path / "out")]

@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from npbrs.commands.arguments import count, seed, with_bounds
-from npbrs.envs import DOMAINS
-from npbrs.experiments.compare import MAX_SETTINGS, RUN_KEYS, check_run, compare, parse_setting
+from npbrs.commands.arguments import add_env_arguments, count, seed, with_bounds
+from npbrs.envs.features import FEATURE_MAPS
+from npbrs.experiments.compare import (
+    MAX_SETTINGS,
+    RUN_KEYS,
+    check_run,
+    compare,
+    load_on_env,
+    parse_setting,
+)
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SWEEPS
 
 HELP = ("compare NPBRS inference settings (birth proposal, reward update, kappa, K_max, "
@@ -22,13 +29,22 @@ processes):
       --setting prior:birth_proposal=prior --setting data:birth_proposal=data \\
       --setting mala:reward_update=mala,mala_step_size=0.02
 
+--env is a built-in world or any Gymnasium env with a tabular model (gymnasium:ID), with
+the parameters the demonstrations record; e.g. Taxi's skills with one-hot state rewards
+vs rewards of its decoded variables (row, col, passenger, destination):
+
+  npbrs synth --env gymnasium:Taxi-v4 --trajectories 16 --length 32 --out taxi.json
+  npbrs compare taxi.json --env gymnasium:Taxi-v4 --out runs/taxi --setting states \\
+      --setting variables:reward_features=variables
+
 A setting is NAME:key=value,key=value (NAME alone: the defaults). Keys: every field of
 NPBRSConfig (max_skills, concentration, fixed_mass/fixed_alpha/fixed_kappa (a number or
 none), reward_update (map, mala, fixed), birth_proposal (prior, data), map_steps, ...),
 its Gamma hyperpriors and soft value iteration as dotted keys (mass_prior.shape,
 kappa_prior.rate, soft_vi.discount, soft_vi.inverse_temperature, ...), and the run keys
-chains, samples, warmup (defaults: --chains, --samples, --warmup) and max_skills_limit.
-An unknown key lists the valid ones.
+chains, samples, warmup (defaults: --chains, --samples, --warmup), max_skills_limit and
+reward_features, the skills' reward features (default states; npbrs.envs.features):
+{maps}. An unknown key lists the valid ones.
 
 Seed j of every setting is --seed + j (the seed `npbrs segment --seed` takes: a setting
 of default model keys reruns as `npbrs segment --seed S`). Writes DIR/comparison.md,
@@ -38,7 +54,7 @@ demonstrations carry no true_z. Only the timing columns (wall s, chain-sweeps/s)
 on the executor: local (this process with --workers 1, else a pool of processes) or ray
 (a local Ray instance of --workers CPUs, or the cluster at --address;
 pip install "npbrs[ray]").
-"""
+""".replace("{maps}", ", ".join(FEATURE_MAPS))
 
 
 def add_arguments(parser):
@@ -46,8 +62,11 @@ def add_arguments(parser):
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
-    parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (.json or .npz)")
-    parser.add_argument("--env", required=True, choices=list(DOMAINS))
+    parser.add_argument("demos", metavar="DEMOS",
+                        help="demonstrations file (.json or .npz), read with the domain of "
+                             "--env made with the env_params it records (--env-kwargs, when "
+                             "given, must equal them)")
+    add_env_arguments(parser, what="the environment the demonstrations were made in")
     parser.add_argument("--setting", action="append", dest="settings", required=True,
                         metavar="NAME:KEY=VALUE,...",
                         help=f"an inference setting, repeatable up to {MAX_SETTINGS} "
@@ -74,8 +93,6 @@ def add_arguments(parser):
 def run(args) -> int:
     from pathlib import Path
 
-    from npbrs.demos import load_demonstrations
-    from npbrs.envs import make_domain
     from npbrs.executors import executor_from_args
     from npbrs.folders import claim
 
@@ -83,11 +100,12 @@ def run(args) -> int:
     settings = [parse_setting(text, chains=args.chains, samples=args.samples,
                               warmup=args.warmup) for text in args.settings]
     check_run(settings, args.seeds, args.seed)
-    demos = load_demonstrations(args.demos, make_domain(args.env))
+    demos, _ = load_on_env(args.demos, args.env, args.env_kwargs, given="--env-kwargs")
     out = Path(args.out)
     with claim(out), executor_from_args(args) as executor:  # refuse a second writer up front
-        result = compare(demos, args.env, settings, seeds=args.seeds, seed=args.seed,
-                         executor=executor, progress=True, description=Path(args.demos).name)
+        result = compare(demos, args.env, settings, env_params=demos.env_params,
+                         seeds=args.seeds, seed=args.seed, executor=executor, progress=True,
+                         description=Path(args.demos).name)
         result.write(out)
     print(result.to_markdown().split("\n## Per run")[0].rstrip())
     print(f"\nwrote {out}/comparison.md, comparison.csv, comparison.json, comparison.png "

@@ -12,12 +12,14 @@ from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.bphmm.footprint import check_footprint, segment_footprint
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
-from npbrs.commands.arguments import count, number, seed, with_bounds
+from npbrs.commands.arguments import add_env_arguments, count, number, seed, with_bounds
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
 from npbrs.diagnostics import convergence_report, loo_summary, plot_change_points, plot_traces
 from npbrs.diagnostics.plots import default_title
-from npbrs.envs import DOMAINS, free_running_mdp, make_domain
+from npbrs.envs import free_running_mdp
+from npbrs.envs.features import FEATURE_MAPS, reward_features
 from npbrs.errors import InputError
+from npbrs.experiments.compare import load_on_env
 from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, run_metadata, say, to_jsonable
 from npbrs.limits import MAX_CHAINS, MAX_SKILLS, MAX_SWEEPS
@@ -32,8 +34,16 @@ LONG_SETUP_STEPS = 10**5
 
 
 def add_arguments(parser):
-    parser.add_argument("demos", metavar="DEMOS", help="demonstrations file (.json or .npz)")
-    parser.add_argument("--env", required=True, choices=list(DOMAINS))
+    parser.add_argument("demos", metavar="DEMOS",
+                        help="demonstrations file (.json or .npz), read with the domain of "
+                             "--env made with the env_params it records (--env-kwargs, when "
+                             "given, must equal them)")
+    add_env_arguments(parser, what="the environment the demonstrations were made in")
+    parser.add_argument("--features", choices=FEATURE_MAPS, default="states",
+                        help=f"the skills' reward features phi(s): {', '.join(FEATURE_MAPS)} "
+                             "(default states: one-hot over states; variables: one-hot per "
+                             "decoded state variable, e.g. Taxi's row, col, passenger and "
+                             "destination; see npbrs.envs.features)")
     parser.add_argument("--out", required=True, help="output folder")
     chains, skills, first = count(1, MAX_CHAINS), count(1, MAX_SKILLS), seed()
     samples, warmup, sweeps = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS), count(1, MAX_SWEEPS)
@@ -77,8 +87,12 @@ def run(args) -> int:
         args.max_sweeps = 10 * (args.warmup + args.samples)
     check_convergence_settings(args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup,
                                args.samples, args.chains)
-    demos = load_demonstrations(args.demos, make_domain(args.env))
-    domain = make_domain(args.env, **demos.env_params)
+    # The domain the file was made on: --env with the parameters the file records.
+    demos, domain = load_on_env(args.demos, args.env, args.env_kwargs, given="--env-kwargs")
+    try:  # refused here, before --out exists (e.g. cells+flags on Taxi)
+        features = reward_features(domain, args.features)
+    except InputError as err:
+        raise InputError(f"--features {args.features}: {err}") from None
     description = {"env": domain.name, "params": dict(domain.params)}
     previous = previous_trajectories = None
     config = NPBRSConfig(max_skills=args.max_skills, split_merge_per_sweep=args.split_merge)
@@ -90,8 +104,13 @@ def run(args) -> int:
         previous_trajectories = load_demonstrations(Path(args.previous) / "demonstrations.npz",
                                                     domain).trajectories
         config = previous.config
+        dim = previous.reward_weights.shape[1]
+        if dim != features.shape[1]:  # its skills' rewards are over another feature map
+            raise InputError(f"--previous {args.previous} has reward weights over {dim} "
+                             f"features, not the {features.shape[1]} of --features "
+                             f"{args.features}; give the --features it was run with")
     parts = [demos.trajectories] + ([] if previous is None else [previous_trajectories])
-    _check_memory(args, config, parts)
+    _check_memory(args, config, parts, features)
     steps = sum(int(p.lengths.sum()) for p in parts)
     say(steps >= LONG_SETUP_STEPS,
         f"NPBRS on {steps} steps: fitting the birth pool and the starting skill, then "
@@ -99,7 +118,7 @@ def run(args) -> int:
     # The result set replaces --out as a unit: old results until the new ones are complete.
     with output_folder(args.out, command="segment") as staging:
         result = segment(
-            demos.trajectories, free_running_mdp(domain), jnp.asarray(domain.features), config,
+            demos.trajectories, free_running_mdp(domain), jnp.asarray(features), config,
             previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
             num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
             reference_modes=demos.true_z, progress_bar=True, domain=description,
@@ -120,17 +139,25 @@ def run(args) -> int:
     return 0
 
 
-def _check_memory(args, config: NPBRSConfig, parts) -> None:
-    """Refuse a run whose estimated peak memory (`npbrs.bphmm.footprint`) exceeds what the
-    machine has, before any work: K_max may grow to the limit, and run-until-converged
-    holds every sweep after the warmup."""
+#: Copies of the reward features phi (float32[S, d]) a run holds besides the estimate of
+#: `segment_footprint`, which has no term in S or d: the host array and the device's. With
+#: one-hot features of 10**4 states (FrozenLake on a 100 x 100 map, phi 400 MB) the peak was
+#: 785 MB above the same run's with ``variables`` (phi 8 MB).
+FEATURE_COPIES = 2
+
+
+def _check_memory(args, config: NPBRSConfig, parts, features) -> None:
+    """Refuse a run whose estimated peak memory (`npbrs.bphmm.footprint`, plus the reward
+    features) exceeds what the machine has, before any work: K_max may grow to the limit,
+    and run-until-converged holds every sweep after the warmup."""
     limit = args.max_skills_limit or 4 * config.max_skills
     draws = args.samples if args.until_rhat is None else args.max_sweeps - args.warmup
     need = segment_footprint(sum(p.num_trajectories for p in parts),
                              max(p.max_length for p in parts), limit, args.chains, draws)
+    need += FEATURE_COPIES * features.shape[0] * features.shape[1] * 4
     check_footprint(need, f"--chains, --{'samples' if args.until_rhat is None else 'max-sweeps'}"
-                          f", --max-skills-limit (K_max may grow to {limit}) or the "
-                          "demonstrations")
+                          f", --max-skills-limit (K_max may grow to {limit}), the "
+                          "demonstrations or --features")
 
 
 def _arguments(args) -> dict:
@@ -192,8 +219,10 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
         )
     rates = result.acceptance_rates()
     summary = {
-        **run_metadata({"args": _arguments(args), "npbrs": result.config}, args.seed,
-                       wall_seconds),
+        # the domain as built (the file's env_params when --env-kwargs was not given)
+        **run_metadata({"args": _arguments(args), "npbrs": result.config,
+                        "domain": result.domain, "reward_features": args.features},
+                       args.seed, wall_seconds),
         "num_skills": result.num_skills,
         "rhat_log_joint": numbers.get("rhat_log_joint"),
         "rhat_num_skills": numbers.get("rhat_num_skills"),

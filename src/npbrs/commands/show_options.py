@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from npbrs.commands.arguments import count, with_bounds
-from npbrs.envs import DOMAINS, make_domain
+from npbrs.commands.arguments import add_env_arguments, count, env_from_args, with_bounds
+from npbrs.envs import make_domain
+from npbrs.envs.registry import check_env_params
 from npbrs.errors import InputError
 from npbrs.limits import MAX_OPTION_STEPS
 from npbrs.skills import OptionLibrary
@@ -19,9 +20,10 @@ FORMATS = (".png", ".pdf", ".svg")
 def add_arguments(parser):
     parser.add_argument("library", metavar="LIBRARY",
                         help="an option library folder (e.g. DIR/library from `npbrs "
-                             "discover`) or its library.json")
-    parser.add_argument("--env", required=True, choices=list(DOMAINS),
-                        help="the domain the library was built on")
+                             "discover`) or its library.json; drawn on the domain of --env "
+                             "made with the parameters the library records (--env-kwargs, "
+                             "when given, must equal them)")
+    add_env_arguments(parser, what="the domain the library was built on")
     parser.add_argument("--out", required=True, help="figure file (.png, .pdf or .svg)")
     steps = count(1, MAX_OPTION_STEPS)
     parser.add_argument("--max-option-steps", type=steps, default=100,
@@ -36,18 +38,21 @@ def run(args) -> int:
     if out.suffix.lower() not in FORMATS:
         raise InputError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
     library = OptionLibrary.load(args.library)
-    params = dict(library.domain.get("params", {})) if library.domain else {}
     if library.domain and library.domain.get("env") != args.env:
         raise InputError(f"{args.library} was built on {library.domain.get('env')}, "
                          f"not on --env {args.env}")
-    try:
-        domain = make_domain(args.env, **params)
-    except InputError as err:
-        raise InputError(f"{args.library}: its domain parameters do not fit {args.env} "
-                         f"({err})") from None
+    recorded = library.domain.get("params", {}) if library.domain else None
+    if recorded is not None:
+        try:
+            recorded = check_env_params(args.env, recorded)
+        except InputError as err:
+            raise InputError(f"{args.library}: its domain parameters do not fit {args.env} "
+                             f"({err})") from None
+    env, params = env_from_args(args, recorded, where=f"{args.library} ")
+    domain = make_domain(env, **params)
     library.check(domain.num_states, domain.num_actions)
     out.parent.mkdir(parents=True, exist_ok=True)  # the figure itself is written atomically
     count = f"{library.num_options} option{'' if library.num_options == 1 else 's'}"
-    plot_library(library, domain, out, args.max_option_steps, title=f"{count} ({args.env})")
+    plot_library(library, domain, out, args.max_option_steps, title=f"{count} ({env})")
     print(f"wrote {out} ({count})")
     return 0

@@ -6,9 +6,17 @@ import jax
 import numpy as np
 
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
-from npbrs.commands.arguments import count, number, probability, seed, with_bounds
+from npbrs.commands.arguments import (
+    add_env_arguments,
+    count,
+    env_from_args,
+    number,
+    probability,
+    seed,
+    with_bounds,
+)
 from npbrs.demos import Demonstrations, save_demonstrations
-from npbrs.envs import DOMAINS, free_running_mdp, make_domain
+from npbrs.envs import free_running_mdp, make_domain
 from npbrs.errors import InputError
 from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TOTAL_STEPS, MAX_TRAJECTORIES
 
@@ -19,7 +27,7 @@ def add_arguments(parser):
     skills, trajectories, length = (count(1, MAX_SKILLS), count(1, MAX_TRAJECTORIES),
                                     count(1, MAX_LENGTH))
     switch, reward, first = probability(), number(-1000.0, 1000.0), seed()
-    parser.add_argument("--env", required=True, choices=list(DOMAINS))
+    add_env_arguments(parser, what="the environment the skills act in")
     parser.add_argument("--skills", type=skills, default=3,
                         help=with_bounds("number of expert skills K, at most the states", skills))
     parser.add_argument("--trajectories", type=trajectories, default=16,
@@ -39,16 +47,17 @@ def add_arguments(parser):
 def run(args) -> int:
     if not str(args.out).endswith((".json", ".npz")):
         raise InputError(f"--out must end in .json or .npz, got {args.out!r}")
-    domain = make_domain(args.env)
+    env, params = env_from_args(args)
+    domain = make_domain(env, **params)
     if args.skills > domain.num_states:
-        raise InputError(f"--skills cannot exceed the {domain.num_states} states of {args.env}")
+        raise InputError(f"--skills cannot exceed the {domain.num_states} states of {env}")
     rng = np.random.default_rng(args.seed)
     goals = rng.choice(domain.num_states, size=args.skills, replace=False)
     rewards = goal_rewards(domain.num_states, goals, args.reward)
     synthetic = synthetic_demonstrations(jax.random.key(args.seed), free_running_mdp(domain),
                                          rewards, args.trajectories, args.length,
                                          args.switch_prob)
-    demos = Demonstrations(args.env, dict(domain.params), synthetic.trajectories,
+    demos = Demonstrations(env, dict(domain.params), synthetic.trajectories,
                            np.asarray(synthetic.true_modes))
     save_demonstrations(args.out, demos)
     cells = ", ".join(str(domain.decode(g)) for g in goals)

@@ -5,14 +5,18 @@
         result = compare("demos.json", "four-rooms", settings, seeds=3, executor=executor)
     result.write("out/")            # comparison.md, .csv, .json and .png
 
+The env is any `npbrs.envs.registry.make_domain` name (``four-rooms``, ``gymnasium:Taxi-v4``,
+...), with the parameters the demonstrations record (``env_params``, which a caller may
+also give, and which must then be the same).
+
 A setting is a name and ``key=value`` changes to the defaults (`setting_keys`): every
 scalar field of `NPBRSConfig` (``birth_proposal=prior``, ``reward_update=mala``,
 ``max_skills=6``, ``fixed_kappa=none``), the fields of its Gamma hyperpriors and of its
 soft value iteration as dotted keys (``kappa_prior.shape=10``, ``soft_vi.discount=0.95``),
 the run keys ``chains``, ``samples``, ``warmup`` and ``max_skills_limit`` (as in
 `npbrs.bphmm.segment`), and ``reward_features``, the feature map phi of the skills' rewards
-(`npbrs.envs.features.FEATURE_MAPS`: ``states`` one-hot, the default, or the coarser
-``tiles2``, ``tiles3``).
+(`npbrs.envs.features.FEATURE_MAPS`: ``states`` one-hot, the default, the coarser
+``tiles2``, ``tiles3``, or ``variables``, one-hot per state variable, e.g. Taxi's).
 
 Every setting runs with seeds ``seed, seed + 1, ..., seed + seeds - 1`` -- the same seeds
 for every setting, so they are compared on equal footing, and a row can be rerun alone with
@@ -36,6 +40,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import math
 import re
 import time
@@ -47,16 +52,19 @@ import numpy as np
 
 from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations
-from npbrs.envs import make_domain
-from npbrs.envs.features import FEATURE_MAPS
+from npbrs.envs import Domain, make_domain
+from npbrs.envs.features import FEATURE_MAPS, reward_features
+from npbrs.envs.registry import check_env_params
 from npbrs.errors import InputError, check_choice
 from npbrs.io import say
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SKILLS, MAX_SWEEPS, check_int, check_seeds
+from npbrs.loading import parse_json, read_json
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
-           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
+           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit",
+           "recorded_env_params", "load_on_env"]
 
 #: Keys of a setting that configure the run rather than the model, with their defaults.
 RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
@@ -229,6 +237,74 @@ def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
     return Setting(name, config, changes=tuple(values.items()), **run)
 
 
+# ---------------------------------------------------------------------- the env
+
+
+def recorded_env_params(path, env: str) -> dict | None:
+    """The env parameters the demonstrations file ``path`` records, checked, when it is a
+    file for env ``env`` that records readable ones (none recorded: ``{}``); else None, and
+    its loader (`npbrs.demos.load_demonstrations`) says what is wrong.
+
+    They are read ahead because the domain a file is loaded with depends on them
+    (``gymnasium:FrozenLake-v1`` made with ``map_name="8x8"`` has 64 states, not 16). Of an
+    ``.npz`` file only the two members are read; a JSON file is parsed whole."""
+    path = Path(path)
+    try:
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as npz:  # lazy: reads only what is asked
+                name = str(npz["env"])
+                params = parse_json(str(npz["env_params"])) if "env_params" in npz.files else {}
+        elif path.suffix == ".json":
+            doc = read_json(path)
+            name, params = doc.get("env"), doc.get("env_params", {})
+        else:
+            return None
+        return check_env_params(env, params) if name == env else None
+    except Exception:  # whatever is wrong with the file, its loader names it, in one line
+        return None
+
+
+def _json_text(params: dict) -> str:
+    return json.dumps(params, sort_keys=True)
+
+
+def load_on_env(path, env: str, env_params: dict | None = None, *,
+                given: str = "env_params") -> tuple[Demonstrations, Domain]:
+    """The demonstrations file ``path`` and the domain it was made on: env ``env`` made
+    with the parameters the file records. ``env_params``, when given, must equal them
+    (``given`` names them in the error, e.g. ``--env-kwargs``).
+
+    Raises `InputError` for a file of another env, other parameters, or state or action ids
+    the domain does not have."""
+
+    def checked(recorded: dict | None) -> dict:
+        if env_params is None:
+            return check_env_params(env, {} if recorded is None else recorded)
+        params = check_env_params(env, env_params)
+        if recorded is not None and params != recorded:
+            raise InputError(f"{path}: was made with env parameters {_json_text(recorded)}, "
+                             f"not {given} {_json_text(params)}")
+        return params
+
+    params = checked(recorded_env_params(path, env))
+    domain = make_domain(env, **params)
+    demos = load_demonstrations(path, domain)
+    if demos.env_params != params:  # not read ahead (not expected): the loader's word
+        params = checked(demos.env_params)
+        domain = make_domain(env, **params)
+        demos = load_demonstrations(path, domain)
+    return demos, domain
+
+
+def _plain_params(env: str, params: dict) -> dict:
+    """``params`` as plain JSON values (tuples become lists), as a worker process or a Ray
+    node rebuilds the domain from them and comparison.json records them."""
+    try:
+        return parse_json(json.dumps(params, allow_nan=False))
+    except (TypeError, ValueError):
+        raise InputError(f"the parameters of {env} must be JSON values, got {params!r}") from None
+
+
 # ---------------------------------------------------------------------- one job
 
 
@@ -237,7 +313,8 @@ def _job(setting: Setting, demos: Demonstrations, seed: int) -> dict:
     trajectories = {name: np.asarray(getattr(demos.trajectories, name))
                     for name in Trajectories._fields}
     return {"setting": setting, "seed": int(seed), "env": demos.env,
-            "env_params": dict(demos.env_params), "trajectories": trajectories,
+            "env_params": _plain_params(demos.env, demos.env_params),
+            "trajectories": trajectories,
             "true_z": None if demos.true_z is None else np.asarray(demos.true_z)}
 
 
@@ -261,7 +338,6 @@ def run_job(job: dict) -> dict:
     from npbrs.bphmm.segment import segment
     from npbrs.diagnostics import convergence_report, loo_summary
     from npbrs.envs import free_running_mdp
-    from npbrs.envs.features import reward_features
 
     started = time.perf_counter()
     setting: Setting = job["setting"]
@@ -529,13 +605,17 @@ def check_run(settings: list[Setting], seeds, seed) -> None:
     check_seeds(seeds, seed)
 
 
-def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executor=None,
-            progress: bool = False, description: str | None = None) -> ComparisonResult:
+def compare(demos, env: str, settings, *, env_params: dict | None = None, seeds: int = 2,
+            seed: int = 0, executor=None, progress: bool = False,
+            description: str | None = None) -> ComparisonResult:
     """Run every setting on ``demos`` with seeds ``seed .. seed + seeds - 1``.
 
     Args:
         demos: a demonstrations file (``.json``/``.npz``, `npbrs.demos`) or `Demonstrations`.
-        env: the domain name the demonstrations belong to.
+        env: the domain name the demonstrations belong to (any `make_domain` takes:
+            ``four-rooms``, ``gymnasium:Taxi-v4``, ...).
+        env_params: its parameters; default: the ones the demonstrations record, which
+            they must equal when given.
         settings: `Setting` objects (or ``"NAME:key=value,..."`` strings), distinct names.
         seeds, seed: how many seeds, from which.
         executor: an `npbrs.executors.Executor` (default: serial, in this process).
@@ -551,11 +631,21 @@ def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executo
     if isinstance(demos, Demonstrations):
         if demos.env != env:
             raise InputError(f"the demonstrations are for {demos.env!r}, not {env!r}")
-        domain = make_domain(env, **demos.env_params)
+        params = check_env_params(env, demos.env_params)
+        if env_params is not None and check_env_params(env, env_params) != params:
+            raise InputError(f"the demonstrations were made with env parameters "
+                             f"{_json_text(params)}, not env_params "
+                             f"{_json_text(check_env_params(env, env_params))}")
+        domain = make_domain(env, **params)
         demos.trajectories.validate(domain.num_states, domain.num_actions)
     else:
         description = description or Path(demos).name
-        demos = load_demonstrations(demos, make_domain(env))
+        demos, domain = load_on_env(demos, env, env_params)
+    for setting in settings:  # e.g. cells+flags on Taxi: refused before any job starts
+        try:
+            reward_features(domain, setting.reward_features)
+        except InputError as err:
+            raise InputError(f"--setting {setting.name}: {err}") from None
     description = description or (f"{demos.trajectories.num_trajectories} demonstrations "
                                   f"({demos.env})")
     seed_list = [seed + j for j in range(seeds)]
@@ -587,7 +677,8 @@ def compare(demos, env: str, settings, *, seeds: int = 2, seed: int = 0, executo
     if len(settings) > 1:
         rankings = {sd: rank_by_predictive_fit({s.name: log_likelihoods[(s.name, sd)]
                                                 for s in settings}) for sd in seed_list}
-    config = {"env": env, "demonstrations": description, "seeds": seeds,
+    config = {"env": env, "env_params": _plain_params(env, domain.params),
+              "demonstrations": description, "seeds": seeds,
               "settings": [s.to_json() for s in settings]}
     # Where it ran is not part of the config: the table is the same on every executor.
     metadata = {**run_metadata(config, seed, time.perf_counter() - started),

@@ -69,8 +69,8 @@ from npbrs.rl import LearnerConfig, optimal_steps, train_seeds
 from npbrs.rl.trajectories import trajectories_from_lists
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
-__all__ = ["ENV", "LANDMARKS", "Config", "run", "subtask_labels", "pickup_steps",
-           "switches_at_pickup", "purity"]
+__all__ = ["ENV", "LANDMARKS", "IN_TAXI", "Config", "run", "subtask_labels", "pickup_steps",
+           "switches_at_pickup", "purity", "score_segmentation", "draw_skill_policy"]
 
 ENV = "gymnasium:Taxi-v4"
 #: Taxi's landmarks in the order of its passenger and destination indices.
@@ -104,7 +104,7 @@ class Config:
     warmup: int = 200
     samples: int = 400
     until_rhat: float | None = 1.05
-    max_sweeps: int | None = 3000
+    max_sweeps: int | None = 8000
     max_skills: int = 10
     seeds: int = 10
     episodes: int = 1000
@@ -365,8 +365,11 @@ def _taxi_walls(ax, desc) -> None:
                 ax.plot([x, x], [r - 0.5, r + 0.5], color="k", lw=3)
 
 
-def _skill_panel(ax, domain, log_policy, passenger: int, destination: int, title: str,
-                 desc, locs) -> None:
+def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, title: str,
+                      desc, locs) -> None:
+    """A skill's greedy action in every cell of Taxi's map, with the passenger at
+    ``passenger`` (4: riding) and the destination ``destination``; ``log_policy`` is
+    float[S, A], ``desc`` and ``locs`` the env's map and landmarks."""
     from npbrs.plotting import draw_map
 
     draw_map(ax, domain, title)
@@ -414,7 +417,7 @@ def _figures(out: Path, domain, result, scores, with_options, primitives, thresh
         for row, (phase, (passenger, destination)) in enumerate(settings.items()):
             title = (f"skill {k}: {skill['target']} ({skill['target_share']:.0%})\n{phase}"
                      if row == 0 else phase)
-            _skill_panel(axes[row, col], domain, log_policies[:, :, k], passenger,
+            draw_skill_policy(axes[row, col], domain, log_policies[:, :, k], passenger,
                          destination, title, desc, locs)
     figure.suptitle(f"Taxi: the skills' greedy actions (purity against the target "
                     f"{scores['purity_target']:.2f})")

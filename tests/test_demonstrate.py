@@ -9,8 +9,10 @@ import dataclasses
 import json
 import re
 
+import gymnasium
 import numpy as np
 import pytest
+from gymnasium import spaces
 
 from npbrs.cli import main
 from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
@@ -123,8 +125,34 @@ def test_an_env_without_a_time_limit_is_cut_at_the_model_cap():
     np.testing.assert_array_equal(rollouts.lengths, [DEFAULT_MAX_STEPS] * 3)
 
 
+class ChainEnv(gymnasium.Env):
+    """Three states in a row, "right" or "stay"; the last one ends the episode. An env with
+    a model and no decoder npbrs knows."""
+
+    def __init__(self):
+        self.observation_space, self.action_space = spaces.Discrete(3), spaces.Discrete(2)
+        self.P = {s: {0: [(1.0, min(s + 1, 2), -1.0, s + 1 >= 2)], 1: [(1.0, s, -1.0, False)]}
+                  for s in range(3)}
+        self.P[2] = {0: [(1.0, 2, 0.0, False)], 1: [(1.0, 2, 0.0, False)]}
+        self.initial_state_distrib = np.array([1.0, 0.0, 0.0])
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = 0
+        return 0, {}
+
+    def step(self, action):
+        _, self.s, reward, terminated = self.P[self.s][int(action)][0]
+        return self.s, reward, terminated, False, {}
+
+
+CHAIN = "gymnasium:npbrs-tests/Chain-v0"
+if "npbrs-tests/Chain-v0" not in gymnasium.registry:
+    gymnasium.register("npbrs-tests/Chain-v0", entry_point=ChainEnv, max_episode_steps=20)
+
+
 def test_observations_of_an_env_without_a_decoder_are_not_written(tmp_path):
-    name = "gymnasium:npbrs.envs.gym:npbrs/GridWorld-v0"
+    name = CHAIN
     rollouts = roll_out(gymnasium_model(name), 0.0, 2, seed=0)
     demos = Demonstrations(name, {}, trajectories_from_lists(rollouts.states, rollouts.actions))
     with pytest.raises(InputError, match="no decoder"):
@@ -208,8 +236,7 @@ def test_an_inconsistent_observation_is_refused(tmp_path):
     (["--env", FROZEN, "--env-kwargs", '{"map_name": "9x9"}'], "rejects the keyword arguments"),
     (["--env", FROZEN, "--env-kwargs", '{"slippery": true}'], "rejects the keyword arguments"),
     (["--env", "four-rooms"], "four-rooms has no task of its own to demonstrate"),
-    (["--env", "gymnasium:npbrs.envs.gym:npbrs/FourRooms-v0", "--observations"],
-     "--observations: npbrs knows no decoder"),
+    (["--env", CHAIN, "--observations"], "--observations: npbrs knows no decoder"),
     (["--env", TAXI, "--env-kwargs", '{"max_episode_steps": 20000}'],
      "demonstrate records at most 10000"),
     (["--policy", "greedy"], "must be optimal or epsilon-greedy:EPS (EPS in [0, 1]), got "

@@ -18,17 +18,16 @@ from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.cli import main
 from npbrs.commands import segment as segment_command
-from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
+from npbrs.demos import (
+    Demonstrations,
+    load_demonstrations,
+    load_demonstrations_on_env,
+    save_demonstrations,
+)
 from npbrs.envs import free_running_mdp, make_domain
 from npbrs.envs.features import reward_features
 from npbrs.errors import InputError
-from npbrs.experiments.compare import (
-    Setting,
-    _job,
-    compare,
-    load_on_env,
-    recorded_env_params,
-)
+from npbrs.experiments.compare import Setting, _job, compare
 from npbrs.rl.options import Options
 from npbrs.rl.trajectories import trajectories_from_lists
 from npbrs.skills import OptionLibrary
@@ -178,13 +177,14 @@ def test_a_file_is_loaded_with_the_domain_of_its_own_params(suffix, tmp_path, ca
     trajectories = trajectories_from_lists([np.array([0, 8, 63])], [np.array([1, 1])])
     path = save_demonstrations(tmp_path / f"demos{suffix}",
                                Demonstrations(FROZEN, {"map_name": "8x8"}, trajectories))
-    assert recorded_env_params(path, FROZEN) == {"map_name": "8x8"}
-    assert recorded_env_params(path, TAXI) is None  # another env's file: the loader says so
-    demos, domain = load_on_env(path, FROZEN)
+    with pytest.raises(InputError, match=f"the demonstrations are for '{FROZEN}', not "
+                                         f"'{TAXI}'"):
+        load_demonstrations_on_env(path, TAXI)
+    demos, domain = load_demonstrations_on_env(path, FROZEN)
     assert domain.num_states == 64 == eight.num_states and demos.env_params == {"map_name": "8x8"}
     with pytest.raises(InputError, match=r'made with env parameters \{"map_name": "8x8"\}, '
                                          r'not env_params \{"map_name": "4x4"\}'):
-        load_on_env(path, FROZEN, {"map_name": "4x4"})
+        load_demonstrations_on_env(path, FROZEN, {"map_name": "4x4"})
     out = tmp_path / "seg"
     assert main(["segment", str(path), "--env", FROZEN, "--env-kwargs",
                  '{"map_name": "4x4"}', "--out", str(out)]) == 2

@@ -32,6 +32,7 @@ EXPECTED = [
     "03_npbrs_segmentation",
     "04_options_from_skills",
     "05_curriculum_and_transfer",
+    "06_your_own_env_taxi",
 ]
 CELL_TIMEOUT = 900  # seconds; a cell that compiles NPBRS takes about a minute on 2 cores
 

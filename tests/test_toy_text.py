@@ -261,3 +261,21 @@ def test_npbrs_own_gymnasium_envs_come_back_as_their_domain():
     assert model.domain.grid == rooms.grid
     goal = rooms.encode((7, 9))
     assert np.flatnonzero(np.asarray(model.mdp.terminal)).tolist() == [goal]
+
+
+def test_policy_arrows_follow_the_envs_own_action_names():
+    """FrozenLake's action 0 is "left", Taxi's 0 "south": an arrow must point that way."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from npbrs.plotting import action_moves, draw_policy, plt
+
+    lake, taxi = make_domain("gymnasium:FrozenLake-v1"), make_domain("gymnasium:Taxi-v4")
+    assert action_moves(lake).tolist() == [[0, -1], [1, 0], [0, 1], [-1, 0]]
+    assert action_moves(taxi).tolist() == [[1, 0], [-1, 0], [0, 1], [0, -1], [0, 0], [0, 0]]
+    figure, ax = plt.subplots()
+    draw_policy(ax, [[1, 1], [2, 2], [3, 3]], [0, 4, 1], moves=action_moves(taxi))
+    (arrows,) = ax.collections
+    # south, then north (pickup draws nothing); y is d_row (row 0 at the top), x is d_col
+    assert np.allclose(arrows.U, [0, 0]) and np.sign(arrows.V).tolist() == [1, -1]
+    plt.close(figure)

@@ -39,6 +39,7 @@ the Hamming distances it serves are invariant to relabelling.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,7 +52,8 @@ from npbrs.io import atomic_save_npz, atomic_write_json
 from npbrs.loading import parse_json, read_json, read_npz
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
 
-__all__ = ["Demonstrations", "load_demonstrations", "save_demonstrations"]
+__all__ = ["Demonstrations", "load_demonstrations", "load_demonstrations_on_env",
+           "save_demonstrations"]
 
 FORMAT = "npbrs-demonstrations"
 VERSION = 1
@@ -73,19 +75,61 @@ class Demonstrations:
     true_z: np.ndarray | None = None  # int[N, T], labels 0..L-1, -1 in the padding
 
 
-def load_demonstrations(path, domain: Domain | None = None) -> Demonstrations:
-    """Read and validate a demonstrations file; ``domain`` checks ids and decodes tuples."""
+def load_demonstrations(path, domain: Domain | Callable | None = None) -> Demonstrations:
+    """Read and validate a demonstrations file; ``domain`` checks ids and decodes tuples.
+
+    ``domain`` may also be a function ``(env, env_params) -> Domain``, called with what the
+    file records once that is read and checked, for a domain that depends on them (see
+    `load_demonstrations_on_env`)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such demonstrations file")
+    if path.suffix == ".npz":
+        return _load_npz(path, domain)
+    if path.suffix == ".json":
+        return _load_json(path, domain)
+    raise InputError(f"{path}: demonstrations must be a .json or .npz file")
+
+
+def load_demonstrations_on_env(path, env: str, env_params: dict | None = None, *,
+                               given: str = "env_params") -> tuple[Demonstrations, Domain]:
+    """The demonstrations file ``path`` and the domain it was made on: env ``env`` made
+    with the parameters the file records (``gymnasium:FrozenLake-v1`` with
+    ``map_name="8x8"`` has 64 states, not 16). ``env_params``, when given, must equal them
+    (``given`` names them in the error, e.g. ``--env-kwargs``).
+
+    Raises `InputError` for a file of another env, other parameters, or state or action ids
+    the domain does not have."""
+    path = Path(path)
+    check_env_params(env, {} if env_params is None else env_params)  # the env itself first
+    built: list[Domain] = []
+
+    def domain_of(recorded_env: str, recorded_params: dict) -> Domain:
+        if recorded_env != env:
+            raise InputError(f"{path}: the demonstrations are for {recorded_env!r}, not {env!r}")
+        if env_params is not None:
+            params = check_env_params(env, env_params)
+            if params != recorded_params:
+                raise InputError(f"{path}: was made with env parameters "
+                                 f"{json.dumps(recorded_params, sort_keys=True)}, not {given} "
+                                 f"{json.dumps(params, sort_keys=True)}")
+        built.append(make_domain(env, **recorded_params))
+        return built[0]
+
+    return load_demonstrations(path, domain_of), built[0]
+
+
+def _resolve(domain, env: str, params: dict, path: Path) -> tuple[Domain | None, dict]:
+    """The domain (a callable's, once the file's env and params are known) and the highest
+    valid id of each field."""
+    if callable(domain) and not isinstance(domain, Domain):
+        domain = domain(env, params)
+    elif domain is not None and env != domain.name:
+        raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")
     highest = {"states": INT32_MAX if domain is None else domain.num_states - 1,
                "actions": INT32_MAX if domain is None else domain.num_actions - 1,
                "true_z": INT32_MAX}
-    if path.suffix == ".npz":
-        return _load_npz(path, domain, highest)
-    if path.suffix == ".json":
-        return _load_json(path, domain, highest)
-    raise InputError(f"{path}: demonstrations must be a .json or .npz file")
+    return domain, highest
 
 
 def _shown(value) -> str:
@@ -99,14 +143,11 @@ def _bad_value(where: str, field: str, t: int, shown, highest: int) -> InputErro
                       f"(valid: integers 0..{highest})")
 
 
-def _env(env, path: Path, domain: Domain | None) -> str:
+def _env(env, path: Path) -> str:
     try:
-        check_env_name(env)
+        return check_env_name(env)
     except InputError as err:
         raise InputError(f"{path}: {err}") from None
-    if domain is not None and env != domain.name:
-        raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")
-    return env
 
 
 def _env_params(env: str, params, path: Path) -> dict:
@@ -151,7 +192,7 @@ def _demonstrations(path: Path, env: str, params: dict, rows) -> Demonstrations:
 # ---------------------------------------------------------------------- JSON
 
 
-def _load_json(path: Path, domain: Domain | None, highest: dict) -> Demonstrations:
+def _load_json(path: Path, domain) -> Demonstrations:
     doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(
@@ -161,8 +202,9 @@ def _load_json(path: Path, domain: Domain | None, highest: dict) -> Demonstratio
     version = doc.get("version")
     if type(version) is not int or version != VERSION:  # not true, not 1.0
         raise InputError(f"{path}: version {_shown(version)} is not {VERSION}")
-    env = _env(doc.get("env"), path, domain)
+    env = _env(doc.get("env"), path)
     params = _env_params(env, doc.get("env_params", {}), path)
+    domain, highest = _resolve(domain, env, params, path)
     items = doc.get("trajectories")
     if not isinstance(items, list) or not items:
         raise InputError(f"{path}: \"trajectories\" must be a non-empty list")
@@ -240,13 +282,13 @@ def _mismatch(where: str, t: int, observation, state: int, domain: Domain) -> In
 # ---------------------------------------------------------------------- NPZ
 
 
-def _load_npz(path: Path, domain: Domain | None, highest: dict) -> Demonstrations:
+def _load_npz(path: Path, domain) -> Demonstrations:
     arrays = read_npz(path)
     _unknown(arrays, NPZ_ARRAYS, path)
     for name in ("states", "actions", "env"):
         if name not in arrays:
             raise InputError(f"{path}: missing array {name!r} (need states, actions, env)")
-    env = _env(_npz_string(arrays, "env", path), path, domain)
+    env = _env(_npz_string(arrays, "env", path), path)
     params = {}
     if "env_params" in arrays:
         try:
@@ -254,6 +296,7 @@ def _load_npz(path: Path, domain: Domain | None, highest: dict) -> Demonstration
         except (ValueError, RecursionError) as err:
             raise InputError(f"{path}: env_params is not valid JSON ({err})") from None
     params = _env_params(env, params, path)
+    domain, highest = _resolve(domain, env, params, path)
     states, actions = _npz_integers(arrays, "states", path), _npz_integers(arrays, "actions", path)
     if states.ndim != 2 or actions.ndim != 2 or states.shape != (actions.shape[0],
                                                                  actions.shape[1] + 1):

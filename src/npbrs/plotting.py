@@ -8,7 +8,8 @@ import numpy as np
 from npbrs.envs.gridworld import MOVES
 from npbrs.envs.tabular import Domain
 
-__all__ = ["plt", "draw_map", "draw_cell_values", "draw_policy", "mark_cells", "plot_curves"]
+__all__ = ["plt", "NAMED_MOVES", "action_moves", "draw_map", "draw_cell_values", "draw_policy",
+           "mark_cells", "plot_curves"]
 
 
 def draw_map(ax, domain: Domain, title: str | None = None):
@@ -34,16 +35,34 @@ def draw_cell_values(ax, domain: Domain, cell_values, cmap="viridis", title=None
     return image
 
 
-def draw_policy(ax, cells, actions, color="k", scale=0.35):
-    """Arrows for move actions 0-3 (up, right, down, left) at the given cells.
+#: (d_row, d_col) of the action names that move on a map (npbrs's worlds and Gymnasium's
+#: toy-text envs); any other action (Taxi's pickup, code-game inputs) draws no arrow.
+NAMED_MOVES = {"up": (-1, 0), "north": (-1, 0), "down": (1, 0), "south": (1, 0),
+               "left": (0, -1), "west": (0, -1), "right": (0, 1), "east": (0, 1)}
 
-    The map is drawn with row 0 at the top (``imshow``), so in data coordinates "up" is
-    d_row = -1 and the arrow's y component is d_row itself.
+
+def action_moves(domain: Domain) -> np.ndarray:
+    """int[A, 2]: the (d_row, d_col) each action of ``domain`` moves by its name, (0, 0) for
+    an action that does not move (or whose name says nothing)."""
+    return np.array([NAMED_MOVES.get(name, (0, 0)) for name in domain.action_names],
+                    dtype=np.int64).reshape(-1, 2)
+
+
+def draw_policy(ax, cells, actions, color="k", scale=0.35, moves=None):
+    """Arrows for the moving actions at the given cells.
+
+    ``moves``: int[A, 2], the (d_row, d_col) of each action (`action_moves`; default the
+    built-in worlds' 0-3 = up, right, down, left, other actions still). The map is drawn
+    with row 0 at the top (``imshow``), so in data coordinates "up" is d_row = -1 and the
+    arrow's y component is d_row itself.
     """
     cells = np.asarray(cells)
     actions = np.asarray(actions)
-    moves = actions < 4
-    d = MOVES[np.where(moves, actions, 0)]
+    if moves is None:
+        moves = np.concatenate([MOVES, np.zeros((max(int(actions.max(initial=0)) - 3, 0), 2),
+                                                np.int64)])
+    d = np.asarray(moves)[actions]
+    moves = np.any(d != 0, axis=1)
     ax.quiver(
         cells[moves, 1], cells[moves, 0], d[moves, 1] * scale, d[moves, 0] * scale,
         color=color, angles="xy", scale_units="xy", scale=1, width=0.006,

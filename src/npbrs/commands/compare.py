@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 
 from npbrs.commands.arguments import add_env_arguments, count, seed, with_bounds
+from npbrs.demos import load_demonstrations_on_env
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.compare import (
     MAX_SETTINGS,
     RUN_KEYS,
     check_run,
     compare,
-    load_on_env,
     parse_setting,
 )
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SWEEPS
@@ -100,7 +100,8 @@ def run(args) -> int:
     settings = [parse_setting(text, chains=args.chains, samples=args.samples,
                               warmup=args.warmup) for text in args.settings]
     check_run(settings, args.seeds, args.seed)
-    demos, _ = load_on_env(args.demos, args.env, args.env_kwargs, given="--env-kwargs")
+    demos, _ = load_demonstrations_on_env(args.demos, args.env, args.env_kwargs,
+                                          given="--env-kwargs")
     out = Path(args.out)
     with claim(out), executor_from_args(args) as executor:  # refuse a second writer up front
         result = compare(demos, args.env, settings, env_params=demos.env_params,

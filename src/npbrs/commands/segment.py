@@ -13,13 +13,17 @@ from npbrs.bphmm.footprint import check_footprint, segment_footprint
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
 from npbrs.commands.arguments import add_env_arguments, count, number, seed, with_bounds
-from npbrs.demos import Demonstrations, load_demonstrations, save_demonstrations
+from npbrs.demos import (
+    Demonstrations,
+    load_demonstrations,
+    load_demonstrations_on_env,
+    save_demonstrations,
+)
 from npbrs.diagnostics import convergence_report, loo_summary, plot_change_points, plot_traces
 from npbrs.diagnostics.plots import default_title
 from npbrs.envs import free_running_mdp
 from npbrs.envs.features import FEATURE_MAPS, reward_features
 from npbrs.errors import InputError
-from npbrs.experiments.compare import load_on_env
 from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, run_metadata, say, to_jsonable
 from npbrs.limits import MAX_CHAINS, MAX_SKILLS, MAX_SWEEPS
@@ -88,7 +92,8 @@ def run(args) -> int:
     check_convergence_settings(args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup,
                                args.samples, args.chains)
     # The domain the file was made on: --env with the parameters the file records.
-    demos, domain = load_on_env(args.demos, args.env, args.env_kwargs, given="--env-kwargs")
+    demos, domain = load_demonstrations_on_env(args.demos, args.env, args.env_kwargs,
+                                               given="--env-kwargs")
     try:  # refused here, before --out exists (e.g. cells+flags on Taxi)
         features = reward_features(domain, args.features)
     except InputError as err:

@@ -51,20 +51,19 @@ from pathlib import Path
 import numpy as np
 
 from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
-from npbrs.demos import Demonstrations, load_demonstrations
-from npbrs.envs import Domain, make_domain
+from npbrs.demos import Demonstrations, load_demonstrations_on_env
+from npbrs.envs import make_domain
 from npbrs.envs.features import FEATURE_MAPS, reward_features
 from npbrs.envs.registry import check_env_params
 from npbrs.errors import InputError, check_choice
 from npbrs.io import say
 from npbrs.irl.maxent import SoftVIConfig
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SKILLS, MAX_SWEEPS, check_int, check_seeds
-from npbrs.loading import parse_json, read_json
+from npbrs.loading import parse_json
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
-           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit",
-           "recorded_env_params", "load_on_env"]
+           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
 
 #: Keys of a setting that configure the run rather than the model, with their defaults.
 RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
@@ -240,60 +239,8 @@ def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
 # ---------------------------------------------------------------------- the env
 
 
-def recorded_env_params(path, env: str) -> dict | None:
-    """The env parameters the demonstrations file ``path`` records, checked, when it is a
-    file for env ``env`` that records readable ones (none recorded: ``{}``); else None, and
-    its loader (`npbrs.demos.load_demonstrations`) says what is wrong.
-
-    They are read ahead because the domain a file is loaded with depends on them
-    (``gymnasium:FrozenLake-v1`` made with ``map_name="8x8"`` has 64 states, not 16). Of an
-    ``.npz`` file only the two members are read; a JSON file is parsed whole."""
-    path = Path(path)
-    try:
-        if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as npz:  # lazy: reads only what is asked
-                name = str(npz["env"])
-                params = parse_json(str(npz["env_params"])) if "env_params" in npz.files else {}
-        elif path.suffix == ".json":
-            doc = read_json(path)
-            name, params = doc.get("env"), doc.get("env_params", {})
-        else:
-            return None
-        return check_env_params(env, params) if name == env else None
-    except Exception:  # whatever is wrong with the file, its loader names it, in one line
-        return None
-
-
 def _json_text(params: dict) -> str:
     return json.dumps(params, sort_keys=True)
-
-
-def load_on_env(path, env: str, env_params: dict | None = None, *,
-                given: str = "env_params") -> tuple[Demonstrations, Domain]:
-    """The demonstrations file ``path`` and the domain it was made on: env ``env`` made
-    with the parameters the file records. ``env_params``, when given, must equal them
-    (``given`` names them in the error, e.g. ``--env-kwargs``).
-
-    Raises `InputError` for a file of another env, other parameters, or state or action ids
-    the domain does not have."""
-
-    def checked(recorded: dict | None) -> dict:
-        if env_params is None:
-            return check_env_params(env, {} if recorded is None else recorded)
-        params = check_env_params(env, env_params)
-        if recorded is not None and params != recorded:
-            raise InputError(f"{path}: was made with env parameters {_json_text(recorded)}, "
-                             f"not {given} {_json_text(params)}")
-        return params
-
-    params = checked(recorded_env_params(path, env))
-    domain = make_domain(env, **params)
-    demos = load_demonstrations(path, domain)
-    if demos.env_params != params:  # not read ahead (not expected): the loader's word
-        params = checked(demos.env_params)
-        domain = make_domain(env, **params)
-        demos = load_demonstrations(path, domain)
-    return demos, domain
 
 
 def _plain_params(env: str, params: dict) -> dict:
@@ -640,7 +587,7 @@ def compare(demos, env: str, settings, *, env_params: dict | None = None, seeds:
         demos.trajectories.validate(domain.num_states, domain.num_actions)
     else:
         description = description or Path(demos).name
-        demos, domain = load_on_env(demos, env, env_params)
+        demos, domain = load_demonstrations_on_env(demos, env, env_params)
     for setting in settings:  # e.g. cells+flags on Taxi: refused before any job starts
         try:
             reward_features(domain, setting.reward_features)

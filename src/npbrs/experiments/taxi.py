@@ -352,10 +352,6 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
 
 # ---------------------------------------------------------------- figures
 
-#: Taxi's moves as (d_row, d_col): south, north, east, west; pickup and dropoff stay.
-_TAXI_MOVES = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0), (0, 0)])
-
-
 def _taxi_walls(ax, desc) -> None:
     """Taxi's thin walls: a ``|`` in its map between two cells of a row."""
     for r, line in enumerate(desc[1:-1]):
@@ -370,8 +366,9 @@ def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, 
     """A skill's greedy action in every cell of Taxi's map, with the passenger at
     ``passenger`` (4: riding) and the destination ``destination``; ``log_policy`` is
     float[S, A], ``desc`` and ``locs`` the env's map and landmarks."""
-    from npbrs.plotting import draw_map
+    from npbrs.plotting import action_moves, draw_map
 
+    moves = action_moves(domain)
     draw_map(ax, domain, title)
     _taxi_walls(ax, desc)
     for j, (r, c) in enumerate(locs):
@@ -385,7 +382,7 @@ def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, 
                                    & (table[:, 2] == passenger)
                                    & (table[:, 3] == destination))[0])
             a = int(np.argmax(log_policy[s]))
-            dr, dc = _TAXI_MOVES[a]
+            dr, dc = moves[a]
             if dr or dc:
                 ax.arrow(c - 0.3 * dc, r - 0.3 * dr, 0.45 * dc, 0.45 * dr, head_width=0.15,
                          length_includes_head=True, color="tab:blue")

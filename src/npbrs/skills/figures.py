@@ -18,7 +18,7 @@ from matplotlib.patches import Circle, Rectangle
 from npbrs.envs import free_running_mdp
 from npbrs.envs.tabular import Domain
 from npbrs.io import atomic_savefig
-from npbrs.plotting import draw_map, draw_policy, plt
+from npbrs.plotting import action_moves, draw_map, draw_policy, plt
 from npbrs.skills.execution import initiation_starts, option_outcomes
 from npbrs.skills.library import OptionLibrary
 
@@ -83,7 +83,8 @@ def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
     base = base_states(domain)
     shown = acting[base]
     if shown.any():
-        draw_policy(ax, cells[shown], np.asarray(policy)[base][shown], scale=0.4)
+        draw_policy(ax, cells[shown], np.asarray(policy)[base][shown], scale=0.4,
+                    moves=action_moves(domain))
     return ax
 
 

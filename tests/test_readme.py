@@ -49,3 +49,26 @@ def test_readme_npbrs_table_and_headline_are_the_shipped_quick_run():
     assert shown == expected, "README table should read:\n" + "\n".join(expected)
     reduction = f"{100 * results['task8_reduction']['mean']:.2f}%"
     assert any(reduction in line for line in readme), reduction
+
+
+def test_readme_taxi_numbers_are_the_shipped_run():
+    import json
+
+    results = json.loads((ROOT / "models" / "taxi" / "results.json").read_text())
+    readme = (ROOT / "README.md").read_text()
+    seg, sub, learning = results["segmentation"], results["subtasks"], results["learning"]
+    switch = sub["switch_at_pickup"]
+    expected = [
+        f"{switch['within']} of {switch['demonstrations_with_pickup']}",
+        f"({100 * switch['fraction_within']:.1f}%)",
+        f"purity against the target landmark **{sub['purity_target']:.3f}**",
+        f"the purity is {sub['purity_phase_and_target']:.3f}",
+        f"R-hat {seg['rhat_log_joint']:.3f} (log joint) and {seg['rhat_num_skills']:.3f} (K+)",
+        f"after {seg['sweeps_per_chain']} sweeps per chain",
+        f"**{100 * learning['threshold_reduction']['mean']:.1f}% fewer samples than Q-learning**",
+        f"jumpstart +{learning['options_vs_q_learning']['jumpstart']['mean']:.1f}",
+        f"mean {results['demonstrations']['mean_length']:.2f} steps",
+    ]
+    for text in expected:
+        assert text in readme, text
+    assert seg["converged"] and results["options"]["num_options"] == 4

@@ -1,4 +1,5 @@
-"""Environments: the `TabularMDP` arrays, grid-world, four-rooms, code-game-world, tasks."""
+"""Environments: the `TabularMDP` arrays, grid-world, four-rooms, code-game-world, tasks, and
+any Gymnasium env with a tabular model (`from_gymnasium`, or by name ``gymnasium:ID``)."""
 
 from npbrs.envs.codegame import CODE_GAME_ACTIONS, GAME_CELLS, make_code_game_world
 from npbrs.envs.gridworld import (
@@ -19,6 +20,7 @@ from npbrs.envs.tasks import (
     free_running_mdp,
     make_mdp,
 )
+from npbrs.envs.toy_text import GymnasiumModel, from_gymnasium, gymnasium_model
 
 __all__ = [
     "CODE_GAME_ACTIONS",
@@ -28,12 +30,15 @@ __all__ = [
     "Domain",
     "FOUR_ROOMS_MAP",
     "GAME_CELLS",
+    "GymnasiumModel",
     "HALLWAYS",
     "ROOMS",
     "StateSet",
     "TabularMDP",
     "Task",
     "curriculum_task",
+    "from_gymnasium",
+    "gymnasium_model",
     "make_code_game_world",
     "make_domain",
     "make_four_rooms",

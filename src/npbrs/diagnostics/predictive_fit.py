@@ -62,6 +62,10 @@ def loo_summary(idata, name: str = "the run") -> dict:
     with warnings.catch_warnings():
         # ArviZ warns on Pareto k > 0.7; the count is reported instead
         warnings.simplefilter("ignore", UserWarning)
+        # Its generalized-Pareto fit exponentiates log-likelihood differences; an overflow
+        # there gives a weight of 0, which it then drops (the fit is unaffected).
+        warnings.filterwarnings("ignore", message="overflow encountered",
+                                category=RuntimeWarning)
         loo = az.loo(run, pointwise=True, var_name=LOG_LIKELIHOOD_VARIABLE)
     k = np.asarray(loo.pareto_k)
     return {"elpd_loo": float(loo.elpd_loo), "se": float(loo.se), "p_loo": float(loo.p_loo),

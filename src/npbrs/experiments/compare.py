@@ -342,6 +342,9 @@ def rank_by_predictive_fit(log_likelihoods: dict[str, np.ndarray]) -> list[dict]
     runs = {name: loo_inference_data(ll) for name, ll in log_likelihoods.items()}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # Pareto k: reported per setting
+        # an overflow in its Pareto fit gives weight 0, dropped (see `loo_summary`)
+        warnings.filterwarnings("ignore", message="overflow encountered",
+                                category=RuntimeWarning)
         table = az.compare(runs, var_name=LOG_LIKELIHOOD_VARIABLE)
     return [{"setting": str(name), "rank": int(row["rank"]),
              **{key: _number(row[key]) for key in ("elpd_loo", "se", "elpd_diff", "dse",

@@ -279,3 +279,20 @@ def test_policy_arrows_follow_the_envs_own_action_names():
     # south, then north (pickup draws nothing); y is d_row (row 0 at the top), x is d_col
     assert np.allclose(arrows.U, [0, 0]) and np.sign(arrows.V).tolist() == [1, -1]
     plt.close(figure)
+
+
+def test_option_figures_draw_a_state_the_option_acts_in_per_cell():
+    """Taxi has 20 states per cell; the arrow of a cell comes from one the option acts in."""
+    from npbrs.skills.figures import base_states
+
+    taxi = make_domain("gymnasium:Taxi-v4")
+    table = taxi.state_table
+    assert (table[base_states(taxi)][:, 2:] == 0).all()  # no restriction: (passenger, dest) 0
+    riding_to_b = (table[:, 2] == 4) & (table[:, 3] == 3) & (table[:, 0] < 2)
+    chosen = base_states(taxi, riding_to_b)
+    cells = [tuple(c) for c in taxi.cells]
+    for cell, state in zip(cells, chosen, strict=True):
+        if cell[0] < 2:
+            assert tuple(table[state]) == (*cell, 4, 3)
+        else:
+            assert state == -1

@@ -42,15 +42,21 @@ def _cell_index(domain: Domain) -> np.ndarray:
     return np.array([lookup[(int(r), int(c))] for r, c in domain.positions])
 
 
-def base_states(domain: Domain) -> np.ndarray:
-    """int[num_cells]: per cell, its state with the fewest flags set (lowest index on ties)."""
+def base_states(domain: Domain, among=None) -> np.ndarray:
+    """int[num_cells]: per cell, its state with the fewest flags set (lowest index on ties),
+    only among the states where ``among`` (bool[S]) is True when given; -1 for a cell with
+    none of them."""
     cell_of = _cell_index(domain)
     flags = np.asarray(domain.state_table[:, 2:]).sum(axis=1) if domain.state_table.shape[1] > 2 \
         else np.zeros(domain.num_states)
+    candidates = np.ones(domain.num_states, bool) if among is None else np.asarray(among, bool)
     order = np.lexsort((np.arange(domain.num_states), flags, cell_of))
+    order = order[candidates[order]]
     first = np.ones(order.size, bool)
     first[1:] = cell_of[order][1:] != cell_of[order][:-1]
-    return order[first]
+    chosen = np.full(len(domain.cells), -1)
+    chosen[cell_of[order[first]]] = order[first]
+    return chosen
 
 
 def _per_cell_max(domain: Domain, values) -> np.ndarray:
@@ -80,10 +86,12 @@ def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
                 ax.add_patch(Circle((c, r), 0.45 * level, fill=False, linewidth=1.2,
                                     edgecolor=TERMINATION_COLOR))
     acting = np.asarray(initiation if acting is None else acting, bool)
-    base = base_states(domain)
-    shown = acting[base]
+    # per cell, a state it acts in (the fewest flags set): in Taxi a cell has 20 states
+    # and the option may act in a few of them only
+    base = base_states(domain, acting)
+    shown = base >= 0
     if shown.any():
-        draw_policy(ax, cells[shown], np.asarray(policy)[base][shown], scale=0.4,
+        draw_policy(ax, cells[shown], np.asarray(policy)[base[shown]], scale=0.4,
                     moves=action_moves(domain))
     return ax
 

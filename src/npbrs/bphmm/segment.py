@@ -96,8 +96,7 @@ class SegmentationResult:
         reward_weights: float[K, d]; lengths: int[N]; frozen: bool[N].
         mass, alpha, kappa, log_joint: the chosen state's scalars.
         draws: per-draw quantities (log_joint, num_skills, skills/segments per trajectory,
-            hyperparameters, confusion counts against a reference when one was given).
-        proposed, accepted: int[chain, draw, len(MOVES)] per-move counts.
+            hyperparameters, confusion counts against a reference when one was given);
             ``log_likelihood`` is float[chain, draw, N], log p(a_i | s_i, f_i, eta_i, w)
             with the modes summed out (the ArviZ ``log_likelihood`` group).
         proposed, accepted: int[chain, draw, len(MOVES)] per-move counts.

@@ -57,7 +57,7 @@ from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
 from npbrs.envs.features import reward_features
 from npbrs.envs.toy_text import from_gymnasium, gymnasium_model
-from npbrs.experiments.taxi import LANDMARKS, score_segmentation
+from npbrs.experiments.taxi import score_segmentation
 
 # %% [markdown]
 # ## A Gymnasium env as a domain
@@ -154,22 +154,11 @@ for skill in scores["skills"]:
 # passenger waiting at the skill's landmark (fetch) and riding towards it (deliver).
 
 # %%
-import matplotlib.pyplot as plt
+from npbrs.experiments.taxi import plot_skill_policies
 
-from npbrs.experiments.taxi import IN_TAXI, draw_skill_policy
-
-log_policies = result.skill_log_policies(free_running_mdp(domain), features)
-unwrapped = gymnasium.make("Taxi-v4").unwrapped
-skills = scores["skills"]
-fig, axes = plt.subplots(2, len(skills), figsize=(3 * len(skills), 6.4), squeeze=False)
-for col, skill in enumerate(skills):
-    target = LANDMARKS.index(skill["target"])
-    for row, (phase, setting) in enumerate({"fetch": (target, (target + 1) % 4),
-                                            "deliver": (IN_TAXI, target)}.items()):
-        draw_skill_policy(axes[row, col], domain, log_policies[:, :, skill["skill"]], *setting,
-                     f"skill {skill['skill']}: {skill['target']} \n{phase}", unwrapped.desc,
-                     unwrapped.locs)
-fig.tight_layout()
+log_policies = result.skill_log_policies(free_running_mdp(domain), features)  # [S, A, K]
+figure = plot_skill_policies(domain, log_policies, scores["skills"])
+figure.tight_layout()
 
 # %% [markdown]
 # ## Options from the skills, and learning with them

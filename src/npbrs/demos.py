@@ -122,7 +122,7 @@ def load_demonstrations_on_env(path, env: str, env_params: dict | None = None, *
 def _resolve(domain, env: str, params: dict, path: Path) -> tuple[Domain | None, dict]:
     """The domain (a callable's, once the file's env and params are known) and the highest
     valid id of each field."""
-    if callable(domain) and not isinstance(domain, Domain):
+    if callable(domain):  # a Domain is not callable
         domain = domain(env, params)
     elif domain is not None and env != domain.name:
         raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")

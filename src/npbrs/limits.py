@@ -20,7 +20,7 @@ from npbrs.errors import InputError
 
 __all__ = ["SEED_MAX", "MAX_SEEDS", "MAX_EPISODES", "MAX_STEPS", "MAX_DEMOS", "MAX_CHAINS",
            "MAX_SWEEPS", "MAX_SKILLS", "MAX_TRAJECTORIES", "MAX_LENGTH", "MAX_TOTAL_STEPS",
-           "MAX_OPTION_STEPS", "check_int", "check_seeds"]
+           "MAX_OPTION_STEPS", "check_int", "check_counts", "check_seeds"]
 
 #: Seeds are 32-bit: `jax.random.key` keeps the low 32 bits (2**32 is seed 0 again) and
 #: vectorized seeds are uint32.
@@ -54,6 +54,13 @@ def check_int(name: str, value, low: int, high: int) -> int:
             low <= value <= high):
         raise InputError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
     return int(value)
+
+
+def check_counts(owner, bounds: dict, low: int = 1) -> None:
+    """`check_int` on each attribute ``name`` of ``owner`` against [low, bounds[name]] (a
+    config's counts, checked in its ``__post_init__``)."""
+    for name, high in bounds.items():
+        check_int(name, getattr(owner, name), low, high)
 
 
 def check_seeds(seeds: int, seed) -> None:

@@ -23,7 +23,7 @@ from npbrs.limits import SEED_MAX
 from npbrs.loading import parse_json
 
 __all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
-           "with_bounds", "add_env_arguments", "env_from_args"]
+           "with_bounds", "add_bounded", "add_env_arguments", "env_from_args"]
 
 
 def _shown(text: str) -> str:
@@ -98,6 +98,13 @@ def number(low: float, high: float = math.inf, *, low_open: bool = False) -> Bou
 def probability(*, low_open: bool = False) -> Bounded:
     """A probability in [0, 1], or (0, 1] with ``low_open``."""
     return number(0.0, 1.0, low_open=low_open)
+
+
+def add_bounded(parser, flag: str, kind: Bounded | CommaSeparated, default, text: str,
+                **kwargs) -> None:
+    """``parser.add_argument(flag, type=kind, ...)`` with help ``text`` ending in the bounds."""
+    parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
+                        **kwargs)
 
 
 def with_bounds(text: str, kind: Bounded | CommaSeparated) -> str:

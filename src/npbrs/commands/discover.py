@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from npbrs.commands.arguments import count, number, probability, seed, with_bounds
+from functools import partial
+
+from npbrs.commands.arguments import add_bounded, count, number, probability, seed
 from npbrs.experiments.discover import Config
 from npbrs.experiments.discover import run as run_experiment
 from npbrs.limits import (
@@ -38,10 +40,7 @@ def add_arguments(parser):
     parser.epilog = EPILOG
     defaults, options = Config(), OptionsConfig()
     parser.add_argument("--out", required=True, help="output folder")
-    def add(flag, kind, default, text, **kwargs):
-        parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
-                            **kwargs)
-
+    add = partial(add_bounded, parser)
     add("--seeds", count(1, MAX_SEEDS), defaults.seeds,
         "learner seeds of the comparison (default %(default)s)")
     add("--seed", seed(), defaults.seed, "root seed (default %(default)s)")

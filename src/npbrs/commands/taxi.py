@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from npbrs.commands.arguments import count, number, seed, with_bounds
+from functools import partial
+
+from npbrs.commands.arguments import add_bounded, count, number, seed
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.taxi import Config
 from npbrs.experiments.taxi import run as run_experiment
@@ -36,10 +38,7 @@ def add_arguments(parser):
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder")
 
-    def add(flag, kind, default, text, **kwargs):
-        parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
-                            **kwargs)
-
+    add = partial(add_bounded, parser)
     add("--demos", count(1, MAX_DEMOS), defaults.demos,
         "optimal demonstrations from random starts (default %(default)s)")
     add("--seed", seed(), defaults.seed, "root seed (default %(default)s)")

@@ -65,6 +65,7 @@ from npbrs.limits import (
     MAX_SKILLS,
     MAX_STEPS,
     MAX_SWEEPS,
+    check_counts,
     check_int,
     check_seeds,
 )
@@ -135,8 +136,7 @@ class Config:
                   "chains": MAX_CHAINS, "samples": MAX_SWEEPS, "max_skills": MAX_SKILLS,
                   "episodes": MAX_EPISODES, "first_episodes": MAX_EPISODES,
                   "max_steps": MAX_STEPS, "max_option_steps": MAX_OPTION_STEPS}
-        for name, high in counts.items():
-            check_int(name, getattr(self, name), 1, high)
+        check_counts(self, counts)
         check_int("warmup", self.warmup, 0, MAX_SWEEPS)
         check_int("figure_trajectories", self.figure_trajectories, 0, MAX_DEMOS)
         check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1

@@ -45,7 +45,12 @@ import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
-from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
+from npbrs.curriculum.metrics import (
+    threshold_reduction,
+    threshold_steps,
+    time_to_threshold,
+    transfer_metrics,
+)
 from npbrs.demos import Demonstrations, save_demonstrations
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
@@ -62,6 +67,7 @@ from npbrs.limits import (
     MAX_SEEDS,
     MAX_SKILLS,
     MAX_SWEEPS,
+    check_counts,
     check_int,
     check_seeds,
 )
@@ -70,7 +76,8 @@ from npbrs.rl.trajectories import trajectories_from_lists
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
 __all__ = ["ENV", "LANDMARKS", "IN_TAXI", "Config", "run", "subtask_labels", "pickup_steps",
-           "switches_at_pickup", "purity", "score_segmentation", "draw_skill_policy"]
+           "switches_at_pickup", "purity", "score_segmentation", "draw_skill_policy",
+           "plot_skill_policies"]
 
 ENV = "gymnasium:Taxi-v4"
 #: Taxi's landmarks in the order of its passenger and destination indices.
@@ -120,8 +127,7 @@ class Config:
         counts = {"demos": MAX_DEMOS, "chains": MAX_CHAINS, "samples": MAX_SWEEPS,
                   "max_skills": MAX_SKILLS, "seeds": MAX_SEEDS, "episodes": MAX_EPISODES,
                   "max_option_steps": MAX_OPTION_STEPS}
-        for name, high in counts.items():
-            check_int(name, getattr(self, name), 1, high)
+        check_counts(self, counts)
         check_int("warmup", self.warmup, 0, MAX_SWEEPS)
         if self.max_sweeps is not None:
             check_int("max_sweeps", self.max_sweeps, 1, MAX_SWEEPS)
@@ -316,13 +322,12 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     floor = -10.0 * mdp.max_steps  # every step an illegal action: the lowest return
     metrics = transfer_metrics(with_options, primitives, threshold_steps=threshold, floor=floor,
                                seed=config.seed)
-    baseline = transfer_metrics(primitives, primitives, threshold_steps=threshold, floor=floor,
-                                seed=config.seed)["time_to_threshold"]
+    baseline = time_to_threshold(primitives.steps, threshold_steps=threshold, seed=config.seed)
     reduction = threshold_reduction(with_options.steps, primitives.steps,
                                     threshold_steps=threshold, seed=config.seed)
     lap("options_and_learning")
 
-    _figures(out, domain, result, scores, with_options, primitives, threshold, config)
+    _figures(out, domain, result, features, scores, with_options, primitives, threshold)
     lap("figures")
     results = {
         **run_metadata(config, config.seed, time.perf_counter() - started),
@@ -362,10 +367,11 @@ def _taxi_walls(ax, desc) -> None:
 
 
 def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, title: str,
-                      desc, locs) -> None:
+                      desc, locs, highlight: int | None = None) -> None:
     """A skill's greedy action in every cell of Taxi's map, with the passenger at
     ``passenger`` (4: riding) and the destination ``destination``; ``log_policy`` is
-    float[S, A], ``desc`` and ``locs`` the env's map and landmarks."""
+    float[S, A], ``desc`` and ``locs`` the env's map and landmarks; landmark ``highlight``
+    (an index into `LANDMARKS`) lettered in red."""
     from npbrs.plotting import action_moves, draw_map
 
     moves = action_moves(domain)
@@ -373,15 +379,10 @@ def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, 
     _taxi_walls(ax, desc)
     for j, (r, c) in enumerate(locs):
         ax.text(c, r, LANDMARKS[j], ha="center", va="center", fontsize=14, zorder=0,
-                color="tab:red" if title.startswith("skill") and f": {LANDMARKS[j]} " in title
-                else "0.75")
-    table = domain.state_table
+                color="tab:red" if j == highlight else "0.75")
     for r in range(len(domain.grid)):
         for c in range(len(domain.grid[0])):
-            s = int(np.flatnonzero((table[:, 0] == r) & (table[:, 1] == c)
-                                   & (table[:, 2] == passenger)
-                                   & (table[:, 3] == destination))[0])
-            a = int(np.argmax(log_policy[s]))
+            a = int(np.argmax(log_policy[domain.encode((r, c, passenger, destination))]))
             dr, dc = moves[a]
             if dr or dc:
                 ax.arrow(c - 0.3 * dc, r - 0.3 * dr, 0.45 * dc, 0.45 * dr, head_width=0.15,
@@ -391,31 +392,38 @@ def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, 
                         color="tab:red", fontsize=9)
 
 
-def _figures(out: Path, domain, result, scores, with_options, primitives, threshold,
-             config: Config) -> None:
+def plot_skill_policies(domain, log_policies, skills: list[dict]):
+    """A figure of each skill (a column; ``skills`` as `score_segmentation` lists them) on
+    Taxi's map: its greedy actions with the passenger waiting at the skill's landmark
+    (fetch, top) and riding towards it (deliver, bottom). ``log_policies``: float[S, A, K]."""
     import gymnasium
 
-    from npbrs.plotting import plot_curves, plt
+    from npbrs.plotting import plt
 
     unwrapped = gymnasium.make("Taxi-v4").unwrapped
-    desc, locs = unwrapped.desc, unwrapped.locs
-    skills = scores["skills"]
-    features = reward_features(domain, config.features)
-    # [S, A, K]
-    log_policies = result.skill_log_policies(free_running_mdp(domain), jnp.asarray(features))
-    figure, axes = plt.subplots(2, max(len(skills), 1), figsize=(3 * max(len(skills), 1), 6.4),
-                                squeeze=False)
+    columns = max(len(skills), 1)
+    figure, axes = plt.subplots(2, columns, figsize=(3 * columns, 6.4), squeeze=False)
     for col, skill in enumerate(skills):
         k = skill["skill"]
         target = LANDMARKS.index(skill["target"])
         # fetch: the passenger waits at the skill's landmark; deliver: riding, bound there
-        waiting_for = (target, (target + 1) % len(LANDMARKS))
-        settings = {"fetch": waiting_for, "deliver": (IN_TAXI, target)}
+        settings = {"fetch": (target, (target + 1) % len(LANDMARKS)),
+                    "deliver": (IN_TAXI, target)}
         for row, (phase, (passenger, destination)) in enumerate(settings.items()):
             title = (f"skill {k}: {skill['target']} ({skill['target_share']:.0%})\n{phase}"
                      if row == 0 else phase)
             draw_skill_policy(axes[row, col], domain, log_policies[:, :, k], passenger,
-                         destination, title, desc, locs)
+                              destination, title, unwrapped.desc, unwrapped.locs,
+                              highlight=target if row == 0 else None)
+    return figure
+
+
+def _figures(out: Path, domain, result, features, scores, with_options, primitives,
+             threshold) -> None:
+    from npbrs.plotting import plot_curves, plt
+
+    log_policies = result.skill_log_policies(free_running_mdp(domain), jnp.asarray(features))
+    figure = plot_skill_policies(domain, log_policies, scores["skills"])
     figure.suptitle(f"Taxi: the skills' greedy actions (purity against the target "
                     f"{scores['purity_target']:.2f})")
     figure.tight_layout()

@@ -72,3 +72,37 @@ def test_readme_taxi_numbers_are_the_shipped_run():
     for text in expected:
         assert text in readme, text
     assert seg["converged"] and results["options"]["num_options"] == 4
+
+
+def test_readme_and_decisions_taxi_side_runs_are_the_shipped_files():
+    """The `variables` run and the one-hot `segment` runs, as `models/taxi/` holds them."""
+    import json
+
+    taxi = ROOT / "models" / "taxi"
+    readme = (ROOT / "README.md").read_text()
+    decisions = " ".join((ROOT / "docs" / "decisions.md").read_text().split())
+    variables = json.loads((taxi / "variables" / "results.json").read_text())
+    switch, seg = variables["subtasks"]["switch_at_pickup"], variables["segmentation"]
+    assert variables["config"]["features"] == "variables"
+    assert f"no switch at the pickup in {switch['without_any_switch']} of " \
+           f"{switch['demonstrations_with_pickup']}" in " ".join(readme.split())
+    for text in (f"in {switch['within']} of {switch['demonstrations_with_pickup']} "
+                 "demonstrations", f"({switch['without_any_switch']} have no switch at all)",
+                 f"purity against the target {variables['subtasks']['purity_target']:.2f}",
+                 f"{seg['sweeps_per_chain']} sweeps per chain: R-hat "
+                 f"{seg['rhat_log_joint']:.3f} (log joint), {seg['rhat_num_skills']:.3f} (K+)",
+                 f"{100 * variables['learning']['threshold_reduction']['mean']:.1f}% fewer",
+                 "threshold after "
+                 f"{variables['learning']['options_vs_q_learning']['time_to_threshold']['mean']:.0f}"
+                 " samples"):
+        assert text in decisions, text
+    default = json.loads((taxi / "segment_states_summary.json").read_text())
+    until = json.loads((taxi / "segment_states_until_summary.json").read_text())
+    text = " ".join(readme.split())
+    assert default["config"]["args"]["until_rhat"] is None and default["num_skills"] == 1
+    assert (f"R-hat {default['rhat_log_joint']:.3f} on the log joint, "
+            f"{default['rhat_num_skills']:.3f} on K+") in text
+    assert until["converged"] and until["num_skills"] == 1
+    assert (f"converges after {until['num_warmup'] + until['num_samples']} sweeps per chain, "
+            f"{until['wall_seconds']:.0f} s (R-hat {until['rhat_log_joint']:.3f} and "
+            f"{until['rhat_num_skills']:.3f}") in text

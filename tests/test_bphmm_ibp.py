@@ -60,7 +60,7 @@ def pooled_chi_square_p_value(observed, expected_probabilities, minimum_expected
 
 @pytest.mark.exact
 def test_design_check_needs_non_empty_rows_and_truncation():
-    """DESIGN §7: N=2, γ=c=1, K_max=3 and both rows non-empty gives P(K⁺=1,2,3) =
+    """docs/design.md §7: N=2, γ=c=1, K_max=3 and both rows non-empty gives P(K⁺=1,2,3) =
     0.2637, 0.4615, 0.2747, the sequential IBP's numbers conditioned on both rows non-empty
     and on K⁺ ≤ 3 (the enumeration over K_max = 3 slots imposes the latter)."""
     features = all_binary_matrices(2, 3)

@@ -222,7 +222,7 @@ def test_number_of_skills_follows_truncated_ibp(draws, group):
 
 
 def test_enumerated_ibp_reproduces_design_check():
-    """The enumeration used as reference reproduces DESIGN §7's numbers (N=2, γ=c=1,
+    """The enumeration used as reference reproduces docs/design.md §7's numbers (N=2, γ=c=1,
     K_max=3, rows non-empty): P(K⁺ = 1, 2, 3) = 24/91, 42/91, 25/91."""
     bits = np.array(list(itertools.product([False, True], repeat=6))).reshape(-1, 2, 3)
     bits = bits[bits.any(axis=2).all(axis=1)]

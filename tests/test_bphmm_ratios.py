@@ -4,7 +4,7 @@ Reference for a move on F (shared flip, birth, death) of trajectory i: the model
 density (`model_log_joint`, i.e. `numpyro.infer.util.log_density` of `npbrs_model`) with
 trajectory i's modes summed out by enumerating all K^T sequences (the other trajectories'
 modes held fixed), differenced between the proposed and the current state, plus the move's
-proposal terms, written here from the move's description (DESIGN §7):
+proposal terms, written here from the move's description (docs/design.md §7):
 
 - a shared flip of f_ik is a deterministic, self-inverse proposal: no proposal term;
 - a birth chooses "birth" w.p. p_birth(u, |f_i|) and a free slot w.p. 1/(K_max − K⁺); its
@@ -208,7 +208,7 @@ def problem():
 
 
 def independent_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> float:
-    """The log joint of DESIGN §7 written out in NumPy (emission table from the state)."""
+    """The log joint of docs/design.md §7 written out in NumPy (emission table from the state)."""
     f = np.asarray(state.features)
     eta = np.asarray(state.transition_weights, np.float64)
     z, w = np.asarray(state.modes), np.asarray(state.reward_weights, np.float64)

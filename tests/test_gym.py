@@ -14,7 +14,7 @@ from npbrs.envs.gym import ENV_IDS, CodeGameWorldEnv, FourRoomsEnv, GridWorldEnv
 from npbrs.errors import InputError
 from npbrs.rl import value_iteration
 
-# Optimal steps of the curriculum tasks from their start corner (DESIGN.md §4).
+# Optimal steps of the curriculum tasks from their start corner (docs/design.md §4).
 OPTIMAL_STEPS = {1: 12, 2: 14, 3: 20, 4: 20, 5: 17, 6: 19, 7: 25, 8: 67}
 
 VARIANTS = [
@@ -138,7 +138,7 @@ def test_slippery_branch_frequencies_match_next_probs():
 
 @pytest.mark.parametrize("number", sorted(CURRICULUM))
 def test_optimal_policy_of_the_arrays_solves_the_gym_task_in_optimal_steps(number):
-    # Plan on the TabularMDP, act in the gym env: the step counts of DESIGN.md §4 come out.
+    # Plan on the TabularMDP, act in the gym env: the step counts of docs/design.md §4 come out.
     env = CodeGameWorldEnv(task=number)
     policy = np.asarray(value_iteration(env.mdp, 0.99).policy)
     start = (1, 1) if number == 4 else (11, 11)

@@ -1,4 +1,4 @@
-"""NPBRS: the beta-process HMM with MaxEnt-IRL emissions (DESIGN §7).
+"""NPBRS: the beta-process HMM with MaxEnt-IRL emissions (docs/design.md §7).
 
 Modules: `hmm` (forward filtering, backward sampling, segment counts over padded
 trajectories), `ibp` (the Indian-buffet feature prior on K_max slots and the prior ratios

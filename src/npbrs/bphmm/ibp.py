@@ -10,7 +10,7 @@ left-ordered equivalence class [F] the probability
 H = Σ_{n=1..N} c / (c + n − 1), K_h the multiplicities of the distinct non-zero columns.
 In the slot representation every injective placement of the K⁺ columns into the K_max slots
 is equally likely; a class holds K_max! / ((K_max − K⁺)! ∏_h K_h!) slot-labelled matrices,
-so (DESIGN §7)
+so (docs/design.md §7)
 
     log p(F) = K⁺ log(γc) − γH + Σ_{k active} [lgamma(m_k) + lgamma(N − m_k + c) − lgamma(N + c)]
                + lgamma(K_max − K⁺ + 1) − lgamma(K_max + 1).
@@ -22,7 +22,7 @@ of new dishes), so the exact normaliser of "the IBP restricted to K⁺ ≤ K_max
     Z(γ, c) = Σ_{k=0..K_max} Poisson(k; γH),     (``ibp_truncated_log_normalizer``)
 
 and the exactly normalised truncated density is ``log_prob(F) − log Z``. ``log_prob`` and
-``ibp_log_prob`` return the formula above *without* subtracting log Z, as DESIGN §7 writes
+``ibp_log_prob`` return the formula above *without* subtracting log Z, as docs/design.md §7 writes
 it: log Z does not depend on F, so every ratio between matrices (all the sampler's moves for
 fixed γ, c) is unaffected; it depends on γ and c, so a move on γ or c that uses
 ``log_prob`` targets the untruncated IBP, exact only while P(K⁺ > K_max) is negligible.
@@ -30,9 +30,9 @@ Verified by enumeration in ``tests/test_bphmm_ibp.py``: for (N, K_max) ∈ {1..3
 and several (γ, c), Σ_F exp(log_prob(F)) = Z, and moreover the mass of each K⁺ = k equals
 Poisson(k; γH) exactly for every k ≤ K_max.
 
-**The DESIGN check** (N = 2, γ = c = 1, K_max = 3; P(K⁺ = 1, 2, 3) = 0.2637, 0.4615,
-0.2747). Verified by enumerating all 64 binary 2 × 3 matrices: the numbers are reproduced
-by ``log_prob`` when one conditions on *both rows being non-empty*; conditioning on
+**The design check** (docs/design.md §7: N = 2, γ = c = 1, K_max = 3; P(K⁺ = 1, 2, 3) =
+0.2637, 0.4615, 0.2747). Verified by enumerating all 64 binary 2 × 3 matrices: the numbers
+are reproduced by ``log_prob`` when one conditions on *both rows being non-empty*; conditioning on
 K⁺ ≤ K_max = 3 is implied by the enumeration (and needed: the numbers sum to 1 over
 K⁺ ∈ {1, 2, 3}). They equal the sequential IBP's (customer 1 takes Poisson(1) dishes,
 customer 2 each of them w.p. 1/2 and Poisson(1/2) new ones) P(K⁺ = k | both rows
@@ -154,7 +154,7 @@ def ibp_harmonic_sum(concentration, num_rows, max_rows: int | None = None) -> ja
 
 @jax.jit
 def ibp_log_prob(features, mass, concentration, num_rows=None) -> jax.Array:
-    """Slot-labelled two-parameter IBP log density of DESIGN §7 (unnormalised under truncation).
+    """Slot-labelled two-parameter IBP log density (docs/design.md §7; unnormalised if truncated).
 
     log p(F) = K⁺ log(γc) − γH + Σ_{k: m_k>0} [lgamma(m_k) + lgamma(N − m_k + c) − lgamma(N + c)]
                + lgamma(K_max − K⁺ + 1) − lgamma(K_max + 1).
@@ -342,7 +342,7 @@ def _sample_many(keys, mass, concentration, num_rows: int, max_features: int):
 class IndianBuffet(Distribution):
     """Two-parameter IBP over binary matrices F [N, K_max], restricted to K⁺ ≤ K_max.
 
-    ``log_prob`` is DESIGN §7's slot-labelled density (``ibp_log_prob``), unnormalised under
+    ``log_prob`` is docs/design.md §7's slot-labelled density (``ibp_log_prob``), unnormalised under
     the truncation: subtract ``truncated_log_normalizer()`` for the exactly normalised
     truncated density (see the module docstring). ``sample`` draws exactly from the
     normalised truncated density (no rejection). Parameters may carry a batch shape;

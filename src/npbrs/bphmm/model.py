@@ -1,4 +1,4 @@
-"""The beta-process HMM with MaxEnt-IRL emissions as a NumPyro model (DESIGN §7).
+"""The beta-process HMM with MaxEnt-IRL emissions as a NumPyro model (docs/design.md §7).
 
     gamma, alpha, kappa ~ Gamma hyperpriors (or fixed values)
     F ~ IndianBuffet(gamma, c) on K_max slots

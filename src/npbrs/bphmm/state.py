@@ -67,7 +67,7 @@ class NPBRSConfig:
     skill-reward update (``"map"``: warm-started MaxEnt-IRL gradient steps to the MAP,
     an approximate Gibbs step as in NPBRS; ``"mala"``: one exact Metropolis-adjusted
     Langevin step; ``"fixed"``: no update), the birth proposal for new skill rewards
-    (``"prior"`` or ``"data"``, the data-driven mixture of DESIGN §7: MAP fits to
+    (``"prior"`` or ``"data"``, the data-driven mixture of docs/design.md §7: MAP fits to
     ``data_windows_per_trajectory`` windows of ``data_window`` steps of each trajectory,
     or one shared pool of ``data_pool_size`` windows when that would take more fits), how
     many trajectories propose a birth or death per sweep (``birth_death_per_sweep``: all

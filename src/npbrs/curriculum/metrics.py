@@ -7,7 +7,7 @@ sample axis is ``cumsum(steps)``. Comparisons take a *baseline* arm (learning wi
 transfer, the Q-learning arm of the curriculum) with the same number of episodes; the two
 arms are independent runs, so their seeds are not paired and may differ in number.
 
-Definitions (DESIGN §9; the choices it leaves open are in docs/decisions.md):
+Definitions (docs/design.md §9; the choices it leaves open are in docs/decisions.md):
 
 - **jumpstart**: mean return over the first ``first_episodes`` episodes, minus the same for
   the baseline. Per seed: the seed's value minus the baseline's mean over its seeds.

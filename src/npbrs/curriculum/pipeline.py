@@ -1,6 +1,7 @@
 """Algorithm 4: progressively building a library of options along a curriculum of tasks.
 
-For each task tau_i of the curriculum, in order (dissertation ch. 3, §4.5, App. C; DESIGN §9):
+For each task tau_i of the curriculum, in order (dissertation ch. 3, §4.5, App. C;
+docs/design.md §9):
 
 1. ``q_learning``: Q-learning over primitive actions (the red arm; no transfer);
 2. ``options_before``: the option learner with the library built on tau_1..tau_{i-1} (blue;

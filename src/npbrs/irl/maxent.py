@@ -4,7 +4,7 @@
 collected on *arrival*: the step s -a-> s' earns R(s'). Terminal states are absorbing with
 value 0 and no actions (the step into a terminal state still earns its reward, so a goal's
 reward is identifiable). Soft value iteration in log space, with discount gamma and inverse
-temperature tau (the "tau" of DESIGN section 6, log pi = tau (Q - V)):
+temperature tau (the "tau" of docs/design.md §6, log pi = tau (Q - V)):
 
     Q(s, a) = sum_b p(b | s, a) [R(s'_b) + gamma V(s'_b)]            s non-terminal
     V(s)    = (1 / tau) logsumexp_a tau Q(s, a)                      s non-terminal

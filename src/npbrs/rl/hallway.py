@@ -4,8 +4,9 @@ Per room, one option to each of its two hallways. As in Sutton et al., an option
 initiation set is its room plus the room's *other* hallway (so options chain through
 hallways); its policy follows a shortest path to the target hallway; it terminates
 (beta = 1) on the target hallway and anywhere outside its initiation set, and never inside
-it (beta = 0). DESIGN.md §5 says "initiation = the room"; adding the entry hallway is
-Sutton's definition and lets the agent leave a hallway by option, see docs/decisions.md.
+it (beta = 0). The first plan said "initiation = the room" (docs/design.md §5 has the
+change); adding the entry hallway is Sutton's definition and lets the agent leave a
+hallway by option, see docs/decisions.md.
 """
 
 from __future__ import annotations

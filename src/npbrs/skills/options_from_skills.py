@@ -1,4 +1,4 @@
-"""Options from NPBRS skills (dissertation §3.4.3; Cockcroft et al. 2020; DESIGN §8).
+"""Options from NPBRS skills (dissertation §3.4.3; Cockcroft et al. 2020; docs/design.md §8).
 
 For every skill slot with enough segments (maximal runs of one mode z, see
 `npbrs.skills.segments`):

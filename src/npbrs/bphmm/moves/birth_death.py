@@ -22,7 +22,7 @@ blocked and counted), with reward weights w*:
                     + log p0(w*) - log q_i(w*)              ("data" only)
 
 with log p(F') - log p(F) = log lambda - log(K_max - K+), lambda = gamma c / (c + N - 1), so
-the slot terms cancel and log lambda - log(u + 1) remains (DESIGN §7). Death is the inverse.
+the slot terms cancel and log lambda - log(u + 1) remains (docs/design.md §7). Death is the inverse.
 """
 
 from __future__ import annotations

@@ -174,6 +174,7 @@ def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
     ({"demo_tie_decimals": -1}, "demo_tie_decimals"), ({"threshold_factor": 0.5},
                                                         "threshold_factor"),
     ({"reward_features": "pixels"}, "reward_features"),
+    ({"iterative_start": "warm"}, "iterative_start must be one of new-skill, known-skills"),
     ({"until_rhat": 1.0}, "until_rhat"), ({"until_rhat": 2.5}, "until_rhat"),
     ({"max_sweeps": 0}, "max_sweeps"), ({"chains": 0}, "chains"),
     ({"chains": 1}, "at least 2"), ({"max_sweeps": 100}, "warmup \\+ samples"),
@@ -181,6 +182,20 @@ def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
 def test_bad_config_fields_are_named(changes, field):
     with pytest.raises(InputError, match=field):
         CurriculumConfig(**changes)
+
+
+def test_the_iterative_start_reaches_every_later_tasks_npbrs(tmp_path, monkeypatch):
+    starts = []
+
+    def spy(*args, iterative_start="new-skill", **kwargs):
+        starts.append(iterative_start)
+        return stand_in_segment(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "segment", spy)
+    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:2], "sensitivity": False,
+                                 "iterative_start": "known-skills"})
+    pipeline.run(config, tmp_path / "run")
+    assert starts == ["known-skills", "known-skills"]  # segment() ignores it on task 1
 
 
 def test_tasks_resolve_by_number_or_as_navigation_pairs():
@@ -403,6 +418,7 @@ def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     (["--samples", "10001"], "samples must be an integer in [1, 10000]"),
     (["--max-sweeps", str(10**20)], "max_sweeps must be an integer in [1, 10000]"),
     (["--split-merge", "-1"], "split_merge must be an integer in [0, 1000]"),
+    (["--iterative-start", "warm"], "iterative_start must be one of new-skill, known-skills"),
     (["--learner", "sarsa"], "learner must be one of"),
     (["--initiation-reach", "2"], "initiation_reach must be null or a probability"),
     (["--initiation-reach", "often"], "expected a probability in (0, 1] or 'off'"),

@@ -64,6 +64,9 @@ OVERRIDES = [
     ("--max-sweeps", "max_sweeps", int, "cap on NPBRS sweeps per chain with --until-rhat"),
     ("--max-skills", "max_skills", int, "NPBRS K_max"),
     ("--split-merge", "split_merge", int, "NPBRS split-or-merge proposals per sweep (0: off)"),
+    ("--iterative-start", "iterative_start", str, "where tasks after the first start their "
+     "new demonstrations (new-skill: known skills + one new skill fitted to them; "
+     "known-skills: the known skills only)"),
     ("--reward-features", "reward_features", str,
      "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
      "cells plus the state's flags)"),

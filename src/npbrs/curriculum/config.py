@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass, field
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
+from npbrs.bphmm.segment import ITERATIVE_STARTS
 from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, make_domain
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
@@ -119,6 +120,10 @@ class CurriculumConfig:
             chains, warmup and kept sweeps per chain, K_max).
         split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
             `npbrs.bphmm.moves.split_merge`).
+        iterative_start: where each task after the first starts its new demonstrations
+            (`npbrs.bphmm.segment.segment`'s ``iterative_start``): ``"new-skill"`` (the
+            known skills and one new skill fitted to them) or ``"known-skills"`` (the
+            known skills only, as the dissertation initialises iterative NPBRS).
         until_rhat, max_sweeps: run-until-converged NPBRS (`npbrs.bphmm.segment.segment`):
             after the warmup, blocks of sweeps until R-hat(log joint) and R-hat(K+) are at
             most ``until_rhat`` and both bulk ESS at least 100 on the last half of the
@@ -166,6 +171,7 @@ class CurriculumConfig:
     samples: int = 100
     max_skills: int = 10
     split_merge: int = 0
+    iterative_start: str = "new-skill"
     until_rhat: float | None = 1.05
     max_sweeps: int = 600
     options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
@@ -198,6 +204,7 @@ class CurriculumConfig:
                 raise InputError(f"{name} ({getattr(self, name)}) cannot exceed episodes "
                                  f"({self.episodes})")
         check_choice("reward_features", self.reward_features, FEATURE_MAPS)
+        check_choice("iterative_start", self.iterative_start, ITERATIVE_STARTS)
         check_choice("learner", self.learner, LEARNERS)
         if not isinstance(self.options, OptionsConfig):
             raise InputError("options must be an npbrs.skills.OptionsConfig")

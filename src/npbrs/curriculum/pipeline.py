@@ -400,7 +400,7 @@ class Curriculum:
                 progress_bar=self.progress, domain=self.description,
                 until_rhat=config.until_rhat,
                 max_sweeps=None if config.until_rhat is None else config.max_sweeps,
-                padded_shape=padded_shape,
+                padded_shape=padded_shape, iterative_start=config.iterative_start,
             )  # fmt: skip
             if result.run.get("interrupted"):
                 raise KeyboardInterrupt  # a partial chain is not a finished phase

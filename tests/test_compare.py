@@ -114,6 +114,9 @@ def test_outputs_carry_every_column_metadata_and_a_figure(local_run):
         assert 0.0 <= row["hamming"] <= 1.0  # the synthetic demonstrations carry true_z
         assert row["max_skills"] >= 10 and row["sweeps_per_second"] > 0
         assert row["rhat_log_joint"] is None or row["rhat_log_joint"] > 0.5
+        for what in ("log_joint", "num_skills"):  # ESS per second of sampling, or n/a with it
+            ess, rate = row[f"ess_{what}"], row[f"ess_per_second_{what}"]
+            assert (rate is None) == (ess is None) and (rate is None or rate > 0)
     settings = {s["name"]: s for s in results["settings"]}
     assert (settings["more-samples"]["samples"], settings["more-warmup"]["warmup"]) == (10, 4)
     assert settings["base"]["config"] == settings["more-warmup"]["config"]
@@ -192,6 +195,8 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
     assert setting.config.kappa_prior.shape == 10.0 and setting.config.fixed_alpha is None
     assert (setting.config.reward_update, setting.chains, setting.samples) == ("mala", 3, 5)
     assert parse_setting("t:reward_features=tiles2").reward_features == "tiles2"
+    assert parse_setting("o:start=per-trajectory,max_skills=16").start == "per-trajectory"
+    assert parse_setting("g").start == "global" and "start" in keys
     assert parse_setting("plain").describe() == "defaults"
 
 
@@ -209,6 +214,10 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
     (["a b"], "--setting name 'a b'"),
     (["a:reward_features=pixels"], "--setting a: reward_features must be one of "
                                    f"{', '.join(FEATURE_MAPS)}, got 'pixels'"),
+    (["a:start=random"], "--setting a: start must be one of global, per-trajectory, got "
+                         "'random'"),
+    (["a:start=per-trajectory,max_skills=3"], "--setting a: start=per-trajectory needs "
+                                              "max_skills >= the 4 trajectories, got 3"),
 ])
 def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tmp_path, capsys):
     argv = ["compare", str(demos), "--env", "four-rooms", "--out", str(tmp_path / "out")]

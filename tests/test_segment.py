@@ -178,6 +178,41 @@ def test_segment_rejects_bad_input(first_run):
                 previous_trajectories=data.trajectories, domain={"env": "grid-world"})
     with pytest.raises(InputError, match="reference_modes"):
         segment(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
+    with pytest.raises(InputError, match="start must be one of global, per-trajectory"):
+        segment(data.trajectories, MDP, DOMAIN.features, start="random")
+    with pytest.raises(InputError, match=r"needs max_skills \(K_max\) >= the number of "
+                                         r"trajectories \(6\), got 4"):
+        segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=4),
+                start="per-trajectory")
+    with pytest.raises(InputError, match="is for a first run"):
+        segment(data.trajectories, MDP, DOMAIN.features, previous=first,
+                previous_trajectories=data.trajectories, start="per-trajectory")
+
+
+def test_a_start_with_a_skill_per_trajectory():
+    """Every real row on its own slot, rewarded by the MaxEnt-IRL fit to it alone (the fit
+    of row i is the one a separate fit of row i gives); padding rows get nothing."""
+    from npbrs.bphmm.data import initial_state, own_skills, pad_data, prepare_data
+
+    config = NPBRSConfig(max_skills=8)
+    trajectories = demos("AB", seed=4, n=5).trajectories
+    data = pad_data(prepare_data(jax.random.key(0), trajectories, MDP, DOMAIN.features,
+                                 config), 7, int(trajectories.max_length))
+    start = own_skills(jax.random.key(1), data, config)
+    np.testing.assert_array_equal(start["features"], np.eye(7, 8, dtype=bool) & (
+        np.arange(7) < 5)[:, None])
+    state = initial_state(jax.random.key(2), data, config, **start)
+    lengths = np.asarray(trajectories.lengths)
+    modes = np.asarray(state.modes)
+    for i in range(5):
+        assert (modes[i, : lengths[i]] == i).all() and (modes[i, lengths[i]:] == -1).all()
+        row = type(trajectories)(*(x[i: i + 1] for x in trajectories))
+        alone = prepare_data(jax.random.key(0), row, MDP, DOMAIN.features, config)
+        np.testing.assert_allclose(start["reward_weights"][i], alone.global_weights,
+                                   atol=1e-4)
+    assert (modes[5:] == -1).all()
+    with pytest.raises(InputError, match="max_skills >= 5, got 4"):
+        own_skills(jax.random.key(1), data, NPBRSConfig(max_skills=4))
 
 
 def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypatch):

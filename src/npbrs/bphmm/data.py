@@ -212,6 +212,37 @@ def global_skill_weights(data: NPBRSData, config: NPBRSConfig) -> jax.Array:
                               config)[0]
 
 
+def own_skills(key, data: NPBRSData, config: NPBRSConfig) -> dict:
+    """`initial_state` keywords for a start with every real trajectory i on skill i alone,
+    whose reward is the MAP MaxEnt-IRL fit to trajectory i (padding rows get no skill; the
+    slots past the trajectories hold prior draws made with ``key``). Needs
+    ``config.max_skills`` >= the number of real trajectories."""
+    present = (np.ones(data.states.shape[0], bool) if data.present is None
+               else np.asarray(data.present))
+    rows = np.flatnonzero(present)
+    n, k = present.size, config.max_skills
+    if rows.size > k:
+        raise InputError(f"a skill per trajectory needs max_skills >= {rows.size}, got {k}")
+    features = np.zeros((n, k), bool)
+    features[rows, np.arange(rows.size)] = True
+    fits = np.asarray(_fit_trajectories(data, jnp.asarray(rows), config))
+    weights = np.array(config.reward_prior_std * jax.random.normal(
+        key, (k, data.reward_features.shape[1])), np.float32)
+    weights[: rows.size] = fits  # the fits replace every draw a trajectory's skill uses
+    return {"features": features, "reward_weights": weights}
+
+
+@partial(jax.jit, static_argnames="config")
+def _fit_trajectories(data: NPBRSData, rows, config: NPBRSConfig) -> jax.Array:
+    """float[R, d]: one MaxEnt-IRL fit per trajectory of ``rows``, all its steps."""
+    counts = window_counts(data, rows, jnp.zeros_like(rows), data.actions.shape[1],
+                           data.mdp.num_states, data.mdp.num_actions)
+    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
+                              max_iterations=SETUP_FIT_STEPS)
+    return maxent_irl_from_counts(data.mdp, data.reward_features, counts,
+                                  jnp.ones(rows.shape[0], jnp.float32), fit_config).weights
+
+
 def _start_value(fixed, prior):
     return jnp.float32(prior.shape / prior.rate if fixed is None else fixed)
 

@@ -39,7 +39,7 @@ from npbrs.bphmm.convergence import (
     check_convergence_settings,
     convergence,
 )
-from npbrs.bphmm.data import initial_state, prepare_data, with_frozen_statistics
+from npbrs.bphmm.data import initial_state, own_skills, prepare_data, with_frozen_statistics
 from npbrs.bphmm.kernel import NPBRSKernel
 from npbrs.bphmm.segmentation_posterior import (
     cosegmentation,
@@ -60,6 +60,9 @@ __all__ = ["SegmentationResult", "segment", "hamming_distance", "config_from_dic
 SCHEMA_VERSION = 1
 #: Where iterative mode starts the new demonstrations (`segment(iterative_start=...)`).
 ITERATIVE_STARTS = ("new-skill", "known-skills")
+#: Where a first (not iterative) run starts its chains: NPBRS's one global skill, or every
+#: trajectory on a skill of its own (a deliberately wrong start, to see chains escape).
+STARTS = ("global", "per-trajectory")
 
 logger = logging.getLogger("npbrs")
 
@@ -475,6 +478,7 @@ def segment(
     max_skills_limit: int | None = None,
     domain: dict | None = None,
     iterative_start: str = "new-skill",
+    start: str = "global",
     until_rhat: float | None = None,
     max_sweeps: int | None = None,
     min_ess: float = ESS_MIN,
@@ -511,6 +515,12 @@ def segment(
             with few sweeps the start decides much: from "known-skills" a new task's
             behaviour is absorbed into an old skill, whose reward the shared update then
             bends towards it.
+        start: where a first (not iterative) run starts: ``"global"`` (NPBRS's one skill,
+            the MAP MaxEnt-IRL fit to all demonstrations, taking every step) or
+            ``"per-trajectory"`` (every trajectory on its own skill, fitted to it alone;
+            needs ``config.max_skills`` >= the number of trajectories). Both are starts of
+            the same chain; the second is far from any posterior with few skills, which
+            shows how fast a setting's moves merge skills.
         until_rhat, max_sweeps, min_ess: run-until-converged mode when ``until_rhat`` is
             given (in (1, 2]): after the warmup, blocks of ``block_size`` sweeps until
             R-hat(log joint) and R-hat(K+) are at most ``until_rhat`` and both bulk ESS at
@@ -539,6 +549,7 @@ def segment(
     if int(block_size) < 1:
         raise InputError(f"block_size must be a positive integer, got {block_size}")
     check_choice("iterative_start", iterative_start, ITERATIVE_STARTS)
+    check_choice("start", start, STARTS)
     check_convergence_settings(until_rhat, max_sweeps, min_ess, num_warmup, num_samples,
                                num_chains)
     check_choice("chain_method", chain_method, CHAIN_METHODS)
@@ -562,6 +573,13 @@ def segment(
                 f"{previous.features.shape[1]} skill slots, the config {config.max_skills}"
             )
     config = NPBRSConfig() if config is None else config
+    if start != "global" and previous is not None:
+        raise InputError(f"start={start!r} is for a first run; iterative mode starts from the "
+                         "previous result (see iterative_start)")
+    if start == "per-trajectory" and config.max_skills < trajectories.num_trajectories:
+        raise InputError(
+            f"start='per-trajectory' needs max_skills (K_max) >= the number of trajectories "
+            f"({trajectories.num_trajectories}), got {config.max_skills}")
     key = jax.random.key(int(seed))
     key_data, key_init, key_run = jax.random.split(key, 3)
     num_new = trajectories.num_trajectories
@@ -600,7 +618,11 @@ def segment(
     if previous is None:
         # One starting state for every chain (NPBRS's: a global skill fitted to all the
         # demonstrations); the chains part through their own random streams.
-        init = initial_state(key_init, data, config)
+        if start == "global":
+            init = initial_state(key_init, data, config)
+        else:
+            key_init, key_own = jax.random.split(key_init)
+            init = initial_state(key_init, data, config, **own_skills(key_own, data, config))
     else:
         known = previous.features.any(axis=0)
         previous_slots = previous.features.shape[1]

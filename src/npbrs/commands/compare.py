@@ -42,15 +42,19 @@ NPBRSConfig (max_skills, concentration, fixed_mass/fixed_alpha/fixed_kappa (a nu
 none), reward_update (map, mala, fixed), birth_proposal (prior, data), map_steps, ...),
 its Gamma hyperpriors and soft value iteration as dotted keys (mass_prior.shape,
 kappa_prior.rate, soft_vi.discount, soft_vi.inverse_temperature, ...), and the run keys
-chains, samples, warmup (defaults: --chains, --samples, --warmup), max_skills_limit and
+chains, samples, warmup (defaults: --chains, --samples, --warmup), max_skills_limit,
 reward_features, the skills' reward features (default states; npbrs.envs.features):
-{maps}. An unknown key lists the valid ones.
+{maps}, and start, where the chains start: global (default, NPBRS's one skill fitted to
+all demonstrations) or per-trajectory (every trajectory on its own skill; needs max_skills
+>= the trajectories), to see how fast a setting's moves merge skills. An unknown key
+lists the valid ones.
 
 Seed j of every setting is --seed + j (the seed `npbrs segment --seed` takes: a setting
 of default model keys reruns as `npbrs segment --seed S`). Writes DIR/comparison.md,
 comparison.csv (one row per setting and seed), comparison.json (rows, per-setting
 mean/min/max, config, version, wall time) and comparison.png. Hamming is n/a when the
-demonstrations carry no true_z. Only the timing columns (wall s, chain-sweeps/s) depend
+demonstrations carry no true_z. Only the timing columns (wall s, chain-sweeps/s, ESS/s)
+depend
 on the executor: local (this process with --workers 1, else a pool of processes) or ray
 (a local Ray instance of --workers CPUs, or the cluster at --address;
 pip install "npbrs[ray]").

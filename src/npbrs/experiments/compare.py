@@ -22,11 +22,13 @@ Every setting runs with seeds ``seed, seed + 1, ..., seed + seeds - 1`` -- the s
 for every setting, so they are compared on equal footing, and a row can be rerun alone with
 ``npbrs segment --seed S``. One (setting, seed) run is one executor job
 (`npbrs.executors`), deterministic in its inputs, so every column but the timing ones
-(``wall_seconds``, ``sweeps_per_second``) is the same whatever the executor.
+(``wall_seconds``, ``sweeps_per_second``, the ESS per second) is the same whatever the
+executor.
 
 Per run: wall seconds of the job; chain-sweeps per second (every chain's sweeps, the
 warmup included, over `segment`'s wall time, compilation included, which dominates short
-runs); R-hat and bulk ESS of the log joint and of K+ (`npbrs.diagnostics`); K+ and K_max
+runs); R-hat and bulk ESS of the log joint and of K+ (`npbrs.diagnostics`), and each ESS
+per second of sampling (`segment`'s wall time less its compilation); K+ and K_max
 of the chosen state, its log joint; the Hamming distance to the true segmentation when the
 demonstrations carry it (``n/a`` otherwise); the predictive fit, PSIS-LOO over
 trajectories (`npbrs.diagnostics.predictive_fit`): elpd_loo with its standard error, p_loo
@@ -50,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from npbrs.bphmm.segment import STARTS
 from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations_on_env
 from npbrs.envs import make_domain
@@ -67,7 +70,7 @@ __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS
 
 #: Keys of a setting that configure the run rather than the model, with their defaults.
 RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
-            "reward_features": "states"}
+            "reward_features": "states", "start": "global"}
 
 #: Columns of a run's row, in table order: (key, heading).
 COLUMNS = (
@@ -75,20 +78,23 @@ COLUMNS = (
     ("wall_seconds", "wall s"), ("sweeps_per_second", "chain-sweeps/s"),
     ("rhat_log_joint", "R-hat log joint"), ("ess_log_joint", "ESS log joint"),
     ("rhat_num_skills", "R-hat K+"), ("ess_num_skills", "ESS K+"),
+    ("ess_per_second_log_joint", "ESS/s log joint"), ("ess_per_second_num_skills", "ESS/s K+"),
     ("num_skills", "K+"), ("max_skills", "K_max"), ("log_joint", "log joint"),
     ("hamming", "Hamming"),
     ("elpd_loo", "elpd_loo"), ("elpd_loo_se", "elpd_loo se"), ("p_loo", "p_loo"),
     ("pareto_k_bad", "Pareto k > 0.7"),
 )
 #: Columns that measure time: the only ones allowed to differ between executors.
-TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second")
+TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second", "ess_per_second_log_joint",
+                  "ess_per_second_num_skills")
 METRICS = tuple(key for key, _ in COLUMNS[2:])
 
 _NESTED = {"mass_prior": GammaPrior, "alpha_prior": GammaPrior, "kappa_prior": GammaPrior,
            "soft_vi": SoftVIConfig}
 _CHOICES = {"reward_update": "one of " + ", ".join(REWARD_UPDATES),
             "birth_proposal": "one of prior, data",
-            "reward_features": "one of " + ", ".join(FEATURE_MAPS)}
+            "reward_features": "one of " + ", ".join(FEATURE_MAPS),
+            "start": "one of " + ", ".join(STARTS)}
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 #: Settings of one comparison at most (each runs --seeds times).
 MAX_SETTINGS = 100
@@ -110,7 +116,7 @@ def setting_keys() -> dict[str, str]:
             keys[name] = _CHOICES.get(name) or _describe(kind)
     keys.update({"chains": "an integer", "samples": "an integer", "warmup": "an integer",
                  "max_skills_limit": "an integer or none",
-                 "reward_features": _CHOICES["reward_features"]})
+                 "reward_features": _CHOICES["reward_features"], "start": _CHOICES["start"]})
     return keys
 
 
@@ -155,12 +161,14 @@ class Setting:
     warmup: int = RUN_KEYS["warmup"]
     max_skills_limit: int | None = None
     reward_features: str = RUN_KEYS["reward_features"]
+    start: str = RUN_KEYS["start"]
     changes: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self):
         _check_name(self.name)
         check_choice(f"--setting {self.name}: reward_features", self.reward_features,
                      FEATURE_MAPS)
+        check_choice(f"--setting {self.name}: start", self.start, STARTS)
         try:
             check_int("chains", self.chains, 1, MAX_CHAINS)
             check_int("samples", self.samples, 1, MAX_SWEEPS)
@@ -183,7 +191,7 @@ class Setting:
                 "config": dataclasses.asdict(self.config), "chains": self.chains,
                 "samples": self.samples, "warmup": self.warmup,
                 "max_skills_limit": self.max_skills_limit,
-                "reward_features": self.reward_features}
+                "reward_features": self.reward_features, "start": self.start}
 
 
 def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
@@ -215,7 +223,7 @@ def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
             raise InputError(f"--setting {name}: {key}={raw!r} is not valid; {key} must be "
                              f"{valid[key]}") from None
     run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None,
-           "reward_features": RUN_KEYS["reward_features"]}
+           "reward_features": RUN_KEYS["reward_features"], "start": RUN_KEYS["start"]}
     model: dict[str, object] = {}
     nested: dict[str, dict] = {}
     for key, value in values.items():
@@ -296,7 +304,7 @@ def run_job(job: dict) -> dict:
         jnp.asarray(reward_features(domain, setting.reward_features)), setting.config,
         num_chains=setting.chains, num_samples=setting.samples, num_warmup=setting.warmup,
         seed=job["seed"], reference_modes=job["true_z"], max_skills_limit=setting.max_skills_limit,
-        domain={"env": domain.name, "params": dict(domain.params)},
+        domain={"env": domain.name, "params": dict(domain.params)}, start=setting.start,
     )  # fmt: skip
     if result.run["interrupted"]:
         raise KeyboardInterrupt  # a partial chain is not a row of the table
@@ -307,15 +315,25 @@ def run_job(job: dict) -> dict:
     warmups = len(result.run["max_skills_history"]) * result.run["num_warmup"]
     chain_sweeps = result.run["num_chains"] * (warmups + result.run["num_samples"])
     sampling = max(float(result.run["wall_seconds"]), 1e-9)
+    # ESS per second of sampling: segment's wall time less its compilation
+    running = max(sampling - float(result.run["compile_seconds"]), 1e-9)
+
+    def per_second(ess):
+        return None if ess is None else round(ess / running, 3)
+
+    ess_log_joint = _number(numbers.get("ess_log_joint"))
+    ess_num_skills = _number(numbers.get("ess_num_skills"))
     return {
         "setting": setting.name,
         "seed": int(job["seed"]),
         "wall_seconds": round(time.perf_counter() - started, 3),
         "sweeps_per_second": round(chain_sweeps / sampling, 3),
         "rhat_log_joint": _number(numbers.get("rhat_log_joint")),
-        "ess_log_joint": _number(numbers.get("ess_log_joint")),
+        "ess_log_joint": ess_log_joint,
         "rhat_num_skills": _number(numbers.get("rhat_num_skills")),
-        "ess_num_skills": _number(numbers.get("ess_num_skills")),
+        "ess_num_skills": ess_num_skills,
+        "ess_per_second_log_joint": per_second(ess_log_joint),
+        "ess_per_second_num_skills": per_second(ess_num_skills),
         "num_skills": int(result.num_skills),
         "max_skills": int(result.config.max_skills),
         "log_joint": float(result.log_joint),
@@ -375,7 +393,8 @@ def _format(value, key: str) -> str:
         return str(int(value))
     if key in ("num_skills", "max_skills", "pareto_k_bad"):  # a mean over seeds
         return f"{value:.2f}"
-    if key in ("ess_log_joint", "ess_num_skills", "wall_seconds", "sweeps_per_second"):
+    if key in ("ess_log_joint", "ess_num_skills", "wall_seconds", "sweeps_per_second",
+               "ess_per_second_log_joint", "ess_per_second_num_skills"):
         return f"{value:.1f}"
     if key in ("log_joint", "elpd_loo", "elpd_loo_se", "p_loo"):
         return f"{value:.2f}"
@@ -450,7 +469,8 @@ class ComparisonResult:
         lines += ["", "chain-sweeps/s: every chain's sweeps (warmup included) per second of "
                   "NPBRS wall time, compilation included; wall s: the whole job. R-hat and "
                   "ESS (bulk) are ArviZ's, over the kept draws of all chains; n/a: undefined "
-                  "(e.g. a value that never changed)."]
+                  "(e.g. a value that never changed). ESS/s: that ESS per second of NPBRS "
+                  "wall time less its compilation (warmup included)."]
         if not self.has_truth:
             lines.append("Hamming: n/a, the demonstrations carry no true segmentation "
                          "(true_z).")
@@ -591,11 +611,16 @@ def compare(demos, env: str, settings, *, env_params: dict | None = None, seeds:
     else:
         description = description or Path(demos).name
         demos, domain = load_demonstrations_on_env(demos, env, env_params)
+    num_trajectories = demos.trajectories.num_trajectories
     for setting in settings:  # e.g. cells+flags on Taxi: refused before any job starts
         try:
             reward_features(domain, setting.reward_features)
         except InputError as err:
             raise InputError(f"--setting {setting.name}: {err}") from None
+        if setting.start == "per-trajectory" and setting.config.max_skills < num_trajectories:
+            raise InputError(f"--setting {setting.name}: start=per-trajectory needs "
+                             f"max_skills >= the {num_trajectories} trajectories, got "
+                             f"{setting.config.max_skills}")
     description = description or (f"{demos.trajectories.num_trajectories} demonstrations "
                                   f"({demos.env})")
     seed_list = [seed + j for j in range(seeds)]

@@ -24,6 +24,8 @@ the paper problem's reference point: the NPBRS paper ran 10 chains of 40 minutes
 
     python benchmarks/bench_npbrs.py --problem curriculum --chains 4 --baseline de6c2ed
     python benchmarks/bench_npbrs.py --problem paper --convergence --data-seeds 0 1 2 3 4
+    python benchmarks/bench_npbrs.py --problem paper --convergence --data-seeds 0 1 2 3 4 \
+        --split-merge 4 --max-skills 16 --start per-trajectory
 """
 
 from __future__ import annotations
@@ -70,7 +72,10 @@ def _problem(name: str, seed: int):
 def _overrides(args) -> dict:
     """Settings away from `NPBRSConfig`'s defaults (only those given, so that a baseline
     commit that predates a setting still runs without it)."""
-    return {"split_merge_per_sweep": args.split_merge} if args.split_merge else {}
+    overrides = {"split_merge_per_sweep": args.split_merge} if args.split_merge else {}
+    if args.max_skills:
+        overrides["max_skills"] = args.max_skills
+    return overrides
 
 
 def _ready(tree):
@@ -194,8 +199,13 @@ def convergence_worker(args) -> dict:
         domain, mdp, demos = _problem(args.problem, seed)
         config = NPBRSConfig(**_overrides(args))
         data = prepare_data(jax.random.key(1), demos.trajectories, mdp, domain.features, config)
+        start_state = {}
+        if args.start == "per-trajectory":  # every trajectory on its own skill
+            from npbrs.bphmm.data import own_skills
+
+            start_state = own_skills(jax.random.key(3), data, config)
         kernel = NPBRSKernel(data, config, init_state=initial_state(jax.random.key(2), data,
-                                                                    config),
+                                                                    config, **start_state),
                              record_latents=False)
         states = init_chains(kernel, jax.random.key(seed), args.chains, args.warmup)
         start = time.perf_counter()
@@ -236,6 +246,10 @@ def _worker_command(args, source: Path) -> list[str]:
                "--warm-sweeps", str(args.warm_sweeps), "--repeats", str(args.repeats),
                "--block", str(args.block), "--seed", str(args.seed),
                "--split-merge", str(args.split_merge)]
+    if args.max_skills:  # only when given, so that older baselines still run
+        command += ["--max-skills", str(args.max_skills)]
+    if args.start != "global":
+        command += ["--start", args.start]
     if not args.breakdown:
         command.append("--no-breakdown")
     if args.convergence:
@@ -311,6 +325,12 @@ def main():
                         help="converged also needs this bulk ESS of both (0: R-hat only)")
     parser.add_argument("--split-merge", type=int, default=0, metavar="N",
                         help="split-or-merge proposals per sweep (default 0: the move off)")
+    parser.add_argument("--max-skills", type=int, default=None, metavar="K",
+                        help="K_max (default: NPBRSConfig's)")
+    parser.add_argument("--start", choices=("global", "per-trajectory"), default="global",
+                        help="--convergence: where the chains start (per-trajectory: every "
+                             "trajectory on its own skill; needs --max-skills >= the "
+                             "trajectories)")
     parser.add_argument("--worker", metavar="SRC", help=argparse.SUPPRESS)
     args = parser.parse_args()
 

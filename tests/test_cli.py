@@ -118,6 +118,15 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err.count("\n") == 4 and "Traceback" not in err
     assert "argument --split-merge: must be an integer in [0, 1000], got -1" in err
+    for extra, message in (
+            (["--start", "per-trajectory", "--max-skills", "3"],
+             "--start per-trajectory needs --max-skills >= the 4 trajectories, got 3"),
+            (["--start", "per-trajectory", "--previous", str(out)], "is for a first run"),
+            (["--start", "random"], "argument --start: invalid choice: 'random'")):
+        assert main(["segment", str(demos), "--env", "four-rooms", *extra,
+                     "--out", str(tmp_path / "w")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1 and not (tmp_path / "w").exists()
 
 
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):

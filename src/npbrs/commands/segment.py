@@ -10,7 +10,7 @@ import numpy as np
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.bphmm.footprint import check_footprint, segment_footprint
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import STARTS, SegmentationResult, segment
 from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
 from npbrs.commands.arguments import add_env_arguments, count, number, seed, with_bounds
 from npbrs.demos import (
@@ -76,6 +76,11 @@ def add_arguments(parser):
                         help=with_bounds("split-or-merge proposals per sweep (default 0: off; "
                                          "about 4 converged the paper protocol faster, see "
                                          "docs/decisions.md)", split_merge))
+    parser.add_argument("--start", choices=STARTS, default="global",
+                        help="where the chains start: global (default, NPBRS's one skill "
+                             "fitted to all demonstrations) or per-trajectory (every "
+                             "trajectory on its own skill; needs --max-skills >= the "
+                             "trajectories; not with --previous)")
     parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
     parser.add_argument("--previous", metavar="DIR",
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
@@ -85,6 +90,9 @@ def run(args) -> int:
     started = time.perf_counter()
     if args.max_skills_limit is not None and args.max_skills_limit < args.max_skills:
         raise InputError("--max-skills-limit must be at least --max-skills")
+    if args.start != "global" and args.previous:
+        raise InputError(f"--start {args.start} is for a first run; --previous continues "
+                         "from the earlier result's state")
     if args.max_sweeps is not None and args.until_rhat is None:
         raise InputError("--max-sweeps caps --until-rhat sampling: give --until-rhat too")
     if args.until_rhat is not None and args.max_sweeps is None:
@@ -98,6 +106,10 @@ def run(args) -> int:
         features = reward_features(domain, args.features)
     except InputError as err:
         raise InputError(f"--features {args.features}: {err}") from None
+    count = demos.trajectories.num_trajectories
+    if args.start == "per-trajectory" and args.max_skills < count:
+        raise InputError(f"--start per-trajectory needs --max-skills >= the {count} "
+                         f"trajectories, got {args.max_skills}")
     description = {"env": domain.name, "params": dict(domain.params)}
     previous = previous_trajectories = None
     config = NPBRSConfig(max_skills=args.max_skills, split_merge_per_sweep=args.split_merge)
@@ -128,7 +140,7 @@ def run(args) -> int:
             num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
             reference_modes=demos.true_z, progress_bar=True, domain=description,
             max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
-            max_sweeps=args.max_sweeps,
+            max_sweeps=args.max_sweeps, start=args.start,
         )  # fmt: skip
         if result.run["interrupted"]:
             acknowledge()  # the draws so far are the result: write them

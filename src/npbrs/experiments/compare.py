@@ -530,7 +530,7 @@ class ComparisonResult:
                     ax.hlines(np.mean(known), x - 0.3, x + 0.3, color="k", lw=1.5)
             if key.startswith("rhat"):
                 ax.axhline(RHAT_MAX, color="grey", ls="--", lw=1)
-            elif key.startswith("ess"):
+            elif key in ("ess_log_joint", "ess_num_skills"):  # not the per-second ones
                 ax.axhline(ESS_MIN, color="grey", ls="--", lw=1)
             if not any(r[key] is not None for r in self.rows):
                 ax.text(0.5, 0.5, "n/a", ha="center", va="center", transform=ax.transAxes)

@@ -1,6 +1,6 @@
 """Birth/death alone against birth/death + split-merge, with `npbrs compare`.
 
-    python benchmarks/compare_split_merge.py --out models/split-merge [--seeds 5]
+    python benchmarks/compare_split_merge.py --out models/split-merge [--seeds 5] [--seed 0]
 
 Writes the two benchmark problems of `bench_npbrs.py` as demonstrations files (with their
 true segmentations) and runs `npbrs compare` on each, 4 chains x (100 + 200) sweeps, the
@@ -13,6 +13,7 @@ same sampler seeds for every setting:
 - ``curriculum`` (code-game-world, 3 skills, 1000 x 60): ``bd`` and ``sm`` from the global
   start (a skill per trajectory would need K_max 1000).
 
+``--seed S`` > 0 writes into ``PROBLEM-from-seed-S`` (more seeds beside an earlier run).
 Each comparison's folder holds comparison.md/.csv/.json/.png (ESS per second of the log
 joint and of K+, R-hat, K+, Hamming, elpd_loo per run).
 """
@@ -56,6 +57,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0, help="the first sampler seed")
     parser.add_argument("--problems", nargs="+", default=["paper", "curriculum"],
                         choices=("paper", "curriculum"))
     args = parser.parse_args(argv)
@@ -63,9 +65,11 @@ def main(argv=None) -> int:
     for name in args.problems:
         demos = write_problem(name, args.out / f"{name}_demos.npz")
         settings = PAPER if name == "paper" else CURRICULUM
-        code = npbrs(["compare", str(demos), "--env", "four-rooms" if name == "paper" else
-                      "code-game-world", "--seeds", str(args.seeds), "--out",
-                      str(args.out / name), *[a for s in settings for a in ("--setting", s)]])
+        env = "four-rooms" if name == "paper" else "code-game-world"
+        folder = name if args.seed == 0 else f"{name}-from-seed-{args.seed}"
+        code = npbrs(["compare", str(demos), "--env", env, "--seeds", str(args.seeds),
+                      "--seed", str(args.seed), "--out", str(args.out / folder),
+                      *[a for s in settings for a in ("--setting", s)]])
         if code:
             return code
     return 0

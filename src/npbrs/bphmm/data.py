@@ -115,6 +115,12 @@ def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_feature
                                 mdp.num_states, mdp.num_actions)
         counts = jnp.concatenate([windows, counts], axis=2)
         uses = jnp.concatenate([jnp.ones(owners.shape[0], uses.dtype), uses])
+    return _map_fits(mdp, reward_features, counts, uses, config)
+
+
+def _map_fits(mdp, reward_features, counts, uses, config: NPBRSConfig) -> jax.Array:
+    """float[M, d]: the setup's MAP MaxEnt-IRL fits of M count tables (``SETUP_FIT_STEPS``
+    steps under the model's reward prior), inside the caller's compiled program."""
     fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
                               max_iterations=SETUP_FIT_STEPS)
     return maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
@@ -237,10 +243,8 @@ def _fit_trajectories(data: NPBRSData, rows, config: NPBRSConfig) -> jax.Array:
     """float[R, d]: one MaxEnt-IRL fit per trajectory of ``rows``, all its steps."""
     counts = window_counts(data, rows, jnp.zeros_like(rows), data.actions.shape[1],
                            data.mdp.num_states, data.mdp.num_actions)
-    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                              max_iterations=SETUP_FIT_STEPS)
-    return maxent_irl_from_counts(data.mdp, data.reward_features, counts,
-                                  jnp.ones(rows.shape[0], jnp.float32), fit_config).weights
+    return _map_fits(data.mdp, data.reward_features, counts,
+                     jnp.ones(rows.shape[0], jnp.float32), config)
 
 
 def _start_value(fixed, prior):

@@ -106,3 +106,38 @@ def test_readme_and_decisions_taxi_side_runs_are_the_shipped_files():
     assert (f"converges after {until['num_warmup'] + until['num_samples']} sweeps per chain, "
             f"{until['wall_seconds']:.0f} s (R-hat {until['rhat_log_joint']:.3f} and "
             f"{until['rhat_num_skills']:.3f}") in text
+
+
+def split_merge_table_rows(comparison: dict) -> list[str]:
+    """The README's split-merge table, as `models/split-merge/paper/comparison.json` gives
+    it: runs converged (R-hat <= 1.05, bulk ESS >= 100, both), R-hat range, mean ESS/s,
+    elpd_loo mean (range)."""
+    rows = []
+    for setting in comparison["settings"]:
+        name = setting["name"]
+        runs = [r for r in comparison["rows"] if r["setting"] == name]
+        converged = sum(max(r["rhat_log_joint"], r["rhat_num_skills"]) <= 1.05
+                        and min(r["ess_log_joint"], r["ess_num_skills"]) >= 100 for r in runs)
+        rhat = [r["rhat_log_joint"] for r in runs]
+        elpd = [r["elpd_loo"] for r in runs]
+        mean = sum(elpd) / len(elpd)
+        spread = f"{mean:.0f}" if max(elpd) - min(elpd) < 5 else (
+            f"{mean:.0f} ({min(elpd):.0f} to {max(elpd):.0f})")
+        count = f"**{converged} / {len(runs)}**" if converged == len(runs) else (
+            f"{converged} / {len(runs)}")
+        summary = comparison["summary"][name]
+        rows.append(f"| {name} | {count} | {min(rhat):.2f}-{max(rhat):.2f} | "
+                    f"{summary['ess_per_second_num_skills']['mean']:.1f} | "
+                    f"{summary['ess_per_second_log_joint']['mean']:.1f} | "
+                    f"{spread} |")
+    return rows
+
+
+def test_readme_split_merge_table_is_the_shipped_comparison():
+    import json
+
+    comparison = json.loads((ROOT / "models" / "split-merge" / "paper" /
+                             "comparison.json").read_text())
+    readme = (ROOT / "README.md").read_text()
+    for row in split_merge_table_rows(comparison):
+        assert row in readme, row

@@ -23,7 +23,7 @@ HELP = ("experiment 4.4: NPBRS skills from two four-rooms tasks become options "
         "(one-class SVMs); SMDP-Q with them vs Q-learning")
 
 EPILOG = """\
-The defaults are a small run (a few minutes on two CPU cores). The dissertation's scale:
+The defaults are a small run. The dissertation's scale:
   --demos 1000 --seeds 10, with NPBRS run to convergence, e.g. --chains 4 --warmup 100
   --samples 200 (check it with `npbrs diagnose DIR/segmentation`).
 Writes DIR/results.json, DIR/library/ (the option library after task 2; load it with

@@ -32,8 +32,8 @@ from npbrs.signals import acknowledge
 
 HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ diagnostics)"
 
-#: Demonstrated steps from which the setup before the first sweep takes minutes (10**5
-#: one-step trajectories: about 45 s of fits and 80 s of compilation), so it is announced.
+#: Demonstrated steps from which the setup before the first sweep is long (the fits of the
+#: birth pool and the starting skill, then the sweep's compilation), so it is announced.
 LONG_SETUP_STEPS = 10**5
 
 

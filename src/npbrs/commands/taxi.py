@@ -22,8 +22,8 @@ HELP = ("Taxi-v4: NPBRS on optimal demonstrations, switches at the pickup, skill
         "and SMDP Q-learning with the skills' options vs Q-learning")
 
 EPILOG = """\
-The defaults are the run the README reports (about 10 minutes on two CPU cores, most of
-it NPBRS run until R-hat <= 1.05 or --max-sweeps). Writes DIR/results.json,
+The defaults are the run shipped in models/taxi (docs/results.md; most of its time is
+NPBRS run until R-hat <= 1.05 or --max-sweeps). Writes DIR/results.json,
 DIR/demonstrations.json (with each step's row, col, passenger, destination),
 DIR/segmentation/ (`npbrs diagnose DIR/segmentation`), DIR/library/ (`npbrs show-options`),
 skills.png, switches.png and learning.png.

@@ -3,7 +3,7 @@
 `CurriculumConfig` holds everything a run depends on -- the curriculum, the learning
 protocol of the arms, the demonstrations, NPBRS, the options and the metrics -- and is
 recorded in every result and checkpoint (a ``--resume`` with another config is refused).
-`PRESETS` gives the two named scales: ``quick`` (minutes on two cores) and ``paper``
+`PRESETS` gives the two named scales: ``quick`` (small settings) and ``paper``
 (the dissertation's: 1000 demonstrations per task, 10 seeds).
 
 Tasks are named by strings, resolved on the domain by `resolve_task`:

@@ -23,7 +23,7 @@ alpha 0.125, epsilon 0.1 as in experiment 4.3; an option runs at most
 ``max_option_steps`` steps). The reported number is the mean number of steps of the first
 ``first_episodes`` episodes (the jumpstart).
 
-The defaults are small so that a run takes a few minutes on two CPU cores; the
+The defaults are a small run; the
 dissertation's scale is ``demos=1000`` with as many NPBRS sweeps as convergence needs
 (e.g. 4 chains of 100 warmup + 200 kept sweeps; `npbrs diagnose DIR/segmentation` shows
 R-hat and ESS).

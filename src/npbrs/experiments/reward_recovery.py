@@ -36,7 +36,7 @@ Linear reward with 0.5, under which the LP certifies the policy; MaxEnt's with 0
 scored by ``policy_agreement``: the fraction of non-terminal states whose greedy action
 (first maximum) is optimal for the true reward (attains the true optimal Q within
 ``agreement_tolerance`` x max |Q|). Each method's ``wall_seconds`` includes JAX's
-compilation on first use (most of MaxEnt's ~1.5 s here; a fit itself takes ~20 ms).
+compilation on first use (most of MaxEnt's time here).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""What a data-driven birth costs, and how often births are accepted (docs/decisions.md,
-"What a data-driven birth costs in high dimension").
+"""What a data-driven birth costs, and how often births are accepted (docs/results-log.md,
+"What a data-driven birth costs").
 
 On a problem of `bench_npbrs.py` (``curriculum``: code-game-world, N = 1000, d = 880;
 ``paper``: four-rooms, N = 16, d = 104), from the chains' starting state:

@@ -1,4 +1,4 @@
-"""What a data-driven split is made of, term by term (docs/decisions.md, "Split-merge").
+"""What a data-driven split is made of, term by term (docs/results-log.md, "Split-merge").
 
 On a problem of `bench_npbrs.py` (``curriculum``: code-game-world, N = 1000, d = 880;
 ``paper``: four-rooms, N = 16, d = 104), from the chains' starting state (one global

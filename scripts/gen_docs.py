@@ -364,6 +364,12 @@ def taxi_lines(root: Path) -> list[str]:
     until = _load(root, "taxi/segment_states_until_summary.json")
     lines = ["## Taxi's sub-tasks", "",
              *_source("taxi", "npbrs taxi --out DIR"),
+             "Each action has a *phase* (fetch while the passenger waits, deliver while they "
+             "ride) and a *target* landmark (the passenger's, then the destination). "
+             "**Purity** against a labelling is the fraction of actions whose label is the "
+             "most frequent one of their skill (1 when no skill mixes labels); the **switch "
+             "at the pickup** is the skill switch nearest the boundary between the pickup "
+             "action and the next one, \"within 1 step\" when at most one action away.", "",
              "| run | features | K+ | sweeps per chain | R-hat log joint | R-hat K+ | "
              "converged | switch within 1 step of the pickup | no switch at all | purity: "
              "target | purity: phase and target | options | fewer samples than Q-learning |",
@@ -408,6 +414,16 @@ def taxi_lines(root: Path) -> list[str]:
         lines.append(f"| {name} | {s['num_skills']} | {s['num_warmup'] + s['num_samples']} | "
                      f"{s['rhat_log_joint']:.3f} | {s['rhat_num_skills']:.3f} | "
                      f"{'yes' if s['converged'] else 'no'} | {s['wall_seconds']:.0f} |")
+
+    def skills(n):
+        return f"{n} skill" + ("" if n == 1 else "s")
+
+    lines += ["", f"At its default sweeps the one-hot run "
+              f"{'converges' if default['converged'] else 'stops unconverged'} with "
+              f"{skills(default['num_skills'])}; run until converged it keeps "
+              f"{skills(until['num_skills'])}"
+              + (": one reward on the delivered states explains a whole episode."
+                 if until["num_skills"] == 1 else ".")]
     lines += ["", "![Taxi's skills: greedy actions per cell, fetch and deliver]"
               "(../models/taxi/skills.png)", ""]
     return lines

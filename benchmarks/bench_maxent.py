@@ -39,7 +39,7 @@ alias to the builtin ``float`` in this process only. Run::
 fit's first occupancy is the expensive part on both sides: irl-maxent's soft policy drifts
 slowly to the goal (hundreds of expected steps per demonstration), npbrs's avoids it
 (terminal states are worth 0 on arrival), so its undiscounted occupancy loop runs to its
-cap of ``max_iterations`` sweeps; see ``_blocked_sweeps`` in `npbrs.irl.maxent`.
+cap of ``max_iterations`` sweeps; see ``blocked_sweeps`` in `npbrs.rl._linear_solve`.
 """
 
 from __future__ import annotations
@@ -63,13 +63,12 @@ from npbrs.envs import (
 from npbrs.experiments.reward_recovery import policy_agreement, state_reward_mdp
 from npbrs.irl import (
     MaxEntConfig,
-    SoftVIConfig,
     dense_transitions,
     log_likelihood_and_gradient,
     maxent_irl,
     state_action_counts,
 )
-from npbrs.rl import rollout, value_iteration
+from npbrs.rl import SoftVIConfig, rollout, value_iteration
 
 
 def import_irl_maxent():

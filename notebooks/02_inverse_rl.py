@@ -46,9 +46,9 @@ import numpy as np
 
 from npbrs.envs import HALLWAYS, StateSet, Task, make_domain, make_mdp
 from npbrs.experiments.reward_recovery import Config, policy_agreement, state_reward_mdp
-from npbrs.irl import l1_penalty_threshold, linear_irl, log_policies, maxent_irl
+from npbrs.irl import l1_penalty_threshold, linear_irl, maxent_irl
 from npbrs.plotting import draw_cell_values, draw_policy, mark_cells
-from npbrs.rl import rollout, value_iteration
+from npbrs.rl import log_policies, rollout, value_iteration
 
 
 # %% [markdown]

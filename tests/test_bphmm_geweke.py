@@ -59,7 +59,7 @@ from npbrs.bphmm.likelihood import (
     transition_weights_log_prior,
 )
 from npbrs.bphmm.state import GammaPrior
-from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.soft import SoftVIConfig
 from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact

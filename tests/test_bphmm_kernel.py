@@ -46,7 +46,7 @@ from npbrs.bphmm import (
     simulate,
 )
 from npbrs.errors import InputError
-from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.soft import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
 from ring_mdp import ring_mdp
 

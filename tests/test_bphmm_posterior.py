@@ -77,7 +77,7 @@ from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initia
 from npbrs.bphmm.data import pad_data, with_frozen_statistics
 from npbrs.bphmm.likelihood import skill_log_policies, skill_tables
 from npbrs.bphmm.moves import sample_transition_weights
-from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.soft import SoftVIConfig
 from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact

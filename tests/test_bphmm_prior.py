@@ -37,7 +37,7 @@ from scipy.special import gammaln
 from npbrs.bphmm import NPBRSConfig, NPBRSData, NPBRSState, ibp_log_prob, initial_state, sweep
 from npbrs.bphmm.likelihood import skill_tables
 from npbrs.envs import TabularMDP
-from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.soft import SoftVIConfig
 
 pytestmark = pytest.mark.exact
 

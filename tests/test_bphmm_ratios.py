@@ -55,7 +55,7 @@ from npbrs.bphmm.moves.reward_proposal import draw_proposals, proposal_log_densi
 from npbrs.bphmm.slots import grow_slots
 from npbrs.bphmm.state import GammaPrior
 from npbrs.errors import InputError
-from npbrs.irl.maxent import SoftVIConfig
+from npbrs.rl.soft import SoftVIConfig
 from ring_mdp import ring_mdp
 
 pytestmark = pytest.mark.exact

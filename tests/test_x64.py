@@ -119,7 +119,8 @@ def _rollouts(out, x64=True):
 def _maxent(out, x64=True):
     import jax.numpy as jnp
 
-    from npbrs.irl import MaxEntConfig, SoftVIConfig, maxent_irl, soft_value_iteration
+    from npbrs.irl import MaxEntConfig, maxent_irl
+    from npbrs.rl import SoftVIConfig, soft_value_iteration
 
     _, _, rooms, rooms_mdp = _domains()
     soft = soft_value_iteration(rooms_mdp, jnp.asarray(rooms.features[:, 0]), SoftVIConfig())
@@ -174,8 +175,7 @@ def _bphmm(out, x64=True):
 
     from npbrs.bphmm import NPBRSConfig, initial_state, prepare_data, simulate
     from npbrs.bphmm.segment import segment
-    from npbrs.irl import SoftVIConfig
-    from npbrs.rl import trajectories_from_lists
+    from npbrs.rl import SoftVIConfig, trajectories_from_lists
     from ring_mdp import ring_mdp
 
     mdp, features = ring_mdp(4, max_steps=20), np.eye(4, dtype=np.float32)

@@ -28,7 +28,7 @@ from npbrs.bphmm.hmm import (
 )
 from npbrs.bphmm.ibp import ibp_log_prob
 from npbrs.bphmm.state import GammaPrior, NPBRSConfig, NPBRSData, NPBRSState
-from npbrs.irl.maxent import log_policies, log_policies_and_values
+from npbrs.rl.soft import log_policies, log_policies_and_values
 
 __all__ = [
     "emission_log_likelihoods",

@@ -51,8 +51,8 @@ from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSState
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError, check_choice
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version
-from npbrs.irl.maxent import SoftVIConfig
 from npbrs.loading import read_json, read_npz
+from npbrs.rl.soft import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
 __all__ = ["SegmentationResult", "segment", "hamming_distance", "config_from_dict"]
@@ -158,7 +158,7 @@ class SegmentationResult:
 
     def skill_log_policies(self, mdp: TabularMDP, features) -> np.ndarray:
         """float[S, A, K]: every slot's soft-VI log-policy (index with `active_skills`)."""
-        from npbrs.irl.maxent import log_policies
+        from npbrs.rl.soft import log_policies
 
         return np.asarray(log_policies(mdp, features, self.reward_weights, self.config.soft_vi))
 

@@ -17,8 +17,9 @@ import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
-from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig
+from npbrs.irl.maxent import MaxEntConfig
 from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TRAJECTORIES, check_int
+from npbrs.rl.soft import SoftVIConfig
 
 __all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", "MOVES",
            "MAX_SPLIT_MERGE"]

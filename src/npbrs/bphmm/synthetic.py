@@ -15,8 +15,8 @@ import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
-from npbrs.irl.maxent import SoftVIConfig, soft_value_iteration
 from npbrs.limits import MAX_LENGTH, MAX_TOTAL_STEPS, MAX_TRAJECTORIES, check_int
+from npbrs.rl.soft import SoftVIConfig, soft_value_iteration
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["SyntheticDemonstrations", "goal_rewards", "synthetic_demonstrations"]

@@ -60,9 +60,9 @@ from npbrs.envs.features import FEATURE_MAPS, reward_features
 from npbrs.envs.registry import check_env_params
 from npbrs.errors import InputError, check_choice
 from npbrs.io import say
-from npbrs.irl.maxent import SoftVIConfig
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SKILLS, MAX_SWEEPS, check_int, check_seeds
 from npbrs.loading import parse_json
+from npbrs.rl.soft import SoftVIConfig
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",

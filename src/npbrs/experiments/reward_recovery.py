@@ -58,9 +58,10 @@ from npbrs.io import (
     run_metadata,
 )
 from npbrs.irl.linear import LinearIRLConfig, l1_penalty_threshold, linear_irl
-from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig, maxent_irl
+from npbrs.irl.maxent import MaxEntConfig, maxent_irl
 from npbrs.limits import MAX_DEMOS, MAX_STEPS, SEED_MAX, check_int
 from npbrs.rl import rollout, value_iteration
+from npbrs.rl.soft import SoftVIConfig
 
 __all__ = ["Config", "ENVS", "FIGURES", "run", "state_reward_mdp", "policy_agreement"]
 

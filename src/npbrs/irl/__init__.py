@@ -1,10 +1,12 @@
-"""Inverse RL: causal MaxEnt IRL for batches of rewards (the NPBRS emission) and Linear IRL.
+"""Inverse RL: causal MaxEnt IRL for batches of rewards (the NPBRS emission's rewards) and
+Linear IRL; the soft planning MaxEnt inverts is `npbrs.rl.soft`.
 
 Both use one reward convention: a state reward R(s) is earned on arriving in s, terminal
 states are absorbing with value 0, so value iteration on ``rewards[s, a, b] =
 R(next_states[s, a, b])`` plans with a recovered reward.
 """
 
+from npbrs.irl.counts import combine_demonstrations, state_action_counts
 from npbrs.irl.linear import (
     LinearIRLConfig,
     LinearIRLResult,
@@ -15,20 +17,12 @@ from npbrs.irl.linear import (
 from npbrs.irl.maxent import (
     MaxEntConfig,
     MaxEntResult,
-    SoftValues,
-    SoftVIConfig,
-    combine_demonstrations,
-    expected_arrival_counts,
     feature_expectations,
     learning_rate,
     log_likelihood,
     log_likelihood_and_gradient,
-    log_policies,
-    log_policies_and_values,
     maxent_irl,
     maxent_irl_from_counts,
-    soft_value_iteration,
-    state_action_counts,
 )
 
 __all__ = [
@@ -36,21 +30,15 @@ __all__ = [
     "LinearIRLResult",
     "MaxEntConfig",
     "MaxEntResult",
-    "SoftVIConfig",
-    "SoftValues",
     "combine_demonstrations",
     "dense_transitions",
-    "expected_arrival_counts",
     "feature_expectations",
     "l1_penalty_threshold",
     "learning_rate",
     "linear_irl",
     "log_likelihood",
     "log_likelihood_and_gradient",
-    "log_policies",
-    "log_policies_and_values",
     "maxent_irl",
     "maxent_irl_from_counts",
-    "soft_value_iteration",
     "state_action_counts",
 ]

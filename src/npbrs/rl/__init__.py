@@ -1,4 +1,5 @@
-"""Tabular RL: planning, Q-learning and SMDP Q-learning over options, rollouts."""
+"""Tabular RL: planning (exact and soft), Q-learning and SMDP Q-learning over options,
+rollouts."""
 
 from npbrs.rl.hallway import hallway_options
 from npbrs.rl.learning import (
@@ -20,6 +21,14 @@ from npbrs.rl.planning import (
     steps_to_goal,
     value_iteration,
 )
+from npbrs.rl.soft import (
+    SoftValues,
+    SoftVIConfig,
+    expected_arrival_counts,
+    log_policies,
+    log_policies_and_values,
+    soft_value_iteration,
+)
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories, trajectories_from_lists
 
 __all__ = [
@@ -27,18 +36,24 @@ __all__ = [
     "LearningCurves",
     "Options",
     "PlanningResult",
+    "SoftVIConfig",
+    "SoftValues",
     "Trajectories",
     "availability_table",
     "check_options",
     "concat_options",
     "epsilon_greedy",
+    "expected_arrival_counts",
     "hallway_options",
     "initial_q",
+    "log_policies",
+    "log_policies_and_values",
     "no_options",
     "optimal_steps",
     "q_backup",
     "rollout",
     "smdp_target",
+    "soft_value_iteration",
     "steps_to_goal",
     "train",
     "train_seeds",

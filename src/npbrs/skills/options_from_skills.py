@@ -9,7 +9,7 @@ For every skill slot with enough segments (maximal runs of one mode z, see
   action led to); beta(s) = exp(sharpness * min(0, d(s) / rho)), 1 inside the boundary and
   decaying with the SVM score outside it, so beta is in [0, 1] and monotone in the score;
 - **policy** pi(s) = argmax_a Q_k(s, a), greedy in the skill's soft Q. The soft Q of the
-  skill's reward R_k = phi w_k comes from soft value iteration (`npbrs.irl.maxent`) on the
+  skill's reward R_k = phi w_k comes from soft value iteration (`npbrs.rl.soft`) on the
   skills' MDP with the segmentation's own settings (discount, inverse temperature);
   argmax_a Q_k = argmax_a log pi_k, so the segmentation's emission table gives it (ties go
   to the lowest action index).

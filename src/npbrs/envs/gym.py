@@ -37,8 +37,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from npbrs.envs.codegame import GAME_CELLS, check_password, make_code_game_world
+from npbrs.envs.codegame import check_password, make_code_game_world
 from npbrs.envs.gridworld import cell_name, make_four_rooms, make_grid_world
+from npbrs.envs.gym_render import rgb_frame, text_frame
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.envs.tasks import StateSet, Task, curriculum_task, make_mdp
 from npbrs.errors import InputError
@@ -60,16 +61,6 @@ ENV_IDS = {
 }
 
 _RENDER_MODES = ("ansi", "rgb_array")
-_CELL_PIXELS = 16
-_COLOURS = {
-    "wall": (64, 64, 64),
-    "free": (255, 255, 255),
-    "goal": (76, 175, 80),
-    "game": (255, 152, 0),
-    "solved": (33, 150, 243),
-    "agent": (229, 57, 53),
-    "agent_in_game": (142, 36, 170),
-}
 
 
 class TabularEnv(gymnasium.Env[int, int]):
@@ -276,9 +267,11 @@ class TabularEnv(gymnasium.Env[int, int]):
             return None
         if self._state is None:
             raise gymnasium.error.ResetNeeded("call reset() before render()")
+        observation = self._observations[self._state]
         if self.render_mode == "ansi":
-            return self._render_text()
-        return self._render_rgb()
+            return text_frame(self.domain, observation, self._goal_cells, self._steps,
+                              self.max_steps, self._last_action)
+        return rgb_frame(self.domain, observation, self._goal_cells)
 
     # -- helpers ---------------------------------------------------------------------------
 
@@ -314,73 +307,6 @@ class TabularEnv(gymnasium.Env[int, int]):
                 f"state of {self.task.name!r}; start from a non-terminal state"
             )
         return int(index)
-
-    def _flags(self) -> dict[str, int]:
-        fields = self.domain.state_fields
-        return dict(zip(fields[2:], self._observations[self._state][2:], strict=True))
-
-    def _render_text(self) -> str:
-        row, col = self._observations[self._state][:2]
-        flags = self._flags()
-        games = _game_cells(self.domain)
-        lines = []
-        for r, line in enumerate(self.domain.grid):
-            chars = []
-            for c, ch in enumerate(line):
-                if (r, c) == (row, col):
-                    chars.append("A")
-                elif ch == "w":
-                    chars.append("#")
-                elif (r, c) in games:
-                    number = games[(r, c)]
-                    chars.append("*" if flags.get(f"done{number}") else str(number))
-                elif (r, c) in self._goal_cells:
-                    chars.append("G")
-                else:
-                    chars.append(".")
-            lines.append("".join(chars))
-        status = f"step {self._steps}/{self.max_steps}  at {cell_name((row, col))}"
-        if self._last_action is not None:
-            status += f"  ({self.domain.action_names[self._last_action]})"
-        lines.append(status)
-        if games:
-            password = self.domain.params.get("password", "ABC")
-            solved = " ".join(
-                f"game{n}:{'solved' if flags[f'done{n}'] else 'open'}" for n in (1, 2, 3)
-            )
-            if flags["in_code_game"]:
-                typed = sum(flags[f"pwd{k}"] for k in (1, 2, 3))
-                entry = " ".join(list(password[:typed]) + ["_"] * (3 - typed))
-                lines.append(f"in code game {games[(row, col)]}: typed [{entry}]  {solved}")
-            else:
-                lines.append(f"not in a code game  {solved}")
-        lines.append("legend: A agent, # wall, G goal, 1-3 code game, * solved game")
-        return "\n".join(lines) + "\n"
-
-    def _render_rgb(self) -> np.ndarray:
-        grid = self.domain.grid
-        k = _CELL_PIXELS
-        image = np.empty((len(grid) * k, len(grid[0]) * k, 3), dtype=np.uint8)
-        flags = self._flags()
-        games = _game_cells(self.domain)
-        for r, line in enumerate(grid):
-            for c, ch in enumerate(line):
-                if ch == "w":
-                    colour = _COLOURS["wall"]
-                elif (r, c) in games:
-                    colour = _COLOURS["solved" if flags.get(f"done{games[(r, c)]}") else "game"]
-                elif (r, c) in self._goal_cells:
-                    colour = _COLOURS["goal"]
-                else:
-                    colour = _COLOURS["free"]
-                image[r * k : (r + 1) * k, c * k : (c + 1) * k] = colour
-        row, col = self._observations[self._state][:2]
-        agent = _COLOURS["agent_in_game" if flags.get("in_code_game") else "agent"]
-        margin = k // 4
-        image[row * k + margin : (row + 1) * k - margin,
-              col * k + margin : (col + 1) * k - margin] = agent  # fmt: skip
-        return image
-
 
 class GridWorldEnv(TabularEnv):
     """The open 11x11 grid-world: reach one goal cell from a uniformly random start.
@@ -612,13 +538,6 @@ def _check_goal(goal, domain: Domain) -> tuple[int, int]:
 def _cdf(probs: np.ndarray) -> np.ndarray:
     cum = np.cumsum(np.asarray(probs, dtype=np.float64), axis=-1)
     return cum / cum[..., -1:]
-
-
-def _game_cells(domain: Domain) -> dict[tuple[int, int], int]:
-    """{cell: game number} for domains with code games, else empty."""
-    if "in_code_game" not in domain.state_fields:
-        return {}
-    return {tuple(cell): number for number, cell in enumerate(GAME_CELLS, start=1)}
 
 
 def register_envs() -> None:

@@ -180,7 +180,7 @@ def _check_rewards(mdp: TabularMDP, rewards) -> jax.Array:
 
 
 # --------------------------------------------------------------------------------------------
-# Soft value iteration with an implicit-function gradient.
+# The soft Bellman fixed point (and the dynamics helpers it shares with the occupancy).
 
 
 def arrival_mass(mdp: TabularMDP, per_state_action: jax.Array) -> jax.Array:
@@ -321,20 +321,15 @@ def solve_soft_bellman(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array
     return improve(values)
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _soft_fixed_point(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array):
-    return solve_soft_bellman(config, mdp, rewards)
-
-
-def _soft_fixed_point_fwd(config, mdp, rewards):
-    q, v = solve_soft_bellman(config, mdp, rewards)
-    return (q, v), (mdp, q, v)
-
-
 def soft_policy(mdp, q, v, tau):
     """pi(a|s) float[S, A, K], zero rows at terminal states (they take no action)."""
     pi = jnp.exp(tau * (q - v[:, None, :]))
     return jnp.where(mdp.terminal[:, None, None], 0.0, pi)
+
+
+# --------------------------------------------------------------------------------------------
+# The occupancy of a soft policy: the linear system of the gradient and of expected counts.
+
 
 class OccupancySettings(NamedTuple):
     """What `solve_occupancy` reads of its config, where the discount may be 1."""
@@ -438,6 +433,19 @@ def solve_occupancy(config, mdp, pi, source, start=None):
     )
 
 
+# --------------------------------------------------------------------------------------------
+# Soft value iteration as a custom VJP: the implicit-function gradient of the fixed point.
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _soft_fixed_point(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array):
+    return solve_soft_bellman(config, mdp, rewards)
+
+
+def _soft_fixed_point_fwd(config, mdp, rewards):
+    q, v = solve_soft_bellman(config, mdp, rewards)
+    return (q, v), (mdp, q, v)
+
 
 def _soft_fixed_point_bwd(config, residuals, cotangents):
     mdp, q, v = residuals
@@ -489,6 +497,9 @@ def soft_value_iteration(mdp: TabularMDP, rewards, config: SoftVIConfig) -> Soft
 
 _soft_values_jit = jax.jit(soft_values, static_argnames=("config",))
 
+
+# --------------------------------------------------------------------------------------------
+# Linear rewards R = phi w, and expected arrivals.
 
 
 def log_policies(mdp: TabularMDP, features, weights, config: SoftVIConfig) -> jax.Array:

@@ -1,0 +1,106 @@
+"""Config fields that declare their own bounds, checked by one validator.
+
+    @dataclass(frozen=True)
+    class Config(Validated):
+        seeds: int = setting(10, low=1, high=MAX_SEEDS)
+        discount: float = setting(0.9, low=0.0, high=1.0, high_open=True)
+        learner: str = setting("smdp", choices=LEARNERS)
+        until_rhat: float | None = setting(1.05, low=1.0, high=2.0, low_open=True)
+
+        def check(self):            # what involves more than one field
+            ...
+
+`Validated.__post_init__` checks every field against its declaration (`validate`), then
+calls ``check``. By a field's type: an ``int`` is an integer (never a bool) in
+[``low``, ``high``] (`npbrs.limits.check_int`), a ``float`` a finite number (an int is
+one too) in its interval, a ``bool`` a bool, a dataclass an instance of it; ``choices``
+restricts a value to them (`npbrs.errors.check_choice`); a field typed ``X | None`` may
+be None. Every failure is an `InputError` naming the field and what is valid. The
+declarations are also what `npbrs.overrides` describes in ``--help``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import numbers
+import typing
+
+from npbrs.errors import InputError, check_choice
+from npbrs.limits import check_int
+
+__all__ = ["setting", "validate", "Validated"]
+
+
+def setting(default=dataclasses.MISSING, *, default_factory=dataclasses.MISSING,
+            low: float | None = None, high: float | None = None, low_open: bool = False,
+            high_open: bool = False, choices=None) -> dataclasses.Field:
+    """A dataclass field with its bounds or choices (read by `validate`)."""
+    metadata = {"low": low, "high": high, "low_open": low_open, "high_open": high_open,
+                "choices": None if choices is None else tuple(choices)}
+    return dataclasses.field(default=default, default_factory=default_factory,
+                             metadata=metadata)
+
+
+@functools.cache
+def _types(cls) -> dict[str, tuple[object, bool]]:
+    """Per field: (its type without None, whether None is allowed)."""
+    out = {}
+    for name, kind in typing.get_type_hints(cls).items():
+        args = typing.get_args(kind)
+        optional = type(None) in args
+        base = next(k for k in args if k is not type(None)) if optional else kind
+        out[name] = (base, optional)
+    return out
+
+
+def _interval(meta: dict) -> str:
+    low = "-inf" if meta["low"] is None else f"{meta['low']:g}"
+    high = "inf" if meta["high"] is None else f"{meta['high']:g}"
+    return (f"{'(' if meta['low_open'] or meta['low'] is None else '['}{low}, {high}"
+            f"{')' if meta['high_open'] or meta['high'] is None else ']'}")
+
+
+def _check_number(name: str, value, meta: dict) -> None:
+    low, high = meta.get("low"), meta.get("high")
+    ok = (not isinstance(value, bool) and isinstance(value, numbers.Real)
+          and math.isfinite(value)
+          and (low is None or (value > low if meta["low_open"] else value >= low))
+          and (high is None or (value < high if meta["high_open"] else value <= high)))
+    if not ok:
+        raise InputError(f"{name} must be a finite number in {_interval(meta)}, got {value!r}")
+
+
+def validate(config) -> None:
+    """Check every field of the dataclass instance ``config`` against its declaration."""
+    types = _types(type(config))
+    for field in dataclasses.fields(config):
+        name, meta, value = field.name, field.metadata, getattr(config, field.name)
+        base, optional = types[name]
+        if value is None and optional:
+            continue
+        if meta.get("choices") is not None:
+            check_choice(name, value, meta["choices"])
+        elif base is bool:
+            if not isinstance(value, bool):
+                raise InputError(f"{name} must be true or false, got {value!r}")
+        elif base is int and "low" in meta:
+            low = -(2**63) if meta["low"] is None else meta["low"]
+            high = 2**63 - 1 if meta["high"] is None else meta["high"]
+            check_int(name, value, low, high)
+        elif base is float and "low" in meta:
+            _check_number(name, value, meta)
+        elif dataclasses.is_dataclass(base) and not isinstance(value, base):
+            raise InputError(f"{name} must be a {base.__name__}, got {type(value).__name__}")
+
+
+class Validated:
+    """A dataclass mixin: `validate` on construction, then the cross-field ``check``."""
+
+    def __post_init__(self):
+        validate(self)
+        self.check()
+
+    def check(self) -> None:
+        """Rules that involve more than one field (none by default)."""

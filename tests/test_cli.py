@@ -58,7 +58,7 @@ def test_hallway_options_writes_results_and_figures(tmp_path, capsys):
         for arm in ("primitives", "options"):
             curves = results[goal][arm]["steps_per_episode"]
             assert len(curves) == 2 and len(curves[0]) == 12
-            assert results[goal][arm]["mean_steps_first_10_episodes"] > 0
+            assert results[goal][arm]["mean_steps_first_episodes"] > 0
     for name in ("fig4_8_steps_per_episode.png", "figB2_G1.png", "figB3_G2.png"):
         assert (out / name).stat().st_size > 10_000
     assert not list(out.glob(".*tmp"))
@@ -68,8 +68,8 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
     # The dissertation's finding, at its 10 seeds (0-9, the default), on the first 10 episodes.
     results = run(Config(seeds=10, episodes=10), tmp_path)
     for goal in ("G1", "G2"):
-        options = results[goal]["options"]["mean_steps_first_10_episodes"]
-        primitives = results[goal]["primitives"]["mean_steps_first_10_episodes"]
+        options = results[goal]["options"]["mean_steps_first_episodes"]
+        primitives = results[goal]["primitives"]["mean_steps_first_episodes"]
         assert options < primitives, (goal, options, primitives)
 
 

@@ -112,7 +112,7 @@ def test_discover_end_to_end_with_tiny_settings(tmp_path, capsys):
     for name in ("task 1", "task 2"):
         task = results["tasks"][name]
         for arm in ("primitives", "options"):
-            assert task[arm]["mean_steps_first_10_episodes"] > 0
+            assert task[arm]["mean_steps_first_episodes"] > 0
             assert len(task[arm]["steps_per_episode"]) == 2
     assert "options_after_task_1" in results["tasks"]["task 2"]
     for option in results["options"]:

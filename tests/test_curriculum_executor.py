@@ -20,6 +20,7 @@ from npbrs.envs import make_four_rooms, make_mdp
 from npbrs.executors import make_executor
 from npbrs.rl import LearnerConfig, train_seeds
 from npbrs.rl.hallway import hallway_options
+from npbrs.runner import seed_chunks
 from test_curriculum import TASKS, TINY, interrupting_segment, stand_in_segment, without_wall_times
 
 CONFIG = CurriculumConfig(**{**TINY, "tasks": TASKS[:2]})
@@ -38,16 +39,16 @@ def test_train_seeds_on_chunks_equals_the_seeds_in_one_batch():
     seeds = [101, 7, 123456, 42]
     whole = train_seeds(seeds, mdp, options, config)
     chunks = [train_seeds(chunk, mdp, options, config)
-              for chunk in pipeline.seed_chunks(seeds, 2)]
+              for chunk in seed_chunks(seeds, 2)]
     for name in whole._fields:
         joined = np.concatenate([np.asarray(getattr(c, name)) for c in chunks])
         assert np.array_equal(np.asarray(getattr(whole, name)), joined), name
 
 
 def test_seed_chunks_are_contiguous_and_cover_every_seed():
-    assert pipeline.seed_chunks([1, 2, 3, 4, 5], 2) == [[1, 2], [3, 4, 5]]
-    assert pipeline.seed_chunks([1, 2], 8) == [[1], [2]]
-    assert pipeline.seed_chunks([1, 2, 3], 1) == [[1, 2, 3]]
+    assert seed_chunks([1, 2, 3, 4, 5], 2) == [[1, 2], [3, 4, 5]]
+    assert seed_chunks([1, 2], 8) == [[1], [2]]
+    assert seed_chunks([1, 2, 3], 1) == [[1, 2, 3]]
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ from npbrs.limits import SEED_MAX
 from npbrs.loading import parse_json
 
 __all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
-           "with_bounds", "add_bounded", "add_env_arguments", "env_from_args"]
+           "with_bounds", "add_bounded", "add_env_arguments", "env_from_args",
+           "add_set_argument", "apply_set"]
 
 
 def _shown(text: str) -> str:
@@ -159,3 +160,29 @@ def env_from_args(args, recorded: dict | None = None, where: str = "") -> tuple[
                              f"{json.dumps(params, sort_keys=True)}")
         params = recorded
     return args.env, check_env_params(args.env, params or {})
+
+
+def add_set_argument(parser, defaults) -> None:
+    """A repeatable ``--set KEY=VALUE`` changing any field of the command's config
+    (``defaults``, a dataclass instance; dotted keys reach its nested settings, grammar:
+    `npbrs.overrides`). ``--help`` lists every key with its default, generated from
+    ``defaults``, after the parser's epilog."""
+    from npbrs.overrides import describe_keys
+
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("--set", action="append", default=[], dest="set", metavar="KEY=VALUE",
+                        help="change a setting (repeatable; the keys and their defaults are "
+                             "listed below); applied after the other options")
+    listing = "settings (--set KEY=VALUE), with their defaults:\n" + describe_keys(defaults)
+    parser.epilog = f"{parser.epilog.rstrip()}\n\n{listing}" if parser.epilog else listing
+
+
+def apply_set(config, assignments):
+    """``config`` with the ``--set`` ``assignments`` (``KEY=VALUE`` texts) applied; an
+    unknown key or a bad value is an `InputError` naming the key and what is valid."""
+    from npbrs.overrides import apply_overrides, config_keys, parse_assignments
+
+    if not assignments:
+        return config
+    return apply_overrides(config, parse_assignments(assignments, config_keys(type(config)),
+                                                     "--set"))

@@ -6,6 +6,7 @@ import shlex
 import sys
 from dataclasses import replace
 
+from npbrs.commands.arguments import add_set_argument, apply_set
 from npbrs.curriculum.config import BOUNDS, PRESETS, preset
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills.options_from_skills import INITIATION_SOURCES, TERMINATION_SOURCES
@@ -140,6 +141,7 @@ def add_arguments(parser):
                              ">= P; 'off' keeps the fitted initiation sets, the "
                              "dissertation's (default: the preset's, 0.9)")
     add_executor_arguments(parser, "the learning arms' seeds")
+    add_set_argument(parser, preset("quick"))
 
 
 def _config(args):
@@ -157,7 +159,7 @@ def _config(args):
         options["initiation_reach"] = None
     if options:
         overrides["options"] = replace(preset(args.preset).options, **options)
-    return preset(args.preset, **overrides)
+    return apply_set(preset(args.preset, **overrides), args.set)
 
 
 def resume_command(args) -> str:
@@ -173,6 +175,8 @@ def resume_command(args) -> str:
     for name in OPTION_FLAGS:
         if getattr(args, name) is not None:
             words += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
+    for assignment in args.set:
+        words += ["--set", assignment]
     if args.executor != "local":
         words += ["--executor", args.executor]
     for flag in ("workers", "address"):

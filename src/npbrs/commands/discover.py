@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from functools import partial
 
-from npbrs.commands.arguments import add_bounded, count, number, probability, seed
+from npbrs.commands.arguments import (
+    add_bounded,
+    add_set_argument,
+    apply_set,
+    count,
+    number,
+    probability,
+    seed,
+)
 from npbrs.experiments.discover import Config
 from npbrs.experiments.discover import run as run_experiment
 from npbrs.limits import (
@@ -72,6 +80,7 @@ def add_arguments(parser):
         "also let an option be called wherever it reaches its termination region within "
         "--max-option-steps with probability >= P (default: off, the dissertation's "
         "initiation sets)", metavar="P")
+    add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
@@ -79,16 +88,16 @@ def run(args) -> int:
                             min_segments=args.min_segments,
                             min_segment_length=args.min_segment_length,
                             initiation_reach=args.initiation_reach)
-    config = Config(seeds=args.seeds, seed=args.seed, demos=args.demos,
+    config = apply_set(Config(seeds=args.seeds, seed=args.seed, demos=args.demos,
                     learn_episodes=args.learn_episodes, chains=args.chains,
                     samples=args.samples, warmup=args.warmup, max_skills=args.max_skills,
                     episodes=args.episodes, max_option_steps=args.max_option_steps,
-                    options=options)
+                    options=options), args.set)
     results = run_experiment(config, args.out, progress=True)
     for name, task in results["tasks"].items():
-        arms = ", ".join(f"{arm} {task[arm]['mean_steps_first_10_episodes']:.1f}"
+        arms = ", ".join(f"{arm} {task[arm]['mean_steps_first_episodes']:.1f}"
                          for arm in task if isinstance(task[arm], dict)
-                         and "mean_steps_first_10_episodes" in task[arm])
+                         and "mean_steps_first_episodes" in task[arm])
         print(f"{name} {tuple(task['start'])} -> {tuple(task['goal'])}: mean steps over the "
               f"first {config.first_episodes} episodes: {arms}")
     for name, seg in results["segmentation"].items():

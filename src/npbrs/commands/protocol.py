@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from npbrs.commands.arguments import CommaSeparated, count, number, seed, with_bounds
+from npbrs.commands.arguments import (
+    CommaSeparated,
+    add_set_argument,
+    apply_set,
+    count,
+    number,
+    seed,
+    with_bounds,
+)
 from npbrs.experiments.protocol import MAX_Q_INITS, MAX_TASKS, Q_INIT_MAX, Config
 from npbrs.experiments.protocol import run as run_experiment
 from npbrs.limits import MAX_EPISODES, MAX_SEEDS
@@ -39,13 +47,14 @@ def add_arguments(parser):
                         help="code-game password (default %(default)s)")
     parser.add_argument("--all-tasks", action="store_true",
                         help="also run Q-learning on every task of the curriculum")
+    add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
-    config = Config(q_inits=args.q_inits, seeds=args.seeds, seed=args.seed,
+    config = apply_set(Config(q_inits=args.q_inits, seeds=args.seeds, seed=args.seed,
                     episodes=args.episodes, password=args.password, library=args.library,
                     all_tasks=args.all_tasks,
-                    **({"tasks": tuple(args.tasks)} if args.tasks else {}))
+                    **({"tasks": tuple(args.tasks)} if args.tasks else {})), args.set)
     results = run_experiment(config, args.out, progress=True)
     print(Path(args.out, "protocol.md").read_text(), end="")
     print(f"wrote {args.out}/protocol.json and protocol.md ({results['wall_seconds']:.1f} s)")

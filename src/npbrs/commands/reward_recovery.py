@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from npbrs.commands.arguments import count, seed, with_bounds
+from npbrs.commands.arguments import add_set_argument, apply_set, count, seed, with_bounds
 from npbrs.experiments.reward_recovery import ENVS, Config
 from npbrs.experiments.reward_recovery import run as run_experiment
 from npbrs.limits import MAX_DEMOS
@@ -25,10 +25,12 @@ def add_arguments(parser):
         help=with_bounds(f"number of MaxEnt demonstrations (default {defaults.demonstrations})",
                          demonstrations),
     )  # fmt: skip
+    add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
-    config = Config(env=args.env, seed=args.seed, demonstrations=args.demonstrations)
+    config = apply_set(Config(env=args.env, seed=args.seed,
+                              demonstrations=args.demonstrations), args.set)
     results = run_experiment(config, args.out)
     print(f"{config.env}, goal {tuple(results['goal'])}, {results['num_demonstrations']} "
           f"demonstrations (mean length {results['mean_demonstration_length']:.1f})")

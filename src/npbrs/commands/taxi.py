@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from functools import partial
 
-from npbrs.commands.arguments import add_bounded, count, number, seed
+from npbrs.commands.arguments import add_bounded, add_set_argument, apply_set, count, number, seed
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.taxi import Config
 from npbrs.experiments.taxi import run as run_experiment
@@ -63,14 +63,15 @@ def add_arguments(parser):
         "episodes per learning run (default %(default)s)")
     add("--max-option-steps", count(1, MAX_OPTION_STEPS), defaults.max_option_steps,
         "an option runs at most this many steps (default %(default)s)")
+    add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
-    config = Config(demos=args.demos, seed=args.seed, features=args.features,
+    config = apply_set(Config(demos=args.demos, seed=args.seed, features=args.features,
                     chains=args.chains, warmup=args.warmup, samples=args.samples,
                     until_rhat=args.until_rhat, max_sweeps=args.max_sweeps,
                     max_skills=args.max_skills, seeds=args.seeds, episodes=args.episodes,
-                    max_option_steps=args.max_option_steps)
+                    max_option_steps=args.max_option_steps), args.set)
     results = run_experiment(config, args.out, progress=True)
     seg, tasks = results["segmentation"], results["subtasks"]
     switch = tasks["switch_at_pickup"]

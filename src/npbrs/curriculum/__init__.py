@@ -36,7 +36,8 @@ from npbrs.curriculum.metrics import (
     transfer_metrics,
     transfer_ratio,
 )
-from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run, seed_chunks
+from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run
+from npbrs.runner import seed_chunks
 
 __all__ = [
     "ARMS",

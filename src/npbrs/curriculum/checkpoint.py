@@ -32,14 +32,17 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from npbrs.curriculum.config import config_differences
 from npbrs.errors import InputError
-from npbrs.io import atomic_write_json, package_version, to_jsonable
+from npbrs.io import atomic_save_npz, atomic_write_json, package_version, to_jsonable
+from npbrs.rl.trajectories import Trajectories
 from npbrs.signals import raise_if_interrupted
 
-__all__ = ["Checkpoints", "FORMAT", "SCHEMA_VERSION", "derive_seed", "digest"]
+__all__ = ["Checkpoints", "FORMAT", "SCHEMA_VERSION", "derive_seed", "digest", "load_arrays",
+           "save_curves", "load_curves", "save_trajectories", "load_trajectories"]
 
 FORMAT = "npbrs-curriculum-checkpoints"
 #: 2: done.json holds the config digest and a digest over its whole record.
@@ -222,3 +225,33 @@ def load_arrays(path: Path) -> dict[str, np.ndarray]:
             return {k: npz[k] for k in npz.files}
     except Exception as err:  # any unreadable archive is a corrupted file
         raise InputError(f"corrupted checkpoint {path}: unreadable ({err})") from None
+
+
+def save_curves(folder: Path, curves) -> None:
+    """A learning phase's curves: int32 ``steps`` and float32 ``returns`` [seed, episode]."""
+    atomic_save_npz(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
+                    returns=np.asarray(curves.returns, np.float32))
+
+
+def load_curves(folder: Path) -> dict[str, np.ndarray]:
+    """The ``steps`` and ``returns`` `save_curves` wrote into ``folder``."""
+    arrays = load_arrays(folder / "curves.npz")
+    if set(arrays) != {"steps", "returns"} or arrays["steps"].shape != arrays["returns"].shape:
+        raise InputError(f"corrupted checkpoint {folder / 'curves.npz'}: expected steps and "
+                         "returns of one shape")
+    return arrays
+
+
+def save_trajectories(path: Path, trajectories: Trajectories) -> None:
+    """Every field of ``trajectories`` as an array of an ``.npz``."""
+    atomic_save_npz(path, **{name: np.asarray(getattr(trajectories, name))
+                             for name in Trajectories._fields})
+
+
+def load_trajectories(path: Path) -> Trajectories:
+    """The trajectories `save_trajectories` wrote to ``path``."""
+    arrays = load_arrays(path)
+    if set(arrays) != set(Trajectories._fields):
+        raise InputError(f"corrupted checkpoint {path}: expected arrays "
+                         f"{', '.join(Trajectories._fields)}")
+    return Trajectories(*(jnp.asarray(arrays[name]) for name in Trajectories._fields))

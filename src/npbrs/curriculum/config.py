@@ -19,7 +19,6 @@ Tasks are named by strings, resolved on the domain by `resolve_task`:
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
@@ -28,7 +27,7 @@ from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, mak
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import Domain
-from npbrs.errors import InputError, check_choice
+from npbrs.errors import InputError
 from npbrs.limits import (
     MAX_CHAINS,
     MAX_EPISODES,
@@ -37,10 +36,10 @@ from npbrs.limits import (
     MAX_SKILLS,
     MAX_STEPS,
     SEED_MAX,
-    check_int,
 )
 from npbrs.rl import LearnerConfig
 from npbrs.rl.learning import LEARNERS
+from npbrs.settings import Validated, setting
 from npbrs.skills import OptionsConfig
 
 __all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "resolve_task",
@@ -50,42 +49,15 @@ __all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "
 DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
 
 
-#: (smallest, largest) of every count of `CurriculumConfig`: the bounds the command line and
-#: the other experiments share (`npbrs.limits`), tighter where a curriculum multiplies them
-#: (it keeps every task's demonstrations, per chain and draw). With the other fields at the
-#: presets', a run stays within the memory of a 24 GB machine; nothing is run or written
-#: outside them.
-BOUNDS: dict[str, tuple[int, int]] = {
-    "seed": (0, SEED_MAX),
-    "seeds": (1, MAX_SEEDS),  # curves, Q-tables and bootstrap resamples grow with it
-    "episodes": (2, MAX_EPISODES),  # two at least: an area under a curve
-    "max_steps": (1, MAX_STEPS),  # demonstrations are 2 x demos rollouts of max_steps
-    "max_option_steps": (1, MAX_OPTION_STEPS),
-    "teacher_episodes": (1, MAX_EPISODES),
-    "demos": (1, 5_000),  # NPBRS keeps every task's demonstrations, per chain and draw
-    "demo_tie_decimals": (0, 15),  # float64 has no more decimals
-    "chains": (1, MAX_CHAINS),
-    "warmup": (0, 10_000),
-    "samples": (1, 10_000),  # NPBRS keeps every sample's modes
-    "max_sweeps": (1, 10_000),
-    "max_skills": (1, MAX_SKILLS),
-    "split_merge": (0, 1000),
-    "window": (1, MAX_EPISODES),
-    "first_episodes": (1, MAX_EPISODES),
-    "last_episodes": (1, MAX_EPISODES),
-    "num_resamples": (1, 100_000),  # a [resamples, seeds] array per metric
-}
-
-
-def _count(value, name: str) -> int:
-    return check_int(name, value, *BOUNDS[name])
-
-
 @dataclass(frozen=True)
-class CurriculumConfig:
+class CurriculumConfig(Validated):
     """Settings of one curriculum run (defaults: the ``quick`` preset's protocol).
 
-    Every count is an integer within its `BOUNDS`, checked here, before any work.
+    Every field is checked here, before any work (`npbrs.settings`): a count is an integer
+    within its `BOUNDS` -- `npbrs.limits`', tighter where a curriculum multiplies them (it
+    keeps every task's demonstrations, per chain and draw). With the other fields at the
+    presets', a run stays within the memory of a 24 GB machine; nothing is run or written
+    outside them.
 
     Attributes:
         tasks: the curriculum, task names in order (see the module docstring); the last
@@ -151,37 +123,38 @@ class CurriculumConfig:
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
-    env: str = "code-game-world"
+    env: str = setting("code-game-world", choices=DOMAINS)
     password: str = "ABC"
-    seed: int = 0
-    seeds: int = 3
-    episodes: int = 1500
-    max_steps: int = 1000
+    seed: int = setting(0, low=0, high=SEED_MAX)
+    seeds: int = setting(3, low=1, high=MAX_SEEDS)  # curves, Q-tables, resamples grow with it
+    episodes: int = setting(1500, low=2, high=MAX_EPISODES)  # two at least: an area
+    max_steps: int = setting(1000, low=1, high=MAX_STEPS)  # rollouts are 2 x demos of these
     discount: float = 0.9
     learning_rate: float = 0.5
     epsilon: float = 0.1
     q_init: float = -9.9
-    learner: str = "smdp"
-    max_option_steps: int = 100
-    teacher_episodes: int = 3000
-    demos: int = 10
-    demo_tie_decimals: int | None = 4
-    chains: int = 4
-    warmup: int = 50
-    samples: int = 100
-    max_skills: int = 10
-    split_merge: int = 0
-    iterative_start: str = "new-skill"
+    learner: str = setting("smdp", choices=LEARNERS)
+    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
+    teacher_episodes: int = setting(3000, low=1, high=MAX_EPISODES)
+    # NPBRS keeps every task's demonstrations, per chain and draw
+    demos: int = setting(10, low=1, high=5_000)
+    demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
+    chains: int = setting(4, low=1, high=MAX_CHAINS)
+    warmup: int = setting(50, low=0, high=10_000)
+    samples: int = setting(100, low=1, high=10_000)  # NPBRS keeps every sample's modes
+    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    split_merge: int = setting(0, low=0, high=1000)
+    iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
     until_rhat: float | None = 1.05
-    max_sweeps: int = 600
+    max_sweeps: int = setting(600, low=1, high=10_000)
     options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
-    threshold_factor: float = 2.0
-    window: int = 5
-    first_episodes: int = 10
-    last_episodes: int = 10
-    num_resamples: int = 10_000
-    sensitivity: bool = True
-    reward_features: str = "states"
+    threshold_factor: float = setting(2.0, low=1.0)
+    window: int = setting(5, low=1, high=MAX_EPISODES)
+    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    last_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    num_resamples: int = setting(10_000, low=1, high=100_000)  # [resamples, seeds] arrays
+    sensitivity: bool = setting(True)
+    reward_features: str = setting("states", choices=FEATURE_MAPS)
 
     def __post_init__(self):
         tasks = self.tasks
@@ -191,11 +164,10 @@ class CurriculumConfig:
         if not tasks or any(not t for t in tasks):
             raise InputError("tasks must name at least one task, and no empty name")
         object.__setattr__(self, "tasks", tasks)
-        check_choice("env", self.env, DOMAINS)
         object.__setattr__(self, "password", check_password(self.password))
-        for name in BOUNDS:  # before any work, and before anything is written
-            if name != "demo_tie_decimals" or self.demo_tie_decimals is not None:
-                _count(getattr(self, name), name)
+        super().__post_init__()
+
+    def check(self) -> None:
         check_convergence_settings(self.until_rhat, None if self.until_rhat is None
                                    else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
                                    self.chains)
@@ -203,17 +175,6 @@ class CurriculumConfig:
             if getattr(self, name) > self.episodes:
                 raise InputError(f"{name} ({getattr(self, name)}) cannot exceed episodes "
                                  f"({self.episodes})")
-        check_choice("reward_features", self.reward_features, FEATURE_MAPS)
-        check_choice("iterative_start", self.iterative_start, ITERATIVE_STARTS)
-        check_choice("learner", self.learner, LEARNERS)
-        if not isinstance(self.options, OptionsConfig):
-            raise InputError("options must be an npbrs.skills.OptionsConfig")
-        factor = self.threshold_factor
-        if isinstance(factor, bool) or not isinstance(factor, int | float) or not (
-                math.isfinite(factor) and factor >= 1):
-            raise InputError(f"threshold_factor must be a number >= 1, got {factor!r}")
-        if not isinstance(self.sensitivity, bool):
-            raise InputError(f"sensitivity must be true or false, got {self.sensitivity!r}")
         self.learner_config()  # validates discount, learning_rate, epsilon, q_init
 
     def learner_config(self, *, q_init: float | None = None, learner: str | None = None,
@@ -240,6 +201,12 @@ class CurriculumConfig:
 
     def replace(self, **changes) -> CurriculumConfig:
         return dataclasses.replace(self, **changes)
+
+
+#: (smallest, largest) of every count of `CurriculumConfig` (the command line's help).
+BOUNDS: dict[str, tuple[int, int]] = {
+    f.name: (f.metadata["low"], f.metadata["high"]) for f in dataclasses.fields(CurriculumConfig)
+    if f.metadata.get("high") is not None and f.type in ("int", "int | None")}
 
 
 #: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, 3 seeds.

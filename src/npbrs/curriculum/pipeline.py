@@ -48,7 +48,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -56,7 +55,14 @@ import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
-from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays
+from npbrs.curriculum.checkpoint import (
+    Checkpoints,
+    derive_seed,
+    load_curves,
+    load_trajectories,
+    save_curves,
+    save_trajectories,
+)
 from npbrs.curriculum.config import CurriculumConfig, resolve_task
 from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
 from npbrs.envs import free_running_mdp, make_mdp
@@ -72,13 +78,13 @@ from npbrs.io import (
     say,
     to_jsonable,
 )
-from npbrs.rl import optimal_steps, rollout, train_seeds
+from npbrs.rl import optimal_steps
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
+from npbrs.runner import Arm, demonstrate, learn_arms, teach
 from npbrs.signals import raise_if_interrupted
 from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
 
-__all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum",
-           "train_chunk", "seed_chunks"]
+__all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum"]
 
 #: The arms of every task, in the order of the figures.
 ARMS = ("q_learning", "options_before", "options_after", "optimal")
@@ -100,77 +106,12 @@ def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
     return [derive_seed(config.seed, index, f"{arm}/seed-{j}") for j in range(config.seeds)]
 
 
-class _Curves(NamedTuple):
-    """The curves a learning phase saves (the fields of `LearningCurves` it keeps)."""
-
-    steps: np.ndarray
-    returns: np.ndarray
-
-
-def _save_curves(folder: Path, curves) -> dict:
-    atomic_save_npz(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
-                returns=np.asarray(curves.returns, np.float32))
-    return {}
-
-
-def _load_curves(folder: Path) -> dict[str, np.ndarray]:
-    arrays = load_arrays(folder / "curves.npz")
-    if set(arrays) != {"steps", "returns"} or arrays["steps"].shape != arrays["returns"].shape:
-        raise InputError(f"corrupted checkpoint {folder / 'curves.npz'}: expected steps and "
-                         "returns of one shape")
-    return arrays
-
-
-def _save_trajectories(path: Path, trajectories: Trajectories) -> None:
-    atomic_save_npz(path, **{name: np.asarray(getattr(trajectories, name))
-                         for name in Trajectories._fields})
-
-
-def _load_trajectories(path: Path) -> Trajectories:
-    arrays = load_arrays(path)
-    if set(arrays) != set(Trajectories._fields):
-        raise InputError(f"corrupted checkpoint {path}: expected arrays "
-                         f"{', '.join(Trajectories._fields)}")
-    return Trajectories(*(jnp.asarray(arrays[name]) for name in Trajectories._fields))
-
-
-def _successful(demos: Trajectories, mdp: TabularMDP, count: int) -> tuple[Trajectories, int]:
-    """The first ``count`` rollouts that reach the goal, trimmed to their longest length."""
-    lengths = np.asarray(demos.lengths)
-    final = np.asarray(demos.states)[np.arange(lengths.size), lengths]
-    reached = np.asarray(mdp.terminal)[final] & (lengths > 0)
-    return demos.select(np.flatnonzero(reached)[:count]), int(reached.sum())
-
-
 def _describe(library: OptionLibrary) -> list[dict]:
     """Per option: name, initiation-set size, the tasks and number of its segments."""
     return [{"name": library.names[k],
              "initiation_size": int(np.asarray(library.options.initiation[k]).sum()),
              "tasks": record.get("tasks"), "num_segments": record.get("num_segments")}
             for k, record in enumerate(library.provenance)]
-
-
-def seed_chunks(seeds: list[int], parts: int) -> list[list[int]]:
-    """``seeds`` in ``parts`` contiguous chunks of near-equal size (none empty)."""
-    parts = max(1, min(int(parts), len(seeds)))
-    bounds = np.linspace(0, len(seeds), parts + 1).round().astype(int)
-    return [list(seeds[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-
-
-def train_chunk(job: dict) -> dict:
-    """One executor job: `train_seeds` on a chunk of an arm's seeds (plain data in and out).
-
-    ``job``: ``mdp`` and ``options`` with NumPy leaves (``options`` may be None), the
-    ``config`` (`LearnerConfig`) and the ``seeds``. Returns int32 ``steps`` and float32
-    ``returns`` [seed, episode] as NumPy arrays, and the job's ``seconds``.
-    """
-    started = time.perf_counter()
-    mdp = jax.tree.map(jnp.asarray, job["mdp"])
-    options = None if job["options"] is None else jax.tree.map(jnp.asarray, job["options"])
-    curves = train_seeds(job["seeds"], mdp, options, job["config"])
-    return {"steps": np.asarray(curves.steps, np.int32),
-            "returns": np.asarray(curves.returns, np.float32),
-            "seconds": time.perf_counter() - started}
 
 
 @dataclass
@@ -199,6 +140,39 @@ class _Task:
     floor: float
     goal_reward: float
     step_reward: float
+
+
+class _LearningPhases:
+    """`npbrs.runner.Phases` of a task's learning arms: each arm a checkpointed phase."""
+
+    def __init__(self, curriculum: Curriculum, index: int, requests: list[_Arm], arms: dict,
+                 seeds: dict):
+        self.curriculum, self.index = curriculum, index
+        self.requests = {request.key: request for request in requests}
+        self.arms, self.seeds = arms, seeds
+
+    def done(self, name: str) -> bool:
+        return self.curriculum.checkpoints.done(f"{task_key(self.index)}/{name}")
+
+    def run(self, name: str, compute) -> dict[str, np.ndarray]:
+        """The phase's curves from its checkpoint, else ``compute()``d and saved there."""
+        config, library = self.curriculum.config, self.requests[name].library
+        learner = self.arms[name].learner
+
+        def writer(folder: Path) -> dict:
+            curves, seconds = compute()
+            save_curves(folder, curves)
+            return {**({} if seconds is None else {"seconds": seconds}),
+                    "seeds": self.seeds[name], "learner": learner.learner,
+                    "q_init": learner.q_init,
+                    "num_options": 0 if library is None else library.num_options}
+
+        what = (f"{'Q-learning' if library is None else learner.learner + ' learner'} "
+                f"({config.seeds} seeds x {config.episodes} episodes"
+                + ("" if library is None else f", {library.num_options} options")
+                + f", q_init {learner.q_init:g})")
+        folder, _ = self.curriculum._phase(self.index, name, writer, what)
+        return load_curves(folder)
 
 
 class Curriculum:
@@ -267,104 +241,42 @@ class Curriculum:
         request = _Arm(arm, library, q_init, learner, phase)
         return self._learn_arms(index, [request])[request.key]
 
-    def _arm_settings(self, index: int, request: _Arm):
-        config = self.config
-        library = request.library
-        learner_config = config.learner_config(
-            q_init=request.q_init, learner="smdp" if library is None else request.learner)
-        return learner_config, arm_seeds(config, index, request.arm)
-
     def _learn_arms(self, index: int, requests: list[_Arm]) -> dict[str, dict[str, np.ndarray]]:
-        """The curves of independent learning phases of task ``index``, by phase name.
-
-        Serially each phase runs one `train_seeds` call when its turn comes; on a parallel
-        executor the unfinished phases' seed chunks run first, all at once.
-        """
-        computed = {}
-        pending = [r for r in requests
-                   if not self.checkpoints.done(f"{task_key(index)}/{r.key}")]
-        if pending and not isinstance(self.executor, SerialExecutor):
-            raise_if_interrupted()  # a batch runs before its phases' own checks
-            computed = self._run_batch(index, pending)
-        return {r.key: self._learn_phase(index, r, computed.get(r.key)) for r in requests}
-
-    def _learn_phase(self, index: int, request: _Arm, computed) -> dict[str, np.ndarray]:
-        """One learning phase: from its checkpoint, else ``computed`` (curves, seconds) or a
-        `train_seeds` call now, saved as its checkpoint."""
-        config, task, library = self.config, self.tasks[index], request.library
-        options = None if library is None else library.options
-        learner_config, seeds = self._arm_settings(index, request)
-
-        def writer(folder: Path) -> dict:
-            data = {}
-            if computed is not None:
-                curves, data["seconds"] = computed
-            else:
-                curves = train_seeds(seeds, task.mdp, options, learner_config)
-            _save_curves(folder, curves)
-            return {**data, "seeds": seeds, "learner": learner_config.learner,
-                    "q_init": learner_config.q_init,
-                    "num_options": 0 if library is None else library.num_options}
-
-        what = (f"{'Q-learning' if library is None else learner_config.learner + ' learner'} "
-                f"({config.seeds} seeds x {config.episodes} episodes"
-                + ("" if library is None else f", {library.num_options} options")
-                + f", q_init {learner_config.q_init:g})")
-        folder, _ = self._phase(index, request.key, writer, what)
-        return _load_curves(folder)
-
-    def _run_batch(self, index: int, requests: list[_Arm]) -> dict:
-        """Every requested phase's seeds in chunks on the executor: phase -> (curves, s)."""
-        task = self.tasks[index]
-        mdp = jax.tree.map(np.asarray, task.mdp)  # plain data for other processes
-        # Enough chunks to give every worker a job; fewer, larger chunks otherwise (the
-        # chunking changes no result, only how the work is shared).
-        workers = self.executor.workers or self.config.seeds * len(requests)  # no limit: all
-        parts = -(-workers // len(requests))
-        jobs, owners = [], []
+        """The curves of independent learning phases of task ``index``, by phase name
+        (`npbrs.runner.learn_arms`, each phase checkpointed)."""
+        config, task = self.config, self.tasks[index]
+        arms, seeds = {}, {}
         for request in requests:
             library = request.library
-            options = None if library is None else jax.tree.map(np.asarray, library.options)
-            learner_config, seeds = self._arm_settings(index, request)
-            for chunk in seed_chunks(seeds, parts):
-                jobs.append({"mdp": mdp, "options": options, "config": learner_config,
-                             "seeds": chunk})
-                owners.append(request.key)
+            arms[request.key] = Arm(None if library is None else library.options,
+                                    config.learner_config(
+                                        q_init=request.q_init,
+                                        learner="smdp" if library is None else request.learner))
+            seeds[request.key] = arm_seeds(config, index, request.arm)
         label = f"[task {index + 1}/{len(self.tasks)} {task.name}]"
-        say(self.progress, f"{label} {', '.join(r.key for r in requests)}: {len(jobs)} jobs "
-                            f"of seeds on {self.executor.describe()}")
-        results = self.executor.map(train_chunk, jobs)
-        computed = {}
-        for request in requests:
-            parts_of = [r for r, owner in zip(results, owners, strict=True)
-                        if owner == request.key]
-            curves = _Curves(np.concatenate([r["steps"] for r in parts_of]),
-                             np.concatenate([r["returns"] for r in parts_of]))
-            computed[request.key] = (curves, sum(r["seconds"] for r in parts_of))
-        return computed
+        return learn_arms(arms, task.mdp, seeds, self.executor,
+                          phases=_LearningPhases(self, index, requests, arms, seeds),
+                          say=lambda message: say(self.progress, f"{label} {message}"))
 
     def _demonstrate(self, index: int) -> tuple[Trajectories, dict]:
         config = self.config
         task = self.tasks[index]
 
         def writer(folder: Path) -> dict:
-            teacher_config = config.learner_config(q_init=0.0, learner="smdp",
-                                                   episodes=config.teacher_episodes)
-            teacher = train_seeds([derive_seed(config.seed, index, "teacher")], task.mdp,
-                                  None, teacher_config)
-            q_values = np.asarray(teacher.q_values[0])
-            if config.demo_tie_decimals is not None:
-                q_values = np.round(q_values, int(config.demo_tie_decimals))
+            teacher = teach(task.mdp, config.learner_config(q_init=0.0, learner="smdp",
+                                                            episodes=config.teacher_episodes),
+                            derive_seed(config.seed, index, "teacher"))
             key = jax.random.key(derive_seed(config.seed, index, "demos"))
-            rollouts = rollout(key, task.mdp, q_values, 2 * config.demos)
-            demos, reached = _successful(rollouts, task.mdp, config.demos)
+            rollouts = demonstrate(teacher, task.mdp, 2 * config.demos, key,
+                                   tie_decimals=config.demo_tie_decimals)
+            demos, reached = rollouts.successful(config.demos), int(rollouts.reached.sum())
             if demos.num_trajectories < config.demos:
                 raise InputError(
                     f"task {task.name!r}: after {config.teacher_episodes} Q-learning episodes "
                     f"only {reached} of {2 * config.demos} greedy rollouts reach the goal, "
                     f"fewer than the {config.demos} demonstrations needed; raise "
                     "teacher_episodes (--teacher-episodes)")
-            _save_trajectories(folder / "demonstrations.npz", demos)
+            save_trajectories(folder / "demonstrations.npz", demos)
             lengths = np.asarray(demos.lengths)
             return {
                 "demonstrations": int(config.demos),
@@ -379,7 +291,7 @@ class Curriculum:
         folder, data = self._phase(index, "demos", writer,
                                    f"teacher ({config.teacher_episodes} Q-learning episodes) "
                                    f"and {config.demos} demonstrations")
-        demos = _load_trajectories(folder / "demonstrations.npz")
+        demos = load_trajectories(folder / "demonstrations.npz")
         demos.validate(self.domain.num_states, self.domain.num_actions)
         return demos, {k: v for k, v in data.items() if k != "seconds"}
 

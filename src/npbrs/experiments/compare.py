@@ -40,37 +40,34 @@ difference to the best and that difference's standard error, stacking weights).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import json
 import math
-import re
 import time
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from npbrs.bphmm.segment import STARTS
-from npbrs.bphmm.state import REWARD_UPDATES, GammaPrior, NPBRSConfig
 from npbrs.demos import Demonstrations, load_demonstrations_on_env
 from npbrs.envs import make_domain
-from npbrs.envs.features import FEATURE_MAPS, reward_features
+from npbrs.envs.features import reward_features
 from npbrs.envs.registry import check_env_params
-from npbrs.errors import InputError, check_choice
+from npbrs.errors import InputError
+from npbrs.experiments.inference_settings import (
+    MAX_SETTINGS,
+    RUN_KEYS,
+    Setting,
+    parse_setting,
+    setting_keys,
+)
 from npbrs.io import say
-from npbrs.irl.maxent import SoftVIConfig
-from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SKILLS, MAX_SWEEPS, check_int, check_seeds
+from npbrs.limits import MAX_SEEDS, check_int, check_seeds
 from npbrs.loading import parse_json
 from npbrs.rl.trajectories import Trajectories
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
            "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
-
-#: Keys of a setting that configure the run rather than the model, with their defaults.
-RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
-            "reward_features": "states", "start": "global"}
 
 #: Columns of a run's row, in table order: (key, heading).
 COLUMNS = (
@@ -88,161 +85,6 @@ COLUMNS = (
 TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second", "ess_per_second_log_joint",
                   "ess_per_second_num_skills")
 METRICS = tuple(key for key, _ in COLUMNS[2:])
-
-_NESTED = {"mass_prior": GammaPrior, "alpha_prior": GammaPrior, "kappa_prior": GammaPrior,
-           "soft_vi": SoftVIConfig}
-_CHOICES = {"reward_update": "one of " + ", ".join(REWARD_UPDATES),
-            "birth_proposal": "one of prior, data",
-            "reward_features": "one of " + ", ".join(FEATURE_MAPS),
-            "start": "one of " + ", ".join(STARTS)}
-_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
-#: Settings of one comparison at most (each runs --seeds times).
-MAX_SETTINGS = 100
-
-
-def _field_types(cls) -> dict:
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
-
-
-def setting_keys() -> dict[str, str]:
-    """Every valid key of a setting -> what its value must be."""
-    keys = {}
-    for name, kind in _field_types(NPBRSConfig).items():
-        if name in _NESTED:
-            for sub, sub_kind in _field_types(_NESTED[name]).items():
-                keys[f"{name}.{sub}"] = _describe(sub_kind)
-        else:
-            keys[name] = _CHOICES.get(name) or _describe(kind)
-    keys.update({"chains": "an integer", "samples": "an integer", "warmup": "an integer",
-                 "max_skills_limit": "an integer or none",
-                 "reward_features": _CHOICES["reward_features"], "start": _CHOICES["start"]})
-    return keys
-
-
-def _describe(kind) -> str:
-    optional = type(None) in typing.get_args(kind)
-    base = next(k for k in (typing.get_args(kind) or (kind,)) if k is not type(None))
-    text = {int: "an integer", float: "a number", str: "a word"}[base]
-    return text + (" or none" if optional else "")
-
-
-def _parse_value(text: str, what: str):
-    if what.endswith(" or none"):
-        if text.lower() in ("none", "null"):
-            return None
-        what = what[: -len(" or none")]
-    if what == "an integer":
-        return int(text)  # ValueError on "2.5" or "x"
-    if what == "a number":
-        value = float(text)
-        if not math.isfinite(value):
-            raise ValueError(text)
-        return value
-    return text
-
-
-def _check_name(name: str) -> None:
-    if not _NAME.match(name):
-        raise InputError(f"--setting name {name!r}: use letters, digits and _ . + - only "
-                         "(it names rows and columns)")
-
-
-@dataclass(frozen=True)
-class Setting:
-    """One inference setting: a name, the NPBRS config, and the run's size.
-
-    ``changes`` are the ``key=value`` pairs it was made from (for the tables)."""
-
-    name: str
-    config: NPBRSConfig = field(default_factory=NPBRSConfig)
-    chains: int = RUN_KEYS["chains"]
-    samples: int = RUN_KEYS["samples"]
-    warmup: int = RUN_KEYS["warmup"]
-    max_skills_limit: int | None = None
-    reward_features: str = RUN_KEYS["reward_features"]
-    start: str = RUN_KEYS["start"]
-    changes: tuple[tuple[str, object], ...] = ()
-
-    def __post_init__(self):
-        _check_name(self.name)
-        check_choice(f"--setting {self.name}: reward_features", self.reward_features,
-                     FEATURE_MAPS)
-        check_choice(f"--setting {self.name}: start", self.start, STARTS)
-        try:
-            check_int("chains", self.chains, 1, MAX_CHAINS)
-            check_int("samples", self.samples, 1, MAX_SWEEPS)
-            check_int("warmup", self.warmup, 0, MAX_SWEEPS)
-            if self.max_skills_limit is not None:
-                check_int("max_skills_limit", self.max_skills_limit, 1, MAX_SKILLS)
-        except InputError as err:
-            raise InputError(f"--setting {self.name}: {err}") from None
-        limit = self.max_skills_limit
-        if limit is not None and limit < self.config.max_skills:
-            raise InputError(f"--setting {self.name}: max_skills_limit ({limit}) must be at "
-                             f"least max_skills ({self.config.max_skills})")
-
-    def describe(self) -> str:
-        """``key=value, ...`` of the changes, or ``defaults``."""
-        return ", ".join(f"{k}={v}" for k, v in self.changes) or "defaults"
-
-    def to_json(self) -> dict:
-        return {"name": self.name, "changes": dict(self.changes),
-                "config": dataclasses.asdict(self.config), "chains": self.chains,
-                "samples": self.samples, "warmup": self.warmup,
-                "max_skills_limit": self.max_skills_limit,
-                "reward_features": self.reward_features, "start": self.start}
-
-
-def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
-                  samples: int = RUN_KEYS["samples"], warmup: int = RUN_KEYS["warmup"]) -> Setting:
-    """A `Setting` from ``NAME`` or ``NAME:key=value,key=value`` (keys: `setting_keys`).
-
-    ``chains``, ``samples`` and ``warmup`` are the defaults of the run keys.
-    """
-    name, _, body = str(text).partition(":")
-    name = name.strip()
-    if not name:
-        raise InputError(f"--setting {text!r}: give it a name, NAME:key=value,key=value")
-    _check_name(name)
-    valid = setting_keys()
-    values: dict[str, object] = {}
-    for item in filter(None, (part.strip() for part in body.split(","))):
-        key, sep, raw = item.partition("=")
-        key, raw = key.strip(), raw.strip()
-        if not sep or not raw:
-            raise InputError(f"--setting {name}: {item!r} is not key=value")
-        if key not in valid:
-            raise InputError(f"--setting {name}: unknown key {key!r}; valid keys: "
-                             + ", ".join(valid))
-        if key in values:
-            raise InputError(f"--setting {name}: key {key!r} is given twice")
-        try:
-            values[key] = _parse_value(raw, valid[key])
-        except ValueError:
-            raise InputError(f"--setting {name}: {key}={raw!r} is not valid; {key} must be "
-                             f"{valid[key]}") from None
-    run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None,
-           "reward_features": RUN_KEYS["reward_features"], "start": RUN_KEYS["start"]}
-    model: dict[str, object] = {}
-    nested: dict[str, dict] = {}
-    for key, value in values.items():
-        if key in run:
-            run[key] = value
-        elif "." in key:
-            outer, inner = key.split(".", 1)
-            nested.setdefault(outer, {})[inner] = value
-        else:
-            model[key] = value
-    try:
-        defaults = NPBRSConfig()
-        for outer, changes in nested.items():
-            model[outer] = dataclasses.replace(getattr(defaults, outer), **changes)
-        config = NPBRSConfig(**model)
-    except InputError as err:
-        raise InputError(f"--setting {name}: {err}") from None
-    return Setting(name, config, changes=tuple(values.items()), **run)
-
 
 # ---------------------------------------------------------------------- the env
 

@@ -31,7 +31,6 @@ R-hat and ESS).
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +54,7 @@ from npbrs.envs import (
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
 from npbrs.folders import output_folder
-from npbrs.io import atomic_savefig, atomic_write_json, run_metadata
+from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
 from npbrs.limits import (
     MAX_CHAINS,
     MAX_DEMOS,
@@ -65,12 +64,12 @@ from npbrs.limits import (
     MAX_SKILLS,
     MAX_STEPS,
     MAX_SWEEPS,
-    check_counts,
-    check_int,
     check_seeds,
 )
-from npbrs.rl import LearnerConfig, optimal_steps, rollout, train_seeds
+from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
+from npbrs.runner import Arm, demonstrate, jumpstart_summary, learn_arms, teach
+from npbrs.settings import Validated, setting
 from npbrs.skills import (
     OptionBuild,
     OptionLibrary,
@@ -90,7 +89,7 @@ HALLWAY_CELLS = {tuple(cell) for cell in HALLWAYS.values()}
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(Validated):
     """Settings of experiment 4.4 (defaults: a small run; see the module docstring).
 
     Attributes:
@@ -111,43 +110,31 @@ class Config:
         figure_trajectories: trajectories per task drawn in the segmentation figure.
     """
 
-    seeds: int = 10
+    seeds: int = setting(10, low=1, high=MAX_SEEDS)
     seed: int = 0
-    demos: int = 20
-    learn_episodes: int = 1000
-    demo_tie_decimals: int | None = 4
-    chains: int = 2
-    samples: int = 40
-    warmup: int = 40
-    max_skills: int = 10
-    episodes: int = 50
-    first_episodes: int = 10
-    max_steps: int = 1000
+    demos: int = setting(20, low=1, high=MAX_DEMOS)
+    learn_episodes: int = setting(1000, low=1, high=MAX_EPISODES)
+    demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
+    chains: int = setting(2, low=1, high=MAX_CHAINS)
+    samples: int = setting(40, low=1, high=MAX_SWEEPS)
+    warmup: int = setting(40, low=0, high=MAX_SWEEPS)
+    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    episodes: int = setting(50, low=1, high=MAX_EPISODES)
+    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    max_steps: int = setting(1000, low=1, high=MAX_STEPS)
     discount: float = 0.9
     learning_rate: float = 0.125
     epsilon: float = 0.1
     q_init: float = 0.0
-    max_option_steps: int = 100
+    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
     options: OptionsConfig = field(default_factory=OptionsConfig)
-    figure_trajectories: int = 2
+    figure_trajectories: int = setting(2, low=0, high=MAX_DEMOS)
 
-    def __post_init__(self):
-        counts = {"seeds": MAX_SEEDS, "demos": MAX_DEMOS, "learn_episodes": MAX_EPISODES,
-                  "chains": MAX_CHAINS, "samples": MAX_SWEEPS, "max_skills": MAX_SKILLS,
-                  "episodes": MAX_EPISODES, "first_episodes": MAX_EPISODES,
-                  "max_steps": MAX_STEPS, "max_option_steps": MAX_OPTION_STEPS}
-        check_counts(self, counts)
-        check_int("warmup", self.warmup, 0, MAX_SWEEPS)
-        check_int("figure_trajectories", self.figure_trajectories, 0, MAX_DEMOS)
+    def check(self) -> None:
         check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1
         if self.first_episodes > self.episodes:
             raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed episodes "
                              f"({self.episodes})")
-        if self.demo_tie_decimals is not None and int(self.demo_tie_decimals) < 0:
-            raise InputError(f"demo_tie_decimals must be non-negative or None, got "
-                             f"{self.demo_tie_decimals}")
-        if not isinstance(self.options, OptionsConfig):
-            raise InputError("options must be an OptionsConfig")
         self.learner()  # validates discount, learning rate, epsilon
 
     def learner(self, episodes: int | None = None) -> LearnerConfig:
@@ -213,29 +200,21 @@ def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: i
     return records
 
 
-def _say(progress: bool, message: str) -> None:
-    if progress:
-        print(message, file=sys.stderr, flush=True)
-
-
 def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple:
     """Learn a task with Q-learning and roll out its greedy policy ``config.demos`` times."""
     mdp = task_mdp(domain, name, config.max_steps)
-    teacher = train_seeds([config.seed], mdp, None, config.learner(config.learn_episodes))
-    q_values = np.asarray(teacher.q_values[0])
-    if config.demo_tie_decimals is not None:
-        q_values = np.round(q_values, int(config.demo_tie_decimals))
+    teacher = teach(mdp, config.learner(config.learn_episodes), config.seed)
     key = jax.random.fold_in(jax.random.key(config.seed), index)
-    demos = rollout(key, mdp, q_values, config.demos)
-    lengths = np.asarray(demos.lengths)
-    final = np.asarray(demos.states)[np.arange(lengths.size), lengths]
-    reached = np.asarray(mdp.terminal)[final]
+    rollouts = demonstrate(teacher, mdp, config.demos, key,
+                           tie_decimals=config.demo_tie_decimals)
+    demos, reached = rollouts
     if not reached.all():
         raise InputError(
             f"{name}: after {config.learn_episodes} Q-learning episodes the greedy policy "
             f"does not reach the goal ({int((~reached).sum())} of {config.demos} "
             "demonstrations ran out of steps); raise --learn-episodes"
         )
+    lengths = np.asarray(demos.lengths)
     summary = {
         "optimal_steps": optimal_steps(mdp),
         "demonstrations": int(config.demos),
@@ -267,19 +246,13 @@ def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description,
 
 
 def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> dict:
-    out = {}
-    for arm, library in arms.items():
-        options = None if library is None else library.options
-        curves = train_seeds(seeds, mdp, options, config.learner())
-        steps = np.asarray(curves.steps)
-        out[arm] = {
-            "num_options": 0 if library is None else library.num_options,
-            "mean_steps_first_10_episodes": float(steps[:, : config.first_episodes].mean()),
-            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
-            "steps_per_episode": steps.tolist(),
-            "returns_per_episode": np.asarray(curves.returns).round(4).tolist(),
-        }
-    return out
+    """Each library's (``None``: primitives') jumpstart on ``mdp`` (`npbrs.runner`)."""
+    learner = config.learner()
+    curves = learn_arms({arm: Arm(None if library is None else library.options, learner)
+                         for arm, library in arms.items()}, mdp, seeds)
+    return {arm: jumpstart_summary(curves[arm], config.first_episodes,
+                                   num_options=0 if library is None else library.num_options)
+            for arm, library in arms.items()}
 
 
 def run(config: Config, out_dir, progress: bool = False) -> dict:
@@ -307,12 +280,12 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
 
     mdps, demos, teacher = {}, {}, {}
     for index, name in enumerate(names):
-        _say(progress, f"{name}: Q-learning ({config.learn_episodes} episodes) and "
+        say(progress, f"{name}: Q-learning ({config.learn_episodes} episodes) and "
                        f"{config.demos} demonstrations")
         mdps[name], demos[name], teacher[name] = _demonstrate(domain, name, index, config)
     lap("learn_and_demonstrate")
 
-    _say(progress, "task 1: NPBRS")
+    say(progress, "task 1: NPBRS")
     first = segment(demos["task 1"], skills_mdp, jnp.asarray(domain.features), npbrs_config,
                     num_chains=config.chains, num_samples=config.samples,
                     num_warmup=config.warmup, seed=config.seed, progress_bar=progress,
@@ -321,7 +294,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     build_first = _build(first, demos["task 1"], tasks_first, skills_mdp, domain, inputs,
                          description, config)
     lap("npbrs_task_1_and_options")
-    _say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
+    say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
     second = segment(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
                      previous=first, previous_trajectories=demos["task 1"],
                      num_chains=config.chains, num_samples=config.samples,
@@ -333,7 +306,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
                           config)
     lap("npbrs_task_2_and_options")
 
-    _say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
+    say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
     seeds = [config.seed + i for i in range(config.seeds)]
     library = build_second.library
     evaluation = {}
@@ -344,7 +317,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
         evaluation[name] = _compare(mdps[name], arms, config, seeds)
     lap("comparison")
 
-    _say(progress, "writing figures and files")
+    say(progress, "writing figures and files")
     library.save(out / "library")
     build_first.library.save(out / "library_after_task_1")
     _save_segmentation(out / "segmentation", second, both, description)
@@ -373,11 +346,12 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
         "num_options": library.num_options,
         "any_option_terminates_in_hallway": any(o["terminates_in_hallway"] for o in options),
         "task_2_options_beat_primitives": (
-            task_2["options"]["mean_steps_first_10_episodes"]
-            < task_2["primitives"]["mean_steps_first_10_episodes"]
+            task_2["options"]["mean_steps_first_episodes"]
+            < task_2["primitives"]["mean_steps_first_episodes"]
         ),
-        **{f"{name}_mean_steps_first_10_episodes": {
-            arm: evaluation[name][arm]["mean_steps_first_10_episodes"]
+        "first_episodes": config.first_episodes,
+        **{f"{name}_mean_steps_first_episodes": {
+            arm: evaluation[name][arm]["mean_steps_first_episodes"]
             for arm in evaluation[name]} for name in names},
     }
     results = {**run_metadata(config, config.seed, time.perf_counter() - started),

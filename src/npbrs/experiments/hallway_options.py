@@ -26,7 +26,9 @@ from npbrs.limits import (
     check_int,
     check_seeds,
 )
-from npbrs.rl import LearnerConfig, hallway_options, optimal_steps, train_seeds
+from npbrs.rl import LearnerConfig, hallway_options, optimal_steps
+from npbrs.runner import Arm, jumpstart_summary, learn_arms
+from npbrs.settings import Validated, setting
 
 __all__ = ["Config", "GOALS", "run"]
 
@@ -37,27 +39,24 @@ ARMS = ("primitives", "options")
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(Validated):
     """Settings of experiment 4.3 (Appendix B): the dissertation's values are the defaults."""
 
-    seeds: int = 10
+    seeds: int = setting(10, low=1, high=MAX_SEEDS)
     seed: int = 0
-    episodes: int = 200
-    max_steps: int = 1000
+    episodes: int = setting(200, low=1, high=MAX_EPISODES)
+    max_steps: int = setting(1000, low=1, high=MAX_STEPS)
     discount: float = 0.9
     learning_rate: float = 0.125
     epsilon: float = 0.1
     q_init: float = 0.0
-    max_option_steps: int = 100
-    first_episodes: int = 10
+    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
+    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
 
-    def __post_init__(self):
-        check_int("seeds", self.seeds, 1, MAX_SEEDS)
+    def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        check_int("episodes", self.episodes, 1, MAX_EPISODES)
-        check_int("max_steps", self.max_steps, 1, MAX_STEPS)
-        check_int("max_option_steps", self.max_option_steps, 1, MAX_OPTION_STEPS)
         check_int("first_episodes (at most episodes)", self.first_episodes, 1, self.episodes)
+        self.learner()  # validates discount, learning rate, epsilon
 
     def learner(self) -> LearnerConfig:
         return LearnerConfig(
@@ -87,30 +86,20 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     options = hallway_options(domain)
     seeds = [config.seed + i for i in range(config.seeds)]
     learner = config.learner()
-    runs = [(goal, arm) for goal in GOALS for arm in ARMS]
-    bar = _progress(len(runs), progress)
+    bar = _progress(len(GOALS), progress)
     results: dict = {}
-    for goal, arm in runs:
+    for goal in GOALS:
         mdp = make_mdp(domain, goal_task(goal, config.max_steps))
-        curves = train_seeds(seeds, mdp, options if arm == "options" else None, learner)
-        steps = np.asarray(curves.steps)
-        entry = results.setdefault(
-            goal, {"cell": list(GOALS[goal]), "optimal_steps": optimal_steps(mdp)}
-        )
-        entry[arm] = {
-            "steps_per_episode": steps.tolist(),
-            "returns_per_episode": np.asarray(curves.returns).round(4).tolist(),
-            "mean_steps_first_10_episodes": float(steps[:, : config.first_episodes].mean()),
-            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
-        }
+        curves = learn_arms({"primitives": Arm(None, learner), "options": Arm(options, learner)},
+                            mdp, seeds)
+        results[goal] = {"cell": list(GOALS[goal]), "optimal_steps": optimal_steps(mdp),
+                         **{arm: jumpstart_summary(curves[arm], config.first_episodes)
+                            for arm in ARMS}}
+        results[goal]["options_fewer_steps_first_episodes"] = (
+            results[goal]["options"]["mean_steps_first_episodes"]
+            < results[goal]["primitives"]["mean_steps_first_episodes"])
         bar.update(1)
     bar.close()
-    for goal in GOALS:
-        r = results[goal]
-        r["options_fewer_steps_first_10"] = (
-            r["options"]["mean_steps_first_10_episodes"]
-            < r["primitives"]["mean_steps_first_10_episodes"]
-        )
     _figures(results, out)
     results = {**run_metadata(config, config.seed, time.perf_counter() - started), **results}
     results["seeds"] = seeds
@@ -121,7 +110,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
 def _progress(total: int, enabled: bool):
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc="hallway-options runs", unit="run", disable=not enabled)
+    return tqdm(total=total, desc="hallway-options goals", unit="goal", disable=not enabled)
 
 
 def _figures(results: dict, out: Path) -> None:

@@ -33,8 +33,10 @@ from npbrs.envs import free_running_mdp, make_mdp
 from npbrs.errors import InputError
 from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, atomic_write_text, run_metadata, say
-from npbrs.limits import MAX_EPISODES, MAX_SEEDS, check_int, check_seeds
-from npbrs.rl import Options, optimal_steps, train_seeds, value_iteration
+from npbrs.limits import MAX_EPISODES, MAX_SEEDS, check_seeds
+from npbrs.rl import Options, optimal_steps, value_iteration
+from npbrs.runner import Arm, learn_arms
+from npbrs.settings import Validated, setting
 from npbrs.skills import OptionLibrary, extend_initiation
 
 __all__ = ["Config", "ideal_options", "run"]
@@ -48,7 +50,7 @@ MAX_TASKS = 100
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(Validated):
     """Settings of the protocol experiment (learner settings: `CurriculumConfig`'s defaults).
 
     Attributes:
@@ -62,12 +64,12 @@ class Config:
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
     q_inits: tuple[float, ...] = (0.0, -5.0, -9.0, -9.9, -10.0)
-    seeds: int = 10
+    seeds: int = setting(10, low=1, high=MAX_SEEDS)
     seed: int = 0
-    episodes: int = 1500
+    episodes: int = setting(1500, low=2, high=MAX_EPISODES)
     password: str = "ABC"
     library: str | None = None
-    all_tasks: bool = False
+    all_tasks: bool = setting(False)
 
     def __post_init__(self):
         try:
@@ -79,14 +81,15 @@ class Config:
             raise InputError(f"q_inits must be 1 to {MAX_Q_INITS} finite numbers in "
                              f"[-{Q_INIT_MAX:g}, {Q_INIT_MAX:g}], got {self.q_inits!r}")
         object.__setattr__(self, "q_inits", q_inits)
+        super().__post_init__()
+
+    def check(self) -> None:
         if len(tuple(self.tasks)) < 2:
             raise InputError("tasks must name at least two tasks: earlier tasks give the "
                              "ideal options of the last one")
         if len(tuple(self.tasks)) > MAX_TASKS:
             raise InputError(f"tasks must name at most {MAX_TASKS} tasks, got "
                              f"{len(tuple(self.tasks))}")
-        check_int("seeds", self.seeds, 1, MAX_SEEDS)
-        check_int("episodes", self.episodes, 2, MAX_EPISODES)
         check_seeds(self.seeds, self.seed)
         curriculum = self.curriculum()  # validates seeds, episodes, password
         domain = curriculum.make_domain()
@@ -134,31 +137,38 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
 
         rows, target_baselines = [], {}
         for q_init in config.q_inits:
-            baseline = np.asarray(train_seeds(seeds, target, None,
-                                              curriculum.learner_config(q_init=q_init)).steps)
+            arms = {"q_learning": Arm(None, curriculum.learner_config(q_init=q_init))}
+            cells = {f"{name}/{learner}": (name, learner)
+                     for name in libraries for learner in LEARNERS}
+            for arm, (name, learner) in cells.items():
+                arms[arm] = Arm(libraries[name],
+                                curriculum.learner_config(q_init=q_init, learner=learner))
+            curves = learn_arms(arms, target, seeds)
+            baseline = curves["q_learning"].steps
             base = target_baselines[q_init] = ttt(baseline)
             rows.append(_row(q_init, "q_learning", "-", base, None))
             say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
-            for name, options in libraries.items():
-                for learner in LEARNERS:
-                    config_ = curriculum.learner_config(q_init=q_init, learner=learner)
-                    steps = np.asarray(train_seeds(seeds, target, options, config_).steps)
-                    reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
-                                                    seed=config.seed, window=curriculum.window,
-                                                    num_resamples=1000)
-                    rows.append(_row(q_init, name, learner, ttt(steps), reduction))
-                    say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
+            for arm, (name, learner) in cells.items():
+                steps = curves[arm].steps
+                reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
+                                                seed=config.seed, window=curriculum.window,
+                                                num_resamples=1000)
+                rows.append(_row(q_init, name, learner, ttt(steps), reduction))
+                say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
         results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
                    "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
         if config.all_tasks:
             results["q_learning_per_task"] = {}
             for i, (name, mdp) in enumerate(zip(curriculum.tasks, mdps, strict=True)):
                 limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
-                results["q_learning_per_task"][name] = {  # the target's baselines ran above
-                    f"{q:g}": _summary(target_baselines[q] if i == len(mdps) - 1 else ttt(
-                        np.asarray(train_seeds(seeds, mdp, None,
-                                               curriculum.learner_config(q_init=q)).steps), limit))
-                    for q in config.q_inits}
+                if i == len(mdps) - 1:  # the target's baselines ran above
+                    per_q = {q: target_baselines[q] for q in config.q_inits}
+                else:
+                    curves = learn_arms({repr(q): Arm(None, curriculum.learner_config(q_init=q))
+                                         for q in config.q_inits}, mdp, seeds)
+                    per_q = {q: ttt(curves[repr(q)].steps, limit) for q in config.q_inits}
+                results["q_learning_per_task"][name] = {f"{q:g}": _summary(ttt_)
+                                                        for q, ttt_ in per_q.items()}
                 say(progress, f"Q-learning on {name} done")
         results = {**run_metadata(config, config.seed, time.perf_counter() - started),
                    "learner_settings": {k: getattr(curriculum, k) for k in (

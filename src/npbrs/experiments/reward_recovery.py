@@ -59,8 +59,9 @@ from npbrs.io import (
 )
 from npbrs.irl.linear import LinearIRLConfig, l1_penalty_threshold, linear_irl
 from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig, maxent_irl
-from npbrs.limits import MAX_DEMOS, MAX_STEPS, SEED_MAX, check_int
+from npbrs.limits import MAX_DEMOS, MAX_STEPS, SEED_MAX
 from npbrs.rl import rollout, value_iteration
+from npbrs.settings import Validated, setting
 
 __all__ = ["Config", "ENVS", "FIGURES", "run", "state_reward_mdp", "policy_agreement"]
 
@@ -85,7 +86,7 @@ TITLES = {"true": "true reward", "linear": "Linear IRL", "maxent": "MaxEnt IRL"}
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(Validated):
     """Settings of experiment 4.2; defaults are the dissertation's where it gives them.
 
     Attributes:
@@ -110,40 +111,29 @@ class Config:
     """
 
     env: str = "grid-world"
-    seed: int = 0
-    demonstrations: int = 500
+    seed: int = setting(0, low=0, high=SEED_MAX)
+    demonstrations: int = setting(500, low=1, high=MAX_DEMOS)
     goal: tuple[int, int] = (11, 11)
-    planning_discount: float = 0.9
-    max_steps: int = 1000
+    planning_discount: float = setting(0.9, low=0.0, high=1.0, high_open=True)
+    max_steps: int = setting(1000, low=1, high=MAX_STEPS)
     linear_discount: float = 0.5
     linear_max_reward: float = 1.0
     linear_l1_penalty: float | None = None
-    linear_l1_fraction: float = 0.9
+    linear_l1_fraction: float = setting(0.9, low=0.0, high=1.0, low_open=True,
+                                        high_open=True)
     maxent_discount: float = 0.9
     maxent_inverse_temperature: float = 1.0
     maxent_learning_rate: float = 0.2
     maxent_decay_rate: float = 1.0
     maxent_tolerance: float = 0.01
     maxent_stop_rule: str = "step"
-    maxent_max_iterations: int = 5000
+    maxent_max_iterations: int = setting(5000, low=1, high=10**6)
     converged_check: bool = True
-    agreement_tolerance: float = 1e-4
+    agreement_tolerance: float = setting(1e-4, low=0.0)
 
-    def __post_init__(self):
+    def check(self) -> None:
         if self.env not in ENVS:
             raise InputError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
-        check_int("demonstrations", self.demonstrations, 1, MAX_DEMOS)
-        check_int("max_steps", self.max_steps, 1, MAX_STEPS)
-        check_int("maxent_max_iterations", self.maxent_max_iterations, 1, 10**6)
-        check_int("seed", self.seed, 0, SEED_MAX)
-        if not 0.0 <= float(self.planning_discount) < 1.0:
-            raise InputError(f"planning_discount must lie in [0, 1), got {self.planning_discount}")
-        if not 0.0 < float(self.linear_l1_fraction) < 1.0:
-            raise InputError(
-                f"linear_l1_fraction must lie in (0, 1), got {self.linear_l1_fraction}"
-            )
-        if not float(self.agreement_tolerance) >= 0.0:
-            raise InputError(f"agreement_tolerance must be >= 0, got {self.agreement_tolerance}")
         self.linear()  # validate the method settings eagerly
         self.maxent()
 

@@ -56,7 +56,6 @@ from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
 from npbrs.envs.features import FEATURE_MAPS, reward_features
 from npbrs.envs.toy_text import gymnasium_model
-from npbrs.errors import InputError
 from npbrs.folders import output_folder
 from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
 from npbrs.limits import (
@@ -67,12 +66,12 @@ from npbrs.limits import (
     MAX_SEEDS,
     MAX_SKILLS,
     MAX_SWEEPS,
-    check_counts,
-    check_int,
     check_seeds,
 )
-from npbrs.rl import LearnerConfig, optimal_steps, train_seeds
+from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import trajectories_from_lists
+from npbrs.runner import Arm, learn_arms
+from npbrs.settings import Validated, setting
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
 __all__ = ["ENV", "LANDMARKS", "IN_TAXI", "Config", "run", "subtask_labels", "pickup_steps",
@@ -87,7 +86,7 @@ PHASES = ("fetch", "deliver")
 
 
 @dataclass(frozen=True)
-class Config:
+class Config(Validated):
     """Settings of the Taxi experiment (the defaults are the run the README reports).
 
     Attributes:
@@ -104,43 +103,27 @@ class Config:
         discount_expert: the discount of the demonstrator's value iteration.
     """
 
-    demos: int = 300
+    demos: int = setting(300, low=1, high=MAX_DEMOS)
     seed: int = 0
-    features: str = "cells"
-    chains: int = 4
-    warmup: int = 200
-    samples: int = 400
-    until_rhat: float | None = 1.05
-    max_sweeps: int | None = 8000
-    max_skills: int = 10
-    seeds: int = 10
-    episodes: int = 1000
+    features: str = setting("cells", choices=FEATURE_MAPS)
+    chains: int = setting(4, low=1, high=MAX_CHAINS)
+    warmup: int = setting(200, low=0, high=MAX_SWEEPS)
+    samples: int = setting(400, low=1, high=MAX_SWEEPS)
+    until_rhat: float | None = setting(1.05, low=1.0, high=2.0, low_open=True)
+    max_sweeps: int | None = setting(8000, low=1, high=MAX_SWEEPS)
+    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    seeds: int = setting(10, low=1, high=MAX_SEEDS)
+    episodes: int = setting(1000, low=1, high=MAX_EPISODES)
     discount: float = 0.99
     learning_rate: float = 0.1
     epsilon: float = 0.1
     q_init: float = 0.0
-    max_option_steps: int = 50
+    max_option_steps: int = setting(50, low=1, high=MAX_OPTION_STEPS)
     options: OptionsConfig = field(default_factory=OptionsConfig)
-    discount_expert: float = 0.99
+    discount_expert: float = setting(0.99, low=0.0, high=1.0, low_open=True, high_open=True)
 
-    def __post_init__(self):
-        counts = {"demos": MAX_DEMOS, "chains": MAX_CHAINS, "samples": MAX_SWEEPS,
-                  "max_skills": MAX_SKILLS, "seeds": MAX_SEEDS, "episodes": MAX_EPISODES,
-                  "max_option_steps": MAX_OPTION_STEPS}
-        check_counts(self, counts)
-        check_int("warmup", self.warmup, 0, MAX_SWEEPS)
-        if self.max_sweeps is not None:
-            check_int("max_sweeps", self.max_sweeps, 1, MAX_SWEEPS)
+    def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        if self.features not in FEATURE_MAPS:
-            raise InputError(f"features must be one of {', '.join(FEATURE_MAPS)}, got "
-                             f"{self.features!r}")
-        if self.until_rhat is not None and not 1.0 < float(self.until_rhat) <= 2.0:
-            raise InputError(f"until_rhat must be in (1, 2] or None, got {self.until_rhat}")
-        if not 0.0 < float(self.discount_expert) < 1.0:
-            raise InputError(f"discount_expert must be in (0, 1), got {self.discount_expert}")
-        if not isinstance(self.options, OptionsConfig):
-            raise InputError("options must be an OptionsConfig")
         self.learner()  # validates the learner's settings
 
     def learner(self) -> LearnerConfig:
@@ -315,8 +298,9 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     build.library.save(out / "library")
     seeds = [config.seed + j for j in range(config.seeds)]
     learner = config.learner()
-    with_options = train_seeds(seeds, mdp, build.library.options, learner)
-    primitives = train_seeds(seeds, mdp, None, learner)
+    curves = learn_arms({"options": Arm(build.library.options, learner),
+                         "primitives": Arm(None, learner)}, mdp, seeds)
+    with_options, primitives = curves["options"], curves["primitives"]
     optimum = optimal_steps(mdp)
     threshold = threshold_steps(optimum)
     floor = -10.0 * mdp.max_steps  # every step an illegal action: the lowest return

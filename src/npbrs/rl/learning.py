@@ -37,7 +37,6 @@ bootstraps. Steps always count primitive steps.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -47,8 +46,10 @@ import jax.numpy as jnp
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
+from npbrs.limits import MAX_EPISODES, MAX_OPTION_STEPS
 from npbrs.rl.options import Options, check_options, no_options
 from npbrs.rl.trajectories import Trajectories
+from npbrs.settings import Validated, setting
 
 __all__ = [
     "LEARNERS",
@@ -69,7 +70,7 @@ LEARNERS = ("smdp", "intra-option")
 
 
 @dataclass(frozen=True)
-class LearnerConfig:
+class LearnerConfig(Validated):
     """Settings of the tabular learners (hashable, static under ``jit``).
 
     Attributes:
@@ -89,31 +90,13 @@ class LearnerConfig:
             options both are Q-learning. The behaviour policy is the same for both.
     """
 
-    discount: float = 0.9
-    learning_rate: float = 0.125
-    epsilon: float = 0.1
-    episodes: int = 200
-    q_init: float = 0.0
-    max_option_steps: int = 100
-    learner: str = "smdp"
-
-    def __post_init__(self):
-        if not 0.0 <= self.discount < 1.0:
-            raise InputError(f"discount must lie in [0, 1), got {self.discount}")
-        if not 0.0 < self.learning_rate <= 1.0:
-            raise InputError(f"learning_rate must lie in (0, 1], got {self.learning_rate}")
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise InputError(f"epsilon must lie in [0, 1], got {self.epsilon}")
-        if int(self.episodes) < 1:
-            raise InputError(f"episodes must be a positive integer, got {self.episodes}")
-        if int(self.max_option_steps) < 1:
-            raise InputError(f"max_option_steps must be positive, got {self.max_option_steps}")
-        if self.learner not in LEARNERS:
-            raise InputError(
-                f"learner must be one of {', '.join(map(repr, LEARNERS))}, got {self.learner!r}"
-            )
-        if not math.isfinite(self.q_init):
-            raise InputError(f"q_init must be a finite number, got {self.q_init}")
+    discount: float = setting(0.9, low=0.0, high=1.0, high_open=True)
+    learning_rate: float = setting(0.125, low=0.0, high=1.0, low_open=True)
+    epsilon: float = setting(0.1, low=0.0, high=1.0)
+    episodes: int = setting(200, low=1, high=MAX_EPISODES)
+    q_init: float = setting(0.0)
+    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
+    learner: str = setting("smdp", choices=LEARNERS)
 
 
 class LearningCurves(NamedTuple):

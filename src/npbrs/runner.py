@@ -1,0 +1,210 @@
+"""Learning arms over seeds, and demonstrations of a learned task: what every experiment runs.
+
+An *arm* is an option library (``None``: primitives only) and the `LearnerConfig` that
+learns with it. `learn_arms` gives each arm's learning curves over its seeds; serially
+(the default) one `train_seeds` call per arm in turn, on a parallel executor
+(`npbrs.executors`) every arm's seeds in chunks at once. `train_seeds` gives a seed the
+same curve in any batch (each seed's learner is a vmapped, independent computation), so
+the curves do not depend on the executor nor on the number of workers.
+
+The optional ``phases`` hooks keep a caller's own bookkeeping around each arm: a
+curriculum checkpoints every arm as a phase and skips the finished ones on a resume.
+
+    curves = learn_arms({"primitives": Arm(None, learner),
+                         "options": Arm(library.options, learner)}, mdp, seeds)
+
+`teach` and `demonstrate` are the teacher of the curriculum and of `npbrs discover`: a
+task learned with Q-learning, then its greedy policy rolled out, Q-values equal to some
+decimals counting as ties broken at random (so the demonstrations show every move that
+is optimal, as Q-learning brings equally good actions to equal values only up to its
+last updates).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npbrs.envs.tabular import TabularMDP
+from npbrs.executors import Executor, SerialExecutor
+from npbrs.rl import LearnerConfig, LearningCurves, Options, rollout, train_seeds
+from npbrs.rl.trajectories import Trajectories
+from npbrs.signals import raise_if_interrupted
+
+__all__ = ["Arm", "Curves", "Phases", "learn_arms", "seed_chunks", "train_chunk",
+           "jumpstart_summary", "teach", "demonstrate", "Rollouts"]
+
+
+class Arm(NamedTuple):
+    """A learning arm: its options (``None``: primitives only) and its learner settings."""
+
+    options: Options | None
+    learner: LearnerConfig
+
+
+class Curves(NamedTuple):
+    """An arm's learning curves: ``steps`` and ``returns`` [seed, episode]."""
+
+    steps: np.ndarray
+    returns: np.ndarray
+
+
+class Phases(Protocol):
+    """Hooks around each arm (a curriculum's checkpoints).
+
+    ``done(name)``: the arm is finished already (not computed in a batch);
+    ``run(name, compute)``: the arm's curves, calling ``compute()`` -- which returns the
+    curves and the seconds their jobs took (``None`` when computed in this call) -- if
+    they are not at hand.
+    """
+
+    def done(self, name: str) -> bool: ...
+
+    def run(self, name: str, compute: Callable[[], tuple[Curves, float | None]]) -> Curves: ...
+
+
+class _Compute:
+    """No bookkeeping: every arm computed now."""
+
+    @staticmethod
+    def done(name: str) -> bool:
+        return False
+
+    @staticmethod
+    def run(name: str, compute) -> Curves:
+        return compute()[0]
+
+
+def seed_chunks(seeds: list[int], parts: int) -> list[list[int]]:
+    """``seeds`` in ``parts`` contiguous chunks of near-equal size (none empty)."""
+    parts = max(1, min(int(parts), len(seeds)))
+    bounds = np.linspace(0, len(seeds), parts + 1).round().astype(int)
+    return [list(seeds[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def train_chunk(job: dict) -> dict:
+    """One executor job: `train_seeds` on a chunk of an arm's seeds (plain data in and out).
+
+    ``job``: ``mdp`` and ``options`` with NumPy leaves (``options`` may be None), the
+    ``config`` (`LearnerConfig`) and the ``seeds``. Returns int32 ``steps`` and float32
+    ``returns`` [seed, episode] as NumPy arrays, and the job's ``seconds``.
+    """
+    started = time.perf_counter()
+    mdp = jax.tree.map(jnp.asarray, job["mdp"])
+    options = None if job["options"] is None else jax.tree.map(jnp.asarray, job["options"])
+    curves = train_seeds(job["seeds"], mdp, options, job["config"])
+    return {"steps": np.asarray(curves.steps, np.int32),
+            "returns": np.asarray(curves.returns, np.float32),
+            "seconds": time.perf_counter() - started}
+
+
+def learn_arms(arms: Mapping[str, Arm], mdp: TabularMDP,
+               seeds: Sequence[int] | Mapping[str, Sequence[int]],
+               executor: Executor | None = None, *, phases: Phases | None = None,
+               say: Callable[[str], None] | None = None) -> dict[str, Curves]:
+    """Every arm's curves on ``mdp``, by name (in the order of ``arms``).
+
+    ``seeds``: the learner seeds of every arm, or per arm name. Serially each arm runs one
+    `train_seeds` call when its turn comes (inside ``phases.run``); on a parallel executor
+    the seed chunks of the arms not ``phases.done`` run first, all at once (``say`` tells
+    how many jobs).
+    """
+    phases = _Compute() if phases is None else phases
+    executor = SerialExecutor() if executor is None else executor
+
+    def seeds_of(name: str) -> list[int]:
+        return list(seeds[name] if isinstance(seeds, Mapping) else seeds)
+
+    computed = {}
+    pending = [name for name in arms if not phases.done(name)]
+    if pending and not isinstance(executor, SerialExecutor):
+        raise_if_interrupted()  # a batch runs before its phases' own checks
+        computed = _batch({name: arms[name] for name in pending}, mdp, seeds_of, executor,
+                          say)
+
+    def compute(name: str):
+        if name in computed:
+            return computed[name]
+        arm = arms[name]
+        curves = train_seeds(seeds_of(name), mdp, arm.options, arm.learner)
+        return Curves(np.asarray(curves.steps), np.asarray(curves.returns)), None
+
+    return {name: phases.run(name, lambda name=name: compute(name)) for name in arms}
+
+
+def _batch(arms: Mapping[str, Arm], mdp: TabularMDP, seeds_of, executor: Executor,
+           say) -> dict[str, tuple[Curves, float]]:
+    """Every arm's seeds in chunks on the executor: name -> (curves, seconds of its jobs)."""
+    plain_mdp = jax.tree.map(np.asarray, mdp)  # plain data for other processes
+    # Enough chunks to give every worker a job; fewer, larger chunks otherwise (the
+    # chunking changes no result, only how the work is shared).
+    workers = executor.workers or sum(len(seeds_of(name)) for name in arms)  # no limit: all
+    parts = -(-workers // len(arms))
+    jobs, owners = [], []
+    for name, arm in arms.items():
+        options = None if arm.options is None else jax.tree.map(np.asarray, arm.options)
+        for chunk in seed_chunks(seeds_of(name), parts):
+            jobs.append({"mdp": plain_mdp, "options": options, "config": arm.learner,
+                         "seeds": chunk})
+            owners.append(name)
+    if say is not None:
+        say(f"{', '.join(arms)}: {len(jobs)} jobs of seeds on {executor.describe()}")
+    results = executor.map(train_chunk, jobs)
+    computed = {}
+    for name in arms:
+        parts_of = [r for r, owner in zip(results, owners, strict=True) if owner == name]
+        curves = Curves(np.concatenate([r["steps"] for r in parts_of]),
+                        np.concatenate([r["returns"] for r in parts_of]))
+        computed[name] = (curves, sum(r["seconds"] for r in parts_of))
+    return computed
+
+
+def jumpstart_summary(curves: Curves, first_episodes: int, num_options: int | None = None
+                      ) -> dict:
+    """An arm's mean steps over its first ``first_episodes`` episodes (the jumpstart) and
+    its last 10, with its curves [seed][episode]."""
+    steps = np.asarray(curves.steps)
+    summary = {} if num_options is None else {"num_options": num_options}
+    return {**summary,
+            "first_episodes": int(first_episodes),
+            "mean_steps_first_episodes": float(steps[:, :first_episodes].mean()),
+            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
+            "steps_per_episode": steps.tolist(),
+            "returns_per_episode": np.asarray(curves.returns).round(4).tolist()}
+
+
+def teach(mdp: TabularMDP, learner: LearnerConfig, seed: int) -> LearningCurves:
+    """The teacher: Q-learning (no options) on ``mdp`` with one seed."""
+    return train_seeds([seed], mdp, None, learner)
+
+
+class Rollouts(NamedTuple):
+    """A teacher's greedy rollouts and which reached the goal (bool[N])."""
+
+    trajectories: Trajectories
+    reached: np.ndarray
+
+    def successful(self, count: int) -> Trajectories:
+        """The first ``count`` rollouts that reach the goal, trimmed to their longest."""
+        return self.trajectories.select(np.flatnonzero(self.reached)[:count])
+
+
+def demonstrate(teacher: LearningCurves, mdp: TabularMDP, n: int, key: jax.Array, *,
+                tie_decimals: int | None = None) -> Rollouts:
+    """``n`` rollouts of the teacher's greedy policy on ``mdp`` from ``key``.
+
+    Q-values equal to ``tie_decimals`` decimals are ties, broken at random (``None``:
+    exact ties only). A rollout reached the goal if it took a step and ended terminal.
+    """
+    q_values = np.asarray(teacher.q_values[0])
+    if tie_decimals is not None:
+        q_values = np.round(q_values, int(tie_decimals))
+    trajectories = rollout(key, mdp, q_values, n)
+    lengths = np.asarray(trajectories.lengths)
+    final = np.asarray(trajectories.states)[np.arange(lengths.size), lengths]
+    return Rollouts(trajectories, np.asarray(mdp.terminal)[final] & (lengths > 0))

@@ -23,6 +23,7 @@ from npbrs.envs import free_running_mdp, make_domain
 from npbrs.errors import InputError
 from npbrs.executors import make_executor
 from npbrs.experiments import compare, discover, hallway_options, protocol, reward_recovery
+from npbrs.rl import LearnerConfig
 
 HUGE = "100000000000000000000"  # 10**20: an OverflowError, or hours, before the bounds
 
@@ -158,7 +159,7 @@ def test_compare_setting_values_are_bounded(demos, tmp_path, capsys):
 
 @pytest.mark.parametrize("make", [
     lambda: hallway_options.Config(seeds=10**20),
-    lambda: hallway_options.Config(episodes=10**20),
+    lambda: hallway_options.Config(learner=LearnerConfig(episodes=10**20)),
     lambda: hallway_options.Config(max_steps=10**20),
     lambda: hallway_options.Config(seed=2**32),
     lambda: reward_recovery.Config(demonstrations=10**20),

@@ -10,6 +10,7 @@ import pytest
 from interrupt import InterruptAt
 from npbrs.cli import main
 from npbrs.experiments.hallway_options import Config, run
+from npbrs.rl import LearnerConfig
 
 
 def test_tasks_json_lists_the_dissertation_optimal_steps(capsys):
@@ -66,7 +67,7 @@ def test_hallway_options_writes_results_and_figures(tmp_path, capsys):
 
 def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
     # The dissertation's finding, at its 10 seeds (0-9, the default), on the first 10 episodes.
-    results = run(Config(seeds=10, episodes=10), tmp_path)
+    results = run(Config(seeds=10, learner=LearnerConfig(episodes=10)), tmp_path)
     for goal in ("G1", "G2"):
         options = results[goal]["options"]["mean_steps_first_episodes"]
         primitives = results[goal]["primitives"]["mean_steps_first_episodes"]

@@ -94,7 +94,8 @@ def test_discover_config_defaults_are_the_documented_ones():
     config = Config()
     assert (config.seeds, config.first_episodes) == (10, 10)
     assert (config.options.nu, config.options.rbf_gamma) == (0.1, 0.5)
-    assert (config.discount, config.learning_rate, config.epsilon) == (0.9, 0.125, 0.1)
+    assert (config.learner.discount, config.learner.learning_rate,
+            config.learner.epsilon) == (0.9, 0.125, 0.1)
 
 
 @pytest.mark.slow

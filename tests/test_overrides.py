@@ -107,3 +107,17 @@ def test_cli_set_reaches_a_nested_key(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["discover", "--out", str(out), "--set", "options.nu=2"]) == 2
     assert "--set: options.nu must lie in (0, 1], got 2.0" in capsys.readouterr().err
+
+
+def test_flags_take_their_bounds_and_defaults_from_the_config(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["hallway-options", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "episodes per run (default 200; 1-100000)" in text  # LearnerConfig's
+    assert "learner.episodes=200" in text
+    args = build_parser().parse_args(["taxi", "--out", "o", "--episodes", "7", "--set",
+                                      "learner.discount=0.5"])
+    from npbrs.commands.taxi import FLAGS, Config, config_from_flags
+
+    config = apply_set(config_from_flags(Config(), args, FLAGS), args.set)
+    assert (config.learner.episodes, config.learner.discount) == (7, 0.5)

@@ -145,7 +145,7 @@ def apply_overrides(config, values: Mapping[str, object], where: str = "--set"):
         try:
             direct[outer] = apply_overrides(getattr(config, outer), changes, "")
         except InputError as err:  # name the key in full: options.nu, not nu
-            raise InputError(f"{where}: {outer}.{str(err).removeprefix(': ')}") from None
+            raise InputError(f"{where}: " * bool(where) + f"{outer}.{err}") from None
     try:
         return dataclasses.replace(config, **direct)
     except InputError as err:

@@ -37,7 +37,7 @@ from npbrs.rl.trajectories import Trajectories
 from npbrs.signals import raise_if_interrupted
 
 __all__ = ["Arm", "Curves", "Phases", "learn_arms", "seed_chunks", "train_chunk",
-           "jumpstart_summary", "teach", "demonstrate", "Rollouts"]
+           "jumpstart_summary", "teach", "demonstrate", "Rollouts", "Stages"]
 
 
 class Arm(NamedTuple):
@@ -208,3 +208,17 @@ def demonstrate(teacher: LearningCurves, mdp: TabularMDP, n: int, key: jax.Array
     lengths = np.asarray(trajectories.lengths)
     final = np.asarray(trajectories.states)[np.arange(lengths.size), lengths]
     return Rollouts(trajectories, np.asarray(mdp.terminal)[final] & (lengths > 0))
+
+
+class Stages:
+    """Wall seconds per stage of a run: ``lap(name)`` ends the stage begun at the last lap
+    (or at construction); ``seconds`` maps the stages, in order, to their seconds."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._since = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = round(now - self._since, 3)
+        self._since = now

@@ -24,7 +24,7 @@ from npbrs.loading import parse_json
 
 __all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
            "with_bounds", "add_bounded", "add_env_arguments", "env_from_args",
-           "add_set_argument", "apply_set"]
+           "add_set_argument", "apply_set", "add_config_flags", "config_from_flags"]
 
 
 def _shown(text: str) -> str:
@@ -186,3 +186,67 @@ def apply_set(config, assignments):
         return config
     return apply_overrides(config, parse_assignments(assignments, config_keys(type(config)),
                                                      "--set"))
+
+
+def _declared(config, key: str):
+    """(value, field) of a dotted ``key`` of the dataclass instance ``config``."""
+    import dataclasses
+
+    outer, dot, inner = key.partition(".")
+    if dot:
+        return _declared(getattr(config, outer), inner)
+    return getattr(config, key), next(f for f in dataclasses.fields(config) if f.name == key)
+
+
+def _flag_type(value, field) -> Bounded | None:
+    """The argparse type of a field that declares bounds (`npbrs.settings`), else None."""
+    meta = field.metadata
+    if meta.get("low") is None and meta.get("high") is None:
+        return None
+    if field.type in ("int", "int | None"):
+        return count(meta["low"], meta["high"])
+    high = math.inf if meta["high"] is None else meta["high"]
+    return number(meta["low"], high, low_open=meta["low_open"])
+
+
+def add_config_flags(parser, defaults, flags: dict[str, tuple], presets: dict | None = None
+                     ) -> None:
+    """Options that set config fields: ``flags`` maps ``--flag`` to (the field's dotted key
+    in ``defaults``, help text[, an argparse type]). A flag's bounds are those its field
+    declares (`npbrs.settings`), refused while parsing, and its default the field's in
+    ``defaults``, both shown in ``--help``. With ``presets`` (name -> config) a flag
+    defaults to None (the chosen preset's value, listed per preset in the help) and its
+    bounds are checked with the config. Read them back with `config_from_flags`."""
+    for flag, (key, text, *kind) in flags.items():
+        value, field = _declared(defaults, key)
+        bounded = _flag_type(value, field)
+        dest = flag.lstrip("-").replace("-", "_")
+        if presets is None:
+            kind = kind[0] if kind else bounded
+            text += " (default %(default)s)"
+        else:
+            kind = kind[0] if kind else {"int": int, "int | None": int, "float": float}.get(
+                field.type)
+            shown = {name: _declared(config, key)[0] for name, config in presets.items()}
+            value = None
+            limits = "" if bounded is None else (
+                f"{field.metadata['low']} to {field.metadata['high']:,}; ")
+            if len(set(map(repr, shown.values()))) == 1:
+                text += f" ({limits}default {next(iter(shown.values()))})"
+            else:
+                text += f" ({limits}default " + ", ".join(f"{v} in {name}"
+                                                         for name, v in shown.items()) + ")"
+        if isinstance(kind, Bounded):
+            add_bounded(parser, flag, kind, value, text, dest=dest)
+        else:
+            parser.add_argument(flag, dest=dest, type=kind, default=value, help=text)
+
+
+def config_from_flags(defaults, args, flags: dict[str, tuple]):
+    """``defaults`` with the field of every flag of ``flags`` (as `add_config_flags`) that
+    ``args`` gives (not None) set from it."""
+    from npbrs.overrides import apply_overrides
+
+    values = {key: getattr(args, flag.lstrip("-").replace("-", "_"))
+              for flag, (key, *_) in flags.items()}
+    return apply_overrides(defaults, {k: v for k, v in values.items() if v is not None}, "")

@@ -6,8 +6,8 @@ import shlex
 import sys
 from dataclasses import replace
 
-from npbrs.commands.arguments import add_set_argument, apply_set
-from npbrs.curriculum.config import BOUNDS, PRESETS, preset
+from npbrs.commands.arguments import add_config_flags, add_set_argument, apply_set
+from npbrs.curriculum.config import PRESETS, preset
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills.options_from_skills import INITIATION_SOURCES, TERMINATION_SOURCES
 
@@ -40,38 +40,42 @@ task-NN_curves.png, task-NN_npbrs_traces.png, transfer_ratio.png, time_to_thresh
 library.png.
 """
 
-#: (flag, config field, type, help) of the options that override a preset.
-OVERRIDES = [
-    ("--seeds", "seeds", int, "learner seeds per arm"),
-    ("--seed", "seed", int, "root seed"),
-    ("--password", "password", str, "code-game password, a permutation of ABC"),
-    ("--env", "env", str, "domain (code-game-world, four-rooms, grid-world)"),
-    ("--episodes", "episodes", int, "episodes of every learning arm on every task"),
-    ("--max-steps", "max_steps", int, "episode cap"),
-    ("--q-init", "q_init", float, "initial Q-value of every learning arm (-9.9: just "
-     "optimistic; 0: the dissertation's)"),
-    ("--learner", "learner", str, f"update rule of the option arms ({', '.join(LEARNERS)})"),
-    ("--max-option-steps", "max_option_steps", int,
-     "an option runs at most this many primitive steps"),
-    ("--teacher-episodes", "teacher_episodes", int,
-     "Q-learning episodes that learn a task before it is demonstrated"),
-    ("--demos", "demos", int, "demonstrations per task (paper: 1000)"),
-    ("--chains", "chains", int, "NPBRS chains"),
-    ("--warmup", "warmup", int, "NPBRS warmup sweeps per chain"),
-    ("--samples", "samples", int, "NPBRS kept sweeps per chain (with --until-rhat: at least "
-     "this many)"),
-    ("--until-rhat", "until_rhat", "rhat", "NPBRS runs blocks of sweeps until R-hat of the log "
-     "joint and of K+ is at most this (in (1, 2]) and both bulk ESS >= 100, or --max-sweeps"),
-    ("--max-sweeps", "max_sweeps", int, "cap on NPBRS sweeps per chain with --until-rhat"),
-    ("--max-skills", "max_skills", int, "NPBRS K_max"),
-    ("--split-merge", "split_merge", int, "NPBRS split-or-merge proposals per sweep (0: off)"),
-    ("--iterative-start", "iterative_start", str, "where tasks after the first start their "
-     "new demonstrations (new-skill: known skills + one new skill fitted to them; "
-     "known-skills: the known skills only)"),
-    ("--reward-features", "reward_features", str,
-     "the skills' reward features (states: one-hot over states; cells+flags: one-hot over "
-     "cells plus the state's flags)"),
-]
+#: --flag -> (the `CurriculumConfig` field it sets, help[, argparse type]); bounds and
+#: the presets' defaults come from the config (`add_config_flags`).
+FLAGS = {
+    "--seeds": ("seeds", "learner seeds per arm"),
+    "--seed": ("seed", "root seed"),
+    "--password": ("password", "code-game password, a permutation of ABC"),
+    "--env": ("env", "domain (code-game-world, four-rooms, grid-world)"),
+    "--episodes": ("episodes", "episodes of every learning arm on every task"),
+    "--max-steps": ("max_steps", "episode cap"),
+    "--q-init": ("q_init", "initial Q-value of every learning arm (-9.9: just optimistic; "
+                           "0: the dissertation's)", float),
+    "--learner": ("learner", f"update rule of the option arms ({', '.join(LEARNERS)})"),
+    "--max-option-steps": ("max_option_steps", "an option runs at most this many primitive "
+                                               "steps"),
+    "--teacher-episodes": ("teacher_episodes", "Q-learning episodes that learn a task before "
+                                               "it is demonstrated"),
+    "--demos": ("demos", "demonstrations per task"),
+    "--chains": ("chains", "NPBRS chains"),
+    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
+    "--samples": ("samples", "NPBRS kept sweeps per chain (with --until-rhat: at least this "
+                             "many)"),
+    "--until-rhat": ("until_rhat", "NPBRS runs blocks of sweeps until R-hat of the log joint "
+                                   "and of K+ is at most this (in (1, 2]) and both bulk ESS "
+                                   ">= 100, or --max-sweeps; none: exactly --warmup + "
+                                   "--samples", None),
+    "--max-sweeps": ("max_sweeps", "cap on NPBRS sweeps per chain with --until-rhat"),
+    "--max-skills": ("max_skills", "NPBRS K_max"),
+    "--split-merge": ("split_merge", "NPBRS split-or-merge proposals per sweep (0: off)"),
+    "--iterative-start": ("iterative_start", "where tasks after the first start their new "
+                                             "demonstrations (new-skill: known skills + one "
+                                             "new skill fitted to them; known-skills: the "
+                                             "known skills only)"),
+    "--reward-features": ("reward_features", "the skills' reward features (states: one-hot "
+                                             "over states; cells+flags: one-hot over cells "
+                                             "plus the state's flags)"),
+}
 
 
 #: `OptionsConfig` fields with a flag of their own (``--initiation-reach`` for the last).
@@ -118,11 +122,9 @@ def add_arguments(parser):
                         help="continue an interrupted run in --out (same options)")
     parser.add_argument("--task", action="append", dest="tasks", metavar="TASK",
                         help="a curriculum task, repeatable, in order (default: tasks 1-8)")
-    for flag, dest, kind, text in OVERRIDES:
-        # A count's bounds are checked with the config, before anything is run or written.
-        limits = f"{BOUNDS[dest][0]} to {BOUNDS[dest][1]:,}; " if dest in BOUNDS else ""
-        parser.add_argument(flag, dest=dest, type=_rhat if kind == "rhat" else kind, default=None,
-                            help=f"{text} ({limits}default: the preset's)")
+    flags = {**FLAGS, "--until-rhat": (*FLAGS["--until-rhat"][:2], _rhat)}
+    add_config_flags(parser, preset("quick"), flags,
+                     presets={name: preset(name) for name in PRESETS})
     parser.add_argument("--no-sensitivity", dest="sensitivity", action="store_false",
                         default=None, help="skip the q_init x learner table of the last task")
     parser.add_argument("--initiation", default=None, choices=list(INITIATION_SOURCES),
@@ -145,8 +147,8 @@ def add_arguments(parser):
 
 
 def _config(args):
-    overrides = {dest: getattr(args, dest) for _, dest, _, _ in OVERRIDES
-                 if getattr(args, dest) is not None}
+    overrides = {key: getattr(args, key) for key, *_ in FLAGS.values()
+                 if getattr(args, key) is not None}
     if overrides.get("until_rhat") == "none":
         overrides["until_rhat"] = None
     if args.tasks:
@@ -167,9 +169,9 @@ def resume_command(args) -> str:
     words = ["npbrs", "curriculum", "--out", str(args.out), "--preset", args.preset]
     for task in args.tasks or []:
         words += ["--task", task]
-    for flag, dest, _, _ in OVERRIDES:
-        if getattr(args, dest) is not None:
-            words += [flag, str(getattr(args, dest))]
+    for flag, (key, *_) in FLAGS.items():
+        if getattr(args, key) is not None:
+            words += [flag, str(getattr(args, key))]
     if args.sensitivity is False:
         words.append("--no-sensitivity")
     for name in OPTION_FLAGS:

@@ -2,29 +2,22 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 from npbrs.commands.arguments import (
     add_bounded,
+    add_config_flags,
     add_set_argument,
     apply_set,
+    config_from_flags,
     count,
     number,
     probability,
-    seed,
 )
 from npbrs.experiments.discover import Config
 from npbrs.experiments.discover import run as run_experiment
-from npbrs.limits import (
-    MAX_CHAINS,
-    MAX_DEMOS,
-    MAX_EPISODES,
-    MAX_OPTION_STEPS,
-    MAX_SEEDS,
-    MAX_SKILLS,
-    MAX_STEPS,
-    MAX_SWEEPS,
-)
+from npbrs.limits import MAX_DEMOS, MAX_STEPS
 from npbrs.skills import OptionsConfig
 
 HELP = ("experiment 4.4: NPBRS skills from two four-rooms tasks become options "
@@ -41,6 +34,23 @@ fig4_10_options_after_task_2.png, options_after_task_1.png and steps_per_episode
 """
 
 
+#: --flag -> (the config key it sets, help).
+FLAGS = {
+    "--seeds": ("seeds", "learner seeds of the comparison"),
+    "--seed": ("seed", "root seed"),
+    "--demos": ("demos", "demonstrations per task, 1000 in the paper"),
+    "--learn-episodes": ("learn_episodes", "Q-learning episodes that learn each task before "
+                                           "it is demonstrated"),
+    "--chains": ("chains", "NPBRS chains"),
+    "--samples": ("samples", "NPBRS sweeps kept per chain"),
+    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
+    "--max-skills": ("max_skills", "NPBRS K_max"),
+    "--episodes": ("learner.episodes", "episodes per comparison run"),
+    "--max-option-steps": ("learner.max_option_steps",
+                           "an option runs at most this many steps"),
+}
+
+
 def add_arguments(parser):
     import argparse
 
@@ -48,26 +58,8 @@ def add_arguments(parser):
     parser.epilog = EPILOG
     defaults, options = Config(), OptionsConfig()
     parser.add_argument("--out", required=True, help="output folder")
+    add_config_flags(parser, defaults, FLAGS)
     add = partial(add_bounded, parser)
-    add("--seeds", count(1, MAX_SEEDS), defaults.seeds,
-        "learner seeds of the comparison (default %(default)s)")
-    add("--seed", seed(), defaults.seed, "root seed (default %(default)s)")
-    add("--demos", count(1, MAX_DEMOS), defaults.demos,
-        "demonstrations per task (default %(default)s; paper: 1000)")
-    add("--learn-episodes", count(1, MAX_EPISODES), defaults.learn_episodes,
-        "Q-learning episodes that learn each task before it is demonstrated "
-        "(default %(default)s)")
-    add("--chains", count(1, MAX_CHAINS), defaults.chains, "NPBRS chains (default %(default)s)")
-    add("--samples", count(1, MAX_SWEEPS), defaults.samples,
-        "NPBRS sweeps kept per chain (default %(default)s)")
-    add("--warmup", count(0, MAX_SWEEPS), defaults.warmup,
-        "NPBRS warmup sweeps per chain (default %(default)s)")
-    add("--max-skills", count(1, MAX_SKILLS), defaults.max_skills,
-        "NPBRS K_max (default %(default)s)")
-    add("--episodes", count(1, MAX_EPISODES), defaults.episodes,
-        "episodes per comparison run (default %(default)s)")
-    add("--max-option-steps", count(1, MAX_OPTION_STEPS), defaults.max_option_steps,
-        "an option runs at most this many steps (default %(default)s)")
     add("--nu", probability(low_open=True), options.nu,
         "one-class SVM nu (default %(default)s, Cockcroft et al. 2020)")
     add("--rbf-gamma", number(0.0, low_open=True), options.rbf_gamma,
@@ -88,11 +80,8 @@ def run(args) -> int:
                             min_segments=args.min_segments,
                             min_segment_length=args.min_segment_length,
                             initiation_reach=args.initiation_reach)
-    config = apply_set(Config(seeds=args.seeds, seed=args.seed, demos=args.demos,
-                    learn_episodes=args.learn_episodes, chains=args.chains,
-                    samples=args.samples, warmup=args.warmup, max_skills=args.max_skills,
-                    episodes=args.episodes, max_option_steps=args.max_option_steps,
-                    options=options), args.set)
+    config = apply_set(replace(config_from_flags(Config(), args, FLAGS), options=options),
+                       args.set)
     results = run_experiment(config, args.out, progress=True)
     for name, task in results["tasks"].items():
         arms = ", ".join(f"{arm} {task[arm]['mean_steps_first_episodes']:.1f}"

@@ -2,33 +2,35 @@
 
 from __future__ import annotations
 
-from npbrs.commands.arguments import add_set_argument, apply_set, count, seed, with_bounds
+from npbrs.commands.arguments import (
+    add_config_flags,
+    add_set_argument,
+    apply_set,
+    config_from_flags,
+)
 from npbrs.experiments.hallway_options import GOALS, Config
 from npbrs.experiments.hallway_options import run as run_experiment
-from npbrs.limits import MAX_EPISODES, MAX_SEEDS, MAX_STEPS
 
 HELP = "experiment 4.3: SMDP Q-learning with hallway options vs primitives (four-rooms)"
+
+#: --flag -> (the config key it sets, help).
+FLAGS = {
+    "--seeds": ("seeds", "number of seeds"),
+    "--seed": ("seed", "first seed"),
+    "--episodes": ("learner.episodes", "episodes per run"),
+    "--max-steps": ("max_steps", "episode cap"),
+}
 
 
 def add_arguments(parser):
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder for figures and results.json")
-    seeds, first, episodes, cap = (count(1, MAX_SEEDS), seed(), count(1, MAX_EPISODES),
-                                   count(1, MAX_STEPS))
-    parser.add_argument("--seeds", type=seeds, default=defaults.seeds,
-                        help=with_bounds("number of seeds", seeds))
-    parser.add_argument("--seed", type=first, default=defaults.seed,
-                        help=with_bounds("first seed", first))
-    parser.add_argument("--episodes", type=episodes, default=defaults.episodes,
-                        help=with_bounds("episodes per run", episodes))
-    parser.add_argument("--max-steps", type=cap, default=defaults.max_steps,
-                        help=with_bounds("episode cap", cap))
+    add_config_flags(parser, defaults, FLAGS)
     add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
-    config = apply_set(Config(seeds=args.seeds, seed=args.seed, episodes=args.episodes,
-                              max_steps=args.max_steps), args.set)
+    config = apply_set(config_from_flags(Config(), args, FLAGS), args.set)
     results = run_experiment(config, args.out, progress=True)
     for goal in GOALS:
         r = results[goal]

@@ -2,23 +2,31 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from npbrs.commands.arguments import (
     CommaSeparated,
+    add_config_flags,
     add_set_argument,
     apply_set,
-    count,
+    config_from_flags,
     number,
-    seed,
     with_bounds,
 )
 from npbrs.experiments.protocol import MAX_Q_INITS, MAX_TASKS, Q_INIT_MAX, Config
 from npbrs.experiments.protocol import run as run_experiment
-from npbrs.limits import MAX_EPISODES, MAX_SEEDS
 
 HELP = ("q_init x learner on the curriculum's target task: Q-learning, ideal options, and "
         "optionally a saved library")
+
+
+#: --flag -> (the config key it sets, help).
+FLAGS = {
+    "--seeds": ("seeds", "learner seeds"),
+    "--seed": ("seed", "first seed"),
+    "--episodes": ("episodes", "episodes per run"),
+}
 
 
 def add_arguments(parser):
@@ -31,18 +39,12 @@ def add_arguments(parser):
                         help=f"a curriculum task, repeatable up to {MAX_TASKS} times, in "
                              "order; the last is the target (default: tasks 1-8)")
     grid = CommaSeparated(number(-Q_INIT_MAX, Q_INIT_MAX), MAX_Q_INITS)
-    seeds, first, episodes = count(1, MAX_SEEDS), seed(), count(2, MAX_EPISODES)
     parser.add_argument("--q-init", type=grid, default=defaults.q_inits, dest="q_inits",
                         metavar="Q,Q,...",
                         help=with_bounds("the q_init grid (default: "
                                          f"{','.join(f'{q:g}' for q in defaults.q_inits)})",
                                          grid))
-    parser.add_argument("--seeds", type=seeds, default=defaults.seeds,
-                        help=with_bounds("learner seeds (default %(default)s)", seeds))
-    parser.add_argument("--seed", type=first, default=defaults.seed,
-                        help=with_bounds("first seed (default %(default)s)", first))
-    parser.add_argument("--episodes", type=episodes, default=defaults.episodes,
-                        help=with_bounds("episodes per run (default %(default)s)", episodes))
+    add_config_flags(parser, defaults, FLAGS)
     parser.add_argument("--password", default=defaults.password,
                         help="code-game password (default %(default)s)")
     parser.add_argument("--all-tasks", action="store_true",
@@ -51,10 +53,10 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    config = apply_set(Config(q_inits=args.q_inits, seeds=args.seeds, seed=args.seed,
-                    episodes=args.episodes, password=args.password, library=args.library,
-                    all_tasks=args.all_tasks,
-                    **({"tasks": tuple(args.tasks)} if args.tasks else {})), args.set)
+    config = replace(config_from_flags(Config(), args, FLAGS), q_inits=args.q_inits,
+                     password=args.password, library=args.library, all_tasks=args.all_tasks,
+                     **({"tasks": tuple(args.tasks)} if args.tasks else {}))
+    config = apply_set(config, args.set)
     results = run_experiment(config, args.out, progress=True)
     print(Path(args.out, "protocol.md").read_text(), end="")
     print(f"wrote {args.out}/protocol.json and protocol.md ({results['wall_seconds']:.1f} s)")

@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-from functools import partial
+from dataclasses import replace
 
-from npbrs.commands.arguments import add_bounded, add_set_argument, apply_set, count, number, seed
+from npbrs.commands.arguments import (
+    add_config_flags,
+    add_set_argument,
+    apply_set,
+    config_from_flags,
+)
 from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.taxi import Config
 from npbrs.experiments.taxi import run as run_experiment
-from npbrs.limits import (
-    MAX_CHAINS,
-    MAX_DEMOS,
-    MAX_EPISODES,
-    MAX_OPTION_STEPS,
-    MAX_SEEDS,
-    MAX_SKILLS,
-    MAX_SWEEPS,
-)
 
 HELP = ("Taxi-v4: NPBRS on optimal demonstrations, switches at the pickup, skill purity, "
         "and SMDP Q-learning with the skills' options vs Q-learning")
@@ -30,6 +26,24 @@ skills.png, switches.png and learning.png.
 """
 
 
+#: --flag -> (the config key it sets, help).
+FLAGS = {
+    "--demos": ("demos", "optimal demonstrations from random starts"),
+    "--seed": ("seed", "root seed"),
+    "--chains": ("chains", "NPBRS chains"),
+    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
+    "--samples": ("samples", "NPBRS sweeps kept per chain"),
+    "--until-rhat": ("until_rhat", "go on in blocks until R-hat of the log joint and K+ is "
+                                   "at most this"),
+    "--max-sweeps": ("max_sweeps", "cap on sweeps per chain with --until-rhat"),
+    "--max-skills": ("max_skills", "NPBRS K_max"),
+    "--seeds": ("seeds", "learner seeds of the comparison"),
+    "--episodes": ("learner.episodes", "episodes per learning run"),
+    "--max-option-steps": ("learner.max_option_steps",
+                           "an option runs at most this many steps"),
+}
+
+
 def add_arguments(parser):
     import argparse
 
@@ -38,40 +52,16 @@ def add_arguments(parser):
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder")
 
-    add = partial(add_bounded, parser)
-    add("--demos", count(1, MAX_DEMOS), defaults.demos,
-        "optimal demonstrations from random starts (default %(default)s)")
-    add("--seed", seed(), defaults.seed, "root seed (default %(default)s)")
     parser.add_argument("--features", choices=FEATURE_MAPS, default=defaults.features,
                         help="the skills' reward features (default %(default)s: the taxi's "
                              "position only; see the README's Taxi section)")
-    add("--chains", count(1, MAX_CHAINS), defaults.chains, "NPBRS chains (default %(default)s)")
-    add("--warmup", count(0, MAX_SWEEPS), defaults.warmup,
-        "NPBRS warmup sweeps per chain (default %(default)s)")
-    add("--samples", count(1, MAX_SWEEPS), defaults.samples,
-        "NPBRS sweeps kept per chain (default %(default)s)")
-    add("--until-rhat", number(1.0, 2.0, low_open=True), defaults.until_rhat,
-        "go on in blocks until R-hat of the log joint and K+ is at most R (default "
-        "%(default)s)", metavar="R")
-    add("--max-sweeps", count(1, MAX_SWEEPS), defaults.max_sweeps,
-        "cap on sweeps per chain with --until-rhat (default %(default)s)")
-    add("--max-skills", count(1, MAX_SKILLS), defaults.max_skills,
-        "NPBRS K_max (default %(default)s)")
-    add("--seeds", count(1, MAX_SEEDS), defaults.seeds,
-        "learner seeds of the comparison (default %(default)s)")
-    add("--episodes", count(1, MAX_EPISODES), defaults.episodes,
-        "episodes per learning run (default %(default)s)")
-    add("--max-option-steps", count(1, MAX_OPTION_STEPS), defaults.max_option_steps,
-        "an option runs at most this many steps (default %(default)s)")
+    add_config_flags(parser, defaults, FLAGS)
     add_set_argument(parser, defaults)
 
 
 def run(args) -> int:
-    config = apply_set(Config(demos=args.demos, seed=args.seed, features=args.features,
-                    chains=args.chains, warmup=args.warmup, samples=args.samples,
-                    until_rhat=args.until_rhat, max_sweeps=args.max_sweeps,
-                    max_skills=args.max_skills, seeds=args.seeds, episodes=args.episodes,
-                    max_option_steps=args.max_option_steps), args.set)
+    config = apply_set(replace(config_from_flags(Config(), args, FLAGS),
+                               features=args.features), args.set)
     results = run_experiment(config, args.out, progress=True)
     seg, tasks = results["segmentation"], results["subtasks"]
     switch = tasks["switch_at_pickup"]

@@ -32,7 +32,7 @@ R-hat and ESS).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import jax
@@ -59,16 +59,16 @@ from npbrs.limits import (
     MAX_CHAINS,
     MAX_DEMOS,
     MAX_EPISODES,
-    MAX_OPTION_STEPS,
     MAX_SEEDS,
     MAX_SKILLS,
     MAX_STEPS,
     MAX_SWEEPS,
+    SEED_MAX,
     check_seeds,
 )
 from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
-from npbrs.runner import Arm, demonstrate, jumpstart_summary, learn_arms, teach
+from npbrs.runner import Arm, Stages, demonstrate, jumpstart_summary, learn_arms, teach
 from npbrs.settings import Validated, setting
 from npbrs.skills import (
     OptionBuild,
@@ -102,16 +102,16 @@ class Config(Validated):
             demonstrations (``None``: exact ties only).
         chains, samples, warmup: the NPBRS runs (chains; kept and warmup sweeps per chain).
         max_skills: NPBRS's K_max.
-        episodes: episodes of each comparison run; first_episodes: the episodes averaged.
+        first_episodes: the episodes averaged (the jumpstart).
         max_steps: episode cap.
-        discount, learning_rate, epsilon, q_init: the tabular learners (experiment 4.3's).
-        max_option_steps: an option runs at most this many primitive steps.
+        learner: the tabular learners of the comparison (experiment 4.3's, 50 episodes
+            each); the teacher's are the same but for ``learn_episodes``.
         options: how skills become options (`npbrs.skills.OptionsConfig`).
         figure_trajectories: trajectories per task drawn in the segmentation figure.
     """
 
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
-    seed: int = 0
+    seed: int = setting(0, low=0, high=SEED_MAX)
     demos: int = setting(20, low=1, high=MAX_DEMOS)
     learn_episodes: int = setting(1000, low=1, high=MAX_EPISODES)
     demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
@@ -119,33 +119,17 @@ class Config(Validated):
     samples: int = setting(40, low=1, high=MAX_SWEEPS)
     warmup: int = setting(40, low=0, high=MAX_SWEEPS)
     max_skills: int = setting(10, low=1, high=MAX_SKILLS)
-    episodes: int = setting(50, low=1, high=MAX_EPISODES)
     first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
     max_steps: int = setting(1000, low=1, high=MAX_STEPS)
-    discount: float = 0.9
-    learning_rate: float = 0.125
-    epsilon: float = 0.1
-    q_init: float = 0.0
-    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
+    learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(episodes=50))
     options: OptionsConfig = field(default_factory=OptionsConfig)
     figure_trajectories: int = setting(2, low=0, high=MAX_DEMOS)
 
     def check(self) -> None:
         check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1
-        if self.first_episodes > self.episodes:
-            raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed episodes "
-                             f"({self.episodes})")
-        self.learner()  # validates discount, learning rate, epsilon
-
-    def learner(self, episodes: int | None = None) -> LearnerConfig:
-        return LearnerConfig(
-            discount=self.discount,
-            learning_rate=self.learning_rate,
-            epsilon=self.epsilon,
-            episodes=self.episodes if episodes is None else episodes,
-            q_init=self.q_init,
-            max_option_steps=self.max_option_steps,
-        )
+        if self.first_episodes > self.learner.episodes:
+            raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed "
+                             f"learner.episodes ({self.learner.episodes})")
 
 
 def task_mdp(domain: Domain, name: str, max_steps: int) -> TabularMDP:
@@ -203,7 +187,7 @@ def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: i
 def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple:
     """Learn a task with Q-learning and roll out its greedy policy ``config.demos`` times."""
     mdp = task_mdp(domain, name, config.max_steps)
-    teacher = teach(mdp, config.learner(config.learn_episodes), config.seed)
+    teacher = teach(mdp, replace(config.learner, episodes=config.learn_episodes), config.seed)
     key = jax.random.fold_in(jax.random.key(config.seed), index)
     rollouts = demonstrate(teacher, mdp, config.demos, key,
                            tie_decimals=config.demo_tie_decimals)
@@ -242,12 +226,12 @@ def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description,
     return build_options(result, trajectories, skills_mdp, jnp.asarray(domain.features),
                          inputs, config.options, trajectory_tasks=tasks, domain=description,
                          inputs_description=describe_inputs(domain),
-                         max_option_steps=config.max_option_steps)
+                         max_option_steps=config.learner.max_option_steps)
 
 
 def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> dict:
     """Each library's (``None``: primitives') jumpstart on ``mdp`` (`npbrs.runner`)."""
-    learner = config.learner()
+    learner = config.learner
     curves = learn_arms({arm: Arm(None if library is None else library.options, learner)
                          for arm, library in arms.items()}, mdp, seeds)
     return {arm: jumpstart_summary(curves[arm], config.first_episodes,
@@ -270,20 +254,14 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     npbrs_config = NPBRSConfig(max_skills=config.max_skills)
     names = list(TASKS)
 
-    stages: dict[str, float] = {}
-    clock = [time.perf_counter()]
-
-    def lap(stage: str) -> None:
-        now = time.perf_counter()
-        stages[stage] = round(now - clock[0], 3)
-        clock[0] = now
+    stages = Stages()
 
     mdps, demos, teacher = {}, {}, {}
     for index, name in enumerate(names):
         say(progress, f"{name}: Q-learning ({config.learn_episodes} episodes) and "
                        f"{config.demos} demonstrations")
         mdps[name], demos[name], teacher[name] = _demonstrate(domain, name, index, config)
-    lap("learn_and_demonstrate")
+    stages.lap("learn_and_demonstrate")
 
     say(progress, "task 1: NPBRS")
     first = segment(demos["task 1"], skills_mdp, jnp.asarray(domain.features), npbrs_config,
@@ -293,7 +271,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     tasks_first = ["task 1"] * config.demos
     build_first = _build(first, demos["task 1"], tasks_first, skills_mdp, domain, inputs,
                          description, config)
-    lap("npbrs_task_1_and_options")
+    stages.lap("npbrs_task_1_and_options")
     say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
     second = segment(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
                      previous=first, previous_trajectories=demos["task 1"],
@@ -304,7 +282,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     tasks_both = tasks_first + ["task 2"] * config.demos
     build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description,
                           config)
-    lap("npbrs_task_2_and_options")
+    stages.lap("npbrs_task_2_and_options")
 
     say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
     seeds = [config.seed + i for i in range(config.seeds)]
@@ -315,16 +293,16 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
         if name == "task 2":
             arms["options_after_task_1"] = build_first.library
         evaluation[name] = _compare(mdps[name], arms, config, seeds)
-    lap("comparison")
+    stages.lap("comparison")
 
     say(progress, "writing figures and files")
     library.save(out / "library")
     build_first.library.save(out / "library_after_task_1")
     _save_segmentation(out / "segmentation", second, both, description)
-    options = describe_options(library, domain, config.max_option_steps)
-    options_first = describe_options(build_first.library, domain, config.max_option_steps)
+    options = describe_options(library, domain, config.learner.max_option_steps)
+    options_first = describe_options(build_first.library, domain, config.learner.max_option_steps)
     _figures(out, domain, second, both, config, build_first, build_second, evaluation)
-    lap("files_and_figures")
+    stages.lap("files_and_figures")
 
     results: dict = {
         "tasks": {},
@@ -355,7 +333,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
             for arm in evaluation[name]} for name in names},
     }
     results = {**run_metadata(config, config.seed, time.perf_counter() - started),
-               "stage_seconds": stages, "seeds": seeds, **results}
+               "stage_seconds": stages.seconds, "seeds": seeds, **results}
     atomic_write_json(out / "results.json", results)
     return results
 
@@ -382,9 +360,9 @@ def _figures(out: Path, domain: Domain, segmentation, trajectories, config: Conf
                                     out / "fig4_9_segmented_trajectories.png", titles,
                                     columns=max(shown, 1))
     plot_library(build_second.library, domain, out / "fig4_10_options_after_task_2.png",
-                 config.max_option_steps, title="options after task 2")
+                 config.learner.max_option_steps, title="options after task 2")
     plot_library(build_first.library, domain, out / "options_after_task_1.png",
-                 config.max_option_steps, title="options after task 1")
+                 config.learner.max_option_steps, title="options after task 1")
     fig, axes = plt.subplots(1, len(evaluation), figsize=(5.5 * len(evaluation), 4))
     for ax, (name, arms) in zip(np.atleast_1d(axes), evaluation.items(), strict=True):
         plot_curves(ax, {arm: np.asarray(v["steps_per_episode"], float)

@@ -10,7 +10,7 @@ dissertation's finding: options give a jumpstart, i.e. fewer steps in the first 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +20,9 @@ from npbrs.folders import output_folder
 from npbrs.io import atomic_savefig, atomic_write_json, run_metadata
 from npbrs.limits import (
     MAX_EPISODES,
-    MAX_OPTION_STEPS,
     MAX_SEEDS,
     MAX_STEPS,
+    SEED_MAX,
     check_int,
     check_seeds,
 )
@@ -40,33 +40,19 @@ ARMS = ("primitives", "options")
 
 @dataclass(frozen=True)
 class Config(Validated):
-    """Settings of experiment 4.3 (Appendix B): the dissertation's values are the defaults."""
+    """Settings of experiment 4.3 (Appendix B): the dissertation's values are the defaults
+    (the learners': `LearnerConfig`'s, gamma 0.9, alpha 0.125, epsilon 0.1, 200 episodes)."""
 
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
-    seed: int = 0
-    episodes: int = setting(200, low=1, high=MAX_EPISODES)
+    seed: int = setting(0, low=0, high=SEED_MAX)
     max_steps: int = setting(1000, low=1, high=MAX_STEPS)
-    discount: float = 0.9
-    learning_rate: float = 0.125
-    epsilon: float = 0.1
-    q_init: float = 0.0
-    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
     first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
 
     def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        check_int("first_episodes (at most episodes)", self.first_episodes, 1, self.episodes)
-        self.learner()  # validates discount, learning rate, epsilon
-
-    def learner(self) -> LearnerConfig:
-        return LearnerConfig(
-            discount=self.discount,
-            learning_rate=self.learning_rate,
-            epsilon=self.epsilon,
-            episodes=self.episodes,
-            q_init=self.q_init,
-            max_option_steps=self.max_option_steps,
-        )
+        check_int("first_episodes (at most learner.episodes)", self.first_episodes, 1,
+                  self.learner.episodes)
 
 
 def goal_task(name: str, max_steps: int) -> Task:
@@ -85,7 +71,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     domain = make_four_rooms()
     options = hallway_options(domain)
     seeds = [config.seed + i for i in range(config.seeds)]
-    learner = config.learner()
+    learner = config.learner
     bar = _progress(len(GOALS), progress)
     results: dict = {}
     for goal in GOALS:

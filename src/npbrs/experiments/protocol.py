@@ -33,7 +33,7 @@ from npbrs.envs import free_running_mdp, make_mdp
 from npbrs.errors import InputError
 from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, atomic_write_text, run_metadata, say
-from npbrs.limits import MAX_EPISODES, MAX_SEEDS, check_seeds
+from npbrs.limits import MAX_EPISODES, MAX_SEEDS, SEED_MAX, check_seeds
 from npbrs.rl import Options, optimal_steps, value_iteration
 from npbrs.runner import Arm, learn_arms
 from npbrs.settings import Validated, setting
@@ -65,7 +65,7 @@ class Config(Validated):
     tasks: tuple[str, ...] = DEFAULT_TASKS
     q_inits: tuple[float, ...] = (0.0, -5.0, -9.0, -9.9, -10.0)
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
-    seed: int = 0
+    seed: int = setting(0, low=0, high=SEED_MAX)
     episodes: int = setting(1500, low=2, high=MAX_EPISODES)
     password: str = "ABC"
     library: str | None = None

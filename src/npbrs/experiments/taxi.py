@@ -61,16 +61,15 @@ from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
 from npbrs.limits import (
     MAX_CHAINS,
     MAX_DEMOS,
-    MAX_EPISODES,
-    MAX_OPTION_STEPS,
     MAX_SEEDS,
     MAX_SKILLS,
     MAX_SWEEPS,
+    SEED_MAX,
     check_seeds,
 )
 from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import trajectories_from_lists
-from npbrs.runner import Arm, learn_arms
+from npbrs.runner import Arm, Stages, learn_arms
 from npbrs.settings import Validated, setting
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
@@ -97,14 +96,15 @@ class Config(Validated):
             goes on in blocks until R-hat of the log joint and of K+ is at most it (and
             their bulk ESS at least 100), or ``max_sweeps`` per chain.
         max_skills: K_max.
-        seeds, episodes: the learners' seeds and episodes.
-        discount, learning_rate, epsilon, q_init, max_option_steps: the tabular learners.
+        seeds: the learners' seeds.
+        learner: the tabular learners (gamma 0.99, alpha 0.1, 1000 episodes, options of at
+            most 50 steps).
         options: how skills become options.
         discount_expert: the discount of the demonstrator's value iteration.
     """
 
     demos: int = setting(300, low=1, high=MAX_DEMOS)
-    seed: int = 0
+    seed: int = setting(0, low=0, high=SEED_MAX)
     features: str = setting("cells", choices=FEATURE_MAPS)
     chains: int = setting(4, low=1, high=MAX_CHAINS)
     warmup: int = setting(200, low=0, high=MAX_SWEEPS)
@@ -113,23 +113,13 @@ class Config(Validated):
     max_sweeps: int | None = setting(8000, low=1, high=MAX_SWEEPS)
     max_skills: int = setting(10, low=1, high=MAX_SKILLS)
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
-    episodes: int = setting(1000, low=1, high=MAX_EPISODES)
-    discount: float = 0.99
-    learning_rate: float = 0.1
-    epsilon: float = 0.1
-    q_init: float = 0.0
-    max_option_steps: int = setting(50, low=1, high=MAX_OPTION_STEPS)
+    learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(
+        discount=0.99, learning_rate=0.1, episodes=1000, max_option_steps=50))
     options: OptionsConfig = field(default_factory=OptionsConfig)
     discount_expert: float = setting(0.99, low=0.0, high=1.0, low_open=True, high_open=True)
 
     def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        self.learner()  # validates the learner's settings
-
-    def learner(self) -> LearnerConfig:
-        return LearnerConfig(discount=self.discount, learning_rate=self.learning_rate,
-                             epsilon=self.epsilon, episodes=self.episodes, q_init=self.q_init,
-                             max_option_steps=self.max_option_steps)
 
 
 # ---------------------------------------------------------------- Taxi's sub-tasks
@@ -260,13 +250,7 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     model = gymnasium_model(ENV)
     domain, mdp = model.domain, model.mdp
     description = {"env": domain.name, "params": dict(domain.params)}
-    stages: dict[str, float] = {}
-    clock = [time.perf_counter()]
-
-    def lap(stage: str) -> None:
-        now = time.perf_counter()
-        stages[stage] = round(now - clock[0], 3)
-        clock[0] = now
+    stages = Stages()
 
     say(progress, f"{config.demos} optimal Taxi demonstrations")
     rollouts = roll_out(model, 0.0, config.demos, config.seed, config.discount_expert)
@@ -274,7 +258,7 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     save_demonstrations(out / "demonstrations.json",
                         Demonstrations(domain.name, dict(domain.params), trajectories),
                         observations=True)
-    lap("demonstrate")
+    stages.lap("demonstrate")
 
     say(progress, f"NPBRS: {config.chains} chains, features {config.features!r}")
     features = reward_features(domain, config.features)
@@ -285,7 +269,7 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
                      progress_bar=progress, domain=description, until_rhat=config.until_rhat,
                      max_sweeps=config.max_sweeps if config.until_rhat is not None else None)
     result.save(out / "segmentation")
-    lap("segment")
+    stages.lap("segment")
 
     states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
     scores = score_segmentation(result, domain.state_table, states, lengths)
@@ -294,10 +278,10 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     build = build_options(result, trajectories, skills_mdp, jnp.asarray(features),
                           svm_inputs(domain), config.options, domain=description,
                           inputs_description=describe_inputs(domain),
-                          max_option_steps=config.max_option_steps)
+                          max_option_steps=config.learner.max_option_steps)
     build.library.save(out / "library")
     seeds = [config.seed + j for j in range(config.seeds)]
-    learner = config.learner()
+    learner = config.learner
     curves = learn_arms({"options": Arm(build.library.options, learner),
                          "primitives": Arm(None, learner)}, mdp, seeds)
     with_options, primitives = curves["options"], curves["primitives"]
@@ -309,14 +293,14 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     baseline = time_to_threshold(primitives.steps, threshold_steps=threshold, seed=config.seed)
     reduction = threshold_reduction(with_options.steps, primitives.steps,
                                     threshold_steps=threshold, seed=config.seed)
-    lap("options_and_learning")
+    stages.lap("options_and_learning")
 
     _figures(out, domain, result, features, scores, with_options, primitives, threshold)
-    lap("figures")
+    stages.lap("figures")
     results = {
         **run_metadata(config, config.seed, time.perf_counter() - started),
         "env": description,
-        "stage_seconds": stages,
+        "stage_seconds": stages.seconds,
         "demonstrations": {"episodes": config.demos,
                            "mean_length": round(float(rollouts.lengths.mean()), 4),
                            "all_terminated": bool(rollouts.terminated.all()),

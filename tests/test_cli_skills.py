@@ -94,7 +94,8 @@ def test_discover_config_defaults_are_the_documented_ones():
     config = Config()
     assert (config.seeds, config.first_episodes) == (10, 10)
     assert (config.options.nu, config.options.rbf_gamma) == (0.1, 0.5)
-    assert (config.discount, config.learning_rate, config.epsilon) == (0.9, 0.125, 0.1)
+    assert (config.learner.discount, config.learner.learning_rate,
+            config.learner.epsilon) == (0.9, 0.125, 0.1)
 
 
 @pytest.mark.slow
@@ -112,7 +113,7 @@ def test_discover_end_to_end_with_tiny_settings(tmp_path, capsys):
     for name in ("task 1", "task 2"):
         task = results["tasks"][name]
         for arm in ("primitives", "options"):
-            assert task[arm]["mean_steps_first_10_episodes"] > 0
+            assert task[arm]["mean_steps_first_episodes"] > 0
             assert len(task[arm]["steps_per_episode"]) == 2
     assert "options_after_task_1" in results["tasks"]["task 2"]
     for option in results["options"]:

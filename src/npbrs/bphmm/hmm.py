@@ -499,9 +499,7 @@ def forward_filter_batch(
     Returns:
         ``FilterResult(log_marginal_likelihood float[N], filtered_log_probs float[N, T, K])``.
     """
-    arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=1)
-    num_trajectories, num_timesteps, _ = arrays[0].shape
-    lengths = _resolve_lengths(lengths, num_trajectories, num_timesteps)
+    arrays, lengths = _check_batch(log_likelihoods, log_transition, log_initial, active, lengths)
     return _filter_batch(*arrays, lengths)
 
 
@@ -526,10 +524,16 @@ def ffbs_batch(
     Returns:
         ``PosteriorSample(states int32[N, T], log_marginal_likelihood float[N])``.
     """
+    arrays, lengths = _check_batch(log_likelihoods, log_transition, log_initial, active, lengths)
+    return _ffbs_batch(jax.random.split(key, arrays[0].shape[0]), *arrays, lengths)
+
+
+def _check_batch(log_likelihoods, log_transition, log_initial, active, lengths):
+    """The batched inputs checked (`_check_shapes`), and their lengths int[N] (T each when
+    ``lengths`` is None)."""
     arrays = _check_shapes(log_likelihoods, log_transition, log_initial, active, batch_rank=1)
     num_trajectories, num_timesteps, _ = arrays[0].shape
-    lengths = _resolve_lengths(lengths, num_trajectories, num_timesteps)
-    return _ffbs_batch(jax.random.split(key, num_trajectories), *arrays, lengths)
+    return arrays, _resolve_lengths(lengths, num_trajectories, num_timesteps)
 
 
 @functools.partial(jax.jit, static_argnames="num_states")

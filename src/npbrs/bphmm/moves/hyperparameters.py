@@ -66,34 +66,32 @@ def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                  statistics: SweepStatistics | None = None):
     """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards).
     ``statistics``: `sweep_statistics` of ``state`` (computed if not given)."""
-    if config.fixed_alpha is not None:
-        return state, (jnp.int32(0), jnp.int32(0))
-    modes = (sweep_statistics(state, data) if statistics is None else statistics).modes
-    prior = config.alpha_prior
-
-    def log_ratio(alpha):
-        return (gamma_log_density(alpha, prior.shape, prior.rate)
-                - gamma_log_density(state.alpha, prior.shape, prior.rate)
-                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, alpha,
-                                            state.kappa))
-
-    alpha, accept = _random_walk(key, state.alpha, log_ratio, config.hyper_step_size)
-    return state._replace(alpha=alpha), (jnp.int32(1), accept.astype(jnp.int32))
+    return _update_transition_hyperparameter("alpha", key, state, data, config, statistics)
 
 
 def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                  statistics: SweepStatistics | None = None):
     """kappa | z, F, alpha (transition weights integrated out; redraw them afterwards)."""
-    if config.fixed_kappa is not None:
+    return _update_transition_hyperparameter("kappa", key, state, data, config, statistics)
+
+
+def _update_transition_hyperparameter(name: str, key, state: NPBRSState, data: NPBRSData,
+                                      config: NPBRSConfig,
+                                      statistics: SweepStatistics | None):
+    """One random-walk MH step of ``name`` (``"alpha"`` or ``"kappa"``) given the modes and
+    the other one, unless ``config.fixed_<name>`` fixes it."""
+    if getattr(config, f"fixed_{name}") is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     modes = (sweep_statistics(state, data) if statistics is None else statistics).modes
-    prior = config.kappa_prior
+    prior = getattr(config, f"{name}_prior")
+    value = getattr(state, name)
 
-    def log_ratio(kappa):
-        return (gamma_log_density(kappa, prior.shape, prior.rate)
-                - gamma_log_density(state.kappa, prior.shape, prior.rate)
-                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, state.alpha,
-                                            kappa))
+    def log_ratio(proposal):
+        new = {"alpha": state.alpha, "kappa": state.kappa, name: proposal}
+        return (gamma_log_density(proposal, prior.shape, prior.rate)
+                - gamma_log_density(value, prior.shape, prior.rate)
+                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, new["alpha"],
+                                            new["kappa"]))
 
-    kappa, accept = _random_walk(key, state.kappa, log_ratio, config.hyper_step_size)
-    return state._replace(kappa=kappa), (jnp.int32(1), accept.astype(jnp.int32))
+    value, accept = _random_walk(key, value, log_ratio, config.hyper_step_size)
+    return state._replace(**{name: value}), (jnp.int32(1), accept.astype(jnp.int32))

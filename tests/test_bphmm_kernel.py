@@ -157,6 +157,10 @@ def test_four_chain_run(runs, method):
     assert per_sweep["modes"] == N and per_sweep["transitions"] == N
     assert per_sweep["birth"] + per_sweep["death"] + int(info.births_blocked[0, 0]) == N
     assert np.all(proposed[..., MOVES.index("alpha")] == 1)  # sampled: one MH step a sweep
+    # the stacked counts are the named moves' in MOVES order
+    assert tuple(info.moves) == MOVES
+    np.testing.assert_array_equal(np.asarray(info.death.accepted),
+                                  accepted[..., MOVES.index("death")])
 
 
 def test_arviz_reads_the_run(runs):

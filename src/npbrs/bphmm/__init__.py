@@ -44,13 +44,22 @@ from npbrs.bphmm.model import (
     npbrs_model,
     simulate,
 )
-from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
+from npbrs.bphmm.state import (
+    MOVES,
+    GammaPrior,
+    MoveInfo,
+    NPBRSConfig,
+    NPBRSData,
+    NPBRSState,
+    SweepInfo,
+)
 from npbrs.bphmm.sweep import sweep
 
 __all__ = [
     "MOVES",
     "GammaPrior",
     "KernelState",
+    "MoveInfo",
     "Demonstrations",
     "ModePosterior",
     "ModeSequences",

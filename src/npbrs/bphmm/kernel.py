@@ -36,7 +36,7 @@ from numpyro.infer.mcmc import MCMCKernel
 from npbrs.bphmm.data import initial_state
 from npbrs.bphmm.likelihood import collapsed_log_joint, trajectory_log_likelihoods
 from npbrs.bphmm.model import npbrs_model
-from npbrs.bphmm.state import MOVES, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
+from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
 from npbrs.bphmm.sweep import sweep
 from npbrs.errors import InputError
 
@@ -219,8 +219,7 @@ class NPBRSKernel(MCMCKernel):
             chain = self._init_state
         else:
             chain = initial_state(key_init, self.data, self.config)
-        info = SweepInfo(jnp.zeros(len(MOVES), jnp.int32), jnp.zeros(len(MOVES), jnp.int32),
-                         jnp.int32(0))
+        info = SweepInfo.zeros()
         chain, draw = _start(chain, self.data, self.config, self.record_latents,
                              self.reference_modes, self.num_reference, self.record_modes)
         return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0),

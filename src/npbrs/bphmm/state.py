@@ -20,14 +20,15 @@ from npbrs.errors import InputError
 from npbrs.irl.maxent import MaxEntConfig, SoftVIConfig
 from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TRAJECTORIES, check_int
 
-__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "SweepInfo", "MOVES",
-           "MAX_SPLIT_MERGE"]
+__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "MoveInfo", "SweepInfo",
+           "SweepKeys", "MOVES", "MAX_SPLIT_MERGE"]
 
 #: Skill-reward updates: approximate MAP steps (NPBRS), exact MALA, or none (rewards held
 #: fixed, e.g. to test the other moves against an exact posterior).
 REWARD_UPDATES = ("map", "mala", "fixed")
 
-#: The moves of one sweep, in order; each reports (proposed, accepted) counts.
+#: The moves of one sweep, in the order of the recorded counts (`SweepInfo`'s fields); each
+#: reports (proposed, accepted) counts.
 MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa",
          "split", "merge")
 
@@ -242,12 +243,72 @@ class NPBRSState(NamedTuple):
     log_joint: jax.Array
 
 
-class SweepInfo(NamedTuple):
-    """Diagnostics of one sweep: per move in `MOVES`, proposals and acceptances (int32[10]).
-
-    ``births_blocked`` counts births that found no free slot (K_max exhausted).
-    """
+class MoveInfo(NamedTuple):
+    """One move's counts in a sweep: proposals and acceptances (int32[], or int32[...] over
+    chains and draws)."""
 
     proposed: jax.Array
     accepted: jax.Array
+
+
+class SweepInfo(NamedTuple):
+    """Diagnostics of one sweep: a `MoveInfo` per move of `MOVES`, by name.
+
+    ``births_blocked`` counts births that found no free slot (K_max exhausted). `proposed`
+    and `accepted` stack the moves' counts in `MOVES` order (the recorded arrays).
+    """
+
+    flip: MoveInfo
+    birth: MoveInfo
+    death: MoveInfo
+    modes: MoveInfo
+    transitions: MoveInfo
+    rewards: MoveInfo
+    alpha: MoveInfo
+    kappa: MoveInfo
+    split: MoveInfo
+    merge: MoveInfo
     births_blocked: jax.Array
+
+    @classmethod
+    def zeros(cls) -> SweepInfo:
+        """No proposals, no acceptances: the info of a chain before its first sweep."""
+        zero = jnp.int32(0)
+        return cls(*(MoveInfo(zero, zero) for _ in MOVES), births_blocked=zero)
+
+    @property
+    def moves(self) -> dict[str, MoveInfo]:
+        """``{move: MoveInfo}`` in `MOVES` order."""
+        return {move: getattr(self, move) for move in MOVES}
+
+    @property
+    def proposed(self) -> jax.Array:
+        """int32[..., len(MOVES)]: every move's proposals, in `MOVES` order (last axis)."""
+        return jnp.stack([move.proposed for move in self.moves.values()], axis=-1)
+
+    @property
+    def accepted(self) -> jax.Array:
+        """int32[..., len(MOVES)]: every move's acceptances, in `MOVES` order (last axis)."""
+        return jnp.stack([move.accepted for move in self.moves.values()], axis=-1)
+
+
+assert SweepInfo._fields == (*MOVES, "births_blocked")
+
+
+class SweepKeys(NamedTuple):
+    """The subkeys of one sweep, one per move, from ``jax.random.split(key, 8)`` in this
+    order (split-merge takes ``jax.random.fold_in(key, 8)``, so that a sweep without it
+    draws every other number as before)."""
+
+    flips: jax.Array
+    birth_death: jax.Array
+    modes: jax.Array
+    transitions: jax.Array
+    rewards: jax.Array
+    mass: jax.Array
+    alpha: jax.Array
+    kappa: jax.Array
+
+    @classmethod
+    def split(cls, key) -> SweepKeys:
+        return cls(*jax.random.split(key, len(cls._fields)))

@@ -25,40 +25,47 @@ from npbrs.bphmm.moves import (
     update_mass,
     update_rewards,
 )
-from npbrs.bphmm.state import MOVES, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo
+from npbrs.bphmm.state import MoveInfo, NPBRSConfig, NPBRSData, NPBRSState, SweepInfo, SweepKeys
 
 __all__ = ["sweep"]
+
+
+def _counts(proposed, accepted) -> MoveInfo:
+    """A move's (proposed, accepted) counts as int32 scalars."""
+    return MoveInfo(jnp.asarray(proposed).astype(jnp.int32),
+                    jnp.asarray(accepted).astype(jnp.int32))
 
 
 def sweep(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able.
 
-    The modes' sufficient statistics (`npbrs.bphmm.likelihood.sweep_statistics`) are
-    counted once, after the modes are drawn, and shared by every later move (none of which
-    changes the modes or F) and by the recorded log joint, which the new state carries in
-    ``log_joint`` (`collapsed_log_joint`).
+    Each move draws from its own subkey (`SweepKeys`), split-merge from
+    ``jax.random.fold_in(key, 8)``. The modes' sufficient statistics
+    (`npbrs.bphmm.likelihood.sweep_statistics`) are counted once, after the modes are drawn,
+    and shared by every later move (none of which changes the modes or F) and by the
+    recorded log joint, which the new state carries in ``log_joint`` (`collapsed_log_joint`).
     """
-    keys = jax.random.split(key, 8)
-    state, flips = shared_feature_flips(keys[0], state, data, config)
-    state, (bd_proposed, bd_accepted, blocked) = birth_death(keys[1], state, data, config)
-    state, modes = sample_modes(keys[2], state, data, config)
-    splits = merges = (jnp.int32(0), jnp.int32(0))
+    keys = SweepKeys.split(key)
+    state, flip = shared_feature_flips(keys.flips, state, data, config)
+    state, (bd_proposed, bd_accepted, blocked) = birth_death(keys.birth_death, state, data,
+                                                             config)
+    state, modes = sample_modes(keys.modes, state, data, config)
+    split = merge = (jnp.int32(0), jnp.int32(0))
     if config.split_merge_per_sweep:  # its own key: without it every other draw is as before
         state, (proposed, accepted) = split_merge(jax.random.fold_in(key, 8), state, data,
                                                   config)
-        splits, merges = (proposed[0], accepted[0]), (proposed[1], accepted[1])
+        split, merge = (proposed[0], accepted[0]), (proposed[1], accepted[1])
     statistics = sweep_statistics(state, data)
-    state, rewards = update_rewards(keys[4], state, data, config, statistics)
-    state, _ = update_mass(keys[5], state, data, config)
-    state, alpha = update_alpha(keys[6], state, data, config, statistics)
-    state, kappa = update_kappa(keys[7], state, data, config, statistics)
-    state, transitions = sample_transition_weights(keys[3], state, data, config, statistics)
+    state, rewards = update_rewards(keys.rewards, state, data, config, statistics)
+    state, _ = update_mass(keys.mass, state, data, config)
+    state, alpha = update_alpha(keys.alpha, state, data, config, statistics)
+    state, kappa = update_kappa(keys.kappa, state, data, config, statistics)
+    state, transitions = sample_transition_weights(keys.transitions, state, data, config,
+                                                   statistics)
     state = state._replace(log_joint=collapsed_log_joint(state, data, config, statistics))
-    proposed = jnp.stack([flips[0], bd_proposed[0], bd_proposed[1], modes[0], transitions[0],
-                          rewards[0], alpha[0], kappa[0], splits[0], merges[0]]
-                         ).astype(jnp.int32)
-    accepted = jnp.stack([flips[1], bd_accepted[0], bd_accepted[1], modes[1], transitions[1],
-                          rewards[1], alpha[1], kappa[1], splits[1], merges[1]]
-                         ).astype(jnp.int32)
-    assert len(MOVES) == proposed.shape[0]
-    return state, SweepInfo(proposed, accepted, blocked)
+    return state, SweepInfo(
+        flip=_counts(*flip), birth=_counts(bd_proposed[0], bd_accepted[0]),
+        death=_counts(bd_proposed[1], bd_accepted[1]), modes=_counts(*modes),
+        transitions=_counts(*transitions), rewards=_counts(*rewards), alpha=_counts(*alpha),
+        kappa=_counts(*kappa), split=_counts(*split), merge=_counts(*merge),
+        births_blocked=blocked)

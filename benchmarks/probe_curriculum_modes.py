@@ -23,7 +23,8 @@ import jax
 import numpy as np
 
 import npbrs.bphmm.segment as segment_module
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
+from npbrs.bphmm.state import NPBRSConfig
 from npbrs.curriculum.checkpoint import derive_seed, load_arrays
 from npbrs.curriculum.config import CurriculumConfig
 from npbrs.envs import free_running_mdp
@@ -51,28 +52,30 @@ def _rerun(out: Path, task: int):
                                            / "segmentation")
         previous_trajectories = concatenate_trajectories(demos[: task - 1])
     captured = {}
-    choose = segment_module._best_state
+    choose = segment_module.best_state  # what segment() calls (from npbrs.bphmm.run)
 
     def spy(states):
         captured["chains"] = getattr(states, "chain", states)
         return choose(states)
 
-    segment_module._best_state = spy
+    segment_module.best_state = spy
     try:
         result = segment(
-            demos[task - 1], free_running_mdp(domain),
-            reward_features(domain, config.reward_features),
-            None if task > 1 else segment_module.NPBRSConfig(
+            SegmentProblem(demos[task - 1], free_running_mdp(domain),
+                           reward_features(domain, config.reward_features),
+                           previous_trajectories=previous_trajectories),
+            None if task > 1 else NPBRSConfig(
                 max_skills=config.max_skills, split_merge_per_sweep=config.split_merge),
-            previous, previous_trajectories=previous_trajectories,
-            num_chains=config.chains, num_samples=config.samples, num_warmup=config.warmup,
-            seed=derive_seed(config.seed, task - 1, "npbrs"), until_rhat=config.until_rhat,
-            max_sweeps=None if config.until_rhat is None else config.max_sweeps,
-            padded_shape=(sum(int(d.states.shape[0]) for d in demos),
-                          max(int(d.actions.shape[1]) for d in demos)),
+            RunSettings(num_chains=config.chains, num_samples=config.samples,
+                        num_warmup=config.warmup, seed=derive_seed(config.seed, task - 1, "npbrs"),
+                        until_rhat=config.until_rhat,
+                        max_sweeps=None if config.until_rhat is None else config.max_sweeps,
+                        padded_shape=(sum(int(d.states.shape[0]) for d in demos),
+                                      max(int(d.actions.shape[1]) for d in demos))),
+            previous,
         )  # fmt: skip
     finally:
-        segment_module._best_state = choose
+        segment_module.best_state = choose
     return result, captured["chains"], demos[task - 1]
 
 

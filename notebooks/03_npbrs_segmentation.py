@@ -33,7 +33,7 @@
 import os
 
 SMALL = os.environ.get("NPBRS_NOTEBOOK_SMALL") == "1"
-SEED = 0  # seeds the demonstrations (jax.random.key(SEED)) and NPBRS (segment(seed=SEED))
+SEED = 0  # seeds the demonstrations (jax.random.key(SEED)) and NPBRS (RunSettings(seed=SEED))
 SKILL_GOALS = [(1, 1), (11, 11), (1, 11)]  # one goal cell per true skill
 GOAL_REWARD = 5.0
 SWITCH_PROB = 0.02  # probability per step of switching to another skill
@@ -55,7 +55,7 @@ from IPython.display import display
 from matplotlib import MatplotlibDeprecationWarning
 
 from npbrs.bphmm import MOVES, NPBRSConfig
-from npbrs.bphmm.segment import segment
+from npbrs.bphmm.segment import RunSettings, SegmentProblem, segment
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
 from npbrs.diagnostics import (
     ESS_MIN,
@@ -94,9 +94,10 @@ print(f"{demos.num_trajectories} trajectories x {demos.max_length} steps, "
 # %% [markdown]
 # ## NPBRS
 #
-# `segment` runs `num_chains` chains (vectorized with `jax.vmap`) from one starting state,
-# a single skill fitted by MaxEnt IRL to all demonstrations, for `num_warmup` discarded and
-# `num_samples` kept sweeps. A sweep updates the skill sets of the trajectories
+# `segment` segments a `SegmentProblem` (demonstrations, the skills' MDP, reward features)
+# and runs, as its `RunSettings` say, `num_chains` chains (vectorized with `jax.vmap`) from
+# one starting state, a single skill fitted by MaxEnt IRL to all demonstrations, for
+# `num_warmup` discarded and `num_samples` kept sweeps. A sweep updates the skill sets of the trajectories
 # (shared-feature flips, then birth/death of skills used by one trajectory), the mode
 # sequences (forward filtering, backward sampling), the skills' reward weights, the IBP
 # mass, the transition hyperparameters alpha and kappa, and the transition weights.
@@ -104,9 +105,10 @@ print(f"{demos.num_trajectories} trajectories x {demos.max_length} steps, "
 
 # %%
 config = NPBRSConfig()  # K_max = 10 skill slots, the model's priors, "map" reward steps
-result = segment(demos, skills_mdp, domain.features, config, num_chains=CHAINS,
-                 num_samples=SAMPLES, num_warmup=WARMUP, seed=SEED,
-                 reference_modes=true_modes)
+problem = SegmentProblem(demos, skills_mdp, domain.features, reference_modes=true_modes)
+result = segment(problem, config,
+                 RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP,
+                             seed=SEED))
 print(f"{result.run['num_chains']} chains x ({result.run['num_warmup']} + "
       f"{result.run['num_samples']}) sweeps in {result.run['wall_seconds']:.1f} s "
       "(compilation included)")

@@ -34,7 +34,7 @@
 import os
 
 SMALL = os.environ.get("NPBRS_NOTEBOOK_SMALL") == "1"
-SEED = 0  # demonstrations (jax.random.key), NPBRS (segment(seed=...)), learner seeds
+SEED = 0  # demonstrations (jax.random.key), NPBRS (RunSettings(seed=...)), learner seeds
 if SMALL:
     DEMOS, CHAINS, WARMUP, SAMPLES = 10, 1, 10, 10
     SEEDS, EPISODES = 3, 30
@@ -54,7 +54,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from npbrs.bphmm import NPBRSConfig
-from npbrs.bphmm.segment import segment
+from npbrs.bphmm.segment import RunSettings, SegmentProblem, segment
 from npbrs.envs import CORNERS, StateSet, Task, free_running_mdp, make_four_rooms, make_mdp
 from npbrs.errors import InputError
 from npbrs.experiments.discover import TASKS, describe_options
@@ -103,14 +103,15 @@ trajectory_tasks = [name for name in TASKS for _ in range(DEMOS)]
 # ## Segmentation
 #
 # `npbrs discover` segments task 1, then task 2 in iterative mode
-# (`segment(..., previous=first, previous_trajectories=...)`: task 1's segments stay
-# fixed and its skills seed the new run), as the curriculum does. Here both tasks are
-# segmented in one run, which needs one NPBRS compilation instead of two.
+# (`segment(SegmentProblem(..., previous_trajectories=...), previous=first)`: task 1's
+# segments stay fixed and its skills seed the new run), as the curriculum does. Here both
+# tasks are segmented in one run, which needs one NPBRS compilation instead of two.
 
 # %%
-segmentation = segment(trajectories, skills_mdp, domain.features, NPBRSConfig(),
-                       num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP, seed=SEED,
-                       domain=description)
+segmentation = segment(SegmentProblem(trajectories, skills_mdp, domain.features,
+                                      domain=description), NPBRSConfig(),
+                       RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP,
+                                   seed=SEED))
 print(f"{segmentation.num_skills} skills in slots {segmentation.active_skills.tolist()} "
       f"({segmentation.run['wall_seconds']:.1f} s)")
 for name in TASKS:

@@ -51,7 +51,7 @@ import gymnasium
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import segment
+from npbrs.bphmm.segment import RunSettings, SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
@@ -121,9 +121,10 @@ from npbrs.rl.trajectories import trajectories_from_lists
 
 trajectories = trajectories_from_lists(rollouts.states, rollouts.actions)
 features = jnp.asarray(reward_features(domain, "cells"))
-result = segment(trajectories, free_running_mdp(domain), features, NPBRSConfig(),
-                 num_chains=CHAINS, num_warmup=WARMUP, num_samples=SAMPLES, seed=SEED,
-                 domain={"env": domain.name, "params": {}})
+result = segment(SegmentProblem(trajectories, free_running_mdp(domain), features,
+                                domain={"env": domain.name, "params": {}}), NPBRSConfig(),
+                 RunSettings(num_chains=CHAINS, num_warmup=WARMUP, num_samples=SAMPLES,
+                             seed=SEED))
 print(f"K+ = {result.num_skills}; R-hat log joint {result.run.get('rhat_log_joint')}, "
       f"K+ {result.run.get('rhat_num_skills')}")
 

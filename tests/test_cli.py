@@ -132,14 +132,14 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
     command = ["segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "5"]
     # during the warmup: exit 130, one line, nothing written
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(1))
     capsys.readouterr()
     assert main([*command, "--warmup", "2", "--out", str(tmp_path / "early")]) == 130
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "interrupted" in err
     assert not (tmp_path / "early").exists()
     # after the first block of draws: the draws so far are written and marked
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(1))
     assert main([*command, "--warmup", "0", "--out", str(tmp_path / "late")]) == 0
     assert "interrupted after 5 of 5" in capsys.readouterr().out
     summary = json.loads((tmp_path / "late" / "summary.json").read_text())

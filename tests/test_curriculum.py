@@ -46,9 +46,10 @@ TINY_ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-s
                  a for t in TASKS for a in ("--task", t)]
 
 
-def stand_in_segment(trajectories, mdp, features, config=None, previous=None, *,
-                     previous_trajectories=None, seed=0, domain=None, **_):
+def stand_in_segment(problem, config=None, run=None, previous=None):
     """One new skill per call, in the next free slot, rewarded on the new goal states."""
+    trajectories, features, domain = problem.trajectories, problem.features, problem.domain
+    seed = 0 if run is None else run.seed
     config = previous.config if previous is not None else config
     k_max = config.max_skills
     new_lengths = np.asarray(trajectories.lengths)
@@ -187,9 +188,9 @@ def test_bad_config_fields_are_named(changes, field):
 def test_the_iterative_start_reaches_every_later_tasks_npbrs(tmp_path, monkeypatch):
     starts = []
 
-    def spy(*args, iterative_start="new-skill", **kwargs):
-        starts.append(iterative_start)
-        return stand_in_segment(*args, **kwargs)
+    def spy(problem, config=None, run=None, previous=None):
+        starts.append(run.iterative_start)
+        return stand_in_segment(problem, config, run, previous)
 
     monkeypatch.setattr(pipeline, "segment", spy)
     config = CurriculumConfig(**{**TINY, "tasks": TASKS[:2], "sensitivity": False,

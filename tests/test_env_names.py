@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from npbrs.bphmm import footprint
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.cli import main
 from npbrs.commands import segment as segment_command
@@ -248,11 +248,12 @@ def test_previous_run_with_other_features_is_refused(frozen, frozen_run, tmp_pat
 def test_the_python_api_segments_a_gymnasium_domain(taxi, taxi_run):
     domain = make_domain(TAXI)
     demos = load_demonstrations(taxi, domain)
-    result = segment(demos.trajectories, free_running_mdp(domain),
-                     jnp.asarray(reward_features(domain, "variables")), NPBRSConfig(),
-                     num_chains=2, num_samples=2, num_warmup=2, seed=1,
-                     reference_modes=demos.true_z,
-                     domain={"env": domain.name, "params": dict(domain.params)})
+    problem = SegmentProblem(demos.trajectories, free_running_mdp(domain),
+                             jnp.asarray(reward_features(domain, "variables")),
+                             reference_modes=demos.true_z,
+                             domain={"env": domain.name, "params": dict(domain.params)})
+    result = segment(problem, NPBRSConfig(),
+                     RunSettings(num_chains=2, num_samples=2, num_warmup=2, seed=1))
     assert result.reward_weights.shape == (NPBRSConfig().max_skills, 19)
     assert result.modes.shape == (4, 8) and result.domain == {"env": TAXI, "params": {}}
     assert np.isfinite(result.log_joint)

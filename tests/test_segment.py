@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from interrupt import InterruptAt
-from npbrs.bphmm.segment import SegmentationResult, hamming_distance, segment
+from npbrs.bphmm.segment import (
+    RunSettings,
+    SegmentationResult,
+    SegmentProblem,
+    hamming_distance,
+    segment,
+)
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.bphmm.synthetic import goal_rewards, synthetic_demonstrations
 from npbrs.diagnostics import plot_traces
@@ -52,9 +58,11 @@ def first_run():
     records = _Records()
     logging.getLogger("npbrs").addHandler(records)
     try:
-        result = segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=2),
-                         num_chains=2, num_samples=40, num_warmup=40, seed=0, max_skills_limit=4,
-                         reference_modes=data.true_modes, domain={"env": "four-rooms"})
+        problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
+                                 reference_modes=data.true_modes, domain={"env": "four-rooms"})
+        result = segment(problem, NPBRSConfig(max_skills=2),
+                         RunSettings(num_chains=2, num_samples=40, num_warmup=40, seed=0,
+                                     max_skills_limit=4))
     finally:
         logging.getLogger("npbrs").removeHandler(records)
     return data, result, records.messages
@@ -149,10 +157,12 @@ def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
 def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
     first_data, first, _ = first_run
     second_data = demos("AC", seed=2)
-    second = segment(second_data.trajectories, MDP, DOMAIN.features, previous=first,
-                     previous_trajectories=first_data.trajectories, num_chains=2,
-                     num_samples=40, num_warmup=40, seed=0, domain={"env": "four-rooms"},
-                     max_skills_limit=first.config.max_skills)  # one compilation less
+    problem = SegmentProblem(second_data.trajectories, MDP, DOMAIN.features,
+                             domain={"env": "four-rooms"},
+                             previous_trajectories=first_data.trajectories)
+    second = segment(problem, run=RunSettings(num_chains=2, num_samples=40, num_warmup=40,
+                                              seed=0, max_skills_limit=first.config.max_skills),
+                     previous=first)  # one compilation less
     n1 = first.modes.shape[0]
     np.testing.assert_array_equal(second.modes[:n1], first.modes)
     np.testing.assert_array_equal(second.features[:n1], first.features)
@@ -169,24 +179,26 @@ def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
 
 def test_segment_rejects_bad_input(first_run):
     data, first, _ = first_run
+    problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features)
+    again = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
+                           previous_trajectories=data.trajectories)
     with pytest.raises(InputError, match="num_chains"):
-        segment(data.trajectories, MDP, DOMAIN.features, num_chains=0)
+        RunSettings(num_chains=0)
     with pytest.raises(InputError, match="previous_trajectories"):
-        segment(data.trajectories, MDP, DOMAIN.features, previous=first)
+        segment(problem, previous=first)
     with pytest.raises(InputError, match="made on"):
-        segment(data.trajectories, MDP, DOMAIN.features, previous=first,
-                previous_trajectories=data.trajectories, domain={"env": "grid-world"})
+        segment(SegmentProblem(data.trajectories, MDP, DOMAIN.features,
+                               domain={"env": "grid-world"},
+                               previous_trajectories=data.trajectories), previous=first)
     with pytest.raises(InputError, match="reference_modes"):
-        segment(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
+        SegmentProblem(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
     with pytest.raises(InputError, match="start must be one of global, per-trajectory"):
-        segment(data.trajectories, MDP, DOMAIN.features, start="random")
+        RunSettings(start="random")
     with pytest.raises(InputError, match=r"needs max_skills \(K_max\) >= the number of "
                                          r"trajectories \(6\), got 4"):
-        segment(data.trajectories, MDP, DOMAIN.features, NPBRSConfig(max_skills=4),
-                start="per-trajectory")
+        segment(problem, NPBRSConfig(max_skills=4), RunSettings(start="per-trajectory"))
     with pytest.raises(InputError, match="is for a first run"):
-        segment(data.trajectories, MDP, DOMAIN.features, previous=first,
-                previous_trajectories=data.trajectories, start="per-trajectory")
+        segment(again, run=RunSettings(start="per-trajectory"), previous=first)
 
 
 def test_a_start_with_a_skill_per_trajectory():
@@ -219,18 +231,20 @@ def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypat
     data, first, _ = first_run
     config = first.config  # compiled already by the fixture
     # The fixture's settings (reference included), so the compiled sweeps are reused.
-    kwargs = dict(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
-                  max_skills_limit=config.max_skills, reference_modes=data.true_modes)
+    problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
+                             reference_modes=data.true_modes)
+    run = RunSettings(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
+                      max_skills_limit=config.max_skills)
     # Update 1 ends the warmup block, update 2 the first block of 25 draws.
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(2))
-    result = segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)
+    monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(2))
+    result = segment(problem, config, run)
     assert result.run["interrupted"] and result.run["num_samples"] == 25
     assert result.draws["log_joint"].shape == (2, 25)
     assert result.proposed.shape[:2] == (2, 25) and np.isfinite(result.log_joint)
 
-    monkeypatch.setattr("npbrs.bphmm.segment._progress_bar", lambda total: InterruptAt(1))
+    monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(1))
     with pytest.raises(KeyboardInterrupt):
-        segment(data.trajectories, MDP, DOMAIN.features, config, **kwargs)
+        segment(problem, config, run)
 
 
 @pytest.mark.parametrize("pool_size", [64, 4])  # per-trajectory windows; one shared pool
@@ -268,10 +282,12 @@ def test_run_until_converged_on_padded_data(first_run):
 
     data, first, _ = first_run
     n, t = data.true_modes.shape
-    result = segment(data.trajectories, MDP, DOMAIN.features, first.config, num_chains=2,
-                     num_samples=10, num_warmup=10, seed=4, block_size=10, until_rhat=1.5,
-                     max_sweeps=120, min_ess=10, padded_shape=(n + 3, t + 5),
-                     max_skills_limit=first.config.max_skills)
+    problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features)
+    result = segment(problem, first.config,
+                     RunSettings(num_chains=2, num_samples=10, num_warmup=10, seed=4,
+                                 block_size=10, until_rhat=1.5, max_sweeps=120, min_ess=10,
+                                 padded_shape=(n + 3, t + 5),
+                                 max_skills_limit=first.config.max_skills))
     run = result.run
     assert result.modes.shape == (n, t) and result.features.shape[0] == n
     assert result.draws["skills_per_trajectory"].shape == (2, run["num_samples"], n)
@@ -286,6 +302,6 @@ def test_run_until_converged_on_padded_data(first_run):
         assert done == 120  # only the cap stops an unconverged run
     assert 0 <= run["chosen"]["chain"] < 2 and 10 < run["chosen"]["sweep"] <= done
     with pytest.raises(InputError, match="until_rhat"):
-        segment(data.trajectories, MDP, DOMAIN.features, until_rhat=0.9, max_sweeps=100)
+        RunSettings(until_rhat=0.9, max_sweeps=100)
     with pytest.raises(InputError, match="padded_shape"):
-        segment(data.trajectories, MDP, DOMAIN.features, padded_shape=(n - 1, t))
+        segment(problem, run=RunSettings(padded_shape=(n - 1, t)))

@@ -173,7 +173,7 @@ def _bphmm(out, x64=True):
     import jax
 
     from npbrs.bphmm import NPBRSConfig, initial_state, prepare_data, simulate
-    from npbrs.bphmm.segment import segment
+    from npbrs.bphmm.segment import RunSettings, SegmentProblem, segment
     from npbrs.irl import SoftVIConfig
     from npbrs.rl import trajectories_from_lists
     from ring_mdp import ring_mdp
@@ -192,8 +192,9 @@ def _bphmm(out, x64=True):
     _check(state.log_joint, F32), _check(state.reward_weights, F32)
     # one chain run sequentially, K_max fixed: the smallest program to compile (6 s less
     # than a vmapped chain, another 5 s less than K_max = 3)
-    result = segment(demos, mdp, features, config, num_chains=1, num_warmup=2, num_samples=2,
-                     block_size=2, chain_method="sequential", max_skills_limit=2)
+    result = segment(SegmentProblem(demos, mdp, features), config,
+                     RunSettings(num_chains=1, num_warmup=2, num_samples=2, block_size=2,
+                                 chain_method="sequential", max_skills_limit=2))
     _check(result.log_joint), _check(result.draws["log_joint"], F32)
     _check(result.reward_weights, F32), _check(result.modes, I32)
     assert result.modes.shape == (4, 6)

@@ -7,7 +7,8 @@ log joint, the per-trajectory log-likelihood), `model` (the NumPyro model in its
 and predictive orders, simulation), `moves` (one module
 per move), `sweep` (one sweep), `data` (inputs and the starting state), `kernel` (the
 `numpyro.infer.MCMC` adapter), `chains` (vectorized chains in compiled blocks), `slots`
-(growing K_max), `segment` (the user-facing run), `segmentation_posterior` (switch
+(growing K_max), `segment` (the user-facing run), `run` (its settings, warmup and sampling
+phase), `result` (the `SegmentationResult` and its files), `segmentation_posterior` (switch
 probabilities and co-segmentation from draws of z), `synthetic` (goal-skill
 demonstrations).
 """

@@ -10,7 +10,7 @@ import numpy as np
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
 from npbrs.bphmm.footprint import check_footprint, segment_footprint
-from npbrs.bphmm.segment import STARTS, SegmentationResult, segment
+from npbrs.bphmm.segment import STARTS, RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
 from npbrs.commands.arguments import add_env_arguments, count, number, seed, with_bounds
 from npbrs.demos import (
@@ -135,12 +135,15 @@ def run(args) -> int:
     # The result set replaces --out as a unit: old results until the new ones are complete.
     with output_folder(args.out, command="segment") as staging:
         result = segment(
-            demos.trajectories, free_running_mdp(domain), jnp.asarray(features), config,
-            previous, previous_trajectories=previous_trajectories, num_chains=args.chains,
-            num_samples=args.samples, num_warmup=args.warmup, seed=args.seed,
-            reference_modes=demos.true_z, progress_bar=True, domain=description,
-            max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
-            max_sweeps=args.max_sweeps, start=args.start,
+            SegmentProblem(demos.trajectories, free_running_mdp(domain), jnp.asarray(features),
+                           reference_modes=demos.true_z, domain=description,
+                           previous_trajectories=previous_trajectories),
+            config,
+            RunSettings(num_chains=args.chains, num_samples=args.samples,
+                        num_warmup=args.warmup, seed=args.seed, progress_bar=True,
+                        max_skills_limit=args.max_skills_limit, until_rhat=args.until_rhat,
+                        max_sweeps=args.max_sweeps, start=args.start),
+            previous,
         )  # fmt: skip
         if result.run["interrupted"]:
             acknowledge()  # the draws so far are the result: write them

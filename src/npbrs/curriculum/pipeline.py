@@ -54,7 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.curriculum.checkpoint import Checkpoints, derive_seed, load_arrays
 from npbrs.curriculum.config import CurriculumConfig, resolve_task
@@ -390,17 +390,18 @@ class Curriculum:
 
         def writer(folder: Path) -> dict:
             result = segment(
-                demos, self.skills_mdp, self.features,
+                SegmentProblem(demos, self.skills_mdp, self.features, domain=self.description,
+                               previous_trajectories=previous_trajectories),
                 NPBRSConfig(max_skills=config.max_skills,
                             split_merge_per_sweep=config.split_merge)
                 if previous is None else None,
-                previous, previous_trajectories=previous_trajectories,
-                num_chains=config.chains, num_samples=config.samples,
-                num_warmup=config.warmup, seed=derive_seed(config.seed, index, "npbrs"),
-                progress_bar=self.progress, domain=self.description,
-                until_rhat=config.until_rhat,
-                max_sweeps=None if config.until_rhat is None else config.max_sweeps,
-                padded_shape=padded_shape, iterative_start=config.iterative_start,
+                RunSettings(num_chains=config.chains, num_samples=config.samples,
+                            num_warmup=config.warmup,
+                            seed=derive_seed(config.seed, index, "npbrs"),
+                            progress_bar=self.progress, until_rhat=config.until_rhat,
+                            max_sweeps=None if config.until_rhat is None else config.max_sweeps,
+                            padded_shape=padded_shape, iterative_start=config.iterative_start),
+                previous,
             )  # fmt: skip
             if result.run.get("interrupted"):
                 raise KeyboardInterrupt  # a partial chain is not a finished phase

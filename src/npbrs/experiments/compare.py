@@ -290,7 +290,7 @@ def run_job(job: dict) -> dict:
     """
     import jax.numpy as jnp
 
-    from npbrs.bphmm.segment import segment
+    from npbrs.bphmm.segment import RunSettings, SegmentProblem, segment
     from npbrs.diagnostics import convergence_report, loo_summary
     from npbrs.envs import free_running_mdp
 
@@ -300,11 +300,14 @@ def run_job(job: dict) -> dict:
     trajectories = Trajectories(*(jnp.asarray(job["trajectories"][name])
                                   for name in Trajectories._fields))
     result = segment(
-        trajectories, free_running_mdp(domain),
-        jnp.asarray(reward_features(domain, setting.reward_features)), setting.config,
-        num_chains=setting.chains, num_samples=setting.samples, num_warmup=setting.warmup,
-        seed=job["seed"], reference_modes=job["true_z"], max_skills_limit=setting.max_skills_limit,
-        domain={"env": domain.name, "params": dict(domain.params)}, start=setting.start,
+        SegmentProblem(trajectories, free_running_mdp(domain),
+                       jnp.asarray(reward_features(domain, setting.reward_features)),
+                       reference_modes=job["true_z"],
+                       domain={"env": domain.name, "params": dict(domain.params)}),
+        setting.config,
+        RunSettings(num_chains=setting.chains, num_samples=setting.samples,
+                    num_warmup=setting.warmup, seed=job["seed"],
+                    max_skills_limit=setting.max_skills_limit, start=setting.start),
     )  # fmt: skip
     if result.run["interrupted"]:
         raise KeyboardInterrupt  # a partial chain is not a row of the table

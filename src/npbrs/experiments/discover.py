@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.demos import Demonstrations, save_demonstrations
 from npbrs.envs import (
@@ -313,20 +313,22 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     lap("learn_and_demonstrate")
 
     _say(progress, "task 1: NPBRS")
-    first = segment(demos["task 1"], skills_mdp, jnp.asarray(domain.features), npbrs_config,
-                    num_chains=config.chains, num_samples=config.samples,
-                    num_warmup=config.warmup, seed=config.seed, progress_bar=progress,
-                    domain=description)
+    first = segment(SegmentProblem(demos["task 1"], skills_mdp, jnp.asarray(domain.features),
+                                   domain=description), npbrs_config,
+                    RunSettings(num_chains=config.chains, num_samples=config.samples,
+                                num_warmup=config.warmup, seed=config.seed,
+                                progress_bar=progress))
     tasks_first = ["task 1"] * config.demos
     build_first = _build(first, demos["task 1"], tasks_first, skills_mdp, domain, inputs,
                          description, config)
     lap("npbrs_task_1_and_options")
     _say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
-    second = segment(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
-                     previous=first, previous_trajectories=demos["task 1"],
-                     num_chains=config.chains, num_samples=config.samples,
-                     num_warmup=config.warmup, seed=config.seed + 1, progress_bar=progress,
-                     domain=description)
+    second = segment(SegmentProblem(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
+                                    domain=description, previous_trajectories=demos["task 1"]),
+                     run=RunSettings(num_chains=config.chains, num_samples=config.samples,
+                                     num_warmup=config.warmup, seed=config.seed + 1,
+                                     progress_bar=progress),
+                     previous=first)
     both = concatenate_trajectories([demos["task 1"], demos["task 2"]])
     tasks_both = tasks_first + ["task 2"] * config.demos
     build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description,

@@ -43,7 +43,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import SegmentationResult, segment
+from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
 from npbrs.curriculum.metrics import (
     threshold_reduction,
@@ -296,11 +296,14 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     say(progress, f"NPBRS: {config.chains} chains, features {config.features!r}")
     features = reward_features(domain, config.features)
     skills_mdp = free_running_mdp(domain)
-    result = segment(trajectories, skills_mdp, jnp.asarray(features),
-                     NPBRSConfig(max_skills=config.max_skills), num_chains=config.chains,
-                     num_warmup=config.warmup, num_samples=config.samples, seed=config.seed,
-                     progress_bar=progress, domain=description, until_rhat=config.until_rhat,
-                     max_sweeps=config.max_sweeps if config.until_rhat is not None else None)
+    result = segment(SegmentProblem(trajectories, skills_mdp, jnp.asarray(features),
+                                    domain=description),
+                     NPBRSConfig(max_skills=config.max_skills),
+                     RunSettings(num_chains=config.chains, num_warmup=config.warmup,
+                                 num_samples=config.samples, seed=config.seed,
+                                 progress_bar=progress, until_rhat=config.until_rhat,
+                                 max_sweeps=(config.max_sweeps
+                                             if config.until_rhat is not None else None)))
     result.save(out / "segmentation")
     lap("segment")
 

@@ -26,8 +26,8 @@ from npbrs.bphmm.state import MOVES, GammaPrior, NPBRSConfig
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version
-from npbrs.rl.soft import SoftVIConfig
 from npbrs.loading import read_json, read_npz
+from npbrs.rl.soft import SoftVIConfig
 
 __all__ = ["SegmentationResult", "hamming_distance", "config_from_dict",
            "PER_TRAJECTORY_DRAWS"]

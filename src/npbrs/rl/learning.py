@@ -37,12 +37,14 @@ bootstraps. Steps always count primitive steps.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -108,8 +110,11 @@ class LearningCurves(NamedTuple):
     decisions: jax.Array
 
 
-def smdp_target(discounted_reward, duration, discount, next_value, next_terminal):
+def smdp_target(discounted_reward: ArrayLike, duration: ArrayLike, discount: ArrayLike,
+                next_value: ArrayLike, next_terminal: ArrayLike) -> jax.Array:
     """R + gamma^k max Q(s', .), with the bootstrap dropped at a terminal s'.
+
+    Scalars or arrays of one broadcast shape (k = ``duration``, max Q(s', .) = ``next_value``).
 
     gamma^k is formed in ``next_value``'s dtype (a Python-float gamma to an int32 power k
     would otherwise be the default float, float64 under x64).
@@ -118,8 +123,10 @@ def smdp_target(discounted_reward, duration, discount, next_value, next_terminal
     return discounted_reward + jnp.where(next_terminal, 0.0, discount**duration * next_value)
 
 
-def intra_option_update(q, state, action, reward, next_state, next_terminal, options: Options,
-                        availability, discount, learning_rate, learn=True):
+def intra_option_update(q: jax.Array, state: ArrayLike, action: ArrayLike, reward: ArrayLike,
+                        next_state: ArrayLike, next_terminal: ArrayLike, options: Options,
+                        availability: jax.Array, discount: ArrayLike,
+                        learning_rate: ArrayLike, learn: ArrayLike = True) -> jax.Array:
     """One intra-option Q-learning step on the table: returns the new float[S, A + K] ``q``.
 
     Updates Q(state, action) and Q(state, A + o) for every option o consistent with the
@@ -172,8 +179,12 @@ def _choose(u_explore, u_choice, q_row, available, epsilon):
     return jnp.where(u_explore < epsilon, random, greedy).astype(jnp.int32)
 
 
-def epsilon_greedy(key, q_row, available, epsilon):
-    """A random available decision w.p. epsilon, else a greedy one (ties broken at random)."""
+def epsilon_greedy(key: jax.Array, q_row: jax.Array, available: jax.Array,
+                   epsilon: ArrayLike) -> jax.Array:
+    """A random available decision w.p. epsilon, else a greedy one (ties broken at random).
+
+    key: a JAX PRNG key; ``q_row`` float[D] and ``available`` bool[D] over the D decisions.
+    """
     u = jax.random.uniform(key, (q_row.shape[0] + 1,))
     return _choose(u[0], u[1:], q_row, available, epsilon)
 
@@ -297,9 +308,9 @@ def _sample_start(u, start_cdf):
 
 
 @partial(jax.jit, static_argnames=("config",))
-def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
+def train(key: jax.Array, mdp: TabularMDP, options: Options, config: LearnerConfig,
           q_start: jax.Array | None = None) -> LearningCurves:
-    """Learn for ``config.episodes`` episodes from one key.
+    """Learn for ``config.episodes`` episodes from one key (a JAX PRNG key).
 
     A single loop over primitive steps that starts the next episode as soon as one ends, so
     that under ``vmap`` over seeds no seed waits for another's episode to finish. Random
@@ -352,8 +363,8 @@ def train(key, mdp: TabularMDP, options: Options, config: LearnerConfig,
     return LearningCurves(agent.q, steps, returns, decisions)
 
 
-def train_seeds(seeds, mdp: TabularMDP, options: Options | None, config: LearnerConfig,
-                q_start: jax.Array | None = None) -> LearningCurves:
+def train_seeds(seeds: Iterable[int], mdp: TabularMDP, options: Options | None,
+                config: LearnerConfig, q_start: jax.Array | None = None) -> LearningCurves:
     """`train` for several integer seeds in one vmapped call; outputs get a leading seed axis."""
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -419,12 +430,14 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
     )
 
 
-def rollout(key, mdp: TabularMDP, q_values, num_episodes: int, options: Options | None = None,
-            epsilon: float = 0.0, config: LearnerConfig | None = None) -> Trajectories:
+def rollout(key: jax.Array, mdp: TabularMDP, q_values: ArrayLike, num_episodes: int,
+            options: Options | None = None, epsilon: float = 0.0,
+            config: LearnerConfig | None = None) -> Trajectories:
     """Episodes of the (epsilon-)greedy policy of ``q_values`` over primitives and options.
 
     The trajectories hold the primitive actions taken, also inside options, with the
     decision behind each in ``decisions``. Ties between equal Q-values are broken at random.
+    key: a JAX PRNG key; ``q_values`` float[S, A + K].
     """
     if int(num_episodes) < 1:
         raise InputError(f"num_episodes must be positive, got {num_episodes}")

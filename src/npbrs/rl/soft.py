@@ -49,6 +49,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -123,18 +124,19 @@ class SoftValues(NamedTuple):
 # Input checks (value checks only on concrete arrays, so the functions also run under jit).
 
 
-def is_concrete(*arrays) -> bool:
+def is_concrete(*arrays: ArrayLike) -> bool:
     """Whether no array is a tracer (then their values can be checked)."""
     return not any(isinstance(x, jax.core.Tracer) for x in arrays)
 
 
-def check_mdp(mdp) -> TabularMDP:
+def check_mdp(mdp: object) -> TabularMDP:
     if not isinstance(mdp, TabularMDP):
         raise InputError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
     return mdp
 
 
-def check_features(mdp: TabularMDP, features) -> jax.Array:
+def check_features(mdp: TabularMDP, features: ArrayLike) -> jax.Array:
+    """features float[S, d], checked against the MDP (non-float inputs become float32)."""
     features = jnp.asarray(features)
     if features.ndim != 2 or features.shape[0] != mdp.num_states:
         raise InputError(
@@ -148,7 +150,7 @@ def check_features(mdp: TabularMDP, features) -> jax.Array:
     return features
 
 
-def check_weights(weights, num_features: int, name: str = "weights") -> jax.Array:
+def check_weights(weights: ArrayLike, num_features: int, name: str = "weights") -> jax.Array:
     """float[K, d] (a single float[d] becomes [1, d])."""
     weights = jnp.asarray(weights)
     if not jnp.issubdtype(weights.dtype, jnp.floating):
@@ -264,8 +266,12 @@ def _expected_next_by_action(mdp: TabularMDP, per_state: jax.Array) -> list[jax.
 _MPI_STEPS = 32
 
 
-def solve_soft_bellman(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start=None):
+def solve_soft_bellman(
+    config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """(Q float[S, A, K], V float[S, K]) at the soft-Bellman fixed point, from V = start.
+
+    ``rewards`` float[S, K]; ``start`` float[S, K] (zeros when None).
 
     Modified policy iteration: each step applies the soft Bellman operator T once (the
     exponentials), stops if max |T V - V| <= tolerance * max(1, max |T V|) (the test of
@@ -321,8 +327,11 @@ def solve_soft_bellman(config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array
     return improve(values)
 
 
-def soft_policy(mdp, q, v, tau):
-    """pi(a|s) float[S, A, K], zero rows at terminal states (they take no action)."""
+def soft_policy(mdp: TabularMDP, q: jax.Array, v: jax.Array, tau: float | jax.Array) -> jax.Array:
+    """pi(a|s) float[S, A, K], zero rows at terminal states (they take no action).
+
+    ``q`` float[S, A, K], ``v`` float[S, K]; ``tau`` the inverse temperature.
+    """
     pi = jnp.exp(tau * (q - v[:, None, :]))
     return jnp.where(mdp.terminal[:, None, None], 0.0, pi)
 
@@ -374,11 +383,15 @@ _BLOCKED_MAX_STATES = 256
 _PLAIN_SWEEPS = 256
 
 
-def solve_occupancy(config, mdp, pi, source, start=None):
+def solve_occupancy(
+    config: SoftVIConfig | OccupancySettings, mdp: TabularMDP, pi: jax.Array,
+    source: jax.Array, start: jax.Array | None = None,
+) -> jax.Array:
     """D = source + gamma P_pi^T D on non-terminal states (terminal entries 0): float[S, K].
 
     ``config`` supplies discount (1 is allowed when pi terminates), tolerance and
-    max_iterations; ``start`` is a warm start. The system is linear, so it is solved by
+    max_iterations; ``pi`` is float[S, A, K], ``source`` float[S, K] and ``start``
+    (float[S, K]) a warm start. The system is linear, so it is solved by
     BiCGSTAB, all columns at once (`bicgstab_columns`): plain sweeps converge at the rate
     of pi's survival probability (thousands of sweeps for a diffuse policy at discount 1)
     and their change-per-sweep test stops far from the solution; a few sweeps then polish
@@ -473,7 +486,9 @@ def soft_values(mdp: TabularMDP, rewards: jax.Array, config: SoftVIConfig) -> So
     return SoftValues(q, v, log_policy)
 
 
-def soft_value_iteration(mdp: TabularMDP, rewards, config: SoftVIConfig) -> SoftValues:
+def soft_value_iteration(
+    mdp: TabularMDP, rewards: ArrayLike, config: SoftVIConfig
+) -> SoftValues:
     """Soft (log-space) value iteration for one or a batch of state rewards.
 
     Args:
@@ -502,11 +517,13 @@ _soft_values_jit = jax.jit(soft_values, static_argnames=("config",))
 # Linear rewards R = phi w, and expected arrivals.
 
 
-def log_policies(mdp: TabularMDP, features, weights, config: SoftVIConfig) -> jax.Array:
+def log_policies(
+    mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, config: SoftVIConfig
+) -> jax.Array:
     """log pi_k(a | s) of R_k = phi w_k: float[S, A, K] (batch-last) for weights float[K, d].
 
     This is NPBRS's emission table: log p(a_t | s_t, z_t = k) = log_policies[s_t, a_t, k].
-    float[d] weights give float[S, A].
+    ``features`` float[S, d]; float[d] weights give float[S, A].
     """
     check_mdp(mdp)
     features = check_features(mdp, features)
@@ -516,12 +533,14 @@ def log_policies(mdp: TabularMDP, features, weights, config: SoftVIConfig) -> ja
     return out[..., 0] if single else out
 
 
-def log_policies_and_values(mdp: TabularMDP, features, weights, config: SoftVIConfig,
-                            initial_values=None) -> tuple[jax.Array, jax.Array]:
+def log_policies_and_values(mdp: TabularMDP, features: ArrayLike, weights: ArrayLike,
+                            config: SoftVIConfig, initial_values: ArrayLike | None = None,
+                            ) -> tuple[jax.Array, jax.Array]:
     """(log pi float[S, A, K], V float[S, K]) of R_k = phi w_k for weights float[K, d].
 
-    `log_policies` and the soft values, with soft value iteration started from
-    ``initial_values`` (float[S, K], e.g. the values of nearby weights) instead of zeros:
+    ``features`` float[S, d]. `log_policies` and the soft values, with soft value iteration
+    started from ``initial_values`` (float[S, K], e.g. the values of nearby weights) instead
+    of zeros:
     the fixed point is the same (to the tolerance), reached in fewer sweeps. Not
     differentiable (use `soft_value_iteration` for gradients).
     """
@@ -543,8 +562,8 @@ def _log_policies_and_values_jit(mdp, rewards, initial_values, config: SoftVICon
 
 
 def expected_arrival_counts(
-    mdp: TabularMDP, log_policy, sources, discount: float, tolerance: float = 1e-6,
-    max_iterations: int = 10_000,
+    mdp: TabularMDP, log_policy: ArrayLike, sources: ArrayLike, discount: float,
+    tolerance: float = 1e-6, max_iterations: int = 10_000,
 ) -> jax.Array:
     """Expected discounted arrivals under a policy started from (signed) source masses.
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
@@ -46,8 +48,8 @@ class Trajectories(NamedTuple):
         """bool[N, T]: which action slots are real."""
         return jnp.arange(self.max_length)[None, :] < self.lengths[:, None]
 
-    def select(self, indices) -> Trajectories:
-        """The trajectories at ``indices`` (in that order), padded to the longest of them."""
+    def select(self, indices: ArrayLike) -> Trajectories:
+        """The trajectories at ``indices`` (int[M], in that order), padded to the longest."""
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         lengths = np.asarray(self.lengths)[indices]
         longest = max(int(lengths.max()), 1) if indices.size else 1
@@ -107,9 +109,13 @@ def _check_int32(ids: np.ndarray, where: str) -> None:
         raise InputError(f"{where} must fit in int32, got values {ids.min()}..{ids.max()}")
 
 
-def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Trajectories:
-    """Pad lists of per-trajectory arrays (states has one more entry than actions); ids must
-    be integers that fit in int32."""
+def trajectories_from_lists(
+    states_list: Sequence[ArrayLike], actions_list: Sequence[ArrayLike],
+    rewards_list: Sequence[ArrayLike] | None = None,
+) -> Trajectories:
+    """Pad lists of per-trajectory arrays (states int[T + 1], actions int[T], rewards
+    float[T]: states has one more entry than actions); ids must be integers that fit in
+    int32."""
     if len(states_list) == 0:
         raise InputError("no trajectories given")
     if len(states_list) != len(actions_list):
@@ -147,7 +153,7 @@ def trajectories_from_lists(states_list, actions_list, rewards_list=None) -> Tra
         (states, actions, rewards, np.array(lengths, np.int32), decisions)))
 
 
-def concatenate_trajectories(parts) -> Trajectories:
+def concatenate_trajectories(parts: Iterable[Trajectories]) -> Trajectories:
     """One `Trajectories` with the rows of every part, in order, padded to the longest."""
     parts = list(parts)
     if not parts:

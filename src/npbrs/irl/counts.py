@@ -7,11 +7,13 @@ skill), one column per problem: float[S, A, K].
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -56,7 +58,7 @@ def _check_step_weights(trajectories: Trajectories, step_weights) -> jax.Array:
     return step_weights
 
 
-def check_counts(mdp: TabularMDP, counts) -> jax.Array:
+def check_counts(mdp: TabularMDP, counts: ArrayLike) -> jax.Array:
     """float[S, A, K] counts, finite, non-negative and none at terminal states."""
     counts = jnp.asarray(counts)
     if not jnp.issubdtype(counts.dtype, jnp.floating):
@@ -101,7 +103,7 @@ def _counts(states, actions, lengths, step_weights, num_states, num_actions, dty
 
 
 def state_action_counts(
-    mdp: TabularMDP, trajectories: Trajectories, step_weights=None
+    mdp: TabularMDP, trajectories: Trajectories, step_weights: ArrayLike | None = None
 ) -> tuple[jax.Array, jax.Array]:
     """The demonstrations' weighted (state, action) counts, one column per problem.
 
@@ -140,7 +142,9 @@ def state_action_counts(
     return check_counts(mdp, counts), demos
 
 
-def combine_demonstrations(demonstrations) -> tuple[Trajectories, jax.Array]:
+def combine_demonstrations(
+    demonstrations: Iterable[Trajectories],
+) -> tuple[Trajectories, jax.Array]:
     """Stack one `Trajectories` per problem into one set with 0/1 ``step_weights``.
 
     Args:

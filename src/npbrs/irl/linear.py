@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.optimize
 import scipy.sparse
+from numpy.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -161,9 +162,9 @@ def _margin_bounds(program: _Program) -> list:
 
 def linear_irl(
     mdp: TabularMDP,
-    policy,
+    policy: ArrayLike,
     config: LinearIRLConfig = LinearIRLConfig(),
-    equivalent_actions=None,
+    equivalent_actions: ArrayLike | None = None,
 ) -> LinearIRLResult:
     """Recover a state reward that makes the deterministic ``policy`` optimal.
 
@@ -205,14 +206,16 @@ def linear_irl(
 
 
 def l1_penalty_threshold(
-    mdp: TabularMDP, policy, discount: float = 0.5, equivalent_actions=None
+    mdp: TabularMDP, policy: ArrayLike, discount: float = 0.5,
+    equivalent_actions: ArrayLike | None = None,
 ) -> float:
     """lambda*: the L1 penalty at and above which Linear IRL returns R = 0.
 
     Both terms of the objective are positively homogeneous in R, so a non-zero optimum
     exists exactly when some R has sum of margins > lambda ||R||_1, i.e. lambda < lambda* =
     max { sum_s u_s : ||R||_1 <= 1 } (the box |R| <= R_max plays no part). Just below
-    lambda* the program returns its sparsest non-zero reward.
+    lambda* the program returns its sparsest non-zero reward. ``policy`` int[S] and
+    ``equivalent_actions`` bool[S, A] as in `linear_irl`.
     """
     LinearIRLConfig(discount=discount)  # validates the discount
     program = _program(mdp, policy, discount, equivalent_actions)

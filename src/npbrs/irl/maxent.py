@@ -59,6 +59,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -214,7 +215,8 @@ def _prepare(mdp, features, weights, counts):
     return features, weights, counts, single
 
 
-def log_likelihood(mdp: TabularMDP, features, weights, counts, config: SoftVIConfig) -> jax.Array:
+def log_likelihood(mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
+                   config: SoftVIConfig) -> jax.Array:
     """L(w_k) = sum_{s,a} counts[s, a, k] log pi_{w_k}(a | s) for each problem k.
 
     Args:
@@ -234,20 +236,28 @@ def log_likelihood(mdp: TabularMDP, features, weights, counts, config: SoftVICon
 
 
 def log_likelihood_and_gradient(
-    mdp: TabularMDP, features, weights, counts, config: SoftVIConfig
+    mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
+    config: SoftVIConfig,
 ) -> tuple[jax.Array, jax.Array]:
-    """L(w_k) and dL/dw_k for each problem: (float[K], float[K, d]); unbatched for float[d]."""
+    """L(w_k) and dL/dw_k for each problem: (float[K], float[K, d]); unbatched for float[d].
+
+    ``features`` float[S, d], ``weights`` float[K, d] (or float[d]), ``counts`` float[S, A, K]
+    (or float[S, A]), as in `log_likelihood`.
+    """
     features, weights, counts, single = _prepare(mdp, features, weights, counts)
     ll, grad = _value_and_grad_jit(mdp, features, weights, counts, config)
     return (ll[0], grad[0]) if single else (ll, grad)
 
 def feature_expectations(
-    mdp: TabularMDP, features, weights, counts, config: SoftVIConfig, feature_matching=False
+    mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
+    config: SoftVIConfig, feature_matching: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """The two halves of the causal MaxEnt gradient, dL/dw = tau (demonstrated - expected).
 
     With ``feature_matching=True`` the expected counts are undiscounted, from the start
-    states (Ziebart's feature-matching gradient, see `MaxEntConfig.gradient`).
+    states (Ziebart's feature-matching gradient, see `MaxEntConfig.gradient`). ``features``
+    float[S, d], ``weights`` float[K, d] (or float[d]), ``counts`` float[S, A, K] (or
+    float[S, A]).
 
     Returns:
         (demonstrated float[K, d], expected float[K, d]): the demonstrations' expected
@@ -280,7 +290,7 @@ def _feature_expectations_jit(mdp, features, weights, counts, config, feature_ma
 # Fitting.
 
 
-def learning_rate(config: MaxEntConfig, step):
+def learning_rate(config: MaxEntConfig, step: ArrayLike) -> float | jax.Array:
     """lr_k = lr0 / (1 + decay_rate * k) for step k = 0, 1, ... (irl-maxent's linear decay)."""
     return config.learning_rate / (1.0 + config.decay_rate * step)
 
@@ -399,9 +409,11 @@ class MaxEntSteps(NamedTuple):
     occupancy: jax.Array
 
 
-def maxent_steps(mdp: TabularMDP, features, counts, num_demonstrations, weights, log_policy,
-                 values, config: MaxEntConfig, num_steps: int, moving=None,
-                 occupancy=None) -> MaxEntSteps:
+def maxent_steps(mdp: TabularMDP, features: jax.Array, counts: jax.Array,
+                 num_demonstrations: jax.Array, weights: jax.Array, log_policy: jax.Array,
+                 values: jax.Array, config: MaxEntConfig, num_steps: int | jax.Array,
+                 moving: jax.Array | None = None,
+                 occupancy: jax.Array | None = None) -> MaxEntSteps:
     """``num_steps`` gradient-ascent steps of the MaxEnt objective from a known solution.
 
     The steps of `maxent_irl_from_counts` (the per-demonstration objective, the prior if
@@ -465,12 +477,12 @@ def maxent_steps(mdp: TabularMDP, features, counts, num_demonstrations, weights,
 
 def maxent_irl_from_counts(
     mdp: TabularMDP,
-    features,
-    counts,
-    num_demonstrations,
+    features: ArrayLike,
+    counts: ArrayLike,
+    num_demonstrations: ArrayLike,
     config: MaxEntConfig,
-    initial_weights=None,
-    initial_values=None,
+    initial_weights: ArrayLike | None = None,
+    initial_values: ArrayLike | None = None,
 ) -> MaxEntResult:
     """Fit K independent MaxEnt IRL problems given their (state, action) counts.
 
@@ -520,12 +532,12 @@ def maxent_irl_from_counts(
 
 def maxent_irl(
     mdp: TabularMDP,
-    features,
+    features: ArrayLike,
     demonstrations: Trajectories,
     config: MaxEntConfig,
     *,
-    step_weights=None,
-    initial_weights=None,
+    step_weights: ArrayLike | None = None,
+    initial_weights: ArrayLike | None = None,
 ) -> MaxEntResult:
     """MaxEnt IRL from demonstrations: one problem, or K problems over shared trajectories.
 

@@ -8,6 +8,8 @@ direction with probability ``slip`` (the intended one included) instead of the c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from npbrs.envs.tabular import Domain
@@ -83,8 +85,10 @@ def free_cells(grid: tuple[str, ...]) -> np.ndarray:
     )
 
 
-def move_cell(grid: tuple[str, ...], cell, move: int) -> tuple[int, int]:
-    """The cell reached by one move from ``cell``; walls leave the agent in place."""
+def move_cell(
+    grid: tuple[str, ...], cell: Sequence[int] | np.ndarray, move: int
+) -> tuple[int, int]:
+    """The cell reached by one move from ``cell`` (row, col); walls leave the agent in place."""
     r, c = int(cell[0]) + int(MOVES[move][0]), int(cell[1]) + int(MOVES[move][1])
     if grid[r][c] == "w":
         return int(cell[0]), int(cell[1])
@@ -100,7 +104,7 @@ def slip_branches(intended: int, slip: float) -> list[tuple[int, float]]:
     return branches
 
 
-def cell_name(cell) -> str:
+def cell_name(cell: Sequence[int] | np.ndarray) -> str:
     """A human name for a cell: a corner or hallway name if it has one, else ``(r, c)``."""
     cell = (int(cell[0]), int(cell[1]))
     for name, c in CORNERS.items():

@@ -107,8 +107,8 @@ class GridWorldEnv(TabularEnv):
         slip: float = 0.0,
         max_steps: int = 1000,
         render_mode: str | None = None,
-        **unknown,
-    ):
+        **unknown: object,
+    ) -> None:
         _reject_unknown(type(self).__name__, unknown, ("goal", "slip", "max_steps", "render_mode"))
         domain = self._DOMAIN(slip=_check_slip(slip))
         goal = _check_goal(goal, domain)
@@ -218,8 +218,8 @@ class CodeGameWorldEnv(TabularEnv):
         slip: float = 0.0,
         max_steps: int = 1000,
         render_mode: str | None = None,
-        **unknown,
-    ):
+        **unknown: object,
+    ) -> None:
         _reject_unknown(
             type(self).__name__, unknown, ("task", "password", "slip", "max_steps", "render_mode")
         )

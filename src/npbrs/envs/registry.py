@@ -26,7 +26,7 @@ DOMAINS = {
 ENV_CHOICES = ", ".join(DOMAINS) + ", or gymnasium:ID (a Gymnasium env with a tabular model)"
 
 
-def check_env_name(name) -> str:
+def check_env_name(name: object) -> str:
     """``name`` if it names a domain; `InputError` naming the valid ones otherwise."""
     if isinstance(name, str) and (
             name in DOMAINS or (is_gymnasium_name(name) and name != "gymnasium:")):
@@ -50,7 +50,7 @@ def _password(value) -> str:
 _CHECKS = {"slip": _slip, "password": _password}
 
 
-def check_env_params(name: str, params) -> dict:
+def check_env_params(name: str, params: object) -> dict:
     """``params`` checked as `make_domain` takes them: a dict of the constructor arguments of
     env ``name``, each of its type and range (a ``password`` given to an env without one is
     dropped, as a code-game-world description carries it). Raises `InputError`."""
@@ -71,7 +71,7 @@ def check_env_params(name: str, params) -> dict:
     return checked
 
 
-def make_domain(name: str, **params) -> Domain:
+def make_domain(name: str, **params: object) -> Domain:
     """Build a domain by name with its constructor arguments (``password``, ``slip``; for
     ``gymnasium:ID`` the keyword arguments of ``gymnasium.make``)."""
     params = check_env_params(name, params)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
@@ -94,8 +95,9 @@ class Domain:
             self.grid[row][col] != "w"
         )
 
-    def encode(self, observation) -> int:
-        """State index of an observation tuple (row, col, *flags); raises on unknown tuples."""
+    def encode(self, observation: ArrayLike) -> int:
+        """State index of an observation tuple int[2 + F] (row, col, *flags); raises on unknown
+        tuples."""
         key = tuple(int(v) for v in np.asarray(observation).ravel())
         try:
             return self._index[key]
@@ -165,8 +167,12 @@ class TabularMDP:
         return jnp.sum(self.next_probs * self.rewards, axis=-1)
 
     @classmethod
-    def create(cls, next_states, next_probs, rewards, terminal, start_probs, max_steps=1000):
-        """Validated constructor from array-likes (NumPy or JAX)."""
+    def create(cls, next_states: ArrayLike, next_probs: ArrayLike, rewards: ArrayLike,
+               terminal: ArrayLike, start_probs: ArrayLike, max_steps: int = 1000,
+               ) -> TabularMDP:
+        """Validated constructor from array-likes (NumPy or JAX): next_states int[S, A, B],
+        next_probs float[S, A, B], rewards float[S, A, B] (or broadcastable to it), terminal
+        bool[S], start_probs float[S]."""
         next_states = np.asarray(next_states, dtype=np.int32)
         next_probs = np.asarray(next_probs, dtype=np.float32)
         rewards = np.broadcast_to(np.asarray(rewards, dtype=np.float32), next_states.shape)

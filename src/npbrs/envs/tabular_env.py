@@ -8,6 +8,7 @@ of ``make_mdp(domain, task, max_steps)`` (so a Gymnasium agent and the jitted le
 from __future__ import annotations
 
 import operator
+from collections.abc import Sequence
 from functools import cached_property
 from numbers import Integral
 from typing import Any
@@ -167,7 +168,7 @@ class TabularEnv(gymnasium.Env[int, int]):
                 ]
         return model
 
-    def encode(self, *observation) -> int:
+    def encode(self, *observation: int | Sequence[int] | np.ndarray) -> int:
         """State index of an observation: ``encode(row, col, *flags)`` or ``encode(tuple)``."""
         if len(observation) == 1:
             observation = observation[0]
@@ -347,7 +348,7 @@ class TabularEnv(gymnasium.Env[int, int]):
         return image
 
 
-def check_max_steps(max_steps) -> int:
+def check_max_steps(max_steps: object) -> int:
     """``max_steps`` as an int, or an `InputError` unless it is a positive integer."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, Integral) or max_steps < 1:
         raise InputError(f"max_steps must be a positive integer, got {max_steps!r}")

@@ -31,11 +31,15 @@ import numbers
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
+
+if TYPE_CHECKING:
+    import gymnasium
 
 __all__ = ["PREFIX", "DEFAULT_MAX_STEPS", "GymnasiumModel", "from_gymnasium",
            "gymnasium_model", "is_gymnasium_name"]
@@ -71,12 +75,12 @@ class GymnasiumModel:
     mdp: TabularMDP
 
 
-def is_gymnasium_name(name) -> bool:
+def is_gymnasium_name(name: object) -> bool:
     """Whether ``name`` names a Gymnasium domain (``gymnasium:ID``)."""
     return isinstance(name, str) and name.startswith(PREFIX)
 
 
-def gymnasium_model(name: str, **kwargs) -> GymnasiumModel:
+def gymnasium_model(name: str, **kwargs: object) -> GymnasiumModel:
     """The model of env ``gymnasium:ID`` made with ``kwargs`` (cached: one build per setting)."""
     if not is_gymnasium_name(name) or not name[len(PREFIX):]:
         raise InputError(f"{name!r} is not gymnasium:ID (e.g. gymnasium:Taxi-v4)")
@@ -93,7 +97,7 @@ def _cached_model(env_id: str, kwargs_json: str) -> GymnasiumModel:
     return from_gymnasium(env_id, **json.loads(kwargs_json))
 
 
-def from_gymnasium(env, **kwargs) -> GymnasiumModel:
+def from_gymnasium(env: str | gymnasium.Env, **kwargs: object) -> GymnasiumModel:
     """The model of a Gymnasium env: an env instance, or a registered id made with ``kwargs``.
 
     Raises `InputError` for an unknown id, kwargs the env rejects, an env without ``P``,

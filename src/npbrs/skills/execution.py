@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import sparse
 
 from npbrs.envs.tabular import TabularMDP
@@ -48,8 +49,8 @@ def initiation_starts(options: Options) -> np.ndarray:
     return (initiation / size)[:, None, :]
 
 
-def state_starts(states, num_states: int) -> np.ndarray:
-    """float[M, S]: one-hot start distributions of the given state indices."""
+def state_starts(states: ArrayLike, num_states: int) -> np.ndarray:
+    """float[M, S]: one-hot start distributions of the given state indices int[M]."""
     states = np.asarray(states, np.int64).reshape(-1)
     if states.size and (states.min() < 0 or states.max() >= num_states):
         raise InputError(f"start states must lie in [0, {num_states})")
@@ -67,7 +68,9 @@ def _transition_matrix(mdp_next, mdp_probs, policy) -> sparse.csr_matrix:
     )
 
 
-def option_outcomes(options: Options, mdp: TabularMDP, max_steps: int, starts) -> OptionOutcomes:
+def option_outcomes(
+    options: Options, mdp: TabularMDP, max_steps: int, starts: ArrayLike
+) -> OptionOutcomes:
     """Exact duration, stopping-state distribution and visits of each option.
 
     Args:

@@ -11,6 +11,10 @@ initiation and beta.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
@@ -21,6 +25,14 @@ from npbrs.io import atomic_savefig
 from npbrs.plotting import action_moves, draw_map, draw_policy, plt
 from npbrs.skills.execution import initiation_starts, option_outcomes
 from npbrs.skills.library import OptionLibrary
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from numpy.typing import ArrayLike
+
+    from npbrs.bphmm.segment import SegmentationResult
+    from npbrs.rl.trajectories import Trajectories
 
 __all__ = [
     "base_states",
@@ -42,7 +54,7 @@ def _cell_index(domain: Domain) -> np.ndarray:
     return np.array([lookup[(int(r), int(c))] for r, c in domain.positions])
 
 
-def base_states(domain: Domain, among=None) -> np.ndarray:
+def base_states(domain: Domain, among: ArrayLike | None = None) -> np.ndarray:
     """int[num_cells]: per cell, its state with the fewest flags set (lowest index on ties),
     only among the states where ``among`` (bool[S]) is True when given; -1 for a cell with
     none of them."""
@@ -65,8 +77,9 @@ def _per_cell_max(domain: Domain, values) -> np.ndarray:
     return out
 
 
-def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
-                acting=None):
+def draw_option(ax: Axes, domain: Domain, initiation: ArrayLike, policy: ArrayLike,
+                termination: ArrayLike, title: str | None = None,
+                acting: ArrayLike | None = None) -> Axes:
     """One option on the map.
 
     Args:
@@ -96,8 +109,9 @@ def draw_option(ax, domain: Domain, initiation, policy, termination, title=None,
     return ax
 
 
-def plot_library(library: OptionLibrary, domain: Domain, path=None, max_steps: int = 100,
-                 columns: int = 4, title: str | None = None):
+def plot_library(library: OptionLibrary, domain: Domain, path: str | os.PathLike | None = None,
+                 max_steps: int = 100, columns: int = 4,
+                 title: str | None = None) -> Figure | str | os.PathLike:
     """One panel per option; arrows where the option acts when called (exact, from its
     initiation set, until it stops or after ``max_steps``). Written atomically to ``path``
     (returned), or, without a path, the open matplotlib figure (e.g. for a notebook)."""
@@ -147,7 +161,8 @@ def _skill_of(record: dict):
     return int(skills[0]) if skills else None
 
 
-def plot_option_refinement(libraries, domain: Domain, path, max_steps: int = 100) -> bool:
+def plot_option_refinement(libraries: Iterable[tuple[str, OptionLibrary]], domain: Domain,
+                           path: str | os.PathLike, max_steps: int = 100) -> bool:
     """How options change along a curriculum (the dissertation's Fig. 4.12).
 
     ``libraries``: (task name, `OptionLibrary` after that task) in curriculum order. Every
@@ -190,7 +205,8 @@ def _skill_colors(skills) -> dict[int, tuple]:
     return {int(k): palette(i % 10) for i, k in enumerate(sorted(set(int(s) for s in skills)))}
 
 
-def draw_segmented_trajectory(ax, domain: Domain, states, modes, colors: dict, title=None):
+def draw_segmented_trajectory(ax: Axes, domain: Domain, states: ArrayLike, modes: ArrayLike,
+                              colors: dict, title: str | None = None) -> None:
     """A trajectory's path (states int[T + 1], modes int[T]) coloured by skill segment."""
     draw_map(ax, domain, title)
     positions = np.asarray(domain.positions)[np.asarray(states)]
@@ -205,8 +221,10 @@ def draw_segmented_trajectory(ax, domain: Domain, states, modes, colors: dict, t
     ax.scatter([xy[-1, 0]], [xy[-1, 1]], s=120, c="gold", marker="*", edgecolors="k", zorder=3)
 
 
-def plot_segmented_trajectories(domain: Domain, segmentation, trajectories, indices, path,
-                                titles=None, columns: int = 4):
+def plot_segmented_trajectories(domain: Domain, segmentation: SegmentationResult,
+                                trajectories: Trajectories, indices: Iterable[int],
+                                path: str | os.PathLike, titles: Sequence[str] | None = None,
+                                columns: int = 4) -> str | os.PathLike:
     """Fig. 4.9: the chosen segmentation of the given trajectories, one panel each."""
     indices = [int(i) for i in indices]
     states = np.asarray(trajectories.states)

@@ -29,11 +29,13 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version, to_jsonable
@@ -147,14 +149,15 @@ class OptionLibrary:
         return [str(p.get("name", f"option {k}")) for k, p in enumerate(self.provenance)]
 
     @classmethod
-    def empty(cls, num_states: int, num_actions: int, **kwargs) -> OptionLibrary:
-        """A library without options (learning over primitives only)."""
+    def empty(cls, num_states: int, num_actions: int, **kwargs: dict) -> OptionLibrary:
+        """A library without options (learning over primitives only); ``kwargs`` are the
+        ``domain`` and ``settings`` fields."""
         options = Options(np.zeros((0, num_states), bool), np.zeros((0, num_states), np.int32),
                           np.zeros((0, num_states), np.float32))
         return cls(options, (), num_actions, **kwargs)
 
-    def select(self, indices) -> OptionLibrary:
-        """The options at ``indices``, in that order."""
+    def select(self, indices: ArrayLike) -> OptionLibrary:
+        """The options at ``indices`` (int[M]), in that order."""
         indices = np.asarray(indices, np.int64).reshape(-1)
         if indices.size and (indices.min() < 0 or indices.max() >= self.num_options):
             raise InputError(f"option indices must lie in [0, {self.num_options})")
@@ -194,7 +197,7 @@ class OptionLibrary:
 
     # ------------------------------------------------------------------ files
 
-    def save(self, directory) -> Path:
+    def save(self, directory: str | os.PathLike) -> Path:
         """Write ``library.npz`` then ``library.json`` into ``directory`` (created if needed)."""
         directory = Path(directory)
         if directory.exists() and not directory.is_dir():
@@ -220,8 +223,8 @@ class OptionLibrary:
         return directory
 
     @classmethod
-    def load(cls, path, *, num_states: int | None = None, num_actions: int | None = None,
-             domain: dict | None = None) -> OptionLibrary:
+    def load(cls, path: str | os.PathLike, *, num_states: int | None = None,
+             num_actions: int | None = None, domain: dict | None = None) -> OptionLibrary:
         """Read a library folder (or its ``library.json``) written by `save`, validated.
 
         ``num_states``, ``num_actions`` and ``domain``, when given, must match the library's.

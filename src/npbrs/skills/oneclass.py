@@ -31,6 +31,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from sklearn.svm import OneClassSVM
 
 from npbrs.errors import InputError
@@ -62,7 +63,8 @@ class OneClassRegion(NamedTuple):
         return np.clip(beta, 0.0, 1.0).astype(np.float32)
 
 
-def fit_region(points, inputs, nu: float, gamma: float, weights=None) -> OneClassRegion:
+def fit_region(points: ArrayLike, inputs: ArrayLike, nu: float, gamma: float,
+               weights: ArrayLike | None = None) -> OneClassRegion:
     """Fit a one-class RBF SVM on ``points`` float[M, D]; evaluate it on ``inputs`` float[S, D].
 
     ``weights`` (float[M], optional) are per-point weights (scikit-learn's

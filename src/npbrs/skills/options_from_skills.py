@@ -29,10 +29,12 @@ skill seen fewer than 5 times is too thin a basis for two SVMs).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError, check_choice
@@ -43,6 +45,9 @@ from npbrs.skills.duplicates import merge_duplicates
 from npbrs.skills.library import OptionLibrary
 from npbrs.skills.oneclass import fit_region
 from npbrs.skills.segments import SkillSegments, skill_segments
+
+if TYPE_CHECKING:
+    from npbrs.bphmm.segment import SegmentationResult
 
 __all__ = ["OptionsConfig", "OptionBuild", "greedy_policies", "build_options"]
 
@@ -138,8 +143,10 @@ class OptionBuild(NamedTuple):
     merged: list[dict]
 
 
-def greedy_policies(segmentation, mdp: TabularMDP, features, skills) -> np.ndarray:
-    """int32[len(skills), S]: argmax_a Q_k(s, a) of each skill's soft Q."""
+def greedy_policies(segmentation: SegmentationResult, mdp: TabularMDP, features: ArrayLike,
+                    skills: ArrayLike) -> np.ndarray:
+    """int32[len(skills), S]: argmax_a Q_k(s, a) of each skill's soft Q (``features``
+    float[S, d], ``skills`` int[K'] slot indices)."""
     log_policies = np.asarray(segmentation.skill_log_policies(mdp, features))  # [S, A, K]
     skills = np.asarray(skills, np.int64)
     return np.argmax(log_policies[:, :, skills], axis=1).T.astype(np.int32)
@@ -169,15 +176,15 @@ def _check_features_and_modes(segmentation, n: int) -> None:
 
 
 def build_options(
-    segmentation,
+    segmentation: SegmentationResult,
     trajectories: Trajectories,
     mdp: TabularMDP,
-    features,
-    inputs,
+    features: ArrayLike,
+    inputs: ArrayLike,
     config: OptionsConfig | None = None,
     *,
-    skills=None,
-    trajectory_tasks=None,
+    skills: ArrayLike | None = None,
+    trajectory_tasks: Iterable[str] | None = None,
     domain: dict | None = None,
     inputs_description: dict | None = None,
     max_option_steps: int = 100,

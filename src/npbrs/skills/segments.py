@@ -9,12 +9,16 @@ and should stop in (call-and-return: an option stops on *entering* a state).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 from npbrs.rl.trajectories import Trajectories
+
+if TYPE_CHECKING:
+    from npbrs.bphmm.segment import SegmentationResult
 
 __all__ = ["SkillSegments", "skill_segments", "check_segmentation_inputs"]
 
@@ -44,13 +48,15 @@ class SkillSegments(NamedTuple):
     def lengths(self) -> np.ndarray:
         return self.stop - self.first
 
-    def keep(self, mask) -> SkillSegments:
+    def keep(self, mask: ArrayLike) -> SkillSegments:
         """The segments where ``mask`` (bool[M]) is true."""
         mask = np.asarray(mask, bool)
         return SkillSegments(self.skill, *(np.asarray(x)[mask] for x in self[1:]))
 
 
-def check_segmentation_inputs(segmentation, trajectories: Trajectories) -> np.ndarray:
+def check_segmentation_inputs(
+    segmentation: SegmentationResult, trajectories: Trajectories
+) -> np.ndarray:
     """The trajectories' states int[N, T + 1], checked against the segmentation's modes."""
     if not isinstance(trajectories, Trajectories):
         raise InputError(
@@ -78,7 +84,9 @@ def check_segmentation_inputs(segmentation, trajectories: Trajectories) -> np.nd
     return states
 
 
-def skill_segments(segmentation, trajectories: Trajectories) -> dict[int, SkillSegments]:
+def skill_segments(
+    segmentation: SegmentationResult, trajectories: Trajectories
+) -> dict[int, SkillSegments]:
     """Every slot's segments, for the slots some real step uses (keys in slot order).
 
     Args:

@@ -19,11 +19,17 @@ import dataclasses
 import math
 import typing
 from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING, TypeVar
 
 from npbrs.errors import InputError
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 __all__ = ["field_types", "config_keys", "key_defaults", "parse_value", "parse_assignments",
            "apply_overrides", "describe_keys"]
+
+_Config = TypeVar("_Config", bound="DataclassInstance")
 
 _NONE = " or none"
 
@@ -74,7 +80,7 @@ def config_keys(cls, choices: Mapping[str, Iterable] | None = None,
     return keys
 
 
-def key_defaults(config, prefix: str = "") -> dict[str, object]:
+def key_defaults(config: DataclassInstance, prefix: str = "") -> dict[str, object]:
     """Every key of ``config`` (a dataclass instance) -> its value there."""
     out = {}
     for field in dataclasses.fields(config):
@@ -131,7 +137,8 @@ def parse_assignments(items: Iterable[str], keys: Mapping[str, str], where: str
     return values
 
 
-def apply_overrides(config, values: Mapping[str, object], where: str = "--set"):
+def apply_overrides(config: _Config, values: Mapping[str, object], where: str = "--set"
+                    ) -> _Config:
     """``config`` (a dataclass instance) with the dotted ``values`` replaced; an error of the
     new config's validation is headed by ``where``."""
     direct, nested = {}, {}
@@ -152,7 +159,7 @@ def apply_overrides(config, values: Mapping[str, object], where: str = "--set"):
         raise InputError(f"{where}: {err}" if where else str(err)) from None
 
 
-def describe_keys(config) -> str:
+def describe_keys(config: DataclassInstance) -> str:
     """``key=default`` of every key of ``config``, one per line (for ``--help``)."""
     return "\n".join(f"  {key}={_text(value)}" for key, value in key_defaults(config).items())
 

@@ -16,15 +16,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, TypeVar
 
 from npbrs.envs.registry import ENV_CHOICES, check_env_name, check_env_params
 from npbrs.errors import InputError
 from npbrs.limits import SEED_MAX
 from npbrs.loading import parse_json
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 __all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
            "with_bounds", "add_bounded", "add_env_arguments", "env_from_args",
            "add_set_argument", "apply_set", "add_config_flags", "config_from_flags"]
+
+_Config = TypeVar("_Config", bound="DataclassInstance")
 
 
 def _shown(text: str) -> str:
@@ -35,7 +42,8 @@ class Bounded:
     """An argparse ``type``: the text of an option -> an int or a finite float within the
     bounds; ``bounds`` says which, for ``--help``."""
 
-    def __init__(self, low, high, *, integer: bool, low_open: bool = False):
+    def __init__(self, low: float, high: float, *, integer: bool, low_open: bool = False
+                 ) -> None:
         self.low, self.high, self.integer, self.low_open = low, high, integer, low_open
         if integer:
             self.bounds = f"{low}-{high}"
@@ -45,7 +53,7 @@ class Bounded:
             self.bounds = f"in {'(' if low_open else '['}{low:g}, {high:g}]"
         self.__name__ = "integer" if integer else "number"  # what argparse's usage names
 
-    def __call__(self, text: str):
+    def __call__(self, text: str) -> int | float:
         if self.integer:
             what = f"an integer in [{self.low}, {self.high}]"
         else:
@@ -101,8 +109,8 @@ def probability(*, low_open: bool = False) -> Bounded:
     return number(0.0, 1.0, low_open=low_open)
 
 
-def add_bounded(parser, flag: str, kind: Bounded | CommaSeparated, default, text: str,
-                **kwargs) -> None:
+def add_bounded(parser: argparse.ArgumentParser, flag: str, kind: Bounded | CommaSeparated,
+                default: object, text: str, **kwargs: object) -> None:
     """``parser.add_argument(flag, type=kind, ...)`` with help ``text`` ending in the bounds."""
     parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
                         **kwargs)
@@ -137,7 +145,8 @@ def _env_kwargs(text: str) -> dict:
 _env_name.__name__, _env_kwargs.__name__ = "env", "JSON object"  # what argparse's usage names
 
 
-def add_env_arguments(parser, required: bool = True, what: str = "the environment") -> None:
+def add_env_arguments(parser: argparse.ArgumentParser, required: bool = True,
+                      what: str = "the environment") -> None:
     """``--env NAME`` and ``--env-kwargs JSON``, read back with `env_from_args`."""
     parser.add_argument("--env", required=required, type=_env_name, metavar="ENV",
                         help=f"{what}: {ENV_CHOICES}, e.g. gymnasium:Taxi-v4")
@@ -147,7 +156,8 @@ def add_env_arguments(parser, required: bool = True, what: str = "the environmen
                              "slip or password for the built-in worlds")
 
 
-def env_from_args(args, recorded: dict | None = None, where: str = "") -> tuple[str, dict]:
+def env_from_args(args: argparse.Namespace, recorded: dict | None = None, where: str = ""
+                  ) -> tuple[str, dict]:
     """(name, params) of ``--env`` and ``--env-kwargs``, checked (`InputError`).
 
     ``recorded``: the parameters a file was written with (its ``env_params``); they are used
@@ -162,7 +172,7 @@ def env_from_args(args, recorded: dict | None = None, where: str = "") -> tuple[
     return args.env, check_env_params(args.env, params or {})
 
 
-def add_set_argument(parser, defaults) -> None:
+def add_set_argument(parser: argparse.ArgumentParser, defaults: DataclassInstance) -> None:
     """A repeatable ``--set KEY=VALUE`` changing any field of the command's config
     (``defaults``, a dataclass instance; dotted keys reach its nested settings, grammar:
     `npbrs.overrides`). ``--help`` lists every key with its default, generated from
@@ -177,7 +187,7 @@ def add_set_argument(parser, defaults) -> None:
     parser.epilog = f"{parser.epilog.rstrip()}\n\n{listing}" if parser.epilog else listing
 
 
-def apply_set(config, assignments):
+def apply_set(config: _Config, assignments: Sequence[str]) -> _Config:
     """``config`` with the ``--set`` ``assignments`` (``KEY=VALUE`` texts) applied; an
     unknown key or a bad value is an `InputError` naming the key and what is valid."""
     from npbrs.overrides import apply_overrides, config_keys, parse_assignments
@@ -209,8 +219,8 @@ def _flag_type(value, field) -> Bounded | None:
     return number(meta["low"], high, low_open=meta["low_open"])
 
 
-def add_config_flags(parser, defaults, flags: dict[str, tuple], presets: dict | None = None
-                     ) -> None:
+def add_config_flags(parser: argparse.ArgumentParser, defaults: DataclassInstance,
+                     flags: dict[str, tuple], presets: dict | None = None) -> None:
     """Options that set config fields: ``flags`` maps ``--flag`` to (the field's dotted key
     in ``defaults``, help text[, an argparse type]). A flag's bounds are those its field
     declares (`npbrs.settings`), refused while parsing, and its default the field's in
@@ -242,7 +252,8 @@ def add_config_flags(parser, defaults, flags: dict[str, tuple], presets: dict | 
             parser.add_argument(flag, dest=dest, type=kind, default=value, help=text)
 
 
-def config_from_flags(defaults, args, flags: dict[str, tuple]):
+def config_from_flags(defaults: _Config, args: argparse.Namespace, flags: dict[str, tuple]
+                      ) -> _Config:
     """``defaults`` with the field of every flag of ``flags`` (as `add_config_flags`) that
     ``args`` gives (not None) set from it."""
     from npbrs.overrides import apply_overrides

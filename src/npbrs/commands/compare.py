@@ -61,7 +61,7 @@ pip install "npbrs[ray]").
 """.replace("{maps}", ", ".join(FEATURE_MAPS))
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     from npbrs.executors import add_executor_arguments
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -94,7 +94,7 @@ def add_arguments(parser):
     add_executor_arguments(parser, "the NPBRS jobs")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from npbrs.executors import executor_from_args

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import shlex
 import sys
 from dataclasses import replace
@@ -108,7 +109,7 @@ def _rhat(text: str):
             f"expected an R-hat in (1, 2] or 'none', got {text!r}") from None
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     import argparse
 
     from npbrs.executors import add_executor_arguments
@@ -164,7 +165,7 @@ def _config(args):
     return apply_set(preset(args.preset, **overrides), args.set)
 
 
-def resume_command(args) -> str:
+def resume_command(args: argparse.Namespace) -> str:
     """The command line that continues this run."""
     words = ["npbrs", "curriculum", "--out", str(args.out), "--preset", args.preset]
     for task in args.tasks or []:
@@ -193,7 +194,7 @@ def _cell(summary) -> str:
     return f"{summary['mean']:.0f}" + ("+" if summary.get("lower_bound") else "")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from npbrs.curriculum.pipeline import Curriculum
     from npbrs.executors import executor_from_args
     from npbrs.folders import claim

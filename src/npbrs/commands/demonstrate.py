@@ -90,7 +90,7 @@ def _discount(text: str) -> float:
 _discount.__name__ = "number"
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     episodes, first = count(1, MAX_DEMOS), seed()
     add_env_arguments(parser, what="the env; it needs a task of its own, so gymnasium:ID (the "
                                    "built-in worlds have none). Names")
@@ -109,7 +109,7 @@ def add_arguments(parser):
                              "passenger, destination)")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     if not str(args.out).endswith((".json", ".npz")):
         raise InputError(f"--out must end in .json or .npz, got {args.out!r}")
     name, params = env_from_args(args)

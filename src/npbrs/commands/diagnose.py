@@ -6,6 +6,7 @@ Exit status: 0; with ``--strict``, 1 when a reported quantity fails the threshol
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import arviz as az
@@ -24,7 +25,7 @@ from npbrs.errors import InputError
 HELP = "print the ArviZ summary of a segment run and explain any R-hat / ESS problems"
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", metavar="DIR", help="an `npbrs segment` output folder")
     parser.add_argument(
         "--strict", action="store_true",
@@ -81,7 +82,7 @@ def _open_posterior(path: Path):
     return idata
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     path = Path(args.run_dir) / "posterior.nc"
     if not path.is_file():
         raise InputError(f"{args.run_dir}: no posterior.nc (is it an `npbrs segment` output?)")

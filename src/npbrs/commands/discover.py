@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 from functools import partial
 
@@ -51,7 +52,7 @@ FLAGS = {
 }
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     import argparse
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -75,7 +76,7 @@ def add_arguments(parser):
     add_set_argument(parser, defaults)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     options = OptionsConfig(nu=args.nu, rbf_gamma=args.rbf_gamma,
                             min_segments=args.min_segments,
                             min_segment_length=args.min_segment_length,

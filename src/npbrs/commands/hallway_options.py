@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 from npbrs.commands.arguments import (
     add_config_flags,
     add_set_argument,
@@ -22,14 +24,14 @@ FLAGS = {
 }
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder for figures and results.json")
     add_config_flags(parser, defaults, FLAGS)
     add_set_argument(parser, defaults)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     config = apply_set(config_from_flags(Config(), args, FLAGS), args.set)
     results = run_experiment(config, args.out, progress=True)
     for goal in GOALS:

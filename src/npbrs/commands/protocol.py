@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,7 +30,7 @@ FLAGS = {
 }
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--library", default=None,
@@ -52,7 +53,7 @@ def add_arguments(parser):
     add_set_argument(parser, defaults)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     config = replace(config_from_flags(Config(), args, FLAGS), q_inits=args.q_inits,
                      password=args.password, library=args.library, all_tasks=args.all_tasks,
                      **({"tasks": tuple(args.tasks)} if args.tasks else {}))

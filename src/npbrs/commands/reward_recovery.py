@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 from npbrs.commands.arguments import add_set_argument, apply_set, count, seed, with_bounds
 from npbrs.experiments.reward_recovery import ENVS, Config
 from npbrs.experiments.reward_recovery import run as run_experiment
@@ -10,7 +12,7 @@ from npbrs.limits import MAX_DEMOS
 HELP = "experiment 4.2: recover the goal reward with Linear IRL and MaxEnt IRL"
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = Config()
     parser.add_argument(
         "--env", default=defaults.env,
@@ -28,7 +30,7 @@ def add_arguments(parser):
     add_set_argument(parser, defaults)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     config = apply_set(Config(env=args.env, seed=args.seed,
                               demonstrations=args.demonstrations), args.set)
     results = run_experiment(config, args.out)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from npbrs.errors import InputError
 from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, run_metadata, say, to_jsonable
 from npbrs.limits import MAX_CHAINS, MAX_SKILLS, MAX_SWEEPS
-from npbrs.rl.trajectories import concatenate_trajectories
+from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 from npbrs.signals import acknowledge
 
 HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ diagnostics)"
@@ -37,7 +38,7 @@ HELP = "segment demonstrations into skills with NPBRS (several chains, ArviZ dia
 LONG_SETUP_STEPS = 10**5
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("demos", metavar="DEMOS",
                         help="demonstrations file (.json or .npz), read with the domain of "
                              "--env made with the env_params it records (--env-kwargs, when "
@@ -86,7 +87,7 @@ def add_arguments(parser):
                         help="an earlier `npbrs segment` output to continue from (iterative mode)")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     if args.max_skills_limit is not None and args.max_skills_limit < args.max_skills:
         raise InputError("--max-skills-limit must be at least --max-skills")
@@ -182,7 +183,8 @@ def _arguments(args) -> dict:
 
 
 def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
-                  previous_trajectories, args, wall_seconds: float) -> None:
+                  previous_trajectories: Trajectories | None, args: argparse.Namespace,
+                  wall_seconds: float) -> None:
     idata = result.to_inference_data()
     messages, numbers = convergence_report(idata)
     n = result.modes.shape[0]

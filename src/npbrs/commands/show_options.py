@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from npbrs.commands.arguments import add_env_arguments, count, env_from_args, with_bounds
@@ -17,7 +18,7 @@ HELP = ("draw a saved option library: initiation sets shaded, termination probab
 FORMATS = (".png", ".pdf", ".svg")
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("library", metavar="LIBRARY",
                         help="an option library folder (e.g. DIR/library from `npbrs "
                              "discover`) or its library.json; drawn on the domain of --env "
@@ -31,7 +32,7 @@ def add_arguments(parser):
                                          "this many steps (default %(default)s)", steps))
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from npbrs.skills.figures import plot_library
 
     out = Path(args.out)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import jax
 import numpy as np
 
@@ -23,7 +25,7 @@ from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TOTAL_STEPS, MAX_TRAJECTORI
 HELP = "write synthetic demonstrations of K skills with the true segmentation (JSON or .npz)"
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     skills, trajectories, length = (count(1, MAX_SKILLS), count(1, MAX_TRAJECTORIES),
                                     count(1, MAX_LENGTH))
     switch, reward, first = probability(), number(-1000.0, 1000.0), seed()
@@ -44,7 +46,7 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     if not str(args.out).endswith((".json", ".npz")):
         raise InputError(f"--out must end in .json or .npz, got {args.out!r}")
     env, params = env_from_args(args)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+from collections.abc import Iterable
 
 from npbrs.commands.arguments import count, with_bounds
 from npbrs.envs import CURRICULUM, curriculum_task, make_code_game_world, make_mdp
@@ -12,7 +14,7 @@ from npbrs.rl import optimal_steps
 HELP = "list the curriculum tasks (start set, goal set, optimal steps)"
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--password", default="ABC", help="code-game password, a permutation of ABC"
     )
@@ -22,8 +24,9 @@ def add_arguments(parser):
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
-def describe_tasks(password: str = "ABC", numbers=None) -> list[dict]:
-    """One record per task: number, description, start and goal sets, optimal steps."""
+def describe_tasks(password: str = "ABC", numbers: Iterable[int] | None = None) -> list[dict]:
+    """One record per task: number, description, start and goal sets, optimal steps (every
+    curriculum task when ``numbers`` is None or empty)."""
     domain = make_code_game_world(check_password(password))
     numbers = list(CURRICULUM) if not numbers else numbers
     records = []
@@ -43,7 +46,7 @@ def describe_tasks(password: str = "ABC", numbers=None) -> list[dict]:
     return records
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     records = describe_tasks(args.password, args.task)
     if args.json:
         print(json.dumps(records, indent=2))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 
 from npbrs.commands.arguments import (
@@ -44,7 +45,7 @@ FLAGS = {
 }
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     import argparse
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -59,7 +60,7 @@ def add_arguments(parser):
     add_set_argument(parser, defaults)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     config = apply_set(replace(config_from_flags(Config(), args, FLAGS),
                                features=args.features), args.set)
     results = run_experiment(config, args.out, progress=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Iterable
+from collections.abc import Sequence
 
 from npbrs.commands.arguments import count, with_bounds
 from npbrs.envs import CURRICULUM, curriculum_task, make_code_game_world, make_mdp
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
-def describe_tasks(password: str = "ABC", numbers: Iterable[int] | None = None) -> list[dict]:
+def describe_tasks(password: str = "ABC", numbers: Sequence[int] | None = None) -> list[dict]:
     """One record per task: number, description, start and goal sets, optimal steps (every
     curriculum task when ``numbers`` is None or empty)."""
     domain = make_code_game_world(check_password(password))

@@ -5,6 +5,10 @@ a single line on stderr and exit code 2. Anything else that escapes is a bug and
 traceback.
 """
 
+from __future__ import annotations
+
+from collections.abc import Collection
+
 __all__ = ["InputError", "check_choice"]
 
 
@@ -12,7 +16,7 @@ class InputError(ValueError):
     """Invalid input from a user: a bad argument, file or configuration value."""
 
 
-def check_choice(name: str, value, choices) -> None:
+def check_choice(name: str, value: object, choices: Collection[str]) -> None:
     """Raise an `InputError` naming ``name`` and the valid ``choices`` unless ``value`` is
     one of them."""
     if value not in choices:

@@ -144,7 +144,7 @@ def _remove_if_empty(paths: list[Path]) -> None:
 
 
 @contextlib.contextmanager
-def claim(path) -> Iterator[Path]:
+def claim(path: str | os.PathLike) -> Iterator[Path]:
     """Hold the lock on output folder ``path`` for the block (re-entrant in one process).
 
     Creates missing parent folders (removed again if still empty at the end) but not
@@ -237,7 +237,7 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
-def output_folder(path, command: str) -> Iterator[Path]:
+def output_folder(path: str | os.PathLike, command: str) -> Iterator[Path]:
     """Write the result set of ``npbrs command`` into a staging folder, then swap it in.
 
     Yields the staging folder. On normal exit it replaces ``path`` as a whole; on an

@@ -12,8 +12,13 @@ import sys
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "package_version",
@@ -67,7 +72,7 @@ def _atomic(path: Path, write) -> Path:
     return path
 
 
-def atomic_write_text(path, text: str) -> Path:
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     def write(tmp):
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
@@ -75,7 +80,7 @@ def atomic_write_text(path, text: str) -> Path:
     return _atomic(Path(path), write)
 
 
-def to_jsonable(obj):
+def to_jsonable(obj: object):
     """Convert dataclasses, NumPy/JAX arrays and scalars, tuples and paths to JSON types."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
@@ -95,18 +100,18 @@ def to_jsonable(obj):
     return obj
 
 
-def atomic_write_json(path, data) -> Path:
+def atomic_write_json(path: str | os.PathLike, data: object) -> Path:
     return atomic_write_text(path, json.dumps(to_jsonable(data), indent=2) + "\n")
 
 
-def atomic_savefig(fig, path, **kwargs) -> Path:
+def atomic_savefig(fig: Figure, path: str | os.PathLike, **kwargs: object) -> Path:
     """Save a matplotlib figure atomically (the format follows the final suffix)."""
     path = Path(path)
     fmt = path.suffix.lstrip(".") or "png"
     return _atomic(path, lambda tmp: fig.savefig(tmp, format=fmt, **kwargs))
 
 
-def atomic_save_npz(path, **arrays) -> Path:
+def atomic_save_npz(path: str | os.PathLike, **arrays: ArrayLike) -> Path:
     """Save arrays with `numpy.savez` atomically (no object arrays: never a pickle)."""
     def write(tmp):
         with open(tmp, "wb") as f:
@@ -115,7 +120,7 @@ def atomic_save_npz(path, **arrays) -> Path:
     return _atomic(Path(path), write)
 
 
-def run_metadata(config, seed, wall_seconds: float) -> dict:
+def run_metadata(config: object, seed: int, wall_seconds: float) -> dict:
     """The fields every results file carries: config, seed, package version, wall time."""
     import jax
 

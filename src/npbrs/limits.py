@@ -47,7 +47,7 @@ MAX_TOTAL_STEPS = 10**8
 MAX_OPTION_STEPS = 10_000
 
 
-def check_int(name: str, value, low: int, high: int) -> int:
+def check_int(name: str, value: object, low: int, high: int) -> int:
     """``value`` as an int, or an `InputError` unless it is an integer (not a bool) in
     [low, high]."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not (
@@ -56,14 +56,14 @@ def check_int(name: str, value, low: int, high: int) -> int:
     return int(value)
 
 
-def check_counts(owner, bounds: dict, low: int = 1) -> None:
+def check_counts(owner: object, bounds: dict[str, int], low: int = 1) -> None:
     """`check_int` on each attribute ``name`` of ``owner`` against [low, bounds[name]] (a
     config's counts, checked in its ``__post_init__``)."""
     for name, high in bounds.items():
         check_int(name, getattr(owner, name), low, high)
 
 
-def check_seeds(seeds: int, seed) -> None:
+def check_seeds(seeds: int, seed: object) -> None:
     """Seeds ``seed .. seed + seeds - 1`` (``seeds`` >= 1, checked by the caller against its
     own bound) must all be 32-bit seeds (`SEED_MAX`)."""
     check_int("seed", seed, 0, SEED_MAX)

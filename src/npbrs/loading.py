@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import zipfile
 import zlib
 from pathlib import Path
@@ -42,7 +43,7 @@ def parse_json(text: str):
     return json.loads(text, parse_constant=_no_constant, parse_float=_finite)
 
 
-def read_json(path):
+def read_json(path: str | os.PathLike):
     """The JSON value in ``path``, or an `InputError` naming the file."""
     path = Path(path)
     try:
@@ -57,7 +58,7 @@ def read_json(path):
         raise InputError(f"{path}: cannot read it ({err.strerror or err})") from None
 
 
-def read_npz(path) -> dict[str, np.ndarray]:
+def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """The arrays of the ``.npz`` archive ``path`` (loaded with ``allow_pickle=False``), or
     an `InputError` naming the file: a truncated, garbage or pickled file is no archive."""
     path = Path(path)

@@ -39,6 +39,7 @@ the Hamming distances it serves are invariant to relabelling.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,7 +76,8 @@ class Demonstrations:
     true_z: np.ndarray | None = None  # int[N, T], labels 0..L-1, -1 in the padding
 
 
-def load_demonstrations(path, domain: Domain | Callable | None = None) -> Demonstrations:
+def load_demonstrations(path: str | os.PathLike, domain: Domain | Callable | None = None
+                        ) -> Demonstrations:
     """Read and validate a demonstrations file; ``domain`` checks ids and decodes tuples.
 
     ``domain`` may also be a function ``(env, env_params) -> Domain``, called with what the
@@ -91,8 +93,9 @@ def load_demonstrations(path, domain: Domain | Callable | None = None) -> Demons
     raise InputError(f"{path}: demonstrations must be a .json or .npz file")
 
 
-def load_demonstrations_on_env(path, env: str, env_params: dict | None = None, *,
-                               given: str = "env_params") -> tuple[Demonstrations, Domain]:
+def load_demonstrations_on_env(path: str | os.PathLike, env: str,
+                               env_params: dict | None = None, *, given: str = "env_params",
+                               ) -> tuple[Demonstrations, Domain]:
     """The demonstrations file ``path`` and the domain it was made on: env ``env`` made
     with the parameters the file records (``gymnasium:FrozenLake-v1`` with
     ``map_name="8x8"`` has 64 states, not 16). ``env_params``, when given, must equal them
@@ -372,7 +375,8 @@ def _npz_row(row: np.ndarray, where: str, field: str, highest: int) -> np.ndarra
     return row.astype(np.int64)
 
 
-def save_demonstrations(path, demos: Demonstrations, *, observations: bool = False) -> Path:
+def save_demonstrations(path: str | os.PathLike, demos: Demonstrations, *,
+                        observations: bool = False) -> Path:
     """Write ``demos`` as JSON (``.json``) or NPZ (``.npz``), atomically.
 
     ``observations``: also write each step's observation tuple (the env's state variables,

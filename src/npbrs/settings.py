@@ -26,16 +26,21 @@ import functools
 import math
 import numbers
 import typing
+from collections.abc import Callable, Iterable
 
 from npbrs.errors import InputError, check_choice
 from npbrs.limits import check_int
 
+if typing.TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 __all__ = ["setting", "validate", "Validated"]
 
 
-def setting(default=dataclasses.MISSING, *, default_factory=dataclasses.MISSING,
+def setting(default: object = dataclasses.MISSING, *,
+            default_factory: Callable[[], object] = dataclasses.MISSING,
             low: float | None = None, high: float | None = None, low_open: bool = False,
-            high_open: bool = False, choices=None) -> dataclasses.Field:
+            high_open: bool = False, choices: Iterable | None = None) -> dataclasses.Field:
     """A dataclass field with its bounds or choices (read by `validate`)."""
     metadata = {"low": low, "high": high, "low_open": low_open, "high_open": high_open,
                 "choices": None if choices is None else tuple(choices)}
@@ -72,7 +77,7 @@ def _check_number(name: str, value, meta: dict) -> None:
         raise InputError(f"{name} must be a finite number in {_interval(meta)}, got {value!r}")
 
 
-def validate(config) -> None:
+def validate(config: DataclassInstance) -> None:
     """Check every field of the dataclass instance ``config`` against its declaration."""
     types = _types(type(config))
     for field in dataclasses.fields(config):

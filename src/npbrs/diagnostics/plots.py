@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import warnings
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import arviz as az
 import numpy as np
@@ -13,6 +16,11 @@ from matplotlib.ticker import MaxNLocator
 from npbrs.io import atomic_savefig
 from npbrs.plotting import plt
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from npbrs.bphmm.segment import SegmentationResult
+
 __all__ = ["default_title", "plot_traces", "plot_change_points"]
 
 
@@ -20,7 +28,7 @@ __all__ = ["default_title", "plot_traces", "plot_change_points"]
 INTEGER_VARIABLES = ("num_skills",)
 
 
-def default_title(idata, path=None) -> str:
+def default_title(idata: az.InferenceData, path: str | os.PathLike | None = None) -> str:
     """The run a trace figure shows: the folder ``path`` is saved in (the run directory of
     ``npbrs segment``), then chains x draws, e.g. ``seg: 4 chains x 200 draws``."""
     sizes = idata.posterior.sizes
@@ -30,7 +38,9 @@ def default_title(idata, path=None) -> str:
     return f"{run}: {shape}" if run else shape
 
 
-def plot_traces(idata, path=None, var_names=("log_joint", "num_skills"), title=None):
+def plot_traces(idata: az.InferenceData, path: str | os.PathLike | None = None,
+                var_names: Sequence[str] = ("log_joint", "num_skills"),
+                title: str | None = None) -> Figure | Path:
     """ArviZ trace plot of ``var_names``, every chain its own line (density and trace, with
     a chain legend), integer ticks for K+, and ``title`` above (default `default_title`:
     the folder of ``path`` and chains x draws; ``""`` for none): saved to ``path``
@@ -65,7 +75,9 @@ def _finish(fig, path):
     return out
 
 
-def plot_change_points(result, path=None, rows=None, max_rows: int = 4, title=None):
+def plot_change_points(result: SegmentationResult, path: str | os.PathLike | None = None,
+                       rows: Iterable[int] | None = None, max_rows: int = 4,
+                       title: str | None = None) -> Figure | Path:
     """Per trajectory (``rows``, default the first ``max_rows`` that the sampler moved), the
     posterior probability of a skill switch between t and t + 1, with the chosen state's
     switches (solid lines) and, when the result has a reference segmentation, its switches

@@ -17,10 +17,15 @@ trajectory's values span hundreds of nats across draws, which unconverged runs r
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
+
+if TYPE_CHECKING:
+    import arviz
 
 __all__ = ["PARETO_K_MAX", "LOG_LIKELIHOOD_VARIABLE", "require_log_likelihood", "loo_summary",
            "loo_inference_data"]
@@ -31,7 +36,7 @@ PARETO_K_MAX = 0.7
 LOG_LIKELIHOOD_VARIABLE = "actions"
 
 
-def require_log_likelihood(idata, name: str = "the run") -> None:
+def require_log_likelihood(idata: arviz.InferenceData, name: str = "the run") -> None:
     """Raise `InputError` unless ``idata`` has the per-trajectory log-likelihood."""
     group = getattr(idata, "log_likelihood", None)
     if group is None or LOG_LIKELIHOOD_VARIABLE not in group:
@@ -41,7 +46,7 @@ def require_log_likelihood(idata, name: str = "the run") -> None:
             "demonstrations again to compare predictive fit")
 
 
-def loo_inference_data(log_likelihood):
+def loo_inference_data(log_likelihood: ArrayLike) -> arviz.InferenceData:
     """The smallest `arviz.InferenceData` that `arviz.loo` and `arviz.compare` take: the
     per-trajectory log-likelihood float[chain, draw, trajectory] in float64."""
     import arviz as az
@@ -51,7 +56,7 @@ def loo_inference_data(log_likelihood):
                         log_likelihood={LOG_LIKELIHOOD_VARIABLE: values})
 
 
-def loo_summary(idata, name: str = "the run") -> dict:
+def loo_summary(idata: arviz.InferenceData, name: str = "the run") -> dict:
     """PSIS-LOO of the trajectories: ``elpd_loo``, ``se``, ``p_loo``, the number of
     trajectories, and how many have Pareto k > `PARETO_K_MAX` (``pareto_k_bad``) and the
     largest k."""

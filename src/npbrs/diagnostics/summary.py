@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import arviz as az
 import numpy as np
@@ -10,18 +12,22 @@ import numpy as np
 from npbrs.bphmm.convergence import CHECKED, ESS_MIN, RHAT_MAX, bulk_ess
 from npbrs.bphmm.convergence import rhat as converged_rhat
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 __all__ = ["RHAT_MAX", "ESS_MIN", "scalar_variables", "summary_table", "convergence_report"]
 
 
 _ORDER = ("log_joint", "num_skills", "hamming", "mass", "alpha", "kappa")
 
 
-def scalar_variables(idata) -> list[str]:
+def scalar_variables(idata: az.InferenceData) -> list[str]:
     """The label-invariant scalar variables present in ``idata.posterior``."""
     return [name for name in _ORDER if name in idata.posterior]
 
 
-def summary_table(idata, var_names=None):
+def summary_table(idata: az.InferenceData, var_names: Sequence[str] | None = None
+                  ) -> pd.DataFrame:
     """`arviz.summary` (a pandas DataFrame) of the label-invariant scalars."""
     var_names = scalar_variables(idata) if var_names is None else var_names
     with warnings.catch_warnings():
@@ -36,7 +42,7 @@ def _value(table, name, column):
     return value if np.isfinite(value) else float("nan")
 
 
-def convergence_report(idata) -> tuple[list[str], dict]:
+def convergence_report(idata: az.InferenceData) -> tuple[list[str], dict]:
     """Plain-language warnings for R-hat > 1.05 or ESS < 100, and the numbers behind them.
 
     Returns:

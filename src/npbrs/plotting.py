@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import matplotlib.pyplot as plt
 import numpy as np
 
 from npbrs.envs.gridworld import MOVES
 from npbrs.envs.tabular import Domain
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.colors import Colormap
+    from matplotlib.image import AxesImage
+    from matplotlib.typing import ColorType
+    from numpy.typing import ArrayLike
+
 __all__ = ["plt", "NAMED_MOVES", "action_moves", "draw_map", "draw_cell_values", "draw_policy",
            "mark_cells", "plot_curves"]
 
 
-def draw_map(ax, domain: Domain, title: str | None = None):
+def draw_map(ax: Axes, domain: Domain, title: str | None = None) -> Axes:
     """Walls in dark grey, free cells white, (row, col) with row 0 at the top."""
     walls = np.array([[ch == "w" for ch in line] for line in domain.grid], float)
     ax.imshow(walls, cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest")
@@ -23,7 +32,9 @@ def draw_map(ax, domain: Domain, title: str | None = None):
     return ax
 
 
-def draw_cell_values(ax, domain: Domain, cell_values, cmap="viridis", title=None, colorbar=True):
+def draw_cell_values(ax: Axes, domain: Domain, cell_values: ArrayLike,
+                     cmap: str | Colormap = "viridis", title: str | None = None,
+                     colorbar: bool = True) -> AxesImage:
     """A heatmap of one value per free cell (float[num_cells] in ``domain.cells`` order)."""
     grid = np.full((len(domain.grid), len(domain.grid[0])), np.nan)
     for (r, c), v in zip(domain.cells, np.asarray(cell_values), strict=True):
@@ -48,8 +59,10 @@ def action_moves(domain: Domain) -> np.ndarray:
                     dtype=np.int64).reshape(-1, 2)
 
 
-def draw_policy(ax, cells, actions, color="k", scale=0.35, moves=None):
-    """Arrows for the moving actions at the given cells.
+def draw_policy(ax: Axes, cells: ArrayLike, actions: ArrayLike, color: ColorType = "k",
+                scale: float = 0.35, moves: ArrayLike | None = None) -> None:
+    """Arrows for the moving actions at the given cells (int[M, 2] (row, col), actions
+    int[M]).
 
     ``moves``: int[A, 2], the (d_row, d_col) of each action (`action_moves`; default the
     built-in worlds' 0-3 = up, right, down, left, other actions still). The map is drawn
@@ -69,12 +82,15 @@ def draw_policy(ax, cells, actions, color="k", scale=0.35, moves=None):
     )  # fmt: skip
 
 
-def mark_cells(ax, cells, label: str, color="tab:red", marker="*", size=180):
+def mark_cells(ax: Axes, cells: ArrayLike, label: str, color: ColorType = "tab:red",
+               marker: str = "*", size: float = 180) -> None:
+    """A marker on each cell, int[M, 2] (row, col) (or one (row, col) pair)."""
     cells = np.atleast_2d(np.asarray(cells))
     ax.scatter(cells[:, 1], cells[:, 0], c=color, marker=marker, s=size, label=label, zorder=3)
 
 
-def plot_curves(ax, curves: dict, ylabel: str, xlabel: str = "episode", log=False):
+def plot_curves(ax: Axes, curves: dict, ylabel: str, xlabel: str = "episode",
+                log: bool = False) -> Axes:
     """Mean and a ±1 std band over seeds for each named float[seeds, episodes] array."""
     for name, values in curves.items():
         values = np.asarray(values, float)

@@ -42,9 +42,13 @@ import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 from npbrs.errors import InputError
 from npbrs.limits import check_int
+
+if TYPE_CHECKING:
+    import argparse
 
 __all__ = ["EXECUTORS", "CONNECT_TIMEOUT", "Executor", "make_executor", "add_executor_arguments",
            "executor_from_args", "check_reachable", "check_ray_cluster", "speaks_grpc",
@@ -170,7 +174,7 @@ class ProcessPoolJobs(Executor):
                 initializer=_init_worker, initargs=(worker_environment(),))
         return self._pool
 
-    def map(self, fn, jobs, on_done=None) -> list:
+    def map(self, fn: Callable, jobs: Sequence, on_done: Callable | None = None) -> list:
         jobs = list(jobs)
         if not jobs:
             return []
@@ -340,7 +344,7 @@ class RayJobs(Executor):
         where = "a local Ray instance" if self.address is None else f"Ray at {self.address}"
         return where + (f" ({self.workers} CPUs)" if self.workers else "")
 
-    def map(self, fn, jobs, on_done=None) -> list:
+    def map(self, fn: Callable, jobs: Sequence, on_done: Callable | None = None) -> list:
         ray = self.ray
         jobs = list(jobs)
         if not jobs:
@@ -413,7 +417,7 @@ def make_executor(kind: str = "local", workers: int | None = None,
 # ---------------------------------------------------------------------- the CLI options
 
 
-def add_executor_arguments(parser, what: str) -> None:
+def add_executor_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     """``--executor``, ``--workers`` and ``--address`` of a command (``what`` runs on them)."""
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help=f"where {what} run: local (processes on this machine) or ray "
@@ -430,6 +434,6 @@ def add_executor_arguments(parser, what: str) -> None:
                              "--executor ray (default: start a local instance)")
 
 
-def executor_from_args(args) -> Executor:
+def executor_from_args(args: argparse.Namespace) -> Executor:
     """`make_executor` from the options of `add_executor_arguments`."""
     return make_executor(args.executor, args.workers, args.address)

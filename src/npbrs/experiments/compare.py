@@ -43,9 +43,12 @@ import csv
 import io
 import json
 import math
+import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -65,6 +68,9 @@ from npbrs.io import say
 from npbrs.limits import MAX_SEEDS, check_int, check_seeds
 from npbrs.loading import parse_json
 from npbrs.rl.trajectories import Trajectories
+
+if TYPE_CHECKING:
+    from npbrs.executors import Executor
 
 __all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
            "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
@@ -343,7 +349,7 @@ class ComparisonResult:
                   "a difference of a few dse or less does not separate two settings."]
         return lines
 
-    def plot(self, path) -> Path:
+    def plot(self, path: str | os.PathLike) -> Path:
         """One panel per metric; a point per seed and a bar at the mean, per setting."""
         from npbrs.diagnostics import ESS_MIN, RHAT_MAX
         from npbrs.io import atomic_savefig
@@ -387,7 +393,7 @@ class ComparisonResult:
         plt.close(fig)
         return Path(path)
 
-    def write(self, out_dir) -> list[Path]:
+    def write(self, out_dir: str | os.PathLike) -> list[Path]:
         """``comparison.md``, ``.csv``, ``.json`` and ``.png`` in ``out_dir``, written as a
         unit (`npbrs.folders.output_folder`)."""
         from npbrs.folders import output_folder
@@ -402,7 +408,7 @@ class ComparisonResult:
         return [Path(out_dir) / name for name in names]
 
 
-def check_run(settings: list[Setting], seeds, seed) -> None:
+def check_run(settings: list[Setting], seeds: int, seed: int) -> None:
     """Raise `InputError` unless the settings have distinct names and the seeds are valid."""
     if not settings:
         raise InputError("give at least one --setting NAME:key=value,...")
@@ -417,8 +423,10 @@ def check_run(settings: list[Setting], seeds, seed) -> None:
     check_seeds(seeds, seed)
 
 
-def compare(demos, env: str, settings, *, env_params: dict | None = None, seeds: int = 2,
-            seed: int = 0, executor=None, progress: bool = False,
+def compare(demos: str | os.PathLike | Demonstrations, env: str,
+            settings: Iterable[Setting | str], *, env_params: dict | None = None,
+            seeds: int = 2, seed: int = 0, executor: Executor | None = None,
+            progress: bool = False,
             description: str | None = None) -> ComparisonResult:
     """Run every setting on ``demos`` with seeds ``seed .. seed + seeds - 1``.
 

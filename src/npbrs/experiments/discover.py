@@ -31,6 +31,7 @@ R-hat and ESS).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -38,6 +39,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.bphmm.segment import SegmentationResult, segment
 from npbrs.bphmm.state import NPBRSConfig
@@ -138,8 +140,10 @@ def task_mdp(domain: Domain, name: str, max_steps: int) -> TabularMDP:
                                  f"{start} -> {goal}", max_steps=max_steps))
 
 
-def termination_cells(domain: Domain, termination, threshold: float = 0.5) -> list[list[int]]:
-    """[row, col] of the cells where some state has beta >= threshold, in state order."""
+def termination_cells(domain: Domain, termination: ArrayLike, threshold: float = 0.5,
+                      ) -> list[list[int]]:
+    """[row, col] of the cells where some state has beta >= threshold (``termination``
+    float[S]), in state order."""
     cells: list[list[int]] = []
     for s in np.flatnonzero(np.asarray(termination) >= threshold):
         cell = [int(v) for v in domain.positions[s]]
@@ -239,7 +243,7 @@ def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> d
             for arm, library in arms.items()}
 
 
-def run(config: Config, out_dir, progress: bool = False) -> dict:
+def run(config: Config, out_dir: str | os.PathLike, progress: bool = False) -> dict:
     """Run experiment 4.4, write figures, the libraries and ``results.json``; return results."""
     with output_folder(out_dir, command="discover") as out:
         return _run(config, out, progress)

@@ -9,6 +9,7 @@ dissertation's finding: options give a jumpstart, i.e. fewer steps in the first 
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,7 +61,7 @@ def goal_task(name: str, max_steps: int) -> Task:
     return Task(name, StateSet(None), StateSet(GOALS[name]), f"reach {name}", max_steps=max_steps)
 
 
-def run(config: Config, out_dir, progress: bool = False) -> dict:
+def run(config: Config, out_dir: str | os.PathLike, progress: bool = False) -> dict:
     """Run both arms on both goals, write figures and ``results.json``; return the results."""
     with output_folder(out_dir, command="hallway-options") as out:
         return _run(config, out, progress)

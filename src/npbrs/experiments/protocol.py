@@ -22,8 +22,11 @@ reduction against Q-learning under the same q_init are written to ``protocol.jso
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +41,9 @@ from npbrs.rl import Options, optimal_steps, value_iteration
 from npbrs.runner import Arm, learn_arms
 from npbrs.settings import Validated, setting
 from npbrs.skills import OptionLibrary, extend_initiation
+
+if TYPE_CHECKING:
+    from npbrs.envs.tabular import Domain, TabularMDP
 
 __all__ = ["Config", "ideal_options", "run"]
 
@@ -101,7 +107,8 @@ class Config(Validated):
                                 episodes=self.episodes, password=self.password)
 
 
-def ideal_options(domain, mdps, discount: float, max_option_steps: int) -> Options:
+def ideal_options(domain: Domain, mdps: Sequence[TabularMDP], discount: float,
+                  max_option_steps: int) -> Options:
     """One option per task MDP: its optimal policy, beta = its goal, initiation = where that
     policy surely reaches the goal within ``max_option_steps`` (outside the goal)."""
     policies, goals = [], []
@@ -113,7 +120,7 @@ def ideal_options(domain, mdps, discount: float, max_option_steps: int) -> Optio
     return extend_initiation(options, free_running_mdp(domain), max_option_steps, 1.0)
 
 
-def run(config: Config, out_dir, progress: bool = False) -> dict:
+def run(config: Config, out_dir: str | os.PathLike, progress: bool = False) -> dict:
     """Run the grid and write ``protocol.json`` and ``protocol.md``; return the results."""
     started = time.perf_counter()
     curriculum = config.curriculum()

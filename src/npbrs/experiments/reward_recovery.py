@@ -41,12 +41,14 @@ compilation on first use (most of MaxEnt's time here).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import jax
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.envs import HALLWAYS, StateSet, TabularMDP, Task, make_domain, make_mdp
 from npbrs.errors import InputError
@@ -170,8 +172,9 @@ class Config(Validated):
         )
 
 
-def state_reward_mdp(mdp: TabularMDP, state_rewards) -> TabularMDP:
-    """The same dynamics with r(s, a, s') = R(s'): a reward earned on arrival in s'."""
+def state_reward_mdp(mdp: TabularMDP, state_rewards: ArrayLike) -> TabularMDP:
+    """The same dynamics with r(s, a, s') = R(s'): a reward earned on arrival in s'
+    (``state_rewards`` float[S])."""
     state_rewards = np.asarray(state_rewards, dtype=np.float32)
     next_states = np.asarray(mdp.next_states)
     return TabularMDP.create(
@@ -187,7 +190,8 @@ def _plan(mdp: TabularMDP, state_rewards, discount: float):
     )
 
 
-def policy_agreement(policy, true_q_values, terminal, tolerance: float = 1e-4) -> float:
+def policy_agreement(policy: ArrayLike, true_q_values: ArrayLike, terminal: ArrayLike,
+                     tolerance: float = 1e-4) -> float:
     """Fraction of non-terminal states where ``policy`` attains the true optimal Q.
 
     Args:
@@ -202,7 +206,7 @@ def policy_agreement(policy, true_q_values, terminal, tolerance: float = 1e-4) -
     return float(good[live].mean())
 
 
-def run(config: Config, out_dir) -> dict:
+def run(config: Config, out_dir: str | os.PathLike) -> dict:
     """Run experiment 4.2 on ``config.env``; write figures, ``rewards.npz``, ``results.json``."""
     with output_folder(out_dir, command="reward-recovery") as out:
         return _run(config, out)

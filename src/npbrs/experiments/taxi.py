@@ -36,9 +36,12 @@ same landmark, which is MAXQ's Navigate(t), shared by Get and Put.
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
@@ -72,6 +75,13 @@ from npbrs.rl.trajectories import trajectories_from_lists
 from npbrs.runner import Arm, Stages, learn_arms
 from npbrs.settings import Validated, setting
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
+
+if TYPE_CHECKING:
+    import jax
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from npbrs.envs.tabular import Domain
 
 __all__ = ["ENV", "LANDMARKS", "IN_TAXI", "Config", "run", "subtask_labels", "pickup_steps",
            "switches_at_pickup", "purity", "score_segmentation", "draw_skill_policy",
@@ -208,9 +218,10 @@ def _label_names(phase: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, lis
     return joint, names
 
 
-def score_segmentation(result: SegmentationResult, state_table: np.ndarray, states,
-                       lengths) -> dict:
-    """The chosen segmentation against Taxi's sub-tasks (see the module docstring)."""
+def score_segmentation(result: SegmentationResult, state_table: np.ndarray, states: np.ndarray,
+                       lengths: np.ndarray) -> dict:
+    """The chosen segmentation against Taxi's sub-tasks (see the module docstring):
+    ``states`` int[N, T + 1] and ``lengths`` int[N] are the segmented trajectories'."""
     phase, target = subtask_labels(state_table, states, lengths)
     joint, names = _label_names(phase, target)
     modes = np.asarray(result.modes)
@@ -238,7 +249,7 @@ def score_segmentation(result: SegmentationResult, state_table: np.ndarray, stat
 # ---------------------------------------------------------------- the run
 
 
-def run(config: Config, out_dir, progress: bool = False) -> dict:
+def run(config: Config, out_dir: str | os.PathLike, progress: bool = False) -> dict:
     """Run the experiment; write ``results.json``, the figures, the demonstrations, the
     segmentation and the option library into ``out_dir`` (as one unit); return the results."""
     with output_folder(out_dir, command="taxi") as out:
@@ -334,8 +345,9 @@ def _taxi_walls(ax, desc) -> None:
                 ax.plot([x, x], [r - 0.5, r + 0.5], color="k", lw=3)
 
 
-def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, title: str,
-                      desc, locs, highlight: int | None = None) -> None:
+def draw_skill_policy(ax: Axes, domain: Domain, log_policy: np.ndarray | jax.Array,
+                      passenger: int, destination: int, title: str, desc: np.ndarray,
+                      locs: Sequence[tuple[int, int]], highlight: int | None = None) -> None:
     """A skill's greedy action in every cell of Taxi's map, with the passenger at
     ``passenger`` (4: riding) and the destination ``destination``; ``log_policy`` is
     float[S, A], ``desc`` and ``locs`` the env's map and landmarks; landmark ``highlight``
@@ -360,7 +372,8 @@ def draw_skill_policy(ax, domain, log_policy, passenger: int, destination: int, 
                         color="tab:red", fontsize=9)
 
 
-def plot_skill_policies(domain, log_policies, skills: list[dict]):
+def plot_skill_policies(domain: Domain, log_policies: np.ndarray | jax.Array,
+                        skills: list[dict]) -> Figure:
     """A figure of each skill (a column; ``skills`` as `score_segmentation` lists them) on
     Taxi's map: its greedy actions with the passenger waiting at the skill's landmark
     (fetch, top) and riding towards it (deliver, bottom). ``log_policies``: float[S, A, K]."""

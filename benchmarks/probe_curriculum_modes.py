@@ -23,14 +23,12 @@ import jax
 import numpy as np
 
 import npbrs.bphmm.segment as segment_module
-from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
-from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.segment import SegmentationResult, SegmentProblem, segment
 from npbrs.curriculum.checkpoint import derive_seed, load_arrays
 from npbrs.curriculum.config import CurriculumConfig
 from npbrs.envs import free_running_mdp
 from npbrs.envs.features import reward_features
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
-from npbrs.skills import OptionsConfig
 
 
 def _demonstrations(checkpoints: Path, task: int) -> Trajectories:
@@ -42,8 +40,8 @@ def _rerun(out: Path, task: int):
     """Task ``task``'s segment() call as the curriculum made it, with every chain's last
     state (taken from the chosen-state step, which sees them all)."""
     checkpoints = out / "checkpoints"
-    values = json.loads((checkpoints / "run.json").read_text())["config"]
-    config = CurriculumConfig(**{**values, "options": OptionsConfig(**values["options"])})
+    config = CurriculumConfig.from_json(json.loads((checkpoints / "run.json").read_text())[
+        "config"])
     domain = config.make_domain()
     demos = [_demonstrations(checkpoints, i + 1) for i in range(len(config.tasks))]
     previous = previous_trajectories = None
@@ -59,21 +57,18 @@ def _rerun(out: Path, task: int):
         return choose(states)
 
     segment_module.best_state = spy
+    npbrs = config.npbrs
     try:
         result = segment(
             SegmentProblem(demos[task - 1], free_running_mdp(domain),
-                           reward_features(domain, config.reward_features),
+                           reward_features(domain, npbrs.reward_features),
                            previous_trajectories=previous_trajectories),
-            None if task > 1 else NPBRSConfig(
-                max_skills=config.max_skills, split_merge_per_sweep=config.split_merge),
-            RunSettings(num_chains=config.chains, num_samples=config.samples,
-                        num_warmup=config.warmup, seed=derive_seed(config.seed, task - 1, "npbrs"),
-                        until_rhat=config.until_rhat,
-                        max_sweeps=None if config.until_rhat is None else config.max_sweeps,
-                        padded_shape=(sum(int(d.states.shape[0]) for d in demos),
-                                      max(int(d.actions.shape[1]) for d in demos))),
+            None if task > 1 else npbrs.model(),
+            npbrs.settings(derive_seed(config.seed, task - 1, "npbrs"),
+                           (sum(int(d.states.shape[0]) for d in demos),
+                            max(int(d.actions.shape[1]) for d in demos))),
             previous,
-        )  # fmt: skip
+        )
     finally:
         segment_module.best_state = choose
     return result, captured["chains"], demos[task - 1]

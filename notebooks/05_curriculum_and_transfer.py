@@ -53,6 +53,7 @@ from IPython.display import display
 import npbrs
 from npbrs.curriculum import (
     PRESETS,
+    CurriculumConfig,
     preset,
     smoothed_steps,
     threshold_reduction,
@@ -88,13 +89,13 @@ def find_models(start: Path) -> Path:
 
 RUN = find_models(Path.cwd().resolve()) / "curriculum-quick"
 results = json.loads((RUN / "results.json").read_text())
-config = results["config"]
+config = CurriculumConfig.from_json(results["config"])  # the run's settings, blocks and all
 print(f"{RUN}: npbrs {results['npbrs_version']}, seed {results['seed']}, "
       f"{results['wall_seconds']:.0f} s")
-print(f"{len(config['tasks'])} tasks, {config['seeds']} seeds x {config['episodes']} episodes, "
-      f"{config['demos']} demonstrations per task, NPBRS {config['chains']} chains until "
-      f"R-hat <= {config.get('until_rhat')}, q_init {config['q_init']}, "
-      f"learner {config['learner']}")
+print(f"{len(config.tasks)} tasks, {config.seeds} seeds x {config.learner.episodes} episodes, "
+      f"{config.demonstrations.demos} demonstrations per task, NPBRS {config.npbrs.chains} "
+      f"chains until R-hat <= {config.npbrs.until_rhat}, q_init {config.learner.q_init}, "
+      f"learner {config.learner.learner}")
 print("options after each task:", results["num_options_per_task"])
 for task in results["tasks"]:  # every task's posterior: chains, kept draws, R-hats
     seg = task["segmentation"]
@@ -108,7 +109,7 @@ for task in results["tasks"]:  # every task's posterior: chains, kept draws, R-h
 # records the NPBRS skill it came from and the tasks whose segments it was fitted on.
 
 # %%
-domain = make_code_game_world(password=config["password"])
+domain = make_code_game_world(password=config.password)
 library = OptionLibrary.load(RUN / "library", num_states=domain.num_states,
                              num_actions=domain.num_actions, domain=results["env"])
 for record in library.provenance:
@@ -117,7 +118,7 @@ for record in library.provenance:
           f"{record['segments_per_task']}")
 
 outcomes = option_outcomes(library.options, npbrs.envs.free_running_mdp(domain),
-                           config["max_option_steps"], initiation_starts(library.options))
+                           config.learner.max_option_steps, initiation_starts(library.options))
 fig, axes = plt.subplots(1, library.num_options, figsize=(4.4 * library.num_options, 4.4),
                          squeeze=False)
 for k, ax in enumerate(axes[0]):
@@ -207,15 +208,15 @@ display(cells)
 #
 # The learning comparison of the default protocol (q_init -9.9), on task 8, with the
 # shipped library: Q-learning (`options=None`) against SMDP Q-learning with the options.
-# `CurriculumConfig.learner_config` gives the curriculum's learner settings (gamma 0.9,
-# alpha 0.5, epsilon 0.1).
+# `CurriculumConfig.arm_learner` gives the curriculum's learner settings (gamma 0.9,
+# alpha 0.5, epsilon 0.1), with some changed.
 
 # %%
 curriculum = preset("quick")
-learner = curriculum.learner_config(q_init=Q_INIT, episodes=EPISODES)
+learner = curriculum.arm_learner(q_init=Q_INIT, episodes=EPISODES)
 mdp = make_mdp(domain, curriculum_task(TASK), max_steps=curriculum.max_steps)
 optimal = optimal_steps(mdp)
-threshold = threshold_steps(optimal, curriculum.threshold_factor)
+threshold = threshold_steps(optimal, curriculum.metrics.threshold_factor)
 seeds = [SEED + i for i in range(SEEDS)]
 curves = {"Q-learning": train_seeds(seeds, mdp, None, learner),
           "options": train_seeds(seeds, mdp, library.options, learner)}
@@ -256,13 +257,13 @@ print(f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci9
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(12, 4))
 for name, c in curves.items():
-    smooth = smoothed_steps(np.asarray(c.steps), curriculum.window)
-    x = np.arange(curriculum.window, EPISODES + 1)
+    smooth = smoothed_steps(np.asarray(c.steps), curriculum.metrics.window)
+    x = np.arange(curriculum.metrics.window, EPISODES + 1)
     axes[0].plot(x, smooth.mean(0), label=name)
     axes[1].plot(np.arange(1, EPISODES + 1), np.asarray(c.returns).mean(0), label=name)
 axes[0].axhline(threshold, color="k", linestyle="--", label=f"threshold ({threshold:g})")
 axes[0].set_yscale("log")
-axes[0].set_ylabel(f"mean steps of the last {curriculum.window} episodes")
+axes[0].set_ylabel(f"mean steps of the last {curriculum.metrics.window} episodes")
 axes[1].axhline(floor, color="grey", linestyle=":", label="floor (truncated episode)")
 axes[1].set_ylabel("return per episode (mean over seeds)")
 for ax in axes:
@@ -274,8 +275,11 @@ plt.show()
 # %% [markdown]
 # ## Running a curriculum
 #
-# `CurriculumConfig` holds every setting of a run; `preset("quick")` and `preset("paper")`
-# are the two named scales (fields can be overridden: `preset("quick", seeds=5)`).
+# `CurriculumConfig` holds every setting of a run, in blocks: `learner` (`LearnerConfig`),
+# `demonstrations`, `npbrs`, `options` and `metrics`; `preset("quick")` and
+# `preset("paper")` are the two named scales (fields can be overridden, a block's by its
+# dotted key: `preset("quick", seeds=5, **{"npbrs.chains": 2})`, as `--set npbrs.chains=2`
+# on the command line).
 # `npbrs.curriculum.run(config, out_dir)` runs Algorithm 4 and writes `results.json`,
 # `curves.npz`, the library and the figures into `out_dir`; every phase is checkpointed,
 # and `run(config, out_dir, resume=True)` continues an interrupted run to the same results.
@@ -291,10 +295,11 @@ plt.show()
 print("presets:", {name: overrides or "(the defaults)" for name, overrides in PRESETS.items()})
 for name in PRESETS:
     c = preset(name)
-    print(f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.episodes} episodes, "
-          f"{c.demos} demonstrations per task, teacher {c.teacher_episodes} episodes, NPBRS "
-          f"{c.chains} chains until R-hat <= {c.until_rhat} (at most {c.max_sweeps} sweeps), "
-          f"K_max {c.max_skills}, "
-          f"features {c.reward_features!r}, initiation {c.options.initiation!r}")
+    demos, run = c.demonstrations, c.npbrs
+    print(f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.learner.episodes} episodes, "
+          f"{demos.demos} demonstrations per task, teacher {demos.teacher_episodes} episodes, "
+          f"NPBRS {run.chains} chains until R-hat <= {run.until_rhat} (at most "
+          f"{run.max_sweeps} sweeps), K_max {run.max_skills}, "
+          f"features {run.reward_features!r}, initiation {c.options.initiation!r}")
 print("a two-task navigation curriculum:",
       preset("quick", tasks=("task 1", "bottom-left->top-left"), sensitivity=False).tasks)

@@ -37,9 +37,11 @@ from npbrs.skills import OptionLibrary, OptionsConfig
 from test_checkpoints import lose_an_interrupt
 
 TASKS = ("bottom-right->bottom-left", "bottom-right->top-right", "bottom-right->top-left")
-TINY = dict(tasks=TASKS, env="four-rooms", seeds=2, episodes=30, max_steps=200,
-            teacher_episodes=400, demos=6, chains=1, warmup=1, samples=1, max_skills=6,
-            until_rhat=None)
+#: A cheap run, as `preset("quick", **TINY)` (dotted keys into the config's blocks).
+TINY = {"tasks": TASKS, "env": "four-rooms", "seeds": 2, "learner.episodes": 30,
+        "max_steps": 200, "demonstrations.teacher_episodes": 400, "demonstrations.demos": 6,
+        "npbrs.chains": 1, "npbrs.warmup": 1, "npbrs.samples": 1, "npbrs.max_skills": 6,
+        "npbrs.until_rhat": None}
 TINY_ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
              "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--until-rhat",
              "none", "--warmup", "1", "--samples", "1", "--max-skills", "6"] + [
@@ -125,7 +127,7 @@ def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cur") / "run"
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(pipeline, "segment", stand_in_segment)
-        results = pipeline.run(CurriculumConfig(**TINY), out)
+        results = pipeline.run(preset("quick", **TINY), out)
     return out, results
 
 
@@ -153,36 +155,41 @@ def test_refinement_figure_pairs_a_skill_first_and_last_library(tiny_run, tmp_pa
 def test_defaults_are_the_dissertations_and_every_task_of_appendix_c():
     config = CurriculumConfig()
     assert config.tasks == DEFAULT_TASKS and len(DEFAULT_TASKS) == 8
-    assert (config.discount, config.learning_rate, config.epsilon) == (0.9, 0.5, 0.1)
-    assert config.learner == "smdp"
+    learner = config.learner
+    assert (learner.discount, learner.learning_rate, learner.epsilon) == (0.9, 0.5, 0.1)
+    assert learner.learner == "smdp" and learner.episodes == 1500
     # Where the protocol departs from the dissertation (docs/decisions.md): a just-optimistic
     # q_init and initiation sets extended to where the options work.
     assert config.pessimistic_q_init == -10.0
-    assert config.q_init == pytest.approx(0.99 * config.pessimistic_q_init)
+    assert learner.q_init == pytest.approx(0.99 * config.pessimistic_q_init)
     assert config.options.initiation_reach == 0.9
     assert OptionsConfig().initiation_reach is None  # the skills' own default stays Cockcroft's
     paper = preset("paper")
-    assert (paper.demos, paper.seeds, paper.tasks) == (1000, 10, DEFAULT_TASKS)
+    assert (paper.demonstrations.demos, paper.seeds, paper.tasks) == (1000, 10, DEFAULT_TASKS)
     for name in ("quick", "paper"):  # real inference on every task (4 chains, converged)
-        assert (preset(name).chains, preset(name).until_rhat) == (4, 1.05)
+        assert (preset(name).npbrs.chains, preset(name).npbrs.until_rhat) == (4, 1.05)
     assert preset("quick", seeds=4).seeds == 4
+    assert preset("paper", **{"demonstrations.demos": 5}).demonstrations.demos == 5
 
 
 @pytest.mark.parametrize("changes, field", [
-    ({"seeds": 0}, "seeds"), ({"episodes": 1}, "episodes"), ({"learner": "sarsa"}, "learner"),
-    ({"password": "ABA"}, "password"), ({"env": "mars"}, "env"), ({"tasks": ()}, "tasks"),
-    ({"window": 10_000}, "window"), ({"discount": 1.0}, "discount"),
-    ({"demo_tie_decimals": -1}, "demo_tie_decimals"), ({"threshold_factor": 0.5},
-                                                        "threshold_factor"),
-    ({"reward_features": "pixels"}, "reward_features"),
-    ({"iterative_start": "warm"}, "iterative_start must be one of new-skill, known-skills"),
-    ({"until_rhat": 1.0}, "until_rhat"), ({"until_rhat": 2.5}, "until_rhat"),
-    ({"max_sweeps": 0}, "max_sweeps"), ({"chains": 0}, "chains"),
-    ({"chains": 1}, "at least 2"), ({"max_sweeps": 100}, "warmup \\+ samples"),
+    ({"seeds": 0}, "^seeds"), ({"learner.episodes": 1}, "^learner.episodes must be at least 2"),
+    ({"learner.learner": "sarsa"}, "^learner.learner"),
+    ({"password": "ABA"}, "password"), ({"env": "mars"}, "^env"), ({"tasks": ()}, "^tasks"),
+    ({"metrics.window": 10_000}, "^metrics.window"), ({"learner.discount": 1.0},
+                                                       "^learner.discount"),
+    ({"demonstrations.demo_tie_decimals": -1}, "^demonstrations.demo_tie_decimals"),
+    ({"metrics.threshold_factor": 0.5}, "^metrics.threshold_factor"),
+    ({"npbrs.reward_features": "pixels"}, "^npbrs.reward_features"),
+    ({"npbrs.iterative_start": "warm"},
+     "^npbrs.iterative_start must be one of new-skill, known-skills"),
+    ({"npbrs.until_rhat": 1.0}, "until_rhat"), ({"npbrs.until_rhat": 2.5}, "until_rhat"),
+    ({"npbrs.max_sweeps": 0}, "^npbrs.max_sweeps"), ({"npbrs.chains": 0}, "^npbrs.chains"),
+    ({"npbrs.chains": 1}, "at least 2"), ({"npbrs.max_sweeps": 100}, "warmup \\+ samples"),
 ])
 def test_bad_config_fields_are_named(changes, field):
     with pytest.raises(InputError, match=field):
-        CurriculumConfig(**changes)
+        preset("quick", **changes)
 
 
 def test_the_iterative_start_reaches_every_later_tasks_npbrs(tmp_path, monkeypatch):
@@ -193,8 +200,8 @@ def test_the_iterative_start_reaches_every_later_tasks_npbrs(tmp_path, monkeypat
         return stand_in_segment(problem, config, run, previous)
 
     monkeypatch.setattr(pipeline, "segment", spy)
-    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:2], "sensitivity": False,
-                                 "iterative_start": "known-skills"})
+    config = preset("quick", **{**TINY, "tasks": TASKS[:2], "sensitivity": False,
+                               "npbrs.iterative_start": "known-skills"})
     pipeline.run(config, tmp_path / "run")
     assert starts == ["known-skills", "known-skills"]  # segment() ignores it on task 1
 
@@ -220,11 +227,11 @@ def test_phase_seeds_depend_only_on_seed_task_and_phase():
 
 
 def test_config_differences_name_the_fields():
-    a = to_jsonable(CurriculumConfig(**TINY))
+    a = to_jsonable(preset("quick", **TINY))
     options = dataclasses.replace(CurriculumConfig().options, nu=0.2)
-    b = to_jsonable(CurriculumConfig(**{**TINY, "seeds": 3, "options": options}))
+    b = to_jsonable(preset("quick", **{**TINY, "seeds": 3, "options": options}))
     assert config_differences(a, b) == ["options.nu: 0.1 -> 0.2", "seeds: 2 -> 3"]
-    c = to_jsonable(CurriculumConfig(**{**TINY, "options": OptionsConfig()}))
+    c = to_jsonable(preset("quick", **{**TINY, "options": OptionsConfig()}))
     assert config_differences(a, c) == ["options.initiation_reach: 0.9 -> None"]
 
 
@@ -288,15 +295,15 @@ def test_interrupted_during_npbrs_and_resumed_equals_an_uninterrupted_run(tiny_r
     out = tmp_path / "run"
     monkeypatch.setattr(pipeline, "segment", interrupting_segment(3))  # NPBRS of task 3
     with pytest.raises(KeyboardInterrupt):
-        pipeline.run(CurriculumConfig(**TINY), out)
+        pipeline.run(preset("quick", **TINY), out)
     checkpoints = out / "checkpoints"
     assert (checkpoints / "task-03" / "demos" / "done.json").is_file()
     assert not (checkpoints / "task-03" / "npbrs").exists()
     assert not (out / "results.json").exists()
     monkeypatch.setattr(pipeline, "segment", stand_in_segment)
     with pytest.raises(InputError, match="--resume"):
-        pipeline.run(CurriculumConfig(**TINY), out)
-    resumed = pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+        pipeline.run(preset("quick", **TINY), out)
+    resumed = pipeline.run(preset("quick", **TINY), out, resume=True)
     assert without_wall_times(resumed) == without_wall_times(reference)
     assert resumed["phase_seconds"].keys() == reference["phase_seconds"].keys()
     a, b = np.load(reference_dir / "curves.npz"), np.load(out / "curves.npz")
@@ -311,16 +318,16 @@ def test_resume_refuses_another_config_and_corrupted_checkpoints(tiny_run, tmp_p
     out = tmp_path / "run"
     shutil.copytree(reference_dir, out)
     with pytest.raises(InputError, match="seeds: 2 -> 3"):
-        pipeline.run(CurriculumConfig(**{**TINY, "seeds": 3}), out, resume=True)
+        pipeline.run(preset("quick", **{**TINY, "seeds": 3}), out, resume=True)
     curves = out / "checkpoints" / "task-02" / "q_learning" / "curves.npz"
     curves.write_bytes(curves.read_bytes()[:-7])
     with pytest.raises(InputError, match="corrupted checkpoint .*curves.npz"):
-        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+        pipeline.run(preset("quick", **TINY), out, resume=True)
     (out / "checkpoints" / "task-01" / "demos" / "done.json").write_text("{not json")
     with pytest.raises(InputError, match="corrupted checkpoint .*done.json"):
-        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+        pipeline.run(preset("quick", **TINY), out, resume=True)
     with pytest.raises(InputError, match="holds no curriculum checkpoints"):
-        pipeline.run(CurriculumConfig(**TINY), tmp_path / "empty", resume=True)
+        pipeline.run(preset("quick", **TINY), tmp_path / "empty", resume=True)
 
 
 def test_resume_refuses_an_edited_data_record(tiny_run, tmp_path):
@@ -332,11 +339,11 @@ def test_resume_refuses_an_edited_data_record(tiny_run, tmp_path):
     done.write_text(json.dumps(record, indent=2))
     with pytest.raises(InputError, match="corrupted checkpoint .*task-02/demos/done.json: its "
                                          "record does not match"):
-        pipeline.run(CurriculumConfig(**TINY), out, resume=True)
+        pipeline.run(preset("quick", **TINY), out, resume=True)
 
 
 def test_phases_made_under_another_config_are_refused(tiny_run, tmp_path):
-    other = CurriculumConfig(**{**TINY, "seeds": 3})
+    other = preset("quick", **{**TINY, "seeds": 3})
     out = tmp_path / "run"
     # run.json of the other config beside task 1's phases of this one (e.g. copied in)
     Checkpoints(out / "checkpoints", to_jsonable(other), resume=False)
@@ -355,7 +362,7 @@ def test_phases_without_run_json_are_not_reused_by_a_run_with_other_settings(tin
     shutil.copytree(tiny_run[0], out)
     (out / "checkpoints" / "run.json").unlink()
     with pytest.raises(InputError, match="holds finished phases but no run.json"):
-        pipeline.run(CurriculumConfig(**{**TINY, "seeds": 3}), out, resume=resume)
+        pipeline.run(preset("quick", **{**TINY, "seeds": 3}), out, resume=resume)
     assert not (out / "checkpoints" / "run.json").exists()
 
 
@@ -367,7 +374,7 @@ def test_a_lost_ctrl_c_stops_the_run_before_the_next_phase_is_committed(tmp_path
 
     monkeypatch.setattr(pipeline, "segment", segment_losing_a_ctrl_c)
     out = tmp_path / "run"
-    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:1], "sensitivity": False})
+    config = preset("quick", **{**TINY, "tasks": TASKS[:1], "sensitivity": False})
     with signals.handle_signals(), pytest.raises(KeyboardInterrupt):
         pipeline.run(config, out)
     checkpoints = out / "checkpoints"
@@ -379,7 +386,7 @@ def test_a_lost_ctrl_c_stops_the_run_before_the_next_phase_is_committed(tmp_path
 def test_a_lost_ctrl_c_stops_a_resumed_run_at_its_first_phase(tiny_run, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(tiny_run[0], out)
-    curriculum = pipeline.Curriculum(CurriculumConfig(**TINY), out, resume=True)
+    curriculum = pipeline.Curriculum(preset("quick", **TINY), out, resume=True)
     with signals.handle_signals(), pytest.raises(KeyboardInterrupt):
         lose_an_interrupt()
         curriculum.run()
@@ -388,9 +395,10 @@ def test_a_lost_ctrl_c_stops_a_resumed_run_at_its_first_phase(tiny_run, tmp_path
 
 def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "segment", stand_in_segment)
-    config = CurriculumConfig(tasks=("task 5",), password="B-C-A", seeds=1, episodes=20,
-                              teacher_episodes=1500, demos=5, max_skills=4, num_resamples=50,
-                              sensitivity=False)
+    config = preset("quick", tasks=("task 5",), password="B-C-A", seeds=1, sensitivity=False,
+                    **{"learner.episodes": 20, "demonstrations.teacher_episodes": 1500,
+                       "demonstrations.demos": 5, "npbrs.max_skills": 4,
+                       "metrics.num_resamples": 50})
     results = pipeline.run(config, tmp_path / "bca")
     assert results["config"]["password"] == "BCA"
     assert results["env"]["params"]["password"] == "BCA"
@@ -411,7 +419,10 @@ def test_another_password_is_typed_by_the_demonstrations(tmp_path, monkeypatch):
     (["--task", "moon->top-left"], "unknown position"),
     (["--seeds", "0"], "seeds must be an integer in [1, 100], got 0"),
     (["--seeds", "100000000000000000000"], "seeds must be an integer in [1, 100]"),
-    (["--episodes", str(10**20)], "episodes must be an integer in [2, 100000]"),
+    (["--episodes", str(10**20)], "learner.episodes must be an integer in [1, 100000]"),
+    (["--episodes", "1"], "learner.episodes must be at least 2"),
+    (["--set", "discount=0.95"], "unknown key 'discount' (now 'learner.discount')"),
+    (["--set", "npbrs.chain=2"], "unknown key 'npbrs.chain'; valid keys: tasks, "),
     (["--max-steps", "10001"], "max_steps must be an integer in [1, 10000]"),
     (["--seed", str(2**32)], "seed must be an integer in [0, 4294967295]"),
     (["--demos", "5001"], "demos must be an integer in [1, 5000]"),
@@ -436,7 +447,7 @@ def test_every_count_is_bounded_and_its_bounds_are_in_the_help(capsys):
         for value in (low - 1, high + 1):
             with pytest.raises(InputError, match=rf"^{name} must be an integer in \[{low}, "
                                                  rf"{high}\], got {value}$"):
-                CurriculumConfig(**{"until_rhat": None, name: value})
+                preset("quick", **{"npbrs.until_rhat": None, name: value})
     assert main(["curriculum", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "learner seeds per arm (1 to 100;" in text
@@ -462,6 +473,25 @@ def test_cli_resume_with_another_config_or_a_corrupted_checkpoint_exits_2(tiny_r
     assert "corrupted checkpoint" in err[-1] and sum("error" in line for line in err) == 1
 
 
+def test_cli_resume_of_an_older_flat_config_is_refused_in_one_line(tmp_path, capsys):
+    flat = {"tasks": list(DEFAULT_TASKS), "seeds": 3, "discount": 0.9, "chains": 4,
+            "demos": 10, "episodes": 1500, "options": to_jsonable(preset("quick").options)}
+    Checkpoints(tmp_path / "old" / "checkpoints", flat, resume=False)
+    assert main(["curriculum", "--out", str(tmp_path / "old"), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "another npbrs version" in err
+    assert "(chains, demos, discount, episodes)" in err and "another --out" in err
+
+
+def test_a_config_comes_back_from_its_json(tiny_run):
+    _, results = tiny_run
+    config = CurriculumConfig.from_json(json.loads(json.dumps(results["config"])))
+    assert config == preset("quick", **TINY)
+    assert set(results["config"]["npbrs"]) >= {"chains", "until_rhat", "reward_features"}
+    with pytest.raises(InputError, match="unknown setting.*discount"):
+        CurriculumConfig.from_json({**results["config"], "discount": 0.9})
+
+
 def test_cli_ctrl_c_keeps_checkpoints_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(pipeline, "segment", interrupting_segment(2))
     out = tmp_path / "run"
@@ -485,7 +515,7 @@ def test_cli_ctrl_c_keeps_checkpoints_and_says_how_to_resume(tmp_path, capsys, m
 
 @pytest.mark.slow
 def test_real_npbrs_curriculum_resumed_after_ctrl_c_in_task_2(tmp_path, monkeypatch):
-    config = CurriculumConfig(**{**TINY, "tasks": TASKS[:2], "warmup": 2, "samples": 2,
+    config = preset("quick", **{**TINY, "tasks": TASKS[:2], "npbrs.warmup": 2, "npbrs.samples": 2,
                                  "sensitivity": False})
     reference = pipeline.run(config, tmp_path / "a")
     real = pipeline.segment

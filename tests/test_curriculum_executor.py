@@ -8,22 +8,22 @@ curve are identical; and a run resumes on another executor (the executor is not 
 the config a resume checks). The same on Ray, after an interruption, is a slow test.
 """
 
-import dataclasses
 
 import numpy as np
 import pytest
 
 from npbrs.cli import main
 from npbrs.curriculum import pipeline
-from npbrs.curriculum.config import CurriculumConfig, resolve_task
+from npbrs.curriculum.config import CurriculumConfig, preset, resolve_task
 from npbrs.envs import make_four_rooms, make_mdp
 from npbrs.executors import make_executor
+from npbrs.overrides import config_keys
 from npbrs.rl import LearnerConfig, train_seeds
 from npbrs.rl.hallway import hallway_options
 from npbrs.runner import seed_chunks
 from test_curriculum import TASKS, TINY, interrupting_segment, stand_in_segment, without_wall_times
 
-CONFIG = CurriculumConfig(**{**TINY, "tasks": TASKS[:2]})
+CONFIG = preset("quick", **{**TINY, "tasks": TASKS[:2]})
 ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
         "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--until-rhat",
         "none", "--warmup", "1", "--samples", "1", "--max-skills", "6", "--task", TASKS[0],
@@ -136,4 +136,4 @@ def test_resume_command_keeps_the_executor_options():
         "--initiation-reach off --executor ray --workers 3 --address head:6379 --resume")
     # Where a run's seeds run is no part of the config that --resume compares.
     assert not {"executor", "workers", "address"} & {
-        f.name for f in dataclasses.fields(CurriculumConfig)}
+        key.rsplit(".", 1)[-1] for key in config_keys(CurriculumConfig)}

@@ -74,9 +74,15 @@ def test_declared_bounds_are_checked(values, message):
 
 
 def test_curriculum_nested_options_and_learner_fields():
-    config = apply_set(CurriculumConfig(), ["options.nu=0.2", "discount=0.95", "q_init=-5"])
+    config = apply_set(CurriculumConfig(), ["options.nu=0.2", "learner.discount=0.95",
+                                            "learner.q_init=-5", "npbrs.chains=2"])
     assert config.options == OptionsConfig(nu=0.2, initiation_reach=0.9)
-    assert config.learner_config().discount == 0.95 and config.q_init == -5.0
+    assert config.learner.discount == 0.95 and config.learner.q_init == -5.0
+    assert config.arm_learner(q_init=0.0).discount == 0.95 and config.npbrs.chains == 2
+    # A block's field under its old, undotted name: one line naming the new key.
+    with pytest.raises(InputError, match=r"^--set: unknown key 'discount' \(now "
+                                         r"'learner.discount'\); valid keys: tasks, "):
+        apply_set(CurriculumConfig(), ["discount=0.95"])
     with pytest.raises(InputError, match="learning_rate must be a finite number in"):
         LearnerConfig(learning_rate=0.0)
 

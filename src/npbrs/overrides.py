@@ -120,7 +120,10 @@ def parse_assignments(items: Iterable[str], keys: Mapping[str, str], where: str
         if not sep or not raw:
             raise InputError(f"{where}: {item!r} is not key=value")
         if key not in keys:
-            raise InputError(f"{where}: unknown key {key!r}; valid keys: " + ", ".join(keys))
+            moved = [k for k in keys if k.endswith("." + key)]  # a block's field, undotted
+            hint = f" (now {' or '.join(map(repr, moved))})" if moved else ""
+            raise InputError(f"{where}: unknown key {key!r}{hint}; valid keys: "
+                             + ", ".join(keys))
         if key in values:
             raise InputError(f"{where}: key {key!r} is given twice")
         try:

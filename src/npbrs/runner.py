@@ -22,8 +22,10 @@ last updates).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import jax
@@ -32,12 +34,15 @@ import numpy as np
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.executors import Executor, SerialExecutor
+from npbrs.limits import MAX_EPISODES
 from npbrs.rl import LearnerConfig, LearningCurves, Options, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories
+from npbrs.settings import Validated, setting
 from npbrs.signals import raise_if_interrupted
 
-__all__ = ["Arm", "Curves", "Phases", "learn_arms", "seed_chunks", "train_chunk",
-           "jumpstart_summary", "teach", "demonstrate", "Rollouts", "Stages"]
+__all__ = ["Arm", "Curves", "Phases", "GridCell", "grid_arms", "learn_arms", "seed_chunks",
+           "train_chunk", "jumpstart_summary", "teach", "demonstrate", "Rollouts",
+           "DemonstrationSettings", "Stages"]
 
 
 class Arm(NamedTuple):
@@ -45,6 +50,31 @@ class Arm(NamedTuple):
 
     options: Options | None
     learner: LearnerConfig
+
+
+class GridCell(NamedTuple):
+    """An arm of a q_init x learner grid: its q_init, its library's name (``None``:
+    Q-learning) and its learner (``"smdp"`` for Q-learning, where both are the same)."""
+
+    q_init: float
+    library: str | None
+    learner: str
+
+
+def grid_arms(libraries: Mapping[str, Options], base: LearnerConfig,
+              q_inits: Sequence[float], learners: Sequence[str]) -> dict[GridCell, Arm]:
+    """Q-learning and every library under every learner at every q_init of a grid, the
+    other settings ``base``'s: cell -> arm, by q_init, then Q-learning, then library x
+    learner."""
+    arms = {}
+    for q_init in q_inits:
+        arms[GridCell(q_init, None, "smdp")] = Arm(None, dataclasses.replace(
+            base, q_init=float(q_init), learner="smdp"))
+        for name, options in libraries.items():
+            for learner in learners:
+                arms[GridCell(q_init, name, learner)] = Arm(options, dataclasses.replace(
+                    base, q_init=float(q_init), learner=learner))
+    return arms
 
 
 class Curves(NamedTuple):
@@ -176,6 +206,23 @@ def jumpstart_summary(curves: Curves, first_episodes: int, num_options: int | No
             "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
             "steps_per_episode": steps.tolist(),
             "returns_per_episode": np.asarray(curves.returns).round(4).tolist()}
+
+
+@dataclass(frozen=True)
+class DemonstrationSettings(Validated):
+    """A teacher and its demonstrations (`teach`, `demonstrate`).
+
+    Attributes:
+        teacher_episodes: Q-learning episodes that learn a task before it is demonstrated.
+        demos: demonstrations per task.
+        demo_tie_decimals: Q-values equal to this many decimals are ties in the
+            demonstrations (broken at random); ``None``: exact ties only.
+    """
+
+    teacher_episodes: int = setting(3000, low=1, high=MAX_EPISODES)
+    # NPBRS keeps every task's demonstrations, per chain and draw
+    demos: int = setting(10, low=1, high=5_000)
+    demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
 
 
 def teach(mdp: TabularMDP, learner: LearnerConfig, seed: int) -> LearningCurves:

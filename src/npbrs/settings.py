@@ -17,6 +17,10 @@ one too) in its interval, a ``bool`` a bool, a dataclass an instance of it; ``ch
 restricts a value to them (`npbrs.errors.check_choice`); a field typed ``X | None`` may
 be None. Every failure is an `InputError` naming the field and what is valid. The
 declarations are also what `npbrs.overrides` describes in ``--help``.
+
+A field typed as a dataclass is a block of settings: `declared_fields` lists every field by
+its dotted key (``learner.discount``), and `from_json` rebuilds a config, blocks and all,
+from its JSON form (`dataclasses.asdict`, `npbrs.io.to_jsonable`).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import typing
 from npbrs.errors import InputError, check_choice
 from npbrs.limits import check_int
 
-__all__ = ["setting", "validate", "Validated"]
+__all__ = ["setting", "validate", "Validated", "declared_fields", "from_json"]
 
 
 def setting(default=dataclasses.MISSING, *, default_factory=dataclasses.MISSING,
@@ -104,3 +108,39 @@ class Validated:
 
     def check(self) -> None:
         """Rules that involve more than one field (none by default)."""
+
+
+def declared_fields(cls, prefix: str = "") -> dict[str, dataclasses.Field]:
+    """Every field of the dataclass ``cls`` by dotted key, into the fields of its blocks
+    (the fields typed as a dataclass, which are not listed themselves)."""
+    out = {}
+    for field in dataclasses.fields(cls):
+        base, _ = _types(cls)[field.name]
+        if dataclasses.is_dataclass(base):
+            out.update(declared_fields(base, f"{prefix}{field.name}."))
+        else:
+            out[prefix + field.name] = field
+    return out
+
+
+def from_json(cls, data, prefix: str = ""):
+    """The ``cls`` instance of its JSON form, blocks rebuilt from their objects and lists
+    made tuples; a key ``cls`` has not, or a block that is not an object, is an
+    `InputError` naming it by its dotted key."""
+    what = f"{prefix.rstrip('.') or cls.__name__}"
+    if not isinstance(data, dict):
+        raise InputError(f"{what} must be a JSON object, got {type(data).__name__}")
+    names = {field.name for field in dataclasses.fields(cls)}
+    unknown = [prefix + key for key in data if key not in names]
+    if unknown:
+        raise InputError(f"{what}: unknown setting(s) {', '.join(unknown)} (a config of "
+                         f"another layout?); valid: {', '.join(sorted(names))}")
+    values = {}
+    for key, value in data.items():
+        base, _ = _types(cls)[key]
+        if dataclasses.is_dataclass(base) and value is not None:
+            value = from_json(base, value, f"{prefix}{key}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        values[key] = value
+    return cls(**values)

@@ -40,41 +40,42 @@ task-NN_curves.png, task-NN_npbrs_traces.png, transfer_ratio.png, time_to_thresh
 library.png.
 """
 
-#: --flag -> (the `CurriculumConfig` field it sets, help[, argparse type]); bounds and
-#: the presets' defaults come from the config (`add_config_flags`).
+#: --flag -> (the `CurriculumConfig` key it sets, dotted into its blocks, help[, argparse
+#: type]); bounds and the presets' defaults come from the config (`add_config_flags`).
 FLAGS = {
     "--seeds": ("seeds", "learner seeds per arm"),
     "--seed": ("seed", "root seed"),
     "--password": ("password", "code-game password, a permutation of ABC"),
     "--env": ("env", "domain (code-game-world, four-rooms, grid-world)"),
-    "--episodes": ("episodes", "episodes of every learning arm on every task"),
+    "--episodes": ("learner.episodes", "episodes of every learning arm on every task"),
     "--max-steps": ("max_steps", "episode cap"),
-    "--q-init": ("q_init", "initial Q-value of every learning arm (-9.9: just optimistic; "
-                           "0: the dissertation's)", float),
-    "--learner": ("learner", f"update rule of the option arms ({', '.join(LEARNERS)})"),
-    "--max-option-steps": ("max_option_steps", "an option runs at most this many primitive "
-                                               "steps"),
-    "--teacher-episodes": ("teacher_episodes", "Q-learning episodes that learn a task before "
-                                               "it is demonstrated"),
-    "--demos": ("demos", "demonstrations per task"),
-    "--chains": ("chains", "NPBRS chains"),
-    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
-    "--samples": ("samples", "NPBRS kept sweeps per chain (with --until-rhat: at least this "
-                             "many)"),
-    "--until-rhat": ("until_rhat", "NPBRS runs blocks of sweeps until R-hat of the log joint "
-                                   "and of K+ is at most this (in (1, 2]) and both bulk ESS "
-                                   ">= 100, or --max-sweeps; none: exactly --warmup + "
-                                   "--samples", None),
-    "--max-sweeps": ("max_sweeps", "cap on NPBRS sweeps per chain with --until-rhat"),
-    "--max-skills": ("max_skills", "NPBRS K_max"),
-    "--split-merge": ("split_merge", "NPBRS split-or-merge proposals per sweep (0: off)"),
-    "--iterative-start": ("iterative_start", "where tasks after the first start their new "
-                                             "demonstrations (new-skill: known skills + one "
-                                             "new skill fitted to them; known-skills: the "
-                                             "known skills only)"),
-    "--reward-features": ("reward_features", "the skills' reward features (states: one-hot "
-                                             "over states; cells+flags: one-hot over cells "
-                                             "plus the state's flags)"),
+    "--q-init": ("learner.q_init", "initial Q-value of every learning arm (-9.9: just "
+                                   "optimistic; 0: the dissertation's)", float),
+    "--learner": ("learner.learner", f"update rule of the option arms ({', '.join(LEARNERS)})"),
+    "--max-option-steps": ("learner.max_option_steps", "an option runs at most this many "
+                                                       "primitive steps"),
+    "--teacher-episodes": ("demonstrations.teacher_episodes", "Q-learning episodes that learn "
+                                                              "a task before it is "
+                                                              "demonstrated"),
+    "--demos": ("demonstrations.demos", "demonstrations per task"),
+    "--chains": ("npbrs.chains", "NPBRS chains"),
+    "--warmup": ("npbrs.warmup", "NPBRS warmup sweeps per chain"),
+    "--samples": ("npbrs.samples", "NPBRS kept sweeps per chain (with --until-rhat: at least "
+                                   "this many)"),
+    "--until-rhat": ("npbrs.until_rhat", "NPBRS runs blocks of sweeps until R-hat of the log "
+                                         "joint and of K+ is at most this (in (1, 2]) and both "
+                                         "bulk ESS >= 100, or --max-sweeps; none: exactly "
+                                         "--warmup + --samples", None),
+    "--max-sweeps": ("npbrs.max_sweeps", "cap on NPBRS sweeps per chain with --until-rhat"),
+    "--max-skills": ("npbrs.max_skills", "NPBRS K_max"),
+    "--split-merge": ("npbrs.split_merge", "NPBRS split-or-merge proposals per sweep (0: off)"),
+    "--iterative-start": ("npbrs.iterative_start", "where tasks after the first start their "
+                                                   "new demonstrations (new-skill: known "
+                                                   "skills + one new skill fitted to them; "
+                                                   "known-skills: the known skills only)"),
+    "--reward-features": ("npbrs.reward_features", "the skills' reward features (states: "
+                                                   "one-hot over states; cells+flags: one-hot "
+                                                   "over cells plus the state's flags)"),
 }
 
 
@@ -146,11 +147,16 @@ def add_arguments(parser):
     add_set_argument(parser, preset("quick"))
 
 
+def _dest(flag: str) -> str:
+    """The attribute of ``args`` a flag of `FLAGS` sets (as `add_config_flags` names it)."""
+    return flag.lstrip("-").replace("-", "_")
+
+
 def _config(args):
-    overrides = {key: getattr(args, key) for key, *_ in FLAGS.values()
-                 if getattr(args, key) is not None}
-    if overrides.get("until_rhat") == "none":
-        overrides["until_rhat"] = None
+    overrides = {key: getattr(args, _dest(flag)) for flag, (key, *_) in FLAGS.items()
+                 if getattr(args, _dest(flag)) is not None}
+    if overrides.get("npbrs.until_rhat") == "none":
+        overrides["npbrs.until_rhat"] = None
     if args.tasks:
         overrides["tasks"] = tuple(args.tasks)
     if args.sensitivity is not None:
@@ -169,9 +175,9 @@ def resume_command(args) -> str:
     words = ["npbrs", "curriculum", "--out", str(args.out), "--preset", args.preset]
     for task in args.tasks or []:
         words += ["--task", task]
-    for flag, (key, *_) in FLAGS.items():
-        if getattr(args, key) is not None:
-            words += [flag, str(getattr(args, key))]
+    for flag in FLAGS:
+        if getattr(args, _dest(flag)) is not None:
+            words += [flag, str(getattr(args, _dest(flag)))]
     if args.sensitivity is False:
         words.append("--no-sensitivity")
     for name in OPTION_FLAGS:
@@ -212,8 +218,9 @@ def run(args) -> int:
                   f"{curriculum.checkpoints.root}; continue with: {resume_command(args)}",
                   file=sys.stderr)
             return exit_status()
-    print(f"protocol: q_init {config.q_init:g}, option learner {config.learner}, "
-          f"{config.episodes} episodes, cap {config.max_steps}, {config.seeds} seeds")
+    learner = config.learner
+    print(f"protocol: q_init {learner.q_init:g}, option learner {learner.learner}, "
+          f"{learner.episodes} episodes, cap {config.max_steps}, {config.seeds} seeds")
     for task in results["tasks"]:
         arms = task["arms"]
         ttt = ", ".join(f"{arm} {_cell(arms[arm] and arms[arm]['time_to_threshold'])}"
@@ -222,7 +229,7 @@ def run(args) -> int:
               f"({task['threshold_steps']:g} steps): {ttt}")
     unconverged = results["npbrs_unconverged_tasks"]
     tasks = len(results["tasks"])
-    print(f"NPBRS converged (R-hat <= {config.until_rhat or 1.05:g}, ESS >= 100) on "
+    print(f"NPBRS converged (R-hat <= {config.npbrs.until_rhat or 1.05:g}, ESS >= 100) on "
           f"{tasks - len(unconverged)} of {tasks} tasks"
           + (f"; NOT on {', '.join(unconverged)}" if unconverged else ""))
     reduction = results["task8_reduction"]

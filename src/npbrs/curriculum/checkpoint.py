@@ -97,6 +97,13 @@ class Checkpoints:
                     f"reads {SCHEMA_VERSION}); delete {self.root} to start again, or choose "
                     "another --out")
             if stored.get("config") != config_json:
+                unknown = sorted(set(stored.get("config") or {}) - set(config_json))
+                if unknown:  # e.g. an older npbrs's flat config (discount, not learner.discount)
+                    raise InputError(
+                        f"--resume: {self.root.parent} was made by another npbrs version, "
+                        f"whose config has other settings ({', '.join(unknown[:6])}"
+                        + (" ..." if len(unknown) > 6 else "") + "); it cannot be resumed by "
+                        "this one: start the run again in another --out")
                 differ = config_differences(stored.get("config") or {}, config_json)
                 raise InputError(
                     f"--resume: {self.root.parent} was made with another config ("

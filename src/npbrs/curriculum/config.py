@@ -22,7 +22,9 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
-from npbrs.bphmm.segment import ITERATIVE_STARTS
+from npbrs.bphmm.segment import ITERATIVE_STARTS, RunSettings
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.curriculum.metrics import MetricsConfig
 from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, make_domain
 from npbrs.envs.codegame import check_password
 from npbrs.envs.features import FEATURE_MAPS
@@ -30,23 +32,85 @@ from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 from npbrs.limits import (
     MAX_CHAINS,
-    MAX_EPISODES,
-    MAX_OPTION_STEPS,
     MAX_SEEDS,
     MAX_SKILLS,
     MAX_STEPS,
     SEED_MAX,
 )
+from npbrs.overrides import apply_overrides
 from npbrs.rl import LearnerConfig
-from npbrs.rl.learning import LEARNERS
-from npbrs.settings import Validated, setting
+from npbrs.runner import DemonstrationSettings
+from npbrs.settings import Validated, declared_fields, from_json, setting
 from npbrs.skills import OptionsConfig
 
-__all__ = ["CurriculumConfig", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "resolve_task",
+__all__ = ["CurriculumConfig", "NPBRSRun", "MetricsConfig", "DemonstrationSettings",
+           "CURRICULUM_LEARNER", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "resolve_task",
            "config_differences"]
 
 #: The code-game-world curriculum of Appendix C.1, in order.
 DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
+
+
+@dataclass(frozen=True)
+class NPBRSRun(Validated):
+    """The NPBRS run of every task of a curriculum (`npbrs.bphmm.segment.segment`).
+
+    Attributes:
+        chains, warmup, samples, max_skills: vectorized chains, warmup and kept sweeps per
+            chain, K_max.
+        split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
+            `npbrs.bphmm.moves.split_merge`).
+        iterative_start: where each task after the first starts its new demonstrations
+            (`segment`'s ``iterative_start``): ``"new-skill"`` (the known skills and one new
+            skill fitted to them) or ``"known-skills"`` (the known skills only, as the
+            dissertation initialises iterative NPBRS).
+        until_rhat, max_sweeps: run-until-converged NPBRS: after the warmup, blocks of
+            sweeps until R-hat(log joint) and R-hat(K+) are at most ``until_rhat`` and both
+            bulk ESS at least 100 on the last half of the sweeps (at least ``samples`` of
+            them), or ``max_sweeps`` sweeps per chain; ``until_rhat=None``: exactly
+            ``warmup + samples`` sweeps. Either way every task's R-hats and ESS are in
+            results.json, and a task whose chains did not pass is flagged there and counted
+            in the run's last line.
+        reward_features: the skills' reward features, one of
+            `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
+            ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
+            policy is defined under every flag setting).
+    """
+
+    chains: int = setting(4, low=1, high=MAX_CHAINS)
+    warmup: int = setting(50, low=0, high=10_000)
+    samples: int = setting(100, low=1, high=10_000)  # NPBRS keeps every sample's modes
+    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    split_merge: int = setting(0, low=0, high=1000)
+    iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
+    until_rhat: float | None = 1.05
+    max_sweeps: int = setting(600, low=1, high=10_000)
+    reward_features: str = setting("states", choices=FEATURE_MAPS)
+
+    def check(self) -> None:
+        check_convergence_settings(self.until_rhat, None if self.until_rhat is None
+                                   else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
+                                   self.chains)
+
+    def model(self) -> NPBRSConfig:
+        """The model settings of a first task's run (later tasks keep the previous one's)."""
+        return NPBRSConfig(max_skills=self.max_skills, split_merge_per_sweep=self.split_merge)
+
+    def settings(self, seed: int, padded_shape: tuple[int, int] | None = None,
+                 progress_bar: bool = False) -> RunSettings:
+        """The `RunSettings` of a task's run from ``seed``."""
+        return RunSettings(num_chains=self.chains, num_samples=self.samples,
+                           num_warmup=self.warmup, seed=seed, progress_bar=progress_bar,
+                           until_rhat=self.until_rhat,
+                           max_sweeps=None if self.until_rhat is None else self.max_sweeps,
+                           padded_shape=padded_shape, iterative_start=self.iterative_start)
+
+
+#: The learners of a curriculum (`LearnerConfig`'s other defaults: gamma 0.9, epsilon 0.1,
+#: options of at most 100 steps, the SMDP learner).
+CURRICULUM_LEARNER = LearnerConfig(learning_rate=0.5, episodes=1500, q_init=-9.9)
+#: Episodes of every learning arm at least: an area under a curve needs two.
+MIN_EPISODES = 2
 
 
 @dataclass(frozen=True)
@@ -57,7 +121,9 @@ class CurriculumConfig(Validated):
     within its `BOUNDS` -- `npbrs.limits`', tighter where a curriculum multiplies them (it
     keeps every task's demonstrations, per chain and draw). With the other fields at the
     presets', a run stays within the memory of a 24 GB machine; nothing is run or written
-    outside them.
+    outside them. Settings of a kind are blocks (dotted keys on the command line:
+    ``learner.discount``, ``npbrs.chains``, ...); `from_json` rebuilds a config from its JSON
+    form in results.json and the checkpoints.
 
     Attributes:
         tasks: the curriculum, task names in order (see the module docstring); the last
@@ -69,57 +135,32 @@ class CurriculumConfig(Validated):
             index, phase name), so a resumed run draws exactly what an uninterrupted one
             would.
         seeds: learner seeds per arm (10 in the dissertation).
-        episodes: episodes of every learning arm on every task.
         max_steps: the episode cap.
-        discount, learning_rate, epsilon: the learners' gamma, alpha, epsilon (the
-            dissertation's 4.5 settings 0.9, 0.5, 0.1).
-        q_init: the initial Q-value of every learning arm. Default -9.9 = -0.99 / (1 - gamma):
-            just optimistic (an untried action looks like reaching the goal in about 44
-            steps), the setting under which Q-learning, the baseline, learns fastest of
-            those measured (task 8: 374k samples to threshold, against 521k under the
-            dissertation's 0, which is optimistic by a whole step reward and makes every
-            learner try every primitive action everywhere first; docs/decisions.md). Set it
-            together with ``discount``.
-        learner: the update rule of the option arms, ``"smdp"`` (the dissertation's, the
-            default) or ``"intra-option"``; Q-learning has no options, where both are the
-            same. The sensitivity table reports both under each ``q_init`` of its grid.
-        max_option_steps: an option runs at most this many primitive steps.
-        teacher_episodes: Q-learning episodes that learn a task before it is demonstrated.
-        demos: demonstrations per task (1000 in the dissertation).
-        demo_tie_decimals: Q-values equal to this many decimals are ties in the
-            demonstrations (broken at random); ``None``: exact ties only.
-        chains, warmup, samples, max_skills: the NPBRS run of every task (vectorized
-            chains, warmup and kept sweeps per chain, K_max).
-        split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
-            `npbrs.bphmm.moves.split_merge`).
-        iterative_start: where each task after the first starts its new demonstrations
-            (`npbrs.bphmm.segment.segment`'s ``iterative_start``): ``"new-skill"`` (the
-            known skills and one new skill fitted to them) or ``"known-skills"`` (the
-            known skills only, as the dissertation initialises iterative NPBRS).
-        until_rhat, max_sweeps: run-until-converged NPBRS (`npbrs.bphmm.segment.segment`):
-            after the warmup, blocks of sweeps until R-hat(log joint) and R-hat(K+) are at
-            most ``until_rhat`` and both bulk ESS at least 100 on the last half of the
-            sweeps (at least ``samples`` of them), or ``max_sweeps`` sweeps per chain;
-            ``until_rhat=None``: exactly ``warmup + samples`` sweeps. Either way every
-            task's R-hats and ESS are in results.json, and a task whose chains did not pass
-            is flagged there and counted in the run's last line.
+        learner: every learning arm's `LearnerConfig`: ``episodes`` on every task (at least
+            2), gamma, alpha, epsilon (the dissertation's 4.5 settings 0.9, 0.5, 0.1),
+            ``max_option_steps``, and
+            ``q_init``: default -9.9 = -0.99 / (1 - gamma): just optimistic (an untried
+            action looks like reaching the goal in about 44 steps), the setting under which
+            Q-learning, the baseline, learns fastest of those measured (task 8: 374k samples
+            to threshold, against 521k under the dissertation's 0, which is optimistic by a
+            whole step reward and makes every learner try every primitive action everywhere
+            first; docs/decisions.md). Set it together with ``learner.discount``.
+            ``learner``: the update rule of the option arms, ``"smdp"`` (the dissertation's,
+            the default) or ``"intra-option"``; Q-learning has no options, where both are
+            the same. The sensitivity table reports both under each ``q_init`` of its grid.
+        demonstrations: the teacher and its demonstrations of every task
+            (`npbrs.runner.DemonstrationSettings`; 1000 demonstrations in the dissertation).
+        npbrs: the NPBRS run of every task (`NPBRSRun`).
         options: how skills become options (`npbrs.skills.OptionsConfig`); here with
             ``initiation_reach`` = 0.9 by default, so an option can be called wherever it
             reaches its termination region 9 times in 10, not only on the start cells of
             the demonstrations it came from (every curriculum task starts in one cell).
             A bare ``OptionsConfig(...)`` has it off: change one setting with
             ``dataclasses.replace(CurriculumConfig().options, nu=0.2)``.
-        threshold_factor: the time-to-threshold threshold is this times optimal steps.
-        window: episodes in the smoothed episode length of time to threshold.
-        first_episodes, last_episodes: episodes of jumpstart and asymptotic performance.
-        num_resamples: bootstrap resamples of the 95% intervals.
+        metrics: the transfer metrics (`npbrs.curriculum.metrics.MetricsConfig`).
         sensitivity: also run the last task's learners under q_init in {the default, 0 (the
             dissertation's), -1/(1-gamma) (pessimistic)} x learner in {smdp, intra-option}
             with the final library.
-        reward_features: the skills' reward features, one of
-            `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
-            ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
-            policy is defined under every flag setting).
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
@@ -127,34 +168,13 @@ class CurriculumConfig(Validated):
     password: str = "ABC"
     seed: int = setting(0, low=0, high=SEED_MAX)
     seeds: int = setting(3, low=1, high=MAX_SEEDS)  # curves, Q-tables, resamples grow with it
-    episodes: int = setting(1500, low=2, high=MAX_EPISODES)  # two at least: an area
     max_steps: int = setting(1000, low=1, high=MAX_STEPS)  # rollouts are 2 x demos of these
-    discount: float = 0.9
-    learning_rate: float = 0.5
-    epsilon: float = 0.1
-    q_init: float = -9.9
-    learner: str = setting("smdp", choices=LEARNERS)
-    max_option_steps: int = setting(100, low=1, high=MAX_OPTION_STEPS)
-    teacher_episodes: int = setting(3000, low=1, high=MAX_EPISODES)
-    # NPBRS keeps every task's demonstrations, per chain and draw
-    demos: int = setting(10, low=1, high=5_000)
-    demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
-    chains: int = setting(4, low=1, high=MAX_CHAINS)
-    warmup: int = setting(50, low=0, high=10_000)
-    samples: int = setting(100, low=1, high=10_000)  # NPBRS keeps every sample's modes
-    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
-    split_merge: int = setting(0, low=0, high=1000)
-    iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
-    until_rhat: float | None = 1.05
-    max_sweeps: int = setting(600, low=1, high=10_000)
+    learner: LearnerConfig = CURRICULUM_LEARNER
+    demonstrations: DemonstrationSettings = field(default_factory=DemonstrationSettings)
+    npbrs: NPBRSRun = field(default_factory=NPBRSRun)
     options: OptionsConfig = field(default_factory=lambda: OptionsConfig(initiation_reach=0.9))
-    threshold_factor: float = setting(2.0, low=1.0)
-    window: int = setting(5, low=1, high=MAX_EPISODES)
-    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
-    last_episodes: int = setting(10, low=1, high=MAX_EPISODES)
-    num_resamples: int = setting(10_000, low=1, high=100_000)  # [resamples, seeds] arrays
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
     sensitivity: bool = setting(True)
-    reward_features: str = setting("states", choices=FEATURE_MAPS)
 
     def __post_init__(self):
         tasks = self.tasks
@@ -168,26 +188,27 @@ class CurriculumConfig(Validated):
         super().__post_init__()
 
     def check(self) -> None:
-        check_convergence_settings(self.until_rhat, None if self.until_rhat is None
-                                   else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
-                                   self.chains)
+        episodes = self.learner.episodes
+        if episodes < MIN_EPISODES:
+            raise InputError(f"learner.episodes must be at least {MIN_EPISODES} in a curriculum "
+                             f"(an area under a learning curve), got {episodes}")
         for name in ("window", "first_episodes", "last_episodes"):
-            if getattr(self, name) > self.episodes:
-                raise InputError(f"{name} ({getattr(self, name)}) cannot exceed episodes "
-                                 f"({self.episodes})")
-        self.learner_config()  # validates discount, learning_rate, epsilon, q_init
+            if getattr(self.metrics, name) > episodes:
+                raise InputError(f"metrics.{name} ({getattr(self.metrics, name)}) cannot "
+                                 f"exceed learner.episodes ({episodes})")
 
-    def learner_config(self, *, q_init: float | None = None, learner: str | None = None,
-                       episodes: int | None = None) -> LearnerConfig:
+    @classmethod
+    def from_json(cls, data: dict) -> CurriculumConfig:
+        """The config of its JSON form (``results.json``'s and the checkpoints' ``config``);
+        an `InputError` names the keys of another layout (an older npbrs's flat one)."""
+        return from_json(cls, data)
+
+    def arm_learner(self, *, q_init: float | None = None, learner: str | None = None,
+                    episodes: int | None = None) -> LearnerConfig:
         """The `LearnerConfig` of an arm (overrides for the sensitivity cells, the teacher)."""
-        return LearnerConfig(
-            discount=float(self.discount), learning_rate=float(self.learning_rate),
-            epsilon=float(self.epsilon),
-            episodes=int(self.episodes if episodes is None else episodes),
-            q_init=float(self.q_init if q_init is None else q_init),
-            max_option_steps=int(self.max_option_steps),
-            learner=self.learner if learner is None else learner,
-        )
+        changes = {"q_init": q_init, "learner": learner, "episodes": episodes}
+        return dataclasses.replace(self.learner, **{k: v for k, v in changes.items()
+                                                    if v is not None})
 
     def make_domain(self) -> Domain:
         """The run's domain (code-game-world with the run's password)."""
@@ -197,33 +218,38 @@ class CurriculumConfig(Validated):
     @property
     def pessimistic_q_init(self) -> float:
         """-1 / (1 - gamma): the value of never reaching the goal under -1 step rewards."""
-        return round(-1.0 / (1.0 - float(self.discount)), 10)
+        return round(-1.0 / (1.0 - float(self.learner.discount)), 10)
 
     def replace(self, **changes) -> CurriculumConfig:
-        return dataclasses.replace(self, **changes)
+        """This config with some fields changed: top-level ones, or dotted keys of a block
+        (``replace(**{"npbrs.chains": 2})``)."""
+        return apply_overrides(self, changes, "")
 
 
-#: (smallest, largest) of every count of `CurriculumConfig` (the command line's help).
+#: (smallest, largest) of every count of `CurriculumConfig`, by dotted key (the command
+#: line's help).
 BOUNDS: dict[str, tuple[int, int]] = {
-    f.name: (f.metadata["low"], f.metadata["high"]) for f in dataclasses.fields(CurriculumConfig)
-    if f.metadata.get("high") is not None and f.type in ("int", "int | None")}
+    key: (field.metadata["low"], field.metadata["high"])
+    for key, field in declared_fields(CurriculumConfig).items()
+    if field.metadata.get("high") is not None and field.type in ("int", "int | None")}
 
 
-#: The named scales. ``quick``: all eight tasks, 10 demonstrations per task, 3 seeds.
-#: ``paper``: the dissertation's 1000 demonstrations per task and 10 seeds per arm. Both
-#: run NPBRS on every task with 4 chains until R-hat <= 1.05 and ESS >= 100 (the
+#: The named scales (dotted keys). ``quick``: all eight tasks, 10 demonstrations per task,
+#: 3 seeds. ``paper``: the dissertation's 1000 demonstrations per task and 10 seeds per
+#: arm. Both run NPBRS on every task with 4 chains until R-hat <= 1.05 and ESS >= 100 (the
 #: defaults above).
 PRESETS: dict[str, dict] = {
     "quick": {},
-    "paper": {"seeds": 10, "demos": 1000},
+    "paper": {"seeds": 10, "demonstrations.demos": 1000},
 }
 
 
 def preset(name: str, **overrides) -> CurriculumConfig:
-    """The config of a named preset with some fields overridden."""
+    """The config of a named preset with some fields overridden (top-level fields, whole
+    blocks, or dotted keys: ``preset("quick", **{"learner.episodes": 30})``)."""
     if name not in PRESETS:
         raise InputError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
-    return CurriculumConfig(**{**PRESETS[name], **overrides})
+    return CurriculumConfig().replace(**PRESETS[name]).replace(**overrides)
 
 
 def _position(text: str, where: str):

@@ -101,7 +101,7 @@ def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries:
                      f"{task.name}: {task.description} (optimal {task.optimal_steps:g} steps)",
                      curves)
         written.append(f"{name}_curves.png")
-        threshold = threshold_steps(task.optimal_steps, config.threshold_factor)
+        threshold = threshold_steps(task.optimal_steps, config.metrics.threshold_factor)
         baseline = curves["q_learning"]["returns"]
         for arm in ARM_COLORS:
             if arm not in curves:
@@ -111,7 +111,7 @@ def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries:
             ratio = transfer_ratio(curves[arm]["returns"], baseline, floor=task.floor, seed=0,
                                    num_resamples=1000)
             ttt = time_to_threshold(curves[arm]["steps"], threshold_steps=threshold, seed=0,
-                                    window=config.window, num_resamples=1000)
+                                    window=config.metrics.window, num_resamples=1000)
             ratios[arm].append((ratio["mean"], ratio["ci95"]))
             ttts[arm].append((ttt["mean"], ttt["ci95"]))
         segmentation = segmentations[index]
@@ -127,12 +127,13 @@ def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries:
           "transfer ratio per task (> 1: transfer helped)", reference=1.0)
     _bars(plt, out / "time_to_threshold.png", names, ttts,
           "samples to threshold (primitive steps)",
-          f"time to threshold ({config.threshold_factor:g} x optimal steps)", log=True)
+          f"time to threshold ({config.metrics.threshold_factor:g} x optimal steps)", log=True)
     written += ["transfer_ratio.png", "time_to_threshold.png"]
-    plot_library(libraries[-1], domain, out / "library.png", config.max_option_steps,
+    plot_library(libraries[-1], domain, out / "library.png", config.learner.max_option_steps,
                  title=f"option library after {tasks[-1].name}")
     written.append("library.png")
     if plot_option_refinement([(t.name, lib) for t, lib in zip(tasks, libraries, strict=True)],
-                              domain, out / "option_refinement.png", config.max_option_steps):
+                              domain, out / "option_refinement.png",
+                              config.learner.max_option_steps):
         written.append("option_refinement.png")
     return written

@@ -45,12 +45,16 @@ the point.
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass
 
 import numpy as np
 
 from npbrs.errors import InputError
+from npbrs.limits import MAX_EPISODES
+from npbrs.settings import Validated, setting
 
 __all__ = [
+    "MetricsConfig",
     "DEFAULT_NUM_RESAMPLES",
     "bootstrap_mean",
     "smoothed_steps",
@@ -68,6 +72,25 @@ DEFAULT_NUM_RESAMPLES = 10_000
 
 
 # ----------------------------------------------------------------------------- validation
+
+
+@dataclass(frozen=True)
+class MetricsConfig(Validated):
+    """Settings of the transfer metrics an experiment reports.
+
+    Attributes:
+        threshold_factor: the time-to-threshold threshold is this times optimal steps
+            (`threshold_steps`).
+        window: episodes in the smoothed episode length of time to threshold.
+        first_episodes, last_episodes: episodes of jumpstart and asymptotic performance.
+        num_resamples: bootstrap resamples of the 95% intervals.
+    """
+
+    threshold_factor: float = setting(2.0, low=1.0)
+    window: int = setting(5, low=1, high=MAX_EPISODES)
+    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    last_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    num_resamples: int = setting(10_000, low=1, high=100_000)  # [resamples, seeds] arrays
 
 
 def _curve(values, name: str) -> np.ndarray:

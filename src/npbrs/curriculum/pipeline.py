@@ -53,8 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
-from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.segment import SegmentationResult, SegmentProblem, segment
 from npbrs.curriculum.checkpoint import (
     Checkpoints,
     derive_seed,
@@ -78,9 +77,9 @@ from npbrs.io import (
     say,
     to_jsonable,
 )
-from npbrs.rl import optimal_steps
+from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
-from npbrs.runner import Arm, demonstrate, learn_arms, teach
+from npbrs.runner import Arm, GridCell, demonstrate, grid_arms, learn_arms, teach
 from npbrs.signals import raise_if_interrupted
 from npbrs.skills import OptionLibrary, build_options, describe_inputs, svm_inputs
 
@@ -116,12 +115,12 @@ def _describe(library: OptionLibrary) -> list[dict]:
 
 @dataclass
 class _Arm:
-    """A learning phase to run: the arm, its library, its learner settings, its phase name."""
+    """A learning phase to run: the arm (which names its seeds), its library, its learner
+    settings (``None``: the run's; SMDP Q-learning without a library), its phase name."""
 
     arm: str
     library: OptionLibrary | None
-    q_init: float | None = None
-    learner: str | None = None
+    learner: LearnerConfig | None = None
     phase: str | None = None
 
     @property
@@ -168,7 +167,7 @@ class _LearningPhases:
                     "num_options": 0 if library is None else library.num_options}
 
         what = (f"{'Q-learning' if library is None else learner.learner + ' learner'} "
-                f"({config.seeds} seeds x {config.episodes} episodes"
+                f"({config.seeds} seeds x {learner.episodes} episodes"
                 + ("" if library is None else f", {library.num_options} options")
                 + f", q_init {learner.q_init:g})")
         folder, _ = self.curriculum._phase(self.index, name, writer, what)
@@ -194,7 +193,7 @@ class Curriculum:
         # created by the checkpoints once they accept the run (not on a refused --resume)
         self.checkpoints = Checkpoints(self.out / "checkpoints", to_jsonable(config), resume)
         self.skills_mdp = free_running_mdp(self.domain)
-        self.features = jnp.asarray(reward_features(self.domain, config.reward_features))
+        self.features = jnp.asarray(reward_features(self.domain, config.npbrs.reward_features))
         self.inputs = svm_inputs(self.domain)
         self.phase_seconds: dict[str, float] = {}
         self.resumed: list[str] = []
@@ -235,10 +234,9 @@ class Curriculum:
         self.phase_seconds[key] = data["seconds"]
         return folder, data
 
-    def _learn(self, index: int, arm: str, library: OptionLibrary | None, *,
-               q_init: float | None = None, learner: str | None = None,
-               phase: str | None = None) -> dict[str, np.ndarray]:
-        request = _Arm(arm, library, q_init, learner, phase)
+    def _learn(self, index: int, arm: str, library: OptionLibrary | None
+               ) -> dict[str, np.ndarray]:
+        request = _Arm(arm, library)
         return self._learn_arms(index, [request])[request.key]
 
     def _learn_arms(self, index: int, requests: list[_Arm]) -> dict[str, dict[str, np.ndarray]]:
@@ -247,11 +245,11 @@ class Curriculum:
         config, task = self.config, self.tasks[index]
         arms, seeds = {}, {}
         for request in requests:
-            library = request.library
-            arms[request.key] = Arm(None if library is None else library.options,
-                                    config.learner_config(
-                                        q_init=request.q_init,
-                                        learner="smdp" if library is None else request.learner))
+            library, learner = request.library, request.learner
+            if learner is None:
+                learner = (config.arm_learner(learner="smdp") if library is None
+                           else config.learner)
+            arms[request.key] = Arm(None if library is None else library.options, learner)
             seeds[request.key] = arm_seeds(config, index, request.arm)
         label = f"[task {index + 1}/{len(self.tasks)} {task.name}]"
         return learn_arms(arms, task.mdp, seeds, self.executor,
@@ -259,28 +257,28 @@ class Curriculum:
                           say=lambda message: say(self.progress, f"{label} {message}"))
 
     def _demonstrate(self, index: int) -> tuple[Trajectories, dict]:
-        config = self.config
+        config, settings = self.config, self.config.demonstrations
         task = self.tasks[index]
 
         def writer(folder: Path) -> dict:
-            teacher = teach(task.mdp, config.learner_config(q_init=0.0, learner="smdp",
-                                                            episodes=config.teacher_episodes),
+            teacher = teach(task.mdp, config.arm_learner(q_init=0.0, learner="smdp",
+                                                         episodes=settings.teacher_episodes),
                             derive_seed(config.seed, index, "teacher"))
             key = jax.random.key(derive_seed(config.seed, index, "demos"))
-            rollouts = demonstrate(teacher, task.mdp, 2 * config.demos, key,
-                                   tie_decimals=config.demo_tie_decimals)
-            demos, reached = rollouts.successful(config.demos), int(rollouts.reached.sum())
-            if demos.num_trajectories < config.demos:
+            rollouts = demonstrate(teacher, task.mdp, 2 * settings.demos, key,
+                                   tie_decimals=settings.demo_tie_decimals)
+            demos, reached = rollouts.successful(settings.demos), int(rollouts.reached.sum())
+            if demos.num_trajectories < settings.demos:
                 raise InputError(
-                    f"task {task.name!r}: after {config.teacher_episodes} Q-learning episodes "
-                    f"only {reached} of {2 * config.demos} greedy rollouts reach the goal, "
-                    f"fewer than the {config.demos} demonstrations needed; raise "
-                    "teacher_episodes (--teacher-episodes)")
+                    f"task {task.name!r}: after {settings.teacher_episodes} Q-learning "
+                    f"episodes only {reached} of {2 * settings.demos} greedy rollouts reach "
+                    f"the goal, fewer than the {settings.demos} demonstrations needed; raise "
+                    "demonstrations.teacher_episodes (--teacher-episodes)")
             save_trajectories(folder / "demonstrations.npz", demos)
             lengths = np.asarray(demos.lengths)
             return {
-                "demonstrations": int(config.demos),
-                "rollouts": 2 * config.demos,
+                "demonstrations": int(settings.demos),
+                "rollouts": 2 * settings.demos,
                 "rollouts_reaching_goal": reached,
                 "mean_demonstration_length": round(float(lengths.mean()), 4),
                 "optimal_demonstrations": int((lengths <= task.optimal_steps + 1e-9).sum()),
@@ -289,8 +287,8 @@ class Curriculum:
             }
 
         folder, data = self._phase(index, "demos", writer,
-                                   f"teacher ({config.teacher_episodes} Q-learning episodes) "
-                                   f"and {config.demos} demonstrations")
+                                   f"teacher ({settings.teacher_episodes} Q-learning episodes) "
+                                   f"and {settings.demos} demonstrations")
         demos = load_trajectories(folder / "demonstrations.npz")
         demos.validate(self.domain.num_states, self.domain.num_actions)
         return demos, {k: v for k, v in data.items() if k != "seconds"}
@@ -298,23 +296,17 @@ class Curriculum:
     def _segment(self, index: int, demos: Trajectories, previous: SegmentationResult | None,
                  previous_trajectories: Trajectories | None,
                  padded_shape: tuple[int, int]) -> tuple[SegmentationResult, dict]:
-        config = self.config
+        config, npbrs = self.config, self.config.npbrs
 
         def writer(folder: Path) -> dict:
             result = segment(
                 SegmentProblem(demos, self.skills_mdp, self.features, domain=self.description,
                                previous_trajectories=previous_trajectories),
-                NPBRSConfig(max_skills=config.max_skills,
-                            split_merge_per_sweep=config.split_merge)
-                if previous is None else None,
-                RunSettings(num_chains=config.chains, num_samples=config.samples,
-                            num_warmup=config.warmup,
-                            seed=derive_seed(config.seed, index, "npbrs"),
-                            progress_bar=self.progress, until_rhat=config.until_rhat,
-                            max_sweeps=None if config.until_rhat is None else config.max_sweeps,
-                            padded_shape=padded_shape, iterative_start=config.iterative_start),
+                npbrs.model() if previous is None else None,
+                npbrs.settings(derive_seed(config.seed, index, "npbrs"), padded_shape,
+                               self.progress),
                 previous,
-            )  # fmt: skip
+            )
             if result.run.get("interrupted"):
                 raise KeyboardInterrupt  # a partial chain is not a finished phase
             result.save(folder / "segmentation")
@@ -346,9 +338,9 @@ class Curriculum:
 
         what = (f"NPBRS on {demos.num_trajectories} new demonstrations"
                 + (f" (+{previous.modes.shape[0]} earlier, kept)" if previous is not None else "")
-                + f", {config.chains} chains, " + (
-                    f"{config.warmup} + {config.samples} sweeps" if config.until_rhat is None
-                    else f"until R-hat <= {config.until_rhat:g} (at most {config.max_sweeps} "
+                + f", {npbrs.chains} chains, " + (
+                    f"{npbrs.warmup} + {npbrs.samples} sweeps" if npbrs.until_rhat is None
+                    else f"until R-hat <= {npbrs.until_rhat:g} (at most {npbrs.max_sweeps} "
                          "sweeps)"))
         folder, data = self._phase(index, "npbrs", writer, what)
         summary = dict(data)
@@ -368,7 +360,7 @@ class Curriculum:
                                   self.inputs, config.options, trajectory_tasks=trajectory_tasks,
                                   domain=self.description,
                                   inputs_description=describe_inputs(self.domain),
-                                  max_option_steps=config.max_option_steps)
+                                  max_option_steps=config.learner.max_option_steps)
             build.library.save(folder / "library")
             return {"skipped_skills": build.skipped, "merged_options": build.merged}
 
@@ -384,28 +376,27 @@ class Curriculum:
         """The optimal policy: every episode takes the optimal steps (one deterministic row)."""
         steps = max(1, int(np.ceil(task.optimal_steps - 1e-9)))
         ret = task.goal_reward + task.step_reward * (steps - 1)
-        shape = (1, self.config.episodes)
+        shape = (1, self.config.learner.episodes)
         return {"steps": np.full(shape, steps, np.int32),
                 "returns": np.full(shape, ret, np.float32)}
 
     def _metrics(self, index: int, arm: str, curves, baseline) -> dict:
-        config, task = self.config, self.tasks[index]
+        config, task, settings = self.config, self.tasks[index], self.config.metrics
         metrics = transfer_metrics(
             (curves["steps"], curves["returns"]), (baseline["steps"], baseline["returns"]),
-            threshold_steps=threshold_steps(task.optimal_steps, config.threshold_factor),
+            threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
             floor=task.floor, seed=derive_seed(config.seed, index, f"metrics/{arm}"),
-            first_episodes=config.first_episodes, last_episodes=config.last_episodes,
-            window=config.window, num_resamples=config.num_resamples)
+            first_episodes=settings.first_episodes, last_episodes=settings.last_episodes,
+            window=settings.window, num_resamples=settings.num_resamples)
         return {name: metrics[name] for name in METRICS}
 
     def _reduction(self, index: int, arm_curves, baseline, name: str) -> dict:
-        config, task = self.config, self.tasks[index]
-        result = threshold_reduction(
+        config, task, settings = self.config, self.tasks[index], self.config.metrics
+        return threshold_reduction(
             arm_curves["steps"], baseline["steps"],
-            threshold_steps=threshold_steps(task.optimal_steps, config.threshold_factor),
-            seed=derive_seed(config.seed, index, f"reduction/{name}"), window=config.window,
-            num_resamples=config.num_resamples)
-        return result
+            threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
+            seed=derive_seed(config.seed, index, f"reduction/{name}"), window=settings.window,
+            num_resamples=settings.num_resamples)
 
     # ------------------------------------------------------------------ the run
 
@@ -451,7 +442,8 @@ class Curriculum:
                 "start": task.start,
                 "goal": task.goal,
                 "optimal_steps": task.optimal_steps,
-                "threshold_steps": threshold_steps(task.optimal_steps, config.threshold_factor),
+                "threshold_steps": threshold_steps(task.optimal_steps,
+                                                   config.metrics.threshold_factor),
                 "num_options_before": num_before,
                 "num_options": library.num_options,
                 "options": _describe(library),
@@ -475,8 +467,8 @@ class Curriculum:
         results = {
             **run_metadata(config, config.seed, time.perf_counter() - started),
             "env": self.description,
-            "protocol": {"q_init": config.q_init, "learner": config.learner,
-                         "episodes": config.episodes, "max_steps": config.max_steps,
+            "protocol": {"q_init": config.learner.q_init, "learner": config.learner.learner,
+                         "episodes": config.learner.episodes, "max_steps": config.max_steps,
                          "seeds": config.seeds,
                          "samples": "primitive environment steps, also inside options"},
             "tasks": tasks_out,
@@ -495,37 +487,38 @@ class Curriculum:
     def _sensitivity(self, index: int, library: OptionLibrary, final: dict) -> dict:
         """The last task's reduction under q_init in {the default, 0, -1/(1-gamma)} x both
         learners."""
-        config = self.config
-        q_inits = list(dict.fromkeys([config.q_init, 0.0, config.pessimistic_q_init]))
+        config, default_q = self.config, self.config.learner.q_init
+        q_inits = list(dict.fromkeys([default_q, 0.0, config.pessimistic_q_init]))
         learners = ("smdp", "intra-option")
-        # Every cell's learners are independent: one batch of the ones not run yet.
+        grid = grid_arms({"options": library.options} if library.num_options else {},
+                         config.learner, q_inits, learners)
+        # Every cell's learners are independent (the default cell's ran already): one batch
+        # of the ones not run yet.
         requests = {}
-        for q_init in q_inits:
-            if q_init != config.q_init:
-                requests[("q_learning", q_init)] = _Arm(
-                    "q_learning", None, q_init=q_init,
-                    phase=f"sensitivity-q_learning-q_init={q_init:g}")
-            for learner in learners:
-                default = q_init == config.q_init and learner == config.learner
-                if library.num_options and not default:
-                    requests[(learner, q_init)] = _Arm(
-                        "options_after", library, q_init=q_init, learner=learner,
-                        phase=f"sensitivity-options-q_init={q_init:g}-{learner}")
+        for cell, arm in grid.items():
+            if cell.library is None and cell.q_init != default_q:
+                requests[cell] = _Arm("q_learning", None, arm.learner,
+                                      f"sensitivity-q_learning-q_init={cell.q_init:g}")
+            elif cell.library is not None and cell != (default_q, "options",
+                                                       config.learner.learner):
+                requests[cell] = _Arm(
+                    "options_after", library, arm.learner,
+                    f"sensitivity-options-q_init={cell.q_init:g}-{cell.learner}")
         curves = self._learn_arms(index, list(requests.values())) if requests else {}
         cells = []
         for q_init in q_inits:
-            default_q = q_init == config.q_init
-            baseline = (final["q_learning"] if default_q
-                        else curves[requests[("q_learning", q_init)].key])
+            default = q_init == default_q
+            baseline = (final["q_learning"] if default
+                        else curves[requests[GridCell(q_init, None, "smdp")].key])
             for learner in learners:
                 cell = {"q_init": q_init, "learner": learner,
-                        "default": default_q and learner == config.learner}
+                        "default": default and learner == config.learner.learner}
                 if not library.num_options:
                     cells.append({**cell, "reduction": None,
                                   "note": "the final library is empty"})
                     continue
                 arm = (final["options_after"] if cell["default"]
-                       else curves[requests[(learner, q_init)].key])
+                       else curves[requests[GridCell(q_init, "options", learner)].key])
                 reduction = self._reduction(index, arm, baseline,
                                             f"sensitivity/{q_init:g}/{learner}")
                 cells.append({
@@ -543,9 +536,9 @@ class Curriculum:
 
         task = self.tasks[index]
         return time_to_threshold(
-            curves["steps"], threshold_steps=threshold_steps(task.optimal_steps,
-                                                             self.config.threshold_factor),
-            seed=0, window=self.config.window, num_resamples=1)["per_seed"]
+            curves["steps"], threshold_steps=threshold_steps(
+                task.optimal_steps, self.config.metrics.threshold_factor),
+            seed=0, window=self.config.metrics.window, num_resamples=1)["per_seed"]
 
     def _write_outputs(self, all_curves: dict, libraries: list, segmentations) -> None:
         from npbrs.curriculum.figures import write_figures

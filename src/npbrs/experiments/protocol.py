@@ -35,7 +35,7 @@ from npbrs.folders import output_folder
 from npbrs.io import atomic_write_json, atomic_write_text, run_metadata, say
 from npbrs.limits import MAX_EPISODES, MAX_SEEDS, SEED_MAX, check_seeds
 from npbrs.rl import Options, optimal_steps, value_iteration
-from npbrs.runner import Arm, learn_arms
+from npbrs.runner import Arm, grid_arms, learn_arms
 from npbrs.settings import Validated, setting
 from npbrs.skills import OptionLibrary, extend_initiation
 
@@ -98,7 +98,8 @@ class Config(Validated):
 
     def curriculum(self) -> CurriculumConfig:
         return CurriculumConfig(tasks=tuple(self.tasks), seeds=self.seeds, seed=self.seed,
-                                episodes=self.episodes, password=self.password)
+                                password=self.password).replace(
+                                    **{"learner.episodes": self.episodes})
 
 
 def ideal_options(domain, mdps, discount: float, max_option_steps: int) -> Options:
@@ -124,56 +125,58 @@ def run(config: Config, out_dir, progress: bool = False) -> dict:
         mdps = [make_mdp(domain, resolve_task(domain, name, curriculum.max_steps),
                          curriculum.max_steps) for name in curriculum.tasks]
         target = mdps[-1]
-        threshold = threshold_steps(optimal_steps(target), curriculum.threshold_factor)
-        libraries = {"ideal": ideal_options(domain, mdps[:-1], curriculum.discount,
-                                            curriculum.max_option_steps)}
+        learner, metrics = curriculum.learner, curriculum.metrics
+        threshold = threshold_steps(optimal_steps(target), metrics.threshold_factor)
+        libraries = {"ideal": ideal_options(domain, mdps[:-1], learner.discount,
+                                            learner.max_option_steps)}
         if library is not None:
             libraries["library"] = library.options
         seeds = [config.seed + i for i in range(config.seeds)]
 
         def ttt(steps, limit=threshold):
             return time_to_threshold(steps, threshold_steps=limit, seed=config.seed,
-                                     window=curriculum.window, num_resamples=1000)
+                                     window=metrics.window, num_resamples=1000)
 
         rows, target_baselines = [], {}
         for q_init in config.q_inits:
-            arms = {"q_learning": Arm(None, curriculum.learner_config(q_init=q_init))}
-            cells = {f"{name}/{learner}": (name, learner)
-                     for name in libraries for learner in LEARNERS}
-            for arm, (name, learner) in cells.items():
-                arms[arm] = Arm(libraries[name],
-                                curriculum.learner_config(q_init=q_init, learner=learner))
+            grid = grid_arms(libraries, learner, [q_init], LEARNERS)
+            arms = {("q_learning" if cell.library is None else f"{cell.library}/{cell.learner}"):
+                    arm for cell, arm in grid.items()}
+            cells = {f"{name}/{rule}": (name, rule) for name in libraries for rule in LEARNERS}
             curves = learn_arms(arms, target, seeds)
             baseline = curves["q_learning"].steps
             base = target_baselines[q_init] = ttt(baseline)
             rows.append(_row(q_init, "q_learning", "-", base, None))
             say(progress, f"q_init {q_init:g}: Q-learning {base['mean']:.0f}")
-            for arm, (name, learner) in cells.items():
+            for arm, (name, rule) in cells.items():
                 steps = curves[arm].steps
                 reduction = threshold_reduction(steps, baseline, threshold_steps=threshold,
-                                                seed=config.seed, window=curriculum.window,
+                                                seed=config.seed, window=metrics.window,
                                                 num_resamples=1000)
-                rows.append(_row(q_init, name, learner, ttt(steps), reduction))
-                say(progress, f"q_init {q_init:g}: {name} {learner} {rows[-1]['ttt_mean']:.0f}")
+                rows.append(_row(q_init, name, rule, ttt(steps), reduction))
+                say(progress, f"q_init {q_init:g}: {name} {rule} {rows[-1]['ttt_mean']:.0f}")
         results = {"task": curriculum.tasks[-1], "threshold_steps": threshold,
                    "num_ideal_options": int(libraries["ideal"].initiation.shape[0]), "rows": rows}
         if config.all_tasks:
             results["q_learning_per_task"] = {}
             for i, (name, mdp) in enumerate(zip(curriculum.tasks, mdps, strict=True)):
-                limit = threshold_steps(optimal_steps(mdp), curriculum.threshold_factor)
+                limit = threshold_steps(optimal_steps(mdp), metrics.threshold_factor)
                 if i == len(mdps) - 1:  # the target's baselines ran above
                     per_q = {q: target_baselines[q] for q in config.q_inits}
                 else:
-                    curves = learn_arms({repr(q): Arm(None, curriculum.learner_config(q_init=q))
+                    curves = learn_arms({repr(q): Arm(None, curriculum.arm_learner(q_init=q))
                                          for q in config.q_inits}, mdp, seeds)
                     per_q = {q: ttt(curves[repr(q)].steps, limit) for q in config.q_inits}
                 results["q_learning_per_task"][name] = {f"{q:g}": _summary(ttt_)
                                                         for q, ttt_ in per_q.items()}
                 say(progress, f"Q-learning on {name} done")
         results = {**run_metadata(config, config.seed, time.perf_counter() - started),
-                   "learner_settings": {k: getattr(curriculum, k) for k in (
-                       "discount", "learning_rate", "epsilon", "max_steps", "max_option_steps",
-                       "threshold_factor", "window")},
+                   "learner_settings": {
+                       **{k: getattr(learner, k) for k in ("discount", "learning_rate",
+                                                           "epsilon")},
+                       "max_steps": curriculum.max_steps,
+                       "max_option_steps": learner.max_option_steps,
+                       "threshold_factor": metrics.threshold_factor, "window": metrics.window},
                    "seeds": seeds, **results}
         atomic_write_json(out / "protocol.json", results)
         atomic_write_text(out / "protocol.md", _table(results))

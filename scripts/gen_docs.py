@@ -181,15 +181,16 @@ def curriculum_table_rows(results: dict) -> list[str]:
 
 def _curriculum(root: Path) -> list[str]:
     results = _load(root, "curriculum-quick/results.json")
-    reduction, config = results["task8_reduction"], results["config"]
+    reduction, protocol = results["task8_reduction"], results["protocol"]
     baseline = ("Q-learning reaches the threshold in every seed" if
                 reduction["baseline_all_reached"] else "Q-learning does not reach the "
                 "threshold in every seed")
     lines = ["## The curriculum, quick preset (the headline)", "",
              *_source("curriculum-quick", "npbrs curriculum --preset quick --out DIR"),
-             f"Seed {results['seed']}, {config['env']}, {len(results['tasks'])} tasks, "
-             f"{config['demos']} demonstrations per task, {config['seeds']} learner seeds, "
-             f"{config['learner']} learner, q_init {config['q_init']:g}; wall time "
+             f"Seed {results['seed']}, {results['env']['env']}, {len(results['tasks'])} tasks, "
+             f"{results['tasks'][0]['demonstrations']['demonstrations']} demonstrations per "
+             f"task, {protocol['seeds']} learner seeds, {protocol['learner']} learner, q_init "
+             f"{protocol['q_init']:g}; wall time "
              f"{results['wall_seconds']:.0f} s.", "",
              f"- **Task 8: {_pct(reduction['mean'])} fewer samples to threshold than "
              f"Q-learning** ({_ci(reduction['ci95'])}; bound: {reduction['bound']}; "

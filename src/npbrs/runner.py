@@ -13,11 +13,14 @@ curriculum checkpoints every arm as a phase and skips the finished ones on a res
     curves = learn_arms({"primitives": Arm(None, learner),
                          "options": Arm(library.options, learner)}, mdp, seeds)
 
+`grid_arms` makes the arms of a q_init x learner grid (the curriculum's sensitivity table,
+`npbrs protocol`).
+
 `teach` and `demonstrate` are the teacher of the curriculum and of `npbrs discover`: a
 task learned with Q-learning, then its greedy policy rolled out, Q-values equal to some
 decimals counting as ties broken at random (so the demonstrations show every move that
 is optimal, as Q-learning brings equally good actions to equal values only up to its
-last updates).
+last updates); `DemonstrationSettings` is the block of a config that sets them.
 """
 
 from __future__ import annotations

@@ -2,12 +2,14 @@
 
 Modules: `metrics` (jumpstart, asymptotic performance, total reward, transfer ratio, time
 to threshold and the threshold reduction, with bootstrap intervals over seeds); `config`
-(`CurriculumConfig`, the ``quick`` and ``paper`` presets, task names); `pipeline`
+(`CurriculumConfig` and its `NPBRSRun` block, the ``quick`` and ``paper`` presets, task
+names); `pipeline`
 (Algorithm 4: `run`); `checkpoint` (resumable, verified phase checkpoints); `figures`.
 
     from npbrs.curriculum import preset, run
     results = run(preset("quick", seeds=5), "out/curriculum", progress=True)
     results["task8_reduction"]["mean"], results["sensitivity"]["cells"]
+    preset("quick", **{"npbrs.chains": 2, "learner.q_init": 0.0})  # a block's settings
 
     from npbrs.executors import make_executor      # the learning arms' seeds in parallel,
     with make_executor("local", workers=2) as ex:  # the same results
@@ -20,11 +22,13 @@ from npbrs.curriculum.config import (
     DEFAULT_TASKS,
     PRESETS,
     CurriculumConfig,
+    NPBRSRun,
     preset,
     resolve_task,
 )
 from npbrs.curriculum.metrics import (
     DEFAULT_NUM_RESAMPLES,
+    MetricsConfig,
     asymptotic_performance,
     bootstrap_mean,
     jumpstart,
@@ -46,6 +50,8 @@ __all__ = [
     "CurriculumConfig",
     "DEFAULT_NUM_RESAMPLES",
     "DEFAULT_TASKS",
+    "MetricsConfig",
+    "NPBRSRun",
     "PRESETS",
     "arm_seeds",
     "derive_seed",

@@ -6,9 +6,10 @@ docs/design.md §9):
 1. ``q_learning``: Q-learning over primitive actions (the red arm; no transfer);
 2. ``options_before``: the option learner with the library built on tau_1..tau_{i-1} (blue;
    none for the first task, nor while that library is empty);
-3. ``demos``: a teacher learns tau_i with Q-learning (``teacher_episodes``, ``q_init`` 0)
-   and its greedy policy is rolled out ``demos`` times (Q-values equal to
-   ``demo_tie_decimals`` decimals are ties, broken at random, as in `npbrs discover`);
+3. ``demos``: a teacher learns tau_i with Q-learning (``q_init`` 0, the
+   ``demonstrations`` block's ``teacher_episodes``) and its greedy policy is rolled out
+   ``demos`` times (Q-values equal to ``demo_tie_decimals`` decimals are ties, broken at
+   random, as in `npbrs discover`);
    rollouts that do not reach the goal are left out (the teacher may not have learned
    every start state), and fewer than ``demos`` successes in ``2 x demos`` rollouts is an
    error;

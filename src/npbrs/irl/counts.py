@@ -17,7 +17,7 @@ from jax.typing import ArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
-from npbrs.rl.soft import check_mdp, is_concrete
+from npbrs.rl.checks import check_mdp, is_concrete
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
 __all__ = ["state_action_counts", "combine_demonstrations"]

@@ -64,14 +64,11 @@ from jax.typing import ArrayLike
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.irl.counts import check_counts, state_action_counts
+from npbrs.rl.checks import check_features, check_mdp, check_weights, is_concrete
 from npbrs.rl.soft import (
     OccupancySettings,
     SoftVIConfig,
     arrival_mass,
-    check_features,
-    check_mdp,
-    check_weights,
-    is_concrete,
     soft_policy,
     soft_values,
     solve_occupancy,

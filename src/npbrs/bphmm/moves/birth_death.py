@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.ibp import birth_log_prior_ratio
 from npbrs.bphmm.likelihood import (
@@ -60,20 +61,23 @@ def _death_possible(num_unique, row_size):
     return (num_unique >= 1) & (row_size >= 2)
 
 
-def move_type_log_probability(is_birth, num_unique, row_size):
-    """log p(birth) or log p(death) for a row with ``num_unique`` unique of ``row_size`` skills."""
+def move_type_log_probability(is_birth: ArrayLike, num_unique: ArrayLike,
+                              row_size: ArrayLike) -> jax.Array:
+    """log p(birth) or log p(death) for a row with ``num_unique`` unique of ``row_size`` skills
+    (``is_birth`` bool[...], ``num_unique``, ``row_size`` int[...], broadcast together)."""
     possible = _death_possible(num_unique, row_size)
     p_birth = jnp.where(possible, 0.5, 1.0)
     return jnp.where(is_birth, jnp.log(p_birth), jnp.log(1.0 - p_birth))
 
 
-def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i,
-                          is_birth, slot, slot_weights, slot_column):
+def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                          i: ArrayLike, is_birth: ArrayLike, slot: ArrayLike,
+                          slot_weights: jax.Array, slot_column: jax.Array) -> jax.Array:
     """Log acceptance ratio of a birth into free ``slot`` or the death of unique ``slot``.
 
     Args:
         state, data, config: the chain.
-        i: the trajectory; is_birth: bool[]; slot: int[].
+        i: int[], the trajectory; is_birth: bool[]; slot: int[].
         slot_weights: float[d], w* for a birth (under ``"prior"`` the slot's own weights);
             not read for a death.
         slot_column: float[S, A], the log-policy of ``slot_weights``.
@@ -94,10 +98,13 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
                                                    slot_weights)
 
 
-def move_prior_terms(is_birth, num_active, num_unique, row_size, mass, concentration,
-                     num_trajectories, num_skills):
+def move_prior_terms(is_birth: ArrayLike, num_active: ArrayLike, num_unique: ArrayLike,
+                     row_size: ArrayLike, mass: ArrayLike, concentration: ArrayLike,
+                     num_trajectories: ArrayLike, num_skills: int) -> jax.Array:
     """The IBP, slot-choice and move-type terms of log rho (see the module docstring) for a
-    row with ``num_unique`` unique of ``row_size`` skills when ``num_active`` slots are used."""
+    row with ``num_unique`` unique of ``row_size`` skills when ``num_active`` slots are used
+    (``is_birth`` bool[...], the counts int[...], broadcast together; ``mass``,
+    ``concentration`` float[]; N = ``num_trajectories``, K_max = ``num_skills``)."""
     num_free = num_skills - num_active
     ibp_terms = (mass, concentration, num_trajectories, num_skills)
     birth_terms = (
@@ -115,10 +122,11 @@ def move_prior_terms(is_birth, num_active, num_unique, row_size, mass, concentra
     return jnp.where(is_birth, birth_terms, death_terms)
 
 
-def proposal_terms(born, dying, means, config: NPBRSConfig):
+def proposal_terms(born: jax.Array, dying: jax.Array, means: jax.Array,
+                   config: NPBRSConfig) -> tuple[jax.Array, jax.Array]:
     """(birth, death) terms of the data-driven proposal: log p0(w*) - log q_i(w*) for the
-    born weights, log q_i(w) - log p0(w) for the dying skill's (``means`` float[W, d], the
-    centres of trajectory i's q_i)."""
+    born weights, log q_i(w) - log p0(w) for the dying skill's (``born``, ``dying`` float[d];
+    ``means`` float[W, d], the centres of trajectory i's q_i)."""
     std = config.reward_prior_std
     birth = reward_weights_log_prior(born, std) - proposal_log_density(born, means, config)
     death = proposal_log_density(dying, means, config) - reward_weights_log_prior(dying,
@@ -126,10 +134,12 @@ def proposal_terms(born, dying, means, config: NPBRSConfig):
     return birth, death
 
 
-def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, i, is_birth,
-                      slot, slot_weights):
+def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                      i: ArrayLike, is_birth: ArrayLike, slot: ArrayLike,
+                      slot_weights: jax.Array) -> jax.Array:
     """Everything in log rho but the likelihood ratio: IBP, slot and move-type choices, and
-    the data-driven proposal's density (see the module docstring)."""
+    the data-driven proposal's density (see the module docstring); ``i``, ``is_birth``,
+    ``slot``, ``slot_weights`` as in `birth_death_log_ratio`."""
     num_skills = state.features.shape[1]
     row = state.features[i]
     counts = jnp.sum(state.features, axis=0)
@@ -202,7 +212,7 @@ def _proposing_trajectories(key, data: NPBRSData, config: NPBRSConfig):
     return free[picks], jnp.arange(config.birth_death_per_sweep)
 
 
-def birth_death(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """One birth-or-death proposal per proposing trajectory (`_proposing_trajectories`).
 
     Everything trajectory i's move needs that no earlier move of the pass can change is

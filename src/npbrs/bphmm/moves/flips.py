@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.hmm import emission_weights
 from npbrs.bphmm.ibp import shared_flip_log_prior_ratio
@@ -40,14 +41,18 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["shared_feature_flips", "flip_log_ratio", "flip_terms"]
 
 
-def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i, k,
-                   concentration, current=None, num_trajectories=None):
+def flip_log_ratio(features: jax.Array, transition_weights_i: jax.Array,
+                   log_likelihoods_i: jax.Array, length: ArrayLike, i: ArrayLike,
+                   k: ArrayLike, concentration: ArrayLike, current: jax.Array | None = None,
+                   num_trajectories: ArrayLike | None = None,
+                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Log acceptance ratio of flipping f_ik, and whether the flip may be proposed.
 
     Args:
         features: bool[N, K], the current F.
         transition_weights_i: float[K, K], eta_i; log_likelihoods_i: float[T, K] of trajectory i.
-        current: log p(a_i | f_i, ...) if already known (saves one forward pass).
+        length: int[], its length; i, k: int[], the entry f_ik; concentration: float[], c.
+        current: float[], log p(a_i | f_i, ...) if already known (saves one forward pass).
         num_trajectories: N of the IBP (default: the rows of ``features``).
 
     Returns:
@@ -64,10 +69,13 @@ def flip_log_ratio(features, transition_weights_i, log_likelihoods_i, length, i,
     return log_ratio, eligible, jnp.where(eligible, candidate, -jnp.inf)
 
 
-def flip_terms(has_skill, row_size, column_count, log_likelihood_ratio, concentration,
-               num_trajectories):
+def flip_terms(has_skill: ArrayLike, row_size: ArrayLike, column_count: ArrayLike,
+               log_likelihood_ratio: ArrayLike, concentration: ArrayLike,
+               num_trajectories: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """(log rho, eligible) of flipping f_ik of a row that has (``has_skill``) or lacks skill
-    k, with ``row_size`` skills, m_k = ``column_count`` and the given likelihood ratio."""
+    k, with ``row_size`` skills, m_k = ``column_count`` and the given likelihood ratio
+    (``has_skill`` bool[...], the counts int[...], the ratio float[...], broadcast together;
+    c = ``concentration``, N = ``num_trajectories``)."""
     others = column_count - has_skill
     eligible = (others > 0) & ~(has_skill & (row_size == 1))
     prior = shared_flip_log_prior_ratio(others, concentration, num_trajectories)
@@ -75,7 +83,7 @@ def flip_terms(has_skill, row_size, column_count, log_likelihood_ratio, concentr
     return jnp.where(eligible, log_ratio, -jnp.inf), eligible
 
 
-def shared_feature_flips(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def shared_feature_flips(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     num_skills = state.features.shape[1]
     rows = data.free_rows  # position j of a round's scan order is trajectory rows[j]
     num_free = rows.shape[0]

@@ -38,7 +38,7 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["update_mass", "update_alpha", "update_kappa", "modes_log_marginal"]
 
 
-def update_mass(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def update_mass(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     if config.fixed_mass is not None:
         return state, (jnp.int32(0), jnp.int32(0))
     num_active = jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32)
@@ -62,14 +62,14 @@ def _random_walk(key, value, log_ratio, step_size):
     return jnp.where(accept, proposal, value), accept
 
 
-def update_alpha(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+def update_alpha(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                  statistics: SweepStatistics | None = None):
     """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards).
     ``statistics``: `sweep_statistics` of ``state`` (computed if not given)."""
     return _update_transition_hyperparameter("alpha", key, state, data, config, statistics)
 
 
-def update_kappa(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+def update_kappa(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                  statistics: SweepStatistics | None = None):
     """kappa | z, F, alpha (transition weights integrated out; redraw them afterwards)."""
     return _update_transition_hyperparameter("kappa", key, state, data, config, statistics)

@@ -17,7 +17,7 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["sample_modes"]
 
 
-def sample_modes(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def sample_modes(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     del config
     rows = data.free_rows
     active = state.features[rows].T  # [K, B]

@@ -22,13 +22,16 @@ from npbrs.bphmm.state import NPBRSConfig
 __all__ = ["draw_proposals", "pool_log_densities", "proposal_log_density"]
 
 
-def proposal_log_density(weights, means, config: NPBRSConfig):
-    """log q_i(w) of the data-driven proposal; ``means`` float[W, d] of trajectory i."""
+def proposal_log_density(weights: jax.Array, means: jax.Array, config: NPBRSConfig,
+                         ) -> jax.Array:
+    """float[]: log q_i(w) of the data-driven proposal at ``weights`` float[d]; ``means``
+    float[W, d] of trajectory i."""
     every_mean = jnp.arange(means.shape[0])[None, :]
     return pool_log_densities(weights[None], means, every_mean, config)[0]
 
 
-def pool_log_densities(weights, pool, sets, config: NPBRSConfig):
+def pool_log_densities(weights: jax.Array, pool: jax.Array, sets: jax.Array,
+                       config: NPBRSConfig) -> jax.Array:
     """log q_i(w_p) for proposers p with weights float[P, d] and proposal sets int[P, W]
     into the pool float[M, d]: `proposal_log_density` without gathering a [P, W, d]
     array of means (with a shared pool every proposer's set is the whole pool)."""
@@ -43,10 +46,11 @@ def pool_log_densities(weights, pool, sets, config: NPBRSConfig):
     return jnp.logaddexp(log_prior, log_data) - jnp.log(2.0)
 
 
-def draw_proposals(key, pool, sets, config: NPBRSConfig):
+def draw_proposals(key: jax.Array, pool: jax.Array, sets: jax.Array, config: NPBRSConfig,
+                   ) -> tuple[jax.Array, jax.Array]:
     """(w* float[P, d], pool row int[P] or -1): w*_p ~ q_p = 1/2 p0 + 1/2 (1/W) sum_w
     N(pool[sets[p, w]], s^2 I), and the pool row it was drawn around (-1: from the prior
-    component)."""
+    component); ``pool`` float[M, d], ``sets`` int[P, W] into it, key: a JAX PRNG key."""
     num_proposing, num_windows = sets.shape
     key_mix, key_mean, key_noise = jax.random.split(key, 3)
     noise = jax.random.normal(key_noise, (num_proposing, pool.shape[1]), pool.dtype)

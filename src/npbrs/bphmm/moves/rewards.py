@@ -32,8 +32,9 @@ from npbrs.irl.maxent import log_likelihood_and_gradient, maxent_steps
 __all__ = ["reward_counts", "update_rewards"]
 
 
-def reward_counts(data: NPBRSData, modes, num_skills: int) -> jax.Array:
-    """float[S, A, K]: how often skill k took action a in state s (real steps only)."""
+def reward_counts(data: NPBRSData, modes: jax.Array, num_skills: int) -> jax.Array:
+    """float[S, A, K]: how often skill k took action a in state s (real steps only), of the
+    modes int[N, T]."""
     return step_counts(data.states, data.actions, data.lengths, modes, data.mdp.num_states,
                        data.mdp.num_actions, num_skills)
 
@@ -46,7 +47,7 @@ def _log_target(data, weights, counts, config: NPBRSConfig):
     return ll - 0.5 * jnp.sum(weights**2, axis=1) / var, grad - weights / var
 
 
-def update_rewards(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+def update_rewards(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
                    statistics: SweepStatistics | None = None):
     """``statistics``: `npbrs.bphmm.likelihood.sweep_statistics` of ``state`` (its step
     counts; counted here if not given)."""

@@ -64,6 +64,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.hmm import emission_weights, sample_backward, scaled_forward
 from npbrs.bphmm.ibp import ibp_log_prob
@@ -143,13 +144,19 @@ def _restricted_passes(state: NPBRSState, data: NPBRSData, table, features, mode
             split_axes(filtered), split_axes(transitions), split_axes(active))
 
 
-def split_merge_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig, a, b,
-                          table, w_b, positions, steps, split_features, centre=None):
+def split_merge_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
+                          a: ArrayLike, b: ArrayLike, table: jax.Array, w_b: jax.Array,
+                          positions: jax.Array, steps: jax.Array, split_features: jax.Array,
+                          centre: jax.Array | None = None) -> jax.Array:
     """log R of the module docstring between the split state (F = ``split_features``) and
     the merged one (``state``'s F and z with b merged into a; ``state`` itself when b is
     unused), with the emission table ``table`` (slot b: w_b's column), the anchors
     (``positions`` into the free rows, ``steps``) and, under the data-driven proposal, the
-    launch's centre m of q(w_b)."""
+    launch's centre m of q(w_b).
+
+    Shapes: ``a``, ``b`` int[]; ``table`` float[S, A, K]; ``w_b``, ``centre`` float[d];
+    ``positions``, ``steps`` int[2] (anchor i, anchor j); ``split_features`` bool[N, K].
+    """
     merged, modes = _merge(state.features, state.modes, a, b)
     log_l, log_j, *_ = _restricted_passes(state, data, table, merged, modes, a, b, positions,
                                           steps)
@@ -177,9 +184,10 @@ def _other_terms(merged, rows, log_l, log_j, config: NPBRSConfig, a, w_b, centre
     return terms
 
 
-def proposal_log_density(w, centre, config: NPBRSConfig):
+def proposal_log_density(w: jax.Array, centre: jax.Array, config: NPBRSConfig) -> jax.Array:
     """log q(w) = log(1/2 p0(w) + 1/2 N(w; centre, s^2 I)): the data-driven proposal of
-    `npbrs.bphmm.moves.reward_proposal` with the launch's centre as its one mean."""
+    `npbrs.bphmm.moves.reward_proposal` with the launch's centre as its one mean (``w``,
+    ``centre`` float[d])."""
     return pool_log_densities(w[None], centre[None], jnp.zeros((1, 1), jnp.int32), config)[0]
 
 
@@ -294,7 +302,7 @@ def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     return state, info
 
 
-def split_merge(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def split_merge(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     """``config.split_merge_per_sweep`` split-or-merge proposals in turn.
 
     info: (proposed int32[2], accepted int32[2]) over (split, merge).

@@ -13,6 +13,7 @@ integrated out), so leaving it is the same chain as integrating it out.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from npbrs.bphmm.gamma import gamma
@@ -22,8 +23,8 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["sample_transition_weights"]
 
 
-def sample_transition_weights(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                              statistics: SweepStatistics | None = None):
+def sample_transition_weights(key: jax.Array, state: NPBRSState, data: NPBRSData,
+                              config: NPBRSConfig, statistics: SweepStatistics | None = None):
     """``statistics``: `sweep_statistics` of ``state`` (its free rows' transition counts;
     counted here if not given)."""
     del config

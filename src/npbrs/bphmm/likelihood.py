@@ -19,6 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln, logsumexp
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.hmm import (
     emission_weights,
@@ -64,39 +65,48 @@ __all__ = [
 ]
 
 
-def skill_log_policies(data: NPBRSData, reward_weights, config: NPBRSConfig) -> jax.Array:
-    """float[S, A, K]: log pi_k(a | s) of R_k = phi w_k by soft value iteration."""
+def skill_log_policies(data: NPBRSData, reward_weights: ArrayLike,
+                       config: NPBRSConfig) -> jax.Array:
+    """float[S, A, K]: log pi_k(a | s) of R_k = phi w_k by soft value iteration
+    (``reward_weights`` float[K, d])."""
     return log_policies(data.mdp, data.reward_features, reward_weights, config.soft_vi)
 
 
-def skill_tables(data: NPBRSData, reward_weights, config: NPBRSConfig, initial_values=None):
+def skill_tables(data: NPBRSData, reward_weights: ArrayLike, config: NPBRSConfig,
+                 initial_values: ArrayLike | None = None) -> tuple[jax.Array, jax.Array]:
     """(log-policies float[S, A, K], soft values float[S, K]) of the skills' rewards, soft
-    value iteration warm-started from ``initial_values`` (e.g. the state's cached values)."""
+    value iteration warm-started from ``initial_values`` float[S, K] (e.g. the state's cached
+    values); ``reward_weights`` float[K, d]."""
     return log_policies_and_values(data.mdp, data.reward_features, reward_weights,
                                    config.soft_vi, initial_values)
 
 
-def emission_log_likelihoods(log_policy_table, states, actions) -> jax.Array:
-    """float[N, T, K]: log pi_k(a_t | s_t) for every step and skill (padding included)."""
+def emission_log_likelihoods(log_policy_table: jax.Array, states: jax.Array,
+                             actions: jax.Array) -> jax.Array:
+    """float[N, T, K]: log pi_k(a_t | s_t) for every step and skill (padding included), of
+    the table float[S, A, K], ``states`` int[N, T + 1] and ``actions`` int[N, T]."""
     return log_policy_table[states[:, :-1], actions]
 
 
-def log_transition_matrix(transition_weights, active) -> jax.Array:
-    """float[K, K]: log pi[j, k] = log(eta[j, k] / sum_{k' active} eta[j, k']), -inf off f."""
+def log_transition_matrix(transition_weights: jax.Array, active: jax.Array) -> jax.Array:
+    """float[K, K]: log pi[j, k] = log(eta[j, k] / sum_{k' active} eta[j, k']), -inf off f
+    (eta float[K, K], ``active`` bool[K])."""
     both = active[:, None] & active[None, :]
     log_eta = jnp.where(both, jnp.log(transition_weights), -jnp.inf)
     norm = logsumexp(log_eta, axis=1, keepdims=True)
     return jnp.where(both, log_eta - jnp.where(jnp.isfinite(norm), norm, 0.0), -jnp.inf)
 
 
-def log_initial_distribution(active) -> jax.Array:
-    """float[K]: uniform over the active slots."""
+def log_initial_distribution(active: jax.Array) -> jax.Array:
+    """float[K]: uniform over the active slots (bool[K])."""
     count = jnp.maximum(jnp.sum(active), 1)
     return jnp.where(active, -jnp.log(count.astype(jnp.float32)), -jnp.inf)
 
 
-def trajectory_log_marginal(log_likelihoods, transition_weights, active, length) -> jax.Array:
-    """log p(a_i | s_i, f_i, eta_i, w) with the modes summed out (forward algorithm)."""
+def trajectory_log_marginal(log_likelihoods: jax.Array, transition_weights: jax.Array,
+                            active: jax.Array, length: ArrayLike) -> jax.Array:
+    """float[]: log p(a_i | s_i, f_i, eta_i, w) with the modes summed out (forward algorithm),
+    of ``log_likelihoods`` float[T, K], eta_i float[K, K], f_i bool[K], ``length`` int[]."""
     return forward_filter(
         log_likelihoods,
         log_transition_matrix(transition_weights, active),
@@ -106,16 +116,18 @@ def trajectory_log_marginal(log_likelihoods, transition_weights, active, length)
     ).log_marginal_likelihood
 
 
-def rows_log_likelihoods(log_policy_table, states, actions) -> jax.Array:
+def rows_log_likelihoods(log_policy_table: jax.Array, states: jax.Array,
+                         actions: jax.Array) -> jax.Array:
     """float[T, B, K]: log pi_k(a_t | s_t) of B trajectories, time-major (the input layout of
-    the HMM core's `npbrs.bphmm.hmm.emission_weights`); ``states`` int[B, T + 1],
+    the HMM core's `npbrs.bphmm.hmm.emission_weights`) of the table float[S, A, K];
+    ``states`` int[B, T + 1],
     ``actions`` int[B, T]. One gather of table rows with time-major indices."""
     num_states, num_actions, num_skills = log_policy_table.shape
     rows = log_policy_table.reshape(num_states * num_actions, num_skills)
     return rows[(states[:, :-1] * num_actions + actions).T]
 
 
-def rows_transitions(transition_weights, active) -> jax.Array:
+def rows_transitions(transition_weights: jax.Array, active: jax.Array) -> jax.Array:
     """float[K, K, B]: pi[j, k] = eta[j, k] / sum_{k' active} eta[j, k'] for j, k active, 0
     elsewhere, of B trajectories (``transition_weights`` float[B, K, K], ``active``
     bool[K, B])."""
@@ -128,18 +140,20 @@ def rows_transitions(transition_weights, active) -> jax.Array:
     return eta / jnp.where(row_sums > 0, row_sums, 1.0)[:, None, :]
 
 
-def rows_initial(active) -> jax.Array:
+def rows_initial(active: jax.Array) -> jax.Array:
     """float[K, B]: z_0 uniform over each trajectory's active slots (bool[K, B])."""
     count = jnp.sum(active, axis=0)
     return jnp.where(active, 1.0 / jnp.maximum(count, 1).astype(jnp.float32), 0.0)
 
 
-def rows_log_marginals(log_likelihoods, transitions, active, lengths, weights=None,
-                       shift=None) -> jax.Array:
+def rows_log_marginals(log_likelihoods: jax.Array, transitions: jax.Array, active: jax.Array,
+                       lengths: jax.Array, weights: jax.Array | None = None,
+                       shift: jax.Array | None = None) -> jax.Array:
     """float[B]: log p(a_i | s_i, f_i, eta_i, w) with the modes summed out, for B
-    trajectories at once (batch last: `rows_log_likelihoods`, `rows_transitions`, active
-    bool[K, B], lengths int[B]); z_i0 is uniform on f_i. ``weights``, ``shift``: emission
-    weights already exponentiated over all slots (`npbrs.bphmm.hmm.emission_weights` with
+    trajectories at once (batch last: `rows_log_likelihoods` float[T, B, K],
+    `rows_transitions` float[K, K, B], active bool[K, B], lengths int[B]); z_i0 is uniform
+    on f_i. ``weights`` float[T, B, K], ``shift`` float[T, B]: emission weights already
+    exponentiated over all slots (`npbrs.bphmm.hmm.emission_weights` with
     every slot in ``shift_slots``), masked here to ``active``."""
     if weights is None:
         weights, shift = emission_weights(log_likelihoods, active, lengths)
@@ -149,10 +163,11 @@ def rows_log_marginals(log_likelihoods, transitions, active, lengths, weights=No
                           keep_filtered=False)[0]
 
 
-def trajectory_log_likelihoods(log_policy_table, data: NPBRSData, features,
-                               transition_weights) -> jax.Array:
+def trajectory_log_likelihoods(log_policy_table: jax.Array, data: NPBRSData,
+                               features: ArrayLike, transition_weights: jax.Array) -> jax.Array:
     """float[N]: log p(a_i | s_i, f_i, eta_i, w) of every trajectory, the modes summed out by
     the forward filter (z_i0 uniform on f_i); 0 for rows without steps (padding rows).
+    The table float[S, A, K], ``features`` bool[N, K], ``transition_weights`` float[N, K, K].
 
     This is the per-trajectory log-likelihood that the kernel records at every draw and
     that the model's observed site ``actions`` holds: the density of the demonstrated
@@ -165,20 +180,25 @@ def trajectory_log_likelihoods(log_policy_table, data: NPBRSData, features,
     return jnp.where(data.lengths > 0, marginals, 0.0)
 
 
-def gamma_log_density(value, shape, rate):
+def gamma_log_density(value: ArrayLike, shape: ArrayLike, rate: ArrayLike) -> jax.Array:
+    """log Gamma(value; shape, rate), elementwise (the arguments broadcast together)."""
     # a Python-float rate in the dtype of value and shape (its log would be float64 under x64)
     rate = jnp.asarray(rate, jnp.result_type(value, shape, rate))
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(value) - rate * value
 
 
-def transition_weights_log_prior(transition_weights, alpha, kappa) -> jax.Array:
-    """sum_{i,j,k} log Gamma(eta_ijk; alpha + kappa [j = k], 1), every slot (product space)."""
+def transition_weights_log_prior(transition_weights: jax.Array, alpha: ArrayLike,
+                                 kappa: ArrayLike) -> jax.Array:
+    """sum_{i,j,k} log Gamma(eta_ijk; alpha + kappa [j = k], 1), every slot (product space),
+    of eta float[N, K, K] (any leading axes) and float[] ``alpha``, ``kappa``."""
     num_skills = transition_weights.shape[-1]
     shape = alpha + kappa * jnp.eye(num_skills, dtype=transition_weights.dtype)
     return jnp.sum(gamma_log_density(transition_weights, shape, 1.0))
 
 
-def reward_weights_log_prior(reward_weights, std) -> jax.Array:
+def reward_weights_log_prior(reward_weights: jax.Array, std: ArrayLike) -> jax.Array:
+    """float[]: sum of log N(w; 0, std^2) over every entry of ``reward_weights`` (float[d],
+    or float[K, d])."""
     # the constants in the weights' dtype (a Python float's log is float64 under x64)
     dtype = reward_weights.dtype
     std = jnp.asarray(std, dtype)
@@ -186,8 +206,10 @@ def reward_weights_log_prior(reward_weights, std) -> jax.Array:
                    - 0.5 * jnp.log(jnp.asarray(2.0 * jnp.pi, dtype)))
 
 
-def modes_log_prob(modes, features, transition_weights, lengths) -> jax.Array:
-    """float[N]: log p(z_i | f_i, eta_i); -inf if a mode leaves f_i."""
+def modes_log_prob(modes: jax.Array, features: jax.Array, transition_weights: jax.Array,
+                   lengths: jax.Array) -> jax.Array:
+    """float[N]: log p(z_i | f_i, eta_i); -inf if a mode leaves f_i (``modes`` int[N, T],
+    ``features`` bool[N, K], eta float[N, K, K], ``lengths`` int[N])."""
     def one(z, active, weights, length):
         log_pi = log_transition_matrix(weights, active)
         log_init = log_initial_distribution(active)
@@ -202,15 +224,19 @@ def modes_log_prob(modes, features, transition_weights, lengths) -> jax.Array:
     return jax.vmap(one)(modes, features, transition_weights, lengths)
 
 
-def emissions_log_likelihood(log_policy_table, data: NPBRSData, modes) -> jax.Array:
-    """float[N]: sum_t log pi_{z_t}(a_t | s_t) over the real steps."""
+def emissions_log_likelihood(log_policy_table: jax.Array, data: NPBRSData,
+                             modes: jax.Array) -> jax.Array:
+    """float[N]: sum_t log pi_{z_t}(a_t | s_t) over the real steps (table float[S, A, K],
+    ``modes`` int[N, T])."""
     safe = jnp.clip(modes, 0, log_policy_table.shape[2] - 1)
     per_step = log_policy_table[data.states[:, :-1], data.actions, safe]
     real = jnp.arange(data.max_length)[None, :] < data.lengths[:, None]
     return jnp.sum(jnp.where(real, per_step, 0.0), axis=1)
 
 
-def hyperparameters_log_prior(mass, alpha, kappa, config: NPBRSConfig) -> jax.Array:
+def hyperparameters_log_prior(mass: ArrayLike, alpha: ArrayLike, kappa: ArrayLike,
+                              config: NPBRSConfig) -> jax.Array:
+    """float[]: the Gamma hyperpriors of the float[] hyperparameters that are not fixed."""
     total = jnp.float32(0.0)
     for value, prior, fixed in (
         (mass, config.mass_prior, config.fixed_mass),
@@ -239,9 +265,9 @@ def log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Ar
     )
 
 
-def transition_counts(modes, lengths, num_skills: int) -> jax.Array:
+def transition_counts(modes: jax.Array, lengths: jax.Array, num_skills: int) -> jax.Array:
     """float[N, K, K]: N_ijk = #{t : t + 1 < length_i, z_it = j, z_i,t+1 = k} (one scatter-add
-    for all rows)."""
+    for all rows) of ``modes`` int[N, T] and ``lengths`` int[N]."""
     num_rows, num_steps = modes.shape
     pair = (jnp.arange(num_steps - 1)[None, :] + 1) < lengths[:, None]
     flat = jnp.clip(modes[:, :-1], 0) * num_skills + jnp.clip(modes[:, 1:], 0)
@@ -273,7 +299,8 @@ class ModeStatistics(NamedTuple):
     log_row_sizes: jax.Array
 
 
-def mode_statistics(counts, features, lengths, num_bins: int) -> ModeStatistics:
+def mode_statistics(counts: jax.Array, features: jax.Array, lengths: jax.Array,
+                    num_bins: int) -> ModeStatistics:
     """`ModeStatistics` of rows with transition counts float[N, K, K] (`transition_counts`),
     feature rows bool[N, K] and lengths int[N]; ``num_bins`` > the largest count."""
     num_skills = features.shape[1]
@@ -319,8 +346,10 @@ def _row_sizes(statistics: ModeStatistics):
     return jnp.arange(statistics.rows.shape[0], dtype=jnp.float32)
 
 
-def mode_statistics_log_marginal(statistics: ModeStatistics, alpha, kappa) -> jax.Array:
-    """log p(z | F, alpha, kappa) with eta integrated out, from `ModeStatistics`."""
+def mode_statistics_log_marginal(statistics: ModeStatistics, alpha: ArrayLike,
+                                 kappa: ArrayLike) -> jax.Array:
+    """log p(z | F, alpha, kappa) with eta integrated out, from `ModeStatistics` (float[]
+    ``alpha``, ``kappa``)."""
     num_bins = statistics.diagonal.shape[0]
     row_prior = _row_sizes(statistics) * alpha + kappa  # A = |f| alpha + kappa, [K + 1]
     return (-jnp.sum(statistics.rows * _rising_log(row_prior, num_bins))
@@ -329,11 +358,11 @@ def mode_statistics_log_marginal(statistics: ModeStatistics, alpha, kappa) -> ja
             - statistics.log_row_sizes)
 
 
-def mode_statistics_log_ratio(statistics: ModeStatistics, alpha, kappa, alpha_new,
-                              kappa_new) -> jax.Array:
+def mode_statistics_log_ratio(statistics: ModeStatistics, alpha: ArrayLike, kappa: ArrayLike,
+                              alpha_new: ArrayLike, kappa_new: ArrayLike) -> jax.Array:
     """log p(z | F, alpha', kappa') - log p(z | F, alpha, kappa), summed term by term as
     log1p of small numbers (a difference of two float32 sums of tens of thousands of terms
-    would lose the few nats an MH step needs)."""
+    would lose the few nats an MH step needs); all four float[]."""
     num_bins = statistics.diagonal.shape[0]
     sizes = _row_sizes(statistics)
     return (-jnp.sum(statistics.rows * _rising_log_ratio(sizes * alpha + kappa,
@@ -345,24 +374,26 @@ def mode_statistics_log_ratio(statistics: ModeStatistics, alpha, kappa, alpha_ne
             + jnp.sum(statistics.off_diagonal * _rising_log_ratio(alpha, alpha_new, num_bins)))
 
 
-def modes_log_marginal(modes, features, lengths, alpha, kappa) -> jax.Array:
+def modes_log_marginal(modes: jax.Array, features: jax.Array, lengths: jax.Array,
+                       alpha: ArrayLike, kappa: ArrayLike) -> jax.Array:
     """log p(z | F, alpha, kappa) with the transition weights integrated out: per row i and
     j in f_i a Dirichlet-multinomial,
 
         Gamma(A_i) / Gamma(A_i + n_ij.) prod_{k in f_i} Gamma(a_jk + n_ijk) / Gamma(a_jk),
 
     a_jk = alpha + kappa [j = k], A_i = |f_i| alpha + kappa, times 1 / |f_i| for the uniform
-    first mode (computed through `ModeStatistics`)."""
+    first mode (computed through `ModeStatistics`). ``modes`` int[N, T], ``features``
+    bool[N, K], ``lengths`` int[N], ``alpha``, ``kappa`` float[]."""
     counts = transition_counts(modes, lengths, features.shape[1])
     statistics = mode_statistics(counts, features, lengths, modes.shape[1] + 1)
     return mode_statistics_log_marginal(statistics, alpha, kappa)
 
 
-def step_counts(states, actions, lengths, modes, num_states: int, num_actions: int,
-                num_skills: int) -> jax.Array:
+def step_counts(states: jax.Array, actions: jax.Array, lengths: jax.Array, modes: jax.Array,
+                num_states: int, num_actions: int, num_skills: int) -> jax.Array:
     """float[S, A, K]: how often skill k took action a in state s over the real steps of the
-    rows ``states`` int[B, T + 1], ``actions`` int[B, T], ``modes`` int[B, T] (a step with
-    mode -1 belongs to no skill)."""
+    rows ``states`` int[B, T + 1], ``actions`` int[B, T], ``lengths`` int[B], ``modes``
+    int[B, T] (a step with mode -1 belongs to no skill)."""
     real = (jnp.arange(actions.shape[1])[None, :] < lengths[:, None]) & (modes >= 0)
     flat = (states[:, :-1] * num_actions + actions) * num_skills + jnp.clip(modes, 0)
     table = jnp.bincount(flat.ravel(), weights=real.ravel().astype(jnp.float32),

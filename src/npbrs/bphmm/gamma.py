@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 __all__ = ["gamma"]
 
@@ -51,11 +52,11 @@ def _retry(key, values, accepted, d, c):
 
 
 @jax.jit
-def gamma(key, shape) -> jax.Array:
+def gamma(key: jax.Array, shape: ArrayLike) -> jax.Array:
     """Gamma(shape, 1) draws, one per element of ``shape`` (float, > 0; float32 by default).
 
     Args:
-        key: PRNG key.
+        key: a JAX PRNG key.
         shape: float[...] shape parameters.
 
     Returns:

@@ -133,24 +133,26 @@ def _uniform_over_active(active, dtype):
     return jnp.where(active, 1.0 / jnp.maximum(count, 1).astype(dtype), jnp.zeros((), dtype))
 
 
-def transition_probabilities(log_transition, active):
+def transition_probabilities(log_transition: jax.Array, active: jax.Array) -> jax.Array:
     """float[K, K, B] transition probabilities from log_transition float[K, K, B]: entries
     that involve an inactive slot (active bool[K, B]) are 0 whatever they held."""
     both = active[:, None, :] & active[None, :, :]
     return jnp.where(both, jnp.exp(jnp.where(both, log_transition, 0.0)), 0.0)
 
 
-def initial_probabilities(log_initial, active):
+def initial_probabilities(log_initial: jax.Array, active: jax.Array) -> jax.Array:
     """float[K, B] from log_initial float[K, B], 0 on the inactive slots."""
     return jnp.where(active, jnp.exp(jnp.where(active, log_initial, 0.0)), 0.0)
 
 
-def emission_weights(log_likelihoods, active, lengths, shift_slots=None):
+def emission_weights(log_likelihoods: jax.Array, active: jax.Array, lengths: jax.Array,
+                     shift_slots: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """(weights float[T, K, B], shift float[T, B]): the emission probabilities of the
     recursion, p(a_t | z_t = k) = weights[t, k] exp(shift[t]) for active k, 0 for inactive,
     from log-likelihoods float[T, B, K] (the layout a gather of rows of the emission table
     produces: the maximum over slots is then a reduction over the minor axis, and the
-    transposition to the recursion's layout is fused into the exponentials).
+    transposition to the recursion's layout is fused into the exponentials), ``active``
+    bool[K, B] and ``lengths`` int[B].
 
     ``shift`` is the largest entry of each step over ``shift_slots`` (bool[K, B]; default the
     active slots), 0 where all of those are −inf. A caller that evaluates several active
@@ -170,7 +172,7 @@ def emission_weights(log_likelihoods, active, lengths, shift_slots=None):
     return mask_weights(jnp.transpose(weights, (0, 2, 1)), active), shift
 
 
-def mask_weights(weights, active):
+def mask_weights(weights: jax.Array, active: jax.Array) -> jax.Array:
     """``weights`` float[T, K, B] with the slots outside ``active`` bool[K, B] set to 0."""
     return jnp.where(active[None], weights, 0.0)
 
@@ -196,7 +198,9 @@ def _normalise(joint):
     return joint * inverse[None], jnp.log(total)
 
 
-def scaled_forward(weights, shift, transition, initial, keep_filtered: bool = True):
+def scaled_forward(weights: jax.Array, shift: jax.Array, transition: jax.Array,
+                   initial: jax.Array, keep_filtered: bool = True,
+                   ) -> tuple[jax.Array, jax.Array | None]:
     """The forward recursion over a batch: log marginals and, optionally, the filter.
 
     Args:
@@ -224,7 +228,8 @@ def scaled_forward(weights, shift, transition, initial, keep_filtered: bool = Tr
     return log_marginal, filtered
 
 
-def sample_backward(uniforms, filtered, transition, active, lengths):
+def sample_backward(uniforms: jax.Array, filtered: jax.Array, transition: jax.Array,
+                    active: jax.Array, lengths: jax.Array) -> jax.Array:
     """Draw z from p(z | a) given the filter: int32[T, B] (``PADDING_STATE`` for t ≥ length).
 
     z_{length−1} ~ filtered_{length−1}; for t < length − 1,
@@ -232,6 +237,9 @@ def sample_backward(uniforms, filtered, transition, active, lengths):
     cumulative weights at ``uniforms[t]`` (float[T, B] in [0, 1)). Where the weights are all
     0 (observations of probability 0: z_{t+1} unreachable, or an impossible step), the draw
     falls back to the filter, then to uniform over the active slots.
+
+    ``filtered`` float[T, K, B] (`scaled_forward`), ``transition`` float[K, K, B],
+    ``active`` bool[K, B], ``lengths`` int[B].
     """
     dtype = filtered.dtype
     num_slots = filtered.shape[1]

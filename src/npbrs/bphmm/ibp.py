@@ -88,6 +88,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import gammaln, logsumexp
+from jax.typing import ArrayLike
 from numpyro.distributions import Distribution, constraints
 from numpyro.distributions.util import validate_sample
 
@@ -133,7 +134,8 @@ def _float(*values):
     return jnp.result_type(*values, float)
 
 
-def ibp_harmonic_sum(concentration, num_rows, max_rows: int | None = None) -> jax.Array:
+def ibp_harmonic_sum(concentration: ArrayLike, num_rows: ArrayLike,
+                     max_rows: int | None = None) -> jax.Array:
     """H = Σ_{n=1..N} c / (c + n − 1): E[K⁺] = γH; the rate term of γ's Gamma Gibbs update.
 
     Args:
@@ -153,7 +155,8 @@ def ibp_harmonic_sum(concentration, num_rows, max_rows: int | None = None) -> ja
 
 
 @jax.jit
-def ibp_log_prob(features, mass, concentration, num_rows=None) -> jax.Array:
+def ibp_log_prob(features: ArrayLike, mass: ArrayLike, concentration: ArrayLike,
+                 num_rows: ArrayLike | None = None) -> jax.Array:
     """Slot-labelled two-parameter IBP log density (docs/design.md §7; unnormalised if truncated).
 
     log p(F) = K⁺ log(γc) − γH + Σ_{k: m_k>0} [lgamma(m_k) + lgamma(N − m_k + c) − lgamma(N + c)]
@@ -200,7 +203,8 @@ def ibp_log_prob(features, mass, concentration, num_rows=None) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("num_rows", "max_features"))
-def ibp_truncated_log_normalizer(mass, concentration, num_rows: int, max_features: int):
+def ibp_truncated_log_normalizer(mass: ArrayLike, concentration: ArrayLike, num_rows: int,
+                                 max_features: int) -> jax.Array:
     """log Z = log P(K⁺ ≤ K_max) = log Σ_{k=0..K_max} Poisson(k; γH): the total of ``ibp_log_prob``.
 
     Args:
@@ -219,14 +223,16 @@ def ibp_truncated_log_normalizer(mass, concentration, num_rows: int, max_feature
     return logsumexp(log_pmf, axis=-1)
 
 
-def unique_feature_rate(mass, concentration, num_rows: int) -> jax.Array:
-    """λ = γc / (c + N − 1): the Poisson rate of the number of features unique to one row."""
+def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike, num_rows: int) -> jax.Array:
+    """λ = γc / (c + N − 1): the Poisson rate of the number of features unique to one row
+    (``mass``, ``concentration`` float[...], broadcast together)."""
     dtype = _float(mass, concentration)
     concentration = jnp.asarray(concentration, dtype)
     return jnp.asarray(mass, dtype) * concentration / (concentration + num_rows - 1)
 
 
-def shared_flip_log_prior_ratio(count_others, concentration, num_rows: int) -> jax.Array:
+def shared_flip_log_prior_ratio(count_others: ArrayLike, concentration: ArrayLike,
+                                num_rows: int) -> jax.Array:
     """log p(f_ik = 1 | F_{−i,k}) − log p(f_ik = 0 | F_{−i,k}) = log(m / (N − 1 + c − m)).
 
     Exactly ``ibp_log_prob`` after minus before the 0 → 1 flip of a *shared* feature; the
@@ -249,7 +255,8 @@ def shared_flip_log_prior_ratio(count_others, concentration, num_rows: int) -> j
 
 
 def birth_log_prior_ratio(
-    num_active, mass, concentration, num_rows: int, max_features: int
+    num_active: ArrayLike, mass: ArrayLike, concentration: ArrayLike, num_rows: int,
+    max_features: int
 ) -> jax.Array:
     """Δ log p(F) for a new feature unique to one row placed in one free slot.
 
@@ -365,7 +372,8 @@ class IndianBuffet(Distribution):
     pytree_aux_fields = ("num_rows", "max_features")
 
     def __init__(
-        self, mass, concentration, num_rows: int, max_features: int, *, validate_args=None
+        self, mass: ArrayLike, concentration: ArrayLike, num_rows: int, max_features: int, *,
+        validate_args: bool | None = None
     ):
         _check_positive("mass", mass)
         _check_positive("concentration", concentration)
@@ -382,8 +390,9 @@ class IndianBuffet(Distribution):
         )
 
     @validate_sample
-    def log_prob(self, value):
-        """Unnormalised (under truncation) log p(F); float[sample_shape + batch_shape]."""
+    def log_prob(self, value: ArrayLike) -> jax.Array:
+        """Unnormalised (under truncation) log p(F); float[sample_shape + batch_shape] of
+        ``value`` bool[sample_shape + batch_shape + (N, K_max)]."""
         value = jnp.asarray(value)
         if value.shape[-2:] != self.event_shape:
             raise InputError(
@@ -398,7 +407,7 @@ class IndianBuffet(Distribution):
             self.mass, self.concentration, self.num_rows, self.max_features
         )
 
-    def sample(self, key, sample_shape=()):
+    def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
         """Exact draws of the truncated IBP: bool[sample_shape + batch_shape + (N, K_max)]."""
         shape = tuple(sample_shape) + self.batch_shape
         size = math.prod(shape)

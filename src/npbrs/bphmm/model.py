@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
+from jax.typing import ArrayLike
 from numpyro.distributions import constraints
 from numpyro.infer.util import log_density
 
@@ -86,8 +87,8 @@ class ModeSequences(dist.Distribution):
     pytree_data_fields = ("features", "transition_weights", "lengths")
     pytree_aux_fields = ("max_length",)
 
-    def __init__(self, features, transition_weights, lengths, max_length: int,
-                 validate_args=None):
+    def __init__(self, features: ArrayLike, transition_weights: ArrayLike, lengths: ArrayLike,
+                 max_length: int, validate_args: bool | None = None):
         self.features = jnp.asarray(features, bool)
         self.transition_weights = jnp.asarray(transition_weights)
         self.lengths = jnp.asarray(lengths, jnp.int32)
@@ -95,11 +96,13 @@ class ModeSequences(dist.Distribution):
         super().__init__(event_shape=(self.features.shape[0], self.max_length),
                          validate_args=validate_args)
 
-    def log_prob(self, value):
+    def log_prob(self, value: jax.Array) -> jax.Array:
+        """float[]: log p(z | F, eta) of ``value`` int[N, T]."""
         return jnp.sum(modes_log_prob(value, self.features, self.transition_weights,
                                       self.lengths))
 
-    def sample(self, key, sample_shape=()):
+    def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
+        """int32[sample_shape + (N, T)] mode sequences."""
         if sample_shape:
             return _sample_many(self, key, sample_shape)
         keys = jax.random.split(key, self.features.shape[0])
@@ -134,8 +137,9 @@ class ModePosterior(dist.Distribution):
     pytree_data_fields = ("step_log_likelihoods", "features", "transition_weights", "lengths",
                           "log_marginals")
 
-    def __init__(self, step_log_likelihoods, features, transition_weights, lengths,
-                 log_marginals, validate_args=None):
+    def __init__(self, step_log_likelihoods: ArrayLike, features: ArrayLike,
+                 transition_weights: ArrayLike, lengths: ArrayLike, log_marginals: ArrayLike,
+                 validate_args: bool | None = None):
         self.step_log_likelihoods = jnp.asarray(step_log_likelihoods)
         self.features = jnp.asarray(features, bool)
         self.transition_weights = jnp.asarray(transition_weights)
@@ -144,7 +148,8 @@ class ModePosterior(dist.Distribution):
         super().__init__(event_shape=self.step_log_likelihoods.shape[:2],
                          validate_args=validate_args)
 
-    def log_prob(self, value):
+    def log_prob(self, value: jax.Array) -> jax.Array:
+        """float[]: log p(z | a, s, F, eta, w) of ``value`` int[N, T]."""
         safe = jnp.clip(value, 0, self.features.shape[1] - 1)
         per_step = jnp.take_along_axis(self.step_log_likelihoods, safe[..., None], axis=-1)[..., 0]
         real = jnp.arange(value.shape[-1]) < self.lengths[:, None]
@@ -152,7 +157,8 @@ class ModePosterior(dist.Distribution):
         prior = modes_log_prob(value, self.features, self.transition_weights, self.lengths)
         return jnp.sum(prior + emissions - self.log_marginals)
 
-    def sample(self, key, sample_shape=()):
+    def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
+        """int32[sample_shape + (N, T)] mode sequences drawn by FFBS."""
         if sample_shape:
             return _sample_many(self, key, sample_shape)
         log_pi = jax.vmap(log_transition_matrix)(self.transition_weights, self.features)
@@ -176,16 +182,18 @@ class ObservedActions(dist.Distribution):
     pytree_data_fields = ("log_likelihood",)
     pytree_aux_fields = ("length",)
 
-    def __init__(self, log_likelihood, length: int, validate_args=None):
+    def __init__(self, log_likelihood: ArrayLike, length: int,
+                 validate_args: bool | None = None):
         self.log_likelihood = jnp.asarray(log_likelihood)
         self.length = int(length)
         super().__init__(batch_shape=self.log_likelihood.shape, event_shape=(self.length,),
                          validate_args=validate_args)
 
-    def log_prob(self, value):
+    def log_prob(self, value: ArrayLike) -> jax.Array:
+        """float[N], ``log_likelihood`` (``value``, the observed actions, is not read)."""
         return self.log_likelihood
 
-    def sample(self, key, sample_shape=()):
+    def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
         raise NotImplementedError("ObservedActions is only observed; simulate demonstrations "
                                   "with npbrs_model(..., predictive=True)")
 
@@ -205,8 +213,9 @@ class Demonstrations(dist.Distribution):
     pytree_data_fields = ("log_policy_table", "next_states", "next_probs", "start_states",
                           "modes")
 
-    def __init__(self, log_policy_table, next_states, next_probs, start_states, modes,
-                 validate_args=None):
+    def __init__(self, log_policy_table: ArrayLike, next_states: ArrayLike,
+                 next_probs: ArrayLike, start_states: ArrayLike, modes: ArrayLike,
+                 validate_args: bool | None = None):
         self.log_policy_table = jnp.asarray(log_policy_table)
         self.next_states = jnp.asarray(next_states, jnp.int32)
         self.next_probs = jnp.asarray(next_probs)
@@ -216,7 +225,8 @@ class Demonstrations(dist.Distribution):
         super().__init__(batch_shape=(num_trajectories,), event_shape=(length + 1, 2),
                          validate_args=validate_args)
 
-    def sample(self, key, sample_shape=()):
+    def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
+        """int32[sample_shape + (N, T + 1, 2)] rollouts."""
         if sample_shape:
             return _sample_many(self, key, sample_shape)
         keys = jax.random.split(key, self.modes.shape[0])
@@ -239,7 +249,8 @@ class Demonstrations(dist.Distribution):
         actions = jnp.concatenate([actions, jnp.array([-1], actions.dtype)])
         return jnp.stack([states, actions], axis=-1).astype(jnp.int32)
 
-    def log_prob(self, value):
+    def log_prob(self, value: jax.Array) -> jax.Array:
+        """float[N] of ``value`` int[..., N, T + 1, 2]."""
         states, actions = value[..., 0], value[..., 1]
         s, a, s_next = states[..., :-1], actions[..., :-1], states[..., 1:]
         real = (self.modes >= 0) & (a >= 0)
@@ -365,11 +376,13 @@ LATENT_SITES = ("mass", "alpha", "kappa", "features", "transition_weights", "rew
                 "modes")
 
 
-def simulate(key, mdp: TabularMDP, reward_features, config: NPBRSConfig,
-             num_trajectories: int, length: int, start_probs=None, sites: dict | None = None):
+def simulate(key: jax.Array, mdp: TabularMDP, reward_features: ArrayLike, config: NPBRSConfig,
+             num_trajectories: int, length: int, start_probs: ArrayLike | None = None,
+             sites: dict | None = None) -> tuple[Trajectories, dict[str, jax.Array]]:
     """Prior-predictive demonstrations: one draw of `npbrs_model` with ``predictive=True``.
 
-    The start states are drawn from ``start_probs`` (default ``mdp.start_probs``); then
+    The start states are drawn from ``start_probs`` float[S] (default ``mdp.start_probs``),
+    with ``reward_features`` float[S, d] and key: a JAX PRNG key; then
     (gamma, alpha, kappa, F, eta, w, z) and the rollouts of ``length`` steps come from the
     model. Any latent site can be pinned through ``sites`` (e.g. ``{"features": F}``);
     unless F is pinned, joint draws with an empty row of F, which the model gives

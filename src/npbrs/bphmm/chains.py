@@ -21,14 +21,14 @@ from __future__ import annotations
 
 import time
 from functools import partial
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from npbrs.bphmm.kernel import KernelState, NPBRSKernel, kernel_step
-from npbrs.bphmm.state import SweepInfo
+from npbrs.bphmm.state import NPBRSState, SweepInfo
 from npbrs.errors import InputError
 from npbrs.signals import raise_if_interrupted
 
@@ -66,12 +66,12 @@ def _signature(states, kernel: NPBRSKernel, block_size: int, chain_method: str):
             block_size, chain_method)
 
 
-def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,
-                init_states=None) -> KernelState:
+def init_chains(kernel: NPBRSKernel, key: jax.Array, num_chains: int, num_warmup: int,
+                init_states: NPBRSState | None = None) -> KernelState:
     """Kernel states of ``num_chains`` chains (leading chain axis), each with its own key.
 
     ``init_states`` (an `NPBRSState` with a leading chain axis) overrides the kernel's
-    starting state, e.g. to continue re-padded chains.
+    starting state, e.g. to continue re-padded chains. key: a JAX PRNG key.
     """
     keys = jax.random.split(key, num_chains)
     chains = []
@@ -79,6 +79,13 @@ def init_chains(kernel: NPBRSKernel, key, num_chains: int, num_warmup: int,
         start = None if init_states is None else jax.tree.map(lambda x, c=c: x[c], init_states)
         chains.append(kernel.init(keys[c], num_warmup, start, (), {}))
     return jax.tree.map(lambda *xs: jnp.stack(xs), *chains)
+
+
+class _Progress(Protocol):
+    """What `run_chains` tells of its progress (e.g. a ``tqdm`` bar); ``compiling()`` is
+    optional (looked up with ``hasattr``)."""
+
+    def update(self, n: int) -> object: ...
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "record_modes", "num_reference",
@@ -105,7 +112,8 @@ def _block(states: KernelState, count, data, config, num_warmup, record_latents,
 
 
 def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
-               block_size: int = 25, chain_method: str = "vectorized", progress=None,
+               block_size: int = 25, chain_method: str = "vectorized",
+               progress: _Progress | None = None,
                keep_draws: bool = True) -> ChainRun:
     """Run every chain ``num_sweeps`` sweeps from ``states``.
 

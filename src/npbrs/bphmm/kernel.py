@@ -31,6 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpyro
+from jax.typing import ArrayLike
 from numpyro.infer.mcmc import MCMCKernel
 
 from npbrs.bphmm.data import initial_state
@@ -65,15 +66,18 @@ class KernelState(NamedTuple):
     rng_key: jax.Array
 
 
-def segments_per_trajectory(modes, lengths) -> jax.Array:
-    """int[N]: the number of maximal runs of one mode in each trajectory."""
+def segments_per_trajectory(modes: jax.Array, lengths: jax.Array) -> jax.Array:
+    """int[N]: the number of maximal runs of one mode in each trajectory (``modes`` int[N, T],
+    ``lengths`` int[N])."""
     t = jnp.arange(modes.shape[1])
     changes = (modes[:, 1:] != modes[:, :-1]) & (t[None, 1:] < lengths[:, None])
     return 1 + jnp.sum(changes, axis=1)
 
 
-def confusion_counts(modes, reference_modes, num_skills: int, num_reference: int):
-    """int32[K, K_ref]: how often mode k was drawn where the reference has mode r."""
+def confusion_counts(modes: jax.Array, reference_modes: jax.Array, num_skills: int,
+                     num_reference: int) -> jax.Array:
+    """int32[K, K_ref]: how often mode k was drawn where the reference has mode r (``modes``,
+    ``reference_modes`` int[N, T], -1 where not counted)."""
     valid = (modes >= 0) & (reference_modes >= 0)
     index = jnp.where(valid, modes * num_reference + reference_modes, num_skills * num_reference)
     counts = jnp.bincount(index.ravel(), length=num_skills * num_reference + 1)
@@ -81,7 +85,8 @@ def confusion_counts(modes, reference_modes, num_skills: int, num_reference: int
 
 
 def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                record_latents: bool = True, reference_modes=None, num_reference: int = 0,
+                record_latents: bool = True, reference_modes: jax.Array | None = None,
+                num_reference: int = 0,
                 record_modes: bool = False) -> dict:
     """What one draw records: the state's log joint (eta integrated out, `collapsed_log_joint`:
     a sweep leaves it in ``state.log_joint``), K+, skills and segments per trajectory,
@@ -124,10 +129,12 @@ def _start(chain: NPBRSState, data: NPBRSData, config: NPBRSConfig, record_laten
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "num_reference", "record_modes"))
-def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig, num_warmup,
-                record_latents: bool, reference_modes, num_reference: int,
-                record_modes: bool = False):
-    """One sweep of one chain, with the draw's fields and the best-state bookkeeping."""
+def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig,
+                num_warmup: ArrayLike, record_latents: bool,
+                reference_modes: jax.Array | None, num_reference: int,
+                record_modes: bool = False) -> KernelState:
+    """One sweep of one chain, with the draw's fields and the best-state bookkeeping
+    (``num_warmup`` int[], traced; ``reference_modes`` int[N, T] as in `draw_fields`)."""
     rng_key, key_sweep = jax.random.split(state.rng_key)
     chain, info = sweep(key_sweep, state.chain, data, config)
     iteration = state.iteration + 1
@@ -163,7 +170,8 @@ class NPBRSKernel(MCMCKernel):
     sample_field = "draw"
 
     def __init__(self, data: NPBRSData, config: NPBRSConfig, init_state: NPBRSState | None = None,
-                 record_latents: bool = True, reference_modes=None, record_modes: bool = False):
+                 record_latents: bool = True, reference_modes: ArrayLike | None = None,
+                 record_modes: bool = False):
         self.data = data
         self.config = config
         self._init_state = init_state
@@ -203,7 +211,11 @@ class NPBRSKernel(MCMCKernel):
     def default_fields(self):
         return ("draw", "info")
 
-    def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+    def init(self, rng_key: jax.Array, num_warmup: int, init_params: NPBRSState | None,
+             model_args: tuple, model_kwargs: dict) -> KernelState:
+        """The kernel state of one chain, or of a batch of chains when ``rng_key`` is a batch
+        of keys (``chain_method="vectorized"``; ``init_params`` then batched alike).
+        ``model_args``, ``model_kwargs`` are not read (the kernel holds its data)."""
         self._num_warmup = int(num_warmup)
         if _is_key_batch(rng_key):  # chain_method="vectorized": one key per chain
             if init_params is None:
@@ -225,7 +237,7 @@ class NPBRSKernel(MCMCKernel):
         return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0),
                            jnp.int32(0), key_run)
 
-    def sample(self, state: KernelState, model_args, model_kwargs) -> KernelState:
+    def sample(self, state: KernelState, model_args: tuple, model_kwargs: dict) -> KernelState:
         def step(one):
             return kernel_step(one, self.data, self.config, self._num_warmup,
                                self.record_latents, self.reference_modes, self.num_reference,

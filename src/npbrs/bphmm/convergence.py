@@ -14,6 +14,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
@@ -27,7 +28,7 @@ RHAT_MAX = 1.05
 ESS_MIN = 100
 
 
-def rhat(draws) -> float:
+def rhat(draws: ArrayLike) -> float:
     """Rank-normalised split R-hat of float[chain, draw] draws (see the module docstring)."""
     draws = np.asarray(draws, float)
     if draws.shape[0] < 2 or draws.shape[1] < 4:
@@ -45,7 +46,7 @@ def rhat(draws) -> float:
     return value if np.isfinite(value) else float("inf")
 
 
-def bulk_ess(draws) -> float:
+def bulk_ess(draws: ArrayLike) -> float:
     """Bulk effective sample size of float[chain, draw] draws (all chains together)."""
     draws = np.asarray(draws, float)
     if draws.shape[1] < 4:
@@ -84,7 +85,8 @@ def convergence(draws: dict) -> Convergence:
     return out
 
 
-def check_convergence_settings(until_rhat, max_sweeps, min_ess, num_warmup: int,
+def check_convergence_settings(until_rhat: float | None, max_sweeps: int | None,
+                               min_ess: float, num_warmup: int,
                                num_samples: int, num_chains: int = 2) -> None:
     """Validate run-until-converged settings (see `segment`); InputError names the problem."""
     if until_rhat is None:

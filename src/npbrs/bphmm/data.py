@@ -7,6 +7,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.gamma import gamma
 from npbrs.bphmm.likelihood import (
@@ -25,9 +26,10 @@ __all__ = ["prepare_data", "pad_data", "initial_state", "global_skill_weights",
            "window_counts", "with_frozen_statistics"]
 
 
-def window_counts(trajectories: Trajectories, owners, starts, window: int, num_states: int,
-                  num_actions: int) -> jax.Array:
-    """float[S, A, M]: (state, action) counts of M windows [start, start + window) of rows."""
+def window_counts(trajectories: Trajectories, owners: ArrayLike, starts: ArrayLike,
+                  window: int, num_states: int, num_actions: int) -> jax.Array:
+    """float[S, A, M]: (state, action) counts of M windows [start, start + window) of rows
+    (``owners`` int[M], the windows' rows; ``starts`` int[M], their first steps)."""
     t = jnp.arange(trajectories.max_length)
     owners, starts = jnp.asarray(owners), jnp.asarray(starts)
     lengths = trajectories.lengths[owners]
@@ -156,14 +158,16 @@ def pad_data(data: NPBRSData, num_rows: int, max_length: int) -> NPBRSData:
     )
 
 
-def prepare_data(key, trajectories: Trajectories, mdp: TabularMDP, reward_features,
-                 config: NPBRSConfig, frozen=None, padded_shape=None) -> NPBRSData:
+def prepare_data(key: jax.Array, trajectories: Trajectories, mdp: TabularMDP,
+                 reward_features: ArrayLike, config: NPBRSConfig,
+                 frozen: ArrayLike | None = None,
+                 padded_shape: tuple[int, int] | None = None) -> NPBRSData:
     """Validate demonstrations and build `NPBRSData`: one batched MaxEnt-IRL fit gives the
     data-driven birth pool and the global skill (`NPBRSData.global_weights`), and the
     pool's soft values are computed for warm starts.
 
     Args:
-        key: PRNG key (window positions of the birth pool).
+        key: a JAX PRNG key (window positions of the birth pool).
         trajectories: N padded demonstrations (state and action ids of ``mdp``).
         mdp: the skills' dynamics.
         reward_features: float[S, d], phi.
@@ -218,7 +222,7 @@ def global_skill_weights(data: NPBRSData, config: NPBRSConfig) -> jax.Array:
                               config)[0]
 
 
-def own_skills(key, data: NPBRSData, config: NPBRSConfig) -> dict:
+def own_skills(key: jax.Array, data: NPBRSData, config: NPBRSConfig) -> dict[str, np.ndarray]:
     """`initial_state` keywords for a start with every real trajectory i on skill i alone,
     whose reward is the MAP MaxEnt-IRL fit to trajectory i (padding rows get no skill; the
     slots past the trajectories hold prior draws made with ``key``). Needs
@@ -251,8 +255,10 @@ def _start_value(fixed, prior):
     return jnp.float32(prior.shape / prior.rate if fixed is None else fixed)
 
 
-def initial_state(key, data: NPBRSData, config: NPBRSConfig, features=None, modes=None,
-                  reward_weights=None, fit_global_skill: bool = True) -> NPBRSState:
+def initial_state(key: jax.Array, data: NPBRSData, config: NPBRSConfig,
+                  features: ArrayLike | None = None, modes: ArrayLike | None = None,
+                  reward_weights: ArrayLike | None = None,
+                  fit_global_skill: bool = True) -> NPBRSState:
     """A starting state: by default NPBRS's, one global skill (slot 0) used everywhere.
 
     The global skill's reward is the MAP MaxEnt-IRL fit to all demonstrations

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import linear_sum_assignment
 
 from npbrs.bphmm.segmentation_posterior import cosegmentation_rows
@@ -41,9 +42,10 @@ OPTIONAL_ARRAYS = ("reference_modes", "states", "actions", "switch_probabilities
 
 
 
-def hamming_distance(modes, reference, lengths) -> float:
+def hamming_distance(modes: ArrayLike, reference: ArrayLike, lengths: ArrayLike) -> float:
     """Fraction of real steps whose mode differs from ``reference`` after the best one-to-one
-    relabelling (Hungarian alignment; unmatched labels count as errors)."""
+    relabelling (Hungarian alignment; unmatched labels count as errors); ``modes``,
+    ``reference`` int[N, T], ``lengths`` int[N]."""
     modes, reference = np.asarray(modes), np.asarray(reference)
     real = np.arange(modes.shape[1])[None, :] < np.asarray(lengths)[:, None]
     a, b = modes[real], reference[real]
@@ -131,8 +133,9 @@ class SegmentationResult:
         ends = np.concatenate([edges, [len(z)]])
         return [(int(z[s]), int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
 
-    def skill_log_policies(self, mdp: TabularMDP, features) -> np.ndarray:
-        """float[S, A, K]: every slot's soft-VI log-policy (index with `active_skills`)."""
+    def skill_log_policies(self, mdp: TabularMDP, features: ArrayLike) -> np.ndarray:
+        """float[S, A, K]: every slot's soft-VI log-policy (index with `active_skills`), of
+        the reward features float[S, d]."""
         from npbrs.rl.soft import log_policies
 
         return np.asarray(log_policies(mdp, features, self.reward_weights, self.config.soft_vi))
@@ -235,7 +238,7 @@ class SegmentationResult:
 
     # ------------------------------------------------------------------ save / load
 
-    def save(self, directory) -> Path:
+    def save(self, directory: str | os.PathLike) -> Path:
         """Write ``state.json``, ``state.npz`` and ``posterior.nc`` into ``directory``."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
@@ -263,7 +266,7 @@ class SegmentationResult:
         return directory
 
     @classmethod
-    def load(cls, directory) -> SegmentationResult:
+    def load(cls, directory: str | os.PathLike) -> SegmentationResult:
         """Read a result written by `save`; rejects missing, foreign or altered files with
         one `InputError` naming the file."""
         directory = Path(directory)

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from npbrs.bphmm.chains import CHAIN_METHODS, ChainRun, init_chains, run_chains
 from npbrs.bphmm.convergence import (
@@ -29,7 +30,7 @@ from npbrs.bphmm.convergence import (
     convergence,
 )
 from npbrs.bphmm.data import with_frozen_statistics
-from npbrs.bphmm.kernel import NPBRSKernel
+from npbrs.bphmm.kernel import KernelState, NPBRSKernel
 from npbrs.bphmm.slots import grow_slots, next_max_skills
 from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 from npbrs.errors import InputError, check_choice
@@ -130,8 +131,9 @@ class Sampling(NamedTuple):
     compile_seconds: float
 
 
-def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState, reference, key,
-           run: RunSettings, max_skills: int) -> Sampling:
+def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
+           reference: ArrayLike | None, key: jax.Array, run: RunSettings,
+           max_skills: int) -> Sampling:
     """Warm up every chain from ``init`` (re-padded to a larger K_max, up to ``max_skills``,
     and warmed up again while the truncation binds, see `RunSettings.max_skills_limit`),
     then sample (`RunSettings`: fixed length or run-until-converged).
@@ -141,7 +143,7 @@ def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState, reference, ke
         config: `NPBRSConfig` of the first warmup.
         init: the chains' starting `NPBRSState`.
         reference: int[N, T] reference modes of the rows (-1 where none), or None.
-        key: the key of the chains and of the re-padding.
+        key: a JAX PRNG key, of the chains and of the re-padding.
         run: `RunSettings`.
         max_skills: how far K_max may grow.
 
@@ -324,9 +326,10 @@ def _progress_bar(total: int) -> _Progress:
     return _Progress(total)
 
 
-def best_state(states) -> tuple[NPBRSState, float, int, int]:
+def best_state(states: KernelState) -> tuple[NPBRSState, float, int, int]:
     """The chosen state: of the chains' best post-warmup states, the highest log joint;
-    with its chain and the sweep (1-based, warmup included) that reached it."""
+    with its chain and the sweep (1-based, warmup included) that reached it. ``states``: the
+    chains' `KernelState`s (leading chain axis)."""
     scores = np.asarray(states.best_score)
     chain = int(np.argmax(scores))
     return (jax.tree.map(lambda x: x[chain], states.best), float(scores[chain]), chain,

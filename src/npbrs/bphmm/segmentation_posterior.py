@@ -14,6 +14,7 @@ NaN.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
@@ -34,18 +35,19 @@ def _check(modes, lengths):
     return modes, lengths
 
 
-def switch_probabilities(modes, lengths) -> np.ndarray:
+def switch_probabilities(modes: ArrayLike, lengths: ArrayLike) -> np.ndarray:
     """float[N, T - 1]: P(z_t != z_{t+1}) over the draws ``modes`` int[D, N, T]; NaN where
-    t + 1 >= lengths[i]."""
+    t + 1 >= lengths[i] (``lengths`` int[N])."""
     modes, lengths = _check(modes, lengths)
     switches = (modes[:, :, 1:] != modes[:, :, :-1]).mean(axis=0)
     real = np.arange(1, modes.shape[2])[None, :] < lengths[:, None]
     return np.where(real, switches, np.nan)
 
 
-def cosegmentation(modes, lengths, rows) -> np.ndarray:
+def cosegmentation(modes: ArrayLike, lengths: ArrayLike, rows: ArrayLike) -> np.ndarray:
     """float[len(rows), T, T]: P(z_t = z_u) for the trajectories ``rows`` over the draws
-    ``modes`` int[D, N, T]; NaN where t or u is past the trajectory's length."""
+    ``modes`` int[D, N, T] (``lengths`` int[N], ``rows`` int[R]); NaN where t or u is past
+    the trajectory's length."""
     modes, lengths = _check(modes, lengths)
     rows = np.asarray(rows, int)
     picked = modes[:, rows]  # [D, R, T]
@@ -55,7 +57,8 @@ def cosegmentation(modes, lengths, rows) -> np.ndarray:
     return np.where(real[:, :, None] & real[:, None, :], same, np.nan)
 
 
-def cosegmentation_rows(frozen, limit: int = MAX_COSEGMENTATION_ROWS) -> np.ndarray:
+def cosegmentation_rows(frozen: ArrayLike, limit: int = MAX_COSEGMENTATION_ROWS) -> np.ndarray:
     """int[<= limit]: the trajectories whose co-segmentation a result keeps: the first
-    ``limit`` that the sampler moves (frozen rows have one fixed segmentation)."""
+    ``limit`` that the sampler moves (``frozen`` bool[N]; frozen rows have one fixed
+    segmentation)."""
     return np.flatnonzero(~np.asarray(frozen, bool))[:limit]

@@ -26,7 +26,8 @@ def next_max_skills(max_skills: int) -> int:
     return int(max_skills) + max(2, int(max_skills) // 2)
 
 
-def grow_slots(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> NPBRSState:
+def grow_slots(key: jax.Array, state: NPBRSState, data: NPBRSData,
+               config: NPBRSConfig) -> NPBRSState:
     """``state`` with ``config.max_skills`` slots (>= its own): new slots unused, prior draws.
 
     The log-policies of the new slots are computed and the log joint is that of the larger

@@ -311,5 +311,5 @@ class SweepKeys(NamedTuple):
     kappa: jax.Array
 
     @classmethod
-    def split(cls, key) -> SweepKeys:
+    def split(cls, key: jax.Array) -> SweepKeys:
         return cls(*jax.random.split(key, len(cls._fields)))

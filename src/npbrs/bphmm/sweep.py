@@ -36,7 +36,8 @@ def _counts(proposed, accepted) -> MoveInfo:
                     jnp.asarray(accepted).astype(jnp.int32))
 
 
-def sweep(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
+def sweep(key: jax.Array, state: NPBRSState, data: NPBRSData,
+          config: NPBRSConfig) -> tuple[NPBRSState, SweepInfo]:
     """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able.
 
     Each move draws from its own subkey (`SweepKeys`), split-merge from

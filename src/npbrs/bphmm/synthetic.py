@@ -12,6 +12,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
+from numpy.typing import ArrayLike as NumpyArrayLike
 
 from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
@@ -30,8 +32,10 @@ class SyntheticDemonstrations(NamedTuple):
     rewards: jax.Array
 
 
-def goal_rewards(num_states: int, goal_states, magnitude: float = 5.0) -> np.ndarray:
-    """float[K, S]: skill k earns ``magnitude`` on arriving at ``goal_states[k]``, else 0."""
+def goal_rewards(num_states: int, goal_states: NumpyArrayLike,
+                 magnitude: float = 5.0) -> np.ndarray:
+    """float[K, S]: skill k earns ``magnitude`` on arriving at ``goal_states[k]`` (int[K],
+    distinct), else 0."""
     goal_states = np.asarray(goal_states, int)
     if len(set(goal_states.tolist())) != len(goal_states):
         raise InputError("skills need distinct goal states")
@@ -40,7 +44,8 @@ def goal_rewards(num_states: int, goal_states, magnitude: float = 5.0) -> np.nda
     return rewards
 
 
-def synthetic_demonstrations(key, mdp: TabularMDP, rewards, num_trajectories: int,
+def synthetic_demonstrations(key: jax.Array, mdp: TabularMDP, rewards: ArrayLike,
+                             num_trajectories: int,
                              length: int, switch_prob: float,
                              soft_vi: SoftVIConfig | None = None) -> SyntheticDemonstrations:
     """Demonstrations of K skills (``rewards`` float[K, S]) with Markov skill switches.

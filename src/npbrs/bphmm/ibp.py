@@ -223,7 +223,8 @@ def ibp_truncated_log_normalizer(mass: ArrayLike, concentration: ArrayLike, num_
     return logsumexp(log_pmf, axis=-1)
 
 
-def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike, num_rows: int) -> jax.Array:
+def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike,
+                        num_rows: ArrayLike) -> jax.Array:
     """λ = γc / (c + N − 1): the Poisson rate of the number of features unique to one row
     (``mass``, ``concentration`` float[...], broadcast together)."""
     dtype = _float(mass, concentration)
@@ -232,7 +233,7 @@ def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike, num_rows: int
 
 
 def shared_flip_log_prior_ratio(count_others: ArrayLike, concentration: ArrayLike,
-                                num_rows: int) -> jax.Array:
+                                num_rows: ArrayLike) -> jax.Array:
     """log p(f_ik = 1 | F_{−i,k}) − log p(f_ik = 0 | F_{−i,k}) = log(m / (N − 1 + c − m)).
 
     Exactly ``ibp_log_prob`` after minus before the 0 → 1 flip of a *shared* feature; the
@@ -255,7 +256,7 @@ def shared_flip_log_prior_ratio(count_others: ArrayLike, concentration: ArrayLik
 
 
 def birth_log_prior_ratio(
-    num_active: ArrayLike, mass: ArrayLike, concentration: ArrayLike, num_rows: int,
+    num_active: ArrayLike, mass: ArrayLike, concentration: ArrayLike, num_rows: ArrayLike,
     max_features: int
 ) -> jax.Array:
     """Δ log p(F) for a new feature unique to one row placed in one free slot.

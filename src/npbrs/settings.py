@@ -128,7 +128,7 @@ def declared_fields(cls, prefix: str = "") -> dict[str, dataclasses.Field]:
     return out
 
 
-def from_json(cls, data, prefix: str = ""):
+def from_json(cls, data: dict, prefix: str = ""):
     """The ``cls`` instance of its JSON form, blocks rebuilt from their objects and lists
     made tuples; a key ``cls`` has not, or a block that is not an object, is an
     `InputError` naming it by its dotted key."""

@@ -31,6 +31,7 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
@@ -40,6 +41,10 @@ from npbrs.errors import InputError
 from npbrs.io import atomic_save_npz, atomic_write_json, package_version, to_jsonable
 from npbrs.rl.trajectories import Trajectories
 from npbrs.signals import raise_if_interrupted
+
+if TYPE_CHECKING:
+    from npbrs.rl import LearningCurves
+    from npbrs.runner import Curves
 
 __all__ = ["Checkpoints", "FORMAT", "SCHEMA_VERSION", "derive_seed", "digest", "load_arrays",
            "save_curves", "load_curves", "save_trajectories", "load_trajectories"]
@@ -61,7 +66,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def digest(record) -> str:
+def digest(record: object) -> str:
     """SHA-256 of the canonical JSON (sorted keys, no spaces) of ``record``'s JSON form."""
     text = json.dumps(to_jsonable(record), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -76,7 +81,7 @@ class Checkpoints:
     way it then removes the staging folders of phases a killed run never committed.
     """
 
-    def __init__(self, root, config_json: dict, resume: bool):
+    def __init__(self, root: str | Path, config_json: dict, resume: bool):
         self.root = Path(root)
         run_file = self.root / "run.json"
         config_json = to_jsonable(config_json)
@@ -234,7 +239,7 @@ def load_arrays(path: Path) -> dict[str, np.ndarray]:
         raise InputError(f"corrupted checkpoint {path}: unreadable ({err})") from None
 
 
-def save_curves(folder: Path, curves) -> None:
+def save_curves(folder: Path, curves: Curves | LearningCurves) -> None:
     """A learning phase's curves: int32 ``steps`` and float32 ``returns`` [seed, episode]."""
     atomic_save_npz(folder / "curves.npz", steps=np.asarray(curves.steps, np.int32),
                     returns=np.asarray(curves.returns, np.float32))

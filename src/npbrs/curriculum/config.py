@@ -220,7 +220,7 @@ class CurriculumConfig(Validated):
         """-1 / (1 - gamma): the value of never reaching the goal under -1 step rewards."""
         return round(-1.0 / (1.0 - float(self.learner.discount)), 10)
 
-    def replace(self, **changes) -> CurriculumConfig:
+    def replace(self, **changes: object) -> CurriculumConfig:
         """This config with some fields changed: top-level ones, or dotted keys of a block
         (``replace(**{"npbrs.chains": 2})``)."""
         return apply_overrides(self, changes, "")
@@ -244,7 +244,7 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def preset(name: str, **overrides) -> CurriculumConfig:
+def preset(name: str, **overrides: object) -> CurriculumConfig:
     """The config of a named preset with some fields overridden (top-level fields, whole
     blocks, or dotted keys: ``preset("quick", **{"learner.episodes": 30})``)."""
     if name not in PRESETS:

@@ -10,12 +10,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from npbrs.curriculum.metrics import threshold_steps, time_to_threshold, transfer_ratio
 from npbrs.io import atomic_savefig
+
+if TYPE_CHECKING:
+    from npbrs.bphmm.result import SegmentationResult
+    from npbrs.curriculum.config import CurriculumConfig
+    from npbrs.envs.tabular import Domain
+    from npbrs.envs.tasks import Task
 
 __all__ = ["ARM_COLORS", "ARM_LABELS", "write_figures"]
 
@@ -82,8 +90,9 @@ def _rhat_text(value) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
 
-def write_figures(out: Path, config, domain, tasks, all_curves: dict, libraries: list,
-                  segmentations) -> list[str]:
+def write_figures(out: Path, config: CurriculumConfig, domain: Domain, tasks: Sequence[Task],
+                  all_curves: dict, libraries: list,
+                  segmentations: Sequence[SegmentationResult]) -> list[str]:
     """Write every figure of the run; return their file names. ``libraries``: the option
     library after each task, in order."""
     from npbrs.diagnostics import plot_traces

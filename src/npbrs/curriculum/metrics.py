@@ -48,10 +48,15 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 from npbrs.limits import MAX_EPISODES
 from npbrs.settings import Validated, setting
+
+#: An arm's curves: anything with ``.steps`` and ``.returns`` (`npbrs.rl.LearningCurves`,
+#: `npbrs.runner.Curves`) or a ``(steps, returns)`` pair.
+CurvesLike = object
 
 __all__ = [
     "MetricsConfig",
@@ -173,7 +178,7 @@ def _summary(per_seed: np.ndarray, mean: float, statistics: np.ndarray) -> dict:
             "ci95": _quantiles(statistics)}
 
 
-def bootstrap_mean(values, *, seed: int, num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def bootstrap_mean(values: ArrayLike, *, seed: int, num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """``{"per_seed", "mean", "ci95"}`` of per-seed values float[num_seeds]."""
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or values.size == 0 or not np.all(np.isfinite(values)):
@@ -211,7 +216,7 @@ def threshold_steps(optimal_steps: float, factor: float = 2.0) -> float:
     return factor * optimal_steps
 
 
-def smoothed_steps(steps, window: int) -> np.ndarray:
+def smoothed_steps(steps: ArrayLike, window: int) -> np.ndarray:
     """float[num_seeds, num_episodes - window + 1]: the mean episode length of each full
     window of ``window`` consecutive episodes; column j ends at episode ``j + window - 1``."""
     steps = _steps(steps)
@@ -220,7 +225,7 @@ def smoothed_steps(steps, window: int) -> np.ndarray:
     return (totals[:, window:] - totals[:, :-window]) / window
 
 
-def jumpstart(returns, baseline_returns, *, seed: int, first_episodes: int = 10,
+def jumpstart(returns: ArrayLike, baseline_returns: ArrayLike, *, seed: int, first_episodes: int = 10,
               num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """Mean return of the first ``first_episodes`` episodes minus the baseline's."""
     returns = _curve(returns, "returns")
@@ -231,7 +236,7 @@ def jumpstart(returns, baseline_returns, *, seed: int, first_episodes: int = 10,
                     np.subtract, seed=seed, num_resamples=num_resamples)
 
 
-def asymptotic_performance(returns, *, seed: int, last_episodes: int = 10,
+def asymptotic_performance(returns: ArrayLike, *, seed: int, last_episodes: int = 10,
                            num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """Mean return of the last ``last_episodes`` episodes."""
     returns = _curve(returns, "returns")
@@ -251,7 +256,7 @@ def _areas(returns: np.ndarray, floor: float, name: str) -> np.ndarray:
     return np.trapezoid(returns - floor, axis=1)
 
 
-def total_reward(returns, *, floor: float, seed: int,
+def total_reward(returns: ArrayLike, *, floor: float, seed: int,
                  num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """Trapezoid area under the return curve over episodes, shifted by ``floor``."""
     returns = _curve(returns, "returns")
@@ -259,7 +264,7 @@ def total_reward(returns, *, floor: float, seed: int,
     return bootstrap_mean(areas, seed=seed, num_resamples=num_resamples)
 
 
-def transfer_ratio(returns, baseline_returns, *, floor: float, seed: int,
+def transfer_ratio(returns: ArrayLike, baseline_returns: ArrayLike, *, floor: float, seed: int,
                    num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """Total reward with transfer over total reward without (> 1: transfer helped).
 
@@ -285,7 +290,7 @@ def _time_to_threshold(steps: np.ndarray, threshold: float, window: int):
     return samples, reached, last + 1
 
 
-def time_to_threshold(steps, *, threshold_steps: float, seed: int, window: int = 5,
+def time_to_threshold(steps: ArrayLike, *, threshold_steps: float, seed: int, window: int = 5,
                       num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """Samples until the ``window``-episode mean length first falls to ``threshold_steps``.
 
@@ -307,7 +312,7 @@ def time_to_threshold(steps, *, threshold_steps: float, seed: int, window: int =
     return result
 
 
-def threshold_reduction(steps, baseline_steps, *, threshold_steps: float, seed: int,
+def threshold_reduction(steps: ArrayLike, baseline_steps: ArrayLike, *, threshold_steps: float, seed: int,
                         window: int = 5, num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """``1 - mean(TTT) / mean(TTT_baseline)``: the fraction of samples saved by transfer.
 
@@ -348,7 +353,7 @@ def _steps_and_returns(curves, name: str):
     return steps, returns
 
 
-def transfer_metrics(curves, baseline, *, threshold_steps: float, floor: float, seed: int,
+def transfer_metrics(curves: CurvesLike, baseline: CurvesLike, *, threshold_steps: float, floor: float, seed: int,
                      first_episodes: int = 10, last_episodes: int = 10, window: int = 5,
                      num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
     """All five metrics of one arm against a baseline arm.

@@ -178,7 +178,7 @@ class _LearningPhases:
 class Curriculum:
     """One run of Algorithm 4 into an output folder (use `run`)."""
 
-    def __init__(self, config: CurriculumConfig, out_dir, *, resume: bool = False,
+    def __init__(self, config: CurriculumConfig, out_dir: str | Path, *, resume: bool = False,
                  progress: bool = False, executor: Executor | None = None):
         if not isinstance(config, CurriculumConfig):
             raise InputError(f"config must be a CurriculumConfig, got {type(config).__name__}")
@@ -553,7 +553,7 @@ class Curriculum:
                       segmentations)
 
 
-def run(config: CurriculumConfig, out_dir, *, resume: bool = False,
+def run(config: CurriculumConfig, out_dir: str | Path, *, resume: bool = False,
         progress: bool = False, executor: Executor | None = None) -> dict:
     """Run the curriculum into ``out_dir``; return the results (also in ``results.json``).
 

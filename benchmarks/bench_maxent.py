@@ -149,17 +149,23 @@ def compare_with_irl_maxent(args) -> None:
             wall, results[name] = best_of(1, fit)
             seconds[name] = min(seconds[name], wall)
     theirs = seconds["irl-maxent irl_causal"]
-    print(f"grid-world, goal (11, 11), {args.demonstrations} demonstrations, discount "
-          f"{args.discount}, lr {args.learning_rate}/(1+k), stop when max |step| < {args.delta}, "
-          f"inner tolerance {args.inner_tolerance:g}, best of {args.repeats}")
+    print(
+        f"grid-world, goal (11, 11), {args.demonstrations} demonstrations, discount "
+        f"{args.discount}, lr {args.learning_rate}/(1+k), stop when max |step| < {args.delta}, "
+        f"inner tolerance {args.inner_tolerance:g}, best of {args.repeats}"
+    )
     for name, result in results.items():
         rewards = np.asarray(result if name.startswith("irl-maxent") else result.rewards)
-        line = (f"  {name:34s} {seconds[name]:8.3f} s   policy agreement "
-                f"{agreement(rewards):.3f}   argmax reward at "
-                f"{domain.decode(int(np.argmax(rewards)))}")
+        line = (
+            f"  {name:34s} {seconds[name]:8.3f} s   policy agreement "
+            f"{agreement(rewards):.3f}   argmax reward at "
+            f"{domain.decode(int(np.argmax(rewards)))}"
+        )
         if name in first_calls:
-            line += (f"   {theirs / seconds[name]:.1f}x faster ({int(result.iterations)} steps; "
-                     f"first call with jit compile {first_calls[name]:.2f} s)")
+            line += (
+                f"   {theirs / seconds[name]:.1f}x faster ({int(result.iterations)} steps; "
+                f"first call with jit compile {first_calls[name]:.2f} s)"
+            )
         print(line)
 
 
@@ -171,8 +177,9 @@ def batched_evaluation(args) -> None:
     counts, _ = state_action_counts(mdp, demos)
     counts = jnp.repeat(counts, args.batch, axis=2)  # one column per reward
     features = jnp.asarray(domain.features)
-    weights = 0.1 * jax.random.normal(jax.random.key(args.seed + 1),
-                                      (args.batch, domain.num_features))
+    weights = 0.1 * jax.random.normal(
+        jax.random.key(args.seed + 1), (args.batch, domain.num_features)
+    )
     config = SoftVIConfig(discount=0.9, inverse_temperature=1.0)
 
     def batch_last():
@@ -198,17 +205,25 @@ def batched_evaluation(args) -> None:
         last_seconds = min(last_seconds, wall)
         wall, (ll_vmap, grad_vmap) = best_of(1, with_vmap)
         vmap_seconds = min(vmap_seconds, wall)
-    print(f"  (largest difference between the two: log-likelihood "
-          f"{float(np.max(np.abs(ll_last - ll_vmap))):.2e}, gradient "
-          f"{float(np.max(np.abs(grad_last - grad_vmap))):.2e} of "
-          f"{float(np.max(np.abs(grad_last))):.2e})")
-    print(f"code-game-world ({domain.num_states} states, {domain.num_actions} actions, "
-          f"{domain.num_features} features): soft VI + log-likelihood + gradient, "
-          f"{args.batch} rewards")
-    print(f"  batch-last  {last_seconds * 1e3:8.2f} ms per call, "
-          f"{last_seconds / args.batch * 1e3:.2f} ms per reward")
-    print(f"  jax.vmap    {vmap_seconds * 1e3:8.2f} ms per call, "
-          f"{vmap_seconds / args.batch * 1e3:.2f} ms per reward")
+    print(
+        f"  (largest difference between the two: log-likelihood "
+        f"{float(np.max(np.abs(ll_last - ll_vmap))):.2e}, gradient "
+        f"{float(np.max(np.abs(grad_last - grad_vmap))):.2e} of "
+        f"{float(np.max(np.abs(grad_last))):.2e})"
+    )
+    print(
+        f"code-game-world ({domain.num_states} states, {domain.num_actions} actions, "
+        f"{domain.num_features} features): soft VI + log-likelihood + gradient, "
+        f"{args.batch} rewards"
+    )
+    print(
+        f"  batch-last  {last_seconds * 1e3:8.2f} ms per call, "
+        f"{last_seconds / args.batch * 1e3:.2f} ms per reward"
+    )
+    print(
+        f"  jax.vmap    {vmap_seconds * 1e3:8.2f} ms per call, "
+        f"{vmap_seconds / args.batch * 1e3:.2f} ms per reward"
+    )
     print(f"  batch-last is {vmap_seconds / last_seconds:.2f} x faster than vmap")
 
 
@@ -226,8 +241,9 @@ def main(argv=None) -> None:
     parser.add_argument("--batch", type=int, default=16, help="rewards in part 2")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--skip-comparison", action="store_true",
-                        help="only part 2 (no irl-maxent needed)")
+    parser.add_argument(
+        "--skip-comparison", action="store_true", help="only part 2 (no irl-maxent needed)"
+    )
     args = parser.parse_args(argv)
     if min(args.demonstrations, args.batch, args.repeats) < 1:
         parser.error("--demonstrations, --batch and --repeats must be positive")

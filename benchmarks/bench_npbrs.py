@@ -59,9 +59,11 @@ def _problem(name: str, seed: int):
         n, t = 16, 128
     else:
         domain = make_code_game_world()
-        goals = [domain.encode((1, 1, 0, 0, 0, 0, 0, 0, 0)),
-                 domain.encode((11, 11, 0, 0, 0, 0, 1, 1, 1)),
-                 domain.encode((1, 11, 0, 0, 0, 0, 0, 0, 0))]
+        goals = [
+            domain.encode((1, 1, 0, 0, 0, 0, 0, 0, 0)),
+            domain.encode((11, 11, 0, 0, 0, 0, 1, 1, 1)),
+            domain.encode((1, 11, 0, 0, 0, 0, 0, 0, 0)),
+        ]
         n, t = 1000, 60
     mdp = free_running_mdp(domain)
     rewards = goal_rewards(domain.num_states, goals, 5.0)
@@ -191,8 +193,9 @@ def convergence_worker(args) -> dict:
     def ess(draws):  # a value constant over every draw: as many effective draws as draws
         if draws.min() == draws.max():
             return float(draws.size)
-        return float(az.ess(az.convert_to_dataset(np.asarray(draws, float)),
-                            method="bulk").to_array().min())
+        return float(
+            az.ess(az.convert_to_dataset(np.asarray(draws, float)), method="bulk").to_array().min()
+        )
 
     out = []
     for seed in args.data_seeds:
@@ -204,16 +207,20 @@ def convergence_worker(args) -> dict:
             from npbrs.bphmm.data import own_skills
 
             start_state = own_skills(jax.random.key(3), data, config)
-        kernel = NPBRSKernel(data, config, init_state=initial_state(jax.random.key(2), data,
-                                                                    config, **start_state),
-                             record_latents=False)
+        kernel = NPBRSKernel(
+            data,
+            config,
+            init_state=initial_state(jax.random.key(2), data, config, **start_state),
+            record_latents=False,
+        )
         states = init_chains(kernel, jax.random.key(seed), args.chains, args.warmup)
         start = time.perf_counter()
         _ready(run_chains(kernel, states, 1, block_size=args.block).states)
         compile_seconds = time.perf_counter() - start
         start = time.perf_counter()
-        states = run_chains(kernel, states, args.warmup, block_size=args.block,
-                            keep_draws=False).states
+        states = run_chains(
+            kernel, states, args.warmup, block_size=args.block, keep_draws=False
+        ).states
         log_joint, num_skills = [], []
         while True:
             run = run_chains(kernel, states, args.block, block_size=args.block)
@@ -228,11 +235,20 @@ def convergence_worker(args) -> dict:
             done = r_lj <= 1.05 and r_k <= 1.05 and min(e_lj, e_k) >= args.min_ess
             if done or elapsed > args.max_seconds:
                 break
-        out.append({"data_seed": seed, "seconds": elapsed, "compile_seconds": compile_seconds,
-                    "draws_per_chain": int(lj.shape[1]), "rhat_log_joint": r_lj,
-                    "rhat_num_skills": r_k, "ess_log_joint": e_lj, "ess_num_skills": e_k,
-                    "converged": bool(done),
-                    "num_skills_mean": float(ks.mean())})
+        out.append(
+            {
+                "data_seed": seed,
+                "seconds": elapsed,
+                "compile_seconds": compile_seconds,
+                "draws_per_chain": int(lj.shape[1]),
+                "rhat_log_joint": r_lj,
+                "rhat_num_skills": r_k,
+                "ess_log_joint": e_lj,
+                "ess_num_skills": e_k,
+                "converged": bool(done),
+                "num_skills_mean": float(ks.mean()),
+            }
+        )
     return {"convergence": out}
 
 
@@ -241,11 +257,28 @@ def convergence_worker(args) -> dict:
 
 
 def _worker_command(args, source: Path) -> list[str]:
-    command = [sys.executable, __file__, "--worker", str(source), "--problem", args.problem,
-               "--chains", str(args.chains), "--sweeps", str(args.sweeps),
-               "--warm-sweeps", str(args.warm_sweeps), "--repeats", str(args.repeats),
-               "--block", str(args.block), "--seed", str(args.seed),
-               "--split-merge", str(args.split_merge)]
+    command = [
+        sys.executable,
+        __file__,
+        "--worker",
+        str(source),
+        "--problem",
+        args.problem,
+        "--chains",
+        str(args.chains),
+        "--sweeps",
+        str(args.sweeps),
+        "--warm-sweeps",
+        str(args.warm_sweeps),
+        "--repeats",
+        str(args.repeats),
+        "--block",
+        str(args.block),
+        "--seed",
+        str(args.seed),
+        "--split-merge",
+        str(args.split_merge),
+    ]
     if args.max_skills:  # only when given, so that older baselines still run
         command += ["--max-skills", str(args.max_skills)]
     if args.start != "global":
@@ -253,17 +286,26 @@ def _worker_command(args, source: Path) -> list[str]:
     if not args.breakdown:
         command.append("--no-breakdown")
     if args.convergence:
-        command += ["--convergence", "--warmup", str(args.warmup), "--max-seconds",
-                    str(args.max_seconds), "--min-ess", str(args.min_ess),
-                    "--data-seeds", *map(str, args.data_seeds)]
+        command += [
+            "--convergence",
+            "--warmup",
+            str(args.warmup),
+            "--max-seconds",
+            str(args.max_seconds),
+            "--min-ess",
+            str(args.min_ess),
+            "--data-seeds",
+            *map(str, args.data_seeds),
+        ]
     return command
 
 
 def _measure(args, source: Path, label: str) -> dict:
     print(f"[{label}] measuring in a fresh process ({source}) ...", flush=True)
     environment = dict(os.environ, JAX_PLATFORMS="cpu")
-    completed = subprocess.run(_worker_command(args, source), capture_output=True, text=True,
-                               env=environment)
+    completed = subprocess.run(
+        _worker_command(args, source), capture_output=True, text=True, env=environment
+    )
     if completed.returncode != 0:
         sys.stderr.write(completed.stderr[-4000:])
         raise SystemExit(f"the {label} measurement failed (exit {completed.returncode})")
@@ -273,33 +315,46 @@ def _measure(args, source: Path, label: str) -> dict:
 def _report(label: str, result: dict, chains: int, min_ess: float) -> None:
     if "convergence" in result:
         for row in result["convergence"]:
-            print(f"[{label}] data seed {row['data_seed']}: "
-                  + (f"R-hat <= 1.05 and bulk ESS >= {min_ess:g} on log joint and K+"
-                     if row["converged"] else "not converged")
-                  + f" after {row['seconds']:.1f} s ({row['draws_per_chain']} draws per chain "
-                    f"after the warmup; R-hat log joint {row['rhat_log_joint']:.3f}, K+ "
-                    f"{row['rhat_num_skills']:.3f}; ESS "
-                    f"{row.get('ess_log_joint', float('nan')):.0f}, "
-                    f"{row.get('ess_num_skills', float('nan')):.0f}; compile "
-                    f"{row['compile_seconds']:.1f} s)")
+            print(
+                f"[{label}] data seed {row['data_seed']}: "
+                + (
+                    f"R-hat <= 1.05 and bulk ESS >= {min_ess:g} on log joint and K+"
+                    if row["converged"]
+                    else "not converged"
+                )
+                + f" after {row['seconds']:.1f} s ({row['draws_per_chain']} draws per chain "
+                f"after the warmup; R-hat log joint {row['rhat_log_joint']:.3f}, K+ "
+                f"{row['rhat_num_skills']:.3f}; ESS "
+                f"{row.get('ess_log_joint', float('nan')):.0f}, "
+                f"{row.get('ess_num_skills', float('nan')):.0f}; compile "
+                f"{row['compile_seconds']:.1f} s)"
+            )
         return
-    print(f"[{label}] setup {result['setup_seconds']:.1f} s, compile "
-          f"{result['compile_seconds']:.1f} s, {result['chain_sweeps_per_second']:.2f} "
-          f"chain-sweeps/s ({chains} chains; K+ at the end {result['num_skills']})")
+    print(
+        f"[{label}] setup {result['setup_seconds']:.1f} s, compile "
+        f"{result['compile_seconds']:.1f} s, {result['chain_sweeps_per_second']:.2f} "
+        f"chain-sweeps/s ({chains} chains; K+ at the end {result['num_skills']})"
+    )
     moves = result.get("move_seconds")
     if moves:
         total = sum(moves.values())
-        parts = ", ".join(f"{name} {1000 * seconds / chains:.1f}" for name, seconds in
-                          moves.items())
-        print(f"[{label}] ms per chain-sweep by move (compiled alone): {parts} "
-              f"(sum {1000 * total / chains:.1f})")
+        parts = ", ".join(
+            f"{name} {1000 * seconds / chains:.1f}" for name, seconds in moves.items()
+        )
+        print(
+            f"[{label}] ms per chain-sweep by move (compiled alone): {parts} "
+            f"(sum {1000 * total / chains:.1f})"
+        )
 
 
 def _worktree(ref: str) -> tuple[Path, Path]:
     directory = Path(tempfile.mkdtemp(prefix="npbrs-baseline-"))
     tree = directory / "tree"
-    subprocess.run(["git", "-C", str(REPOSITORY), "worktree", "add", "--detach", str(tree), ref],
-                   check=True, capture_output=True)
+    subprocess.run(
+        ["git", "-C", str(REPOSITORY), "worktree", "add", "--detach", str(tree), ref],
+        check=True,
+        capture_output=True,
+    )
     return directory, tree
 
 
@@ -308,29 +363,49 @@ def main():
     parser.add_argument("--problem", choices=("paper", "curriculum"), default="curriculum")
     parser.add_argument("--chains", type=int, default=4)
     parser.add_argument("--sweeps", type=int, default=20, help="timed sweeps per repeat")
-    parser.add_argument("--warm-sweeps", type=int, default=5,
-                        help="sweeps after compiling, before timing (leave the start state)")
+    parser.add_argument(
+        "--warm-sweeps",
+        type=int,
+        default=5,
+        help="sweeps after compiling, before timing (leave the start state)",
+    )
     parser.add_argument("--repeats", type=int, default=3, help="median of this many timings")
     parser.add_argument("--block", type=int, default=25, help="sweeps per compiled call")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline", metavar="REF", help="also measure git commit REF")
-    parser.add_argument("--no-breakdown", dest="breakdown", action="store_false",
-                        help="skip the per-move timings")
-    parser.add_argument("--convergence", action="store_true",
-                        help="seconds to R-hat <= 1.05 instead of sweep speed")
+    parser.add_argument(
+        "--no-breakdown", dest="breakdown", action="store_false", help="skip the per-move timings"
+    )
+    parser.add_argument(
+        "--convergence", action="store_true", help="seconds to R-hat <= 1.05 instead of sweep speed"
+    )
     parser.add_argument("--data-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--warmup", type=int, default=100)
     parser.add_argument("--max-seconds", type=float, default=300.0)
-    parser.add_argument("--min-ess", type=float, default=100.0,
-                        help="converged also needs this bulk ESS of both (0: R-hat only)")
-    parser.add_argument("--split-merge", type=int, default=0, metavar="N",
-                        help="split-or-merge proposals per sweep (default 0: the move off)")
-    parser.add_argument("--max-skills", type=int, default=None, metavar="K",
-                        help="K_max (default: NPBRSConfig's)")
-    parser.add_argument("--start", choices=("global", "per-trajectory"), default="global",
-                        help="--convergence: where the chains start (per-trajectory: every "
-                             "trajectory on its own skill; needs --max-skills >= the "
-                             "trajectories)")
+    parser.add_argument(
+        "--min-ess",
+        type=float,
+        default=100.0,
+        help="converged also needs this bulk ESS of both (0: R-hat only)",
+    )
+    parser.add_argument(
+        "--split-merge",
+        type=int,
+        default=0,
+        metavar="N",
+        help="split-or-merge proposals per sweep (default 0: the move off)",
+    )
+    parser.add_argument(
+        "--max-skills", type=int, default=None, metavar="K", help="K_max (default: NPBRSConfig's)"
+    )
+    parser.add_argument(
+        "--start",
+        choices=("global", "per-trajectory"),
+        default="global",
+        help="--convergence: where the chains start (per-trajectory: every "
+        "trajectory on its own skill; needs --max-skills >= the "
+        "trajectories)",
+    )
     parser.add_argument("--worker", metavar="SRC", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
@@ -353,8 +428,10 @@ def main():
     try:
         baseline = _measure(args, tree / "src", args.baseline)
     finally:
-        subprocess.run(["git", "-C", str(REPOSITORY), "worktree", "remove", "--force",
-                        str(tree)], capture_output=True)
+        subprocess.run(
+            ["git", "-C", str(REPOSITORY), "worktree", "remove", "--force", str(tree)],
+            capture_output=True,
+        )
         subprocess.run(["rm", "-rf", str(directory)])
     _report(args.baseline, baseline, args.chains, args.min_ess)
     if args.convergence:

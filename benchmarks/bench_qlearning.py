@@ -114,26 +114,36 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=int, default=10, help="number of seeds (0, 1, ...)")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     parser.add_argument("--episodes", type=int, default=100, help="episodes per seed")
-    parser.add_argument("--goal", choices=sorted(GOALS), default="right-hallway",
-                        help="goal cell of the four-rooms task")
+    parser.add_argument(
+        "--goal",
+        choices=sorted(GOALS),
+        default="right-hallway",
+        help="goal cell of the four-rooms task",
+    )
     parser.add_argument("--max-steps", type=int, default=1000, help="episode cap")
-    parser.add_argument("--repeats", type=int, default=3,
-                        help="timed runs of each learner (JAX after its warm-up); the best "
-                        "is reported")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="timed runs of each learner (JAX after its warm-up); the best is reported",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.episodes < 1 or args.repeats < 1 or args.max_steps < 1:
         parser.error("--seeds, --episodes, --repeats and --max-steps must be positive")
 
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    config = LearnerConfig(discount=0.9, learning_rate=0.125, epsilon=0.1,
-                           episodes=args.episodes, q_init=0.0)
+    config = LearnerConfig(
+        discount=0.9, learning_rate=0.125, epsilon=0.1, episodes=args.episodes, q_init=0.0
+    )
     kwargs = {"goal": GOALS[args.goal], "max_steps": args.max_steps}
     env = gymnasium.make("npbrs/FourRooms-v0", **kwargs)
     mdp = env.unwrapped.mdp
-    print(f"four-rooms, goal {args.goal} {GOALS[args.goal]}, random start, "
-          f"{len(seeds)} seeds x {args.episodes} episodes, max_steps {args.max_steps}; "
-          f"gamma {config.discount}, alpha {config.learning_rate}, epsilon {config.epsilon}, "
-          f"q_init {config.q_init}; jax {jax.__version__} on {jax.devices()[0].platform}")
+    print(
+        f"four-rooms, goal {args.goal} {GOALS[args.goal]}, random start, "
+        f"{len(seeds)} seeds x {args.episodes} episodes, max_steps {args.max_steps}; "
+        f"gamma {config.discount}, alpha {config.learning_rate}, epsilon {config.epsilon}, "
+        f"q_init {config.q_init}; jax {jax.__version__} on {jax.devices()[0].platform}"
+    )
 
     # Best of `repeats` for every learner: on a shared machine the minimum is the time least
     # disturbed by other processes, and it treats all three alike.
@@ -145,18 +155,29 @@ def main(argv=None) -> dict:
     jax_rate = describe(f"jax train_seeds ({len(seeds)} seeds)", jax_seconds, jax_lengths)
     python_rate = describe("python loop, gymnasium.make", python_seconds, python_lengths)
     raw_rate = describe("python loop, env.unwrapped", raw_seconds, raw_lengths)
-    print(f"jax first call (trace + compile + run) {first:.3f} s; "
-          f"compile ~ {first - jax_seconds:.3f} s (first call minus a warm call)")
-    for name, times in (("jax", jax_times), ("python, make", python_times),
-                        ("python, unwrapped", raw_times)):
-        print(f"  {name} timed runs: " + ", ".join(f"{t:.3f}" for t in times)
-              + f" s (median {statistics.median(times):.3f})")
+    print(
+        f"jax first call (trace + compile + run) {first:.3f} s; "
+        f"compile ~ {first - jax_seconds:.3f} s (first call minus a warm call)"
+    )
+    for name, times in (
+        ("jax", jax_times),
+        ("python, make", python_times),
+        ("python, unwrapped", raw_times),
+    ):
+        print(
+            f"  {name} timed runs: "
+            + ", ".join(f"{t:.3f}" for t in times)
+            + f" s (median {statistics.median(times):.3f})"
+        )
     per_seed = jax_lengths.sum(axis=1)
-    print(f"jax steps per seed {per_seed.min():,d}-{per_seed.max():,d} (a vmapped loop runs "
-          "until the slowest seed is done; only steps taken are counted)")
+    print(
+        f"jax steps per seed {per_seed.min():,d}-{per_seed.max():,d} (a vmapped loop runs "
+        "until the slowest seed is done; only steps taken are counted)"
+    )
     ratio, raw_ratio = jax_rate / python_rate, jax_rate / raw_rate
-    print(f"ratio jax / python loop: {ratio:.1f}x (gymnasium.make), "
-          f"{raw_ratio:.1f}x (env.unwrapped)")
+    print(
+        f"ratio jax / python loop: {ratio:.1f}x (gymnasium.make), {raw_ratio:.1f}x (env.unwrapped)"
+    )
     goal = 10.0
     verdict = "met" if min(ratio, raw_ratio) >= goal else "NOT met"
     print(f"acceptance (>= {goal:.0f}x against the faster baseline): {verdict}")

@@ -30,9 +30,12 @@ import numpy as np
 from npbrs.cli import main as npbrs
 from npbrs.demos import Demonstrations, save_demonstrations
 
-PAPER = ["bd:max_skills=16", "sm:max_skills=16,split_merge_per_sweep=4",
-         "bd-own:max_skills=16,start=per-trajectory",
-         "sm-own:max_skills=16,split_merge_per_sweep=4,start=per-trajectory"]
+PAPER = [
+    "bd:max_skills=16",
+    "sm:max_skills=16,split_merge_per_sweep=4",
+    "bd-own:max_skills=16,start=per-trajectory",
+    "sm-own:max_skills=16,split_merge_per_sweep=4,start=per-trajectory",
+]
 CURRICULUM = ["bd", "sm:split_merge_per_sweep=4"]
 
 
@@ -47,9 +50,15 @@ def _bench():
 
 def write_problem(name: str, path: Path, data_seed: int = 0) -> Path:
     domain, _, demos = _bench()._problem(name, data_seed)
-    save_demonstrations(path, Demonstrations(
-        env=domain.name, env_params=dict(domain.params), trajectories=demos.trajectories,
-        true_z=np.asarray(demos.true_modes)))
+    save_demonstrations(
+        path,
+        Demonstrations(
+            env=domain.name,
+            env_params=dict(domain.params),
+            trajectories=demos.trajectories,
+            true_z=np.asarray(demos.true_modes),
+        ),
+    )
     return path
 
 
@@ -58,8 +67,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0, help="the first sampler seed")
-    parser.add_argument("--problems", nargs="+", default=["paper", "curriculum"],
-                        choices=("paper", "curriculum"))
+    parser.add_argument(
+        "--problems", nargs="+", default=["paper", "curriculum"], choices=("paper", "curriculum")
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     for name in args.problems:
@@ -67,9 +77,21 @@ def main(argv=None) -> int:
         settings = PAPER if name == "paper" else CURRICULUM
         env = "four-rooms" if name == "paper" else "code-game-world"
         folder = name if args.seed == 0 else f"{name}-from-seed-{args.seed}"
-        code = npbrs(["compare", str(demos), "--env", env, "--seeds", str(args.seeds),
-                      "--seed", str(args.seed), "--out", str(args.out / folder),
-                      *[a for s in settings for a in ("--setting", s)]])
+        code = npbrs(
+            [
+                "compare",
+                str(demos),
+                "--env",
+                env,
+                "--seeds",
+                str(args.seeds),
+                "--seed",
+                str(args.seed),
+                "--out",
+                str(args.out / folder),
+                *[a for s in settings for a in ("--setting", s)],
+            ]
+        )
         if code:
             return code
     return 0

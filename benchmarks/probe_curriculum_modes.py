@@ -40,14 +40,16 @@ def _rerun(out: Path, task: int):
     """Task ``task``'s segment() call as the curriculum made it, with every chain's last
     state (taken from the chosen-state step, which sees them all)."""
     checkpoints = out / "checkpoints"
-    config = CurriculumConfig.from_json(json.loads((checkpoints / "run.json").read_text())[
-        "config"])
+    config = CurriculumConfig.from_json(
+        json.loads((checkpoints / "run.json").read_text())["config"]
+    )
     domain = config.make_domain()
     demos = [_demonstrations(checkpoints, i + 1) for i in range(len(config.tasks))]
     previous = previous_trajectories = None
     if task > 1:
-        previous = SegmentationResult.load(checkpoints / f"task-{task - 1:02d}" / "npbrs"
-                                           / "segmentation")
+        previous = SegmentationResult.load(
+            checkpoints / f"task-{task - 1:02d}" / "npbrs" / "segmentation"
+        )
         previous_trajectories = concatenate_trajectories(demos[: task - 1])
     captured = {}
     choose = segment_module.best_state  # what segment() calls (from npbrs.bphmm.run)
@@ -60,13 +62,20 @@ def _rerun(out: Path, task: int):
     npbrs = config.npbrs
     try:
         result = segment(
-            SegmentProblem(demos[task - 1], free_running_mdp(domain),
-                           reward_features(domain, npbrs.reward_features),
-                           previous_trajectories=previous_trajectories),
+            SegmentProblem(
+                demos[task - 1],
+                free_running_mdp(domain),
+                reward_features(domain, npbrs.reward_features),
+                previous_trajectories=previous_trajectories,
+            ),
             None if task > 1 else npbrs.model(),
-            npbrs.settings(derive_seed(config.seed, task - 1, "npbrs"),
-                           (sum(int(d.states.shape[0]) for d in demos),
-                            max(int(d.actions.shape[1]) for d in demos))),
+            npbrs.settings(
+                derive_seed(config.seed, task - 1, "npbrs"),
+                (
+                    sum(int(d.states.shape[0]) for d in demos),
+                    max(int(d.actions.shape[1]) for d in demos),
+                ),
+            ),
             previous,
         )
     finally:
@@ -82,9 +91,11 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     result, chains, demos = _rerun(args.out, args.task)
     run = result.run
-    print(f"task {args.task}: R-hat log joint {run['rhat_log_joint']:.3f}, "
-          f"K+ {run['rhat_num_skills']:.3f}; {run['num_samples']} kept sweeps x "
-          f"{run['num_chains']} chains; converged {run['converged']}")
+    print(
+        f"task {args.task}: R-hat log joint {run['rhat_log_joint']:.3f}, "
+        f"K+ {run['rhat_num_skills']:.3f}; {run['num_samples']} kept sweeps x "
+        f"{run['num_chains']} chains; converged {run['converged']}"
+    )
     first = int(run["num_previous_trajectories"])
     lengths = np.asarray(demos.lengths)
     states, actions = np.asarray(demos.states), np.asarray(demos.actions)
@@ -93,25 +104,34 @@ def main(argv=None) -> None:
     for c in range(k_draws.shape[0]):
         state = jax.tree.map(lambda x, c=c: np.asarray(x[c]), chains)
         features = state.features[: first + lengths.size]
-        modes = state.modes[first: first + lengths.size]
+        modes = state.modes[first : first + lengths.size]
         steps = [modes[i, : lengths[i]] for i in range(lengths.size)]
         taken = np.bincount(np.concatenate(steps), minlength=features.shape[1])
         usage = {int(k): int(taken[k]) for k in np.flatnonzero(features.any(0))}
         segments = [1 + int(np.count_nonzero(np.diff(z))) for z in steps]
-        by_k = {int(k): round(float(lj_draws[c][k_draws[c] == k].mean()), 1)
-                for k in np.unique(k_draws[c])}
-        print(f"chain {c}: K+ {int(features.any(0).sum())}, log joint "
-              f"{float(state.log_joint):.1f}; this task's steps per skill {usage}; "
-              f"segments {segments}; mean log joint by K+ {by_k}")
+        by_k = {
+            int(k): round(float(lj_draws[c][k_draws[c] == k].mean()), 1)
+            for k in np.unique(k_draws[c])
+        }
+        print(
+            f"chain {c}: K+ {int(features.any(0).sum())}, log joint "
+            f"{float(state.log_joint):.1f}; this task's steps per skill {usage}; "
+            f"segments {segments}; mean log joint by K+ {by_k}"
+        )
         if args.pair:
             j, k = args.pair
             table = state.log_policies
-            mine = [(states[i, t], actions[i, t]) for i, z in enumerate(steps)
-                    for t in np.flatnonzero(z == j)]
+            mine = [
+                (states[i, t], actions[i, t])
+                for i, z in enumerate(steps)
+                for t in np.flatnonzero(z == j)
+            ]
             if mine:
                 s, a = np.array(mine).T
-                print(f"    skill {j}'s {s.size} steps: log-likelihood {table[s, a, j].sum():.1f}"
-                      f" under w_{j}, {table[s, a, k].sum():.1f} under w_{k}")
+                print(
+                    f"    skill {j}'s {s.size} steps: log-likelihood {table[s, a, j].sum():.1f}"
+                    f" under w_{j}, {table[s, a, k].sum():.1f} under w_{k}"
+                )
 
 
 if __name__ == "__main__":

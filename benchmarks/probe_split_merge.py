@@ -48,8 +48,10 @@ def main():
     state = initial_state(jax.random.key(2), data, config)
     truth = np.asarray(demos.true_modes)
     num_true = int(truth.max()) + 1
-    print(f"{args.problem}: N = {data.num_trajectories}, d = {data.reward_features.shape[1]}, "
-          f"s = {config.data_proposal_std}")
+    print(
+        f"{args.problem}: N = {data.num_trajectories}, d = {data.reward_features.shape[1]}, "
+        f"s = {config.data_proposal_std}"
+    )
 
     @jax.jit
     def terms(key):
@@ -57,22 +59,28 @@ def main():
         positions, steps, _ = split_merge._anchors(key_anchor, data)
         a, b = state.modes[data.free_rows[positions[0]], steps[0]], jnp.int32(1)
         merged, modes = state.features, state.modes  # one skill: always a split
-        centre, values = split_merge._launch_centre(key_launch, state, data, config, merged,
-                                                    modes, a, b, positions, steps)
+        centre, values = split_merge._launch_centre(
+            key_launch, state, data, config, merged, modes, a, b, positions, steps
+        )
         born = centre + config.data_proposal_std * jax.random.normal(key_noise, centre.shape)
         out = {}
         for name, weights in (("draw", born), ("centre", centre)):
             column, _ = skill_tables(data, weights[None], config, values[:, None])
             table = state.log_policies.at[..., b].set(column[..., 0])
-            passes = split_merge._restricted_passes(state, data, table, merged, modes, a, b,
-                                                    positions, steps)
-            features, split_modes = split_merge._draw_split(key_split, passes, merged, modes,
-                                                            data, a, b)
+            passes = split_merge._restricted_passes(
+                state, data, table, merged, modes, a, b, positions, steps
+            )
+            features, split_modes = split_merge._draw_split(
+                key_split, passes, merged, modes, data, a, b
+            )
             log_l, log_j = passes[:2]
-            out[name] = (jnp.sum(jnp.where(merged[data.free_rows, a],
-                                           logsumexp(log_l, axis=0) - log_j, 0.0)),
-                         split_merge._ibp_difference(features, merged, state, data, config),
-                         split_modes)
+            out[name] = (
+                jnp.sum(
+                    jnp.where(merged[data.free_rows, a], logsumexp(log_l, axis=0) - log_j, 0.0)
+                ),
+                split_merge._ibp_difference(features, merged, state, data, config),
+                split_modes,
+            )
         log_prior = reward_weights_log_prior(born, config.reward_prior_std)
         proposal = log_prior - split_merge.proposal_log_density(born, centre, config)
         return out, proposal
@@ -82,10 +90,12 @@ def main():
         allocation, ibp, modes = out["draw"]
         to_b = np.asarray(modes) == 1
         by_skill = [int(np.sum(to_b & (truth == k))) for k in range(num_true)]
-        print(f"split {p}: allocation {float(allocation):.1f} (with w_b = m: "
-              f"{float(out['centre'][0]):.1f}), IBP {float(ibp):.1f}, proposal "
-              f"{float(proposal):.1f}, total {float(allocation + ibp + proposal):.1f}; steps "
-              f"to b by true skill {by_skill}")
+        print(
+            f"split {p}: allocation {float(allocation):.1f} (with w_b = m: "
+            f"{float(out['centre'][0]):.1f}), IBP {float(ibp):.1f}, proposal "
+            f"{float(proposal):.1f}, total {float(allocation + ibp + proposal):.1f}; steps "
+            f"to b by true skill {by_skill}"
+        )
 
     chains = 4
     states = jax.tree.map(lambda x: jnp.broadcast_to(x, (chains, *x.shape)), state)
@@ -103,11 +113,16 @@ def main():
 
     states, (proposed, accepted) = run(jax.random.split(jax.random.key(3), chains), states)
     proposed, accepted = (np.asarray(x).sum(axis=(0, 1)) for x in (proposed, accepted))
-    counts = {m: f"{proposed[i]}/{accepted[i]}" for i, m in enumerate(MOVES)
-              if m in ("birth", "death", "split", "merge")}
+    counts = {
+        m: f"{proposed[i]}/{accepted[i]}"
+        for i, m in enumerate(MOVES)
+        if m in ("birth", "death", "split", "merge")
+    }
     k_plus = np.asarray(jnp.sum(jnp.any(states.features, axis=1), axis=1))
-    print(f"{args.sweeps} sweeps of {chains} chains, proposed/accepted: {counts}; "
-          f"K+ at the end {k_plus.tolist()}")
+    print(
+        f"{args.sweeps} sweeps of {chains} chains, proposed/accepted: {counts}; "
+        f"K+ at the end {k_plus.tolist()}"
+    )
 
 
 if __name__ == "__main__":

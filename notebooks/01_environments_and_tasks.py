@@ -74,8 +74,10 @@ domains = {
     "code-game-world": make_code_game_world(password="ABC"),
 }
 for name, domain in domains.items():
-    print(f"{name:16s} {domain.num_states:4d} states, {domain.num_actions} actions "
-          f"({', '.join(domain.action_names)})")
+    print(
+        f"{name:16s} {domain.num_states:4d} states, {domain.num_actions} actions "
+        f"({', '.join(domain.action_names)})"
+    )
     print(f"{'':16s} state fields {domain.state_fields}")
 
 # %% [markdown]
@@ -122,16 +124,22 @@ mdps = {}
 for number, task in CURRICULUM.items():
     mdps[number] = make_mdp(cgw, task)
     num_starts = int((np.asarray(mdps[number].start_probs) > 0).sum())
-    print(f"task {number}: {task.description}\n"
-          f"    start {task.start.describe()}  goal {task.goal.describe()}\n"
-          f"    start states {num_starts}, optimal steps {optimal_steps(mdps[number]):g}")
+    print(
+        f"task {number}: {task.description}\n"
+        f"    start {task.start.describe()}  goal {task.goal.describe()}\n"
+        f"    start states {num_starts}, optimal steps {optimal_steps(mdps[number]):g}"
+    )
 
 # %% [markdown]
 # The same table from the command line (`npbrs tasks`; `--json` prints it as JSON):
 
 # %%
-cli = subprocess.run([sys.executable, "-m", "npbrs.cli", "tasks", "--task", "5", "--task", "8"],
-                     capture_output=True, text=True, check=True)
+cli = subprocess.run(
+    [sys.executable, "-m", "npbrs.cli", "tasks", "--task", "5", "--task", "8"],
+    capture_output=True,
+    text=True,
+    check=True,
+)
 print(cli.stdout)
 
 # %% [markdown]
@@ -167,11 +175,17 @@ rooms = domains["four-rooms"]
 plan = value_iteration(four_rooms_mdp, DISCOUNT)
 live = ~np.asarray(four_rooms_mdp.terminal)
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
-draw_cell_values(axes[0], rooms, np.asarray(plan.values), cmap="magma",
-                 title=f"optimal values (discount {DISCOUNT}) and greedy policy")
+draw_cell_values(
+    axes[0],
+    rooms,
+    np.asarray(plan.values),
+    cmap="magma",
+    title=f"optimal values (discount {DISCOUNT}) and greedy policy",
+)
 draw_policy(axes[0], rooms.cells[live], np.asarray(plan.policy)[live], color="tab:cyan")
-draw_cell_values(axes[1], rooms, steps_to_goal(four_rooms_mdp), cmap="viridis",
-                 title="steps to the goal")
+draw_cell_values(
+    axes[1], rooms, steps_to_goal(four_rooms_mdp), cmap="viridis", title="steps to the goal"
+)
 for ax in axes:
     mark_cells(ax, (11, 11), "goal")
 fig.tight_layout()
@@ -188,8 +202,9 @@ steps8 = steps_to_goal(task8)
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
 for ax, done in zip(axes, ((0, 0, 0), (1, 1, 1)), strict=True):
     per_cell = [steps8[cgw.encode((r, c, 0, 0, 0, 0, *done))] for r, c in cgw.cells]
-    draw_cell_values(ax, cgw, per_cell, cmap="viridis",
-                     title=f"task 8: steps to the goal, done = {done}")
+    draw_cell_values(
+        ax, cgw, per_cell, cmap="viridis", title=f"task 8: steps to the goal, done = {done}"
+    )
 fig.tight_layout()
 plt.show()
 print("optimal steps per task:", [optimal_steps(mdps[n]) for n in CURRICULUM])
@@ -215,9 +230,11 @@ while not done:
 print(env.render())
 print(f"{steps} steps, return {total:g}, final observation {info['observation']}")
 in_game_1 = env.unwrapped.encode(1, 1, 1, 0, 0, 0, 0, 0, 0)
-(prob, next_state, reward, terminated), = env.unwrapped.P[in_game_1][5]
-print(f"P[{env.unwrapped.decode(in_game_1)}][input-A]: probability {prob}, next state "
-      f"{env.unwrapped.decode(next_state)}, reward {reward}, terminated {terminated}")
+((prob, next_state, reward, terminated),) = env.unwrapped.P[in_game_1][5]
+print(
+    f"P[{env.unwrapped.decode(in_game_1)}][input-A]: probability {prob}, next state "
+    f"{env.unwrapped.decode(next_state)}, reward {reward}, terminated {terminated}"
+)
 
 # %% [markdown]
 # `render_mode="rgb_array"` draws the same state as an image (games orange, solved games
@@ -226,8 +243,9 @@ print(f"P[{env.unwrapped.decode(in_game_1)}][input-A]: probability {prob}, next 
 # seeded generator:
 
 # %%
-slippery = gymnasium.make("npbrs/FourRooms-v0", goal=(11, 11), slip=0.2, max_steps=1000,
-                          render_mode="rgb_array")
+slippery = gymnasium.make(
+    "npbrs/FourRooms-v0", goal=(11, 11), slip=0.2, max_steps=1000, render_mode="rgb_array"
+)
 slippery.action_space.seed(SEED)
 lengths = []
 for episode in range(RANDOM_EPISODES):
@@ -238,9 +256,13 @@ for episode in range(RANDOM_EPISODES):
         done, n = terminated or truncated, n + 1
     lengths.append(n)
 print(f"uniformly random policy, slip 0.2: episode lengths {lengths} (cap 1000)")
-print("optimal expected steps with slip 0.2:",
-      round(optimal_steps(slippery.unwrapped.mdp), 2),
-      "against", optimal_steps(four_rooms_mdp), "without slip")
+print(
+    "optimal expected steps with slip 0.2:",
+    round(optimal_steps(slippery.unwrapped.mdp), 2),
+    "against",
+    optimal_steps(four_rooms_mdp),
+    "without slip",
+)
 
 fig, axes = plt.subplots(1, 2, figsize=(8, 4))
 axes[0].imshow(slippery.render())

@@ -62,8 +62,9 @@ from npbrs.rl import log_policies, rollout, value_iteration
 # %%
 config = Config(env=ENV, seed=SEED, demonstrations=DEMONSTRATIONS, goal=GOAL)
 domain = make_domain(ENV)
-task = Task("reward recovery", StateSet(None), StateSet(GOAL), "reach the goal",
-            max_steps=config.max_steps)
+task = Task(
+    "reward recovery", StateSet(None), StateSet(GOAL), "reach the goal", max_steps=config.max_steps
+)
 mdp = make_mdp(domain, task)
 goal_state = domain.encode(GOAL)
 live = ~np.asarray(mdp.terminal)
@@ -74,17 +75,21 @@ true_rewards[goal_state] = 1.0
 def plan(rewards, discount):
     """Value iteration on a state reward (a tight tolerance: at discount 0.5 the values
     20 steps from the goal are about 1e-6)."""
-    return value_iteration(state_reward_mdp(mdp, rewards), discount, tolerance=1e-12,
-                           max_iterations=20_000)
+    return value_iteration(
+        state_reward_mdp(mdp, rewards), discount, tolerance=1e-12, max_iterations=20_000
+    )
 
 
 true_plan = plan(true_rewards, config.planning_discount)
 true_q = np.asarray(true_plan.q_values, np.float64)
 # Actions within the tolerance of the best are equally optimal (ties are common on a grid).
 optimal_actions = true_q >= true_q.max(axis=1, keepdims=True) - (
-    config.agreement_tolerance * np.abs(true_q).max())
-print(f"{ENV}: {domain.num_states} states; {int(optimal_actions[live].sum(1).mean() * 100) / 100}"
-      " optimal actions per state on average")
+    config.agreement_tolerance * np.abs(true_q).max()
+)
+print(
+    f"{ENV}: {domain.num_states} states; {int(optimal_actions[live].sum(1).mean() * 100) / 100}"
+    " optimal actions per state on average"
+)
 
 # %% [markdown]
 # ## Linear IRL from the optimal policy
@@ -101,8 +106,10 @@ threshold = l1_penalty_threshold(mdp, policy, config.linear_discount, optimal_ac
 penalty = config.linear_l1_fraction * threshold
 linear = linear_irl(mdp, policy, config.linear(penalty), optimal_actions)
 print(f"lambda* = {threshold:.3f}, lambda = {penalty:.3f}; {linear.status}")
-print(f"non-zero rewards: {int(np.sum(np.abs(linear.rewards) > 1e-9))} of {domain.num_states}, "
-      f"goal reward {linear.rewards[goal_state]:.3f}")
+print(
+    f"non-zero rewards: {int(np.sum(np.abs(linear.rewards) > 1e-9))} of {domain.num_states}, "
+    f"goal reward {linear.rewards[goal_state]:.3f}"
+)
 
 # %% [markdown]
 # ## MaxEnt IRL from demonstrations
@@ -115,15 +122,20 @@ print(f"non-zero rewards: {int(np.sum(np.abs(linear.rewards) > 1e-9))} of {domai
 # stays close to the first gradient: demonstrated minus expected visits.
 
 # %%
-demonstrations = rollout(jax.random.key(SEED), state_reward_mdp(mdp, true_rewards),
-                         true_plan.q_values, DEMONSTRATIONS)
-print(f"{demonstrations.num_trajectories} demonstrations, mean length "
-      f"{float(np.mean(np.asarray(demonstrations.lengths))):.2f} steps")
+demonstrations = rollout(
+    jax.random.key(SEED), state_reward_mdp(mdp, true_rewards), true_plan.q_values, DEMONSTRATIONS
+)
+print(
+    f"{demonstrations.num_trajectories} demonstrations, mean length "
+    f"{float(np.mean(np.asarray(demonstrations.lengths))):.2f} steps"
+)
 maxent = maxent_irl(mdp, domain.features, demonstrations, config.maxent())
 maxent_rewards = np.asarray(maxent.rewards, np.float64)
-print(f"MaxEnt: {int(maxent.iterations)} steps, stop rule fired: {bool(maxent.converged)}, "
-      f"log-likelihood per demonstration "
-      f"{float(maxent.log_likelihood) / DEMONSTRATIONS:.3f}")
+print(
+    f"MaxEnt: {int(maxent.iterations)} steps, stop rule fired: {bool(maxent.converged)}, "
+    f"log-likelihood per demonstration "
+    f"{float(maxent.log_likelihood) / DEMONSTRATIONS:.3f}"
+)
 
 # %% [markdown]
 # ## Scores
@@ -134,8 +146,11 @@ print(f"MaxEnt: {int(maxent.iterations)} steps, stop rule fired: {bool(maxent.co
 
 # %%
 rewards = {"true": true_rewards, "Linear IRL": linear.rewards, "MaxEnt IRL": maxent_rewards}
-discounts = {"true": config.planning_discount, "Linear IRL": config.linear_discount,
-             "MaxEnt IRL": config.maxent_discount}
+discounts = {
+    "true": config.planning_discount,
+    "Linear IRL": config.linear_discount,
+    "MaxEnt IRL": config.maxent_discount,
+}
 plans = {name: plan(rewards[name], discounts[name]) for name in rewards}
 for name, plan_ in plans.items():
     agreement = policy_agreement(plan_.policy, true_q, mdp.terminal, config.agreement_tolerance)
@@ -144,8 +159,10 @@ for name, plan_ in plans.items():
 if ENV == "four-rooms":
     median = np.median(maxent_rewards)
     for name, cell in HALLWAYS.items():
-        print(f"MaxEnt reward of the {name} hallway {cell}: "
-              f"{maxent_rewards[domain.encode(cell)]:+.3f} (median {median:+.3f})")
+        print(
+            f"MaxEnt reward of the {name} hallway {cell}: "
+            f"{maxent_rewards[domain.encode(cell)]:+.3f} (median {median:+.3f})"
+        )
 
 # %% [markdown]
 # The rewards (Fig. 4.4 / 4.5 of the dissertation) and, below, the value and greedy policy
@@ -164,8 +181,13 @@ plt.show()
 
 fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
 for ax, (name, plan_) in zip(axes, plans.items(), strict=True):
-    draw_cell_values(ax, domain, np.asarray(plan_.values), cmap="magma",
-                     title=f"value and greedy policy: {name} (discount {discounts[name]})")
+    draw_cell_values(
+        ax,
+        domain,
+        np.asarray(plan_.values),
+        cmap="magma",
+        title=f"value and greedy policy: {name} (discount {discounts[name]})",
+    )
     draw_policy(ax, domain.cells[live], np.asarray(plan_.policy)[live], color="tab:cyan")
     mark_cells(ax, GOAL, "goal")
 fig.tight_layout()
@@ -191,18 +213,25 @@ soft_vi = config.maxent().soft_vi
 for name, fit in fits.items():
     log_pi = np.asarray(log_policies(mdp, domain.features, fit.weights, soft_vi))
     fitted = np.asarray(fit.rewards)
-    agreement = policy_agreement(plan(fitted, config.maxent_discount).policy, true_q,
-                                 mdp.terminal, config.agreement_tolerance)
+    agreement = policy_agreement(
+        plan(fitted, config.maxent_discount).policy,
+        true_q,
+        mdp.terminal,
+        config.agreement_tolerance,
+    )
     hallways = [fitted[domain.encode(c)] > np.median(fitted) for c in HALLWAYS.values()]
-    print(f"{name:20s} {int(fit.iterations):5d} steps; demonstrated action probability "
-          f"{np.exp(log_pi[states, actions]).mean():.3f} (uniform {1 / domain.num_actions});"
-          f" policy agreement {agreement:.3f}; hallways above the median reward: "
-          f"{sum(hallways)} of 4")
+    print(
+        f"{name:20s} {int(fit.iterations):5d} steps; demonstrated action probability "
+        f"{np.exp(log_pi[states, actions]).mean():.3f} (uniform {1 / domain.num_actions});"
+        f" policy agreement {agreement:.3f}; hallways above the median reward: "
+        f"{sum(hallways)} of 4"
+    )
 
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
 for ax, (name, fit) in zip(axes, fits.items(), strict=True):
-    draw_cell_values(ax, domain, np.asarray(fit.rewards), cmap="viridis",
-                     title=f"MaxEnt reward, {name}")
+    draw_cell_values(
+        ax, domain, np.asarray(fit.rewards), cmap="viridis", title=f"MaxEnt reward, {name}"
+    )
 fig.tight_layout()
 plt.show()
 

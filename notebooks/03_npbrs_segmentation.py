@@ -84,12 +84,15 @@ from npbrs.skills.figures import draw_segmented_trajectory
 domain = make_four_rooms()
 skills_mdp = free_running_mdp(domain)
 rewards = goal_rewards(domain.num_states, [domain.encode(c) for c in SKILL_GOALS], GOAL_REWARD)
-synthetic = synthetic_demonstrations(jax.random.key(SEED), skills_mdp, rewards, TRAJECTORIES,
-                                     LENGTH, SWITCH_PROB)
+synthetic = synthetic_demonstrations(
+    jax.random.key(SEED), skills_mdp, rewards, TRAJECTORIES, LENGTH, SWITCH_PROB
+)
 demos, true_modes = synthetic.trajectories, np.asarray(synthetic.true_modes)
 switches = int((np.diff(true_modes, axis=1) != 0).sum())
-print(f"{demos.num_trajectories} trajectories x {demos.max_length} steps, "
-      f"{switches} true skill switches")
+print(
+    f"{demos.num_trajectories} trajectories x {demos.max_length} steps, "
+    f"{switches} true skill switches"
+)
 
 # %% [markdown]
 # ## NPBRS
@@ -106,14 +109,20 @@ print(f"{demos.num_trajectories} trajectories x {demos.max_length} steps, "
 # %%
 config = NPBRSConfig()  # K_max = 10 skill slots, the model's priors, "map" reward steps
 problem = SegmentProblem(demos, skills_mdp, domain.features, reference_modes=true_modes)
-result = segment(problem, config,
-                 RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP,
-                             seed=SEED))
-print(f"{result.run['num_chains']} chains x ({result.run['num_warmup']} + "
-      f"{result.run['num_samples']}) sweeps in {result.run['wall_seconds']:.1f} s "
-      "(compilation included)")
-print(f"chosen state: {result.num_skills} skills in slots {result.active_skills.tolist()}, "
-      f"log joint {result.log_joint:.1f}, Hamming distance to the truth {result.hamming():.3f}")
+result = segment(
+    problem,
+    config,
+    RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP, seed=SEED),
+)
+print(
+    f"{result.run['num_chains']} chains x ({result.run['num_warmup']} + "
+    f"{result.run['num_samples']}) sweeps in {result.run['wall_seconds']:.1f} s "
+    "(compilation included)"
+)
+print(
+    f"chosen state: {result.num_skills} skills in slots {result.active_skills.tolist()}, "
+    f"log joint {result.log_joint:.1f}, Hamming distance to the truth {result.hamming():.3f}"
+)
 
 # %% [markdown]
 # ## The chosen segmentation
@@ -123,6 +132,7 @@ print(f"chosen state: {result.num_skills} skills in slots {result.active_skills.
 # numbers, which have no relation to the true skill numbers; the Hamming distance aligns
 # them first (the best one-to-one relabelling). `result.segments(i)` lists a trajectory's
 # maximal runs as (skill slot, first step, last step + 1).
+
 
 # %%
 def runs(z):
@@ -140,13 +150,22 @@ palette = plt.get_cmap("tab10")
 fig, axes = plt.subplots(2, len(shown), figsize=(3.6 * len(shown), 7.2), squeeze=False)
 for col, i in enumerate(shown):
     states = np.asarray(demos.states[i, : LENGTH + 1])
-    draw_segmented_trajectory(axes[0, col], domain, states, true_modes[i],
-                              {k: palette(k) for k in range(len(SKILL_GOALS))},
-                              f"trajectory {i}: true skills")
-    draw_segmented_trajectory(axes[1, col], domain, states, result.modes[i, :LENGTH],
-                              {int(k): palette(3 + j) for j, k in
-                               enumerate(result.active_skills)},
-                              f"trajectory {i}: NPBRS slots")
+    draw_segmented_trajectory(
+        axes[0, col],
+        domain,
+        states,
+        true_modes[i],
+        {k: palette(k) for k in range(len(SKILL_GOALS))},
+        f"trajectory {i}: true skills",
+    )
+    draw_segmented_trajectory(
+        axes[1, col],
+        domain,
+        states,
+        result.modes[i, :LENGTH],
+        {int(k): palette(3 + j) for j, k in enumerate(result.active_skills)},
+        f"trajectory {i}: NPBRS slots",
+    )
 fig.tight_layout()
 plt.show()
 
@@ -161,8 +180,13 @@ active = result.active_skills
 fig, axes = plt.subplots(1, len(active), figsize=(4.2 * len(active), 3.8), squeeze=False)
 for ax, k in zip(axes[0], active, strict=True):
     weights = result.reward_weights[k]
-    draw_cell_values(ax, domain, weights, cmap="viridis",
-                     title=f"slot {k}: max at {domain.decode(int(np.argmax(weights)))}")
+    draw_cell_values(
+        ax,
+        domain,
+        weights,
+        cmap="viridis",
+        title=f"slot {k}: max at {domain.decode(int(np.argmax(weights)))}",
+    )
 fig.tight_layout()
 plt.show()
 print("true goal cells:", SKILL_GOALS)
@@ -264,8 +288,10 @@ rates = result.acceptance_rates()
 proposed = result.proposed.sum(axis=(0, 1))
 for k, move in enumerate(MOVES):
     per_chain = idata.sample_stats[f"accept_rate_{move}"].mean("draw").values
-    print(f"{move:12s} rate {rates[move]:.3f} over {int(proposed[k]):6d} proposals; "
-          f"per chain {np.round(per_chain, 3).tolist()}")
+    print(
+        f"{move:12s} rate {rates[move]:.3f} over {int(proposed[k]):6d} proposals; "
+        f"per chain {np.round(per_chain, 3).tolist()}"
+    )
 
 # %% [markdown]
 # **Hamming distance to the truth**, per kept draw: the fraction of steps whose skill
@@ -284,8 +310,10 @@ ax.set_ylabel("Hamming distance")
 ax.legend(fontsize=8)
 fig.tight_layout()
 plt.show()
-print(f"chosen state {result.hamming():.3f}; last kept draw per chain "
-      f"{np.round(hamming[:, -1], 3).tolist()}")
+print(
+    f"chosen state {result.hamming():.3f}; last kept draw per chain "
+    f"{np.round(hamming[:, -1], 3).tolist()}"
+)
 
 # %% [markdown]
 # ## The posterior over segmentations
@@ -313,8 +341,10 @@ print(result.switches(0))
 
 truth = np.diff(true_modes, axis=1) != 0
 p = result.switch_probabilities
-print(f"true switches with P(switch) >= 0.5 at that step: {np.mean(p[truth] >= 0.5):.2f}; "
-      f"non-switch steps with P(switch) < 0.1: {np.mean(p[~truth] < 0.1):.3f}")
+print(
+    f"true switches with P(switch) >= 0.5 at that step: {np.mean(p[truth] >= 0.5):.2f}; "
+    f"non-switch steps with P(switch) < 0.1: {np.mean(p[~truth] < 0.1):.3f}"
+)
 
 fig, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.4), squeeze=False)
 for ax, i in zip(axes[0], shown, strict=True):

@@ -87,15 +87,19 @@ skills_mdp = free_running_mdp(domain)  # the skills' MDP: no terminal states
 description = {"env": domain.name, "params": dict(domain.params)}
 mdps, demos = {}, {}
 for index, (name, (start, goal)) in enumerate(TASKS.items()):
-    mdps[name] = make_mdp(domain, Task(name, StateSet(start), StateSet(goal),
-                                       f"{start} -> {goal}"))
+    mdps[name] = make_mdp(domain, Task(name, StateSet(start), StateSet(goal), f"{start} -> {goal}"))
     q_values = np.round(np.asarray(value_iteration(mdps[name], 0.9).q_values), 4)
-    demos[name] = rollout(jax.random.fold_in(jax.random.key(SEED), index), mdps[name],
-                          q_values, DEMOS)
-    paths = {tuple(np.asarray(demos[name].states[i, : n + 1]))
-             for i, n in enumerate(np.asarray(demos[name].lengths))}
-    print(f"{name}: {start} -> {goal}, {DEMOS} demonstrations of "
-          f"{np.asarray(demos[name].lengths).mean():g} steps, {len(paths)} distinct paths")
+    demos[name] = rollout(
+        jax.random.fold_in(jax.random.key(SEED), index), mdps[name], q_values, DEMOS
+    )
+    paths = {
+        tuple(np.asarray(demos[name].states[i, : n + 1]))
+        for i, n in enumerate(np.asarray(demos[name].lengths))
+    }
+    print(
+        f"{name}: {start} -> {goal}, {DEMOS} demonstrations of "
+        f"{np.asarray(demos[name].lengths).mean():g} steps, {len(paths)} distinct paths"
+    )
 trajectories = concatenate_trajectories([demos[name] for name in TASKS])
 trajectory_tasks = [name for name in TASKS for _ in range(DEMOS)]
 
@@ -108,12 +112,15 @@ trajectory_tasks = [name for name in TASKS for _ in range(DEMOS)]
 # tasks are segmented in one run, which needs one NPBRS compilation instead of two.
 
 # %%
-segmentation = segment(SegmentProblem(trajectories, skills_mdp, domain.features,
-                                      domain=description), NPBRSConfig(),
-                       RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP,
-                                   seed=SEED))
-print(f"{segmentation.num_skills} skills in slots {segmentation.active_skills.tolist()} "
-      f"({segmentation.run['wall_seconds']:.1f} s)")
+segmentation = segment(
+    SegmentProblem(trajectories, skills_mdp, domain.features, domain=description),
+    NPBRSConfig(),
+    RunSettings(num_chains=CHAINS, num_samples=SAMPLES, num_warmup=WARMUP, seed=SEED),
+)
+print(
+    f"{segmentation.num_skills} skills in slots {segmentation.active_skills.tolist()} "
+    f"({segmentation.run['wall_seconds']:.1f} s)"
+)
 for name in TASKS:
     rows = [i for i, t in enumerate(trajectory_tasks) if t == name]
     counts = [len(segmentation.segments(i)) for i in rows]
@@ -125,9 +132,14 @@ colors = {int(k): palette(j) for j, k in enumerate(segmentation.active_skills)}
 fig, axes = plt.subplots(1, 4, figsize=(13, 3.6))
 for ax, i in zip(axes, [0, 1, DEMOS, DEMOS + 1], strict=True):
     n = int(segmentation.lengths[i])
-    draw_segmented_trajectory(ax, domain, np.asarray(trajectories.states[i, : n + 1]),
-                              segmentation.modes[i, :n], colors,
-                              f"{trajectory_tasks[i]}, demonstration {i % DEMOS}")
+    draw_segmented_trajectory(
+        ax,
+        domain,
+        np.asarray(trajectories.states[i, : n + 1]),
+        segmentation.modes[i, :n],
+        colors,
+        f"{trajectory_tasks[i]}, demonstration {i % DEMOS}",
+    )
 fig.tight_layout()
 plt.show()
 
@@ -149,16 +161,25 @@ plt.show()
 
 # %%
 options_config = OptionsConfig()  # nu 0.1, gamma 0.5, min 5 segments of >= 2 actions
-build = build_options(segmentation, trajectories, skills_mdp, domain.features,
-                      svm_inputs(domain), options_config, trajectory_tasks=trajectory_tasks,
-                      inputs_description=describe_inputs(domain))
+build = build_options(
+    segmentation,
+    trajectories,
+    skills_mdp,
+    domain.features,
+    svm_inputs(domain),
+    options_config,
+    trajectory_tasks=trajectory_tasks,
+    inputs_description=describe_inputs(domain),
+)
 library = build.library
 print(f"{library.num_options} options; skipped: {build.skipped}; merged: {build.merged}")
 for record in describe_options(library, domain, MAX_OPTION_STEPS):
-    print(f"option {record['index']} ({record['name']}): segments per task "
-          f"{record['provenance'].get('segments_per_task')}, initiation set "
-          f"{record['initiation_size']} states, mean duration {record['mean_duration']:.1f} "
-          f"steps, beta >= 0.5 at {record['termination_cells']}")
+    print(
+        f"option {record['index']} ({record['name']}): segments per task "
+        f"{record['provenance'].get('segments_per_task')}, initiation set "
+        f"{record['initiation_size']} states, mean duration {record['mean_duration']:.1f} "
+        f"steps, beta >= 0.5 at {record['termination_cells']}"
+    )
     print(f"    called from its initiation set it stops in {record['stops_in']}")
 
 # %% [markdown]
@@ -178,17 +199,27 @@ for record in describe_options(library, domain, MAX_OPTION_STEPS):
 # states (red), the SVMs' training points.
 
 # %%
-outcomes = option_outcomes(library.options, skills_mdp, MAX_OPTION_STEPS,
-                           initiation_starts(library.options))
+outcomes = option_outcomes(
+    library.options, skills_mdp, MAX_OPTION_STEPS, initiation_starts(library.options)
+)
 count = max(library.num_options, 1)
 fig, axes = plt.subplots(1, count, figsize=(4.4 * count, 4.4), squeeze=False)
 for k, ax in enumerate(axes[0][: library.num_options]):
     initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
-    draw_option(ax, domain, initiation, policy, termination, library.names[k],
-                acting=outcomes.visits[k, 0] > 1e-3)
+    draw_option(
+        ax,
+        domain,
+        initiation,
+        policy,
+        termination,
+        library.names[k],
+        acting=outcomes.visits[k, 0] > 1e-3,
+    )
     skill = library.provenance[k]["skills"][0]
-    for states, color in ((build.segments[skill].start_states, "tab:blue"),
-                          (build.segments[skill].end_states, "tab:red")):
+    for states, color in (
+        (build.segments[skill].start_states, "tab:blue"),
+        (build.segments[skill].end_states, "tab:red"),
+    ):
         cells = domain.positions[np.unique(states)]
         ax.scatter(cells[:, 1], cells[:, 0], s=18, c=color, zorder=4)
 fig.tight_layout()
@@ -207,8 +238,9 @@ plt.show()
 with tempfile.TemporaryDirectory() as scratch:
     folder = library.save(Path(scratch) / "library")
     print(sorted(p.name for p in folder.iterdir()))
-    loaded = OptionLibrary.load(folder, num_states=domain.num_states,
-                                num_actions=domain.num_actions, domain=description)
+    loaded = OptionLibrary.load(
+        folder, num_states=domain.num_states, num_actions=domain.num_actions, domain=description
+    )
     print("loaded library equals the saved one:", loaded.equals(library))
     meta = json.loads((folder / "library.json").read_text())
     meta["options"][0]["name"] = "edited by hand"
@@ -229,19 +261,31 @@ with tempfile.TemporaryDirectory() as scratch:
 # q_init 0). The number compared is the mean episode length over the first episodes.
 
 # %%
-learner = LearnerConfig(discount=0.9, learning_rate=0.125, epsilon=0.1, episodes=EPISODES,
-                        q_init=0.0, max_option_steps=MAX_OPTION_STEPS)
+learner = LearnerConfig(
+    discount=0.9,
+    learning_rate=0.125,
+    epsilon=0.1,
+    episodes=EPISODES,
+    q_init=0.0,
+    max_option_steps=MAX_OPTION_STEPS,
+)
 seeds = [SEED + i for i in range(SEEDS)]
 arms = {"primitives": None, "options": library.options if library.num_options else None}
 fig, axes = plt.subplots(1, len(TASKS), figsize=(11, 4))
 for ax, name in zip(axes, TASKS, strict=True):
-    steps = {arm: np.asarray(train_seeds(seeds, mdps[name], options, learner).steps)
-             for arm, options in arms.items()}
+    steps = {
+        arm: np.asarray(train_seeds(seeds, mdps[name], options, learner).steps)
+        for arm, options in arms.items()
+    }
     plot_curves(ax, steps, "steps per episode", log=True)
     start, goal = TASKS[name]
     ax.set_title(f"{name}: {start} -> {goal}")
-    print(f"{name}: mean steps over the first {FIRST_EPISODES} episodes, " + ", ".join(
-        f"{arm} {values[:, :FIRST_EPISODES].mean():.1f}" for arm, values in steps.items()))
+    print(
+        f"{name}: mean steps over the first {FIRST_EPISODES} episodes, "
+        + ", ".join(
+            f"{arm} {values[:, :FIRST_EPISODES].mean():.1f}" for arm, values in steps.items()
+        )
+    )
 fig.tight_layout()
 plt.show()
 print("goal corners:", {name: CORNERS[goal] for name, (_, goal) in TASKS.items()})

@@ -76,6 +76,7 @@ from npbrs.skills.figures import draw_option
 # each of its parents, and last next to the installed package (an editable install keeps
 # the package in `src/npbrs`, two levels below the root).
 
+
 # %%
 def find_models(start: Path) -> Path:
     """The repository's models/ folder, searched upwards from ``start``."""
@@ -83,25 +84,33 @@ def find_models(start: Path) -> Path:
     for folder in (start, *start.parents, package_root):
         if (folder / "models" / "curriculum-quick" / "results.json").is_file():
             return folder / "models"
-    raise FileNotFoundError("no models/curriculum-quick/results.json above "
-                            f"{start} or at {package_root}: run from inside the checkout")
+    raise FileNotFoundError(
+        "no models/curriculum-quick/results.json above "
+        f"{start} or at {package_root}: run from inside the checkout"
+    )
 
 
 RUN = find_models(Path.cwd().resolve()) / "curriculum-quick"
 results = json.loads((RUN / "results.json").read_text())
 config = CurriculumConfig.from_json(results["config"])  # the run's settings, blocks and all
-print(f"{RUN}: npbrs {results['npbrs_version']}, seed {results['seed']}, "
-      f"{results['wall_seconds']:.0f} s")
-print(f"{len(config.tasks)} tasks, {config.seeds} seeds x {config.learner.episodes} episodes, "
-      f"{config.demonstrations.demos} demonstrations per task, NPBRS {config.npbrs.chains} "
-      f"chains until R-hat <= {config.npbrs.until_rhat}, q_init {config.learner.q_init}, "
-      f"learner {config.learner.learner}")
+print(
+    f"{RUN}: npbrs {results['npbrs_version']}, seed {results['seed']}, "
+    f"{results['wall_seconds']:.0f} s"
+)
+print(
+    f"{len(config.tasks)} tasks, {config.seeds} seeds x {config.learner.episodes} episodes, "
+    f"{config.demonstrations.demos} demonstrations per task, NPBRS {config.npbrs.chains} "
+    f"chains until R-hat <= {config.npbrs.until_rhat}, q_init {config.learner.q_init}, "
+    f"learner {config.learner.learner}"
+)
 print("options after each task:", results["num_options_per_task"])
 for task in results["tasks"]:  # every task's posterior: chains, kept draws, R-hats
     seg = task["segmentation"]
-    print(f"  {task['task']}: K+ {seg['num_skills']}, {seg.get('chains')} chains x "
-          f"{seg.get('samples')} kept, R-hat log joint {seg.get('rhat_log_joint')}, "
-          f"K+ {seg.get('rhat_num_skills')}, converged {seg.get('converged')}")
+    print(
+        f"  {task['task']}: K+ {seg['num_skills']}, {seg.get('chains')} chains x "
+        f"{seg.get('samples')} kept, R-hat log joint {seg.get('rhat_log_joint')}, "
+        f"K+ {seg.get('rhat_num_skills')}, converged {seg.get('converged')}"
+    )
 
 # %% [markdown]
 # The library after task 8 (`OptionLibrary.load` checks its checksums and, given
@@ -110,22 +119,39 @@ for task in results["tasks"]:  # every task's posterior: chains, kept draws, R-h
 
 # %%
 domain = make_code_game_world(password=config.password)
-library = OptionLibrary.load(RUN / "library", num_states=domain.num_states,
-                             num_actions=domain.num_actions, domain=results["env"])
+library = OptionLibrary.load(
+    RUN / "library",
+    num_states=domain.num_states,
+    num_actions=domain.num_actions,
+    domain=results["env"],
+)
 for record in library.provenance:
-    print(f"{record['name']}: {record['num_segments']} segments "
-          f"(mean length {record['mean_segment_length']:.1f}) from "
-          f"{record['segments_per_task']}")
+    print(
+        f"{record['name']}: {record['num_segments']} segments "
+        f"(mean length {record['mean_segment_length']:.1f}) from "
+        f"{record['segments_per_task']}"
+    )
 
-outcomes = option_outcomes(library.options, npbrs.envs.free_running_mdp(domain),
-                           config.learner.max_option_steps, initiation_starts(library.options))
-fig, axes = plt.subplots(1, library.num_options, figsize=(4.4 * library.num_options, 4.4),
-                         squeeze=False)
+outcomes = option_outcomes(
+    library.options,
+    npbrs.envs.free_running_mdp(domain),
+    config.learner.max_option_steps,
+    initiation_starts(library.options),
+)
+fig, axes = plt.subplots(
+    1, library.num_options, figsize=(4.4 * library.num_options, 4.4), squeeze=False
+)
 for k, ax in enumerate(axes[0]):
     initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
-    draw_option(ax, domain, initiation, policy, termination,
-                f"{library.names[k]} ({int(initiation.sum())} initiation states)",
-                acting=outcomes.visits[k, 0] > 1e-3)
+    draw_option(
+        ax,
+        domain,
+        initiation,
+        policy,
+        termination,
+        f"{library.names[k]} ({int(initiation.sum())} initiation states)",
+        acting=outcomes.visits[k, 0] > 1e-3,
+    )
 fig.tight_layout()
 plt.show()
 
@@ -161,31 +187,50 @@ for task in results["tasks"]:
         if metrics is None:
             continue  # no library yet (task 1 has no options_before)
         ttt, ratio = metrics["time_to_threshold"], metrics["transfer_ratio"]
-        options = {"q_learning": 0, "options_before": task["num_options_before"],
-                   "options_after": task["num_options"], "optimal": None}[arm]
-        rows.append({"task": task["task"], "arm": arm, "options": options,
-                     "TTT mean": round(ttt["mean"]),
-                     "TTT ci95": [round(v) for v in ttt["ci95"]],
-                     "censored": ttt["lower_bound"],
-                     "transfer ratio": round(ratio["mean"], 4),
-                     "jumpstart": round(metrics["jumpstart"]["mean"], 1),
-                     "asymptotic": round(metrics["asymptotic"]["mean"], 1)})
+        options = {
+            "q_learning": 0,
+            "options_before": task["num_options_before"],
+            "options_after": task["num_options"],
+            "optimal": None,
+        }[arm]
+        rows.append(
+            {
+                "task": task["task"],
+                "arm": arm,
+                "options": options,
+                "TTT mean": round(ttt["mean"]),
+                "TTT ci95": [round(v) for v in ttt["ci95"]],
+                "censored": ttt["lower_bound"],
+                "transfer ratio": round(ratio["mean"], 4),
+                "jumpstart": round(metrics["jumpstart"]["mean"], 1),
+                "asymptotic": round(metrics["asymptotic"]["mean"], 1),
+            }
+        )
 table = pd.DataFrame(rows).set_index(["task", "arm"])
 display(table)
 
 # %%
 reduction = results["task8_reduction"]
-print(f"{reduction['task']}: threshold reduction {100 * reduction['mean']:.2f}% "
-      f"(95% CI {100 * reduction['ci95'][0]:.1f}% to {100 * reduction['ci95'][1]:.1f}%), "
-      f"bound {reduction['bound']}")
-cells = pd.DataFrame([{"q_init": c["q_init"], "learner": c["learner"],
-                       "default": c["default"],
-                       "reduction %": round(100 * c["reduction"]["mean"], 2),
-                       "ci95 %": [round(100 * v, 1) for v in c["reduction"]["ci95"]],
-                       "bound": c["reduction"]["bound"],
-                       "TTT Q-learning": round(c["ttt_q_learning_mean"]),
-                       "TTT options": round(c["ttt_options_mean"])}
-                      for c in results["sensitivity"]["cells"]])
+print(
+    f"{reduction['task']}: threshold reduction {100 * reduction['mean']:.2f}% "
+    f"(95% CI {100 * reduction['ci95'][0]:.1f}% to {100 * reduction['ci95'][1]:.1f}%), "
+    f"bound {reduction['bound']}"
+)
+cells = pd.DataFrame(
+    [
+        {
+            "q_init": c["q_init"],
+            "learner": c["learner"],
+            "default": c["default"],
+            "reduction %": round(100 * c["reduction"]["mean"], 2),
+            "ci95 %": [round(100 * v, 1) for v in c["reduction"]["ci95"]],
+            "bound": c["reduction"]["bound"],
+            "TTT Q-learning": round(c["ttt_q_learning_mean"]),
+            "TTT options": round(c["ttt_options_mean"]),
+        }
+        for c in results["sensitivity"]["cells"]
+    ]
+)
 display(cells)
 
 # %% [markdown]
@@ -218,28 +263,49 @@ mdp = make_mdp(domain, curriculum_task(TASK), max_steps=curriculum.max_steps)
 optimal = optimal_steps(mdp)
 threshold = threshold_steps(optimal, curriculum.metrics.threshold_factor)
 seeds = [SEED + i for i in range(SEEDS)]
-curves = {"Q-learning": train_seeds(seeds, mdp, None, learner),
-          "options": train_seeds(seeds, mdp, library.options, learner)}
-print(f"task {TASK}: optimal {optimal:g} steps, threshold {threshold:g} steps; "
-      f"{SEEDS} seeds x {EPISODES} episodes, q_init {Q_INIT}")
+curves = {
+    "Q-learning": train_seeds(seeds, mdp, None, learner),
+    "options": train_seeds(seeds, mdp, library.options, learner),
+}
+print(
+    f"task {TASK}: optimal {optimal:g} steps, threshold {threshold:g} steps; "
+    f"{SEEDS} seeds x {EPISODES} episodes, q_init {Q_INIT}"
+)
 
 # %%
 floor = -float(mdp.max_steps)  # the return of a truncated episode under -1 step rewards
-metrics = transfer_metrics(curves["options"], curves["Q-learning"], threshold_steps=threshold,
-                           floor=floor, seed=SEED, num_resamples=RESAMPLES)
+metrics = transfer_metrics(
+    curves["options"],
+    curves["Q-learning"],
+    threshold_steps=threshold,
+    floor=floor,
+    seed=SEED,
+    num_resamples=RESAMPLES,
+)
 for name, value in metrics.items():
     extra = {k: value[k] for k in ("reached", "lower_bound") if k in value}
-    print(f"{name:18s} mean {value['mean']:12.4g}  ci95 "
-          f"[{value['ci95'][0]:.4g}, {value['ci95'][1]:.4g}]  {extra or ''}")
-baseline_ttt = time_to_threshold(np.asarray(curves["Q-learning"].steps),
-                                 threshold_steps=threshold, seed=SEED,
-                                 num_resamples=RESAMPLES)
+    print(
+        f"{name:18s} mean {value['mean']:12.4g}  ci95 "
+        f"[{value['ci95'][0]:.4g}, {value['ci95'][1]:.4g}]  {extra or ''}"
+    )
+baseline_ttt = time_to_threshold(
+    np.asarray(curves["Q-learning"].steps),
+    threshold_steps=threshold,
+    seed=SEED,
+    num_resamples=RESAMPLES,
+)
 print(f"Q-learning TTT: mean {baseline_ttt['mean']:.0f}, reached {baseline_ttt['reached']}")
-saved = threshold_reduction(np.asarray(curves["options"].steps),
-                            np.asarray(curves["Q-learning"].steps), threshold_steps=threshold,
-                            seed=SEED, num_resamples=RESAMPLES)
-print(f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci95'][0]:.1f}% "
-      f"to {100 * saved['ci95'][1]:.1f}%), bound {saved['bound']}")
+saved = threshold_reduction(
+    np.asarray(curves["options"].steps),
+    np.asarray(curves["Q-learning"].steps),
+    threshold_steps=threshold,
+    seed=SEED,
+    num_resamples=RESAMPLES,
+)
+print(
+    f"threshold reduction {100 * saved['mean']:.1f}% (95% CI {100 * saved['ci95'][0]:.1f}% "
+    f"to {100 * saved['ci95'][1]:.1f}%), bound {saved['bound']}"
+)
 
 # %% [markdown]
 # With the default settings (1500 episodes, 3 seeds) Q-learning reaches the threshold
@@ -296,10 +362,14 @@ print("presets:", {name: overrides or "(the defaults)" for name, overrides in PR
 for name in PRESETS:
     c = preset(name)
     demos, run = c.demonstrations, c.npbrs
-    print(f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.learner.episodes} episodes, "
-          f"{demos.demos} demonstrations per task, teacher {demos.teacher_episodes} episodes, "
-          f"NPBRS {run.chains} chains until R-hat <= {run.until_rhat} (at most "
-          f"{run.max_sweeps} sweeps), K_max {run.max_skills}, "
-          f"features {run.reward_features!r}, initiation {c.options.initiation!r}")
-print("a two-task navigation curriculum:",
-      preset("quick", tasks=("task 1", "bottom-left->top-left"), sensitivity=False).tasks)
+    print(
+        f"{name:6s} {len(c.tasks)} tasks, {c.seeds} seeds x {c.learner.episodes} episodes, "
+        f"{demos.demos} demonstrations per task, teacher {demos.teacher_episodes} episodes, "
+        f"NPBRS {run.chains} chains until R-hat <= {run.until_rhat} (at most "
+        f"{run.max_sweeps} sweeps), K_max {run.max_skills}, "
+        f"features {run.reward_features!r}, initiation {c.options.initiation!r}"
+    )
+print(
+    "a two-task navigation curriculum:",
+    preset("quick", tasks=("task 1", "bottom-left->top-left"), sensitivity=False).tasks,
+)

@@ -71,16 +71,26 @@ from npbrs.experiments.taxi import score_segmentation
 # %%
 taxi = from_gymnasium(gymnasium.make("Taxi-v4"))
 domain, mdp = taxi.domain, taxi.mdp
-print(domain.name, domain.num_states, "states,", domain.num_actions, "actions:",
-      ", ".join(domain.action_names))
+print(
+    domain.name,
+    domain.num_states,
+    "states,",
+    domain.num_actions,
+    "actions:",
+    ", ".join(domain.action_names),
+)
 print("state fields:", domain.state_fields, "| state 328 is", domain.decode(328))
 print("terminal states:", [domain.decode(s) for s in np.flatnonzero(np.asarray(mdp.terminal))])
 print("episode cap:", mdp.max_steps)
 
 lake = gymnasium_model("gymnasium:FrozenLake-v1", is_slippery=True)
-print("slippery FrozenLake, state 0, action 'down':",
-      [(float(p), int(s)) for p, s in zip(lake.domain.next_probs[0, 1],
-                                          lake.domain.next_states[0, 1], strict=True)])
+print(
+    "slippery FrozenLake, state 0, action 'down':",
+    [
+        (float(p), int(s))
+        for p, s in zip(lake.domain.next_probs[0, 1], lake.domain.next_states[0, 1], strict=True)
+    ],
+)
 
 # %% [markdown]
 # ## Demonstrations of the optimal policy
@@ -91,8 +101,10 @@ print("slippery FrozenLake, state 0, action 'down':",
 
 # %%
 rollouts = roll_out(taxi, 0.0, DEMOS, SEED)
-print(f"{DEMOS} demonstrations, mean length {rollouts.lengths.mean():.2f}, "
-      f"mean return {rollouts.returns.mean():.2f}")
+print(
+    f"{DEMOS} demonstrations, mean length {rollouts.lengths.mean():.2f}, "
+    f"mean return {rollouts.returns.mean():.2f}"
+)
 first = rollouts.states[0]
 print("demonstration 0:", [domain.action_names[a] for a in rollouts.actions[0]])
 print("its states (row, col, passenger, destination):", [domain.decode(s) for s in first])
@@ -121,12 +133,17 @@ from npbrs.rl.trajectories import trajectories_from_lists
 
 trajectories = trajectories_from_lists(rollouts.states, rollouts.actions)
 features = jnp.asarray(reward_features(domain, "cells"))
-result = segment(SegmentProblem(trajectories, free_running_mdp(domain), features,
-                                domain={"env": domain.name, "params": {}}), NPBRSConfig(),
-                 RunSettings(num_chains=CHAINS, num_warmup=WARMUP, num_samples=SAMPLES,
-                             seed=SEED))
-print(f"K+ = {result.num_skills}; R-hat log joint {result.run.get('rhat_log_joint')}, "
-      f"K+ {result.run.get('rhat_num_skills')}")
+result = segment(
+    SegmentProblem(
+        trajectories, free_running_mdp(domain), features, domain={"env": domain.name, "params": {}}
+    ),
+    NPBRSConfig(),
+    RunSettings(num_chains=CHAINS, num_warmup=WARMUP, num_samples=SAMPLES, seed=SEED),
+)
+print(
+    f"K+ = {result.num_skills}; R-hat log joint {result.run.get('rhat_log_joint')}, "
+    f"K+ {result.run.get('rhat_num_skills')}"
+)
 
 # %% [markdown]
 # ## The skills against Taxi's sub-tasks
@@ -137,16 +154,24 @@ print(f"K+ = {result.num_skills}; R-hat log joint {result.run.get('rhat_log_join
 # pickup is measured from the boundary between the pickup action and the next.
 
 # %%
-scores = score_segmentation(result, domain.state_table, np.asarray(trajectories.states),
-                            np.asarray(trajectories.lengths))
+scores = score_segmentation(
+    result, domain.state_table, np.asarray(trajectories.states), np.asarray(trajectories.lengths)
+)
 switch = scores["switch_at_pickup"]
-print(f"switch within 1 step of the pickup: {switch['within']} of "
-      f"{switch['demonstrations_with_pickup']}; offsets {switch['offset_counts']}")
-print(f"purity against the target {scores['purity_target']:.3f}, against (phase, target) "
-      f"{scores['purity_phase_and_target']:.3f}")
+print(
+    f"switch within 1 step of the pickup: {switch['within']} of "
+    f"{switch['demonstrations_with_pickup']}; offsets {switch['offset_counts']}"
+)
+print(
+    f"purity against the target {scores['purity_target']:.3f}, against (phase, target) "
+    f"{scores['purity_phase_and_target']:.3f}"
+)
 for skill in scores["skills"]:
-    print(f"skill {skill['skill']}: {skill['actions']} actions, target {skill['target']} "
-          f"({skill['target_share']:.0%}):", skill["by_phase_and_target"])
+    print(
+        f"skill {skill['skill']}: {skill['actions']} actions, target {skill['target']} "
+        f"({skill['target_share']:.0%}):",
+        skill["by_phase_and_target"],
+    )
 
 # %% [markdown]
 # ## The skills' policies on the map
@@ -173,21 +198,35 @@ from npbrs.curriculum.metrics import threshold_steps, transfer_metrics
 from npbrs.rl import LearnerConfig, optimal_steps, train_seeds
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
-build = build_options(result, trajectories, free_running_mdp(domain), features,
-                      svm_inputs(domain), OptionsConfig(),
-                      inputs_description=describe_inputs(domain), max_option_steps=50)
-learner = LearnerConfig(discount=0.99, learning_rate=0.1, epsilon=0.1, episodes=EPISODES,
-                        max_option_steps=50)
+build = build_options(
+    result,
+    trajectories,
+    free_running_mdp(domain),
+    features,
+    svm_inputs(domain),
+    OptionsConfig(),
+    inputs_description=describe_inputs(domain),
+    max_option_steps=50,
+)
+learner = LearnerConfig(
+    discount=0.99, learning_rate=0.1, epsilon=0.1, episodes=EPISODES, max_option_steps=50
+)
 seeds = [SEED + j for j in range(SEEDS)]
 with_options = train_seeds(seeds, mdp, build.library.options, learner)
 primitives = train_seeds(seeds, mdp, None, learner)
 threshold = threshold_steps(optimal_steps(mdp))
-metrics = transfer_metrics(with_options, primitives, threshold_steps=threshold,
-                           floor=-10.0 * mdp.max_steps, seed=SEED)
-print(f"{build.library.num_options} options; jumpstart {metrics['jumpstart']['mean']:+.1f} "
-      f"{metrics['jumpstart']['ci95']}")
-print("time to threshold with the options:", metrics["time_to_threshold"]["mean"],
-      "(a lower bound)" if metrics["time_to_threshold"]["lower_bound"] else "")
+metrics = transfer_metrics(
+    with_options, primitives, threshold_steps=threshold, floor=-10.0 * mdp.max_steps, seed=SEED
+)
+print(
+    f"{build.library.num_options} options; jumpstart {metrics['jumpstart']['mean']:+.1f} "
+    f"{metrics['jumpstart']['ci95']}"
+)
+print(
+    "time to threshold with the options:",
+    metrics["time_to_threshold"]["mean"],
+    "(a lower bound)" if metrics["time_to_threshold"]["lower_bound"] else "",
+)
 
 # %% [markdown]
 # ## The converged run
@@ -200,10 +239,17 @@ shipped = Path("..") / "models" / "taxi" / "results.json"
 if shipped.is_file():
     run = json.loads(shipped.read_text())
     seg, sub, learning = run["segmentation"], run["subtasks"], run["learning"]
-    print(f"K+ {seg['num_skills']}, R-hat log joint {seg['rhat_log_joint']:.3f}, "
-          f"K+ {seg['rhat_num_skills']:.3f} after {seg['sweeps_per_chain']} sweeps per chain")
-    print(f"switch within 1 step of the pickup: {sub['switch_at_pickup']['fraction_within']:.1%}"
-          f"; purity against the target {sub['purity_target']:.3f}, against (phase, target) "
-          f"{sub['purity_phase_and_target']:.3f}")
-    print("threshold reduction:", learning["threshold_reduction"]["mean"],
-          learning["threshold_reduction"]["ci95"])
+    print(
+        f"K+ {seg['num_skills']}, R-hat log joint {seg['rhat_log_joint']:.3f}, "
+        f"K+ {seg['rhat_num_skills']:.3f} after {seg['sweeps_per_chain']} sweeps per chain"
+    )
+    print(
+        f"switch within 1 step of the pickup: {sub['switch_at_pickup']['fraction_within']:.1%}"
+        f"; purity against the target {sub['purity_target']:.3f}, against (phase, target) "
+        f"{sub['purity_phase_and_target']:.3f}"
+    )
+    print(
+        "threshold reduction:",
+        learning["threshold_reduction"]["mean"],
+        learning["threshold_reduction"]["ci95"],
+    )

@@ -50,59 +50,129 @@ class Run:
 
 #: The console script installed beside this interpreter (``PYTHONPATH`` picks the code).
 NPBRS = (str(Path(sys.executable).with_name("npbrs")),)
-PAPER_SYNTH = NPBRS + ("synth", "--env", "four-rooms", "--skills", "3", "--trajectories", "16",
-                       "--length", "128", "--switch-prob", "0.02", "--out", "{out}/demos.npz")
-TAXI_DEMOS = NPBRS + ("demonstrate", "--env", "gymnasium:Taxi-v4", "--policy", "optimal",
-                      "--episodes", "300", "--out", "{out}/taxi.json")
-TAXI_SEGMENT = NPBRS + ("segment", "{out}/taxi.json", "--env", "gymnasium:Taxi-v4",
-                        "--chains", "4")
+PAPER_SYNTH = NPBRS + (
+    "synth",
+    "--env",
+    "four-rooms",
+    "--skills",
+    "3",
+    "--trajectories",
+    "16",
+    "--length",
+    "128",
+    "--switch-prob",
+    "0.02",
+    "--out",
+    "{out}/demos.npz",
+)
+TAXI_DEMOS = NPBRS + (
+    "demonstrate",
+    "--env",
+    "gymnasium:Taxi-v4",
+    "--policy",
+    "optimal",
+    "--episodes",
+    "300",
+    "--out",
+    "{out}/taxi.json",
+)
+TAXI_SEGMENT = NPBRS + ("segment", "{out}/taxi.json", "--env", "gymnasium:Taxi-v4", "--chains", "4")
 
 RUNS: dict[str, Run] = {
     "curriculum-quick": Run(
         commands=(NPBRS + ("curriculum", "--preset", "quick", "--out", "{out}/run"),),
-        files=(("curriculum-quick/results.json", "run/results.json"),
-               ("curriculum-quick/library/library.json", "run/library/library.json"),
-               ("curriculum-quick/library/library.npz", "run/library/library.npz")),
+        files=(
+            ("curriculum-quick/results.json", "run/results.json"),
+            ("curriculum-quick/library/library.json", "run/library/library.json"),
+            ("curriculum-quick/library/library.npz", "run/library/library.npz"),
+        ),
     ),
     "paper-protocol": Run(
         commands=(
             PAPER_SYNTH,
-            NPBRS + ("compare", "{out}/demos.npz", "--env", "four-rooms", "--seeds", "2",
-                     "--setting", "kmax3:max_skills=3,max_skills_limit=3",
-                     "--setting", "default", "--setting", "tiles2:reward_features=tiles2",
-                     "--setting", "tiles3:reward_features=tiles3", "--out", "{out}/compare"),
+            NPBRS
+            + (
+                "compare",
+                "{out}/demos.npz",
+                "--env",
+                "four-rooms",
+                "--seeds",
+                "2",
+                "--setting",
+                "kmax3:max_skills=3,max_skills_limit=3",
+                "--setting",
+                "default",
+                "--setting",
+                "tiles2:reward_features=tiles2",
+                "--setting",
+                "tiles3:reward_features=tiles3",
+                "--out",
+                "{out}/compare",
+            ),
             NPBRS + ("segment", "{out}/demos.npz", "--env", "four-rooms", "--out", "{out}/seg"),
         ),
-        files=(("paper-protocol/comparison.json", "compare/comparison.json"),
-               ("paper-protocol/segment_summary.json", "seg/summary.json")),
+        files=(
+            ("paper-protocol/comparison.json", "compare/comparison.json"),
+            ("paper-protocol/segment_summary.json", "seg/summary.json"),
+        ),
     ),
     "taxi-segment": Run(
-        commands=(TAXI_DEMOS, TAXI_SEGMENT + ("--out", "{out}/seg"),
-                  TAXI_SEGMENT + ("--until-rhat", "1.05", "--max-sweeps", "6000",
-                                  "--out", "{out}/seg-until")),
-        files=(("taxi/segment_states_summary.json", "seg/summary.json"),
-               ("taxi/segment_states_until_summary.json", "seg-until/summary.json")),
+        commands=(
+            TAXI_DEMOS,
+            TAXI_SEGMENT + ("--out", "{out}/seg"),
+            TAXI_SEGMENT
+            + ("--until-rhat", "1.05", "--max-sweeps", "6000", "--out", "{out}/seg-until"),
+        ),
+        files=(
+            ("taxi/segment_states_summary.json", "seg/summary.json"),
+            ("taxi/segment_states_until_summary.json", "seg-until/summary.json"),
+        ),
     ),
     "taxi": Run(
-        commands=(NPBRS + ("taxi", "--out", "{out}/taxi"),
-                  NPBRS + ("taxi", "--features", "variables", "--max-sweeps", "8000",
-                           "--out", "{out}/variables")),
-        files=(("taxi/results.json", "taxi/results.json"),
-               ("taxi/library/library.json", "taxi/library/library.json"),
-               ("taxi/library/library.npz", "taxi/library/library.npz"),
-               ("taxi/variables/results.json", "variables/results.json")),
+        commands=(
+            NPBRS + ("taxi", "--out", "{out}/taxi"),
+            NPBRS
+            + (
+                "taxi",
+                "--features",
+                "variables",
+                "--max-sweeps",
+                "8000",
+                "--out",
+                "{out}/variables",
+            ),
+        ),
+        files=(
+            ("taxi/results.json", "taxi/results.json"),
+            ("taxi/library/library.json", "taxi/library/library.json"),
+            ("taxi/library/library.npz", "taxi/library/library.npz"),
+            ("taxi/variables/results.json", "variables/results.json"),
+        ),
     ),
     "split-merge": Run(
         commands=(
-            (sys.executable, str(ROOT / "benchmarks/compare_split_merge.py"), "--out",
-             "{out}/sm"),
-            (sys.executable, str(ROOT / "benchmarks/compare_split_merge.py"), "--out",
-             "{out}/sm3", "--problems", "curriculum", "--seed", "3", "--seeds", "2"),
+            (sys.executable, str(ROOT / "benchmarks/compare_split_merge.py"), "--out", "{out}/sm"),
+            (
+                sys.executable,
+                str(ROOT / "benchmarks/compare_split_merge.py"),
+                "--out",
+                "{out}/sm3",
+                "--problems",
+                "curriculum",
+                "--seed",
+                "3",
+                "--seeds",
+                "2",
+            ),
         ),
-        files=(("split-merge/paper/comparison.json", "sm/paper/comparison.json"),
-               ("split-merge/curriculum/comparison.json", "sm/curriculum/comparison.json"),
-               ("split-merge/curriculum-from-seed-3/comparison.json",
-                "sm3/curriculum/comparison.json")),
+        files=(
+            ("split-merge/paper/comparison.json", "sm/paper/comparison.json"),
+            ("split-merge/curriculum/comparison.json", "sm/curriculum/comparison.json"),
+            (
+                "split-merge/curriculum-from-seed-3/comparison.json",
+                "sm3/curriculum/comparison.json",
+            ),
+        ),
     ),
 }
 
@@ -143,8 +213,7 @@ def json_differences(shipped, regenerated, path: str = "") -> list[str]:
 
 def npz_differences(shipped: Path, regenerated: Path) -> list[str]:
     """Arrays of two ``.npz`` files that differ (names, shapes, dtypes or any value)."""
-    with np.load(shipped, allow_pickle=False) as a, np.load(regenerated,
-                                                             allow_pickle=False) as b:
+    with np.load(shipped, allow_pickle=False) as a, np.load(regenerated, allow_pickle=False) as b:
         out = [f"{name}: only in one file" for name in sorted(set(a.files) ^ set(b.files))]
         for name in sorted(set(a.files) & set(b.files)):
             x, y = a[name], b[name]
@@ -160,8 +229,7 @@ def file_differences(shipped: Path, regenerated: Path) -> list[str]:
         return ["not written by the run"]
     if shipped.suffix == ".npz":
         return npz_differences(shipped, regenerated)
-    return json_differences(json.loads(shipped.read_text()),
-                            json.loads(regenerated.read_text()))
+    return json_differences(json.loads(shipped.read_text()), json.loads(regenerated.read_text()))
 
 
 def check(name: str, run: Run, out: Path, most: int) -> bool:
@@ -178,8 +246,10 @@ def check(name: str, run: Run, out: Path, most: int) -> bool:
     for shipped, regenerated in run.files:
         differences = file_differences(MODELS / shipped, out / regenerated)
         equal &= not differences
-        print(f"[{name}] models/{shipped}: "
-              f"{'identical' if not differences else f'{len(differences)} differences'}")
+        print(
+            f"[{name}] models/{shipped}: "
+            f"{'identical' if not differences else f'{len(differences)} differences'}"
+        )
         for line in differences[:most]:
             print(f"    {line}")
     print(f"[{name}] {time.perf_counter() - start:.0f} s", flush=True)
@@ -188,12 +258,21 @@ def check(name: str, run: Run, out: Path, most: int) -> bool:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="+", choices=sorted(RUNS), default=sorted(RUNS),
-                        help="which shipped results to regenerate (default: all)")
-    parser.add_argument("--keep", type=Path, help="write the regenerated files here "
-                        "(default: a temporary folder, removed at the end)")
-    parser.add_argument("--most", type=int, default=20,
-                        help="differences printed per file (default 20)")
+    parser.add_argument(
+        "--runs",
+        nargs="+",
+        choices=sorted(RUNS),
+        default=sorted(RUNS),
+        help="which shipped results to regenerate (default: all)",
+    )
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        help="write the regenerated files here (default: a temporary folder, removed at the end)",
+    )
+    parser.add_argument(
+        "--most", type=int, default=20, help="differences printed per file (default 20)"
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="npbrs-models-") as scratch:
         root = args.keep or Path(scratch)

@@ -19,7 +19,6 @@ class InterruptAt:
         pass
 
 
-
 #: The first line of a child script that must see Ctrl-C: SIGINT as an interactive shell
 #: starts a command. (pytest-xdist workers ignore SIGINT, an ignored signal stays ignored
 #: across exec, and `npbrs.signals` respects that; a ``preexec_fn`` would make subprocess

@@ -10,6 +10,11 @@ def ring_mdp(num_states: int = 3, max_steps: int = 10) -> TabularMDP:
     next_states = np.zeros((num_states, 3, 1), np.int32)
     for s in range(num_states):
         next_states[s, :, 0] = [(s - 1) % num_states, s, (s + 1) % num_states]
-    return TabularMDP.create(next_states, np.ones((num_states, 3, 1)), 0.0,
-                             np.zeros(num_states, bool), np.ones(num_states) / num_states,
-                             max_steps=max_steps)
+    return TabularMDP.create(
+        next_states,
+        np.ones((num_states, 3, 1)),
+        0.0,
+        np.zeros(num_states, bool),
+        np.ones(num_states) / num_states,
+        max_steps=max_steps,
+    )

@@ -115,20 +115,23 @@ def summaries(state: NPBRSState, data: NPBRSData) -> dict:
         "reward_weight_00": state.reward_weights[0, 0],
         "reward_weight_00_squared": state.reward_weights[0, 0] ** 2,
         # mean squared reward weight of the active skills (those the MALA step moves)
-        "active_reward_weights_squared": jnp.sum(jnp.where(active[:, None],
-                                                           state.reward_weights**2, 0.0))
+        "active_reward_weights_squared": jnp.sum(
+            jnp.where(active[:, None], state.reward_weights**2, 0.0)
+        )
         / (DIM * jnp.maximum(jnp.sum(active), 1)),
-        "mean_segments": jnp.mean(segments_per_trajectory(state.modes, data.lengths)
-                                  .astype(jnp.float32)),
+        "mean_segments": jnp.mean(
+            segments_per_trajectory(state.modes, data.lengths).astype(jnp.float32)
+        ),
         "first_mode_is_0": (state.modes[0, 0] == 0).astype(jnp.float32),
         "log_eta_000": jnp.log(state.transition_weights[0, 0, 0]),
         "log_prior_features": ibp_log_prob(state.features, state.mass, CONFIG.concentration),
         "log_prior_transitions": transition_weights_log_prior(
-            state.transition_weights, state.alpha, state.kappa),
-        "log_prob_modes": jnp.sum(modes_log_prob(state.modes, state.features,
-                                                 state.transition_weights, data.lengths)),
-        "log_likelihood": jnp.sum(emissions_log_likelihood(state.log_policies, data,
-                                                           state.modes)),
+            state.transition_weights, state.alpha, state.kappa
+        ),
+        "log_prob_modes": jnp.sum(
+            modes_log_prob(state.modes, state.features, state.transition_weights, data.lengths)
+        ),
+        "log_likelihood": jnp.sum(emissions_log_likelihood(state.log_policies, data, state.modes)),
     }
 
 
@@ -196,23 +199,23 @@ def successive_conditional(keys, states: NPBRSState, observations, num_iteration
             return (state, new_observation), (values, info.accepted)
 
         _, (values, accepted) = jax.lax.scan(
-            body, (state, observation), jax.random.split(key, num_iterations))
+            body, (state, observation), jax.random.split(key, num_iterations)
+        )
         return values, jnp.sum(accepted, axis=0)
 
     return jax.vmap(one_chain)(keys, states, observations)
 
 
-@pytest.fixture(scope="module",
-                params=["default", pytest.param("long", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=["default", pytest.param("long", marks=pytest.mark.slow)])
 def samples(request):
     num_forward, num_chains, num_iterations = SIZES[request.param]
     keys = jax.random.split(jax.random.key(2024), num_forward + num_chains)
     states, observations, forward = forward_sample(keys)
     starts = jax.tree.map(lambda x: x[num_forward:], (states, observations))
-    forward = {name: np.asarray(value[:num_forward], np.float64)
-               for name, value in forward.items()}
-    chain, accepted = successive_conditional(jax.random.split(jax.random.key(7), num_chains),
-                                             *starts, num_iterations)
+    forward = {name: np.asarray(value[:num_forward], np.float64) for name, value in forward.items()}
+    chain, accepted = successive_conditional(
+        jax.random.split(jax.random.key(7), num_chains), *starts, num_iterations
+    )
     chain = {name: np.asarray(value, np.float64) for name, value in chain.items()}
     return forward, chain, np.asarray(accepted)
 
@@ -234,10 +237,14 @@ def exact_forward_num_skills_law():
     k_plus = features.any(axis=1).sum(axis=1)
     grid = np.linspace(1e-4, 8.0, 8000)
     prior = stats.gamma(CONFIG.mass_prior.shape, scale=1 / CONFIG.mass_prior.rate).pdf(grid)
-    log_p = np.asarray(ibp_log_prob(jnp.asarray(features)[None], jnp.asarray(grid)[:, None],
-                                    CONFIG.concentration), np.float64)  # [G, M]
-    log_z = np.asarray(ibp_truncated_log_normalizer(jnp.asarray(grid), CONFIG.concentration,
-                                                    N, MAX_SKILLS), np.float64)
+    log_p = np.asarray(
+        ibp_log_prob(jnp.asarray(features)[None], jnp.asarray(grid)[:, None], CONFIG.concentration),
+        np.float64,
+    )  # [G, M]
+    log_z = np.asarray(
+        ibp_truncated_log_normalizer(jnp.asarray(grid), CONFIG.concentration, N, MAX_SKILLS),
+        np.float64,
+    )
     weights = prior[:, None] * np.exp(log_p - log_z[:, None])
     law = np.bincount(k_plus, weights.sum(axis=0), minlength=MAX_SKILLS + 1)
     return law / law.sum()
@@ -277,8 +284,13 @@ def test_successive_conditional_matches_forward(samples):
         var_chain = max(var_batch, var_ess)
         z = (f.mean() - c.mean()) / np.sqrt(f.var(ddof=1) / f.size + var_chain)
         p_value = 2 * stats.t.sf(abs(z), df=max(min(batches.size, ess) - 1, 1))
-        report[name] = (round(float(f.mean()), 4), round(float(c.mean()), 4),
-                        round(float(z), 2), float(p_value), round(ess))
+        report[name] = (
+            round(float(f.mean()), 4),
+            round(float(c.mean()), 4),
+            round(float(z), 2),
+            float(p_value),
+            round(ess),
+        )
     print("\n".join(f"{k}: {v}" for k, v in report.items()))
     failed = {name: r for name, r in report.items() if r[3] < threshold}
     assert not failed, failed

@@ -229,17 +229,21 @@ def test_batched_helpers_match_single_trajectory_calls():
     for i, problem in enumerate(problems):
         single = forward_filter(*problem, length=lengths[i])
         # float32, and XLA may round a batch of 3 and a batch of 1 differently by an ulp
-        np.testing.assert_allclose(batch.log_marginal_likelihood[i], single.log_marginal_likelihood,
-                                   rtol=1e-6)
-        np.testing.assert_allclose(batch.filtered_log_probs[i], single.filtered_log_probs,
-                                   rtol=1e-6)
+        np.testing.assert_allclose(
+            batch.log_marginal_likelihood[i], single.log_marginal_likelihood, rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            batch.filtered_log_probs[i], single.filtered_log_probs, rtol=1e-6
+        )
         single_draw = ffbs(jax.random.split(key, 3)[i], *problem, lengths[i])
         np.testing.assert_array_equal(batch_draw.states[i], single_draw.states)
     np.testing.assert_allclose(batch_draw.log_marginal_likelihood, batch.log_marginal_likelihood)
     unbatched = forward_filter_batch(*stacked)
     np.testing.assert_allclose(
-        unbatched.log_marginal_likelihood[0], forward_filter(*problems[0]).log_marginal_likelihood,
-        rtol=1e-6)
+        unbatched.log_marginal_likelihood[0],
+        forward_filter(*problems[0]).log_marginal_likelihood,
+        rtol=1e-6,
+    )
 
 
 @pytest.mark.exact

@@ -74,13 +74,21 @@ def demonstrations():
     # inside `simulate` costs seconds of compilation on CPU); z, w and the rollouts come
     # from `simulate`.
     rng = np.random.default_rng(0)
-    mass, alpha, kappa = (rng.gamma(p.shape) / p.rate for p in (
-        CONFIG.mass_prior, CONFIG.alpha_prior, CONFIG.kappa_prior))
+    mass, alpha, kappa = (
+        rng.gamma(p.shape) / p.rate
+        for p in (CONFIG.mass_prior, CONFIG.alpha_prior, CONFIG.kappa_prior)
+    )
     eta = rng.gamma(alpha + kappa * np.eye(MAX_SKILLS), size=(N, MAX_SKILLS, MAX_SKILLS))
-    sites = {"features": FEATURES, "mass": np.float32(mass), "alpha": np.float32(alpha),
-             "kappa": np.float32(kappa), "transition_weights": eta.astype(np.float32)}
-    trajectories, truth = simulate(jax.random.key(0), MDP, REWARD_FEATURES, CONFIG, N, T,
-                                   sites=sites)
+    sites = {
+        "features": FEATURES,
+        "mass": np.float32(mass),
+        "alpha": np.float32(alpha),
+        "kappa": np.float32(kappa),
+        "transition_weights": eta.astype(np.float32),
+    }
+    trajectories, truth = simulate(
+        jax.random.key(0), MDP, REWARD_FEATURES, CONFIG, N, T, sites=sites
+    )
     data = prepare_data(jax.random.key(1), trajectories, MDP, REWARD_FEATURES, CONFIG)
     return trajectories, truth, data
 
@@ -102,13 +110,19 @@ def runs(demonstrations):
         results = {}
         for method in ("sequential", "vectorized"):
             kernel = NPBRSKernel(data, CONFIG, record_latents=method == "sequential")
-            mcmc = numpyro.infer.MCMC(kernel, num_warmup=NUM_WARMUP,
-                                      num_samples=NUM_SAMPLES, num_chains=NUM_CHAINS,
-                                      chain_method=method, progress_bar=method == "sequential")
+            mcmc = numpyro.infer.MCMC(
+                kernel,
+                num_warmup=NUM_WARMUP,
+                num_samples=NUM_SAMPLES,
+                num_chains=NUM_CHAINS,
+                chain_method=method,
+                progress_bar=method == "sequential",
+            )
             with warnings.catch_warnings():
                 # numpyro donates the vmapped loop's buffers, which XLA:CPU cannot reuse
-                warnings.filterwarnings("ignore", "Some donated buffers were not usable",
-                                        UserWarning)
+                warnings.filterwarnings(
+                    "ignore", "Some donated buffers were not usable", UserWarning
+                )
                 mcmc.run(jax.random.key(3))
             results[method] = (mcmc, len(traces))
     return results
@@ -159,8 +173,9 @@ def test_four_chain_run(runs, method):
     assert np.all(proposed[..., MOVES.index("alpha")] == 1)  # sampled: one MH step a sweep
     # the stacked counts are the named moves' in MOVES order
     assert tuple(info.moves) == MOVES
-    np.testing.assert_array_equal(np.asarray(info.death.accepted),
-                                  accepted[..., MOVES.index("death")])
+    np.testing.assert_array_equal(
+        np.asarray(info.death.accepted), accepted[..., MOVES.index("death")]
+    )
 
 
 def test_arviz_reads_the_run(runs):
@@ -190,8 +205,7 @@ def test_arviz_log_likelihood_is_the_chains_with_or_without_latents(runs, demons
     assert recorded.shape == (NUM_CHAINS, NUM_SAMPLES, N)
     for mcmc in (with_latents, without):
         idata = az.from_numpyro(mcmc)
-        np.testing.assert_allclose(idata.log_likelihood["actions"].values, recorded,
-                                   rtol=1e-6)
+        np.testing.assert_allclose(idata.log_likelihood["actions"].values, recorded, rtol=1e-6)
         assert idata.log_likelihood["actions"].dims == ("chain", "draw", "trajectory")
         np.testing.assert_array_equal(idata.observed_data["actions"].values, data.actions)
     # the model's own log-likelihood on the recorded states (modes summed out; seeded: the
@@ -199,10 +213,12 @@ def test_arviz_log_likelihood_is_the_chains_with_or_without_latents(runs, demons
     samples = with_latents.get_samples()
     states = {name: samples[name] for name in LATENTS}
     states["features"] = states["features"].astype(bool)
-    model = numpyro.infer.log_likelihood(numpyro.handlers.seed(npbrs_model, 0), states, data,
-                                         CONFIG)["actions"]
-    np.testing.assert_allclose(np.asarray(model).reshape(recorded.shape), recorded,
-                               rtol=1e-5, atol=1e-4)
+    model = numpyro.infer.log_likelihood(
+        numpyro.handlers.seed(npbrs_model, 0), states, data, CONFIG
+    )["actions"]
+    np.testing.assert_allclose(
+        np.asarray(model).reshape(recorded.shape), recorded, rtol=1e-5, atol=1e-4
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Pareto k warnings on a short run
         loo = az.loo(az.from_numpyro(without), pointwise=True)
@@ -220,8 +236,9 @@ def test_print_summary_runs(runs):
 def assert_valid_rollouts(draws, data):
     states, actions = np.asarray(draws["states"]), np.asarray(draws["actions"])
     assert states.shape[1:] == (N, T + 1) and actions.shape[1:] == (N, T)
-    np.testing.assert_array_equal(states[:, :, 0], np.broadcast_to(data.states[:, 0],
-                                                                    states[:, :, 0].shape))
+    np.testing.assert_array_equal(
+        states[:, :, 0], np.broadcast_to(data.states[:, 0], states[:, :, 0].shape)
+    )
     next_states = np.asarray(MDP.next_states)[states[:, :, :-1], actions, 0]
     np.testing.assert_array_equal(states[:, :, 1:], next_states)  # the ring is deterministic
     assert np.all((actions >= 0) & (actions < 3))
@@ -230,7 +247,8 @@ def assert_valid_rollouts(draws, data):
 def test_predictive_gives_prior_and_posterior_demonstrations(runs, demonstrations):
     data = demonstrations[2]
     prior = numpyro.infer.Predictive(npbrs_model, num_samples=4)(
-        jax.random.key(5), data, CONFIG, predictive=True)
+        jax.random.key(5), data, CONFIG, predictive=True
+    )
     assert {"states", "actions", "modes", "features"} <= set(prior)
     # (a prior draw of F with an empty row has probability 0 under the model: `simulate`
     # rejects it; Predictive draws ancestrally, so such draws are left out here)
@@ -240,7 +258,8 @@ def test_predictive_gives_prior_and_posterior_demonstrations(runs, demonstration
     posterior = {name: samples[name] for name in LATENTS + ("modes",)}
     posterior["features"] = posterior["features"].astype(bool)
     replicated = numpyro.infer.Predictive(npbrs_model, posterior_samples=posterior)(
-        jax.random.key(6), data, CONFIG, predictive=True)
+        jax.random.key(6), data, CONFIG, predictive=True
+    )
     assert replicated["actions"].shape == (NUM_CHAINS * NUM_SAMPLES, N, T)
     assert_valid_rollouts(replicated, data)
 
@@ -251,24 +270,32 @@ def test_predictive_gives_prior_and_posterior_demonstrations(runs, demonstration
 
 def padded(states, actions, lengths):
     n, t = np.shape(actions)
-    return Trajectories(jnp.asarray(states, jnp.int32), jnp.asarray(actions, jnp.int32),
-                        jnp.zeros((n, t)), jnp.asarray(lengths, jnp.int32),
-                        jnp.full((n, t), -1, jnp.int32))
+    return Trajectories(
+        jnp.asarray(states, jnp.int32),
+        jnp.asarray(actions, jnp.int32),
+        jnp.zeros((n, t)),
+        jnp.asarray(lengths, jnp.int32),
+        jnp.full((n, t), -1, jnp.int32),
+    )
 
 
 PRIOR_CONFIG = NPBRSConfig(max_skills=3, birth_proposal="prior")
 
 
-@pytest.mark.parametrize("states, actions, lengths, message", [
-    ([[0, 1, 7]], [[0, 1]], [2], "state ids must lie in"),
-    ([[0, -1, 2]], [[0, 1]], [2], "state ids must lie in"),
-    ([[0, 1, 2]], [[0, 3]], [2], "action ids must lie in"),
-    ([[0, 1, 2], [0, 0, 0]], [[0, 1], [0, 0]], [2, 0], "empty"),
-])
+@pytest.mark.parametrize(
+    "states, actions, lengths, message",
+    [
+        ([[0, 1, 7]], [[0, 1]], [2], "state ids must lie in"),
+        ([[0, -1, 2]], [[0, 1]], [2], "state ids must lie in"),
+        ([[0, 1, 2]], [[0, 3]], [2], "action ids must lie in"),
+        ([[0, 1, 2], [0, 0, 0]], [[0, 1], [0, 0]], [2, 0], "empty"),
+    ],
+)
 def test_bad_trajectories(states, actions, lengths, message):
     with pytest.raises(InputError, match=message):
-        prepare_data(jax.random.key(0), padded(states, actions, lengths), MDP, REWARD_FEATURES,
-                     PRIOR_CONFIG)
+        prepare_data(
+            jax.random.key(0), padded(states, actions, lengths), MDP, REWARD_FEATURES, PRIOR_CONFIG
+        )
 
 
 def test_empty_trajectory_from_lists():
@@ -276,17 +303,20 @@ def test_empty_trajectory_from_lists():
         trajectories_from_lists([np.array([0, 1]), np.array([2])], [np.array([0]), np.array([])])
 
 
-@pytest.mark.parametrize("settings, message", [
-    (dict(concentration=0.0), "concentration must be positive"),
-    (dict(concentration=-1.0), "concentration must be positive"),
-    (dict(fixed_mass=0.0), "fixed_mass must be positive"),
-    (dict(fixed_alpha=-2.0), "fixed_alpha must be positive"),
-    (dict(fixed_kappa=float("inf")), "fixed_kappa must be positive and finite"),
-    (dict(reward_prior_std=0.0), "reward_prior_std must be positive"),
-    (dict(max_skills=0), "max_skills"),
-    (dict(reward_update="gibbs"), "reward_update must be one of map, mala, fixed"),
-    (dict(birth_proposal="uniform"), "birth_proposal must be 'prior' or 'data'"),
-])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (dict(concentration=0.0), "concentration must be positive"),
+        (dict(concentration=-1.0), "concentration must be positive"),
+        (dict(fixed_mass=0.0), "fixed_mass must be positive"),
+        (dict(fixed_alpha=-2.0), "fixed_alpha must be positive"),
+        (dict(fixed_kappa=float("inf")), "fixed_kappa must be positive and finite"),
+        (dict(reward_prior_std=0.0), "reward_prior_std must be positive"),
+        (dict(max_skills=0), "max_skills"),
+        (dict(reward_update="gibbs"), "reward_update must be one of map, mala, fixed"),
+        (dict(birth_proposal="uniform"), "birth_proposal must be 'prior' or 'data'"),
+    ],
+)
 def test_bad_config(settings, message):
     with pytest.raises(InputError, match=message):
         NPBRSConfig(**settings)
@@ -309,12 +339,18 @@ def test_non_finite_reward_features():
 
 
 def test_non_finite_reward_weights():
-    data = prepare_data(jax.random.key(0), padded([[0, 1, 2]], [[0, 1]], [2]), MDP,
-                        REWARD_FEATURES, PRIOR_CONFIG)
+    data = prepare_data(
+        jax.random.key(0), padded([[0, 1, 2]], [[0, 1]], [2]), MDP, REWARD_FEATURES, PRIOR_CONFIG
+    )
     weights = np.zeros((3, NUM_STATES), np.float32)
     weights[0, 0] = np.inf
     with pytest.raises(InputError, match="reward_weights must be finite"):
         initial_state(jax.random.key(0), data, PRIOR_CONFIG, reward_weights=weights)
     with pytest.raises(InputError, match="every row non-empty"):
-        initial_state(jax.random.key(0), data, PRIOR_CONFIG, features=np.zeros((1, 3), bool),
-                      reward_weights=np.zeros((3, NUM_STATES), np.float32))
+        initial_state(
+            jax.random.key(0),
+            data,
+            PRIOR_CONFIG,
+            features=np.zeros((1, 3), bool),
+            reward_weights=np.zeros((3, NUM_STATES), np.float32),
+        )

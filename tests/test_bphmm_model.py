@@ -46,9 +46,11 @@ def tiny_problem(seed=0):
     states = rng.integers(0, S, size=(len(FEATURES), T + 1))
     actions = rng.integers(0, A, size=(len(FEATURES), T))
     eta = rng.gamma(1.5, size=(len(FEATURES), K, K))
-    data = types.SimpleNamespace(states=jnp.asarray(states, jnp.int32),
-                                 actions=jnp.asarray(actions, jnp.int32),
-                                 lengths=jnp.asarray(LENGTHS))
+    data = types.SimpleNamespace(
+        states=jnp.asarray(states, jnp.int32),
+        actions=jnp.asarray(actions, jnp.int32),
+        lengths=jnp.asarray(LENGTHS),
+    )
     return table.astype(np.float32), data, eta.astype(np.float32)
 
 
@@ -71,36 +73,39 @@ def enumerated_log_joints(table, data, eta, i):
 def test_trajectory_log_likelihood_equals_brute_force_sum():
     for seed in range(3):
         table, data, eta = tiny_problem(seed)
-        got = np.asarray(trajectory_log_likelihoods(jnp.asarray(table), data,
-                                                    jnp.asarray(FEATURES), jnp.asarray(eta)))
-        expected = [logsumexp(list(enumerated_log_joints(table, data, eta, i).values()))
-                    for i in range(len(FEATURES))]
+        got = np.asarray(
+            trajectory_log_likelihoods(
+                jnp.asarray(table), data, jnp.asarray(FEATURES), jnp.asarray(eta)
+            )
+        )
+        expected = [
+            logsumexp(list(enumerated_log_joints(table, data, eta, i).values()))
+            for i in range(len(FEATURES))
+        ]
         np.testing.assert_allclose(got, expected, rtol=1e-5)
 
 
 def test_mode_posterior_is_the_enumerated_posterior():
     table, data, eta = tiny_problem(1)
-    marginals = trajectory_log_likelihoods(jnp.asarray(table), data, jnp.asarray(FEATURES),
-                                           jnp.asarray(eta))
+    marginals = trajectory_log_likelihoods(
+        jnp.asarray(table), data, jnp.asarray(FEATURES), jnp.asarray(eta)
+    )
     steps = jnp.asarray(table)[data.states[:, :-1], data.actions]
     for i in range(len(FEATURES)):
         joints = enumerated_log_joints(table, data, eta, i)
         norm = logsumexp(list(joints.values()))
         row = slice(i, i + 1)
-        posterior = ModePosterior(steps[row], FEATURES[row], eta[row], LENGTHS[row],
-                                  marginals[row])
+        posterior = ModePosterior(steps[row], FEATURES[row], eta[row], LENGTHS[row], marginals[row])
         values = np.full((len(joints), 1, T), -1, np.int32)
         for j, z in enumerate(joints):
             values[j, 0, : len(z)] = z
         log_probs = np.asarray(jax.vmap(posterior.log_prob)(jnp.asarray(values)))
-        np.testing.assert_allclose(log_probs, np.array(list(joints.values())) - norm,
-                                   atol=2e-5)
+        np.testing.assert_allclose(log_probs, np.array(list(joints.values())) - norm, atol=2e-5)
         assert float(jax_logsumexp(log_probs)) == pytest.approx(0.0, abs=2e-5)
         # its FFBS draws follow it
         draws = np.asarray(posterior.sample(jax.random.key(i), (20000,)))[:, 0]
         index = {z: j for j, z in enumerate(joints)}
-        counts = np.bincount([index[tuple(d[: LENGTHS[i]])] for d in draws],
-                             minlength=len(joints))
+        counts = np.bincount([index[tuple(d[: LENGTHS[i]])] for d in draws], minlength=len(joints))
         if len(joints) == 1:  # a one-skill row has one mode sequence
             assert counts[0] == len(draws)
         else:
@@ -109,10 +114,12 @@ def test_mode_posterior_is_the_enumerated_posterior():
 
 def stochastic_mdp():
     next_states = np.array([[[1, 2], [0, 2]], [[2, 0], [1, 1]], [[0, 1], [2, 0]]], np.int32)
-    next_probs = np.array([[[0.7, 0.3], [0.4, 0.6]], [[0.9, 0.1], [0.5, 0.5]],
-                           [[0.2, 0.8], [1.0, 0.0]]], np.float32)
-    return TabularMDP.create(next_states, next_probs, 0.0, np.zeros(S, bool),
-                             np.ones(S) / S, max_steps=10)
+    next_probs = np.array(
+        [[[0.7, 0.3], [0.4, 0.6]], [[0.9, 0.1], [0.5, 0.5]], [[0.2, 0.8], [1.0, 0.0]]], np.float32
+    )
+    return TabularMDP.create(
+        next_states, next_probs, 0.0, np.zeros(S, bool), np.ones(S) / S, max_steps=10
+    )
 
 
 def test_demonstrations_normalise_and_sample_their_density():
@@ -122,14 +129,16 @@ def test_demonstrations_normalise_and_sample_their_density():
     starts = np.array([1, 2], np.int32)
     rollouts = Demonstrations(table, mdp.next_states, mdp.next_probs, starts, modes)
     values, cells = [], []
-    for a0, s1, a1, s2, b0, t1 in itertools.product(range(A), range(S), range(A), range(S),
-                                                     range(A), range(S)):
+    for a0, s1, a1, s2, b0, t1 in itertools.product(
+        range(A), range(S), range(A), range(S), range(A), range(S)
+    ):
         first = [[starts[0], a0], [s1, a1], [s2, -1]]
         second = [[starts[1], b0], [t1, -1], [-1, -1]]
         values.append([first, second])
         cells.append((a0, s1, a1, s2, b0, t1))
-    log_probs = np.asarray(jax.vmap(lambda v: jnp.sum(rollouts.log_prob(v)))(
-        jnp.asarray(values, jnp.int32)))
+    log_probs = np.asarray(
+        jax.vmap(lambda v: jnp.sum(rollouts.log_prob(v)))(jnp.asarray(values, jnp.int32))
+    )
     assert float(logsumexp(log_probs)) == pytest.approx(0.0, abs=1e-5)
     # a value that does not start at the given start state has probability 0
     moved = np.array(values[0]).copy()
@@ -137,7 +146,12 @@ def test_demonstrations_normalise_and_sample_their_density():
     assert np.isneginf(np.asarray(rollouts.log_prob(jnp.asarray(moved)))[0])
     draws = np.asarray(rollouts.sample(jax.random.key(0), (20000,)))
     index = {c: j for j, c in enumerate(cells)}
-    counts = np.bincount([index[(d[0, 0, 1], d[0, 1, 0], d[0, 1, 1], d[0, 2, 0], d[1, 0, 1],
-                                 d[1, 1, 0])] for d in draws], minlength=len(cells))
+    counts = np.bincount(
+        [
+            index[(d[0, 0, 1], d[0, 1, 0], d[0, 1, 1], d[0, 2, 0], d[1, 0, 1], d[1, 1, 0])]
+            for d in draws
+        ],
+        minlength=len(cells),
+    )
     assert pooled_chi_square_p_value(counts, np.exp(log_probs)) > FALSE_ALARM
     assert np.all(draws[:, 1, 2] == -1) and np.all(draws[:, :, -1, 1] == -1)  # padding

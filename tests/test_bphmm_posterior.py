@@ -102,9 +102,16 @@ GRID = np.linspace(-8.0, 8.0, 4001)  # quadrature over w (prior std 1): tails < 
 
 
 def base_config(**changes) -> NPBRSConfig:
-    settings = dict(max_skills=MAX_SKILLS, concentration=1.0, fixed_mass=1.5,
-                    fixed_alpha=ALPHA, fixed_kappa=KAPPA, reward_update="fixed",
-                    birth_proposal="prior", soft_vi=SOFT_VI)
+    settings = dict(
+        max_skills=MAX_SKILLS,
+        concentration=1.0,
+        fixed_mass=1.5,
+        fixed_alpha=ALPHA,
+        fixed_kappa=KAPPA,
+        reward_update="fixed",
+        birth_proposal="prior",
+        soft_vi=SOFT_VI,
+    )
     return NPBRSConfig(**{**settings, **changes})
 
 
@@ -121,16 +128,26 @@ SCENARIOS = {
     "fixed rewards": Scenario(base_config()),
     "births on a subset": Scenario(base_config(birth_death_per_sweep=1)),
     "c and gamma": Scenario(base_config(concentration=2.5, fixed_mass=0.6)),
-    "data births": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
-                                        birth_proposal="data", data_proposal_std=0.3),
-                            data_driven=True),
+    "data births": Scenario(
+        base_config(
+            concentration=0.5, fixed_mass=1.2, birth_proposal="data", data_proposal_std=0.3
+        ),
+        data_driven=True,
+    ),
     "padded": Scenario(base_config(concentration=2.5, fixed_mass=0.6), padded=True),
-    "split-merge": Scenario(base_config(concentration=2.5, fixed_mass=0.6,
-                                        split_merge_per_sweep=2)),
-    "split-merge data": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
-                                             birth_proposal="data", data_proposal_std=0.3,
-                                             split_merge_per_sweep=2),
-                                 data_driven=True),
+    "split-merge": Scenario(
+        base_config(concentration=2.5, fixed_mass=0.6, split_merge_per_sweep=2)
+    ),
+    "split-merge data": Scenario(
+        base_config(
+            concentration=0.5,
+            fixed_mass=1.2,
+            birth_proposal="data",
+            data_proposal_std=0.3,
+            split_merge_per_sweep=2,
+        ),
+        data_driven=True,
+    ),
     "large": Scenario(base_config(), num_chains=6000, num_sweeps=40),
 }
 PADDED_SHAPE = (4, 5)  # rows, steps of the "padded" scenario's data
@@ -143,8 +160,9 @@ def make_data(states, actions, data_driven: bool = False) -> NPBRSData:
         actions=jnp.asarray(actions, jnp.int32),
         lengths=jnp.full(n, actions.shape[1], jnp.int32),
         frozen=jnp.zeros(n, bool),
-        birth_pool=jnp.asarray(BIRTH_POOL if data_driven else np.zeros((1, MAX_SKILLS)),
-                               jnp.float32),
+        birth_pool=jnp.asarray(
+            BIRTH_POOL if data_driven else np.zeros((1, MAX_SKILLS)), jnp.float32
+        ),
         birth_sets=jnp.asarray(BIRTH_SETS if data_driven else np.zeros((n, 1)), jnp.int32),
         mdp=ring_mdp(),
         reward_features=jnp.asarray(LINE_FEATURE if data_driven else np.eye(3), jnp.float32),
@@ -177,8 +195,9 @@ class Evidence:
             rewards = GRID[:, None] * LINE_FEATURE[:, 0][None, :]
             self.grid_log_policy = ring_log_policies(rewards, SOFT_VI.discount)  # [G, S, A]
             std = scenario.config.reward_prior_std
-            self.grid_log_prior = (stats.norm(0, std).logpdf(GRID)
-                                   + np.log(np.gradient(GRID)))  # quadrature weights
+            self.grid_log_prior = stats.norm(0, std).logpdf(GRID) + np.log(
+                np.gradient(GRID)
+            )  # quadrature weights
         self.cache = {}
 
     def grid_log_posterior(self, counts):
@@ -223,8 +242,10 @@ def exact_posterior(evidence: Evidence, states, actions, config: NPBRSConfig):
             continue
         log_prior_f = float(ibp_log_prob(features, config.fixed_mass, config.concentration))
         per_trajectory = [
-            [(np.array(z), dirichlet_multinomial_log_prob(z, features[i], ALPHA, KAPPA))
-             for z in itertools.product(np.flatnonzero(features[i]), repeat=t)]
+            [
+                (np.array(z), dirichlet_multinomial_log_prob(z, features[i], ALPHA, KAPPA))
+                for z in itertools.product(np.flatnonzero(features[i]), repeat=t)
+            ]
             for i in range(n)
         ]
         for combo in itertools.product(*per_trajectory):
@@ -238,8 +259,11 @@ def exact_posterior(evidence: Evidence, states, actions, config: NPBRSConfig):
             all_modes.append(modes)
             log_weights.append(log_w)
     log_weights = np.array(log_weights)
-    return (np.array(all_features), np.array(all_modes),
-            np.exp(log_weights - logsumexp(log_weights)))
+    return (
+        np.array(all_features),
+        np.array(all_modes),
+        np.exp(log_weights - logsumexp(log_weights)),
+    )
 
 
 def exact_transition_weights(rng, features, modes, alpha, kappa):
@@ -259,8 +283,9 @@ def exact_transition_weights(rng, features, modes, alpha, kappa):
     return np.maximum(eta, np.finfo(np.float32).tiny)
 
 
-def exact_reward_weights(rng, evidence: Evidence, features, modes, std, states=STATES,
-                         actions=ACTIONS):
+def exact_reward_weights(
+    rng, evidence: Evidence, features, modes, std, states=STATES, actions=ACTIONS
+):
     """float[K, 1]: each active skill's w | its steps (inverse CDF on the quadrature grid,
     uniform within a cell), every unused slot's from the prior."""
     weights = rng.normal(0.0, std, size=(MAX_SKILLS, 1))
@@ -327,8 +352,10 @@ def pad_states(states: NPBRSState, data: NPBRSData) -> NPBRSState:
     return states._replace(
         features=jnp.pad(states.features, ((0, 0), (0, rows), (0, 0))),
         modes=jnp.pad(states.modes, ((0, 0), (0, rows), (0, steps)), constant_values=-1),
-        transition_weights=jnp.pad(states.transition_weights, ((0, 0), (0, rows), (0, 0),
-                                                               (0, 0)), constant_values=1.0))
+        transition_weights=jnp.pad(
+            states.transition_weights, ((0, 0), (0, rows), (0, 0), (0, 0)), constant_values=1.0
+        ),
+    )
 
 
 @functools.cache
@@ -337,14 +364,17 @@ def problem(name: str):
     data = make_data(STATES, ACTIONS, scenario.data_driven)
     if scenario.padded:
         data = pad_data(data, *PADDED_SHAPE)
-        start = initial_state(jax.random.key(0), data, scenario.config,
-                              reward_weights=REWARD_WEIGHTS)
+        start = initial_state(
+            jax.random.key(0), data, scenario.config, reward_weights=REWARD_WEIGHTS
+        )
         data = with_frozen_statistics(data, start)  # the padding rows' (zero) statistics
-    table = (None if scenario.data_driven
-             else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config)))
+    table = (
+        None
+        if scenario.data_driven
+        else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config))
+    )
     evidence = Evidence(scenario, table)
-    features, modes, probabilities = exact_posterior(evidence, STATES, ACTIONS,
-                                                     scenario.config)
+    features, modes, probabilities = exact_posterior(evidence, STATES, ACTIONS, scenario.config)
     return data, evidence, features, modes, probabilities
 
 
@@ -365,30 +395,53 @@ def batched_state(features, modes, eta, weights, data, config):
     )
 
 
-@pytest.fixture(scope="module",
-                params=["fixed rewards", "births on a subset", "c and gamma", "data births",
-                        "padded",
-                        # the move alone is tested in the default run
-                        # (test_bphmm_split_merge.py); the whole sweep with it under -m exact
-                        pytest.param("split-merge", marks=pytest.mark.slow),
-                        pytest.param("split-merge data", marks=pytest.mark.slow),
-                        pytest.param("large", marks=pytest.mark.slow)])
+@pytest.fixture(
+    scope="module",
+    params=[
+        "fixed rewards",
+        "births on a subset",
+        "c and gamma",
+        "data births",
+        "padded",
+        # the move alone is tested in the default run
+        # (test_bphmm_split_merge.py); the whole sweep with it under -m exact
+        pytest.param("split-merge", marks=pytest.mark.slow),
+        pytest.param("split-merge data", marks=pytest.mark.slow),
+        pytest.param("large", marks=pytest.mark.slow),
+    ],
+)
 def chains(request):
     return run_scenario(request.param)
 
 
-def stationary_states(rng, scenario: Scenario, data, evidence: Evidence, features, modes,
-                      probabilities, num_chains: int, states=STATES, actions=ACTIONS):
+def stationary_states(
+    rng,
+    scenario: Scenario,
+    data,
+    evidence: Evidence,
+    features,
+    modes,
+    probabilities,
+    num_chains: int,
+    states=STATES,
+    actions=ACTIONS,
+):
     """Chains' states (leading chain axis) at exact posterior draws of (F, z), with w (data
     births) and η drawn from their exact conditionals."""
     config = scenario.config
     index = rng.choice(len(probabilities), size=num_chains, p=probabilities)
-    eta = np.stack([exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA)
-                    for m in index])
+    eta = np.stack(
+        [exact_transition_weights(rng, features[m], modes[m], ALPHA, KAPPA) for m in index]
+    )
     if scenario.data_driven:
-        weights = np.stack([exact_reward_weights(rng, evidence, features[m], modes[m],
-                                                 config.reward_prior_std, states, actions)
-                            for m in index])
+        weights = np.stack(
+            [
+                exact_reward_weights(
+                    rng, evidence, features[m], modes[m], config.reward_prior_std, states, actions
+                )
+                for m in index
+            ]
+        )
     else:
         weights = np.broadcast_to(REWARD_WEIGHTS, (num_chains, *REWARD_WEIGHTS.shape))
     return batched_state(features[index], modes[index], eta, weights, data, config)
@@ -402,38 +455,54 @@ def run_scenario(name: str):
     data, evidence, features, modes, probabilities = problem(name)
     rng = np.random.default_rng(20240604)
     # (i) stationary start
-    stationary = stationary_states(rng, scenario, data, evidence, features, modes,
-                                   probabilities, num_chains)
+    stationary = stationary_states(
+        rng, scenario, data, evidence, features, modes, probabilities, num_chains
+    )
     if scenario.padded:
         stationary = pad_states(stationary, data)
     # (ii) NPBRS's default start: every trajectory uses slot 0 only (with data births, its
     # reward the MAP fit to all the demonstrations, as `segment` starts).
-    start = (initial_state(jax.random.key(0), data, config) if scenario.data_driven
-             else initial_state(jax.random.key(0), data, config, reward_weights=REWARD_WEIGHTS))
+    start = (
+        initial_state(jax.random.key(0), data, config)
+        if scenario.data_driven
+        else initial_state(jax.random.key(0), data, config, reward_weights=REWARD_WEIGHTS)
+    )
     default = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_chains, *x.shape)), start)
-    default = default._replace(transition_weights=jnp.asarray(
-        rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS),
-                  size=(num_chains, data.num_trajectories, 3, 3)), jnp.float32))
+    default = default._replace(
+        transition_weights=jnp.asarray(
+            rng.gamma(
+                ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(num_chains, data.num_trajectories, 3, 3)
+            ),
+            jnp.float32,
+        )
+    )
     keys = jax.random.split(jax.random.key(1), 2 * num_chains)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stationary, default)
-    out_features, out_modes, out_weights, accepted = run_chains(keys, both, data, config,
-                                                                scenario.num_sweeps)
+    out_features, out_modes, out_weights, accepted = run_chains(
+        keys, both, data, config, scenario.num_sweeps
+    )
     out_features, out_modes = np.asarray(out_features), np.asarray(out_modes)
     if scenario.padded:  # the padding stays empty; the tests read the real rows and steps
         assert not out_features[:, :, 2:].any() and (out_modes[:, :, 2:] == -1).all()
         assert (out_modes[:, :, :2, 3:] == -1).all()
         out_features, out_modes = out_features[:, :, :2], out_modes[:, :, :2, :3]
-    return (name, out_features, out_modes, np.asarray(out_weights), np.asarray(accepted),
-            num_chains)
+    return (
+        name,
+        out_features,
+        out_modes,
+        np.asarray(out_weights),
+        np.asarray(accepted),
+        num_chains,
+    )
 
 
-def reward_pit_values(evidence: Evidence, features_draws, modes_draws, weights_draws,
-                      states=STATES, actions=ACTIONS):
+def reward_pit_values(
+    evidence: Evidence, features_draws, modes_draws, weights_draws, states=STATES, actions=ACTIONS
+):
     """F(w_k) under the exact conditional p(w_k | steps of k) for every active slot of every
     chain: independent Uniform(0, 1) draws if (F, z, w) follows the posterior."""
     values = []
-    for features, modes, weights in zip(features_draws, modes_draws, weights_draws,
-                                        strict=True):
+    for features, modes, weights in zip(features_draws, modes_draws, weights_draws, strict=True):
         for k in np.flatnonzero(features.any(axis=0)):
             counts = np.zeros((3, 3))
             np.add.at(counts, (states[:, :-1][modes == k], actions[modes == k]), 1)
@@ -449,18 +518,18 @@ def marginal_tests(features_draws, modes_draws, weights_draws, name):
     _, evidence, features, modes, probabilities = problem(name)
     f_code = encode(features.astype(int), 2)
     k_plus = features.any(axis=1).sum(axis=1)
-    p_f = np.bincount(f_code, probabilities, minlength=2 ** 6)
+    p_f = np.bincount(f_code, probabilities, minlength=2**6)
     p_k = np.bincount(k_plus, probabilities, minlength=MAX_SKILLS + 1)
     out = {
         "F": chi_square_p_value(encode(features_draws.astype(int), 2), p_f),
         "K+": chi_square_p_value(features_draws.any(axis=1).sum(axis=1), p_k),
     }
     for i in range(2):
-        p_row = np.bincount(encode(features[:, i].astype(int), 2), probabilities,
-                            minlength=2 ** MAX_SKILLS)
+        p_row = np.bincount(
+            encode(features[:, i].astype(int), 2), probabilities, minlength=2**MAX_SKILLS
+        )
         out[f"f_{i}"] = chi_square_p_value(encode(features_draws[:, i].astype(int), 2), p_row)
-        p_z = np.bincount(encode(modes[:, i], MAX_SKILLS), probabilities,
-                          minlength=MAX_SKILLS**3)
+        p_z = np.bincount(encode(modes[:, i], MAX_SKILLS), probabilities, minlength=MAX_SKILLS**3)
         out[f"z_{i}"] = chi_square_p_value(encode(modes_draws[:, i], MAX_SKILLS), p_z)
     if SCENARIOS[name].data_driven:
         pit = reward_pit_values(evidence, features_draws, modes_draws, weights_draws)
@@ -468,13 +537,15 @@ def marginal_tests(features_draws, modes_draws, weights_draws, name):
     return out
 
 
-@pytest.mark.parametrize("sample, sweep_index", [("stationary", 0), ("stationary", -1),
-                                                 ("default start", -1)])
+@pytest.mark.parametrize(
+    "sample, sweep_index", [("stationary", 0), ("stationary", -1), ("default start", -1)]
+)
 def test_chain_marginals_match_exact_posterior(chains, sample, sweep_index):
     name, features, modes, weights, accepted, num_chains = chains
     rows = slice(0, num_chains) if sample == "stationary" else slice(num_chains, None)
-    p_values = marginal_tests(features[rows, sweep_index], modes[rows, sweep_index],
-                              weights[rows, sweep_index], name)
+    p_values = marginal_tests(
+        features[rows, sweep_index], modes[rows, sweep_index], weights[rows, sweep_index], name
+    )
     print(name, sample, sweep_index, p_values)
     # Every F move is exercised (flip, birth, death, and split and merge where on, accepted
     # in some chain).
@@ -513,8 +584,9 @@ ETA_FALSE_ALARM = 0.01  # family-wise, Bonferroni over every KS / correlation te
 
 @functools.partial(jax.jit, static_argnames="config")
 def eta_draws(keys, state, data, config):
-    return jax.vmap(lambda key: sample_transition_weights(key, state, data, config)[0]
-                    .transition_weights)(keys)
+    return jax.vmap(
+        lambda key: sample_transition_weights(key, state, data, config)[0].transition_weights
+    )(keys)
 
 
 def test_transition_weights_match_exact_conditional():
@@ -522,13 +594,20 @@ def test_transition_weights_match_exact_conditional():
     n, t = ETA_MODES.shape
     states = np.zeros((n, t + 1), np.int32)
     data = make_data(states, np.zeros((n, t), np.int32))
-    state = initial_state(jax.random.key(4), data, config, features=ETA_FEATURES,
-                          modes=ETA_MODES, reward_weights=REWARD_WEIGHTS)
+    state = initial_state(
+        jax.random.key(4),
+        data,
+        config,
+        features=ETA_FEATURES,
+        modes=ETA_MODES,
+        reward_weights=REWARD_WEIGHTS,
+    )
     # distinct α and κ from the chain's fixed values: the move reads them from the state
     alpha, kappa = 0.7, 3.0
     state = state._replace(alpha=jnp.float32(alpha), kappa=jnp.float32(kappa))
-    eta = np.asarray(eta_draws(jax.random.split(jax.random.key(5), ETA_DRAWS), state, data,
-                               config), np.float64)
+    eta = np.asarray(
+        eta_draws(jax.random.split(jax.random.key(5), ETA_DRAWS), state, data, config), np.float64
+    )
     p_values = {}
     for i in range(n):
         idx = np.flatnonzero(ETA_FEATURES[i])
@@ -540,22 +619,26 @@ def test_transition_weights_match_exact_conditional():
             if j not in idx:  # a row outside f_i: the prior, entry by entry
                 for k in range(MAX_SKILLS):
                     p_values[f"prior eta[{i},{j},{k}]"] = stats.kstest(
-                        eta[:, i, j, k], stats.gamma(shape[k]).cdf).pvalue
+                        eta[:, i, j, k], stats.gamma(shape[k]).cdf
+                    ).pvalue
                 continue
             a = shape[idx] + counts[j, idx]
             scale = eta[:, i, j, idx].sum(axis=1)
             direction = eta[:, i, j, idx] / scale[:, None]
             p_values[f"scale[{i},{j}]"] = stats.kstest(
-                scale, stats.gamma(shape[idx].sum()).cdf).pvalue
+                scale, stats.gamma(shape[idx].sum()).cdf
+            ).pvalue
             for position, k in enumerate(idx):
                 p_values[f"direction[{i},{j},{k}]"] = stats.kstest(
                     direction[:, position], stats.beta(a[position], a.sum() - a[position]).cdf
                 ).pvalue
                 # scale and direction are independent (Spearman ρ = 0)
                 p_values[f"independence[{i},{j},{k}]"] = stats.spearmanr(
-                    scale, direction[:, position]).pvalue
+                    scale, direction[:, position]
+                ).pvalue
             for k in set(range(MAX_SKILLS)) - set(idx):  # columns outside f_i: the prior
                 p_values[f"prior eta[{i},{j},{k}]"] = stats.kstest(
-                    eta[:, i, j, k], stats.gamma(shape[k]).cdf).pvalue
+                    eta[:, i, j, k], stats.gamma(shape[k]).cdf
+                ).pvalue
     print(min(p_values.values()), len(p_values))
     assert min(p_values.values()) > ETA_FALSE_ALARM / len(p_values), p_values

@@ -65,9 +65,14 @@ def flat_data() -> NPBRSData:
     next_states = np.zeros((num_states, 2, 1), np.int32)
     next_states[:, 0, 0] = (np.arange(num_states) + 1) % num_states
     next_states[:, 1, 0] = (np.arange(num_states) - 1) % num_states
-    mdp = TabularMDP.create(next_states, np.ones((num_states, 2, 1)), 0.0,
-                            np.zeros(num_states, bool), np.ones(num_states) / num_states,
-                            max_steps=10)
+    mdp = TabularMDP.create(
+        next_states,
+        np.ones((num_states, 2, 1)),
+        0.0,
+        np.zeros(num_states, bool),
+        np.ones(num_states) / num_states,
+        max_steps=10,
+    )
     return NPBRSData(
         states=jnp.asarray([[0, 1, 2], [1, 0, 2], [2, 2, 2]], jnp.int32),
         actions=jnp.asarray([[0, 0], [1, 1], [0, 1]], jnp.int32),
@@ -192,8 +197,7 @@ def unique_count_p_value(features, i):
 
 
 def k_plus_p_value(features, matrices, probabilities):
-    exact = np.bincount(matrices.any(axis=1).sum(axis=1), probabilities,
-                        minlength=MAX_SKILLS + 1)
+    exact = np.bincount(matrices.any(axis=1).sum(axis=1), probabilities, minlength=MAX_SKILLS + 1)
     observed = np.bincount(features.any(axis=1).sum(axis=1), minlength=MAX_SKILLS + 1)
     assert observed[0] == 0 and exact[0] == 0
     statistic, dof = merged_chi_square(observed[1:], len(features) * exact[1:])

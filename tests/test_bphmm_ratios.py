@@ -87,7 +87,7 @@ def make_data(rng) -> NPBRSData:
     states = rng.integers(0, NUM_STATES, (N, T + 1)).astype(np.int32)
     actions = rng.integers(0, NUM_ACTIONS, (N, T)).astype(np.int32)
     for i, length in enumerate(LENGTHS):  # padding as in Trajectories
-        states[i, length + 1:] = states[i, length]
+        states[i, length + 1 :] = states[i, length]
         actions[i, length:] = 0
     num_pool = 5
     return NPBRSData(
@@ -114,7 +114,7 @@ def random_features(rng):
 def random_modes(rng, features):
     modes = np.full((N, T), -1, np.int32)
     for i in range(N):
-        modes[i, :LENGTHS[i]] = rng.choice(np.flatnonzero(features[i]), LENGTHS[i])
+        modes[i, : LENGTHS[i]] = rng.choice(np.flatnonzero(features[i]), LENGTHS[i])
     return modes
 
 
@@ -148,8 +148,9 @@ def enumerated_log_joint(state: NPBRSState, data: NPBRSData, config, i):
     (`npbrs_model` does not read the sampler's ``birth_proposal``; normalising it shares one
     compilation between the two birth proposals.)
     """
-    return _enumerated_log_joint(state, data, dataclasses.replace(config, birth_proposal="prior"),
-                                 i)
+    return _enumerated_log_joint(
+        state, data, dataclasses.replace(config, birth_proposal="prior"), i
+    )
 
 
 @functools.partial(jax.jit, static_argnames="config")
@@ -184,10 +185,9 @@ def p_birth(num_unique, row_size):
 def log_q(weights, means, config):
     """The data-driven proposal, written out: 1/2 p0 + 1/2 mean_w N(mu_w, s^2 I)."""
     prior = stats.multivariate_normal(np.zeros(DIM), config.reward_prior_std**2).logpdf(weights)
-    data_part = logsumexp([
-        stats.multivariate_normal(mu, config.data_proposal_std**2).logpdf(weights)
-        for mu in means
-    ]) - np.log(len(means))
+    data_part = logsumexp(
+        [stats.multivariate_normal(mu, config.data_proposal_std**2).logpdf(weights) for mu in means]
+    ) - np.log(len(means))
     return np.logaddexp(prior, data_part) - np.log(2.0)
 
 
@@ -216,15 +216,22 @@ def independent_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     gamma, alpha, kappa = (float(state.mass), float(state.alpha), float(state.kappa))
     c = config.concentration
     total = 0.0
-    for value, prior in ((gamma, config.mass_prior), (alpha, config.alpha_prior),
-                         (kappa, config.kappa_prior)):
+    for value, prior in (
+        (gamma, config.mass_prior),
+        (alpha, config.alpha_prior),
+        (kappa, config.kappa_prior),
+    ):
         total += stats.gamma(prior.shape, scale=1 / prior.rate).logpdf(value)
     m = f.sum(axis=0)
     k_plus = int((m > 0).sum())
     harmonic = sum(c / (c + n - 1) for n in range(1, N + 1))
-    total += (k_plus * np.log(gamma * c) - gamma * harmonic
-              + sum(gammaln(mk) + gammaln(N - mk + c) - gammaln(N + c) for mk in m if mk > 0)
-              + gammaln(K - k_plus + 1) - gammaln(K + 1))
+    total += (
+        k_plus * np.log(gamma * c)
+        - gamma * harmonic
+        + sum(gammaln(mk) + gammaln(N - mk + c) - gammaln(N + c) for mk in m if mk > 0)
+        + gammaln(K - k_plus + 1)
+        - gammaln(K + 1)
+    )
     total += stats.gamma(alpha + kappa * np.eye(K)).logpdf(eta).sum()
     total += stats.norm(0, config.reward_prior_std).logpdf(w).sum()
     states, actions = np.asarray(data.states), np.asarray(data.actions)
@@ -249,7 +256,8 @@ def test_log_joint_equals_model_log_joint(problem):
             assert float(jit_log_joint(state, data, config)) == pytest.approx(expected, abs=ATOL)
     for state in states:
         assert float(jit_model_log_joint(state, data, CONFIGS["prior"])) == pytest.approx(
-            independent_log_joint(state, data, CONFIGS["prior"]), abs=ATOL)
+            independent_log_joint(state, data, CONFIGS["prior"]), abs=ATOL
+        )
 
 
 def model_collapsed_log_joint(state, data, config) -> float:
@@ -257,15 +265,23 @@ def model_collapsed_log_joint(state, data, config) -> float:
     log p(z | F, alpha, kappa), minus the unused slots' reward prior."""
     used = np.asarray(state.features).any(axis=0)
     w = np.asarray(state.reward_weights, np.float64)[~used] / config.reward_prior_std
-    unused_prior = float(np.sum(-0.5 * w**2 - np.log(config.reward_prior_std)
-                                - 0.5 * np.log(2 * np.pi)))
-    eta_terms = float(transition_weights_log_prior(state.transition_weights, state.alpha,
-                                                   state.kappa)
-                      + jnp.sum(modes_log_prob(state.modes, state.features,
-                                               state.transition_weights, data.lengths)))
-    urn = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features),
-                             np.asarray(data.lengths), float(state.alpha), float(state.kappa),
-                             state.features.shape[1])
+    unused_prior = float(
+        np.sum(-0.5 * w**2 - np.log(config.reward_prior_std) - 0.5 * np.log(2 * np.pi))
+    )
+    eta_terms = float(
+        transition_weights_log_prior(state.transition_weights, state.alpha, state.kappa)
+        + jnp.sum(
+            modes_log_prob(state.modes, state.features, state.transition_weights, data.lengths)
+        )
+    )
+    urn = polya_urn_log_prob(
+        np.asarray(state.modes),
+        np.asarray(state.features),
+        np.asarray(data.lengths),
+        float(state.alpha),
+        float(state.kappa),
+        state.features.shape[1],
+    )
     return float(jit_model_log_joint(state, data, config)) - eta_terms + urn - unused_prior
 
 
@@ -280,10 +296,14 @@ def test_collapsed_log_joint_integrates_eta_out_and_drops_the_padding(problem):
         expected = model_collapsed_log_joint(state, data, config)
         got = collapsed_log_joint(state, data, config)
         assert float(got) == pytest.approx(expected, abs=ATOL)
-        other = state._replace(transition_weights=jnp.asarray(
-            rng.gamma(0.3, size=state.transition_weights.shape) + 1e-30, jnp.float32))
-        assert float(collapsed_log_joint(other, data, config)) == pytest.approx(float(got),
-                                                                              abs=1e-4)
+        other = state._replace(
+            transition_weights=jnp.asarray(
+                rng.gamma(0.3, size=state.transition_weights.shape) + 1e-30, jnp.float32
+            )
+        )
+        assert float(collapsed_log_joint(other, data, config)) == pytest.approx(
+            float(got), abs=1e-4
+        )
 
 
 def test_enumeration_matches_forward_algorithm(problem):
@@ -293,16 +313,19 @@ def test_enumeration_matches_forward_algorithm(problem):
     config = CONFIGS["prior"]
     for state in states[:3]:
         ll = emission_log_likelihoods(state.log_policies, data.states, data.actions)
-        modes_terms = modes_log_prob(state.modes, state.features, state.transition_weights,
-                                     data.lengths)
+        modes_terms = modes_log_prob(
+            state.modes, state.features, state.transition_weights, data.lengths
+        )
         emission_terms = emissions_log_likelihood(state.log_policies, data, state.modes)
         total = float(jit_model_log_joint(state, data, config))
         for i in range(N):
-            marginal = trajectory_log_marginal(ll[i], state.transition_weights[i],
-                                               state.features[i], data.lengths[i])
+            marginal = trajectory_log_marginal(
+                ll[i], state.transition_weights[i], state.features[i], data.lengths[i]
+            )
             expected = total - float(modes_terms[i] + emission_terms[i]) + float(marginal)
             assert float(enumerated_log_joint(state, data, config, i)) == pytest.approx(
-                expected, abs=ATOL)
+                expected, abs=ATOL
+            )
 
 
 # ------------------------------------------------------------------------------------------
@@ -318,16 +341,23 @@ def test_flip_log_ratio_matches_model(problem):
         ll = emission_log_likelihoods(state.log_policies, data.states, data.actions)
         for i, k in itertools.product(range(N), range(K)):
             log_ratio, eligible, _ = jit_flip_log_ratio(
-                state.features, state.transition_weights[i], ll[i], data.lengths[i], i, k,
-                config.concentration)
+                state.features,
+                state.transition_weights[i],
+                ll[i],
+                data.lengths[i],
+                i,
+                k,
+                config.concentration,
+            )
             others = features[:, k].sum() - features[i, k]
             expected_eligible = others > 0 and not (features[i, k] and features[i].sum() == 1)
             assert bool(eligible) == expected_eligible, (i, k, features)
             if not expected_eligible:
                 continue
             flipped = state._replace(features=state.features.at[i, k].set(not features[i, k]))
-            expected = (float(enumerated_log_joint(flipped, data, config, i))
-                        - float(enumerated_log_joint(state, data, config, i)))
+            expected = float(enumerated_log_joint(flipped, data, config, i)) - float(
+                enumerated_log_joint(state, data, config, i)
+            )
             assert float(log_ratio) == pytest.approx(expected, abs=ATOL), (i, k, features)
             checked[bool(features[i, k])] += 1
     assert checked[True] >= 5 and checked[False] >= 5, checked
@@ -361,8 +391,9 @@ def test_birth_death_log_ratio_matches_model(problem, proposal):
                 else:
                     new_w = weights[slot]
                 column = skill_log_policies(data, new_w[None], config)[..., 0]
-                ratio = jit_birth_death_log_ratio(state, data, config, i, jnp.bool_(is_birth),
-                                                  slot, jnp.asarray(new_w), column)
+                ratio = jit_birth_death_log_ratio(
+                    state, data, config, i, jnp.bool_(is_birth), slot, jnp.asarray(new_w), column
+                )
                 proposed = state._replace(
                     features=state.features.at[i, slot].set(is_birth),
                     reward_weights=state.reward_weights.at[slot].set(new_w),
@@ -370,23 +401,34 @@ def test_birth_death_log_ratio_matches_model(problem, proposal):
                 model_difference = float(enumerated_log_joint(proposed, data, config, i)) - current
                 if is_birth:
                     proposal_terms = (
-                        np.log(1 - p_birth(u + 1, row_size + 1)) - np.log(u + 1)
-                        - np.log(p_birth(u, row_size)) + np.log(K - k_plus)
+                        np.log(1 - p_birth(u + 1, row_size + 1))
+                        - np.log(u + 1)
+                        - np.log(p_birth(u, row_size))
+                        + np.log(K - k_plus)
                     )
                     if proposal == "data":
-                        proposal_terms += log_p0(weights[slot], config) - log_q(new_w, means,
-                                                                                config)
+                        proposal_terms += log_p0(weights[slot], config) - log_q(
+                            new_w, means, config
+                        )
                 else:
                     proposal_terms = (
-                        np.log(p_birth(u - 1, row_size - 1)) - np.log(K - k_plus + 1)
-                        - np.log(1 - p_birth(u, row_size)) + np.log(u)
+                        np.log(p_birth(u - 1, row_size - 1))
+                        - np.log(K - k_plus + 1)
+                        - np.log(1 - p_birth(u, row_size))
+                        + np.log(u)
                     )
                     if proposal == "data":
-                        proposal_terms += log_q(weights[slot], means, config) - log_p0(new_w,
-                                                                                       config)
+                        proposal_terms += log_q(weights[slot], means, config) - log_p0(
+                            new_w, config
+                        )
                 expected = model_difference + proposal_terms
                 assert float(ratio) == pytest.approx(expected, abs=ATOL), (
-                    proposal, is_birth, i, slot, features)
+                    proposal,
+                    is_birth,
+                    i,
+                    slot,
+                    features,
+                )
                 checked["birth" if is_birth else "death"] += 1
     assert checked["birth"] >= 5 and checked["death"] >= 5, checked
 
@@ -398,7 +440,8 @@ def test_birth_proposal_log_density_is_the_stated_mixture(problem):
     for _ in range(10):
         w = rng.normal(scale=1.5, size=DIM).astype(np.float32)
         value = jax.jit(proposal_log_density, static_argnames="config")(
-            jnp.asarray(w), jnp.asarray(means), config)
+            jnp.asarray(w), jnp.asarray(means), config
+        )
         assert float(value) == pytest.approx(log_q(w, means, config), abs=1e-4)
 
 
@@ -413,13 +456,20 @@ def test_birth_proposal_draws_follow_its_density(problem):
     means = data.birth_pool[data.birth_sets[0]]
     keys = jax.random.split(jax.random.key(11), 4000)
     # the sampler's batched draw, for proposer 0 (trajectory 0's proposal set)
-    draws = np.asarray(jax.jit(jax.vmap(lambda key: draw_proposals(
-        key, data.birth_pool, data.birth_sets[:1], config)[0][0]))(keys))
+    draws = np.asarray(
+        jax.jit(
+            jax.vmap(
+                lambda key: draw_proposals(key, data.birth_pool, data.birth_sets[:1], config)[0][0]
+            )
+        )(keys)
+    )
     means = np.asarray(means)
     for d in range(DIM):
+
         def cdf(x, d=d):
-            data_part = np.mean([stats.norm(mu[d], config.data_proposal_std).cdf(x)
-                                 for mu in means], axis=0)
+            data_part = np.mean(
+                [stats.norm(mu[d], config.data_proposal_std).cdf(x) for mu in means], axis=0
+            )
             return 0.5 * stats.norm(0, config.reward_prior_std).cdf(x) + 0.5 * data_part
 
         assert stats.kstest(draws[:, d], cdf).pvalue > 1e-3
@@ -436,14 +486,13 @@ def test_grow_slots_gives_a_state_of_the_larger_model(problem):
         grown = grow_slots(jax.random.key(index), state, data, larger)
         np.testing.assert_array_equal(grown.features[:, :K], state.features)
         assert not np.asarray(grown.features[:, K:]).any()
-        np.testing.assert_array_equal(grown.transition_weights[:, :K, :K],
-                                      state.transition_weights)
+        np.testing.assert_array_equal(grown.transition_weights[:, :K, :K], state.transition_weights)
         assert np.all(np.asarray(grown.transition_weights) > 0)
         np.testing.assert_array_equal(grown.reward_weights[:K], state.reward_weights)
         np.testing.assert_array_equal(grown.modes, state.modes)
-        np.testing.assert_allclose(grown.log_policies,
-                                   skill_log_policies(data, grown.reward_weights, larger),
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            grown.log_policies, skill_log_policies(data, grown.reward_weights, larger), atol=1e-5
+        )
         expected = model_collapsed_log_joint(grown, data, larger)
         assert float(grown.log_joint) == pytest.approx(expected, abs=ATOL)
     with pytest.raises(InputError, match="shrink"):
@@ -467,17 +516,18 @@ def test_batched_birth_death_candidates_equal_the_ratio_function(problem, propos
             born = rng.normal(size=(len(proposers), DIM)).astype(np.float32)
             born_columns = skill_tables(data, born, config)[0]  # [S, A, P]
         current, births, deaths = jax.jit(_candidate_marginals)(
-            state, data, jnp.asarray(proposers), born_columns, jnp.asarray(dying[proposers]))
+            state, data, jnp.asarray(proposers), born_columns, jnp.asarray(dying[proposers])
+        )
         for p, i in enumerate(proposers):
             for slot, is_birth in [(j, True) for j in np.flatnonzero(counts == 0)] + (
-                [(int(dying[i]), False)] if unique[i].any() and state.features[i].sum() > 1
-                else []
+                [(int(dying[i]), False)] if unique[i].any() and state.features[i].sum() > 1 else []
             ):
                 weights, column = state.reward_weights[slot], state.log_policies[..., slot]
                 if proposal == "data" and is_birth:
                     weights, column = born[p], born_columns[..., p]
-                expected = jit_birth_death_log_ratio(state, data, config, i, is_birth, slot,
-                                                     weights, column)
+                expected = jit_birth_death_log_ratio(
+                    state, data, config, i, is_birth, slot, weights, column
+                )
                 candidate = births[p, slot] if is_birth else deaths[p]
                 terms = birth_death_terms(state, data, config, i, is_birth, slot, weights)
                 got = float(candidate - current[p] + terms)
@@ -504,8 +554,14 @@ def polya_urn_log_prob(modes, features, lengths, alpha, kappa, num_skills=K) -> 
 def test_modes_log_marginal_is_the_polya_urn(problem):
     data, states, _ = problem
     for state in states:
-        expected = polya_urn_log_prob(np.asarray(state.modes), np.asarray(state.features),
-                                      LENGTHS, float(state.alpha), float(state.kappa))
-        value = jax.jit(modes_log_marginal)(state.modes, state.features, data.lengths,
-                                            state.alpha, state.kappa)
+        expected = polya_urn_log_prob(
+            np.asarray(state.modes),
+            np.asarray(state.features),
+            LENGTHS,
+            float(state.alpha),
+            float(state.kappa),
+        )
+        value = jax.jit(modes_log_marginal)(
+            state.modes, state.features, data.lengths, state.alpha, state.kappa
+        )
         assert float(value) == pytest.approx(expected, abs=1e-4)

@@ -72,24 +72,35 @@ ACTIONS = np.array([[2, 2, 2], [1, 0, 1], [1, 0, 1]], np.int32)
 BIRTH_POOL = np.array([[1.0], [2.0], [-1.5]], np.float32)
 
 SCENARIOS = {
-    "prior slots": Scenario(base_config(concentration=2.5, fixed_mass=0.6,
-                                        split_merge_per_sweep=PROPOSALS)),
-    "data proposal": Scenario(base_config(concentration=0.5, fixed_mass=1.2,
-                                          birth_proposal="data", data_proposal_std=0.3,
-                                          split_merge_per_sweep=PROPOSALS),
-                              data_driven=True),
+    "prior slots": Scenario(
+        base_config(concentration=2.5, fixed_mass=0.6, split_merge_per_sweep=PROPOSALS)
+    ),
+    "data proposal": Scenario(
+        base_config(
+            concentration=0.5,
+            fixed_mass=1.2,
+            birth_proposal="data",
+            data_proposal_std=0.3,
+            split_merge_per_sweep=PROPOSALS,
+        ),
+        data_driven=True,
+    ),
 }
 
 
 def make_data(data_driven: bool) -> NPBRSData:
     n = STATES.shape[0]
     return NPBRSData(
-        states=jnp.asarray(STATES), actions=jnp.asarray(ACTIONS),
-        lengths=jnp.full(n, ACTIONS.shape[1], jnp.int32), frozen=jnp.zeros(n, bool),
-        birth_pool=jnp.asarray(BIRTH_POOL if data_driven else np.zeros((1, MAX_SKILLS)),
-                               jnp.float32),
-        birth_sets=jnp.asarray(np.arange(n)[:, None] if data_driven else np.zeros((n, 1)),
-                               jnp.int32),
+        states=jnp.asarray(STATES),
+        actions=jnp.asarray(ACTIONS),
+        lengths=jnp.full(n, ACTIONS.shape[1], jnp.int32),
+        frozen=jnp.zeros(n, bool),
+        birth_pool=jnp.asarray(
+            BIRTH_POOL if data_driven else np.zeros((1, MAX_SKILLS)), jnp.float32
+        ),
+        birth_sets=jnp.asarray(
+            np.arange(n)[:, None] if data_driven else np.zeros((n, 1)), jnp.int32
+        ),
         mdp=ring_mdp(),
         reward_features=jnp.asarray(LINE_FEATURE if data_driven else np.eye(3), jnp.float32),
     )
@@ -99,11 +110,13 @@ def make_data(data_driven: bool) -> NPBRSData:
 def problem(name: str):
     scenario = SCENARIOS[name]
     data = make_data(scenario.data_driven)
-    table = (None if scenario.data_driven
-             else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config)))
+    table = (
+        None
+        if scenario.data_driven
+        else np.asarray(skill_log_policies(data, REWARD_WEIGHTS, scenario.config))
+    )
     evidence = Evidence(scenario, table)
-    return (data, evidence,
-            *exact_posterior(evidence, STATES, ACTIONS, scenario.config))
+    return (data, evidence, *exact_posterior(evidence, STATES, ACTIONS, scenario.config))
 
 
 @functools.partial(jax.jit, static_argnames="config")
@@ -122,8 +135,9 @@ def moved(request):
     config = scenario.config
     data, evidence, features, modes, probabilities = problem(name)
     rng = np.random.default_rng(20261221)
-    start = stationary_states(rng, scenario, data, evidence, features, modes, probabilities,
-                              NUM_CHAINS, STATES, ACTIONS)
+    start = stationary_states(
+        rng, scenario, data, evidence, features, modes, probabilities, NUM_CHAINS, STATES, ACTIONS
+    )
     keys = jax.random.split(jax.random.key(7), NUM_CHAINS)
     out = [np.asarray(x) for x in apply_move(keys, start, data, config)]
     return name, out
@@ -137,25 +151,34 @@ def test_split_merge_leaves_the_exact_posterior_invariant(moved):
     assert proposed.sum(axis=0).min() > NUM_CHAINS, proposed.sum(axis=0)
     assert accepted.sum(axis=0).min() > NUM_CHAINS, accepted.sum(axis=0)
     p_values = {
-        "F": chi_square_p_value(encode(out_features.astype(int), 2),
-                                np.bincount(encode(features.astype(int), 2), probabilities,
-                                            minlength=2 ** (n * MAX_SKILLS))),
-        "K+": chi_square_p_value(out_features.any(axis=1).sum(axis=1),
-                                 np.bincount(features.any(axis=1).sum(axis=1), probabilities,
-                                             minlength=MAX_SKILLS + 1)),
+        "F": chi_square_p_value(
+            encode(out_features.astype(int), 2),
+            np.bincount(
+                encode(features.astype(int), 2), probabilities, minlength=2 ** (n * MAX_SKILLS)
+            ),
+        ),
+        "K+": chi_square_p_value(
+            out_features.any(axis=1).sum(axis=1),
+            np.bincount(features.any(axis=1).sum(axis=1), probabilities, minlength=MAX_SKILLS + 1),
+        ),
     }
     for i in range(n):
         p_values[f"f_{i}"] = chi_square_p_value(
             encode(out_features[:, i].astype(int), 2),
-            np.bincount(encode(features[:, i].astype(int), 2), probabilities,
-                        minlength=2 ** MAX_SKILLS))
+            np.bincount(
+                encode(features[:, i].astype(int), 2), probabilities, minlength=2**MAX_SKILLS
+            ),
+        )
         p_values[f"z_{i}"] = chi_square_p_value(
             encode(out_modes[:, i], MAX_SKILLS),
-            np.bincount(encode(modes[:, i], MAX_SKILLS), probabilities,
-                        minlength=MAX_SKILLS ** ACTIONS.shape[1]))
+            np.bincount(
+                encode(modes[:, i], MAX_SKILLS),
+                probabilities,
+                minlength=MAX_SKILLS ** ACTIONS.shape[1],
+            ),
+        )
     if SCENARIOS[name].data_driven:
-        pit = reward_pit_values(evidence, out_features, out_modes, out_weights, STATES,
-                                ACTIONS)
+        pit = reward_pit_values(evidence, out_features, out_modes, out_weights, STATES, ACTIONS)
         p_values["w"] = stats.kstest(pit, "uniform").pvalue
     print(name, proposed.sum(axis=0), accepted.sum(axis=0), p_values)
     assert min(p_values.values()) > P_THRESHOLD, p_values
@@ -173,10 +196,18 @@ def brute_force_log_ratio(merged_state, split_state, data, config, a, b, anchors
     split_f, split_z = np.asarray(split_state.features), np.asarray(split_state.modes)
 
     def row_joint(i, row, z):
-        return float(_row_joint(jnp.asarray(row), jnp.asarray(z),
-                                merged_state.transition_weights[i], data.states[i],
-                                data.actions[i], data.lengths[i], merged_state.log_policies,
-                                data))
+        return float(
+            _row_joint(
+                jnp.asarray(row),
+                jnp.asarray(z),
+                merged_state.transition_weights[i],
+                data.states[i],
+                data.actions[i],
+                data.lengths[i],
+                merged_state.log_policies,
+                data,
+            )
+        )
 
     log_q = -np.log(MAX_SKILLS - merged_f.any(axis=0).sum())  # the free slot b
     for i in np.flatnonzero(merged_f[:, a]):
@@ -189,15 +220,19 @@ def brute_force_log_ratio(merged_state, split_state, data, config, a, b, anchors
             for labels in itertools.product(*[[s for s in (a, b) if row[s]]] * len(steps)):
                 z = merged_z[i].copy()
                 z[steps] = labels
-                if all(z[t] == slot for (r, t), slot in zip(anchors, (a, b), strict=True)
-                       if r == i):
+                if all(
+                    z[t] == slot for (r, t), slot in zip(anchors, (a, b), strict=True) if r == i
+                ):
                     joints.append(row_joint(i, row, z))
             totals.append(logsumexp(joints) if joints else -np.inf)
         # the allocation is drawn with probability L_i(c) / sum_c L_i(c), the modes given it
         # with probability joint / L_i(c)
         log_q += row_joint(i, split_f[i], split_z[i]) - logsumexp(totals)
-    return (float(_log_joint(split_state, data, config))
-            - float(_log_joint(merged_state, data, config)) - log_q)
+    return (
+        float(_log_joint(split_state, data, config))
+        - float(_log_joint(merged_state, data, config))
+        - log_q
+    )
 
 
 _log_joint = jax.jit(log_joint, static_argnames="config")
@@ -207,8 +242,10 @@ _log_joint = jax.jit(log_joint, static_argnames="config")
 def _row_joint(row, z, eta, states, actions, length, table, data):
     """log p(z | f, eta) + log p(a | z, w) of one trajectory, scored step by step."""
     one = data._replace(states=states[None], actions=actions[None], lengths=length[None])
-    return (modes_log_prob(z[None], row[None], eta[None], one.lengths)[0]
-            + emissions_log_likelihood(table, one, z[None])[0])
+    return (
+        modes_log_prob(z[None], row[None], eta[None], one.lengths)[0]
+        + emissions_log_likelihood(table, one, z[None])[0]
+    )
 
 
 def random_split(rng, features, modes, a, b, anchors):
@@ -217,8 +254,11 @@ def random_split(rng, features, modes, a, b, anchors):
     features, modes = features.copy(), modes.copy()
     for i in np.flatnonzero(features[:, a]):
         pinned = {slot for (r, _), slot in zip(anchors, (a, b), strict=True) if r == i}
-        options = [c for c in ((True, False), (False, True), (True, True))
-                   if all(c[(a, b).index(slot)] for slot in pinned)]
+        options = [
+            c
+            for c in ((True, False), (False, True), (True, True))
+            if all(c[(a, b).index(slot)] for slot in pinned)
+        ]
         keeps = options[rng.integers(len(options))]
         features[i, a], features[i, b] = keeps
         kept = [s for s, k in zip((a, b), keeps, strict=True) if k]
@@ -253,14 +293,25 @@ def test_split_merge_log_ratio_is_the_model_and_proposal_difference():
             continue
         b = int(rng.choice(free))
         eta = rng.gamma(ALPHA + KAPPA * np.eye(MAX_SKILLS), size=(3, MAX_SKILLS, MAX_SKILLS))
-        merged = jax.tree.map(lambda x: x[0], batched_state(
-            f[None], z[None], eta[None], REWARD_WEIGHTS[None], data, config))
+        merged = jax.tree.map(
+            lambda x: x[0],
+            batched_state(f[None], z[None], eta[None], REWARD_WEIGHTS[None], data, config),
+        )
         split_f, split_z = random_split(rng, f, z, a, b, anchors)
         split = merged._replace(features=jnp.asarray(split_f), modes=jnp.asarray(split_z))
         rows, steps = np.array(anchors).T
-        value = ratio(merged, data, config, jnp.int32(a), jnp.int32(b), merged.log_policies,
-                      merged.reward_weights[b], jnp.asarray(rows), jnp.asarray(steps),
-                      split.features)
+        value = ratio(
+            merged,
+            data,
+            config,
+            jnp.int32(a),
+            jnp.int32(b),
+            merged.log_policies,
+            merged.reward_weights[b],
+            jnp.asarray(rows),
+            jnp.asarray(steps),
+            split.features,
+        )
         expected = brute_force_log_ratio(merged, split, data, config, a, b, anchors)
         assert float(value) == pytest.approx(expected, abs=2e-4), (f, z, anchors, b)
         checked += 1

@@ -53,8 +53,11 @@ def test_a_phase_reads_back_its_data_and_files(written):
 
 def test_edited_data_in_done_json_is_refused(written):
     _edit_done(written / KEY, lambda r: r["data"].update(mean_demonstration_length=99))
-    with pytest.raises(InputError, match=r"corrupted checkpoint .*q_learning/done.json: its "
-                                         r"record does not match .*delete .*q_learning"):
+    with pytest.raises(
+        InputError,
+        match=r"corrupted checkpoint .*q_learning/done.json: its "
+        r"record does not match .*delete .*q_learning",
+    ):
         Checkpoints(written, CONFIG, resume=True).read(KEY)
 
 
@@ -80,8 +83,9 @@ def test_a_phase_computed_under_another_config_is_refused(written, tmp_path):
 
 def test_a_phase_record_under_another_phase_name_is_refused(written):
     shutil.copytree(written / KEY, written / "task-02" / "q_learning")
-    with pytest.raises(InputError, match="record of phase 'task-01/q_learning', not "
-                                         "'task-02/q_learning'"):
+    with pytest.raises(
+        InputError, match="record of phase 'task-01/q_learning', not 'task-02/q_learning'"
+    ):
         Checkpoints(written, CONFIG, resume=True).read("task-02/q_learning")
 
 
@@ -98,15 +102,19 @@ def test_checkpoints_of_the_old_schema_are_refused(written):
     run_file = written / "run.json"
     run = json.loads(run_file.read_text())
     run_file.write_text(json.dumps({**run, "schema_version": 1}))
-    with pytest.raises(InputError, match=f"checkpoints of schema version 1, from another npbrs "
-                                         f"version \\(this one reads {SCHEMA_VERSION}\\)"):
+    with pytest.raises(
+        InputError,
+        match=f"checkpoints of schema version 1, from another npbrs "
+        f"version \\(this one reads {SCHEMA_VERSION}\\)",
+    ):
         Checkpoints(written, CONFIG, resume=True)
     run_file.write_text(json.dumps({**run, "format": "something else"}))
     with pytest.raises(InputError, match="not the checkpoints of a curriculum run"):
         Checkpoints(written, CONFIG, resume=True)
     run_file.write_text(json.dumps(run))
-    _edit_done(written / KEY, lambda r: [r.pop(k) for k in ("schema_version", "digest",
-                                                            "config_digest")])
+    _edit_done(
+        written / KEY, lambda r: [r.pop(k) for k in ("schema_version", "digest", "config_digest")]
+    )
     with pytest.raises(InputError, match="q_learning: a phase checkpoint of schema version 1"):
         Checkpoints(written, CONFIG, resume=True).read(KEY)
 
@@ -117,7 +125,7 @@ def test_stale_staging_folders_are_removed_when_the_checkpoints_are_opened(writt
     (stale / "curves.npz").write_bytes(b"half")
     (written / "task-02").mkdir()
     committed_late = written / "task-02" / ".npbrs.x1.tmp"  # killed between done.json and
-    committed_late.mkdir()                                   # the rename
+    committed_late.mkdir()  # the rename
     (committed_late / "done.json").write_text("{}")
     (written / ".run.json.q2w.tmp").write_text("")
     checkpoints = Checkpoints(written, CONFIG, resume=True)

@@ -76,14 +76,59 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
 
 def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.npz"
-    assert main(["synth", "--env", "four-rooms", "--skills", "2", "--trajectories", "4",
-                 "--length", "30", "--out", str(demos)]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--env",
+                "four-rooms",
+                "--skills",
+                "2",
+                "--trajectories",
+                "4",
+                "--length",
+                "30",
+                "--out",
+                str(demos),
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "seg"
-    assert main(["segment", str(demos), "--env", "four-rooms", "--out", str(out),
-                 "--chains", "2", "--samples", "5", "--warmup", "2", "--split-merge", "2"]) == 0
+    assert (
+        main(
+            [
+                "segment",
+                str(demos),
+                "--env",
+                "four-rooms",
+                "--out",
+                str(out),
+                "--chains",
+                "2",
+                "--samples",
+                "5",
+                "--warmup",
+                "2",
+                "--split-merge",
+                "2",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("num_skills", "rhat_log_joint", "rhat_num_skills", "ess_log_joint", "hamming",
-                "acceptance", "wall_seconds", "config", "seed", "npbrs_version"):
+    for key in (
+        "num_skills",
+        "rhat_log_joint",
+        "rhat_num_skills",
+        "ess_log_joint",
+        "hamming",
+        "acceptance",
+        "wall_seconds",
+        "config",
+        "seed",
+        "npbrs_version",
+    ):
         assert key in summary
     assert summary["config"]["npbrs"]["split_merge_per_sweep"] == 2
     assert {"split", "merge"} <= set(summary["acceptance"])
@@ -111,21 +156,52 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys)
     # bad input: another env, a missing file, a folder that is not a segment run
     assert main(["segment", str(demos), "--env", "grid-world", "--out", str(tmp_path / "x")]) == 2
-    assert main(["segment", str(tmp_path / "none.json"), "--env", "four-rooms",
-                 "--out", str(tmp_path / "y")]) == 2
+    assert (
+        main(
+            [
+                "segment",
+                str(tmp_path / "none.json"),
+                "--env",
+                "four-rooms",
+                "--out",
+                str(tmp_path / "y"),
+            ]
+        )
+        == 2
+    )
     assert main(["diagnose", str(tmp_path)]) == 2
-    assert main(["segment", str(demos), "--env", "four-rooms", "--split-merge", "-1",
-                 "--out", str(tmp_path / "z")]) == 2
+    assert (
+        main(
+            [
+                "segment",
+                str(demos),
+                "--env",
+                "four-rooms",
+                "--split-merge",
+                "-1",
+                "--out",
+                str(tmp_path / "z"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 4 and "Traceback" not in err
     assert "argument --split-merge: must be an integer in [0, 1000], got -1" in err
     for extra, message in (
-            (["--start", "per-trajectory", "--max-skills", "3"],
-             "--start per-trajectory needs --max-skills >= the 4 trajectories, got 3"),
-            (["--start", "per-trajectory", "--previous", str(out)], "is for a first run"),
-            (["--start", "random"], "argument --start: invalid choice: 'random'")):
-        assert main(["segment", str(demos), "--env", "four-rooms", *extra,
-                     "--out", str(tmp_path / "w")]) == 2
+        (
+            ["--start", "per-trajectory", "--max-skills", "3"],
+            "--start per-trajectory needs --max-skills >= the 4 trajectories, got 3",
+        ),
+        (["--start", "per-trajectory", "--previous", str(out)], "is for a first run"),
+        (["--start", "random"], "argument --start: invalid choice: 'random'"),
+    ):
+        assert (
+            main(
+                ["segment", str(demos), "--env", "four-rooms", *extra, "--out", str(tmp_path / "w")]
+            )
+            == 2
+        )
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1 and not (tmp_path / "w").exists()
 

@@ -41,13 +41,16 @@ def write_run(directory, chains=4, draws=200, seed=0, level=0.0, wave=False):
         num_skills = np.repeat(2.0 + np.arange(chains)[:, None], draws, axis=1)
     if wave:
         num_skills = np.round(3 + 1.2 * sine)
-    posterior = {"log_joint": -300 + 5 * draws_of(), "num_skills": num_skills,
-                 "mass": 1 + 0.1 * draws_of(), "alpha": 2 + 0.1 * draws_of(),
-                 "kappa": 40 + draws_of()}
+    posterior = {
+        "log_joint": -300 + 5 * draws_of(),
+        "num_skills": num_skills,
+        "mass": 1 + 0.1 * draws_of(),
+        "alpha": 2 + 0.1 * draws_of(),
+        "kappa": 40 + draws_of(),
+    }
     stats = {f"accept_rate_{m}": rng.uniform(size=(chains, draws)) for m in MOVES}
     directory.mkdir(parents=True, exist_ok=True)
-    az.from_dict(posterior=posterior, sample_stats=stats).to_netcdf(
-        str(directory / "posterior.nc"))
+    az.from_dict(posterior=posterior, sample_stats=stats).to_netcdf(str(directory / "posterior.nc"))
     return directory
 
 
@@ -100,8 +103,7 @@ def test_strict_fails_with_one_chain(tmp_path, capsys):
 
 
 def test_strict_bad_input_still_exits_2_with_one_line(tmp_path, capsys):
-    az.from_dict(posterior={"other": np.zeros((2, 10))}).to_netcdf(
-        str(tmp_path / "posterior.nc"))
+    az.from_dict(posterior={"other": np.zeros((2, 10))}).to_netcdf(str(tmp_path / "posterior.nc"))
     (tmp_path / "garbage").mkdir()
     (tmp_path / "garbage" / "posterior.nc").write_text("not netcdf")
     for folder in (tmp_path, tmp_path / "garbage", tmp_path / "missing"):
@@ -115,8 +117,10 @@ def test_strict_bad_input_still_exits_2_with_one_line(tmp_path, capsys):
 def test_diagnose_help_documents_strict(capsys):
     assert main(["diagnose", "--help"]) == 0
     help_text = " ".join(capsys.readouterr().out.split())
-    assert f"--strict exit with status 1 (instead of 0) when any reported quantity has R-hat > " \
-           f"{RHAT_MAX} or bulk ESS < {ESS_MIN}" in help_text
+    assert (
+        f"--strict exit with status 1 (instead of 0) when any reported quantity has R-hat > "
+        f"{RHAT_MAX} or bulk ESS < {ESS_MIN}" in help_text
+    )
 
 
 def test_the_command_line_shows_no_third_party_future_or_deprecation_warning(tmp_path):
@@ -126,13 +130,23 @@ def test_the_command_line_shows_no_third_party_future_or_deprecation_warning(tmp
     env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
     env.update(JAX_PLATFORMS="cpu", NPBRS_CACHE_DIR="off")
     env["XDG_CACHE_HOME"] = str(tmp_path / "cache-library")
-    library = subprocess.run([sys.executable, "-c", "import npbrs.diagnostics"], env=env,
-                             capture_output=True, text=True, timeout=120)
+    library = subprocess.run(
+        [sys.executable, "-c", "import npbrs.diagnostics"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert library.returncode == 0, library.stderr
     assert "FutureWarning" in library.stderr  # the library keeps its warnings
     env["XDG_CACHE_HOME"] = str(tmp_path / "cache-cli")
-    cli = subprocess.run([sys.executable, "-m", "npbrs.cli", "diagnose", str(run), "--strict"],
-                         env=env, capture_output=True, text=True, timeout=120)
+    cli = subprocess.run(
+        [sys.executable, "-m", "npbrs.cli", "diagnose", str(run), "--strict"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert cli.returncode == 1, cli.stderr
     assert set(fail_lines(cli.stdout)) == {"log_joint", "num_skills", "mass", "alpha", "kappa"}
     assert "FutureWarning" not in cli.stderr and "DeprecationWarning" not in cli.stderr
@@ -146,24 +160,35 @@ def test_the_filters_are_narrow_and_end_with_the_command(capsys):
     with warnings.catch_warnings(record=True) as shown:
         warnings.simplefilter("always")
         _quiet_third_party_warnings()
-        for module, category in [("arviz", FutureWarning), ("xarray.core", FutureWarning),
-                                 ("matplotlib._api", DeprecationWarning),
-                                 ("jax._src.numpy", DeprecationWarning),
-                                 ("npbrs.diagnostics", FutureWarning),
-                                 ("npbrs.cli", DeprecationWarning),
-                                 ("arviz", UserWarning), ("arvizlike", FutureWarning)]:
-            warnings.warn_explicit(f"{module} {category.__name__}", category, "x.py", 1,
-                                   module=module)
+        for module, category in [
+            ("arviz", FutureWarning),
+            ("xarray.core", FutureWarning),
+            ("matplotlib._api", DeprecationWarning),
+            ("jax._src.numpy", DeprecationWarning),
+            ("npbrs.diagnostics", FutureWarning),
+            ("npbrs.cli", DeprecationWarning),
+            ("arviz", UserWarning),
+            ("arvizlike", FutureWarning),
+        ]:
+            warnings.warn_explicit(
+                f"{module} {category.__name__}", category, "x.py", 1, module=module
+            )
     assert sorted(str(w.message) for w in shown) == [
-        "arviz UserWarning", "arvizlike FutureWarning", "npbrs.cli DeprecationWarning",
-        "npbrs.diagnostics FutureWarning"]
+        "arviz UserWarning",
+        "arvizlike FutureWarning",
+        "npbrs.cli DeprecationWarning",
+        "npbrs.diagnostics FutureWarning",
+    ]
 
 
 def idata_of(chains=2, draws=50):
     rng = np.random.default_rng(0)
-    return az.from_dict(posterior={
-        "log_joint": rng.normal(size=(chains, draws)),
-        "num_skills": rng.integers(2, 5, size=(chains, draws)).astype(float)})
+    return az.from_dict(
+        posterior={
+            "log_joint": rng.normal(size=(chains, draws)),
+            "num_skills": rng.integers(2, 5, size=(chains, draws)).astype(float),
+        }
+    )
 
 
 def test_the_trace_figure_names_its_run_and_counts_skills_in_integers(tmp_path):

@@ -20,8 +20,14 @@ from npbrs.skills.library import JSON_NAME, NPZ_NAME
 @pytest.fixture(scope="module")
 def library_dir(tmp_path_factory):
     segmentation, trajectories = segmentation_of(PLANS)
-    build = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                          trajectory_tasks=["task 1"] * len(PLANS))
+    build = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        DOMAIN.features,
+        INPUTS,
+        trajectory_tasks=["task 1"] * len(PLANS),
+    )
     return build.library.save(tmp_path_factory.mktemp("lib") / "library")
 
 
@@ -30,8 +36,19 @@ def test_show_options_draws_a_saved_library(library_dir, tmp_path, capsys):
     assert main(["show-options", str(library_dir), "--env", "four-rooms", "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert "2 options" in capsys.readouterr().out
-    assert main(["show-options", str(library_dir / JSON_NAME), "--env", "four-rooms",
-                 "--out", str(tmp_path / "o.svg")]) == 0
+    assert (
+        main(
+            [
+                "show-options",
+                str(library_dir / JSON_NAME),
+                "--env",
+                "four-rooms",
+                "--out",
+                str(tmp_path / "o.svg"),
+            ]
+        )
+        == 0
+    )
     assert not list(tmp_path.glob("**/.*tmp"))
 
 
@@ -58,18 +75,24 @@ def test_describe_options_reports_initiation_duration_and_termination_cells(libr
         (["discover", "--out", "OUT", "--episodes", "5"], "first_episodes"),
         (["discover", "--out", "OUT", "--nu", "0"], "nu"),
         (["discover", "--out", "OUT", "--min-segments", "0"], "argument --min-segments: must be"),
-        (["discover", "--out", "OUT", "--initiation-reach", "1.5"],
-         "argument --initiation-reach: must be a finite number in (0, 1], got 1.5"),
+        (
+            ["discover", "--out", "OUT", "--initiation-reach", "1.5"],
+            "argument --initiation-reach: must be a finite number in (0, 1], got 1.5",
+        ),
         (["discover", "--out", "OUT", "--seeds", "x"], "argument --seeds: must be an integer"),
         (["discover", "--out", "FILE"], "not a directory"),
         (["discover", "--out", "/proc/npbrs-cannot-write"], "cannot write"),
         (["show-options", "NOWHERE", "--env", "four-rooms", "--out", "OUT/x.png"], "missing"),
         (["show-options", "LIB", "--env", "grid-world", "--out", "OUT/x.png"], "four-rooms"),
         (["show-options", "LIB", "--env", "four-rooms", "--out", "OUT/x.txt"], ".png"),
-        (["show-options", "LIB", "--env", "mars", "--out", "OUT/x.png"],
-         "argument --env: 'mars'; valid: grid-world, four-rooms"),
-        (["show-options", "FILE", "--env", "four-rooms", "--out", "OUT/x.png"],
-         "not an npbrs option library"),
+        (
+            ["show-options", "LIB", "--env", "mars", "--out", "OUT/x.png"],
+            "argument --env: 'mars'; valid: grid-world, four-rooms",
+        ),
+        (
+            ["show-options", "FILE", "--env", "four-rooms", "--out", "OUT/x.png"],
+            "not an npbrs option library",
+        ),
         (["show-options", "BROKEN", "--env", "four-rooms", "--out", "OUT/x.png"], "SHA-256"),
     ],
 )
@@ -79,10 +102,17 @@ def test_bad_input_prints_one_line_and_exits_2(argv, message, library_dir, tmp_p
     OptionLibrary.load(library_dir).save(broken)
     data = (broken / NPZ_NAME).read_bytes()
     (broken / NPZ_NAME).write_bytes(data[:-10])
-    names = {"OUT": tmp_path / "OUT", "FILE": tmp_path / "FILE", "LIB": library_dir,
-             "NOWHERE": tmp_path / "nowhere", "BROKEN": broken}
-    argv = [str(names[a]) if a in names else
-            (str(tmp_path / a) if a.startswith("OUT/") else a) for a in argv]
+    names = {
+        "OUT": tmp_path / "OUT",
+        "FILE": tmp_path / "FILE",
+        "LIB": library_dir,
+        "NOWHERE": tmp_path / "nowhere",
+        "BROKEN": broken,
+    }
+    argv = [
+        str(names[a]) if a in names else (str(tmp_path / a) if a.startswith("OUT/") else a)
+        for a in argv
+    ]
     code = main(argv)
     err = capsys.readouterr().err
     assert code == 2
@@ -94,21 +124,55 @@ def test_discover_config_defaults_are_the_documented_ones():
     config = Config()
     assert (config.seeds, config.first_episodes) == (10, 10)
     assert (config.options.nu, config.options.rbf_gamma) == (0.1, 0.5)
-    assert (config.learner.discount, config.learner.learning_rate,
-            config.learner.epsilon) == (0.9, 0.125, 0.1)
+    assert (config.learner.discount, config.learner.learning_rate, config.learner.epsilon) == (
+        0.9,
+        0.125,
+        0.1,
+    )
 
 
 @pytest.mark.slow
 def test_discover_end_to_end_with_tiny_settings(tmp_path, capsys):
     out = tmp_path / "disc"
-    assert main(["discover", "--out", str(out), "--seeds", "2", "--demos", "6", "--chains", "1",
-                 "--samples", "3", "--warmup", "2", "--learn-episodes", "600",
-                 "--episodes", "10", "--min-segments", "2"]) == 0
+    assert (
+        main(
+            [
+                "discover",
+                "--out",
+                str(out),
+                "--seeds",
+                "2",
+                "--demos",
+                "6",
+                "--chains",
+                "1",
+                "--samples",
+                "3",
+                "--warmup",
+                "2",
+                "--learn-episodes",
+                "600",
+                "--episodes",
+                "10",
+                "--min-segments",
+                "2",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "task 2" in printed and "wrote" in printed
     results = json.loads((out / "results.json").read_text())
-    for key in ("config", "seed", "npbrs_version", "wall_seconds", "tasks", "options",
-                "segmentation", "summary"):
+    for key in (
+        "config",
+        "seed",
+        "npbrs_version",
+        "wall_seconds",
+        "tasks",
+        "options",
+        "segmentation",
+        "summary",
+    ):
         assert key in results
     for name in ("task 1", "task 2"):
         task = results["tasks"][name]
@@ -121,9 +185,24 @@ def test_discover_end_to_end_with_tiny_settings(tmp_path, capsys):
         assert all(len(cell) == 2 for cell in option["termination_cells"])
     library = OptionLibrary.load(out / "library", num_states=DOMAIN.num_states)
     assert library.num_options == len(results["options"])
-    for name in ("fig4_9_segmented_trajectories.png", "fig4_10_options_after_task_2.png",
-                 "options_after_task_1.png", "steps_per_episode.png"):
+    for name in (
+        "fig4_9_segmented_trajectories.png",
+        "fig4_10_options_after_task_2.png",
+        "options_after_task_1.png",
+        "steps_per_episode.png",
+    ):
         assert (out / name).stat().st_size > 10_000
     assert (out / "segmentation" / "state.json").is_file()
-    assert main(["show-options", str(out / "library"), "--env", "four-rooms",
-                 "--out", str(out / "again.png")]) == 0
+    assert (
+        main(
+            [
+                "show-options",
+                str(out / "library"),
+                "--env",
+                "four-rooms",
+                "--out",
+                str(out / "again.png"),
+            ]
+        )
+        == 0
+    )

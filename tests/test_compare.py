@@ -30,17 +30,48 @@ from npbrs.experiments.compare import (
     setting_keys,
 )
 
-RUN = ["--env", "four-rooms", "--seeds", "2", "--chains", "2", "--warmup", "2", "--samples", "5",
-       "--setting", "base", "--setting", "more-samples:samples=10",
-       "--setting", "more-warmup:warmup=4"]
+RUN = [
+    "--env",
+    "four-rooms",
+    "--seeds",
+    "2",
+    "--chains",
+    "2",
+    "--warmup",
+    "2",
+    "--samples",
+    "5",
+    "--setting",
+    "base",
+    "--setting",
+    "more-samples:samples=10",
+    "--setting",
+    "more-warmup:warmup=4",
+]
 NAMES = ("base", "more-samples", "more-warmup")
 
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     path = tmp_path_factory.mktemp("demos") / "demos.npz"  # as in tests/test_cli.py
-    assert main(["synth", "--env", "four-rooms", "--skills", "2", "--trajectories", "4",
-                 "--length", "30", "--out", str(path)]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--env",
+                "four-rooms",
+                "--skills",
+                "2",
+                "--trajectories",
+                "4",
+                "--length",
+                "30",
+                "--out",
+                str(path),
+            ]
+        )
+        == 0
+    )
     return path
 
 
@@ -81,7 +112,8 @@ def test_local_pool_and_ray_give_identical_tables(demos, tmp_path):
     _compare(demos, ray, "--executor", "ray", "--workers", "2")
     a, b = (json.loads((d / "comparison.json").read_text()) for d in (local, ray))
     assert [(r["setting"], r["seed"]) for r in a["rows"]] == [
-        (s, seed) for s in NAMES for seed in (0, 1)]
+        (s, seed) for s in NAMES for seed in (0, 1)
+    ]
 
     def strip(rows):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
@@ -92,15 +124,18 @@ def test_local_pool_and_ray_give_identical_tables(demos, tmp_path):
             if key not in TIMING_COLUMNS:
                 assert cell == b["summary"][name][key], (name, key)
     assert a["config"] == b["config"] and a["settings"] == b["settings"]
-    assert (a["executor"], b["executor"]) == ({"kind": "local", "workers": 2},
-                                              {"kind": "ray", "workers": 2})
+    assert (a["executor"], b["executor"]) == (
+        {"kind": "local", "workers": 2},
+        {"kind": "ray", "workers": 2},
+    )
     tables = []
     for d in (local, ray):
         rows = list(csv.DictReader(io.StringIO((d / "comparison.csv").read_text())))
         tables.append([{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows])
     assert tables[0] == tables[1] and len(tables[0]) == 6
     assert _without_timing_columns((local / "comparison.md").read_text()) == (
-        _without_timing_columns((ray / "comparison.md").read_text()))
+        _without_timing_columns((ray / "comparison.md").read_text())
+    )
 
 
 def test_outputs_carry_every_column_metadata_and_a_figure(local_run):
@@ -146,13 +181,15 @@ def test_without_ground_truth_hamming_is_n_a(local_run):
     saved = json.loads((local_run / "comparison.json").read_text())
     settings = [parse_setting("base", chains=2, samples=5, warmup=2)]
     rows = [{**r, "hamming": None} for r in saved["rows"] if r["setting"] == "base"]
-    result = ComparisonResult(settings, [0, 1], rows, {"seed": 0}, "demos.json",
-                              has_truth=False)
+    result = ComparisonResult(settings, [0, 1], rows, {"seed": 0}, "demos.json", has_truth=False)
     assert "Hamming: n/a, the demonstrations carry no true segmentation" in result.to_markdown()
     per_run = result.to_markdown().split("## Per run")[1]
     hamming = [key for key, _ in COLUMNS].index("hamming")
-    assert all(line.strip("|").split("|")[hamming].strip() == "n/a"
-               for line in per_run.splitlines() if line.startswith("| base"))
+    assert all(
+        line.strip("|").split("|")[hamming].strip() == "n/a"
+        for line in per_run.splitlines()
+        if line.startswith("| base")
+    )
     assert [r["hamming"] for r in csv.DictReader(io.StringIO(result.to_csv()))] == ["n/a"] * 2
     assert result.to_json()["summary"]["base"]["hamming"] is None
     assert all(r["hamming"] is None for r in result.to_json()["rows"])
@@ -180,18 +217,33 @@ def test_loo_of_float32_log_likelihoods_spanning_hundreds_of_nats():
     rng = np.random.default_rng(0)
     values = rng.normal(-1000, 5, size=(4, 200, 3))
     values[..., 0] = -1000 - 700 * rng.random((4, 200)) ** 4
-    idata = az.from_dict(posterior={"log_joint": values.sum(-1)},
-                         log_likelihood={"actions": values.astype(np.float32)})
+    idata = az.from_dict(
+        posterior={"log_joint": values.sum(-1)},
+        log_likelihood={"actions": values.astype(np.float32)},
+    )
     assert np.isfinite(loo_summary(idata)["elpd_loo"])
 
 
 def test_setting_keys_cover_npbrs_config_and_the_run():
     keys = setting_keys()
-    for key in ("birth_proposal", "reward_update", "max_skills", "fixed_kappa",
-                "kappa_prior.shape", "soft_vi.discount", "chains", "samples", "warmup"):
+    for key in (
+        "birth_proposal",
+        "reward_update",
+        "max_skills",
+        "fixed_kappa",
+        "kappa_prior.shape",
+        "soft_vi.discount",
+        "chains",
+        "samples",
+        "warmup",
+    ):
         assert key in keys
-    setting = parse_setting("k:kappa_prior.shape=10,fixed_alpha=none,reward_update=mala,"
-                            "chains=3", chains=2, samples=5, warmup=1)
+    setting = parse_setting(
+        "k:kappa_prior.shape=10,fixed_alpha=none,reward_update=mala,chains=3",
+        chains=2,
+        samples=5,
+        warmup=1,
+    )
     assert setting.config.kappa_prior.shape == 10.0 and setting.config.fixed_alpha is None
     assert (setting.config.reward_update, setting.chains, setting.samples) == ("mala", 3, 5)
     assert parse_setting("t:reward_features=tiles2").reward_features == "tiles2"
@@ -200,25 +252,36 @@ def test_setting_keys_cover_npbrs_config_and_the_run():
     assert parse_setting("plain").describe() == "defaults"
 
 
-@pytest.mark.parametrize("settings, message", [
-    (["a:kapa=3"], "--setting a: unknown key 'kapa'; valid keys: max_skills, concentration,"),
-    (["a:max_skills=many"], "--setting a: max_skills='many' is not valid; max_skills must be "
-                            "an integer"),
-    (["a:reward_update=gibbs"], "reward_update must be one of map, mala, fixed, got 'gibbs'"),
-    (["a:fixed_kappa=-1"], "--setting a: fixed_kappa must be positive and finite"),
-    (["a:chains=0"], "--setting a: chains must be an integer in [1, 64], got 0"),
-    (["a:max_skills=3,max_skills=4"], "key 'max_skills' is given twice"),
-    (["a:max_skills"], "'max_skills' is not key=value"),
-    (["a", "a:max_skills=3"], "setting names must be distinct; a is given more than once"),
-    ([":max_skills=3"], "give it a name"),
-    (["a b"], "--setting name 'a b'"),
-    (["a:reward_features=pixels"], "--setting a: reward_features must be one of "
-                                   f"{', '.join(FEATURE_MAPS)}, got 'pixels'"),
-    (["a:start=random"], "--setting a: start must be one of global, per-trajectory, got "
-                         "'random'"),
-    (["a:start=per-trajectory,max_skills=3"], "--setting a: start=per-trajectory needs "
-                                              "max_skills >= the 4 trajectories, got 3"),
-])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (["a:kapa=3"], "--setting a: unknown key 'kapa'; valid keys: max_skills, concentration,"),
+        (
+            ["a:max_skills=many"],
+            "--setting a: max_skills='many' is not valid; max_skills must be an integer",
+        ),
+        (["a:reward_update=gibbs"], "reward_update must be one of map, mala, fixed, got 'gibbs'"),
+        (["a:fixed_kappa=-1"], "--setting a: fixed_kappa must be positive and finite"),
+        (["a:chains=0"], "--setting a: chains must be an integer in [1, 64], got 0"),
+        (["a:max_skills=3,max_skills=4"], "key 'max_skills' is given twice"),
+        (["a:max_skills"], "'max_skills' is not key=value"),
+        (["a", "a:max_skills=3"], "setting names must be distinct; a is given more than once"),
+        ([":max_skills=3"], "give it a name"),
+        (["a b"], "--setting name 'a b'"),
+        (
+            ["a:reward_features=pixels"],
+            f"--setting a: reward_features must be one of {', '.join(FEATURE_MAPS)}, got 'pixels'",
+        ),
+        (
+            ["a:start=random"],
+            "--setting a: start must be one of global, per-trajectory, got 'random'",
+        ),
+        (
+            ["a:start=per-trajectory,max_skills=3"],
+            "--setting a: start=per-trajectory needs max_skills >= the 4 trajectories, got 3",
+        ),
+    ],
+)
 def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tmp_path, capsys):
     argv = ["compare", str(demos), "--env", "four-rooms", "--out", str(tmp_path / "out")]
     for text in settings:
@@ -229,14 +292,26 @@ def test_cli_bad_settings_print_one_line_and_exit_2(settings, message, demos, tm
     assert not (tmp_path / "out").exists()  # nothing written
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--seeds", "0"], "argument --seeds: must be an integer in [1, 100], got 0"),
-    (["--env", "grid-world"], "the demonstrations are for 'four-rooms', not 'grid-world'"),
-    (["--executor", "local", "--address", "127.0.0.1:6379"], "--address is for --executor ray"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--seeds", "0"], "argument --seeds: must be an integer in [1, 100], got 0"),
+        (["--env", "grid-world"], "the demonstrations are for 'four-rooms', not 'grid-world'"),
+        (["--executor", "local", "--address", "127.0.0.1:6379"], "--address is for --executor ray"),
+    ],
+)
 def test_cli_bad_run_options_print_one_line_and_exit_2(extra, message, demos, tmp_path, capsys):
-    argv = ["compare", str(demos), "--env", "four-rooms", "--out", str(tmp_path / "out"),
-            "--setting", "a", *extra]
+    argv = [
+        "compare",
+        str(demos),
+        "--env",
+        "four-rooms",
+        "--out",
+        str(tmp_path / "out"),
+        "--setting",
+        "a",
+        *extra,
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
@@ -252,18 +327,47 @@ def test_model_settings_and_demos_without_truth_through_pool_and_ray(demos, tmp_
         arrays = {k: npz[k] for k in npz.files if k != "true_z"}
     plain = tmp_path / "plain.npz"
     np.savez(plain, **arrays)
-    settings = ["--setting", "prior:birth_proposal=prior", "--setting", "data",
-                "--setting", "mala:reward_update=mala"]
+    settings = [
+        "--setting",
+        "prior:birth_proposal=prior",
+        "--setting",
+        "data",
+        "--setting",
+        "mala:reward_update=mala",
+    ]
     tables = []
-    for name, executor in (("local", ["--workers", "2"]),
-                           ("ray", ["--executor", "ray", "--workers", "2"])):
-        assert main(["compare", str(plain), "--env", "four-rooms", "--seeds", "2",
-                     "--chains", "2", "--warmup", "2", "--samples", "5", *settings,
-                     "--out", str(tmp_path / name), *executor]) == 0
+    for name, executor in (
+        ("local", ["--workers", "2"]),
+        ("ray", ["--executor", "ray", "--workers", "2"]),
+    ):
+        assert (
+            main(
+                [
+                    "compare",
+                    str(plain),
+                    "--env",
+                    "four-rooms",
+                    "--seeds",
+                    "2",
+                    "--chains",
+                    "2",
+                    "--warmup",
+                    "2",
+                    "--samples",
+                    "5",
+                    *settings,
+                    "--out",
+                    str(tmp_path / name),
+                    *executor,
+                ]
+            )
+            == 0
+        )
         results = json.loads((tmp_path / name / "comparison.json").read_text())
         assert all(r["hamming"] is None for r in results["rows"])
         assert results["summary"]["mala"]["hamming"] is None
         assert "| n/a |" in (tmp_path / name / "comparison.md").read_text()
-        tables.append([{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
-                       for r in results["rows"]])
+        tables.append(
+            [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in results["rows"]]
+        )
     assert tables[0] == tables[1]

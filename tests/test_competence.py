@@ -31,8 +31,9 @@ def corridor(length: int = 6, forward: float = FORWARD) -> TabularMDP:
         next_probs[s, 0] = [forward, 1 - forward]
         next_states[s, 1] = [s, s]
         next_probs[s, 1] = [1.0, 0.0]
-    return TabularMDP.create(next_states, next_probs, 0.0, np.zeros(length, bool),
-                             np.ones(length) / length)
+    return TabularMDP.create(
+        next_states, next_probs, 0.0, np.zeros(length, bool), np.ones(length) / length
+    )
 
 
 def to_the_end(length: int = 6, beta_outside: float = 0.0) -> Options:
@@ -46,8 +47,9 @@ def to_the_end(length: int = 6, beta_outside: float = 0.0) -> Options:
 
 def binomial_tail(successes: int, trials: int, p: float) -> float:
     """P(at least ``successes`` of ``trials`` Bernoulli(p))."""
-    return sum(math.comb(trials, j) * p**j * (1 - p) ** (trials - j)
-               for j in range(successes, trials + 1))
+    return sum(
+        math.comb(trials, j) * p**j * (1 - p) ** (trials - j) for j in range(successes, trials + 1)
+    )
 
 
 @pytest.mark.parametrize("max_steps", [1, 3, 5, 8])
@@ -56,14 +58,16 @@ def test_success_probability_is_the_exact_negative_binomial(max_steps):
     success = success_probability(to_the_end(length), corridor(length), max_steps)
     for s in range(length - 1):
         distance = length - 1 - s
-        assert success[0, s] == pytest.approx(binomial_tail(distance, max_steps, FORWARD),
-                                              abs=1e-6)  # the MDP stores float32
+        assert success[0, s] == pytest.approx(
+            binomial_tail(distance, max_steps, FORWARD), abs=1e-6
+        )  # the MDP stores float32
 
 
 def test_stopping_by_the_beta_coin_outside_the_region_is_a_failure():
     length = 4
-    success = success_probability(to_the_end(length, beta_outside=0.25),
-                                  corridor(length, forward=1.0), 50)
+    success = success_probability(
+        to_the_end(length, beta_outside=0.25), corridor(length, forward=1.0), 50
+    )
     # each arrival at an interior state is a 1/4 chance of stopping short
     for s in range(length - 1):
         interior = length - 2 - s
@@ -72,16 +76,21 @@ def test_stopping_by_the_beta_coin_outside_the_region_is_a_failure():
 
 def test_success_probability_agrees_with_the_forward_outcomes_of_every_start():
     segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
-    library = build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features),
-                            INPUTS, OptionsConfig(merge_duplicates=False)).library
+    library = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        jnp.asarray(DOMAIN.features),
+        INPUTS,
+        OptionsConfig(merge_duplicates=False),
+    ).library
     # the skills' MDP, and a task MDP whose goal is terminal
     task = make_mdp(DOMAIN, Task("t", StateSet("bottom-right"), StateSet("bottom-left")))
     inside = (np.asarray(library.options.termination) >= 0.5).astype(float)
     for mdp in (MDP, task):
         for max_steps in (1, 7, 60):
             backward = success_probability(library.options, mdp, max_steps)
-            forward = option_outcomes(library.options, mdp, max_steps,
-                                      np.eye(mdp.num_states))
+            forward = option_outcomes(library.options, mdp, max_steps, np.eye(mdp.num_states))
             expected = np.einsum("kms,ks->km", forward.end, inside)
             assert np.allclose(backward, expected, atol=1e-9), max_steps
 
@@ -107,11 +116,24 @@ def test_build_options_with_initiation_reach_only_adds_states_that_work():
     segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
     common = dict(trajectory_tasks=["task 1"] * len(PLANS), max_option_steps=60)
     features = jnp.asarray(DOMAIN.features)
-    plain = build_options(segmentation, trajectories, MDP, features, INPUTS,
-                          OptionsConfig(merge_duplicates=False), **common).library
-    reach = build_options(segmentation, trajectories, MDP, features, INPUTS,
-                          OptionsConfig(merge_duplicates=False, initiation_reach=0.95),
-                          **common).library
+    plain = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        features,
+        INPUTS,
+        OptionsConfig(merge_duplicates=False),
+        **common,
+    ).library
+    reach = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        features,
+        INPUTS,
+        OptionsConfig(merge_duplicates=False, initiation_reach=0.95),
+        **common,
+    ).library
     before, after = np.asarray(plain.options.initiation), np.asarray(reach.options.initiation)
     assert np.all(after >= before) and after.sum() > before.sum()
     added = after & ~before
@@ -121,8 +143,7 @@ def test_build_options_with_initiation_reach_only_adds_states_that_work():
     for k in range(reach.num_options):
         states = np.flatnonzero(added[k])
         if states.size:
-            outcomes = option_outcomes(reach.options, MDP, 60,
-                                       state_starts(states, MDP.num_states))
+            outcomes = option_outcomes(reach.options, MDP, 60, state_starts(states, MDP.num_states))
             inside = np.asarray(reach.options.termination[k]) >= 0.5
             assert np.all(outcomes.end[k][:, inside].sum(axis=1) >= 0.95)
     assert reach.settings["options"]["initiation_reach"] == 0.95

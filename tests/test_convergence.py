@@ -32,8 +32,9 @@ def test_a_value_constant_in_every_chain_agrees_and_constant_chains_apart_do_not
 
 def test_passes_needs_both_r_hats_and_both_ess():
     rng = np.random.default_rng(2)
-    good = convergence({"log_joint": rng.normal(size=(4, 300)),
-                        "num_skills": rng.integers(2, 5, size=(4, 300))})
+    good = convergence(
+        {"log_joint": rng.normal(size=(4, 300)), "num_skills": rng.integers(2, 5, size=(4, 300))}
+    )
     assert good.passes(1.05, 100)
     assert not good.passes(1.05, 10_000)  # ESS short
     bad = Convergence(good, rhat_num_skills=1.2)
@@ -41,14 +42,17 @@ def test_passes_needs_both_r_hats_and_both_ess():
     assert "R-hat log joint" in good.line()
 
 
-@pytest.mark.parametrize("until_rhat, max_sweeps, message", [
-    (1.0, 100, r"until_rhat must be in \(1, 2\]"),
-    (2.5, 100, r"until_rhat must be in \(1, 2\]"),
-    (1.05, None, "needs max_sweeps"),
-    (1.05, 0, "max_sweeps must be a positive integer"),
-    (1.05, 20, "at least warmup \\+ samples"),
-    (None, 100, "give until_rhat"),
-])
+@pytest.mark.parametrize(
+    "until_rhat, max_sweeps, message",
+    [
+        (1.0, 100, r"until_rhat must be in \(1, 2\]"),
+        (2.5, 100, r"until_rhat must be in \(1, 2\]"),
+        (1.05, None, "needs max_sweeps"),
+        (1.05, 0, "max_sweeps must be a positive integer"),
+        (1.05, 20, "at least warmup \\+ samples"),
+        (None, 100, "give until_rhat"),
+    ],
+)
 def test_bad_convergence_settings_name_the_problem(until_rhat, max_sweeps, message):
     with pytest.raises(InputError, match=message):
         check_convergence_settings(until_rhat, max_sweeps, 100, 10, 20)

@@ -8,7 +8,6 @@ curve are identical; and a run resumes on another executor (the executor is not 
 the config a resume checks). The same on Ray, after an interruption, is a slow test.
 """
 
-
 import numpy as np
 import pytest
 
@@ -24,10 +23,34 @@ from npbrs.runner import seed_chunks
 from test_curriculum import TASKS, TINY, interrupting_segment, stand_in_segment, without_wall_times
 
 CONFIG = preset("quick", **{**TINY, "tasks": TASKS[:2]})
-ARGS = ["--env", "four-rooms", "--seeds", "2", "--episodes", "30", "--max-steps", "200",
-        "--teacher-episodes", "400", "--demos", "6", "--chains", "1", "--until-rhat",
-        "none", "--warmup", "1", "--samples", "1", "--max-skills", "6", "--task", TASKS[0],
-        "--task", TASKS[1]]
+ARGS = [
+    "--env",
+    "four-rooms",
+    "--seeds",
+    "2",
+    "--episodes",
+    "30",
+    "--max-steps",
+    "200",
+    "--teacher-episodes",
+    "400",
+    "--demos",
+    "6",
+    "--chains",
+    "1",
+    "--until-rhat",
+    "none",
+    "--warmup",
+    "1",
+    "--samples",
+    "1",
+    "--max-skills",
+    "6",
+    "--task",
+    TASKS[0],
+    "--task",
+    TASKS[1],
+]
 
 
 def test_train_seeds_on_chunks_equals_the_seeds_in_one_batch():
@@ -38,8 +61,7 @@ def test_train_seeds_on_chunks_equals_the_seeds_in_one_batch():
     options = hallway_options(domain)
     seeds = [101, 7, 123456, 42]
     whole = train_seeds(seeds, mdp, options, config)
-    chunks = [train_seeds(chunk, mdp, options, config)
-              for chunk in seed_chunks(seeds, 2)]
+    chunks = [train_seeds(chunk, mdp, options, config) for chunk in seed_chunks(seeds, 2)]
     for name in whole._fields:
         joined = np.concatenate([np.asarray(getattr(c, name)) for c in chunks])
         assert np.array_equal(np.asarray(getattr(whole, name)), joined), name
@@ -65,9 +87,13 @@ def _same_run(out, reference_dir, results, reference) -> None:
     a, b = np.load(reference_dir / "curves.npz"), np.load(out / "curves.npz")
     assert sorted(a.files) == sorted(b.files) and len(a.files) == 14
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
-    for phase in ("task-01/q_learning", "task-02/options_before", "task-02/options_after",
-                  "task-02/sensitivity-q_learning-q_init=-10",
-                  "task-02/sensitivity-options-q_init=-10-intra-option"):
+    for phase in (
+        "task-01/q_learning",
+        "task-02/options_before",
+        "task-02/options_after",
+        "task-02/sensitivity-q_learning-q_init=-10",
+        "task-02/sensitivity-options-q_init=-10-intra-option",
+    ):
         x = np.load(reference_dir / "checkpoints" / phase / "curves.npz")
         y = np.load(out / "checkpoints" / phase / "curves.npz")
         assert np.array_equal(x["steps"], y["steps"]) and x["steps"].dtype == y["steps"].dtype
@@ -77,16 +103,17 @@ def _same_run(out, reference_dir, results, reference) -> None:
 # Slow (fresh worker processes compile every learner again); the default run keeps the
 # chunked-seeds identity below and tests/test_executors.py's process-pool check.
 @pytest.mark.slow
-def test_process_pool_gives_the_serial_results_exactly(serial_run, tmp_path, monkeypatch,
-                                                       capsys):
+def test_process_pool_gives_the_serial_results_exactly(serial_run, tmp_path, monkeypatch, capsys):
     reference_dir, reference = serial_run
     monkeypatch.setattr(pipeline, "segment", stand_in_segment)
     with make_executor("local", 2) as executor:
         results = pipeline.run(CONFIG, tmp_path / "run", executor=executor, progress=True)
     err = capsys.readouterr().err
     # Task 2's arms without its NPBRS run at once; so do the sensitivity cells.
-    assert (f"[task 2/2 {TASKS[1]}] q_learning, options_before: 2 jobs of seeds on a pool "
-            "of 2 processes") in err
+    assert (
+        f"[task 2/2 {TASKS[1]}] q_learning, options_before: 2 jobs of seeds on a pool "
+        "of 2 processes"
+    ) in err
     assert "sensitivity-options-q_init=-10-intra-option: 7 jobs of seeds" in err
     _same_run(tmp_path / "run", reference_dir, results, reference)
 
@@ -103,13 +130,16 @@ def test_a_serial_run_resumes_on_another_executor(serial_run, tmp_path, capsys):
     (out / "results.json").unlink()
     assert main(["curriculum", "--out", str(out), *ARGS, "--resume", "--workers", "2"]) == 0
     assert "done (checkpoint)" in capsys.readouterr().err
-    _same_run(out, reference_dir, json.loads((out / "results.json").read_text()),
-              json.loads((reference_dir / "results.json").read_text()))
+    _same_run(
+        out,
+        reference_dir,
+        json.loads((out / "results.json").read_text()),
+        json.loads((reference_dir / "results.json").read_text()),
+    )
 
 
 @pytest.mark.slow
-def test_ray_after_a_resume_gives_the_serial_results(serial_run, tmp_path, monkeypatch,
-                                                     capsys):
+def test_ray_after_a_resume_gives_the_serial_results(serial_run, tmp_path, monkeypatch, capsys):
     """Interrupted on a pool during task 2's NPBRS, resumed on a local Ray instance."""
     reference_dir, reference = serial_run
     out = tmp_path / "run"
@@ -129,11 +159,25 @@ def test_resume_command_keeps_the_executor_options():
     from npbrs.cli import build_parser
     from npbrs.commands.curriculum import resume_command
 
-    args = build_parser().parse_args(["curriculum", "--out", "o", "--initiation-reach", "off",
-                                      "--executor", "ray", "--workers", "3",
-                                      "--address", "head:6379"])
+    args = build_parser().parse_args(
+        [
+            "curriculum",
+            "--out",
+            "o",
+            "--initiation-reach",
+            "off",
+            "--executor",
+            "ray",
+            "--workers",
+            "3",
+            "--address",
+            "head:6379",
+        ]
+    )
     assert resume_command(args).endswith(
-        "--initiation-reach off --executor ray --workers 3 --address head:6379 --resume")
+        "--initiation-reach off --executor ray --workers 3 --address head:6379 --resume"
+    )
     # Where a run's seeds run is no part of the config that --resume compares.
     assert not {"executor", "workers", "address"} & {
-        key.rsplit(".", 1)[-1] for key in config_keys(CurriculumConfig)}
+        key.rsplit(".", 1)[-1] for key in config_keys(CurriculumConfig)
+    }

@@ -65,8 +65,7 @@ def test_a_run_that_never_reaches_threshold_is_censored_and_flagged():
 
 
 def test_threshold_reduction_and_what_censoring_makes_of_it():
-    result = threshold_reduction(ARM_STEPS, BASELINE_STEPS, threshold_steps=5, window=2,
-                                 seed=SEED)
+    result = threshold_reduction(ARM_STEPS, BASELINE_STEPS, threshold_steps=5, window=2, seed=SEED)
     assert result["mean"] == pytest.approx(1 - 26 / 80)  # 0.675
     np.testing.assert_allclose(result["per_seed"], [1 - 25 / 80, 1 - 27 / 80])
     assert result["bound"] == "lower"  # only the baseline is censored: at least 0.675
@@ -75,14 +74,13 @@ def test_threshold_reduction_and_what_censoring_makes_of_it():
     # resampled arm means in [25, 27], baseline means in [60, 100]
     assert 1 - 27 / 60 <= lo <= result["mean"] <= hi <= 1 - 25 / 100
 
-    swapped = threshold_reduction(BASELINE_STEPS, ARM_STEPS, threshold_steps=5, window=2,
-                                  seed=SEED)
+    swapped = threshold_reduction(BASELINE_STEPS, ARM_STEPS, threshold_steps=5, window=2, seed=SEED)
     assert swapped["mean"] == pytest.approx(1 - 80 / 26) and swapped["bound"] == "upper"
-    both = threshold_reduction(BASELINE_STEPS, BASELINE_STEPS, threshold_steps=5, window=2,
-                               seed=SEED)
+    both = threshold_reduction(
+        BASELINE_STEPS, BASELINE_STEPS, threshold_steps=5, window=2, seed=SEED
+    )
     assert both["mean"] == 0.0 and both["bound"] == "unknown"
-    exact = threshold_reduction(ARM_STEPS, ARM_STEPS[::-1], threshold_steps=5, window=2,
-                                seed=SEED)
+    exact = threshold_reduction(ARM_STEPS, ARM_STEPS[::-1], threshold_steps=5, window=2, seed=SEED)
     assert exact["mean"] == 0.0 and exact["bound"] == "exact"
 
 
@@ -137,10 +135,23 @@ def test_transfer_metrics_takes_learning_curves_and_gives_json():
     Curves = namedtuple("Curves", "steps returns")
     arm = Curves(ARM_STEPS[:, :4], ARM_RETURNS)
     baseline = (BASELINE_STEPS[:, :4], BASELINE_RETURNS[:2])
-    result = transfer_metrics(arm, baseline, threshold_steps=threshold_steps(2.5), floor=-10,
-                              seed=SEED, first_episodes=2, last_episodes=2, window=2)
-    assert set(result) == {"jumpstart", "asymptotic", "total_reward", "transfer_ratio",
-                           "time_to_threshold"}
+    result = transfer_metrics(
+        arm,
+        baseline,
+        threshold_steps=threshold_steps(2.5),
+        floor=-10,
+        seed=SEED,
+        first_episodes=2,
+        last_episodes=2,
+        window=2,
+    )
+    assert set(result) == {
+        "jumpstart",
+        "asymptotic",
+        "total_reward",
+        "transfer_ratio",
+        "time_to_threshold",
+    }
     assert result["time_to_threshold"]["per_seed"] == [25.0, 27.0]  # threshold 2 x 2.5 = 5
     assert result["total_reward"]["mean"] == 18.0
     assert result["transfer_ratio"]["mean"] == pytest.approx(18 / 6.5)
@@ -162,36 +173,69 @@ def test_threshold_steps_is_twice_the_optimum_by_default():
         (lambda: time_to_threshold(np.zeros((0, 5)), threshold_steps=5, seed=0), "empty"),
         (lambda: time_to_threshold(np.zeros((2, 0)), threshold_steps=5, seed=0), "empty"),
         (lambda: time_to_threshold([3, 4, 5], threshold_steps=5, seed=0), r"values\[None, :\]"),
-        (lambda: time_to_threshold([[3, np.nan]], threshold_steps=5, seed=0, window=1),
-         "finite, got nan at seed 0, episode 1"),
-        (lambda: time_to_threshold([[3, 2.5]], threshold_steps=5, seed=0, window=1),
-         "positive whole numbers"),
-        (lambda: time_to_threshold([[3, 0]], threshold_steps=5, seed=0, window=1),
-         "positive whole numbers"),
-        (lambda: time_to_threshold(ARM_STEPS, threshold_steps=5, seed=0, window=6),
-         "window must be at most the number of episodes"),
-        (lambda: time_to_threshold(ARM_STEPS, threshold_steps=float("nan"), seed=0),
-         "threshold_steps must be a finite number"),
+        (
+            lambda: time_to_threshold([[3, np.nan]], threshold_steps=5, seed=0, window=1),
+            "finite, got nan at seed 0, episode 1",
+        ),
+        (
+            lambda: time_to_threshold([[3, 2.5]], threshold_steps=5, seed=0, window=1),
+            "positive whole numbers",
+        ),
+        (
+            lambda: time_to_threshold([[3, 0]], threshold_steps=5, seed=0, window=1),
+            "positive whole numbers",
+        ),
+        (
+            lambda: time_to_threshold(ARM_STEPS, threshold_steps=5, seed=0, window=6),
+            "window must be at most the number of episodes",
+        ),
+        (
+            lambda: time_to_threshold(ARM_STEPS, threshold_steps=float("nan"), seed=0),
+            "threshold_steps must be a finite number",
+        ),
         (lambda: time_to_threshold(ARM_STEPS, threshold_steps=5, seed=None), "seed must be"),
-        (lambda: threshold_reduction(ARM_STEPS, BASELINE_STEPS[:, :4], threshold_steps=5,
-                                     seed=0), "same number of episodes, got 5 and 4"),
-        (lambda: transfer_ratio(ARM_RETURNS, BASELINE_RETURNS[:, :3], floor=-10, seed=0),
-         "same number of episodes"),
-        (lambda: transfer_ratio(ARM_RETURNS, BASELINE_RETURNS, floor=-5, seed=0),
-         "below floor=-5.0"),
+        (
+            lambda: threshold_reduction(
+                ARM_STEPS, BASELINE_STEPS[:, :4], threshold_steps=5, seed=0
+            ),
+            "same number of episodes, got 5 and 4",
+        ),
+        (
+            lambda: transfer_ratio(ARM_RETURNS, BASELINE_RETURNS[:, :3], floor=-10, seed=0),
+            "same number of episodes",
+        ),
+        (
+            lambda: transfer_ratio(ARM_RETURNS, BASELINE_RETURNS, floor=-5, seed=0),
+            "below floor=-5.0",
+        ),
         (lambda: total_reward(ARM_RETURNS[:, :1], floor=-10, seed=0), "at least 2 episodes"),
-        (lambda: jumpstart(ARM_RETURNS, BASELINE_RETURNS, first_episodes=0, seed=0),
-         "first_episodes must be an integer >= 1"),
-        (lambda: asymptotic_performance(ARM_RETURNS, last_episodes=5, seed=0),
-         "last_episodes must be at most"),
+        (
+            lambda: jumpstart(ARM_RETURNS, BASELINE_RETURNS, first_episodes=0, seed=0),
+            "first_episodes must be an integer >= 1",
+        ),
+        (
+            lambda: asymptotic_performance(ARM_RETURNS, last_episodes=5, seed=0),
+            "last_episodes must be at most",
+        ),
         (lambda: asymptotic_performance([["a", "b"]], seed=0), "numeric array"),
         (lambda: bootstrap_mean([], seed=0), "non-empty"),
         (lambda: bootstrap_mean([1.0], seed=0, num_resamples=0), "num_resamples"),
-        (lambda: transfer_metrics((ARM_STEPS, ARM_RETURNS), (ARM_STEPS, ARM_RETURNS),
-                                  threshold_steps=5, floor=-10, seed=0),
-         r"curves: steps and returns must have the same shape"),
-        (lambda: transfer_metrics(ARM_STEPS, (ARM_STEPS, ARM_RETURNS), threshold_steps=5,
-                                  floor=-10, seed=0), r"\(steps, returns\) pair"),
+        (
+            lambda: transfer_metrics(
+                (ARM_STEPS, ARM_RETURNS),
+                (ARM_STEPS, ARM_RETURNS),
+                threshold_steps=5,
+                floor=-10,
+                seed=0,
+            ),
+            r"curves: steps and returns must have the same shape",
+        ),
+        (
+            lambda: transfer_metrics(
+                ARM_STEPS, (ARM_STEPS, ARM_RETURNS), threshold_steps=5, floor=-10, seed=0
+            ),
+            r"\(steps, returns\) pair",
+        ),
     ],
 )
 def test_bad_input_is_refused_with_a_clear_message(call, message):

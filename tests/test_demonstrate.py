@@ -28,8 +28,22 @@ FROZEN = "gymnasium:FrozenLake-v1"
 
 
 def demonstrate(path, *extra, env=TAXI, policy="optimal", episodes=20, seed=0):
-    code = main(["demonstrate", "--env", env, "--policy", policy, "--episodes", str(episodes),
-                 "--seed", str(seed), "--out", str(path), *extra])
+    code = main(
+        [
+            "demonstrate",
+            "--env",
+            env,
+            "--policy",
+            policy,
+            "--episodes",
+            str(episodes),
+            "--seed",
+            str(seed),
+            "--out",
+            str(path),
+            *extra,
+        ]
+    )
     assert code == 0
     return path
 
@@ -50,7 +64,8 @@ def test_taxi_optimal_episodes_are_shortest_paths_with_the_env_reward():
     used = start > 0
     spread = np.sqrt(np.sum(start[used] * (shortest[used] - optimal_steps(model.mdp)) ** 2))
     assert abs(rollouts.lengths.mean() - optimal_steps(model.mdp)) <= (
-        4 * spread / np.sqrt(episodes))
+        4 * spread / np.sqrt(episodes)
+    )
     assert len(set(starts.tolist())) > 25  # a start of its own per episode (300 of them)
 
 
@@ -79,8 +94,9 @@ def test_same_seed_same_file_other_seed_other_file(tmp_path, capsys):
     assert demonstrate(tmp_path / "b.json", seed=5).read_bytes() == first
     assert demonstrate(tmp_path / "c.json", seed=6).read_bytes() != first
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 3 and out[0].startswith(f"wrote 20 episodes of {TAXI} (optimal; 20 "
-                                               "terminated, 0 truncated at 200 steps)")
+    assert len(out) == 3 and out[0].startswith(
+        f"wrote 20 episodes of {TAXI} (optimal; 20 terminated, 0 truncated at 200 steps)"
+    )
     assert "mean length" in out[0] and "mean return" in out[0]
     doc = json.loads(first)
     assert doc["env"] == TAXI and doc["env_params"] == {}
@@ -102,17 +118,28 @@ def test_the_printed_return_is_the_env_reward(tmp_path, capsys):
 
 def test_slippery_frozen_lake_epsilon_greedy_loads_back(tmp_path, capsys):
     params = {"is_slippery": True}
-    path = demonstrate(tmp_path / "f.npz", "--env-kwargs", json.dumps(params), env=FROZEN,
-                       policy="epsilon-greedy:0.2", episodes=30, seed=4)
+    path = demonstrate(
+        tmp_path / "f.npz",
+        "--env-kwargs",
+        json.dumps(params),
+        env=FROZEN,
+        policy="epsilon-greedy:0.2",
+        episodes=30,
+        seed=4,
+    )
     demos = load_demonstrations(path, make_domain(FROZEN, **params))
     assert demos.env == FROZEN and demos.env_params == params
     assert demos.trajectories.num_trajectories == 30
     assert "30 episodes of gymnasium:FrozenLake-v1 (epsilon-greedy:0.2;" in (
-        capsys.readouterr().out)
+        capsys.readouterr().out
+    )
     # EPS = 0.2 shows: about 0.2 x 3/4 of the steps take a non-optimal action
     best = optimal_actions(gymnasium_model(FROZEN, **params), 0.99)
-    steps = [(s, a) for row in demos.trajectories.to_lists()
-             for s, a in zip(row["states"][:-1], row["actions"], strict=True)]
+    steps = [
+        (s, a)
+        for row in demos.trajectories.to_lists()
+        for s, a in zip(row["states"][:-1], row["actions"], strict=True)
+    ]
     off = np.mean([a not in best[s] for s, a in steps])
     assert 0.03 < off < 0.35, off
 
@@ -131,8 +158,10 @@ class ChainEnv(gymnasium.Env):
 
     def __init__(self):
         self.observation_space, self.action_space = spaces.Discrete(3), spaces.Discrete(2)
-        self.P = {s: {0: [(1.0, min(s + 1, 2), -1.0, s + 1 >= 2)], 1: [(1.0, s, -1.0, False)]}
-                  for s in range(3)}
+        self.P = {
+            s: {0: [(1.0, min(s + 1, 2), -1.0, s + 1 >= 2)], 1: [(1.0, s, -1.0, False)]}
+            for s in range(3)
+        }
         self.P[2] = {0: [(1.0, 2, 0.0, False)], 1: [(1.0, 2, 0.0, False)]}
         self.initial_state_distrib = np.array([1.0, 0.0, 0.0])
 
@@ -162,13 +191,16 @@ def test_observations_of_an_env_without_a_decoder_are_not_written(tmp_path):
     assert load_demonstrations(tmp_path / "g.json", make_domain(name)).env == name
 
 
-@pytest.mark.parametrize("epsilon, episodes, seed, message", [
-    (1.5, 3, 0, "epsilon must be a number in [0, 1], got 1.5"),
-    (float("nan"), 3, 0, "epsilon must be a number in [0, 1], got nan"),
-    (True, 3, 0, "epsilon must be a number"),
-    (0.0, 0, 0, "episodes must be an integer in [1, 10000], got 0"),
-    (0.0, 3, -1, "seed must be an integer in [0, 4294967295], got -1"),
-])
+@pytest.mark.parametrize(
+    "epsilon, episodes, seed, message",
+    [
+        (1.5, 3, 0, "epsilon must be a number in [0, 1], got 1.5"),
+        (float("nan"), 3, 0, "epsilon must be a number in [0, 1], got nan"),
+        (True, 3, 0, "epsilon must be a number"),
+        (0.0, 0, 0, "episodes must be an integer in [1, 10000], got 0"),
+        (0.0, 3, -1, "seed must be an integer in [0, 4294967295], got -1"),
+    ],
+)
 def test_the_python_api_refuses_what_the_command_line_refuses(epsilon, episodes, seed, message):
     with pytest.raises(InputError, match=re.escape(message)):
         roll_out(gymnasium_model(TAXI), epsilon, episodes, seed)
@@ -176,8 +208,9 @@ def test_the_python_api_refuses_what_the_command_line_refuses(epsilon, episodes,
 
 def test_a_step_outside_the_model_is_refused():
     model = gymnasium_model(FROZEN, is_slippery=False)
-    wrong = dataclasses.replace(model.domain, next_states=np.roll(model.domain.next_states, 1,
-                                                                  axis=0))
+    wrong = dataclasses.replace(
+        model.domain, next_states=np.roll(model.domain.next_states, 1, axis=0)
+    )
     with pytest.raises(InputError, match="which its P does not list"):
         roll_out(dataclasses.replace(model, domain=wrong), 0.0, 3, seed=0)
 
@@ -227,36 +260,46 @@ def test_an_inconsistent_observation_is_refused(tmp_path):
         load_demonstrations(npz, domain)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--env", "gymnasium:NoSuchEnv-v0"], "gymnasium:NoSuchEnv-v0"),
-    (["--env", "gymnasium:CartPole-v1"], "publishes no tabular model"),
-    (["--env", "nowhere"], "argument --env: 'nowhere'; valid: grid-world"),
-    (["--env", FROZEN, "--env-kwargs", "{is_slippery: 1"], "must be a JSON object"),
-    (["--env", FROZEN, "--env-kwargs", "[1]"], "must be a JSON object"),
-    (["--env", FROZEN, "--env-kwargs", '{"map_name": "9x9"}'], "rejects the keyword arguments"),
-    (["--env", FROZEN, "--env-kwargs", '{"slippery": true}'], "rejects the keyword arguments"),
-    (["--env", "four-rooms"], "four-rooms has no task of its own to demonstrate"),
-    (["--env", CHAIN, "--observations"], "--observations: npbrs knows no decoder"),
-    (["--env", TAXI, "--env-kwargs", '{"max_episode_steps": 20000}'],
-     "demonstrate records at most 10000"),
-    (["--policy", "greedy"], "must be optimal or epsilon-greedy:EPS (EPS in [0, 1]), got "
-                             "'greedy'"),
-    (["--policy", "epsilon-greedy:1.5"], "must be optimal or epsilon-greedy:EPS"),
-    (["--policy", "epsilon-greedy:nan"], "must be optimal or epsilon-greedy:EPS"),
-    (["--policy", "epsilon-greedy"], "must be optimal or epsilon-greedy:EPS"),
-    (["--policy", "optimal:0.1"], "must be optimal or epsilon-greedy:EPS"),
-    (["--episodes", "0"], "argument --episodes: must be an integer in [1, 10000], got 0"),
-    (["--episodes", "10001"], "argument --episodes: must be an integer in [1, 10000]"),
-    (["--seed", "-1"], "argument --seed: must be an integer in [0, 4294967295]"),
-    (["--discount", "1"], "argument --discount: must be a finite number in (0, 1), got '1'"),
-    (["--discount", "0"], "argument --discount: must be a finite number in (0, 1)"),
-    (["--out", "OUT.txt"], "--out must end in .json or .npz"),
-])
-def test_bad_input_prints_one_line_exits_2_and_writes_nothing(argv, message, tmp_path,
-                                                              capsys):
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "gymnasium:NoSuchEnv-v0"], "gymnasium:NoSuchEnv-v0"),
+        (["--env", "gymnasium:CartPole-v1"], "publishes no tabular model"),
+        (["--env", "nowhere"], "argument --env: 'nowhere'; valid: grid-world"),
+        (["--env", FROZEN, "--env-kwargs", "{is_slippery: 1"], "must be a JSON object"),
+        (["--env", FROZEN, "--env-kwargs", "[1]"], "must be a JSON object"),
+        (["--env", FROZEN, "--env-kwargs", '{"map_name": "9x9"}'], "rejects the keyword arguments"),
+        (["--env", FROZEN, "--env-kwargs", '{"slippery": true}'], "rejects the keyword arguments"),
+        (["--env", "four-rooms"], "four-rooms has no task of its own to demonstrate"),
+        (["--env", CHAIN, "--observations"], "--observations: npbrs knows no decoder"),
+        (
+            ["--env", TAXI, "--env-kwargs", '{"max_episode_steps": 20000}'],
+            "demonstrate records at most 10000",
+        ),
+        (
+            ["--policy", "greedy"],
+            "must be optimal or epsilon-greedy:EPS (EPS in [0, 1]), got 'greedy'",
+        ),
+        (["--policy", "epsilon-greedy:1.5"], "must be optimal or epsilon-greedy:EPS"),
+        (["--policy", "epsilon-greedy:nan"], "must be optimal or epsilon-greedy:EPS"),
+        (["--policy", "epsilon-greedy"], "must be optimal or epsilon-greedy:EPS"),
+        (["--policy", "optimal:0.1"], "must be optimal or epsilon-greedy:EPS"),
+        (["--episodes", "0"], "argument --episodes: must be an integer in [1, 10000], got 0"),
+        (["--episodes", "10001"], "argument --episodes: must be an integer in [1, 10000]"),
+        (["--seed", "-1"], "argument --seed: must be an integer in [0, 4294967295]"),
+        (["--discount", "1"], "argument --discount: must be a finite number in (0, 1), got '1'"),
+        (["--discount", "0"], "argument --discount: must be a finite number in (0, 1)"),
+        (["--out", "OUT.txt"], "--out must end in .json or .npz"),
+    ],
+)
+def test_bad_input_prints_one_line_exits_2_and_writes_nothing(argv, message, tmp_path, capsys):
     argv = [str(tmp_path / a) if a.startswith("OUT") else a for a in argv]
-    defaults = {"--env": TAXI, "--policy": "optimal", "--episodes": "3",
-                "--out": str(tmp_path / "OUT.json")}
+    defaults = {
+        "--env": TAXI,
+        "--policy": "optimal",
+        "--episodes": "3",
+        "--out": str(tmp_path / "OUT.json"),
+    }
     for option, value in defaults.items():
         if option not in argv:
             argv += [option, value]

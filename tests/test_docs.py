@@ -31,7 +31,8 @@ def test_generated_doc_is_current(name):
     assert path.exists(), f"{path.relative_to(ROOT)} is missing: run {REGENERATE} {name}"
     assert path.read_text() == gen_docs.RENDER[name](), (
         f"{path.relative_to(ROOT)} is stale: run `{REGENERATE} {name}` (or `make docs`) "
-        "and commit the result")
+        "and commit the result"
+    )
 
 
 def test_cli_reference_has_every_command():
@@ -94,15 +95,19 @@ def test_results_taxi_side_runs_are_the_shipped_files():
     variables = _models(taxi + "variables/results.json")
     switch, seg = variables["subtasks"]["switch_at_pickup"], variables["segmentation"]
     assert variables["config"]["features"] == "variables"
-    assert (f"{switch['within']} of {switch['demonstrations_with_pickup']}" in text
-            and f"| {switch['without_any_switch']} |" in text)
+    assert (
+        f"{switch['within']} of {switch['demonstrations_with_pickup']}" in text
+        and f"| {switch['without_any_switch']} |" in text
+    )
     assert f"| {seg['rhat_log_joint']:.3f} | {seg['rhat_num_skills']:.3f} | no |" in text
     default = _models(taxi + "segment_states_summary.json")
     until = _models(taxi + "segment_states_until_summary.json")
     assert default["config"]["args"]["until_rhat"] is None and default["num_skills"] == 1
     assert until["converged"] and until["num_skills"] == 1
-    assert (f"| {until['num_warmup'] + until['num_samples']} | {until['rhat_log_joint']:.3f} | "
-            f"{until['rhat_num_skills']:.3f} | yes | {until['wall_seconds']:.0f} |") in text
+    assert (
+        f"| {until['num_warmup'] + until['num_samples']} | {until['rhat_log_joint']:.3f} | "
+        f"{until['rhat_num_skills']:.3f} | yes | {until['wall_seconds']:.0f} |"
+    ) in text
 
 
 def test_results_log_taxi_variables_numbers_are_the_shipped_run():
@@ -110,11 +115,13 @@ def test_results_log_taxi_variables_numbers_are_the_shipped_run():
     log = " ".join((ROOT / "docs" / "results-log.md").read_text().split())
     variables = _models("taxi/variables/results.json")
     switch, seg = variables["subtasks"]["switch_at_pickup"], variables["segmentation"]
-    for piece in (f"in {switch['within']} of {switch['demonstrations_with_pickup']} "
-                  "demonstrations", f"({switch['without_any_switch']} have no switch at all)",
-                  f"purity against the target {variables['subtasks']['purity_target']:.2f}",
-                  f"{seg['sweeps_per_chain']} sweeps per chain: R-hat "
-                  f"{seg['rhat_log_joint']:.3f} (log joint), {seg['rhat_num_skills']:.3f} (K+)"):
+    for piece in (
+        f"in {switch['within']} of {switch['demonstrations_with_pickup']} demonstrations",
+        f"({switch['without_any_switch']} have no switch at all)",
+        f"purity against the target {variables['subtasks']['purity_target']:.2f}",
+        f"{seg['sweeps_per_chain']} sweeps per chain: R-hat "
+        f"{seg['rhat_log_joint']:.3f} (log joint), {seg['rhat_num_skills']:.3f} (K+)",
+    ):
         assert piece in log, piece
 
 
@@ -133,11 +140,15 @@ def test_doc_links_resolve():
     at files and headings that exist."""
     import re
 
-    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
-                ROOT / "models" / "README.md"]:
+    for doc in [
+        ROOT / "README.md",
+        *sorted((ROOT / "docs").glob("*.md")),
+        ROOT / "models" / "README.md",
+    ]:
         for target, anchor in re.findall(r"\]\(([^)#:]*)(?:#([^)]*))?\)", doc.read_text()):
             path = doc.parent / target if target else doc
             assert path.exists(), f"{doc.relative_to(ROOT)}: {target}"
             if anchor and path.suffix == ".md":
                 assert anchor in _anchors(path.read_text()), (
-                    f"{doc.relative_to(ROOT)}: no section #{anchor} in {target or doc.name}")
+                    f"{doc.relative_to(ROOT)}: no section #{anchor} in {target or doc.name}"
+                )

@@ -45,10 +45,13 @@ def test_process_pool_gives_the_serial_results_in_order_and_the_workers_environm
     done = []
     with make_executor("local", 2) as executor:
         assert executor.map(math.factorial, JOBS, on_done=lambda i, r: done.append((i, r))) == (
-            EXPECTED)
+            EXPECTED
+        )
         # Other processes, with JAX on the CPU (and the parent's JAX_/XLA_/NPBRS_ variables).
         assert executor.map(os.getenv, ["JAX_PLATFORMS", "NPBRS_CACHE_DIR"]) == [
-            "cpu", os.environ["NPBRS_CACHE_DIR"]]
+            "cpu",
+            os.environ["NPBRS_CACHE_DIR"],
+        ]
         with pytest.raises(InputError, match="unknown env 'mars'"):
             executor.map(make_domain, ["grid-world", "mars"])
     assert sorted(done) == list(enumerate(EXPECTED))
@@ -62,7 +65,9 @@ def test_ray_gives_the_serial_results_in_order_and_shuts_its_instance_down():
         assert ray.is_initialized() and executor.describe() == "a local Ray instance (2 CPUs)"
         assert executor.map(math.factorial, JOBS) == EXPECTED
         assert executor.map(os.getenv, ["JAX_PLATFORMS", "NPBRS_CACHE_DIR"]) == [
-            "cpu", os.environ["NPBRS_CACHE_DIR"]]
+            "cpu",
+            os.environ["NPBRS_CACHE_DIR"],
+        ]
         with pytest.raises(InputError, match="unknown env 'mars'"):
             executor.map(make_domain, ["mars"])
     assert not ray.is_initialized()
@@ -153,8 +158,9 @@ def test_only_a_grpc_server_passes_the_handshake_check():
         assert not speaks_grpc(address)
 
 
-@pytest.mark.parametrize("answer, greet", [(b"HTTP/1.0 200 OK\r\n\r\nhello", False),
-                                           (b"SSH-2.0-OpenSSH_9.6\r\n", True)])
+@pytest.mark.parametrize(
+    "answer, greet", [(b"HTTP/1.0 200 OK\r\n\r\nhello", False), (b"SSH-2.0-OpenSSH_9.6\r\n", True)]
+)
 def test_a_port_that_is_not_ray_is_named_so_not_as_an_authentication_error(answer, greet):
     """Ray's own client fails on any address with a token-authentication error when it has
     no token (its default here); a web server's or SSH's port must not be reported so."""
@@ -164,8 +170,10 @@ def test_a_port_that_is_not_ray_is_named_so_not_as_an_authentication_error(answe
             make_executor("ray", address=address)
         assert time.perf_counter() - started < 10
     message = str(err.value)
-    assert message.startswith(f"no Ray cluster at --address {address}: the port accepts "
-                              "connections but does not speak Ray's protocol (gRPC)")
+    assert message.startswith(
+        f"no Ray cluster at --address {address}: the port accepts "
+        "connections but does not speak Ray's protocol (gRPC)"
+    )
     assert "token" not in message.lower()
 
 
@@ -176,11 +184,14 @@ def test_missing_ray_says_how_to_install_it(monkeypatch):
     assert str(err.value) == RAY_MISSING and 'pip install "npbrs[ray]"' in RAY_MISSING
 
 
-@pytest.mark.parametrize("kind, workers, address, message", [
-    ("dask", None, None, "--executor must be one of local, ray"),
-    ("local", 0, None, "--workers must be an integer in"),
-    ("local", 2, "127.0.0.1:6379", "--address is for --executor ray"),
-])
+@pytest.mark.parametrize(
+    "kind, workers, address, message",
+    [
+        ("dask", None, None, "--executor must be one of local, ray"),
+        ("local", 0, None, "--workers must be an integer in"),
+        ("local", 2, "127.0.0.1:6379", "--address is for --executor ray"),
+    ],
+)
 def test_bad_executor_settings_are_named(kind, workers, address, message):
     with pytest.raises(InputError, match=message):
         make_executor(kind, workers, address)
@@ -188,11 +199,37 @@ def test_bad_executor_settings_are_named(kind, workers, address, message):
 
 def test_cli_unreachable_address_and_missing_ray_print_one_line(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.json"
-    assert main(["synth", "--env", "grid-world", "--skills", "2", "--trajectories", "2",
-                 "--length", "4", "--out", str(demos)]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--env",
+                "grid-world",
+                "--skills",
+                "2",
+                "--trajectories",
+                "2",
+                "--length",
+                "4",
+                "--out",
+                str(demos),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
-    base = ["compare", str(demos), "--env", "grid-world", "--setting", "a",
-            "--out", str(tmp_path / "out"), "--executor", "ray"]
+    base = [
+        "compare",
+        str(demos),
+        "--env",
+        "grid-world",
+        "--setting",
+        "a",
+        "--out",
+        str(tmp_path / "out"),
+        "--executor",
+        "ray",
+    ]
     address = f"127.0.0.1:{closed_port()}"
     assert main(base + ["--address", address]) == 2
     err = capsys.readouterr().err.strip()
@@ -216,9 +253,21 @@ def test_ray_cluster_at_an_address_runs_the_jobs(tmp_path):
     environment = {**os.environ, "RAY_AUTH_MODE": "disabled"}
     port = closed_port()
     head = subprocess.Popen(
-        ["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
-         "--include-dashboard=false", "--disable-usage-stats"], env=environment,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        [
+            "ray",
+            "start",
+            "--head",
+            "--block",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ],
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     client = f"""
 import json, math, os
 from npbrs.executors import make_executor, speaks_grpc
@@ -235,8 +284,13 @@ with make_executor("ray", 2, address="127.0.0.1:{port}") as executor:
                 break
             except OSError:
                 time.sleep(0.5)
-        run = subprocess.run([sys.executable, "-c", client], env=environment,
-                             capture_output=True, text=True, timeout=300)
+        run = subprocess.run(
+            [sys.executable, "-c", client],
+            env=environment,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert run.returncode == 0, run.stderr
         assert json.loads(run.stdout.splitlines()[-1]) == [EXPECTED, ["cpu"]]
     finally:

@@ -52,8 +52,17 @@ DRIVER = FROM_A_TERMINAL + textwrap.dedent("""
     sys.exit(main(argv))
 """)
 
-FILES = ["segments.json", "state.npz", "state.json", "posterior.nc", "demonstrations.npz",
-         "traces.png", "change_points.png", "summary.json", MARKER]
+FILES = [
+    "segments.json",
+    "state.npz",
+    "state.json",
+    "posterior.nc",
+    "demonstrations.npz",
+    "traces.png",
+    "change_points.png",
+    "summary.json",
+    MARKER,
+]
 
 
 def _fingerprint(path):
@@ -62,10 +71,12 @@ def _fingerprint(path):
     if path.name == MARKER:
         return json.loads(path.read_text())["command"]
     if path.suffix == ".json":
+
         def strip(value):
             if isinstance(value, dict):
                 return {k: strip(v) for k, v in value.items() if "seconds" not in k}
             return [strip(v) for v in value] if isinstance(value, list) else value
+
         return json.dumps(strip(json.loads(path.read_text())), sort_keys=True)
     if path.suffix == ".nc":
         idata = az.from_netcdf(path)
@@ -82,13 +93,49 @@ def runs(tmp_path_factory):
     """Demonstrations and two complete result sets of different seeds (old and new)."""
     root = tmp_path_factory.mktemp("faults")
     demos = root / "demos.json"
-    assert main(["synth", "--env", "four-rooms", "--skills", "2", "--trajectories", "4",
-                 "--length", "12", "--seed", "0", "--out", str(demos)]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--env",
+                "four-rooms",
+                "--skills",
+                "2",
+                "--trajectories",
+                "4",
+                "--length",
+                "12",
+                "--seed",
+                "0",
+                "--out",
+                str(demos),
+            ]
+        )
+        == 0
+    )
     sets = {}
     for name, seed in (("old", "1"), ("new", "2")):
-        assert main(["segment", str(demos), "--env", "four-rooms", "--chains", "2",
-                     "--samples", "4", "--warmup", "2", "--seed", seed,
-                     "--out", str(root / name)]) == 0
+        assert (
+            main(
+                [
+                    "segment",
+                    str(demos),
+                    "--env",
+                    "four-rooms",
+                    "--chains",
+                    "2",
+                    "--samples",
+                    "4",
+                    "--warmup",
+                    "2",
+                    "--seed",
+                    seed,
+                    "--out",
+                    str(root / name),
+                ]
+            )
+            == 0
+        )
         sets[name] = _snapshot(root / name)
     assert sorted(sets["old"]) == sorted(sets["new"]) == sorted(FILES)
     assert all(sets["old"][f] != sets["new"][f] for f in ("state.npz", "posterior.nc"))
@@ -96,10 +143,28 @@ def runs(tmp_path_factory):
 
 
 def _fault(root, demos, point, signame, out):
-    argv = ["segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "4",
-            "--warmup", "2", "--seed", "2", "--out", str(out)]
-    return subprocess.run([sys.executable, "-c", DRIVER, str(root / "new"), point, signame,
-                           *argv], capture_output=True, text=True, timeout=300)
+    argv = [
+        "segment",
+        str(demos),
+        "--env",
+        "four-rooms",
+        "--chains",
+        "2",
+        "--samples",
+        "4",
+        "--warmup",
+        "2",
+        "--seed",
+        "2",
+        "--out",
+        str(out),
+    ]
+    return subprocess.run(
+        [sys.executable, "-c", DRIVER, str(root / "new"), point, signame, *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGKILL"])
@@ -172,15 +237,18 @@ PHASE_DRIVER = FROM_A_TERMINAL + textwrap.dedent("""
 
 
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGKILL"])
-def test_a_fault_in_a_curriculum_phase_write_leaves_no_phase_or_the_whole_phase(tmp_path,
-                                                                               signame):
+def test_a_fault_in_a_curriculum_phase_write_leaves_no_phase_or_the_whole_phase(tmp_path, signame):
     from npbrs.curriculum.checkpoint import Checkpoints
 
     key = "task-01/q_learning"
     for point in ("between-files", "before-commit", "after-commit"):
         root = tmp_path / point / "checkpoints"
-        done = subprocess.run([sys.executable, "-c", PHASE_DRIVER, str(root), point, signame],
-                              capture_output=True, text=True, timeout=120)
+        done = subprocess.run(
+            [sys.executable, "-c", PHASE_DRIVER, str(root), point, signame],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert done.returncode != 0, point
         if signame == "SIGINT":  # the interrupted write removed its staging folder
             assert not list((root / "task-01").glob(".*")), point
@@ -200,10 +268,26 @@ def test_sigterm_during_real_sampling_keeps_the_draws_so_far_and_exits_143(runs,
     _, demos, _ = runs
     out = tmp_path / "seg"
     child = subprocess.Popen(
-        [sys.executable, "-c", FROM_A_TERMINAL + "from npbrs.cli import console_main; "
-         "console_main()", "segment", str(demos), "--env", "four-rooms", "--chains", "2",
-         "--warmup", "0", "--samples", "100000", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        [
+            sys.executable,
+            "-c",
+            FROM_A_TERMINAL + "from npbrs.cli import console_main; console_main()",
+            "segment",
+            str(demos),
+            "--env",
+            "four-rooms",
+            "--chains",
+            "2",
+            "--warmup",
+            "0",
+            "--samples",
+            "100000",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     seen, deadline = b"", time.monotonic() + 600
     while b"sweeps/s" not in seen and time.monotonic() < deadline:  # a block of draws is done
         chunk = os.read(child.stderr.fileno(), 4096)

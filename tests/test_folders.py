@@ -62,8 +62,7 @@ def test_a_failed_block_leaves_the_old_results_or_nothing(tmp_path):
     assert _hidden_beside(out) == []
 
 
-def test_a_full_disk_is_one_error_naming_the_result_and_the_old_results_stay(tmp_path,
-                                                                              monkeypatch):
+def test_a_full_disk_is_one_error_naming_the_result_and_the_old_results_stay(tmp_path, monkeypatch):
     out = tmp_path / "seg"
     _write_set(out, "old")
 
@@ -118,8 +117,9 @@ HOLDER = textwrap.dedent("""
 
 def test_a_second_writer_is_refused_at_once_while_the_first_holds_the_folder(tmp_path):
     out = tmp_path / "seg"
-    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out)], stdout=subprocess.PIPE,
-                              text=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(out)], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         started = time.monotonic()
@@ -250,8 +250,9 @@ SIGNALLED = FROM_A_TERMINAL + textwrap.dedent("""
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_the_command_exits_128_plus_the_signal_with_one_line(signum, status):
-    child = subprocess.Popen([sys.executable, "-c", SIGNALLED], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", SIGNALLED], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     assert child.stdout.readline().strip() == "running"
     child.send_signal(signum)
     _, err = child.communicate(timeout=60)
@@ -279,8 +280,9 @@ SECOND = FROM_A_TERMINAL + textwrap.dedent("""
 
 
 def test_a_second_ctrl_c_ends_the_process_at_once():
-    child = subprocess.Popen([sys.executable, "-c", SECOND], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", SECOND], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     assert child.stdout.readline().strip() == "running"
     child.send_signal(signal.SIGINT)
     assert child.stdout.readline().strip() == "cleaning"
@@ -315,8 +317,7 @@ LATE = FROM_A_TERMINAL + textwrap.dedent("""
 
 
 def test_a_ctrl_c_during_exit_ends_the_process_quietly():
-    done = subprocess.run([sys.executable, "-c", LATE], capture_output=True, text=True,
-                          timeout=60)
+    done = subprocess.run([sys.executable, "-c", LATE], capture_output=True, text=True, timeout=60)
     assert done.returncode == -signal.SIGINT and done.stderr == ""
 
 
@@ -332,6 +333,7 @@ IGNORED = textwrap.dedent("""
 
 
 def test_a_signal_the_process_ignores_stays_ignored():
-    done = subprocess.run([sys.executable, "-c", IGNORED], capture_output=True, text=True,
-                          timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-c", IGNORED], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 0 and done.stdout.split() == ["None", "True"], done.stderr

@@ -91,8 +91,9 @@ def test_env_agrees_with_the_mdp_arrays(env_id, kwargs):
     # The env's MDP is the one make_mdp builds for its (domain, task).
     reference = make_mdp(env.domain, env.task, env.max_steps)
     for name in ("next_states", "next_probs", "rewards", "terminal", "start_probs"):
-        np.testing.assert_array_equal(np.asarray(getattr(mdp, name)),
-                                      np.asarray(getattr(reference, name)))
+        np.testing.assert_array_equal(
+            np.asarray(getattr(mdp, name)), np.asarray(getattr(reference, name))
+        )
     assert mdp.max_steps == reference.max_steps == env.max_steps
 
     terminal = np.asarray(mdp.terminal)
@@ -301,8 +302,9 @@ def test_bad_constructor_arguments_raise_input_error():
 # the env's own mode and warns that it cannot make the others; that warning is expected here.
 @pytest.mark.filterwarnings("ignore:.*Not able to test alternative render modes:UserWarning")
 def test_tabular_env_wraps_any_domain_and_task():
-    env = TabularEnv(make_code_game_world(password="CBA"), CURRICULUM[3], max_steps=40,
-                     render_mode="ansi")
+    env = TabularEnv(
+        make_code_game_world(password="CBA"), CURRICULUM[3], max_steps=40, render_mode="ansi"
+    )
     check_env(env)
     assert env.max_steps == env.mdp.max_steps == 40
 
@@ -317,6 +319,7 @@ def test_grid_world_defaults():
 
 def test_importing_npbrs_envs_does_not_import_gymnasium():
     code = "import sys, npbrs, npbrs.envs, npbrs.rl; print('gymnasium' in sys.modules)"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
     assert result.stdout.strip() == "False"

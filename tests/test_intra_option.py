@@ -20,8 +20,9 @@ def two_actions_chain(start: int) -> TabularMDP:
     next_states = np.array([[[1], [0]], [[2], [1]], [[2], [2]]])
     rewards = np.array([[[-1.0], [-1.0]], [[1.0], [-1.0]], [[0.0], [0.0]]])
     start_probs = np.eye(3)[start]
-    return TabularMDP.create(next_states, np.ones((3, 2, 1)), rewards, [False, False, True],
-                             start_probs, max_steps=1)
+    return TabularMDP.create(
+        next_states, np.ones((3, 2, 1)), rewards, [False, False, True], start_probs, max_steps=1
+    )
 
 
 #: o0: takes 0 at state 0, starts at 0 only, beta(1) = 0.25.
@@ -45,8 +46,9 @@ def chain_q_start():
     ])  # fmt: skip
 
 
-CHAIN_CONFIG = LearnerConfig(discount=0.9, learning_rate=0.5, epsilon=0.0, episodes=1,
-                             learner="intra-option")
+CHAIN_CONFIG = LearnerConfig(
+    discount=0.9, learning_rate=0.5, epsilon=0.0, episodes=1, learner="intra-option"
+)
 
 
 def test_one_intra_option_step_matches_hand_computation():
@@ -90,8 +92,9 @@ def test_the_smdp_learner_updates_only_the_executed_decision_on_the_same_step():
 def test_intra_option_update_function_matches_the_engine_gate():
     q0 = chain_q_start()
     available = jnp.concatenate([jnp.ones((3, 2), bool), CHAIN_OPTIONS.initiation.T], axis=1)
-    q = intra_option_update(q0, 0, 0, -1.0, 1, False, CHAIN_OPTIONS, available, 0.9, 0.5,
-                            learn=jnp.bool_(False))
+    q = intra_option_update(
+        q0, 0, 0, -1.0, 1, False, CHAIN_OPTIONS, available, 0.9, 0.5, learn=jnp.bool_(False)
+    )
     np.testing.assert_array_equal(q, q0)
 
 
@@ -134,8 +137,11 @@ def reference_train(key, mdp, options, config):
     available = np.concatenate([np.ones((mdp.num_states, num_actions), bool), initiation.T], 1)
     gamma, alpha = np.float32(config.discount), np.float32(config.learning_rate)
     # gamma^k exactly as the engine computes it
-    powers = np.asarray(jax.jit(lambda k: config.discount**k)(
-        jnp.arange(config.max_option_steps + 1, dtype=jnp.int32)))
+    powers = np.asarray(
+        jax.jit(lambda k: config.discount**k)(
+            jnp.arange(config.max_option_steps + 1, dtype=jnp.int32)
+        )
+    )
     q = np.where(terminal[:, None], 0.0, config.q_init).astype(np.float32)
     q = np.broadcast_to(q, (mdp.num_states, num_actions + num_options)).copy()
     start_cdf = np.cumsum(np.asarray(mdp.start_probs))
@@ -172,8 +178,12 @@ def reference_train(key, mdp, options, config):
             duration += 1
             t += 1
             over = bool(terminal[nxt]) or t >= mdp.max_steps
-            ends = (not is_option or over or u[2] < beta[decision - num_actions, nxt]
-                    or duration >= config.max_option_steps)
+            ends = (
+                not is_option
+                or over
+                or u[2] < beta[decision - num_actions, nxt]
+                or duration >= config.max_option_steps
+            )
             if config.learner == "smdp":
                 if ends:
                     target = reward_sum + (0 if terminal[nxt] else powers[duration] * best(nxt))
@@ -188,7 +198,8 @@ def reference_train(key, mdp, options, config):
                 update = np.zeros(q.shape[1], bool)
                 update[action] = True
                 update[num_actions:] = (policy[:, state] == action) & (
-                    initiation[:, state] | (beta[:, state] < 1))
+                    initiation[:, state] | (beta[:, state] < 1)
+                )
                 old = q[state].copy()
                 q[state] = np.where(update, old + alpha * (targets - old), old)
             running, state = not ends, nxt
@@ -207,8 +218,9 @@ def test_engine_matches_a_step_by_step_reference_with_hallway_options(learner):
     # gamma = alpha = 0.5: every product is an exact power-of-two scaling, so the float32
     # results cannot depend on whether XLA fuses a multiply-add into an FMA (it does on the
     # CPU, e.g. z + 0.9 * y), and the reference can be compared bit for bit.
-    config = LearnerConfig(discount=0.5, learning_rate=0.5, epsilon=0.2, episodes=30,
-                           q_init=-2.0, learner=learner)
+    config = LearnerConfig(
+        discount=0.5, learning_rate=0.5, epsilon=0.2, episodes=30, q_init=-2.0, learner=learner
+    )
     key = jax.random.key(7)
     curves = train(key, mdp, options, config)
     q, steps = reference_train(key, mdp, options, config)
@@ -224,11 +236,13 @@ def test_intra_option_learning_with_hallway_options_converges_to_the_optimum():
 
     domain, mdp = four_rooms(goal=(7, 9), max_steps=300)
     options = hallway_options(domain)
-    config = LearnerConfig(discount=0.9, learning_rate=1.0, epsilon=0.3, episodes=1500,
-                           learner="intra-option")
+    config = LearnerConfig(
+        discount=0.9, learning_rate=1.0, epsilon=0.3, episodes=1500, learner="intra-option"
+    )
     curves = train(jax.random.key(3), mdp, options, config)
-    available = np.concatenate([np.ones((mdp.num_states, 4), bool),
-                                np.asarray(options.initiation).T], axis=1)
+    available = np.concatenate(
+        [np.ones((mdp.num_states, 4), bool), np.asarray(options.initiation).T], axis=1
+    )
     best = np.where(available, np.asarray(curves.q_values), -np.inf).max(axis=1)
     plan = value_iteration(mdp, discount=0.9)
     np.testing.assert_allclose(best, np.asarray(plan.values), atol=1e-3)

@@ -12,8 +12,9 @@ from npbrs.rl import value_iteration
 def chain_mdp() -> TabularMDP:
     """States 0 - 1 - 2 with 2 terminal; action 0 moves left (0 stays put), 1 moves right."""
     next_states = np.array([[0, 1], [0, 2], [2, 2]])[..., None]
-    return TabularMDP.create(next_states, np.ones((3, 2, 1)), 0.0, [False, False, True],
-                             [1.0, 0.0, 0.0])
+    return TabularMDP.create(
+        next_states, np.ones((3, 2, 1)), 0.0, [False, False, True], [1.0, 0.0, 0.0]
+    )
 
 
 # By hand, with gamma = 1/2 and pi = right: U = (R0 + R1/2 + R2/4, R1 + R2/2, R2); the
@@ -43,8 +44,9 @@ def test_chain_matches_the_hand_solved_program(l1_penalty, rewards, objective, m
 def test_threshold_is_where_the_reward_vanishes():
     assert l1_penalty_threshold(chain_mdp(), np.array([1, 1, 0]), 0.5) == pytest.approx(2.0)
     for penalty, nonzero in ((1.99, True), (2.01, False)):
-        rewards = linear_irl(chain_mdp(), np.array([1, 1, 0]),
-                             LinearIRLConfig(0.5, penalty, 1.0)).rewards
+        rewards = linear_irl(
+            chain_mdp(), np.array([1, 1, 0]), LinearIRLConfig(0.5, penalty, 1.0)
+        ).rewards
         assert bool(np.any(np.abs(rewards) > 1e-9)) is nonzero
 
 
@@ -54,8 +56,9 @@ def grid_goal():
     goal = domain.encode((11, 11))
     next_states = np.asarray(mdp.next_states)
     rewards = (next_states == goal).astype(np.float32)
-    reward_mdp = TabularMDP.create(next_states, mdp.next_probs, rewards, mdp.terminal,
-                                   mdp.start_probs)
+    reward_mdp = TabularMDP.create(
+        next_states, mdp.next_probs, rewards, mdp.terminal, mdp.start_probs
+    )
     return domain, mdp, reward_mdp, goal
 
 
@@ -66,8 +69,9 @@ def test_recovered_reward_makes_the_policy_optimal():
     result = linear_irl(mdp, policy, LinearIRLConfig(discount=0.5, l1_penalty=1.0))
     assert int(np.argmax(result.rewards)) == goal
     next_states = np.asarray(mdp.next_states)
-    recovered = TabularMDP.create(next_states, mdp.next_probs, result.rewards[next_states],
-                                  mdp.terminal, mdp.start_probs)
+    recovered = TabularMDP.create(
+        next_states, mdp.next_probs, result.rewards[next_states], mdp.terminal, mdp.start_probs
+    )
     q = np.asarray(value_iteration(recovered, 0.5, tolerance=1e-12).q_values, np.float64)
     live = ~np.asarray(mdp.terminal)
     chosen = q[np.arange(len(policy)), policy]

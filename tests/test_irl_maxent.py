@@ -164,6 +164,7 @@ def test_gradient_matches_finite_differences_in_float64():
             numeric[k, j] = (up - down) / (2 * eps)
         np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(ll, log_likelihood(mdp, features, weights, counts, config))
+
         # jax.grad through soft_value_iteration gives the same (implicit-function) gradient.
         def objective(w):
             log_pi = soft_value_iteration(mdp, features @ w.T, config).log_policy
@@ -222,11 +223,18 @@ def test_warm_started_tables_equal_cold_ones():
     tolerance = fixed_point_tolerance(config.tolerance)
     bound = 2 * tolerance * max(1.0, float(jnp.max(jnp.abs(cold.values)))) * 9.0
     np.testing.assert_allclose(warm_values, cold.values, rtol=0, atol=bound)
-    np.testing.assert_allclose(warm_table, log_policies(mdp, features, weights, config),
-                               rtol=0, atol=2 * bound)
+    np.testing.assert_allclose(
+        warm_table, log_policies(mdp, features, weights, config), rtol=0, atol=2 * bound
+    )
     with pytest.raises(InputError, match="initial_values must have shape"):
-        maxent_irl_from_counts(mdp, features, jnp.zeros((mdp.num_states, 4, 3)), jnp.ones(3),
-                               MaxEntConfig(soft_vi=config), initial_values=start[:, :2])
+        maxent_irl_from_counts(
+            mdp,
+            features,
+            jnp.zeros((mdp.num_states, 4, 3)),
+            jnp.ones(3),
+            MaxEntConfig(soft_vi=config),
+            initial_values=start[:, :2],
+        )
 
 
 def test_batch_gives_the_same_answers_as_one_problem_at_a_time():
@@ -246,8 +254,9 @@ def test_batch_gives_the_same_answers_as_one_problem_at_a_time():
     # The gradient is tau (demonstrated - expected) feature counts, problem by problem.
     counts, _ = state_action_counts(mdp, stacked, step_weights)
     _, grad = log_likelihood_and_gradient(mdp, features, batch.weights, counts, config.soft_vi)
-    demonstrated, expected = feature_expectations(mdp, features, batch.weights, counts,
-                                                  config.soft_vi)
+    demonstrated, expected = feature_expectations(
+        mdp, features, batch.weights, counts, config.soft_vi
+    )
     np.testing.assert_allclose(demonstrated - expected, grad, rtol=1e-4, atol=1e-4)
     assert log_policies(mdp, features, batch.weights, config.soft_vi).shape == (5, 3, 2)
 
@@ -260,8 +269,9 @@ def test_maxent_recovers_the_goal_and_warm_starts():
     domain = make_four_rooms()
     mdp = make_mdp(domain, Task("g", StateSet(None), StateSet((11, 11))))
     goal_reward = (np.arange(domain.num_states) == domain.encode((11, 11))).astype(float)
-    plan = value_iteration(state_reward_mdp(mdp, goal_reward), 0.9, tolerance=1e-12,
-                           max_iterations=20_000)
+    plan = value_iteration(
+        state_reward_mdp(mdp, goal_reward), 0.9, tolerance=1e-12, max_iterations=20_000
+    )
     demos = rollout(jax.random.key(3), mdp, plan.q_values, 50)
     config = Config().maxent_converged()
     fit = maxent_irl(mdp, domain.features, demos, config)
@@ -280,8 +290,13 @@ def test_feature_matching_fit_matches_feature_counts():
     mdp = slippery_loop_mdp()
     demos = loop_demonstrations()
     features = jnp.asarray(np.random.default_rng(2).normal(size=(5, 2)), jnp.float32)
-    config = MaxEntConfig(soft_vi=SoftVIConfig(discount=0.8), learning_rate=0.1, decay_rate=0.0,
-                          gradient="feature-matching", max_iterations=5000)
+    config = MaxEntConfig(
+        soft_vi=SoftVIConfig(discount=0.8),
+        learning_rate=0.1,
+        decay_rate=0.0,
+        gradient="feature-matching",
+        max_iterations=5000,
+    )
     fit = maxent_irl(mdp, features, demos, config)
     assert bool(fit.converged)
     counts, _ = state_action_counts(mdp, demos)
@@ -296,13 +311,15 @@ def test_map_estimate_balances_likelihood_and_prior():
     mdp = slippery_loop_mdp()
     demos = loop_demonstrations()
     features = jnp.eye(5)
-    config = MaxEntConfig(learning_rate=0.5, decay_rate=0.0, tolerance=1e-4, prior_std=0.7,
-                          max_iterations=20_000)
+    config = MaxEntConfig(
+        learning_rate=0.5, decay_rate=0.0, tolerance=1e-4, prior_std=0.7, max_iterations=20_000
+    )
     fit = maxent_irl(mdp, features, demos, config)
     assert bool(fit.converged)
     counts, _ = state_action_counts(mdp, demos)
-    _, grad = log_likelihood_and_gradient(mdp, features, fit.weights, counts[..., 0],
-                                          config.soft_vi)
+    _, grad = log_likelihood_and_gradient(
+        mdp, features, fit.weights, counts[..., 0], config.soft_vi
+    )
     posterior_grad = (grad - fit.weights / 0.7**2) / demos.num_trajectories
     assert float(jnp.max(jnp.abs(posterior_grad))) < 1e-4
 
@@ -345,16 +362,21 @@ def test_bad_demonstrations_features_and_weights_raise(change, message):
     with pytest.raises(InputError, match=message):
         demos = trajectories_from_lists(states, actions)
         counts, _ = state_action_counts(mdp, demos)
-        log_likelihood(mdp, features, change.get("weights", np.zeros(5)), counts[..., 0],
-                       SoftVIConfig())
+        log_likelihood(
+            mdp, features, change.get("weights", np.zeros(5)), counts[..., 0], SoftVIConfig()
+        )
 
 
 def test_empty_demonstrations_and_bad_step_weights_raise():
     mdp = slippery_loop_mdp()
     with pytest.raises(InputError, match="empty"):
         trajectories_from_lists([[0]], [[]])
-    empty = Trajectories(*(jnp.zeros((1, 2), jnp.int32) for _ in range(2)),
-                         jnp.zeros((1, 1)), jnp.zeros(1, jnp.int32), jnp.zeros((1, 1), jnp.int32))
+    empty = Trajectories(
+        *(jnp.zeros((1, 2), jnp.int32) for _ in range(2)),
+        jnp.zeros((1, 1)),
+        jnp.zeros(1, jnp.int32),
+        jnp.zeros((1, 1), jnp.int32),
+    )
     with pytest.raises(InputError, match="empty"):
         state_action_counts(mdp, empty)
     demos = loop_demonstrations()

@@ -35,8 +35,7 @@ INT32_MAX = 2**31 - 1
 def document(*trajectories, **fields):
     """A demonstrations JSON document of four-rooms (one short trajectory by default)."""
     items = list(trajectories) or [{"states": [0, 1, 2], "actions": [1, 1]}]
-    return {"format": FORMAT, "version": 1, "env": "four-rooms", "trajectories": items,
-            **fields}
+    return {"format": FORMAT, "version": 1, "env": "four-rooms", "trajectories": items, **fields}
 
 
 def write_json(tmp_path, doc, name="demos.json"):
@@ -47,8 +46,12 @@ def write_json(tmp_path, doc, name="demos.json"):
 
 def npz_arrays(**changes):
     """The arrays of a demonstrations .npz (two trajectories, the second one step shorter)."""
-    arrays = {"states": np.array([[0, 1, 2], [5, 6, 6]]), "actions": np.array([[1, 1], [3, 0]]),
-              "lengths": np.array([2, 1]), "env": np.array("four-rooms")}
+    arrays = {
+        "states": np.array([[0, 1, 2], [5, 6, 6]]),
+        "actions": np.array([[1, 1], [3, 0]]),
+        "lengths": np.array([2, 1]),
+        "env": np.array("four-rooms"),
+    }
     arrays.update(changes)
     return {k: v for k, v in arrays.items() if v is not None}
 
@@ -72,48 +75,60 @@ def refused(path, domain=DOMAIN) -> str:
 # ---------------------------------------------------------------------- item 3: JSON values
 
 
-@pytest.mark.parametrize("value, shown", [
-    (2**32 + 5, "4294967301"),  # wrapped to 5 by the int32 cast
-    (29.7, "29.7"),  # truncated to 29
-    (29.0, "29.0"),  # integral, still a float
-    ("30", '"30"'),
-    (True, "true"),
-    (None, "null"),
-    ([3], "[3]"),
-    (104, "104"),  # one past the last state of four-rooms
-    (-1, "-1"),
-    (2**63, "9223372036854775808"),  # an OverflowError traceback before
-    (2**64, "18446744073709551616"),
-])
+@pytest.mark.parametrize(
+    "value, shown",
+    [
+        (2**32 + 5, "4294967301"),  # wrapped to 5 by the int32 cast
+        (29.7, "29.7"),  # truncated to 29
+        (29.0, "29.0"),  # integral, still a float
+        ("30", '"30"'),
+        (True, "true"),
+        (None, "null"),
+        ([3], "[3]"),
+        (104, "104"),  # one past the last state of four-rooms
+        (-1, "-1"),
+        (2**63, "9223372036854775808"),  # an OverflowError traceback before
+        (2**64, "18446744073709551616"),
+    ],
+)
 def test_a_json_state_that_is_not_a_state_id_is_refused_naming_it(tmp_path, value, shown):
-    path = write_json(tmp_path, document({"states": [0, 1, 2], "actions": [1, 1]},
-                                         {"states": [4, value, 6], "actions": [0, 2]}))
+    path = write_json(
+        tmp_path,
+        document(
+            {"states": [0, 1, 2], "actions": [1, 1]}, {"states": [4, value, 6], "actions": [0, 2]}
+        ),
+    )
     message = refused(path)
     assert f"trajectory 1: states[1] = {shown} is not a state id (valid: integers 0..103)" in (
-        message)
+        message
+    )
 
 
 def test_without_a_domain_ids_are_bounded_by_int32(tmp_path):
     path = write_json(tmp_path, document({"states": [0, INT32_MAX + 1, 2], "actions": [1, 1]}))
     assert f"states[1] = {INT32_MAX + 1} is not a state id (valid: integers 0..{INT32_MAX})" in (
-        refused(path, None))
+        refused(path, None)
+    )
     path = write_json(tmp_path, document({"states": [0, INT32_MAX, 2], "actions": [1, 1]}))
     assert int(load_demonstrations(path).trajectories.states[0, 1]) == INT32_MAX
 
 
-@pytest.mark.parametrize("field, values, message", [
-    ("actions", [True, 1], ": actions[0] = true is not an action id (valid: integers 0..3)"),
-    ("actions", [1, 4], ": actions[1] = 4 is not an action id"),
-    ("true_z", [0, 1.5], ": true_z[1] = 1.5 is not a skill label"),
-    ("true_z", [0.0, 1], ": true_z[0] = 0.0 is not a skill label"),
-    ("true_z", [0, -1], ": true_z[1] = -1 is not a skill label"),
-    ("true_z", [0, "1"], ': true_z[1] = "1" is not a skill label'),
-    ("true_z", [0], " has 2 actions but 1 true_z entries"),
-    ("states", [0, 1], ": states must be one longer than actions"),
-    ("states", "012", ': states must be a list of integers, got "012"'),
-    ("observations", [[1, 1], [1.5, 2], [1, 3]], ": observations[1] = [1.5, 2] is not a list"),
-    ("extra", [1], ": unknown field 'extra'"),
-])
+@pytest.mark.parametrize(
+    "field, values, message",
+    [
+        ("actions", [True, 1], ": actions[0] = true is not an action id (valid: integers 0..3)"),
+        ("actions", [1, 4], ": actions[1] = 4 is not an action id"),
+        ("true_z", [0, 1.5], ": true_z[1] = 1.5 is not a skill label"),
+        ("true_z", [0.0, 1], ": true_z[0] = 0.0 is not a skill label"),
+        ("true_z", [0, -1], ": true_z[1] = -1 is not a skill label"),
+        ("true_z", [0, "1"], ': true_z[1] = "1" is not a skill label'),
+        ("true_z", [0], " has 2 actions but 1 true_z entries"),
+        ("states", [0, 1], ": states must be one longer than actions"),
+        ("states", "012", ': states must be a list of integers, got "012"'),
+        ("observations", [[1, 1], [1.5, 2], [1, 3]], ": observations[1] = [1.5, 2] is not a list"),
+        ("extra", [1], ": unknown field 'extra'"),
+    ],
+)
 def test_json_fields_are_strict(tmp_path, field, values, message):
     item = {"states": [0, 1, 2], "actions": [1, 1], "true_z": [0, 1]}
     if field == "observations":
@@ -122,47 +137,62 @@ def test_json_fields_are_strict(tmp_path, field, values, message):
     assert f"trajectory 0{message}" in refused(write_json(tmp_path, document(item)))
 
 
-@pytest.mark.parametrize("text, message", [
-    ('{"states": [0, Infinity, 2], "actions": [1, 1]}', "Infinity is not a JSON number"),
-    ('{"states": [0, NaN, 2], "actions": [1, 1]}', "NaN is not a JSON number"),
-    ('{"states": [0, 1e999, 2], "actions": [1, 1]}', "1e999 is too large"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('{"states": [0, Infinity, 2], "actions": [1, 1]}', "Infinity is not a JSON number"),
+        ('{"states": [0, NaN, 2], "actions": [1, 1]}', "NaN is not a JSON number"),
+        ('{"states": [0, 1e999, 2], "actions": [1, 1]}', "1e999 is too large"),
+    ],
+)
 def test_non_finite_json_numbers_are_refused(tmp_path, text, message):
     path = tmp_path / "demos.json"
-    path.write_text(json.dumps(document()).replace('{"states": [0, 1, 2], "actions": [1, 1]}',
-                                                   text))
+    path.write_text(
+        json.dumps(document()).replace('{"states": [0, 1, 2], "actions": [1, 1]}', text)
+    )
     assert message in refused(path)
 
 
-@pytest.mark.parametrize("fields, message", [
-    ({"version": True}, "version true is not 1"),
-    ({"version": 1.0}, "version 1.0 is not 1"),
-    ({"env": ["four-rooms"]}, "unknown env"),  # a TypeError (unhashable) before
-    ({"env_params": [0.1]}, "env_params: env parameters must be a dict"),
-    ({"env_params": None}, "env_params: env parameters must be a dict"),
-    ({"env_params": {"slip": "abc"}}, "env_params: slip must be a number in [0, 1], got 'abc'"),
-    ({"env_params": {"slip": True}}, "env_params: slip must be a number"),
-    ({"env_params": {"slip": 2}}, "env_params: slip must lie in [0, 1]"),
-    ({"env_params": {"rooms": 5}}, "env_params: unknown parameter 'rooms' of four-rooms"),
-    ({"comment": "x"}, "unknown field 'comment'"),
-])
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"version": True}, "version true is not 1"),
+        ({"version": 1.0}, "version 1.0 is not 1"),
+        ({"env": ["four-rooms"]}, "unknown env"),  # a TypeError (unhashable) before
+        ({"env_params": [0.1]}, "env_params: env parameters must be a dict"),
+        ({"env_params": None}, "env_params: env parameters must be a dict"),
+        ({"env_params": {"slip": "abc"}}, "env_params: slip must be a number in [0, 1], got 'abc'"),
+        ({"env_params": {"slip": True}}, "env_params: slip must be a number"),
+        ({"env_params": {"slip": 2}}, "env_params: slip must lie in [0, 1]"),
+        ({"env_params": {"rooms": 5}}, "env_params: unknown parameter 'rooms' of four-rooms"),
+        ({"comment": "x"}, "unknown field 'comment'"),
+    ],
+)
 def test_json_document_fields_are_strict(tmp_path, fields, message):
     assert message in refused(write_json(tmp_path, document(**fields)), None)
 
 
 def test_true_z_labels_are_relabelled_in_order_and_stay_small(tmp_path):
     """A label of 10**6 grew the state file with the largest label (400 MB)."""
-    path = write_json(tmp_path, document({"states": [0, 1, 2], "actions": [1, 1],
-                                          "true_z": [10**6, 7]},
-                                         {"states": [3, 4], "actions": [2], "true_z": [40]}))
+    path = write_json(
+        tmp_path,
+        document(
+            {"states": [0, 1, 2], "actions": [1, 1], "true_z": [10**6, 7]},
+            {"states": [3, 4], "actions": [2], "true_z": [40]},
+        ),
+    )
     demos = load_demonstrations(path, DOMAIN)
     np.testing.assert_array_equal(demos.true_z, [[2, 0], [1, -1]])
     assert demos.true_z.dtype == np.int32
 
 
 def test_true_z_for_some_trajectories_only_is_refused(tmp_path):
-    path = write_json(tmp_path, document({"states": [0, 1], "actions": [1], "true_z": [0]},
-                                         {"states": [3, 4], "actions": [2]}))
+    path = write_json(
+        tmp_path,
+        document(
+            {"states": [0, 1], "actions": [1], "true_z": [0]}, {"states": [3, 4], "actions": [2]}
+        ),
+    )
     assert "trajectory 1 has no true_z" in refused(path)
 
 
@@ -179,16 +209,21 @@ def test_states_and_observations_given_together_must_agree(tmp_path):
     demos = load_demonstrations(write_json(tmp_path, document(item)), DOMAIN)
     np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2]])
     other = dict(item, observations=[cells[0], cells[1], cells[1]])
-    assert (f"trajectory 0: observations[2] = {cells[1]} does not match states[2] = 2, whose "
-            f"observation is {cells[2]} (row, col)") in refused(
-        write_json(tmp_path, document(other)))
+    assert (
+        f"trajectory 0: observations[2] = {cells[1]} does not match states[2] = 2, whose "
+        f"observation is {cells[2]} (row, col)"
+    ) in refused(write_json(tmp_path, document(other)))
     short = dict(item, observations=cells[:2])
     assert "trajectory 0 has 3 states but 2 observations" in refused(
-        write_json(tmp_path, document(short)))
-    assert "observations[0] = [0, 0] does not match" in refused(  # a wall: no state at all
-        write_json(tmp_path, document(dict(item, observations=[[0, 0], *cells[1:]]))))
-    assert "observation tuples need the env" in refused(write_json(tmp_path, document(item)),
-                                                        None)
+        write_json(tmp_path, document(short))
+    )
+    assert (
+        "observations[0] = [0, 0] does not match"
+        in refused(  # a wall: no state at all
+            write_json(tmp_path, document(dict(item, observations=[[0, 0], *cells[1:]])))
+        )
+    )
+    assert "observation tuples need the env" in refused(write_json(tmp_path, document(item)), None)
 
 
 def test_npz_observations_are_checked_against_the_states(tmp_path):
@@ -204,26 +239,32 @@ def test_npz_observations_are_checked_against_the_states(tmp_path):
     huge[0, 2, 1] += np.uint64(2**64 - 2**32)  # a cast to int32 would give the same value
     assert "trajectory 0: observations[2] = " in refused(write_npz(tmp_path, observations=huge))
     assert "observations must be int[N, T+1, F] = int[2, 3, 2] (F: row, col)" in refused(
-        write_npz(tmp_path, observations=observations[..., :1]))
+        write_npz(tmp_path, observations=observations[..., :1])
+    )
     assert "observations must be an integer array" in refused(
-        write_npz(tmp_path, observations=observations.astype(float)))
+        write_npz(tmp_path, observations=observations.astype(float))
+    )
     assert "observation tuples need the env" in refused(
-        write_npz(tmp_path, observations=observations), None)
+        write_npz(tmp_path, observations=observations), None
+    )
 
 
 @pytest.mark.parametrize("name", ["demos.json", "demos.npz"])
 def test_saved_observations_are_the_decoded_states_and_load_back(tmp_path, name):
-    trajectories = trajectories_from_lists([np.array([0, 1, 2]), np.array([5, 6])],
-                                           [np.array([1, 1]), np.array([3])])
-    path = save_demonstrations(tmp_path / name, Demonstrations("four-rooms", {}, trajectories),
-                               observations=True)
+    trajectories = trajectories_from_lists(
+        [np.array([0, 1, 2]), np.array([5, 6])], [np.array([1, 1]), np.array([3])]
+    )
+    path = save_demonstrations(
+        tmp_path / name, Demonstrations("four-rooms", {}, trajectories), observations=True
+    )
     if name.endswith(".json"):
         written = [item["observations"] for item in json.loads(path.read_text())["trajectories"]]
         assert written == [[list(DOMAIN.decode(s)) for s in row] for row in ([0, 1, 2], [5, 6])]
     else:
         with np.load(path) as arrays:
-            np.testing.assert_array_equal(arrays["observations"],
-                                          DOMAIN.state_table[[[0, 1, 2], [5, 6, 6]]])
+            np.testing.assert_array_equal(
+                arrays["observations"], DOMAIN.state_table[[[0, 1, 2], [5, 6, 6]]]
+            )
     demos = load_demonstrations(path, DOMAIN)
     np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2], [5, 6, 6]])
 
@@ -231,56 +272,78 @@ def test_saved_observations_are_the_decoded_states_and_load_back(tmp_path, name)
 def test_the_python_api_refuses_ids_an_int32_cast_would_change():
     with pytest.raises(InputError, match="trajectory 0: states must fit in int32"):
         trajectories_from_lists([np.array([0, 2**32 + 5])], [np.array([1])])
-    with pytest.raises(InputError, match="trajectory 0: actions must be integers, got dtype "
-                                         "float64"):
+    with pytest.raises(
+        InputError, match="trajectory 0: actions must be integers, got dtype float64"
+    ):
         trajectories_from_lists([[0, 1]], [[1.7]])
 
 
 # ---------------------------------------------------------------------- item 3: NPZ values
 
 
-@pytest.mark.parametrize("name, value", [
-    ("states", np.array([[0, 1.5, 2], [5, 6, 6]])),
-    ("states", np.array([[0, 1, 2], [5, 6, 6]], bool)),
-    ("states", np.array([[0, 1, 2], [5, 6, 6]], complex)),
-    ("states", np.array([["0", "1", "2"], ["5", "6", "6"]])),
-    ("actions", np.array([[True, True], [False, False]])),
-    ("lengths", np.array([2.0, 1.0])),  # a TypeError (slice indices) before
-    ("true_z", np.array([[0.0, 1.0], [1.0, 0.0]])),
-])
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("states", np.array([[0, 1.5, 2], [5, 6, 6]])),
+        ("states", np.array([[0, 1, 2], [5, 6, 6]], bool)),
+        ("states", np.array([[0, 1, 2], [5, 6, 6]], complex)),
+        ("states", np.array([["0", "1", "2"], ["5", "6", "6"]])),
+        ("actions", np.array([[True, True], [False, False]])),
+        ("lengths", np.array([2.0, 1.0])),  # a TypeError (slice indices) before
+        ("true_z", np.array([[0.0, 1.0], [1.0, 0.0]])),
+    ],
+)
 def test_npz_arrays_of_a_non_integer_dtype_are_refused(tmp_path, name, value):
     path = write_npz(tmp_path, **{name: value})
     assert f"{name} must be an integer array, got dtype {value.dtype}" in refused(path)
 
 
-@pytest.mark.parametrize("changes, message", [
-    ({"states": np.array([[0, 2**32 + 5, 2], [5, 6, 6]])},
-     "trajectory 0: states[1] = 4294967301 is not a state id (valid: integers 0..103)"),
-    ({"states": np.array([[0, 1, 2], [5, 6, 6]], np.uint64) + np.uint64(2**63)},
-     "trajectory 0: states[0] = 9223372036854775808 is not a state id"),
-    ({"actions": np.array([[1, 1], [-3, 0]])}, "trajectory 1: actions[0] = -3 is not an action"),
-    ({"true_z": np.array([[0, -2], [1, 0]])}, "trajectory 0: true_z[1] = -2 is not a skill"),
-    ({"lengths": np.array([2, 3])}, "trajectory 1: lengths[1] = 3 is not a length (valid: 1..2)"),
-    ({"lengths": np.array([0, 1])}, "trajectory 0: lengths[0] = 0 is not a length"),
-    ({"lengths": np.array([2])}, "lengths must be int[N] = int[2]"),
-    ({"true_z": np.array([[0, 1]])}, "true_z must have the shape of actions (2, 2)"),
-    ({"states": np.zeros((0, 3), int), "actions": np.zeros((0, 2), int), "lengths": None},
-     "holds no trajectories"),  # a ValueError (min of nothing) before
-    ({"env": np.array(["four-rooms"])}, "env must be a string array"),
-    ({"env_params": np.array("{slip: 0.1")}, "env_params is not valid JSON"),
-    ({"env_params": np.array("[0.1]")}, "env_params: env parameters must be a dict"),
-    ({"env_params": np.array('{"slip": "abc"}')}, "env_params: slip must be a number"),
-    ({"env_params": np.array('{"seed": 3}')}, "env_params: unknown parameter 'seed'"),
-    ({"env": None}, "missing array 'env'"),
-    ({"rewards": np.zeros((2, 2))}, "unknown field 'rewards'"),
-])
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (
+            {"states": np.array([[0, 2**32 + 5, 2], [5, 6, 6]])},
+            "trajectory 0: states[1] = 4294967301 is not a state id (valid: integers 0..103)",
+        ),
+        (
+            {"states": np.array([[0, 1, 2], [5, 6, 6]], np.uint64) + np.uint64(2**63)},
+            "trajectory 0: states[0] = 9223372036854775808 is not a state id",
+        ),
+        (
+            {"actions": np.array([[1, 1], [-3, 0]])},
+            "trajectory 1: actions[0] = -3 is not an action",
+        ),
+        ({"true_z": np.array([[0, -2], [1, 0]])}, "trajectory 0: true_z[1] = -2 is not a skill"),
+        (
+            {"lengths": np.array([2, 3])},
+            "trajectory 1: lengths[1] = 3 is not a length (valid: 1..2)",
+        ),
+        ({"lengths": np.array([0, 1])}, "trajectory 0: lengths[0] = 0 is not a length"),
+        ({"lengths": np.array([2])}, "lengths must be int[N] = int[2]"),
+        ({"true_z": np.array([[0, 1]])}, "true_z must have the shape of actions (2, 2)"),
+        (
+            {"states": np.zeros((0, 3), int), "actions": np.zeros((0, 2), int), "lengths": None},
+            "holds no trajectories",
+        ),  # a ValueError (min of nothing) before
+        ({"env": np.array(["four-rooms"])}, "env must be a string array"),
+        ({"env_params": np.array("{slip: 0.1")}, "env_params is not valid JSON"),
+        ({"env_params": np.array("[0.1]")}, "env_params: env parameters must be a dict"),
+        ({"env_params": np.array('{"slip": "abc"}')}, "env_params: slip must be a number"),
+        ({"env_params": np.array('{"seed": 3}')}, "env_params: unknown parameter 'seed'"),
+        ({"env": None}, "missing array 'env'"),
+        ({"rewards": np.zeros((2, 2))}, "unknown field 'rewards'"),
+    ],
+)
 def test_npz_values_are_strict(tmp_path, changes, message):
     assert message in refused(write_npz(tmp_path, **changes))
 
 
 def test_npz_padding_is_ignored_and_the_rest_loaded_as_written(tmp_path):
-    path = write_npz(tmp_path, states=np.array([[0, 1, 2], [5, 6, -9]], np.int8),
-                     true_z=np.array([[3, 9], [3, 65535]], np.uint16))
+    path = write_npz(
+        tmp_path,
+        states=np.array([[0, 1, 2], [5, 6, -9]], np.int8),
+        true_z=np.array([[3, 9], [3, 65535]], np.uint16),
+    )
     demos = load_demonstrations(path, DOMAIN)
     np.testing.assert_array_equal(demos.trajectories.states, [[0, 1, 2], [5, 6, 6]])
     np.testing.assert_array_equal(demos.trajectories.lengths, [2, 1])
@@ -293,8 +356,9 @@ def test_npz_padding_is_ignored_and_the_rest_loaded_as_written(tmp_path):
 def damaged_npz(tmp_path, kind, name="demos.npz"):
     path = write_npz(tmp_path, name=name)
     data = path.read_bytes()
-    path.write_bytes({"truncated": data[: len(data) // 2], "garbage": b"\x00garbage" * 50,
-                      "empty": b""}[kind])
+    path.write_bytes(
+        {"truncated": data[: len(data) // 2], "garbage": b"\x00garbage" * 50, "empty": b""}[kind]
+    )
     return path
 
 
@@ -348,14 +412,24 @@ def tiny_result(chains=2, draws=6, n=3, steps=5, k=2) -> SegmentationResult:
     features[np.arange(n)[:, None], modes] = True
     scalars = {name: rng.gamma(2.0, size=(chains, draws)) for name in ("mass", "alpha", "kappa")}
     return SegmentationResult(
-        config=NPBRSConfig(max_skills=k), run={"num_chains": chains}, features=features,
-        modes=modes, reward_weights=rng.normal(size=(k, 4)).astype(np.float32),
-        lengths=np.full(n, steps, np.int32), frozen=np.zeros(n, bool), mass=1.0, alpha=1.0,
-        kappa=10.0, log_joint=-12.5,
-        draws={"log_joint": rng.normal(size=(chains, draws)).astype(np.float32),
-               "num_skills": rng.integers(1, 3, (chains, draws)),
-               "skills_per_trajectory": rng.integers(1, 3, (chains, draws, n)),
-               "segments_per_trajectory": rng.integers(1, 3, (chains, draws, n)), **scalars},
+        config=NPBRSConfig(max_skills=k),
+        run={"num_chains": chains},
+        features=features,
+        modes=modes,
+        reward_weights=rng.normal(size=(k, 4)).astype(np.float32),
+        lengths=np.full(n, steps, np.int32),
+        frozen=np.zeros(n, bool),
+        mass=1.0,
+        alpha=1.0,
+        kappa=10.0,
+        log_joint=-12.5,
+        draws={
+            "log_joint": rng.normal(size=(chains, draws)).astype(np.float32),
+            "num_skills": rng.integers(1, 3, (chains, draws)),
+            "skills_per_trajectory": rng.integers(1, 3, (chains, draws, n)),
+            "segments_per_trajectory": rng.integers(1, 3, (chains, draws, n)),
+            **scalars,
+        },
         proposed=np.ones((chains, draws, len(MOVES)), np.int32),
         accepted=np.ones((chains, draws, len(MOVES)), np.int32),
         domain={"env": "four-rooms", "params": {"slip": 0.0}},
@@ -409,15 +483,21 @@ def rewrite_state(directory, **changes):
         np.savez(f, **{k: v for k, v in arrays.items() if v is not None})
 
 
-@pytest.mark.parametrize("changes, message", [
-    ({"lengths": np.full(3, 5.0)}, "lengths must be an array of integers (1-d)"),
-    ({"modes": np.full((3, 5), 7)}, "modes must be skill slots in [0, 2)"),
-    ({"frozen": np.zeros(4, bool)}, "frozen has shape (4,)"),
-    ({"draw_num_skills": np.zeros((2, 5))}, "draw_num_skills has shape (2, 5)"),
-    ({"draw_mass": np.array(["x"] * 12).reshape(2, 6)}, "draw_mass must be an array of numbers"),
-    ({"features": None}, "missing arrays features"),
-    ({"notes": np.zeros(1)}, "unknown arrays notes"),
-])
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"lengths": np.full(3, 5.0)}, "lengths must be an array of integers (1-d)"),
+        ({"modes": np.full((3, 5), 7)}, "modes must be skill slots in [0, 2)"),
+        ({"frozen": np.zeros(4, bool)}, "frozen has shape (4,)"),
+        ({"draw_num_skills": np.zeros((2, 5))}, "draw_num_skills has shape (2, 5)"),
+        (
+            {"draw_mass": np.array(["x"] * 12).reshape(2, 6)},
+            "draw_mass must be an array of numbers",
+        ),
+        ({"features": None}, "missing arrays features"),
+        ({"notes": np.zeros(1)}, "unknown arrays notes"),
+    ],
+)
 def test_state_npz_arrays_are_checked(result_dir, changes, message):
     rewrite_state(result_dir, **changes)
     assert message in load_refused(result_dir, "state.npz")
@@ -429,16 +509,23 @@ def edit_meta(directory, edit):
     path.write_text(json.dumps(edit(meta)))
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda meta: [meta], "not an npbrs segmentation state (a JSON object), got a list"),
-    (lambda meta: {k: v for k, v in meta.items() if k != "scalars"}, "field 'scalars'"),
-    (lambda meta: {**meta, "config": "K=2"}, "field 'config' is missing or not a JSON object"),
-    (lambda meta: {**meta, "scalars": {**meta["scalars"], "mass": "1"}},
-     "scalars.mass = '1' is not a finite number"),
-    (lambda meta: {**meta, "schema_version": True}, "schema_version True is not 1"),
-    (lambda meta: {**meta, "config": {**meta["config"], "concentration": "abc"}},
-     "invalid NPBRS config"),  # a ValueError traceback before
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda meta: [meta], "not an npbrs segmentation state (a JSON object), got a list"),
+        (lambda meta: {k: v for k, v in meta.items() if k != "scalars"}, "field 'scalars'"),
+        (lambda meta: {**meta, "config": "K=2"}, "field 'config' is missing or not a JSON object"),
+        (
+            lambda meta: {**meta, "scalars": {**meta["scalars"], "mass": "1"}},
+            "scalars.mass = '1' is not a finite number",
+        ),
+        (lambda meta: {**meta, "schema_version": True}, "schema_version True is not 1"),
+        (
+            lambda meta: {**meta, "config": {**meta["config"], "concentration": "abc"}},
+            "invalid NPBRS config",
+        ),  # a ValueError traceback before
+    ],
+)
 def test_state_json_is_checked(result_dir, edit, message):
     edit_meta(result_dir, edit)
     assert message in load_refused(result_dir, "state.json")
@@ -455,13 +542,24 @@ def demos_file(tmp_path):
 
 
 @pytest.mark.parametrize("damaged", ["state.npz", "demonstrations.npz"])
-def test_segment_previous_with_a_damaged_file_is_one_line_and_exit_2(result_dir, tmp_path,
-                                                                      capsys, damaged):
+def test_segment_previous_with_a_damaged_file_is_one_line_and_exit_2(
+    result_dir, tmp_path, capsys, damaged
+):
     (result_dir / "demonstrations.npz").write_bytes(write_npz(tmp_path).read_bytes())
     (result_dir / damaged).write_bytes(b"\x80\x04garbage" * 20)  # pickle-like garbage
     out = tmp_path / "out"
-    code = main(["segment", str(demos_file(tmp_path)), "--env", "four-rooms", "--out", str(out),
-                 "--previous", str(result_dir)])
+    code = main(
+        [
+            "segment",
+            str(demos_file(tmp_path)),
+            "--env",
+            "four-rooms",
+            "--out",
+            str(out),
+            "--previous",
+            str(result_dir),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
     assert f"{result_dir / damaged}: not a valid .npz archive" in err and "pickle" not in err
@@ -497,13 +595,17 @@ def test_concurrent_saves_into_one_folder_use_their_own_temporaries(result_dir, 
     tiny_result().save(result_dir)
     assert len(set(written)) == 2 and ".posterior.nc.tmp" not in written
     assert all(name.startswith(".posterior.nc.") and name.endswith(".tmp") for name in written)
-    assert sorted(p.name for p in result_dir.iterdir()) == ["posterior.nc", "state.json",
-                                                            "state.npz"]
+    assert sorted(p.name for p in result_dir.iterdir()) == [
+        "posterior.nc",
+        "state.json",
+        "state.npz",
+    ]
     assert "posterior" in az.from_netcdf(str(result_dir / "posterior.nc")).groups()
 
 
-@pytest.mark.parametrize("failure", [RuntimeError("NetCDF: HDF error"),
-                                     OSError(errno.EDQUOT, "Disk quota exceeded")])
+@pytest.mark.parametrize(
+    "failure", [RuntimeError("NetCDF: HDF error"), OSError(errno.EDQUOT, "Disk quota exceeded")]
+)
 def test_a_failed_posterior_write_names_the_final_file(result_dir, monkeypatch, failure):
     before = (result_dir / "posterior.nc").read_bytes()
 
@@ -539,8 +641,9 @@ def write_netcdf(directory, groups):
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / "posterior.nc"
     for k, (group, variables) in enumerate(groups.items()):
-        xr.Dataset(variables).to_netcdf(path, group=group, mode="a" if k else "w",
-                                        engine="h5netcdf")
+        xr.Dataset(variables).to_netcdf(
+            path, group=group, mode="a" if k else "w", engine="h5netcdf"
+        )
     return directory
 
 
@@ -548,19 +651,29 @@ DRAWS = ("chain", "draw")
 LP = {"lp": (DRAWS, np.zeros((2, 20)))}
 
 
-@pytest.mark.parametrize("groups, message", [
-    ({"posterior": {"log_joint": (DRAWS, np.zeros((2, 20)))}}, "no sample_stats group"),
-    ({"sample_stats": {"lp": (DRAWS, np.zeros((2, 20)))}}, "no posterior group"),
-    ({"posterior": {"log_joint": ("x", np.zeros(20))}, "sample_stats": LP},
-     "posterior.log_joint must be numbers with dims (chain, draw)"),
-    ({"posterior": {"log_joint": (DRAWS, np.full((2, 20), "a"))}, "sample_stats": LP},
-     "posterior.log_joint must be numbers"),
-    ({"posterior": {"log_joint": (DRAWS, np.zeros((2, 20)))},
-      "sample_stats": {"accept_rate_flip": (DRAWS, np.full((2, 20), "a"))}},
-     "sample_stats.accept_rate_flip must be numbers"),
-])
-def test_diagnose_refuses_a_posterior_without_what_it_reports(tmp_path, capsys, groups,
-                                                              message):
+@pytest.mark.parametrize(
+    "groups, message",
+    [
+        ({"posterior": {"log_joint": (DRAWS, np.zeros((2, 20)))}}, "no sample_stats group"),
+        ({"sample_stats": {"lp": (DRAWS, np.zeros((2, 20)))}}, "no posterior group"),
+        (
+            {"posterior": {"log_joint": ("x", np.zeros(20))}, "sample_stats": LP},
+            "posterior.log_joint must be numbers with dims (chain, draw)",
+        ),
+        (
+            {"posterior": {"log_joint": (DRAWS, np.full((2, 20), "a"))}, "sample_stats": LP},
+            "posterior.log_joint must be numbers",
+        ),
+        (
+            {
+                "posterior": {"log_joint": (DRAWS, np.zeros((2, 20)))},
+                "sample_stats": {"accept_rate_flip": (DRAWS, np.full((2, 20), "a"))},
+            },
+            "sample_stats.accept_rate_flip must be numbers",
+        ),
+    ],
+)
+def test_diagnose_refuses_a_posterior_without_what_it_reports(tmp_path, capsys, groups, message):
     run = write_netcdf(tmp_path / "run", groups)
     assert main(["diagnose", str(run)]) == 2
     captured = capsys.readouterr()
@@ -569,8 +682,9 @@ def test_diagnose_refuses_a_posterior_without_what_it_reports(tmp_path, capsys, 
 
 
 def test_nan_in_library_json_is_one_input_error(tmp_path):
-    options = Options(np.ones((1, 3), bool), np.zeros((1, 3), np.int32),
-                      np.full((1, 3), 0.5, np.float32))
+    options = Options(
+        np.ones((1, 3), bool), np.zeros((1, 3), np.int32), np.full((1, 3), 0.5, np.float32)
+    )
     OptionLibrary(options, ({"name": "o"},), 2, settings={"epsilon": 0.25}).save(tmp_path)
     path = tmp_path / JSON_NAME
     path.write_text(path.read_text().replace('"epsilon": 0.25', '"epsilon": NaN'))
@@ -581,8 +695,26 @@ def test_nan_in_library_json_is_one_input_error(tmp_path):
 # ---------------------------------------------------------------------- the property
 
 
-BAD_VALUES = [29.7, 29.0, -0.0, "30", True, False, None, [1], {"s": 1}, -1, 104, 2**31,
-              2**32 + 5, 2**63, 2**64, float("inf"), float("nan"), 1e300]
+BAD_VALUES = [
+    29.7,
+    29.0,
+    -0.0,
+    "30",
+    True,
+    False,
+    None,
+    [1],
+    {"s": 1},
+    -1,
+    104,
+    2**31,
+    2**32 + 5,
+    2**63,
+    2**64,
+    float("inf"),
+    float("nan"),
+    1e300,
+]
 SAVED_DTYPES = [np.float64, np.bool_, np.complex128, np.str_, np.uint64, np.int8, np.int16]
 
 
@@ -595,12 +727,14 @@ def base_documents(draw):
     items = []
     for _ in range(draw(st.integers(1, 4))):
         length = draw(st.integers(1, 5))
-        item = {"states": draw(st.lists(st.integers(0, 103), min_size=length + 1,
-                                        max_size=length + 1)),
-                "actions": draw(st.lists(st.integers(0, 3), min_size=length, max_size=length))}
+        item = {
+            "states": draw(st.lists(st.integers(0, 103), min_size=length + 1, max_size=length + 1)),
+            "actions": draw(st.lists(st.integers(0, 3), min_size=length, max_size=length)),
+        }
         if with_z:
-            item["true_z"] = draw(st.lists(st.sampled_from(labels), min_size=length,
-                                           max_size=length))
+            item["true_z"] = draw(
+                st.lists(st.sampled_from(labels), min_size=length, max_size=length)
+            )
         items.append(item)
     doc = document(*items)
     if draw(st.booleans()):
@@ -616,8 +750,20 @@ def mutate_json(data, doc):
     ragged sequence, a bad version or env_params."""
     items = doc["trajectories"]
     item = data.draw(st.sampled_from(items))
-    kind = data.draw(st.sampled_from(["value", "value", "delete", "ragged", "unknown",
-                                      "version", "env_params", "no_trajectories"]))
+    kind = data.draw(
+        st.sampled_from(
+            [
+                "value",
+                "value",
+                "delete",
+                "ragged",
+                "unknown",
+                "version",
+                "env_params",
+                "no_trajectories",
+            ]
+        )
+    )
     field = data.draw(st.sampled_from([f for f in FIELDS if f in item]))
     if kind == "value":
         position = data.draw(st.integers(0, len(item[field]) - 1))
@@ -634,9 +780,20 @@ def mutate_json(data, doc):
     elif kind == "version":
         doc["version"] = data.draw(st.sampled_from([True, 1.0, 2, "1", None]))
     elif kind == "env_params":
-        doc["env_params"] = data.draw(st.sampled_from(
-            [[0.1], None, "slip", {"slip": "abc"}, {"slip": True}, {"slip": 1.5},
-             {"foo": 1}, {"slip": float("nan")}]))
+        doc["env_params"] = data.draw(
+            st.sampled_from(
+                [
+                    [0.1],
+                    None,
+                    "slip",
+                    {"slip": "abc"},
+                    {"slip": True},
+                    {"slip": 1.5},
+                    {"foo": 1},
+                    {"slip": float("nan")},
+                ]
+            )
+        )
     else:
         doc["trajectories"] = data.draw(st.sampled_from([[], None, {}]))
 
@@ -679,8 +836,11 @@ def to_npz_arrays(doc) -> dict:
     """The document as .npz arrays, the padding filled with junk the loader must ignore."""
     items = doc["trajectories"]
     steps = max(len(item["actions"]) for item in items)
-    arrays = {"states": np.full((len(items), steps + 1), -7), "actions": np.full(
-        (len(items), steps), 99), "lengths": np.array([len(i["actions"]) for i in items])}
+    arrays = {
+        "states": np.full((len(items), steps + 1), -7),
+        "actions": np.full((len(items), steps), 99),
+        "lengths": np.array([len(i["actions"]) for i in items]),
+    }
     if "true_z" in items[0]:
         arrays["true_z"] = np.full((len(items), steps), -3)
     for i, item in enumerate(items):
@@ -696,8 +856,22 @@ def to_npz_arrays(doc) -> dict:
 def mutate_npz(data, arrays):
     """One random change of the arrays (in place): a dtype, a value, a length, a shape, a
     missing or unknown array, the env or its parameters."""
-    kind = data.draw(st.sampled_from(["dtype", "value", "value", "length", "delete", "unknown",
-                                      "shape", "empty", "env", "env_params"]))
+    kind = data.draw(
+        st.sampled_from(
+            [
+                "dtype",
+                "value",
+                "value",
+                "length",
+                "delete",
+                "unknown",
+                "shape",
+                "empty",
+                "env",
+                "env_params",
+            ]
+        )
+    )
     field = data.draw(st.sampled_from([f for f in (*FIELDS, "lengths") if f in arrays]))
     if arrays[field].dtype != np.int64 and kind in ("dtype", "value", "length"):
         return  # changed already
@@ -709,7 +883,8 @@ def mutate_npz(data, arrays):
         row = data.draw(st.integers(0, arrays[field].shape[0] - 1))
         column = data.draw(st.integers(0, arrays[field].shape[1] - 1))
         arrays[field][row, column] = data.draw(
-            st.sampled_from([-1, 104, 4, 2**31, 2**32 + 5, 2**62]) | st.integers(-3, 110))
+            st.sampled_from([-1, 104, 4, 2**31, 2**32 + 5, 2**62]) | st.integers(-3, 110)
+        )
     elif kind in ("value", "length"):
         if arrays["lengths"].dtype != np.int64 or not len(arrays["lengths"]):
             return
@@ -726,11 +901,19 @@ def mutate_npz(data, arrays):
             if name in arrays:
                 arrays[name] = arrays[name][:0]
     elif kind == "env":
-        arrays["env"] = data.draw(st.sampled_from(
-            [np.array(["four-rooms"]), np.array(5), np.array("mars"), np.array(b"four-rooms")]))
+        arrays["env"] = data.draw(
+            st.sampled_from(
+                [np.array(["four-rooms"]), np.array(5), np.array("mars"), np.array(b"four-rooms")]
+            )
+        )
     else:
-        arrays["env_params"] = np.array(data.draw(st.sampled_from(
-            ["{", "[1]", '{"slip": "abc"}', '{"x": 1}', "NaN", '{"slip": 1e999}', "null"])))
+        arrays["env_params"] = np.array(
+            data.draw(
+                st.sampled_from(
+                    ["{", "[1]", '{"slip": "abc"}', '{"x": 1}', "NaN", '{"slip": 1e999}', "null"]
+                )
+            )
+        )
 
 
 def assert_npz_loaded_as_written(demos, arrays, highest_state, highest_action):
@@ -760,8 +943,9 @@ def assert_npz_loaded_as_written(demos, arrays, highest_state, highest_action):
     assert demos.true_z[real_steps(demos)].tolist() == expected.tolist()
 
 
-@settings(max_examples=200, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(doc=base_documents(), data=st.data())
 def test_every_generated_file_is_loaded_as_written_or_refused(tmp_path, doc, data):
     as_npz = data.draw(st.booleans(), label="npz")
@@ -772,16 +956,22 @@ def test_every_generated_file_is_loaded_as_written_or_refused(tmp_path, doc, dat
         arrays = to_npz_arrays(doc)
         for _ in range(mutations):
             if all(name in arrays for name in ("states", "actions", "lengths")) and len(
-                    arrays["lengths"]):
+                arrays["lengths"]
+            ):
                 mutate_npz(data, arrays)
         path = tmp_path / "demos.npz"
         with open(path, "wb") as f:
             np.savez(f, **arrays)
     else:
         for _ in range(mutations):
-            if isinstance(doc["trajectories"], list) and doc["trajectories"] and all(
+            if (
+                isinstance(doc["trajectories"], list)
+                and doc["trajectories"]
+                and all(
                     isinstance(item, dict) and any(f in item for f in FIELDS)
-                    for item in doc["trajectories"]):
+                    for item in doc["trajectories"]
+                )
+            ):
                 mutate_json(data, doc)
         path = tmp_path / "demos.json"
         path.write_text(json.dumps(doc))

@@ -55,12 +55,14 @@ def test_paired_ipynb_is_in_sync_and_has_no_outputs(source):
     paired = source.with_suffix(".ipynb")
     assert paired.is_file(), f"{paired.name} is missing: run `jupytext --sync {source.name}`"
     assert _cells(jupytext.read(paired)) == _cells(jupytext.read(source)), (
-        f"{paired.name} differs from {source.name}: run `jupytext --sync {source.name}`")
+        f"{paired.name} differs from {source.name}: run `jupytext --sync {source.name}`"
+    )
     committed = nbformat.read(paired, as_version=4)
     for index, cell in enumerate(committed.cells):
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None, (
-                f"{paired.name} cell {index} has outputs; commit notebooks without them")
+                f"{paired.name} cell {index} has outputs; commit notebooks without them"
+            )
 
 
 def _execute(source: Path) -> None:
@@ -72,8 +74,12 @@ def _execute(source: Path) -> None:
     # NPBRS notebooks by about a quarter (notebook 3's results did not change). Every cell
     # still runs.
     env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
-    client = NotebookClient(notebook, kernel_name="python3", timeout=CELL_TIMEOUT,
-                            resources={"metadata": {"path": str(NOTEBOOK_DIR)}})
+    client = NotebookClient(
+        notebook,
+        kernel_name="python3",
+        timeout=CELL_TIMEOUT,
+        resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
+    )
     # The thread's own event loop, closed when done (`client.execute()` would leave one
     # open per thread, and pytest reports the unclosed loop as a warning).
     asyncio.run(client.async_execute(env=env))
@@ -82,9 +88,11 @@ def _execute(source: Path) -> None:
 @pytest.fixture(scope="module")
 def executions(request):
     """{source: future} for the notebooks whose `test_notebook_runs` is selected."""
-    selected = [item.callspec.params["source"] for item in request.session.items
-                if getattr(item, "originalname", None) == "test_notebook_runs"
-                and hasattr(item, "callspec")]
+    selected = [
+        item.callspec.params["source"]
+        for item in request.session.items
+        if getattr(item, "originalname", None) == "test_notebook_runs" and hasattr(item, "callspec")
+    ]
     workers = max(1, min(2, os.cpu_count() or 1))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {source: pool.submit(_execute, source) for source in selected}

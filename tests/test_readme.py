@@ -34,7 +34,8 @@ def test_readme_headline_is_rendered_from_the_shipped_quick_run():
     spec.loader.exec_module(gen_docs)
     readme = (ROOT / "README.md").read_text()
     assert gen_docs.headline() in readme.splitlines(), (
-        "README's headline should read:\n" + gen_docs.headline())
+        "README's headline should read:\n" + gen_docs.headline()
+    )
 
 
 def test_readme_links_the_generated_docs_and_shows_a_shipped_figure():

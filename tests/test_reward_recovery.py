@@ -12,8 +12,19 @@ from npbrs.experiments.reward_recovery import FIGURES, Config, policy_agreement,
 
 def test_cli_writes_results_and_figures_for_four_rooms(tmp_path, capsys):
     out = tmp_path / "fr"
-    code = main(["reward-recovery", "--env", "four-rooms", "--out", str(out),
-                 "--demonstrations", "50", "--seed", "1"])
+    code = main(
+        [
+            "reward-recovery",
+            "--env",
+            "four-rooms",
+            "--out",
+            str(out),
+            "--demonstrations",
+            "50",
+            "--seed",
+            "1",
+        ]
+    )
     assert code == 0
     assert "policy agreement" in capsys.readouterr().out
     results = json.loads((out / "results.json").read_text())

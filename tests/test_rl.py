@@ -43,8 +43,12 @@ def chain_option(terminate_at_1: bool) -> Options:
 
 def test_q_learning_updates_match_hand_computation():
     config = LearnerConfig(discount=0.9, learning_rate=0.5, epsilon=0.0, episodes=2)
-    curves = train(jax.random.key(0), chain(), chain_option(False)._replace(
-        initiation=jnp.zeros((1, 3), bool)), config)  # option never available: plain Q-learning
+    curves = train(
+        jax.random.key(0),
+        chain(),
+        chain_option(False)._replace(initiation=jnp.zeros((1, 3), bool)),
+        config,
+    )  # option never available: plain Q-learning
     # episode 1: Q0 = 0.5 * (-1 + 0.9 * 0) = -0.5, Q1 = 0.5 * 1 = 0.5
     # episode 2: Q0 = -0.5 + 0.5 * (-1 + 0.9 * 0.5 + 0.5) = -0.525, Q1 = 0.5 + 0.5 * 0.5 = 0.75
     np.testing.assert_allclose(curves.q_values[:, 0], [-0.525, 0.75, 0.0], atol=1e-6)
@@ -101,8 +105,9 @@ def test_value_iteration_matches_shortest_paths():
     # -1 per step and +1 on arrival: V(s) = -sum_{t<d-1} 0.9^t + 0.9^(d-1) for d = steps
     d = steps[~np.asarray(mdp.terminal)]
     expected = -(1 - 0.9 ** (d - 1)) / 0.1 + 0.9 ** (d - 1)
-    np.testing.assert_allclose(np.asarray(plan.values)[~np.asarray(mdp.terminal)], expected,
-                               rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(plan.values)[~np.asarray(mdp.terminal)], expected, rtol=1e-4, atol=1e-4
+    )
     assert steps[domain.encode((11, 1))] == 12
 
 
@@ -112,8 +117,9 @@ def test_smdp_q_learning_with_hallway_options_converges_to_the_optimum():
     config = LearnerConfig(discount=0.9, learning_rate=1.0, epsilon=0.3, episodes=5000)
     options = hallway_options(domain)
     curves = train(jax.random.key(3), mdp, options, config)
-    available = np.concatenate([np.ones((mdp.num_states, 4), bool),
-                                np.asarray(options.initiation).T], axis=1)
+    available = np.concatenate(
+        [np.ones((mdp.num_states, 4), bool), np.asarray(options.initiation).T], axis=1
+    )
     best = np.where(available, np.asarray(curves.q_values), -np.inf).max(axis=1)
     # deterministic dynamics: with alpha = 1 each update is an exact Bellman backup
     np.testing.assert_allclose(best, np.asarray(plan.values), atol=1e-3)

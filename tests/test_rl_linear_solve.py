@@ -99,6 +99,7 @@ def test_guarded_bicgstab_is_jax_bicgstab_until_it_diverges():
     # A singular system, where the residual grows until it overflows (jax's ends in NaN):
     # stopped while still finite.
     singular = jnp.asarray(np.eye(40) - np.roll(np.eye(40), 1, axis=0), jnp.float32)
-    x = jax.jit(lambda: bicgstab_columns(lambda v: singular @ v, b[:, None], b[:, None],
-                                         1e-6, 10_000))()
+    x = jax.jit(
+        lambda: bicgstab_columns(lambda v: singular @ v, b[:, None], b[:, None], 1e-6, 10_000)
+    )()
     assert bool(jnp.all(jnp.isfinite(x)))

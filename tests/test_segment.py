@@ -24,8 +24,9 @@ from npbrs.errors import InputError
 
 DOMAIN = make_four_rooms()
 MDP = free_running_mdp(DOMAIN)
-GOALS = {name: DOMAIN.encode(cell) for name, cell in
-         {"A": (1, 1), "B": (11, 11), "C": (1, 11)}.items()}
+GOALS = {
+    name: DOMAIN.encode(cell) for name, cell in {"A": (1, 1), "B": (11, 11), "C": (1, 11)}.items()
+}
 
 
 def demos(skills, seed, n=6, length=48):
@@ -58,11 +59,18 @@ def first_run():
     records = _Records()
     logging.getLogger("npbrs").addHandler(records)
     try:
-        problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
-                                 reference_modes=data.true_modes, domain={"env": "four-rooms"})
-        result = segment(problem, NPBRSConfig(max_skills=2),
-                         RunSettings(num_chains=2, num_samples=40, num_warmup=40, seed=0,
-                                     max_skills_limit=4))
+        problem = SegmentProblem(
+            data.trajectories,
+            MDP,
+            DOMAIN.features,
+            reference_modes=data.true_modes,
+            domain={"env": "four-rooms"},
+        )
+        result = segment(
+            problem,
+            NPBRSConfig(max_skills=2),
+            RunSettings(num_chains=2, num_samples=40, num_warmup=40, seed=0, max_skills_limit=4),
+        )
     finally:
         logging.getLogger("npbrs").removeHandler(records)
     return data, result, records.messages
@@ -98,8 +106,13 @@ def test_segment_returns_a_consistent_chosen_state(first_run):
 def test_inference_data_has_label_invariant_quantities(first_run):
     _, result, _ = first_run
     idata = result.to_inference_data()
-    for name in ("log_joint", "num_skills", "skills_per_trajectory",
-                 "segments_per_trajectory", "hamming"):
+    for name in (
+        "log_joint",
+        "num_skills",
+        "skills_per_trajectory",
+        "segments_per_trajectory",
+        "hamming",
+    ):
         assert name in idata.posterior
     assert idata.posterior["log_joint"].shape == (2, 40)
     for move in ("flip", "birth", "death", "modes", "rewards"):
@@ -135,8 +148,18 @@ def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
     _, result, _ = first_run
     result.save(tmp_path / "run")
     loaded = SegmentationResult.load(tmp_path / "run")
-    for name in ("features", "modes", "reward_weights", "lengths", "proposed", "accepted",
-                 "states", "actions", "switch_probabilities", "cosegmentation"):
+    for name in (
+        "features",
+        "modes",
+        "reward_weights",
+        "lengths",
+        "proposed",
+        "accepted",
+        "states",
+        "actions",
+        "switch_probabilities",
+        "cosegmentation",
+    ):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(result, name))
     assert loaded.config == result.config and loaded.log_joint == result.log_joint
     np.testing.assert_array_equal(loaded.draws["log_joint"], result.draws["log_joint"])
@@ -157,12 +180,24 @@ def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
 def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
     first_data, first, _ = first_run
     second_data = demos("AC", seed=2)
-    problem = SegmentProblem(second_data.trajectories, MDP, DOMAIN.features,
-                             domain={"env": "four-rooms"},
-                             previous_trajectories=first_data.trajectories)
-    second = segment(problem, run=RunSettings(num_chains=2, num_samples=40, num_warmup=40,
-                                              seed=0, max_skills_limit=first.config.max_skills),
-                     previous=first)  # one compilation less
+    problem = SegmentProblem(
+        second_data.trajectories,
+        MDP,
+        DOMAIN.features,
+        domain={"env": "four-rooms"},
+        previous_trajectories=first_data.trajectories,
+    )
+    second = segment(
+        problem,
+        run=RunSettings(
+            num_chains=2,
+            num_samples=40,
+            num_warmup=40,
+            seed=0,
+            max_skills_limit=first.config.max_skills,
+        ),
+        previous=first,
+    )  # one compilation less
     n1 = first.modes.shape[0]
     np.testing.assert_array_equal(second.modes[:n1], first.modes)
     np.testing.assert_array_equal(second.features[:n1], first.features)
@@ -180,22 +215,33 @@ def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
 def test_segment_rejects_bad_input(first_run):
     data, first, _ = first_run
     problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features)
-    again = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
-                           previous_trajectories=data.trajectories)
+    again = SegmentProblem(
+        data.trajectories, MDP, DOMAIN.features, previous_trajectories=data.trajectories
+    )
     with pytest.raises(InputError, match="num_chains"):
         RunSettings(num_chains=0)
     with pytest.raises(InputError, match="previous_trajectories"):
         segment(problem, previous=first)
     with pytest.raises(InputError, match="made on"):
-        segment(SegmentProblem(data.trajectories, MDP, DOMAIN.features,
-                               domain={"env": "grid-world"},
-                               previous_trajectories=data.trajectories), previous=first)
+        segment(
+            SegmentProblem(
+                data.trajectories,
+                MDP,
+                DOMAIN.features,
+                domain={"env": "grid-world"},
+                previous_trajectories=data.trajectories,
+            ),
+            previous=first,
+        )
     with pytest.raises(InputError, match="reference_modes"):
         SegmentProblem(data.trajectories, MDP, DOMAIN.features, reference_modes=np.zeros((1, 1)))
     with pytest.raises(InputError, match="start must be one of global, per-trajectory"):
         RunSettings(start="random")
-    with pytest.raises(InputError, match=r"needs max_skills \(K_max\) >= the number of "
-                                         r"trajectories \(6\), got 4"):
+    with pytest.raises(
+        InputError,
+        match=r"needs max_skills \(K_max\) >= the number of "
+        r"trajectories \(6\), got 4",
+    ):
         segment(problem, NPBRSConfig(max_skills=4), RunSettings(start="per-trajectory"))
     with pytest.raises(InputError, match="is for a first run"):
         segment(again, run=RunSettings(start="per-trajectory"), previous=first)
@@ -208,20 +254,23 @@ def test_a_start_with_a_skill_per_trajectory():
 
     config = NPBRSConfig(max_skills=8)
     trajectories = demos("AB", seed=4, n=5).trajectories
-    data = pad_data(prepare_data(jax.random.key(0), trajectories, MDP, DOMAIN.features,
-                                 config), 7, int(trajectories.max_length))
+    data = pad_data(
+        prepare_data(jax.random.key(0), trajectories, MDP, DOMAIN.features, config),
+        7,
+        int(trajectories.max_length),
+    )
     start = own_skills(jax.random.key(1), data, config)
-    np.testing.assert_array_equal(start["features"], np.eye(7, 8, dtype=bool) & (
-        np.arange(7) < 5)[:, None])
+    np.testing.assert_array_equal(
+        start["features"], np.eye(7, 8, dtype=bool) & (np.arange(7) < 5)[:, None]
+    )
     state = initial_state(jax.random.key(2), data, config, **start)
     lengths = np.asarray(trajectories.lengths)
     modes = np.asarray(state.modes)
     for i in range(5):
-        assert (modes[i, : lengths[i]] == i).all() and (modes[i, lengths[i]:] == -1).all()
-        row = type(trajectories)(*(x[i: i + 1] for x in trajectories))
+        assert (modes[i, : lengths[i]] == i).all() and (modes[i, lengths[i] :] == -1).all()
+        row = type(trajectories)(*(x[i : i + 1] for x in trajectories))
         alone = prepare_data(jax.random.key(0), row, MDP, DOMAIN.features, config)
-        np.testing.assert_allclose(start["reward_weights"][i], alone.global_weights,
-                                   atol=1e-4)
+        np.testing.assert_allclose(start["reward_weights"][i], alone.global_weights, atol=1e-4)
     assert (modes[5:] == -1).all()
     with pytest.raises(InputError, match="max_skills >= 5, got 4"):
         own_skills(jax.random.key(1), data, NPBRSConfig(max_skills=4))
@@ -231,10 +280,17 @@ def test_ctrl_c_keeps_the_draws_so_far_or_raises_before_any(first_run, monkeypat
     data, first, _ = first_run
     config = first.config  # compiled already by the fixture
     # The fixture's settings (reference included), so the compiled sweeps are reused.
-    problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features,
-                             reference_modes=data.true_modes)
-    run = RunSettings(num_chains=2, num_samples=75, num_warmup=25, seed=3, progress_bar=True,
-                      max_skills_limit=config.max_skills)
+    problem = SegmentProblem(
+        data.trajectories, MDP, DOMAIN.features, reference_modes=data.true_modes
+    )
+    run = RunSettings(
+        num_chains=2,
+        num_samples=75,
+        num_warmup=25,
+        seed=3,
+        progress_bar=True,
+        max_skills_limit=config.max_skills,
+    )
     # Update 1 ends the warmup block, update 2 the first block of 25 draws.
     monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(2))
     result = segment(problem, config, run)
@@ -283,11 +339,22 @@ def test_run_until_converged_on_padded_data(first_run):
     data, first, _ = first_run
     n, t = data.true_modes.shape
     problem = SegmentProblem(data.trajectories, MDP, DOMAIN.features)
-    result = segment(problem, first.config,
-                     RunSettings(num_chains=2, num_samples=10, num_warmup=10, seed=4,
-                                 block_size=10, until_rhat=1.5, max_sweeps=120, min_ess=10,
-                                 padded_shape=(n + 3, t + 5),
-                                 max_skills_limit=first.config.max_skills))
+    result = segment(
+        problem,
+        first.config,
+        RunSettings(
+            num_chains=2,
+            num_samples=10,
+            num_warmup=10,
+            seed=4,
+            block_size=10,
+            until_rhat=1.5,
+            max_sweeps=120,
+            min_ess=10,
+            padded_shape=(n + 3, t + 5),
+            max_skills_limit=first.config.max_skills,
+        ),
+    )
     run = result.run
     assert result.modes.shape == (n, t) and result.features.shape[0] == n
     assert result.draws["skills_per_trajectory"].shape == (2, run["num_samples"], n)

@@ -11,12 +11,14 @@ from npbrs.bphmm.segmentation_posterior import (
 from npbrs.errors import InputError
 
 # 4 draws of 2 trajectories (lengths 4 and 3, then padding -1)
-DRAWS = np.array([
-    [[0, 0, 1, 1], [2, 2, 2, -1]],
-    [[3, 3, 3, 1], [2, 0, 0, -1]],
-    [[1, 1, 0, 0], [4, 4, 4, -1]],
-    [[0, 1, 1, 1], [1, 1, 1, -1]],
-])
+DRAWS = np.array(
+    [
+        [[0, 0, 1, 1], [2, 2, 2, -1]],
+        [[3, 3, 3, 1], [2, 0, 0, -1]],
+        [[1, 1, 0, 0], [4, 4, 4, -1]],
+        [[0, 1, 1, 1], [1, 1, 1, -1]],
+    ]
+)
 LENGTHS = np.array([4, 3])
 
 
@@ -44,15 +46,16 @@ def test_summaries_do_not_depend_on_labels():
     for d in range(len(DRAWS)):  # a different permutation of the labels in every draw
         permutation = rng.permutation(5)
         relabelled[d] = np.where(DRAWS[d] >= 0, permutation[np.maximum(DRAWS[d], 0)], -1)
-    np.testing.assert_array_equal(switch_probabilities(relabelled, LENGTHS),
-                                  switch_probabilities(DRAWS, LENGTHS))
-    np.testing.assert_array_equal(cosegmentation(relabelled, LENGTHS, [0, 1]),
-                                  cosegmentation(DRAWS, LENGTHS, [0, 1]))
+    np.testing.assert_array_equal(
+        switch_probabilities(relabelled, LENGTHS), switch_probabilities(DRAWS, LENGTHS)
+    )
+    np.testing.assert_array_equal(
+        cosegmentation(relabelled, LENGTHS, [0, 1]), cosegmentation(DRAWS, LENGTHS, [0, 1])
+    )
 
 
 def test_rows_and_bad_input():
-    np.testing.assert_array_equal(cosegmentation_rows([True, False, False, True, False], 2),
-                                  [1, 2])
+    np.testing.assert_array_equal(cosegmentation_rows([True, False, False, True, False], 2), [1, 2])
     with pytest.raises(InputError, match="at least one draw"):
         switch_probabilities(DRAWS[:0], LENGTHS)
     with pytest.raises(InputError, match=r"int\[D, N, T\]"):

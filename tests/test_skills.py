@@ -51,8 +51,14 @@ from npbrs.skills.library import JSON_NAME, NPZ_NAME
 def built():
     segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
     tasks = ["task 1"] * len(PLANS)
-    return build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features), INPUTS,
-                         trajectory_tasks=tasks)
+    return build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        jnp.asarray(DOMAIN.features),
+        INPUTS,
+        trajectory_tasks=tasks,
+    )
 
 
 def option_index(build, slot):
@@ -80,13 +86,20 @@ def test_initiation_from_whole_segments_covers_their_paths(built):
     """initiation="segments": the SVM sees every state a segment acts in (distinct states,
     weighted by their counts), so the option can be called part-way along its paths."""
     segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
-    along = build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features),
-                          INPUTS, OptionsConfig(initiation="segments"))
+    along = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        jnp.asarray(DOMAIN.features),
+        INPUTS,
+        OptionsConfig(initiation="segments"),
+    )
     states = np.asarray(trajectories.states)
     for slot in (TO_HALLWAY, TO_CORNER):
         segs = along.segments[slot]
-        acting = np.concatenate([states[i, f:e] for i, f, e in
-                                 zip(segs.trajectory, segs.first, segs.stop, strict=True)])
+        acting = np.concatenate(
+            [states[i, f:e] for i, f, e in zip(segs.trajectory, segs.first, segs.stop, strict=True)]
+        )
         initiation = np.asarray(along.library.options.initiation)[option_index(along, slot)]
         assert initiation[acting].mean() >= 1 - OptionsConfig().nu, slot
         if slot == TO_CORNER:  # its only start is the hallway: now its whole path
@@ -156,8 +169,9 @@ def test_option_outcomes_match_the_hallway_options_exactly():
 
 
 def test_the_learner_takes_a_library_directly(built):
-    mdp = make_mdp(DOMAIN, Task("t", StateSet("bottom-right"), StateSet("bottom-left"),
-                                max_steps=200))
+    mdp = make_mdp(
+        DOMAIN, Task("t", StateSet("bottom-right"), StateSet("bottom-left"), max_steps=200)
+    )
     curves = train_seeds([0, 1], mdp, built.library.options, LearnerConfig(episodes=3))
     assert curves.q_values.shape == (2, DOMAIN.num_states, 4 + built.library.num_options)
 
@@ -169,8 +183,9 @@ def test_duplicate_options_are_merged_with_their_provenance():
     copies = [(start, [(5, HALLWAY)]) for start in STARTS]  # slot 5 = slot 1's reward
     segmentation, trajectories = segmentation_of(PLANS + copies)
     tasks = ["task 1"] * len(PLANS) + ["task 2"] * len(copies)
-    build = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                          trajectory_tasks=tasks)
+    build = build_options(
+        segmentation, trajectories, MDP, DOMAIN.features, INPUTS, trajectory_tasks=tasks
+    )
     assert build.library.num_options == 2
     assert build.merged == [{"kept": "skill 1", "merged": ["skill 5"]}]
     record = build.library.provenance[option_index(build, TO_HALLWAY)]
@@ -178,8 +193,14 @@ def test_duplicate_options_are_merged_with_their_provenance():
     # (the one-step walk from (10, 7) is shorter than min_segment_length = 2)
     kept = len(STARTS) - 1
     assert record["segments_per_task"] == {"task 1": kept, "task 2": kept}
-    unmerged = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                             OptionsConfig(merge_duplicates=False))
+    unmerged = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        DOMAIN.features,
+        INPUTS,
+        OptionsConfig(merge_duplicates=False),
+    )
     assert unmerged.library.num_options == 3
     again, records = merge_duplicates(unmerged.library, MDP)
     assert again.num_options == 2 and len(records) == 1
@@ -193,24 +214,33 @@ def test_censored_segment_ends_can_be_left_out_of_the_termination_fit():
     # Skill 1 walks to the hallway and its demonstration stops there (task A: censored), or
     # walks on through the hallway to the corner (task B). Under "uncensored" the hallway
     # ends are no termination evidence, since skill 1 is seen acting in the hallway.
-    plans = ([(start, [(TO_HALLWAY, HALLWAY)]) for start in STARTS]
-             + [(start, [(TO_HALLWAY, HALLWAY), (TO_HALLWAY, CORNER)]) for start in STARTS])
+    plans = [(start, [(TO_HALLWAY, HALLWAY)]) for start in STARTS] + [
+        (start, [(TO_HALLWAY, HALLWAY), (TO_HALLWAY, CORNER)]) for start in STARTS
+    ]
     segmentation, trajectories = segmentation_of(plans)
     hallway, corner = DOMAIN.encode(HALLWAY), DOMAIN.encode(CORNER)
 
     def beta(termination):
-        build = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                              OptionsConfig(termination=termination))
+        build = build_options(
+            segmentation,
+            trajectories,
+            MDP,
+            DOMAIN.features,
+            INPUTS,
+            OptionsConfig(termination=termination),
+        )
         return np.asarray(build.library.options.termination)[option_index(build, TO_HALLWAY)]
 
     every_end, uncensored = beta("ends"), beta("uncensored")
     assert every_end[hallway] == pytest.approx(1.0) and every_end[corner] == pytest.approx(1.0)
     assert uncensored[corner] == pytest.approx(1.0) and uncensored[hallway] < 0.01
     # an end where the skill hands over to another is not censored: it stays
-    switching = segmentation_of([(s, [(TO_HALLWAY, HALLWAY), (TO_CORNER, CORNER)])
-                                 for s in STARTS] + plans[len(STARTS):])
-    build = build_options(*switching, MDP, DOMAIN.features, INPUTS,
-                          OptionsConfig(termination="uncensored"))
+    switching = segmentation_of(
+        [(s, [(TO_HALLWAY, HALLWAY), (TO_CORNER, CORNER)]) for s in STARTS] + plans[len(STARTS) :]
+    )
+    build = build_options(
+        *switching, MDP, DOMAIN.features, INPUTS, OptionsConfig(termination="uncensored")
+    )
     kept = np.asarray(build.library.options.termination)[option_index(build, TO_HALLWAY)]
     assert kept[hallway] == pytest.approx(1.0)
     with pytest.raises(InputError, match="termination must be one of ends, uncensored"):
@@ -230,30 +260,46 @@ def test_options_sharing_only_their_start_and_first_step_are_not_merged():
     termination[:, DOMAIN.encode(HALLWAY)] = 1.0
     differs_off_path = to_hallway.copy()
     differs_off_path[DOMAIN.encode((8, 8))] = 0  # never reached from (10, 10) going left
-    options = Options(initiation, np.stack([to_hallway, turns_up, differs_off_path]),
-                      termination)
+    options = Options(initiation, np.stack([to_hallway, turns_up, differs_off_path]), termination)
     assert DOMAIN.next_states[start, 3, 0] == DOMAIN.encode((10, 9))
     assert duplicate_groups(options, MDP) == [[0, 2], [1]]
     # past a certain termination the policies may differ
     stops_early = termination.copy()
     stops_early[:, DOMAIN.encode((10, 9))] = 1.0
-    assert duplicate_groups(Options(initiation, options.policy, stops_early), MDP) == [
-        [0, 1, 2]]
+    assert duplicate_groups(Options(initiation, options.policy, stops_early), MDP) == [[0, 1, 2]]
 
 
 def test_minimum_segments_and_segment_length_are_settings(built):
     segmentation, trajectories = segmentation_of(PLANS)
-    few = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                        OptionsConfig(min_segments=len(PLANS) + 1))
+    few = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        DOMAIN.features,
+        INPUTS,
+        OptionsConfig(min_segments=len(PLANS) + 1),
+    )
     assert few.library.num_options == 0 and len(few.skipped) == 2
     assert "min_segments" in few.skipped[0]["reason"]
     # the corner leg is 6 actions long: requiring 7 drops that skill
-    long = build_options(segmentation, trajectories, MDP, DOMAIN.features, INPUTS,
-                         OptionsConfig(min_segment_length=7))
+    long = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        DOMAIN.features,
+        INPUTS,
+        OptionsConfig(min_segment_length=7),
+    )
     reasons = {r["skill"]: r["reason"] for r in long.skipped}
     assert reasons[TO_CORNER].startswith(f"0 of its {len(PLANS)} segments have at least 7")
-    for bad in ({"nu": 0.0}, {"nu": 1.5}, {"rbf_gamma": -1.0}, {"min_segments": 0},
-                {"min_segment_length": 1.5}, {"termination_sharpness": float("nan")}):
+    for bad in (
+        {"nu": 0.0},
+        {"nu": 1.5},
+        {"rbf_gamma": -1.0},
+        {"min_segments": 0},
+        {"min_segment_length": 1.5},
+        {"termination_sharpness": float("nan")},
+    ):
         with pytest.raises(InputError, match=next(iter(bad))):
             OptionsConfig(**bad)
 
@@ -280,8 +326,12 @@ def test_bad_segmentations_are_rejected_with_the_problem_named():
 def test_save_load_round_trips_exactly(built, tmp_path):
     library = built.library
     library.save(tmp_path / "lib")
-    loaded = OptionLibrary.load(tmp_path / "lib", num_states=DOMAIN.num_states, num_actions=4,
-                                domain={"env": "four-rooms", "params": {"slip": 0.0}})
+    loaded = OptionLibrary.load(
+        tmp_path / "lib",
+        num_states=DOMAIN.num_states,
+        num_actions=4,
+        domain={"env": "four-rooms", "params": {"slip": 0.0}},
+    )
     assert loaded.equals(library)
     for a, b in zip(loaded.options, library.options, strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
@@ -317,8 +367,13 @@ def saved(built, tmp_path):
 
 
 def arrays_of(library):
-    return dict(zip(("initiation", "policy", "termination"),
-                    (np.asarray(a) for a in library.options), strict=True))
+    return dict(
+        zip(
+            ("initiation", "policy", "termination"),
+            (np.asarray(a) for a in library.options),
+            strict=True,
+        )
+    )
 
 
 def test_truncated_files_are_rejected(saved):

@@ -28,7 +28,7 @@ def demos():
     states = np.zeros((40, width + 1), np.int64)
     for i, path in enumerate(rollouts.states):
         states[i, : len(path)] = path
-        states[i, len(path):] = path[-1]
+        states[i, len(path) :] = path[-1]
     return model.domain.state_table, states, rollouts.lengths, rollouts
 
 
@@ -40,28 +40,30 @@ def test_phase_target_and_pickup_come_from_the_states(demos):
         actions = rollouts.actions[i]
         p = int(pickups[i])
         assert actions[p] == 4  # the pickup action
-        assert (phase[i, : p + 1] == 0).all() and (phase[i, p + 1: n] == 1).all()
+        assert (phase[i, : p + 1] == 0).all() and (phase[i, p + 1 : n] == 1).all()
         passenger, destination = table[states[i, 0], 2], table[states[i, 0], 3]
         assert (target[i, : p + 1] == passenger).all()
-        assert (target[i, p + 1: n] == destination).all()
+        assert (target[i, p + 1 : n] == destination).all()
         assert (phase[i, n:] == -1).all() and (target[i, n:] == -1).all()
     # a demonstration cut just before its pickup action has none
     i = int(np.argmax(pickups >= 1))
     p = int(pickups[i])
-    assert p >= 1 and pickup_steps(table, states[i: i + 1, : p + 1], np.array([p]))[0] == -1
+    assert p >= 1 and pickup_steps(table, states[i : i + 1, : p + 1], np.array([p]))[0] == -1
 
 
 def test_switch_offsets_are_measured_from_the_boundary_after_the_pickup():
     pickups = np.array([3, 3, 3, 3, 3, -1])
     lengths = np.array([8, 8, 8, 8, 8, 8])
-    modes = np.array([
-        [0, 0, 0, 0, 1, 1, 1, 1],  # switch at 4 = 3 + 1: offset 0
-        [0, 0, 0, 1, 1, 1, 1, 1],  # at 3: offset -1
-        [0, 0, 0, 0, 0, 0, 1, 1],  # at 6: offset 2, not within 1
-        [0, 0, 0, 0, 0, 0, 0, 0],  # no switch
-        [0, 1, 1, 1, 1, 2, 2, 2],  # switches at 1 and 5: the nearest is 5, offset 1
-        [0, 1, 0, 1, 0, 1, 0, 1],  # no pickup: not counted
-    ])
+    modes = np.array(
+        [
+            [0, 0, 0, 0, 1, 1, 1, 1],  # switch at 4 = 3 + 1: offset 0
+            [0, 0, 0, 1, 1, 1, 1, 1],  # at 3: offset -1
+            [0, 0, 0, 0, 0, 0, 1, 1],  # at 6: offset 2, not within 1
+            [0, 0, 0, 0, 0, 0, 0, 0],  # no switch
+            [0, 1, 1, 1, 1, 2, 2, 2],  # switches at 1 and 5: the nearest is 5, offset 1
+            [0, 1, 0, 1, 0, 1, 0, 1],  # no pickup: not counted
+        ]
+    )
     scores = switches_at_pickup(modes, pickups, lengths)
     assert scores["demonstrations_with_pickup"] == 5 and scores["without_any_switch"] == 1
     assert scores["within"] == 3 and scores["fraction_within"] == pytest.approx(0.6)
@@ -99,17 +101,39 @@ def test_a_skill_per_landmark_scores_one_against_the_target(demos):
     assert switch["offset_counts"] == {"0": 40}  # Taxi's starts never have passenger == dest
     assert scores["purity_phase_and_target"] < 1.0
     joint = phase * 4 + target
-    both = score_segmentation(Segmentation(np.where(phase >= 0, joint, -1)), table, states,
-                              lengths)
+    both = score_segmentation(Segmentation(np.where(phase >= 0, joint, -1)), table, states, lengths)
     assert both["purity_phase_and_target"] == 1.0
 
 
 @pytest.mark.slow  # two minutes, most of it compiling NPBRS for Taxi's 500 states
 def test_npbrs_taxi_end_to_end_on_a_tiny_run(tmp_path, capsys):
     out = tmp_path / "taxi"
-    assert main(["taxi", "--out", str(out), "--demos", "12", "--chains", "2", "--warmup", "3",
-                 "--samples", "3", "--until-rhat", "1.5", "--max-sweeps", "6", "--seeds", "2",
-                 "--episodes", "30"]) == 0
+    assert (
+        main(
+            [
+                "taxi",
+                "--out",
+                str(out),
+                "--demos",
+                "12",
+                "--chains",
+                "2",
+                "--warmup",
+                "3",
+                "--samples",
+                "3",
+                "--until-rhat",
+                "1.5",
+                "--max-sweeps",
+                "6",
+                "--seeds",
+                "2",
+                "--episodes",
+                "30",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "switch within 1 step of the pickup" in printed
     results = json.loads((out / "results.json").read_text())
@@ -119,6 +143,12 @@ def test_npbrs_taxi_end_to_end_on_a_tiny_run(tmp_path, capsys):
     assert results["segmentation"]["sweeps_per_chain"] <= 6
     assert 0 <= results["subtasks"]["purity_target"] <= 1
     assert results["learning"]["threshold_steps"] == pytest.approx(2 * 13.07, abs=0.2)
-    for name in ("skills.png", "switches.png", "learning.png", "demonstrations.json",
-                 "segmentation/posterior.nc", "library/library.json"):
+    for name in (
+        "skills.png",
+        "switches.png",
+        "learning.png",
+        "demonstrations.json",
+        "segmentation/posterior.nc",
+        "library/library.json",
+    ):
         assert (out / name).exists(), name

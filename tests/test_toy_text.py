@@ -43,10 +43,12 @@ def test_the_model_is_the_envs_own_p_branch_by_branch(env_id, kwargs):
     assert np.array_equal(probs, domain.next_probs)
     for s in range(env.observation_space.n):
         for a in range(env.action_space.n):
-            ours = [(p, int(n), r) for p, n, r in
-                    zip(probs[s, a], next_states[s, a], rewards[s, a], strict=True) if p > 0]
-            theirs = [(np.float32(p), int(n), np.float32(r)) for p, n, r, _ in env.P[s][a]
-                      if p > 0]
+            ours = [
+                (p, int(n), r)
+                for p, n, r in zip(probs[s, a], next_states[s, a], rewards[s, a], strict=True)
+                if p > 0
+            ]
+            theirs = [(np.float32(p), int(n), np.float32(r)) for p, n, r, _ in env.P[s][a] if p > 0]
             assert ours == theirs, (s, a)
             if not terminal[s]:  # a terminating branch enters a terminal state, and back
                 for _, n, _, done in env.P[s][a]:
@@ -59,8 +61,11 @@ def test_the_model_is_the_envs_own_p_branch_by_branch(env_id, kwargs):
 def _reachable(model) -> np.ndarray:
     """States an episode can visit (breadth first over the real branches)."""
     mdp = model.mdp
-    nxt, probs, terminal = (np.asarray(mdp.next_states), np.asarray(mdp.next_probs),
-                            np.asarray(mdp.terminal))
+    nxt, probs, terminal = (
+        np.asarray(mdp.next_states),
+        np.asarray(mdp.next_probs),
+        np.asarray(mdp.terminal),
+    )
     reached = np.asarray(mdp.start_probs) > 0
     while True:
         live = reached & ~terminal
@@ -80,15 +85,17 @@ def test_decoded_state_tables_are_the_envs_variables():
     # Taxi's terminal states: the passenger dropped at the destination, the taxi there.
     terminal = np.flatnonzero(np.asarray(gymnasium_model("gymnasium:Taxi-v4").mdp.terminal))
     assert sorted(tuple(domain.state_table[s]) for s in terminal) == sorted(
-        (*taxi.locs[d], d, d) for d in range(4))
+        (*taxi.locs[d], d, d) for d in range(4)
+    )
     lake = make_domain("gymnasium:FrozenLake-v1", map_name="8x8")
     assert lake.state_table.tolist() == [[s // 8, s % 8] for s in range(64)]
     cliff = make_domain("gymnasium:CliffWalking-v1")
     assert cliff.state_table.tolist() == [[s // 12, s % 12] for s in range(48)]
     assert all(d.decoded for d in (domain, lake, cliff))
     assert reward_features(domain, "variables").shape == (500, 5 + 5 + 5 + 4)
-    with pytest.raises(InputError, match="'passenger' is not a 0/1 flag; use the reward "
-                                         "features 'variables'"):
+    with pytest.raises(
+        InputError, match="'passenger' is not a 0/1 flag; use the reward features 'variables'"
+    ):
         reward_features(domain, "cells+flags")
 
 
@@ -96,12 +103,11 @@ def test_known_optimal_values():
     lake = gymnasium_model("gymnasium:FrozenLake-v1", is_slippery=False)
     start = int(np.argmax(np.asarray(lake.mdp.start_probs)))
     # six moves to the goal, reward 1 on the last
-    assert float(value_iteration(lake.mdp, 0.99).values[start]) == pytest.approx(0.99 ** 5)
+    assert float(value_iteration(lake.mdp, 0.99).values[start]) == pytest.approx(0.99**5)
     cliff = gymnasium_model("gymnasium:CliffWalking-v1")
     start = int(np.argmax(np.asarray(cliff.mdp.start_probs)))
     # 13 steps of -1 along the cliff's edge (discount 1 - 1e-9: undiscounted up to 1e-7)
-    assert float(value_iteration(cliff.mdp, 1 - 1e-9).values[start]) == pytest.approx(-13,
-                                                                                       abs=1e-5)
+    assert float(value_iteration(cliff.mdp, 1 - 1e-9).values[start]) == pytest.approx(-13, abs=1e-5)
 
 
 def _greedy_return(env, policy, state, steps):
@@ -151,8 +157,9 @@ def test_slippery_frozen_lake_success_rate_matches_the_model():
     num = model.domain.num_states
     transition, reward = np.zeros((num, num)), np.zeros(num)
     for s in np.flatnonzero(~terminal):
-        for p, n, r in zip(probs[s, policy[s]], nxt[s, policy[s]], rewards[s, policy[s]],
-                           strict=True):
+        for p, n, r in zip(
+            probs[s, policy[s]], nxt[s, policy[s]], rewards[s, policy[s]], strict=True
+        ):
             transition[s, n] += p
             reward[s] += p * r
     success = np.linalg.solve(np.eye(num) - transition, reward)  # undiscounted, no time limit
@@ -171,8 +178,10 @@ def test_slippery_frozen_lake_success_rate_matches_the_model():
 
 def test_an_env_instance_and_an_id_give_the_same_model():
     env = make("FrozenLake-v1", is_slippery=False)
-    by_instance, by_id = from_gymnasium(env), gymnasium_model("gymnasium:FrozenLake-v1",
-                                                              is_slippery=False)
+    by_instance, by_id = (
+        from_gymnasium(env),
+        gymnasium_model("gymnasium:FrozenLake-v1", is_slippery=False),
+    )
     assert by_instance.env_id == "FrozenLake-v1" and by_instance.kwargs["is_slippery"] is False
     assert np.array_equal(by_instance.domain.next_states, by_id.domain.next_states)
     assert np.array_equal(np.asarray(by_instance.mdp.rewards), np.asarray(by_id.mdp.rewards))
@@ -188,8 +197,7 @@ class ModelEnv(gymnasium.Env):
 
 
 def ok_model():
-    return {0: {0: [(1.0, 1, 0.0, False)]}, 1: {0: [(0.5, 0, 1.0, False),
-                                                  (0.5, 1, 0.0, False)]}}
+    return {0: {0: [(1.0, 1, 0.0, False)]}, 1: {0: [(0.5, 0, 1.0, False), (0.5, 1, 0.0, False)]}}
 
 
 def test_a_generic_env_gets_a_layout_not_variables():
@@ -202,17 +210,23 @@ def test_a_generic_env_gets_a_layout_not_variables():
     assert reward_features(model.domain, "states").shape == (2, 2)
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda m: m[1][0].pop(), r"the probabilities of P\[1\]\[0\] sum to 0.5, not 1"),
-    (lambda m: m[0][0].__setitem__(0, (1.0, 2, 0.0, False)), r"goes to state 2, not in \[0, 2\)"),
-    (lambda m: m[0][0].__setitem__(0, (1.0, -1, 0.0, False)), "goes to state -1"),
-    (lambda m: m[0][0].__setitem__(0, (1.5, 1, 0.0, False)), "probability 1.5, not a number"),
-    (lambda m: m[0][0].__setitem__(0, (1.0, 1, float("nan"), False)), "reward nan"),
-    (lambda m: m[0][0].__setitem__(0, (1.0, 1)), r"P\[0\]\[0\]\[0\] = \(1.0, 1\) is not"),
-    (lambda m: m[0].__setitem__(0, []), r"P\[0\]\[0\] has no branch"),
-    (lambda m: m.pop(1), "one entry for every state 0..1"),
-    (lambda m: m[1].__setitem__(1, [(1.0, 0, 0.0, False)]), "one entry for every action 0..0"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda m: m[1][0].pop(), r"the probabilities of P\[1\]\[0\] sum to 0.5, not 1"),
+        (
+            lambda m: m[0][0].__setitem__(0, (1.0, 2, 0.0, False)),
+            r"goes to state 2, not in \[0, 2\)",
+        ),
+        (lambda m: m[0][0].__setitem__(0, (1.0, -1, 0.0, False)), "goes to state -1"),
+        (lambda m: m[0][0].__setitem__(0, (1.5, 1, 0.0, False)), "probability 1.5, not a number"),
+        (lambda m: m[0][0].__setitem__(0, (1.0, 1, float("nan"), False)), "reward nan"),
+        (lambda m: m[0][0].__setitem__(0, (1.0, 1)), r"P\[0\]\[0\]\[0\] = \(1.0, 1\) is not"),
+        (lambda m: m[0].__setitem__(0, []), r"P\[0\]\[0\] has no branch"),
+        (lambda m: m.pop(1), "one entry for every state 0..1"),
+        (lambda m: m[1].__setitem__(1, [(1.0, 0, 0.0, False)]), "one entry for every action 0..0"),
+    ],
+)
 def test_a_p_that_is_not_a_model_is_refused(change, message):
     model = ok_model()
     change(model)
@@ -220,19 +234,26 @@ def test_a_p_that_is_not_a_model_is_refused(change, message):
         from_gymnasium(ModelEnv(model))
 
 
-@pytest.mark.parametrize("name, kwargs, message", [
-    ("gymnasium:Nope-v0", {}, "gymnasium:Nope-v0: Environment `Nope` doesn't exist"),
-    ("gymnasium:Taxi-v3", {}, "deprecated. Please use `Taxi-v4`"),
-    ("gymnasium:Taxi-v4", {"foo": 1}, "rejects the keyword arguments {'foo': 1}: .*'foo'"),
-    ("gymnasium:FrozenLake-v1", {"map_name": "9x9"}, "unknown key '9x9'"),
-    ("gymnasium:Blackjack-v1", {}, r"publishes no tabular model: it needs env.unwrapped.P"),
-    ("gymnasium:CartPole-v1", {}, "publishes no tabular model"),
-    ("gymnasium:Taxi-v4", {"fickle_passenger": True}, "outside P"),
-    ("gymnasium:Taxi-v4", {"render_mode": "human"}, "rendering is not part of the model"),
-    ("gymnasium:Taxi-v4", {"x": float("nan")}, "must be JSON values"),
-    ("gymnasium:", {}, "unknown env 'gymnasium:'; valid: grid-world, four-rooms, "
-                       "code-game-world, or gymnasium:ID"),
-])
+@pytest.mark.parametrize(
+    "name, kwargs, message",
+    [
+        ("gymnasium:Nope-v0", {}, "gymnasium:Nope-v0: Environment `Nope` doesn't exist"),
+        ("gymnasium:Taxi-v3", {}, "deprecated. Please use `Taxi-v4`"),
+        ("gymnasium:Taxi-v4", {"foo": 1}, "rejects the keyword arguments {'foo': 1}: .*'foo'"),
+        ("gymnasium:FrozenLake-v1", {"map_name": "9x9"}, "unknown key '9x9'"),
+        ("gymnasium:Blackjack-v1", {}, r"publishes no tabular model: it needs env.unwrapped.P"),
+        ("gymnasium:CartPole-v1", {}, "publishes no tabular model"),
+        ("gymnasium:Taxi-v4", {"fickle_passenger": True}, "outside P"),
+        ("gymnasium:Taxi-v4", {"render_mode": "human"}, "rendering is not part of the model"),
+        ("gymnasium:Taxi-v4", {"x": float("nan")}, "must be JSON values"),
+        (
+            "gymnasium:",
+            {},
+            "unknown env 'gymnasium:'; valid: grid-world, four-rooms, "
+            "code-game-world, or gymnasium:ID",
+        ),
+    ],
+)
 def test_bad_gymnasium_names_and_kwargs_are_named(name, kwargs, message):
     with pytest.raises(InputError, match=message):
         make_domain(name, **kwargs)
@@ -240,15 +261,22 @@ def test_bad_gymnasium_names_and_kwargs_are_named(name, kwargs, message):
 
 def test_termination_that_is_not_a_property_of_the_state_is_refused():
     # State 2 is entered terminating from 0 and not from 1, and both are starts.
-    model = {0: {0: [(1.0, 2, 1.0, True)]}, 1: {0: [(1.0, 2, 0.0, False)]},
-             2: {0: [(1.0, 2, 0.0, False)]}}
-    with pytest.raises(InputError, match="state 2 is entered both with terminated=True and "
-                                         "without"):
+    model = {
+        0: {0: [(1.0, 2, 1.0, True)]},
+        1: {0: [(1.0, 2, 0.0, False)]},
+        2: {0: [(1.0, 2, 0.0, False)]},
+    }
+    with pytest.raises(
+        InputError, match="state 2 is entered both with terminated=True and without"
+    ):
         from_gymnasium(ModelEnv(model, num_states=3))
     # Entered without termination only from a terminal state (absorbing): a model.
     model[1][0] = [(1.0, 1, 0.0, False)]
     assert np.asarray(from_gymnasium(ModelEnv(model, num_states=3)).mdp.terminal).tolist() == [
-        False, False, True]
+        False,
+        False,
+        True,
+    ]
 
 
 def test_npbrs_own_gymnasium_envs_come_back_as_their_domain():

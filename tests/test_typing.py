@@ -20,15 +20,17 @@ def _missing_in(body: list[ast.stmt], public: bool, prefix: str) -> list[tuple[i
     out = []
     for node in body:
         if isinstance(node, ast.ClassDef):
-            out += _missing_in(node.body, public and not node.name.startswith("_"),
-                               prefix + node.name + ".")
+            out += _missing_in(
+                node.body, public and not node.name.startswith("_"), prefix + node.name + "."
+            )
         elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
             if not public or (node.name.startswith("_") and node.name not in EXEMPT):
                 continue
             a = node.args
             params = a.posonlyargs + a.args + a.kwonlyargs + [x for x in (a.vararg, a.kwarg) if x]
-            missing = [p.arg for p in params
-                       if p.annotation is None and p.arg not in ("self", "cls")]
+            missing = [
+                p.arg for p in params if p.annotation is None and p.arg not in ("self", "cls")
+            ]
             if missing:
                 out.append((node.lineno, f"{prefix}{node.name}({', '.join(missing)})"))
     return out
@@ -46,10 +48,12 @@ def unannotated() -> list[str]:
 
 
 def test_the_check_finds_bare_parameters():
-    source = ("def f(a, b: int, *args, c=1, **kw): ...\n"
-              "def _g(x): ...\n"
-              "class C:\n    def __init__(self, y): ...\n    def _h(self, z): ...\n"
-              "class _D:\n    def m(self, w): ...\n")
+    source = (
+        "def f(a, b: int, *args, c=1, **kw): ...\n"
+        "def _g(x): ...\n"
+        "class C:\n    def __init__(self, y): ...\n    def _h(self, z): ...\n"
+        "class _D:\n    def m(self, w): ...\n"
+    )
     found = [name for _, name in _missing_in(ast.parse(source).body, True, "")]
     assert found == ["f(a, c, args, kw)", "C.__init__(y)"]
 
@@ -57,5 +61,8 @@ def test_the_check_finds_bare_parameters():
 def test_every_public_function_annotates_its_parameters():
     missing = unannotated()
     if missing:
-        pytest.fail(f"{len(missing)} public functions have parameters without a type hint:\n"
-                    + "\n".join(missing), pytrace=False)
+        pytest.fail(
+            f"{len(missing)} public functions have parameters without a type hint:\n"
+            + "\n".join(missing),
+            pytrace=False,
+        )

@@ -44,8 +44,8 @@ def _wide(mdp):
     import jax.numpy as jnp
 
     return jax.tree.map(
-        lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-        mdp)
+        lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x, mdp
+    )
 
 
 def _check(x, dtype=None):
@@ -71,8 +71,9 @@ def _learning(out, x64=True):
 
     _, grid_mdp, rooms, rooms_mdp = _domains()
     for learner in ("smdp", "intra-option"):
-        curves = train_seeds([0, 1], rooms_mdp, hallway_options(rooms),
-                             LearnerConfig(episodes=3, learner=learner))
+        curves = train_seeds(
+            [0, 1], rooms_mdp, hallway_options(rooms), LearnerConfig(episodes=3, learner=learner)
+        )
         _check(curves.q_values, F32), _check(curves.returns, F32)
         _check(curves.steps, I32), _check(curves.decisions, I32)
         out[f"q_{learner}"], out[f"steps_{learner}"] = curves.q_values, curves.steps
@@ -81,8 +82,7 @@ def _learning(out, x64=True):
     # no options, float64 dynamics and a float64 starting table: float64 values and returns
     wide = _wide(grid_mdp)
     start = value_iteration(wide, 0.9).q_values
-    curves = train_seeds([0], wide, None, LearnerConfig(episodes=3, learner="intra-option"),
-                         start)
+    curves = train_seeds([0], wide, None, LearnerConfig(episodes=3, learner="intra-option"), start)
     _check(curves.q_values, F64), _check(curves.returns, F64), _check(curves.steps, I32)
 
 
@@ -94,8 +94,14 @@ def _demonstrations():
     from npbrs.rl import hallway_options, rollout
 
     _, _, rooms, rooms_mdp = _domains()
-    return rollout(jax.random.key(0), rooms_mdp, jnp.zeros((rooms.num_states, 12)), 3,
-                   options=hallway_options(rooms), epsilon=0.2)
+    return rollout(
+        jax.random.key(0),
+        rooms_mdp,
+        jnp.zeros((rooms.num_states, 12)),
+        3,
+        options=hallway_options(rooms),
+        epsilon=0.2,
+    )
 
 
 def _rollouts(out, x64=True):
@@ -159,8 +165,14 @@ def _skills(out, x64=True):
     from npbrs.skills import OptionsConfig, build_options
 
     segmentation, trajectories = segmentation_of(PLANS, extra_features=[UNUSED])
-    build = build_options(segmentation, trajectories, MDP, jnp.asarray(DOMAIN.features), INPUTS,
-                          OptionsConfig(initiation_reach=0.9))
+    build = build_options(
+        segmentation,
+        trajectories,
+        MDP,
+        jnp.asarray(DOMAIN.features),
+        INPUTS,
+        OptionsConfig(initiation_reach=0.9),
+    )
     options = build.library.options
     assert build.library.num_options == 2, build.library.num_options
     _check(options.termination, F32), _check(options.policy, I32)
@@ -192,21 +204,38 @@ def _bphmm(out, x64=True):
     _check(state.log_joint, F32), _check(state.reward_weights, F32)
     # one chain run sequentially, K_max fixed: the smallest program to compile (6 s less
     # than a vmapped chain, another 5 s less than K_max = 3)
-    result = segment(SegmentProblem(demos, mdp, features), config,
-                     RunSettings(num_chains=1, num_warmup=2, num_samples=2, block_size=2,
-                                 chain_method="sequential", max_skills_limit=2))
+    result = segment(
+        SegmentProblem(demos, mdp, features),
+        config,
+        RunSettings(
+            num_chains=1,
+            num_warmup=2,
+            num_samples=2,
+            block_size=2,
+            chain_method="sequential",
+            max_skills_limit=2,
+        ),
+    )
     _check(result.log_joint), _check(result.draws["log_joint"], F32)
     _check(result.reward_weights, F32), _check(result.modes, I32)
     assert result.modes.shape == (4, 6)
     _check(result.draws["log_likelihood"], F32), _check(result.switch_probabilities, F32)
     # the model's predictive branch (prior-predictive demonstrations)
-    simulated, truth = simulate(jax.random.key(2), mdp, features, config, 2, 4,
-                                sites={"features": np.ones((2, 2), bool)})
+    simulated, truth = simulate(
+        jax.random.key(2), mdp, features, config, 2, 4, sites={"features": np.ones((2, 2), bool)}
+    )
     _check(simulated.states, I32), _check(simulated.actions, I32), _check(truth["modes"], I32)
 
 
-PATHS = {"planning": _planning, "learning": _learning, "rollouts": _rollouts,
-         "maxent": _maxent, "linear": _linear, "skills": _skills, "bphmm": _bphmm}
+PATHS = {
+    "planning": _planning,
+    "learning": _learning,
+    "rollouts": _rollouts,
+    "maxent": _maxent,
+    "linear": _linear,
+    "skills": _skills,
+    "bphmm": _bphmm,
+}
 # The NPBRS run in one subprocess, the rest in the other.
 GROUPS = (("bphmm",), tuple(name for name in PATHS if name != "bphmm"))
 # The paths whose float32 results are compared with the 32-bit ones.
@@ -262,8 +291,9 @@ def x64_runs(tmp_path_factory):
         npz, out, err = (folder / f"group{k}.{ext}" for ext in ("npz", "out", "err"))
         code = _LAUNCH.format(tests=str(TESTS), names=list(names), npz=str(npz))
         with open(out, "w") as stdout, open(err, "w") as stderr:
-            process = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=TESTS,
-                                       stdout=stdout, stderr=stderr)
+            process = subprocess.Popen(
+                [sys.executable, "-c", code], env=env, cwd=TESTS, stdout=stdout, stderr=stderr
+            )
         runs.append((process, npz, out, err))
     expected = {}
     try:

@@ -53,9 +53,23 @@ COMMANDS = {
 
 #: Third-party packages (top-level module names) whose FutureWarning / DeprecationWarning the
 #: command line does not show.
-QUIET_PACKAGES = ("arviz", "xarray", "xarray_einstats", "numpyro", "jax", "jaxlib",
-                  "matplotlib", "sklearn", "scipy", "pandas", "gymnasium", "h5netcdf",
-                  "netCDF4", "tqdm", "ray")
+QUIET_PACKAGES = (
+    "arviz",
+    "xarray",
+    "xarray_einstats",
+    "numpyro",
+    "jax",
+    "jaxlib",
+    "matplotlib",
+    "sklearn",
+    "scipy",
+    "pandas",
+    "gymnasium",
+    "h5netcdf",
+    "netCDF4",
+    "tqdm",
+    "ray",
+)
 
 
 def _quiet_third_party_warnings() -> None:
@@ -142,9 +156,11 @@ def _main(argv: list[str] | None) -> int:
                 code = int(args._run(args) or 0)
             except KeyboardInterrupt:
                 written = ", ".join(str(path) for path in committed())
-                print(f"npbrs {args.command}: interrupted; "
-                      + (f"after writing {written}" if written else "no results were written"),
-                      file=sys.stderr)
+                print(
+                    f"npbrs {args.command}: interrupted; "
+                    + (f"after writing {written}" if written else "no results were written"),
+                    file=sys.stderr,
+                )
                 return exit_status()
             # interrupted, but the command kept what it had (e.g. NPBRS's draws so far)
             return exit_status() if interrupted_by() is not None else code
@@ -164,6 +180,7 @@ def console_main() -> None:
     for handled in (signal.SIGINT, signal.SIGTERM):
         signal.signal(handled, signal.SIG_DFL)
     sys.exit(code)
+
 
 if __name__ == "__main__":
     console_main()

@@ -53,8 +53,12 @@ from npbrs.io import atomic_save_npz, atomic_write_json
 from npbrs.loading import parse_json, read_json, read_npz
 from npbrs.rl.trajectories import Trajectories, trajectories_from_lists
 
-__all__ = ["Demonstrations", "load_demonstrations", "load_demonstrations_on_env",
-           "save_demonstrations"]
+__all__ = [
+    "Demonstrations",
+    "load_demonstrations",
+    "load_demonstrations_on_env",
+    "save_demonstrations",
+]
 
 FORMAT = "npbrs-demonstrations"
 VERSION = 1
@@ -76,8 +80,9 @@ class Demonstrations:
     true_z: np.ndarray | None = None  # int[N, T], labels 0..L-1, -1 in the padding
 
 
-def load_demonstrations(path: str | os.PathLike, domain: Domain | Callable | None = None
-                        ) -> Demonstrations:
+def load_demonstrations(
+    path: str | os.PathLike, domain: Domain | Callable | None = None
+) -> Demonstrations:
     """Read and validate a demonstrations file; ``domain`` checks ids and decodes tuples.
 
     ``domain`` may also be a function ``(env, env_params) -> Domain``, called with what the
@@ -93,9 +98,13 @@ def load_demonstrations(path: str | os.PathLike, domain: Domain | Callable | Non
     raise InputError(f"{path}: demonstrations must be a .json or .npz file")
 
 
-def load_demonstrations_on_env(path: str | os.PathLike, env: str,
-                               env_params: dict | None = None, *, given: str = "env_params",
-                               ) -> tuple[Demonstrations, Domain]:
+def load_demonstrations_on_env(
+    path: str | os.PathLike,
+    env: str,
+    env_params: dict | None = None,
+    *,
+    given: str = "env_params",
+) -> tuple[Demonstrations, Domain]:
     """The demonstrations file ``path`` and the domain it was made on: env ``env`` made
     with the parameters the file records (``gymnasium:FrozenLake-v1`` with
     ``map_name="8x8"`` has 64 states, not 16). ``env_params``, when given, must equal them
@@ -113,9 +122,11 @@ def load_demonstrations_on_env(path: str | os.PathLike, env: str,
         if env_params is not None:
             params = check_env_params(env, env_params)
             if params != recorded_params:
-                raise InputError(f"{path}: was made with env parameters "
-                                 f"{json.dumps(recorded_params, sort_keys=True)}, not {given} "
-                                 f"{json.dumps(params, sort_keys=True)}")
+                raise InputError(
+                    f"{path}: was made with env parameters "
+                    f"{json.dumps(recorded_params, sort_keys=True)}, not {given} "
+                    f"{json.dumps(params, sort_keys=True)}"
+                )
         built.append(make_domain(env, **recorded_params))
         return built[0]
 
@@ -129,9 +140,11 @@ def _resolve(domain, env: str, params: dict, path: Path) -> tuple[Domain | None,
         domain = domain(env, params)
     elif domain is not None and env != domain.name:
         raise InputError(f"{path}: the demonstrations are for {env!r}, not {domain.name!r}")
-    highest = {"states": INT32_MAX if domain is None else domain.num_states - 1,
-               "actions": INT32_MAX if domain is None else domain.num_actions - 1,
-               "true_z": INT32_MAX}
+    highest = {
+        "states": INT32_MAX if domain is None else domain.num_states - 1,
+        "actions": INT32_MAX if domain is None else domain.num_actions - 1,
+        "true_z": INT32_MAX,
+    }
     return domain, highest
 
 
@@ -142,8 +155,9 @@ def _shown(value) -> str:
 
 
 def _bad_value(where: str, field: str, t: int, shown, highest: int) -> InputError:
-    return InputError(f"{where}: {field}[{t}] = {shown} is not {_WHAT[field]} "
-                      f"(valid: integers 0..{highest})")
+    return InputError(
+        f"{where}: {field}[{t}] = {shown} is not {_WHAT[field]} (valid: integers 0..{highest})"
+    )
 
 
 def _env(env, path: Path) -> str:
@@ -177,13 +191,16 @@ def _demonstrations(path: Path, env: str, params: dict, rows) -> Demonstrations:
     if not any(given):
         return Demonstrations(env, params, trajectories)
     if not all(given):
-        raise InputError(f"{path}: trajectory {given.index(False)} has no true_z; true_z "
-                         "must be given for every trajectory or for none")
+        raise InputError(
+            f"{path}: trajectory {given.index(False)} has no true_z; true_z "
+            "must be given for every trajectory or for none"
+        )
     lengths = np.asarray(trajectories.lengths)
     for i, z in enumerate(z_list):
         if len(z) != lengths[i]:
-            raise InputError(f"{path}: trajectory {i} has {lengths[i]} actions but "
-                             f"{len(z)} true_z entries")
+            raise InputError(
+                f"{path}: trajectory {i} has {lengths[i]} actions but {len(z)} true_z entries"
+            )
     # the documented relabelling: 0..L-1 in the labels' order
     _, labels = np.unique(np.concatenate(z_list), return_inverse=True)
     true_z = np.full(tuple(trajectories.actions.shape), -1, np.int32)
@@ -198,9 +215,7 @@ def _demonstrations(path: Path, env: str, params: dict, rows) -> Demonstrations:
 def _load_json(path: Path, domain) -> Demonstrations:
     doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InputError(
-            f"{path}: not an npbrs demonstrations file (need \"format\": \"{FORMAT}\")"
-        )
+        raise InputError(f'{path}: not an npbrs demonstrations file (need "format": "{FORMAT}")')
     _unknown(doc, JSON_FIELDS, path)
     version = doc.get("version")
     if type(version) is not int or version != VERSION:  # not true, not 1.0
@@ -210,9 +225,11 @@ def _load_json(path: Path, domain) -> Demonstrations:
     domain, highest = _resolve(domain, env, params, path)
     items = doc.get("trajectories")
     if not isinstance(items, list) or not items:
-        raise InputError(f"{path}: \"trajectories\" must be a non-empty list")
-    rows = [_json_trajectory(item, f"{path}: trajectory {i}", domain, highest)
-            for i, item in enumerate(items)]
+        raise InputError(f'{path}: "trajectories" must be a non-empty list')
+    rows = [
+        _json_trajectory(item, f"{path}: trajectory {i}", domain, highest)
+        for i, item in enumerate(items)
+    ]
     return _demonstrations(path, env, params, rows)
 
 
@@ -221,15 +238,15 @@ def _json_trajectory(item, where: str, domain: Domain | None, highest: dict):
         raise InputError(f"{where} must be an object, got {_shown(item)}")
     _unknown(item, TRAJECTORY_FIELDS, where)
     if "actions" not in item or ("states" not in item and "observations" not in item):
-        raise InputError(f"{where} needs \"actions\" and \"states\" or \"observations\" "
-                         "(or both)")
+        raise InputError(f'{where} needs "actions" and "states" or "observations" (or both)')
     if "states" in item:
         states = _json_integers(item["states"], where, "states", highest["states"])
         if "observations" in item:
             observations = _json_tuples(item["observations"], where, domain)
             if len(observations) != len(states):
-                raise InputError(f"{where} has {len(states)} states but {len(observations)} "
-                                 "observations")
+                raise InputError(
+                    f"{where} has {len(states)} states but {len(observations)} observations"
+                )
             for t, (observation, state) in enumerate(zip(observations, states, strict=True)):
                 if tuple(observation) != domain.decode(state):
                     raise _mismatch(where, t, observation, state, domain)
@@ -256,12 +273,16 @@ def _json_tuples(observations, where: str, domain: Domain | None) -> list[list[i
     if domain is None:
         raise InputError(f"{where}: observation tuples need the env to decode them")
     if not isinstance(observations, list):
-        raise InputError(f"{where}: observations must be a list of observation tuples, got "
-                         f"{_shown(observations)}")
+        raise InputError(
+            f"{where}: observations must be a list of observation tuples, got "
+            f"{_shown(observations)}"
+        )
     for t, observation in enumerate(observations):
         if not isinstance(observation, list) or any(type(v) is not int for v in observation):
-            raise InputError(f"{where}: observations[{t}] = {_shown(observation)} is not a "
-                             f"list of integers ({', '.join(domain.state_fields)})")
+            raise InputError(
+                f"{where}: observations[{t}] = {_shown(observation)} is not a "
+                f"list of integers ({', '.join(domain.state_fields)})"
+            )
     return observations
 
 
@@ -276,10 +297,12 @@ def _json_observations(observations, where: str, domain: Domain | None) -> np.nd
 
 
 def _mismatch(where: str, t: int, observation, state: int, domain: Domain) -> InputError:
-    return InputError(f"{where}: observations[{t}] = {_shown(list(observation))} does not "
-                      f"match states[{t}] = {state}, whose observation is "
-                      f"{_shown(list(domain.decode(state)))} "
-                      f"({', '.join(domain.state_fields)})")
+    return InputError(
+        f"{where}: observations[{t}] = {_shown(list(observation))} does not "
+        f"match states[{t}] = {state}, whose observation is "
+        f"{_shown(list(domain.decode(state)))} "
+        f"({', '.join(domain.state_fields)})"
+    )
 
 
 # ---------------------------------------------------------------------- NPZ
@@ -301,26 +324,34 @@ def _load_npz(path: Path, domain) -> Demonstrations:
     params = _env_params(env, params, path)
     domain, highest = _resolve(domain, env, params, path)
     states, actions = _npz_integers(arrays, "states", path), _npz_integers(arrays, "actions", path)
-    if states.ndim != 2 or actions.ndim != 2 or states.shape != (actions.shape[0],
-                                                                 actions.shape[1] + 1):
-        raise InputError(f"{path}: states must be int[N, T+1] and actions int[N, T], got "
-                         f"{states.shape} and {actions.shape}")
+    if (
+        states.ndim != 2
+        or actions.ndim != 2
+        or states.shape != (actions.shape[0], actions.shape[1] + 1)
+    ):
+        raise InputError(
+            f"{path}: states must be int[N, T+1] and actions int[N, T], got "
+            f"{states.shape} and {actions.shape}"
+        )
     num, steps = actions.shape
     if num == 0 or steps == 0:
-        raise InputError(f"{path}: holds no trajectories or no actions (actions has shape "
-                         f"{actions.shape})")
+        raise InputError(
+            f"{path}: holds no trajectories or no actions (actions has shape {actions.shape})"
+        )
     lengths = np.full(num, steps)
     if "lengths" in arrays:
         lengths = _npz_integers(arrays, "lengths", path)
         if lengths.shape != (num,):
-            raise InputError(f"{path}: lengths must be int[N] = int[{num}], got shape "
-                             f"{lengths.shape}")
+            raise InputError(
+                f"{path}: lengths must be int[N] = int[{num}], got shape {lengths.shape}"
+            )
     true_z = None
     if "true_z" in arrays:
         true_z = _npz_integers(arrays, "true_z", path)
         if true_z.shape != actions.shape:
-            raise InputError(f"{path}: true_z must have the shape of actions {actions.shape}, "
-                             f"got {true_z.shape}")
+            raise InputError(
+                f"{path}: true_z must have the shape of actions {actions.shape}, got {true_z.shape}"
+            )
     observations = None
     if "observations" in arrays:
         if domain is None:
@@ -328,9 +359,11 @@ def _load_npz(path: Path, domain) -> Demonstrations:
         observations = _npz_integers(arrays, "observations", path)
         shape = (*states.shape, len(domain.state_fields))
         if observations.shape != shape:
-            raise InputError(f"{path}: observations must be int[N, T+1, F] = int{list(shape)} "
-                             f"(F: {', '.join(domain.state_fields)}), got shape "
-                             f"{observations.shape}")
+            raise InputError(
+                f"{path}: observations must be int[N, T+1, F] = int{list(shape)} "
+                f"(F: {', '.join(domain.state_fields)}), got shape "
+                f"{observations.shape}"
+            )
     rows = []
     for i, n in enumerate(lengths):
         where = f"{path}: trajectory {i}"
@@ -341,22 +374,32 @@ def _load_npz(path: Path, domain) -> Demonstrations:
             given = observations[i, : n + 1]
             # a value outside int32 matches no state field (and a cast would wrap it)
             fits = (given >= -INT32_MAX - 1) & (given <= INT32_MAX)
-            wrong = np.any(~fits | (np.where(fits, given, 0).astype(np.int64)
-                                    != domain.state_table[row]), axis=1)
+            wrong = np.any(
+                ~fits | (np.where(fits, given, 0).astype(np.int64) != domain.state_table[row]),
+                axis=1,
+            )
             if wrong.any():
                 t = int(np.argmax(wrong))
                 raise _mismatch(where, t, observations[i, t].tolist(), int(row[t]), domain)
-        rows.append((row, _npz_row(actions[i, :n], where, "actions", highest["actions"]),
-                     None if true_z is None else _npz_row(true_z[i, :n], where, "true_z",
-                                                          highest["true_z"])))
+        rows.append(
+            (
+                row,
+                _npz_row(actions[i, :n], where, "actions", highest["actions"]),
+                None
+                if true_z is None
+                else _npz_row(true_z[i, :n], where, "true_z", highest["true_z"]),
+            )
+        )
     return _demonstrations(path, env, params, rows)
 
 
 def _npz_string(arrays: dict, name: str, path: Path) -> str:
     value = arrays[name]
     if value.ndim != 0 or value.dtype.kind != "U":
-        raise InputError(f"{path}: {name} must be a string array (numpy.array(str)), got "
-                         f"dtype {value.dtype} and shape {value.shape}")
+        raise InputError(
+            f"{path}: {name} must be a string array (numpy.array(str)), got "
+            f"dtype {value.dtype} and shape {value.shape}"
+        )
     return str(value)
 
 
@@ -375,8 +418,9 @@ def _npz_row(row: np.ndarray, where: str, field: str, highest: int) -> np.ndarra
     return row.astype(np.int64)
 
 
-def save_demonstrations(path: str | os.PathLike, demos: Demonstrations, *,
-                        observations: bool = False) -> Path:
+def save_demonstrations(
+    path: str | os.PathLike, demos: Demonstrations, *, observations: bool = False
+) -> Path:
     """Write ``demos`` as JSON (``.json``) or NPZ (``.npz``), atomically.
 
     ``observations``: also write each step's observation tuple (the env's state variables,
@@ -392,9 +436,13 @@ def save_demonstrations(path: str | os.PathLike, demos: Demonstrations, *,
     states = np.asarray(t.states)
     table = _observation_table(demos, states) if observations else None
     if path.suffix == ".npz":
-        arrays = {"states": states, "actions": np.asarray(t.actions),
-                  "lengths": lengths, "env": np.array(demos.env),
-                  "env_params": np.array(json.dumps(demos.env_params))}
+        arrays = {
+            "states": states,
+            "actions": np.asarray(t.actions),
+            "lengths": lengths,
+            "env": np.array(demos.env),
+            "env_params": np.array(json.dumps(demos.env_params)),
+        }
         if demos.true_z is not None:
             arrays["true_z"] = np.asarray(demos.true_z)
         if table is not None:
@@ -402,15 +450,22 @@ def save_demonstrations(path: str | os.PathLike, demos: Demonstrations, *,
         return atomic_save_npz(path, **arrays)
     items = []
     for i, n in enumerate(lengths):
-        item = {"states": states[i, : n + 1].tolist(),
-                "actions": np.asarray(t.actions[i, :n]).tolist()}
+        item = {
+            "states": states[i, : n + 1].tolist(),
+            "actions": np.asarray(t.actions[i, :n]).tolist(),
+        }
         if table is not None:
             item["observations"] = table[states[i, : n + 1]].tolist()
         if demos.true_z is not None:
             item["true_z"] = np.asarray(demos.true_z[i, :n]).tolist()
         items.append(item)
-    doc = {"format": FORMAT, "version": VERSION, "env": demos.env,
-           "env_params": demos.env_params, "trajectories": items}
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "env": demos.env,
+        "env_params": demos.env_params,
+        "trajectories": items,
+    }
     return atomic_write_json(path, doc)
 
 
@@ -418,9 +473,13 @@ def _observation_table(demos: Demonstrations, states: np.ndarray) -> np.ndarray:
     """The state table of the domain ``demos`` names, checked to decode ``states``."""
     domain = make_domain(demos.env, **demos.env_params)
     if not domain.decoded:
-        raise InputError(f"{demos.env}: npbrs knows no decoder of its states into the env's "
-                         "own variables, so it has no observations to write")
+        raise InputError(
+            f"{demos.env}: npbrs knows no decoder of its states into the env's "
+            "own variables, so it has no observations to write"
+        )
     if states.min() < 0 or states.max() >= domain.num_states:
-        raise InputError(f"state ids must lie in [0, {domain.num_states}) to be decoded, got "
-                         f"{states.min()}..{states.max()}")
+        raise InputError(
+            f"state ids must lie in [0, {domain.num_states}) to be decoded, got "
+            f"{states.min()}..{states.max()}"
+        )
     return np.asarray(domain.state_table, np.int64)

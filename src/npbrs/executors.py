@@ -50,9 +50,18 @@ from npbrs.limits import check_int
 if TYPE_CHECKING:
     import argparse
 
-__all__ = ["EXECUTORS", "CONNECT_TIMEOUT", "Executor", "make_executor", "add_executor_arguments",
-           "executor_from_args", "check_reachable", "check_ray_cluster", "speaks_grpc",
-           "worker_environment"]
+__all__ = [
+    "EXECUTORS",
+    "CONNECT_TIMEOUT",
+    "Executor",
+    "make_executor",
+    "add_executor_arguments",
+    "executor_from_args",
+    "check_reachable",
+    "check_ray_cluster",
+    "speaks_grpc",
+    "worker_environment",
+]
 
 EXECUTORS = ("local", "ray")
 
@@ -63,12 +72,16 @@ MAX_WORKERS = 1024
 CONNECT_TIMEOUT = 15.0
 
 #: JAX settings a worker copies from the parent: they change results or compile time.
-_JAX_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision",
-                 "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+_JAX_SETTINGS = (
+    "jax_enable_x64",
+    "jax_default_matmul_precision",
+    "jax_compilation_cache_dir",
+    "jax_persistent_cache_min_compile_time_secs",
+)
 
 _ENV_PREFIXES = ("JAX_", "XLA_", "NPBRS_")
 
-RAY_MISSING = ('--executor ray needs Ray, an optional extra: pip install "npbrs[ray]"')
+RAY_MISSING = '--executor ray needs Ray, an optional extra: pip install "npbrs[ray]"'
 
 
 def _parent_jax_settings() -> dict:
@@ -170,8 +183,11 @@ class ProcessPoolJobs(Executor):
         if self._pool is None:
             # spawn: a forked child would inherit JAX's runtime threads mid-flight.
             self._pool = ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(worker_environment(),))
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(worker_environment(),),
+            )
         return self._pool
 
     def map(self, fn: Callable, jobs: Sequence, on_done: Callable | None = None) -> list:
@@ -194,7 +210,8 @@ class ProcessPoolJobs(Executor):
         except BrokenProcessPool as err:
             raise RuntimeError(
                 "a worker process of --executor local died (out of memory or killed; from a "
-                "script, is its code under `if __name__ == \"__main__\":`?)") from err
+                'script, is its code under `if __name__ == "__main__":`?)'
+            ) from err
         except BaseException:
             for future in pending:
                 future.cancel()
@@ -217,7 +234,7 @@ def _import_ray():
 
 def _host_port(address: str) -> tuple[str, int]:
     """(host, port) of ``host:port`` or ``ray://host:port``; InputError if neither."""
-    text = address[len("ray://"):] if address.startswith("ray://") else address
+    text = address[len("ray://") :] if address.startswith("ray://") else address
     host, sep, port = text.rpartition(":")
     host = host.strip("[]")  # [::1]:6379
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -232,11 +249,16 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
         with socket.create_connection((host, port), timeout=timeout):
             pass
     except OSError as err:
-        reason = "timed out" if isinstance(err, TimeoutError | socket.timeout) else (
-            err.strerror or str(err))
-        raise InputError(f"cannot reach the Ray cluster at --address {address} ({reason} "
-                         f"within {timeout:g} s); start it with `ray start --head` or check "
-                         "the address") from None
+        reason = (
+            "timed out"
+            if isinstance(err, TimeoutError | socket.timeout)
+            else (err.strerror or str(err))
+        )
+        raise InputError(
+            f"cannot reach the Ray cluster at --address {address} ({reason} "
+            f"within {timeout:g} s); start it with `ray start --head` or check "
+            "the address"
+        ) from None
 
 
 # The HTTP/2 client preface and an empty SETTINGS frame: a gRPC server (Ray's GCS and its
@@ -286,19 +308,28 @@ def check_ray_cluster(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
         check_reachable(address, min(timeout, 5.0))
         # A TLS cluster (RAY_USE_TLS) answers the handshake in TLS, not in plain HTTP/2.
         if os.environ.get("RAY_USE_TLS", "0").lower() in ("0", "false", "") and not (
-                speaks_grpc(address, min(timeout, 5.0))):
-            raise InputError(f"no Ray cluster at --address {address}: the port accepts "
-                             "connections but does not speak Ray's protocol (gRPC); check the "
-                             "address (the head's GCS port, 6379 by default, or "
-                             "ray://HOST:10001)")
+            speaks_grpc(address, min(timeout, 5.0))
+        ):
+            raise InputError(
+                f"no Ray cluster at --address {address}: the port accepts "
+                "connections but does not speak Ray's protocol (gRPC); check the "
+                "address (the head's GCS port, 6379 by default, or "
+                "ray://HOST:10001)"
+            )
     try:
-        probe = subprocess.run([sys.executable, "-c", _PROBE, address], capture_output=True,
-                               text=True, timeout=timeout, env={**os.environ,
-                                                                "RAY_BACKEND_LOG_LEVEL": "error"})
+        probe = subprocess.run(
+            [sys.executable, "-c", _PROBE, address],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env={**os.environ, "RAY_BACKEND_LOG_LEVEL": "error"},
+        )
     except subprocess.TimeoutExpired:
-        raise InputError(f"no Ray cluster answered at --address {address} within {timeout:g} s "
-                         "(the port accepts connections, but not as Ray); check the address "
-                         "(the head's GCS port, 6379 by default, or ray://HOST:10001)") from None
+        raise InputError(
+            f"no Ray cluster answered at --address {address} within {timeout:g} s "
+            "(the port accepts connections, but not as Ray); check the address "
+            "(the head's GCS port, 6379 by default, or ray://HOST:10001)"
+        ) from None
     if probe.returncode != 0:
         lines = [line for line in probe.stderr.splitlines() if line.strip()]
         reason = lines[-1].strip() if lines else f"exit code {probe.returncode}"
@@ -311,8 +342,9 @@ class RayJobs(Executor):
 
     kind = "ray"
 
-    def __init__(self, workers: int | None, address: str | None,
-                 connect_timeout: float = CONNECT_TIMEOUT):
+    def __init__(
+        self, workers: int | None, address: str | None, connect_timeout: float = CONNECT_TIMEOUT
+    ):
         self.ray = _import_ray()
         self.address = address
         self.workers = workers
@@ -322,8 +354,7 @@ class RayJobs(Executor):
         if address is not None:
             check_ray_cluster(address, connect_timeout)
         # Quiet: Ray's start-up banner and worker logs are not the command's output.
-        options = dict(include_dashboard=False, log_to_driver=False,
-                       logging_level=logging.WARNING)
+        options = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
         if address is None:
             options["num_cpus"] = workers or os.cpu_count() or 1
         try:
@@ -331,8 +362,9 @@ class RayJobs(Executor):
                 # Ray starts its processes by subprocess with a preexec_fn, which runs JAX's
                 # at-fork hook; the children exec at once, so its deadlock warning does not
                 # apply.
-                warnings.filterwarnings("ignore", message="os.fork\\(\\) was called",
-                                        category=RuntimeWarning)
+                warnings.filterwarnings(
+                    "ignore", message="os.fork\\(\\) was called", category=RuntimeWarning
+                )
                 # "local": a new instance, never a cluster `ray start` left on this machine.
                 self.ray.init(address="local" if address is None else address, **options)
         except (ConnectionError, TimeoutError, RuntimeError) as err:
@@ -391,9 +423,13 @@ class RayJobs(Executor):
             self._started = False
 
 
-def make_executor(kind: str = "local", workers: int | None = None,
-                  address: str | None = None, *,
-                  connect_timeout: float = CONNECT_TIMEOUT) -> Executor:
+def make_executor(
+    kind: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    *,
+    connect_timeout: float = CONNECT_TIMEOUT,
+) -> Executor:
     """The executor of ``kind`` (`EXECUTORS`) with ``workers`` processes or CPUs.
 
     ``workers``: ``local`` default 1 (serial, in this process); ``ray`` default: every CPU
@@ -406,8 +442,9 @@ def make_executor(kind: str = "local", workers: int | None = None,
         _positive_workers(workers)
     if kind == "local":
         if address is not None:
-            raise InputError("--address is for --executor ray (a Ray cluster); local runs "
-                             "take --workers only")
+            raise InputError(
+                "--address is for --executor ray (a Ray cluster); local runs take --workers only"
+            )
         if workers is None or workers == 1:
             return SerialExecutor()
         return ProcessPoolJobs(workers)
@@ -419,19 +456,33 @@ def make_executor(kind: str = "local", workers: int | None = None,
 
 def add_executor_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     """``--executor``, ``--workers`` and ``--address`` of a command (``what`` runs on them)."""
-    parser.add_argument("--executor", choices=EXECUTORS, default="local",
-                        help=f"where {what} run: local (processes on this machine) or ray "
-                             '(Ray tasks; pip install "npbrs[ray]") (default %(default)s)')
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="local",
+        help=f"where {what} run: local (processes on this machine) or ray "
+        '(Ray tasks; pip install "npbrs[ray]") (default %(default)s)',
+    )
     from npbrs.commands.arguments import count, with_bounds
 
     workers = count(1, MAX_WORKERS)
-    parser.add_argument("--workers", type=workers, default=None,
-                        help=with_bounds("processes (local) or CPUs of a local Ray instance "
-                                         "(ray); local default 1, in this process; ray default: "
-                                         "every CPU", workers))
-    parser.add_argument("--address", default=None,
-                        help="a running Ray cluster (HOST:PORT, ray://HOST:PORT or auto) for "
-                             "--executor ray (default: start a local instance)")
+    parser.add_argument(
+        "--workers",
+        type=workers,
+        default=None,
+        help=with_bounds(
+            "processes (local) or CPUs of a local Ray instance "
+            "(ray); local default 1, in this process; ray default: "
+            "every CPU",
+            workers,
+        ),
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="a running Ray cluster (HOST:PORT, ray://HOST:PORT or auto) for "
+        "--executor ray (default: start a local instance)",
+    )
 
 
 def executor_from_args(args: argparse.Namespace) -> Executor:

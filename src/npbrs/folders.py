@@ -84,9 +84,11 @@ def _acquire(folder: Path) -> int:
         except BlockingIOError:
             holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
             os.close(fd)
-            raise InputError(f"--out {str(folder)!r} is being written by another npbrs process "
-                             f"(pid {holder}); wait for it to finish or choose another "
-                             "--out") from None
+            raise InputError(
+                f"--out {str(folder)!r} is being written by another npbrs process "
+                f"(pid {holder}); wait for it to finish or choose another "
+                "--out"
+            ) from None
         # The previous holder unlinks the file when it lets go: if that happened between
         # our open and our flock, we hold a lock nobody else can see. Try again.
         try:
@@ -132,8 +134,9 @@ def _make_parents(folder: Path) -> list[Path]:
         try:
             path.mkdir()
         except OSError as err:
-            raise InputError(f"cannot create {str(path)!r} for --out: "
-                             f"{err.strerror or err}") from None
+            raise InputError(
+                f"cannot create {str(path)!r} for --out: {err.strerror or err}"
+            ) from None
     return created
 
 
@@ -187,12 +190,16 @@ def _check_replaceable(folder: Path, command: str) -> None:
     if written_by == command:
         return
     if written_by:
-        raise InputError(f"--out {str(folder)!r} holds the results of `npbrs {written_by}`; "
-                         f"`npbrs {command}` replaces its --out as a whole: choose another "
-                         "folder")
-    raise InputError(f"--out {str(folder)!r} is not empty and is not an `npbrs {command}` "
-                     "result folder; npbrs replaces its --out as a whole, so choose a new or "
-                     "empty folder")
+        raise InputError(
+            f"--out {str(folder)!r} holds the results of `npbrs {written_by}`; "
+            f"`npbrs {command}` replaces its --out as a whole: choose another "
+            "folder"
+        )
+    raise InputError(
+        f"--out {str(folder)!r} is not empty and is not an `npbrs {command}` "
+        "result folder; npbrs replaces its --out as a whole, so choose a new or "
+        "empty folder"
+    )
 
 
 def _exchange(a: Path, b: Path) -> bool:
@@ -250,8 +257,9 @@ def output_folder(path: str | os.PathLike, command: str) -> Iterator[Path]:
             staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.staging-"))
             os.chmod(staging, 0o777 & ~_umask())
         except OSError as err:
-            raise InputError(f"cannot write to --out {str(path)!r}: "
-                             f"{err.strerror or err}") from None
+            raise InputError(
+                f"cannot write to --out {str(path)!r}: {err.strerror or err}"
+            ) from None
         try:
             yield staging
             marker = {"command": command, "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -266,8 +274,9 @@ def output_folder(path: str | os.PathLike, command: str) -> Iterator[Path]:
             if not name.startswith(str(staging)) and name != str(folder):
                 raise  # not a write of ours (e.g. an input that cannot be read)
             where = name.replace(str(staging), str(folder))
-            raise InputError(f"cannot write {where}: {err.strerror or err}; {str(path)!r} "
-                             "is unchanged") from None
+            raise InputError(
+                f"cannot write {where}: {err.strerror or err}; {str(path)!r} is unchanged"
+            ) from None
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise

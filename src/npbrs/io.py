@@ -113,6 +113,7 @@ def atomic_savefig(fig: Figure, path: str | os.PathLike, **kwargs: object) -> Pa
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: ArrayLike) -> Path:
     """Save arrays with `numpy.savez` atomically (no object arrays: never a pickle)."""
+
     def write(tmp):
         with open(tmp, "wb") as f:
             np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})

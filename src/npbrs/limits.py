@@ -18,9 +18,23 @@ import numbers
 
 from npbrs.errors import InputError
 
-__all__ = ["SEED_MAX", "MAX_SEEDS", "MAX_EPISODES", "MAX_STEPS", "MAX_DEMOS", "MAX_CHAINS",
-           "MAX_SWEEPS", "MAX_SKILLS", "MAX_TRAJECTORIES", "MAX_LENGTH", "MAX_TOTAL_STEPS",
-           "MAX_OPTION_STEPS", "check_int", "check_counts", "check_seeds"]
+__all__ = [
+    "SEED_MAX",
+    "MAX_SEEDS",
+    "MAX_EPISODES",
+    "MAX_STEPS",
+    "MAX_DEMOS",
+    "MAX_CHAINS",
+    "MAX_SWEEPS",
+    "MAX_SKILLS",
+    "MAX_TRAJECTORIES",
+    "MAX_LENGTH",
+    "MAX_TOTAL_STEPS",
+    "MAX_OPTION_STEPS",
+    "check_int",
+    "check_counts",
+    "check_seeds",
+]
 
 #: Seeds are 32-bit: `jax.random.key` keeps the low 32 bits (2**32 is seed 0 again) and
 #: vectorized seeds are uint32.
@@ -50,8 +64,11 @@ MAX_OPTION_STEPS = 10_000
 def check_int(name: str, value: object, low: int, high: int) -> int:
     """``value`` as an int, or an `InputError` unless it is an integer (not a bool) in
     [low, high]."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not (
-            low <= value <= high):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Integral)
+        or not (low <= value <= high)
+    ):
         raise InputError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
     return int(value)
 
@@ -68,5 +85,6 @@ def check_seeds(seeds: int, seed: object) -> None:
     own bound) must all be 32-bit seeds (`SEED_MAX`)."""
     check_int("seed", seed, 0, SEED_MAX)
     if seed + seeds - 1 > SEED_MAX:
-        raise InputError(f"seeds {seed}..{seed + seeds - 1} pass SEED_MAX = {SEED_MAX}: "
-                         "give a smaller seed")
+        raise InputError(
+            f"seeds {seed}..{seed + seeds - 1} pass SEED_MAX = {SEED_MAX}: give a smaller seed"
+        )

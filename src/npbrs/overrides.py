@@ -26,8 +26,15 @@ from npbrs.errors import InputError
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["field_types", "config_keys", "key_defaults", "parse_value", "parse_assignments",
-           "apply_overrides", "describe_keys"]
+__all__ = [
+    "field_types",
+    "config_keys",
+    "key_defaults",
+    "parse_value",
+    "parse_assignments",
+    "apply_overrides",
+    "describe_keys",
+]
 
 _Config = TypeVar("_Config", bound="DataclassInstance")
 
@@ -56,13 +63,13 @@ def _describe(kind, choices) -> str:
         item = typing.get_args(base)[0]
         text = {int: "integers", float: "numbers", str: "words"}[item] + ", comma-separated"
     else:
-        text = {bool: "true or false", int: "an integer", float: "a number",
-                str: "a word"}[base]
+        text = {bool: "true or false", int: "an integer", float: "a number", str: "a word"}[base]
     return text + (_NONE if optional else "")
 
 
-def config_keys(cls, choices: Mapping[str, Iterable] | None = None,
-                prefix: str = "") -> dict[str, str]:
+def config_keys(
+    cls, choices: Mapping[str, Iterable] | None = None, prefix: str = ""
+) -> dict[str, str]:
     """Every valid key of ``cls`` (dotted into dataclass fields) -> what its value must be.
 
     ``choices`` (by key) adds to the choices a field declares in its metadata
@@ -100,7 +107,8 @@ def parse_value(text: str, what: str):
         what = what[: -len(_NONE)]
     if what.endswith(", comma-separated"):
         item = {"integers": "an integer", "numbers": "a number", "words": "a word"}[
-            what.split(",")[0]]
+            what.split(",")[0]
+        ]
         return tuple(parse_value(part.strip(), item) for part in text.split(","))
     if what == "true or false":
         if text.lower() not in ("true", "false"):
@@ -116,8 +124,9 @@ def parse_value(text: str, what: str):
     return text  # a word, or one of some choices: the config checks which
 
 
-def parse_assignments(items: Iterable[str], keys: Mapping[str, str], where: str
-                      ) -> dict[str, object]:
+def parse_assignments(
+    items: Iterable[str], keys: Mapping[str, str], where: str
+) -> dict[str, object]:
     """``key=value`` items as {key: value}; ``where`` (e.g. ``"--set"``) heads the errors."""
     values: dict[str, object] = {}
     for item in items:
@@ -128,20 +137,19 @@ def parse_assignments(items: Iterable[str], keys: Mapping[str, str], where: str
         if key not in keys:
             moved = [k for k in keys if k.endswith("." + key)]  # a block's field, undotted
             hint = f" (now {' or '.join(map(repr, moved))})" if moved else ""
-            raise InputError(f"{where}: unknown key {key!r}{hint}; valid keys: "
-                             + ", ".join(keys))
+            raise InputError(f"{where}: unknown key {key!r}{hint}; valid keys: " + ", ".join(keys))
         if key in values:
             raise InputError(f"{where}: key {key!r} is given twice")
         try:
             values[key] = parse_value(raw, keys[key])
         except ValueError:
-            raise InputError(f"{where}: {key}={raw!r} is not valid; {key} must be "
-                             f"{keys[key]}") from None
+            raise InputError(
+                f"{where}: {key}={raw!r} is not valid; {key} must be {keys[key]}"
+            ) from None
     return values
 
 
-def apply_overrides(config: _Config, values: Mapping[str, object], where: str = "--set"
-                    ) -> _Config:
+def apply_overrides(config: _Config, values: Mapping[str, object], where: str = "--set") -> _Config:
     """``config`` (a dataclass instance) with the dotted ``values`` replaced; an error of the
     new config's validation is headed by ``where``."""
     direct, nested = {}, {}

@@ -17,8 +17,16 @@ if TYPE_CHECKING:
     from matplotlib.typing import ColorType
     from numpy.typing import ArrayLike
 
-__all__ = ["plt", "NAMED_MOVES", "action_moves", "draw_map", "draw_cell_values", "draw_policy",
-           "mark_cells", "plot_curves"]
+__all__ = [
+    "plt",
+    "NAMED_MOVES",
+    "action_moves",
+    "draw_map",
+    "draw_cell_values",
+    "draw_policy",
+    "mark_cells",
+    "plot_curves",
+]
 
 
 def draw_map(ax: Axes, domain: Domain, title: str | None = None) -> Axes:
@@ -32,9 +40,14 @@ def draw_map(ax: Axes, domain: Domain, title: str | None = None) -> Axes:
     return ax
 
 
-def draw_cell_values(ax: Axes, domain: Domain, cell_values: ArrayLike,
-                     cmap: str | Colormap = "viridis", title: str | None = None,
-                     colorbar: bool = True) -> AxesImage:
+def draw_cell_values(
+    ax: Axes,
+    domain: Domain,
+    cell_values: ArrayLike,
+    cmap: str | Colormap = "viridis",
+    title: str | None = None,
+    colorbar: bool = True,
+) -> AxesImage:
     """A heatmap of one value per free cell (float[num_cells] in ``domain.cells`` order)."""
     grid = np.full((len(domain.grid), len(domain.grid[0])), np.nan)
     for (r, c), v in zip(domain.cells, np.asarray(cell_values), strict=True):
@@ -48,19 +61,34 @@ def draw_cell_values(ax: Axes, domain: Domain, cell_values: ArrayLike,
 
 #: (d_row, d_col) of the action names that move on a map (npbrs's worlds and Gymnasium's
 #: toy-text envs); any other action (Taxi's pickup, code-game inputs) draws no arrow.
-NAMED_MOVES = {"up": (-1, 0), "north": (-1, 0), "down": (1, 0), "south": (1, 0),
-               "left": (0, -1), "west": (0, -1), "right": (0, 1), "east": (0, 1)}
+NAMED_MOVES = {
+    "up": (-1, 0),
+    "north": (-1, 0),
+    "down": (1, 0),
+    "south": (1, 0),
+    "left": (0, -1),
+    "west": (0, -1),
+    "right": (0, 1),
+    "east": (0, 1),
+}
 
 
 def action_moves(domain: Domain) -> np.ndarray:
     """int[A, 2]: the (d_row, d_col) each action of ``domain`` moves by its name, (0, 0) for
     an action that does not move (or whose name says nothing)."""
-    return np.array([NAMED_MOVES.get(name, (0, 0)) for name in domain.action_names],
-                    dtype=np.int64).reshape(-1, 2)
+    return np.array(
+        [NAMED_MOVES.get(name, (0, 0)) for name in domain.action_names], dtype=np.int64
+    ).reshape(-1, 2)
 
 
-def draw_policy(ax: Axes, cells: ArrayLike, actions: ArrayLike, color: ColorType = "k",
-                scale: float = 0.35, moves: ArrayLike | None = None) -> None:
+def draw_policy(
+    ax: Axes,
+    cells: ArrayLike,
+    actions: ArrayLike,
+    color: ColorType = "k",
+    scale: float = 0.35,
+    moves: ArrayLike | None = None,
+) -> None:
     """Arrows for the moving actions at the given cells (int[M, 2] (row, col), actions
     int[M]).
 
@@ -72,8 +100,9 @@ def draw_policy(ax: Axes, cells: ArrayLike, actions: ArrayLike, color: ColorType
     cells = np.asarray(cells)
     actions = np.asarray(actions)
     if moves is None:
-        moves = np.concatenate([MOVES, np.zeros((max(int(actions.max(initial=0)) - 3, 0), 2),
-                                                np.int64)])
+        moves = np.concatenate(
+            [MOVES, np.zeros((max(int(actions.max(initial=0)) - 3, 0), 2), np.int64)]
+        )
     d = np.asarray(moves)[actions]
     moves = np.any(d != 0, axis=1)
     ax.quiver(
@@ -82,15 +111,22 @@ def draw_policy(ax: Axes, cells: ArrayLike, actions: ArrayLike, color: ColorType
     )  # fmt: skip
 
 
-def mark_cells(ax: Axes, cells: ArrayLike, label: str, color: ColorType = "tab:red",
-               marker: str = "*", size: float = 180) -> None:
+def mark_cells(
+    ax: Axes,
+    cells: ArrayLike,
+    label: str,
+    color: ColorType = "tab:red",
+    marker: str = "*",
+    size: float = 180,
+) -> None:
     """A marker on each cell, int[M, 2] (row, col) (or one (row, col) pair)."""
     cells = np.atleast_2d(np.asarray(cells))
     ax.scatter(cells[:, 1], cells[:, 0], c=color, marker=marker, s=size, label=label, zorder=3)
 
 
-def plot_curves(ax: Axes, curves: dict, ylabel: str, xlabel: str = "episode",
-                log: bool = False) -> Axes:
+def plot_curves(
+    ax: Axes, curves: dict, ylabel: str, xlabel: str = "episode", log: bool = False
+) -> Axes:
     """Mean and a ±1 std band over seeds for each named float[seeds, episodes] array."""
     for name, values in curves.items():
         values = np.asarray(values, float)

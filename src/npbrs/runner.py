@@ -43,9 +43,22 @@ from npbrs.rl.trajectories import Trajectories
 from npbrs.settings import Validated, setting
 from npbrs.signals import raise_if_interrupted
 
-__all__ = ["Arm", "Curves", "Phases", "GridCell", "grid_arms", "learn_arms", "seed_chunks",
-           "train_chunk", "jumpstart_summary", "teach", "demonstrate", "Rollouts",
-           "DemonstrationSettings", "Stages"]
+__all__ = [
+    "Arm",
+    "Curves",
+    "Phases",
+    "GridCell",
+    "grid_arms",
+    "learn_arms",
+    "seed_chunks",
+    "train_chunk",
+    "jumpstart_summary",
+    "teach",
+    "demonstrate",
+    "Rollouts",
+    "DemonstrationSettings",
+    "Stages",
+]
 
 
 class Arm(NamedTuple):
@@ -64,19 +77,25 @@ class GridCell(NamedTuple):
     learner: str
 
 
-def grid_arms(libraries: Mapping[str, Options], base: LearnerConfig,
-              q_inits: Sequence[float], learners: Sequence[str]) -> dict[GridCell, Arm]:
+def grid_arms(
+    libraries: Mapping[str, Options],
+    base: LearnerConfig,
+    q_inits: Sequence[float],
+    learners: Sequence[str],
+) -> dict[GridCell, Arm]:
     """Q-learning and every library under every learner at every q_init of a grid, the
     other settings ``base``'s: cell -> arm, by q_init, then Q-learning, then library x
     learner."""
     arms = {}
     for q_init in q_inits:
-        arms[GridCell(q_init, None, "smdp")] = Arm(None, dataclasses.replace(
-            base, q_init=float(q_init), learner="smdp"))
+        arms[GridCell(q_init, None, "smdp")] = Arm(
+            None, dataclasses.replace(base, q_init=float(q_init), learner="smdp")
+        )
         for name, options in libraries.items():
             for learner in learners:
-                arms[GridCell(q_init, name, learner)] = Arm(options, dataclasses.replace(
-                    base, q_init=float(q_init), learner=learner))
+                arms[GridCell(q_init, name, learner)] = Arm(
+                    options, dataclasses.replace(base, q_init=float(q_init), learner=learner)
+                )
     return arms
 
 
@@ -131,15 +150,22 @@ def train_chunk(job: dict) -> dict:
     mdp = jax.tree.map(jnp.asarray, job["mdp"])
     options = None if job["options"] is None else jax.tree.map(jnp.asarray, job["options"])
     curves = train_seeds(job["seeds"], mdp, options, job["config"])
-    return {"steps": np.asarray(curves.steps, np.int32),
-            "returns": np.asarray(curves.returns, np.float32),
-            "seconds": time.perf_counter() - started}
+    return {
+        "steps": np.asarray(curves.steps, np.int32),
+        "returns": np.asarray(curves.returns, np.float32),
+        "seconds": time.perf_counter() - started,
+    }
 
 
-def learn_arms(arms: Mapping[str, Arm], mdp: TabularMDP,
-               seeds: Sequence[int] | Mapping[str, Sequence[int]],
-               executor: Executor | None = None, *, phases: Phases | None = None,
-               say: Callable[[str], None] | None = None) -> dict[str, Curves]:
+def learn_arms(
+    arms: Mapping[str, Arm],
+    mdp: TabularMDP,
+    seeds: Sequence[int] | Mapping[str, Sequence[int]],
+    executor: Executor | None = None,
+    *,
+    phases: Phases | None = None,
+    say: Callable[[str], None] | None = None,
+) -> dict[str, Curves]:
     """Every arm's curves on ``mdp``, by name (in the order of ``arms``).
 
     ``seeds``: the learner seeds of every arm, or per arm name. Serially each arm runs one
@@ -157,8 +183,7 @@ def learn_arms(arms: Mapping[str, Arm], mdp: TabularMDP,
     pending = [name for name in arms if not phases.done(name)]
     if pending and not isinstance(executor, SerialExecutor):
         raise_if_interrupted()  # a batch runs before its phases' own checks
-        computed = _batch({name: arms[name] for name in pending}, mdp, seeds_of, executor,
-                          say)
+        computed = _batch({name: arms[name] for name in pending}, mdp, seeds_of, executor, say)
 
     def compute(name: str):
         if name in computed:
@@ -170,8 +195,9 @@ def learn_arms(arms: Mapping[str, Arm], mdp: TabularMDP,
     return {name: phases.run(name, lambda name=name: compute(name)) for name in arms}
 
 
-def _batch(arms: Mapping[str, Arm], mdp: TabularMDP, seeds_of, executor: Executor,
-           say) -> dict[str, tuple[Curves, float]]:
+def _batch(
+    arms: Mapping[str, Arm], mdp: TabularMDP, seeds_of, executor: Executor, say
+) -> dict[str, tuple[Curves, float]]:
     """Every arm's seeds in chunks on the executor: name -> (curves, seconds of its jobs)."""
     plain_mdp = jax.tree.map(np.asarray, mdp)  # plain data for other processes
     # Enough chunks to give every worker a job; fewer, larger chunks otherwise (the
@@ -182,8 +208,9 @@ def _batch(arms: Mapping[str, Arm], mdp: TabularMDP, seeds_of, executor: Executo
     for name, arm in arms.items():
         options = None if arm.options is None else jax.tree.map(np.asarray, arm.options)
         for chunk in seed_chunks(seeds_of(name), parts):
-            jobs.append({"mdp": plain_mdp, "options": options, "config": arm.learner,
-                         "seeds": chunk})
+            jobs.append(
+                {"mdp": plain_mdp, "options": options, "config": arm.learner, "seeds": chunk}
+            )
             owners.append(name)
     if say is not None:
         say(f"{', '.join(arms)}: {len(jobs)} jobs of seeds on {executor.describe()}")
@@ -191,24 +218,27 @@ def _batch(arms: Mapping[str, Arm], mdp: TabularMDP, seeds_of, executor: Executo
     computed = {}
     for name in arms:
         parts_of = [r for r, owner in zip(results, owners, strict=True) if owner == name]
-        curves = Curves(np.concatenate([r["steps"] for r in parts_of]),
-                        np.concatenate([r["returns"] for r in parts_of]))
+        curves = Curves(
+            np.concatenate([r["steps"] for r in parts_of]),
+            np.concatenate([r["returns"] for r in parts_of]),
+        )
         computed[name] = (curves, sum(r["seconds"] for r in parts_of))
     return computed
 
 
-def jumpstart_summary(curves: Curves, first_episodes: int, num_options: int | None = None
-                      ) -> dict:
+def jumpstart_summary(curves: Curves, first_episodes: int, num_options: int | None = None) -> dict:
     """An arm's mean steps over its first ``first_episodes`` episodes (the jumpstart) and
     its last 10, with its curves [seed][episode]."""
     steps = np.asarray(curves.steps)
     summary = {} if num_options is None else {"num_options": num_options}
-    return {**summary,
-            "first_episodes": int(first_episodes),
-            "mean_steps_first_episodes": float(steps[:, :first_episodes].mean()),
-            "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
-            "steps_per_episode": steps.tolist(),
-            "returns_per_episode": np.asarray(curves.returns).round(4).tolist()}
+    return {
+        **summary,
+        "first_episodes": int(first_episodes),
+        "mean_steps_first_episodes": float(steps[:, :first_episodes].mean()),
+        "mean_steps_last_10_episodes": float(steps[:, -10:].mean()),
+        "steps_per_episode": steps.tolist(),
+        "returns_per_episode": np.asarray(curves.returns).round(4).tolist(),
+    }
 
 
 @dataclass(frozen=True)
@@ -244,8 +274,14 @@ class Rollouts(NamedTuple):
         return self.trajectories.select(np.flatnonzero(self.reached)[:count])
 
 
-def demonstrate(teacher: LearningCurves, mdp: TabularMDP, n: int, key: jax.Array, *,
-                tie_decimals: int | None = None) -> Rollouts:
+def demonstrate(
+    teacher: LearningCurves,
+    mdp: TabularMDP,
+    n: int,
+    key: jax.Array,
+    *,
+    tie_decimals: int | None = None,
+) -> Rollouts:
     """``n`` rollouts of the teacher's greedy policy on ``mdp`` from ``key``.
 
     Q-values equal to ``tie_decimals`` decimals are ties, broken at random (``None``:

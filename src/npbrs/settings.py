@@ -41,15 +41,25 @@ if typing.TYPE_CHECKING:
 __all__ = ["setting", "validate", "Validated", "declared_fields", "from_json"]
 
 
-def setting(default: object = dataclasses.MISSING, *,
-            default_factory: Callable[[], object] = dataclasses.MISSING,
-            low: float | None = None, high: float | None = None, low_open: bool = False,
-            high_open: bool = False, choices: Iterable | None = None) -> dataclasses.Field:
+def setting(
+    default: object = dataclasses.MISSING,
+    *,
+    default_factory: Callable[[], object] = dataclasses.MISSING,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    choices: Iterable | None = None,
+) -> dataclasses.Field:
     """A dataclass field with its bounds or choices (read by `validate`)."""
-    metadata = {"low": low, "high": high, "low_open": low_open, "high_open": high_open,
-                "choices": None if choices is None else tuple(choices)}
-    return dataclasses.field(default=default, default_factory=default_factory,
-                             metadata=metadata)
+    metadata = {
+        "low": low,
+        "high": high,
+        "low_open": low_open,
+        "high_open": high_open,
+        "choices": None if choices is None else tuple(choices),
+    }
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=metadata)
 
 
 @functools.cache
@@ -67,16 +77,21 @@ def _types(cls) -> dict[str, tuple[object, bool]]:
 def _interval(meta: dict) -> str:
     low = "-inf" if meta["low"] is None else f"{meta['low']:g}"
     high = "inf" if meta["high"] is None else f"{meta['high']:g}"
-    return (f"{'(' if meta['low_open'] or meta['low'] is None else '['}{low}, {high}"
-            f"{')' if meta['high_open'] or meta['high'] is None else ']'}")
+    return (
+        f"{'(' if meta['low_open'] or meta['low'] is None else '['}{low}, {high}"
+        f"{')' if meta['high_open'] or meta['high'] is None else ']'}"
+    )
 
 
 def _check_number(name: str, value, meta: dict) -> None:
     low, high = meta.get("low"), meta.get("high")
-    ok = (not isinstance(value, bool) and isinstance(value, numbers.Real)
-          and math.isfinite(value)
-          and (low is None or (value > low if meta["low_open"] else value >= low))
-          and (high is None or (value < high if meta["high_open"] else value <= high)))
+    ok = (
+        not isinstance(value, bool)
+        and isinstance(value, numbers.Real)
+        and math.isfinite(value)
+        and (low is None or (value > low if meta["low_open"] else value >= low))
+        and (high is None or (value < high if meta["high_open"] else value <= high))
+    )
     if not ok:
         raise InputError(f"{name} must be a finite number in {_interval(meta)}, got {value!r}")
 
@@ -138,8 +153,10 @@ def from_json(cls, data: dict, prefix: str = ""):
     names = {field.name for field in dataclasses.fields(cls)}
     unknown = [prefix + key for key in data if key not in names]
     if unknown:
-        raise InputError(f"{what}: unknown setting(s) {', '.join(unknown)} (a config of "
-                         f"another layout?); valid: {', '.join(sorted(names))}")
+        raise InputError(
+            f"{what}: unknown setting(s) {', '.join(unknown)} (a config of "
+            f"another layout?); valid: {', '.join(sorted(names))}"
+        )
     values = {}
     for key, value in data.items():
         base, _ = _types(cls)[key]

@@ -28,8 +28,14 @@ import contextlib
 import signal
 import threading
 
-__all__ = ["handle_signals", "raise_if_interrupted", "acknowledge", "deferred",
-           "interrupted_by", "exit_status"]
+__all__ = [
+    "handle_signals",
+    "raise_if_interrupted",
+    "acknowledge",
+    "deferred",
+    "interrupted_by",
+    "exit_status",
+]
 
 HANDLED = (signal.SIGINT, signal.SIGTERM)
 

@@ -59,15 +59,29 @@ _COMPILED: set = set()
 
 
 def _signature(states, kernel: NPBRSKernel, block_size: int, chain_method: str):
-    shapes = jax.tree.map(lambda x: (getattr(x, "shape", ()), str(getattr(x, "dtype", type(x)))),
-                          (states, kernel.data))
-    return (str(jax.tree.structure((states, kernel.data))), str(jax.tree.leaves(shapes)),
-            kernel.config, kernel.record_latents, kernel.record_modes, kernel.num_reference,
-            block_size, chain_method)
+    shapes = jax.tree.map(
+        lambda x: (getattr(x, "shape", ()), str(getattr(x, "dtype", type(x)))),
+        (states, kernel.data),
+    )
+    return (
+        str(jax.tree.structure((states, kernel.data))),
+        str(jax.tree.leaves(shapes)),
+        kernel.config,
+        kernel.record_latents,
+        kernel.record_modes,
+        kernel.num_reference,
+        block_size,
+        chain_method,
+    )
 
 
-def init_chains(kernel: NPBRSKernel, key: jax.Array, num_chains: int, num_warmup: int,
-                init_states: NPBRSState | None = None) -> KernelState:
+def init_chains(
+    kernel: NPBRSKernel,
+    key: jax.Array,
+    num_chains: int,
+    num_warmup: int,
+    init_states: NPBRSState | None = None,
+) -> KernelState:
     """Kernel states of ``num_chains`` chains (leading chain axis), each with its own key.
 
     ``init_states`` (an `NPBRSState` with a leading chain axis) overrides the kernel's
@@ -88,20 +102,50 @@ class _Progress(Protocol):
     def update(self, n: int) -> object: ...
 
 
-@partial(jax.jit, static_argnames=("config", "record_latents", "record_modes", "num_reference",
-                                   "block_size", "chain_method"))
-def _block(states: KernelState, count, data, config, num_warmup, record_latents, record_modes,
-           reference_modes, num_reference, block_size, chain_method):
+@partial(
+    jax.jit,
+    static_argnames=(
+        "config",
+        "record_latents",
+        "record_modes",
+        "num_reference",
+        "block_size",
+        "chain_method",
+    ),
+)
+def _block(
+    states: KernelState,
+    count,
+    data,
+    config,
+    num_warmup,
+    record_latents,
+    record_modes,
+    reference_modes,
+    num_reference,
+    block_size,
+    chain_method,
+):
     def one_chain(state: KernelState):
-        buffers = jax.tree.map(lambda x: jnp.zeros((block_size,) + x.shape, x.dtype),
-                               (state.draw, state.info))
+        buffers = jax.tree.map(
+            lambda x: jnp.zeros((block_size,) + x.shape, x.dtype), (state.draw, state.info)
+        )
 
         def body(i, carry):
             state, buffers = carry
-            state = kernel_step(state, data, config, num_warmup, record_latents, reference_modes,
-                                num_reference, record_modes)
-            buffers = jax.tree.map(lambda buffer, x: buffer.at[i].set(x), buffers,
-                                   (state.draw, state.info))
+            state = kernel_step(
+                state,
+                data,
+                config,
+                num_warmup,
+                record_latents,
+                reference_modes,
+                num_reference,
+                record_modes,
+            )
+            buffers = jax.tree.map(
+                lambda buffer, x: buffer.at[i].set(x), buffers, (state.draw, state.info)
+            )
             return state, buffers
 
         return jax.lax.fori_loop(0, count, body, (state, buffers))
@@ -111,10 +155,16 @@ def _block(states: KernelState, count, data, config, num_warmup, record_latents,
     return jax.lax.map(one_chain, states)
 
 
-def run_chains(kernel: NPBRSKernel, states: KernelState, num_sweeps: int, *,
-               block_size: int = 25, chain_method: str = "vectorized",
-               progress: _Progress | None = None,
-               keep_draws: bool = True) -> ChainRun:
+def run_chains(
+    kernel: NPBRSKernel,
+    states: KernelState,
+    num_sweeps: int,
+    *,
+    block_size: int = 25,
+    chain_method: str = "vectorized",
+    progress: _Progress | None = None,
+    keep_draws: bool = True,
+) -> ChainRun:
     """Run every chain ``num_sweeps`` sweeps from ``states``.
 
     Args:

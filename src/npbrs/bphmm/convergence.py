@@ -18,8 +18,16 @@ from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
-__all__ = ["CHECKED", "ESS_MIN", "RHAT_MAX", "Convergence", "bulk_ess",
-           "check_convergence_settings", "convergence", "rhat"]
+__all__ = [
+    "CHECKED",
+    "ESS_MIN",
+    "RHAT_MAX",
+    "Convergence",
+    "bulk_ess",
+    "check_convergence_settings",
+    "convergence",
+    "rhat",
+]
 
 #: The quantities whose R-hat and ESS decide convergence.
 CHECKED = ("log_joint", "num_skills")
@@ -67,13 +75,14 @@ class Convergence(dict):
 
     def passes(self, rhat_max: float, ess_min: float) -> bool:
         """Every R-hat at most ``rhat_max`` and every bulk ESS at least ``ess_min``."""
-        return all(self[f"rhat_{n}"] <= rhat_max and self[f"ess_{n}"] >= ess_min
-                   for n in CHECKED)
+        return all(self[f"rhat_{n}"] <= rhat_max and self[f"ess_{n}"] >= ess_min for n in CHECKED)
 
     def line(self) -> str:
         """A short progress text, e.g. ``R-hat log joint 1.021, K+ 1.000; ESS 143, 380``."""
-        return (f"R-hat log joint {self['rhat_log_joint']:.3f}, K+ {self['rhat_num_skills']:.3f};"
-                f" ESS {self['ess_log_joint']:.0f}, {self['ess_num_skills']:.0f}")
+        return (
+            f"R-hat log joint {self['rhat_log_joint']:.3f}, K+ {self['rhat_num_skills']:.3f};"
+            f" ESS {self['ess_log_joint']:.0f}, {self['ess_num_skills']:.0f}"
+        )
 
 
 def convergence(draws: dict) -> Convergence:
@@ -85,27 +94,40 @@ def convergence(draws: dict) -> Convergence:
     return out
 
 
-def check_convergence_settings(until_rhat: float | None, max_sweeps: int | None,
-                               min_ess: float, num_warmup: int,
-                               num_samples: int, num_chains: int = 2) -> None:
+def check_convergence_settings(
+    until_rhat: float | None,
+    max_sweeps: int | None,
+    min_ess: float,
+    num_warmup: int,
+    num_samples: int,
+    num_chains: int = 2,
+) -> None:
     """Validate run-until-converged settings (see `segment`); InputError names the problem."""
     if until_rhat is None:
         if max_sweeps is not None:
-            raise InputError("max_sweeps caps run-until-converged sampling: give until_rhat "
-                             "too (e.g. --until-rhat 1.05)")
+            raise InputError(
+                "max_sweeps caps run-until-converged sampling: give until_rhat "
+                "too (e.g. --until-rhat 1.05)"
+            )
         return
     if isinstance(until_rhat, bool) or not (1.0 < float(until_rhat) <= 2.0):
         raise InputError(f"until_rhat must be in (1, 2], got {until_rhat!r}")
     if int(num_chains) < 2:
-        raise InputError(f"run-until-converged sampling compares chains: it needs at least 2, "
-                         f"got {num_chains} (or run a fixed number of sweeps, until_rhat none)")
+        raise InputError(
+            f"run-until-converged sampling compares chains: it needs at least 2, "
+            f"got {num_chains} (or run a fixed number of sweeps, until_rhat none)"
+        )
     if max_sweeps is None:
-        raise InputError("run-until-converged sampling needs max_sweeps, the cap on sweeps "
-                         "per chain (e.g. --max-sweeps 1000)")
+        raise InputError(
+            "run-until-converged sampling needs max_sweeps, the cap on sweeps "
+            "per chain (e.g. --max-sweeps 1000)"
+        )
     if isinstance(max_sweeps, bool) or int(max_sweeps) != max_sweeps or int(max_sweeps) < 1:
         raise InputError(f"max_sweeps must be a positive integer, got {max_sweeps!r}")
     if int(max_sweeps) < int(num_warmup) + int(num_samples):
-        raise InputError(f"max_sweeps ({max_sweeps}) must be at least warmup + samples "
-                         f"({int(num_warmup)} + {int(num_samples)})")
+        raise InputError(
+            f"max_sweeps ({max_sweeps}) must be at least warmup + samples "
+            f"({int(num_warmup)} + {int(num_samples)})"
+        )
     if not (float(min_ess) >= 0 and np.isfinite(min_ess)):
         raise InputError(f"min_ess must be a non-negative number, got {min_ess!r}")

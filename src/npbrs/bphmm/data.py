@@ -22,12 +22,24 @@ from npbrs.errors import InputError
 from npbrs.irl.maxent import MaxEntConfig, maxent_irl_from_counts
 from npbrs.rl.trajectories import Trajectories
 
-__all__ = ["prepare_data", "pad_data", "initial_state", "global_skill_weights",
-           "window_counts", "with_frozen_statistics"]
+__all__ = [
+    "prepare_data",
+    "pad_data",
+    "initial_state",
+    "global_skill_weights",
+    "window_counts",
+    "with_frozen_statistics",
+]
 
 
-def window_counts(trajectories: Trajectories, owners: ArrayLike, starts: ArrayLike,
-                  window: int, num_states: int, num_actions: int) -> jax.Array:
+def window_counts(
+    trajectories: Trajectories,
+    owners: ArrayLike,
+    starts: ArrayLike,
+    window: int,
+    num_states: int,
+    num_actions: int,
+) -> jax.Array:
     """float[S, A, M]: (state, action) counts of M windows [start, start + window) of rows
     (``owners`` int[M], the windows' rows; ``starts`` int[M], their first steps)."""
     t = jnp.arange(trajectories.max_length)
@@ -36,9 +48,9 @@ def window_counts(trajectories: Trajectories, owners: ArrayLike, starts: ArrayLi
     ends = jnp.minimum(starts + window, lengths)
     inside = (t[None] >= starts[:, None]) & (t[None] < ends[:, None])
     flat = trajectories.states[owners, :-1] * num_actions + trajectories.actions[owners]
-    table = jax.vmap(
-        lambda f, w: jax.ops.segment_sum(w, f, num_segments=num_states * num_actions)
-    )(flat, inside.astype(jnp.float32))  # [M, S*A]
+    table = jax.vmap(lambda f, w: jax.ops.segment_sum(w, f, num_segments=num_states * num_actions))(
+        flat, inside.astype(jnp.float32)
+    )  # [M, S*A]
     return table.T.reshape(num_states, num_actions, -1)
 
 
@@ -66,8 +78,7 @@ def _window_owners(key, trajectories: Trajectories, config: NPBRSConfig, frozen:
         sets[movable] = np.arange(movable.size * per_trajectory).reshape(-1, per_trajectory)
     else:
         key, key_owner = jax.random.split(key)
-        picks = np.asarray(jax.random.randint(key_owner, (config.data_pool_size,), 0,
-                                              movable.size))
+        picks = np.asarray(jax.random.randint(key_owner, (config.data_pool_size,), 0, movable.size))
         owners = movable[picks]
         sets = np.broadcast_to(np.arange(config.data_pool_size), (n, config.data_pool_size))
     lengths = np.asarray(trajectories.lengths)[owners]
@@ -76,8 +87,9 @@ def _window_owners(key, trajectories: Trajectories, config: NPBRSConfig, frozen:
     return owners, starts.astype(np.int32), jnp.asarray(sets, jnp.int32)
 
 
-def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig,
-                frozen: np.ndarray):
+def _setup_fits(
+    key, trajectories: Trajectories, mdp, reward_features, config: NPBRSConfig, frozen: np.ndarray
+):
     """One batched MaxEnt-IRL fit of the birth pool's windows (``"data"`` births) and of the
     global skill, which takes every step of the non-frozen trajectories: (pool float[M, d],
     sets int32[N, W], global weights float[d])."""
@@ -89,8 +101,7 @@ def _setup_fits(key, trajectories: Trajectories, mdp, reward_features, config: N
     else:
         owners = starts = None
         sets = jnp.zeros((n, 1), jnp.int32)
-    weights = _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features,
-                                 config)
+    weights = _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features, config)
     pool = weights[:-1] if config.birth_proposal == "data" else jnp.zeros_like(weights)
     return pool, sets, weights[-1]
 
@@ -103,18 +114,27 @@ def _moving_rows(frozen: np.ndarray) -> jax.Array:
 # one compiled program for the counts and the fit (as array operations one by one, their
 # compilations took seconds of every new data set's setup)
 @partial(jax.jit, static_argnames="config")
-def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_features,
-                       config: NPBRSConfig):
+def _fit_setup_weights(
+    trajectories, moving, owners, starts, mdp, reward_features, config: NPBRSConfig
+):
     """float[M + 1, d]: the windows' fits, then the global skill's (``trajectories``:
     anything with their arrays, e.g. `NPBRSData`)."""
     real = jnp.arange(trajectories.max_length)[None, :] < trajectories.lengths[:, None]
     modes = jnp.where(real & moving[:, None], 0, -1)
-    counts = step_counts(trajectories.states, trajectories.actions, trajectories.lengths,
-                         modes, mdp.num_states, mdp.num_actions, 1)  # [S, A, 1]
+    counts = step_counts(
+        trajectories.states,
+        trajectories.actions,
+        trajectories.lengths,
+        modes,
+        mdp.num_states,
+        mdp.num_actions,
+        1,
+    )  # [S, A, 1]
     uses = jnp.sum(moving)[None].astype(jnp.float32)
     if owners is not None:
-        windows = window_counts(trajectories, owners, starts, config.data_window,
-                                mdp.num_states, mdp.num_actions)
+        windows = window_counts(
+            trajectories, owners, starts, config.data_window, mdp.num_states, mdp.num_actions
+        )
         counts = jnp.concatenate([windows, counts], axis=2)
         uses = jnp.concatenate([jnp.ones(owners.shape[0], uses.dtype), uses])
     return _map_fits(mdp, reward_features, counts, uses, config)
@@ -123,8 +143,9 @@ def _fit_setup_weights(trajectories, moving, owners, starts, mdp, reward_feature
 def _map_fits(mdp, reward_features, counts, uses, config: NPBRSConfig) -> jax.Array:
     """float[M, d]: the setup's MAP MaxEnt-IRL fits of M count tables (``SETUP_FIT_STEPS``
     steps under the model's reward prior), inside the caller's compiled program."""
-    fit_config = MaxEntConfig(soft_vi=config.soft_vi, prior_std=config.reward_prior_std,
-                              max_iterations=SETUP_FIT_STEPS)
+    fit_config = MaxEntConfig(
+        soft_vi=config.soft_vi, prior_std=config.reward_prior_std, max_iterations=SETUP_FIT_STEPS
+    )
     return maxent_irl_from_counts(mdp, reward_features, counts, uses, fit_config).weights
 
 
@@ -140,8 +161,10 @@ def pad_data(data: NPBRSData, num_rows: int, max_length: int) -> NPBRSData:
     """
     n, t = data.states.shape[0], data.max_length
     if num_rows < n or max_length < t:
-        raise InputError(f"cannot pad {n} rows of {t} steps to {num_rows} rows of "
-                         f"{max_length} steps: padding only adds")
+        raise InputError(
+            f"cannot pad {n} rows of {t} steps to {num_rows} rows of "
+            f"{max_length} steps: padding only adds"
+        )
     if data.frozen_modes is not None:
         raise InputError("pad the data before storing its frozen statistics")
     rows, steps = num_rows - n, max_length - t
@@ -151,17 +174,25 @@ def pad_data(data: NPBRSData, num_rows: int, max_length: int) -> NPBRSData:
 
     present = jnp.ones(n, bool) if data.present is None else data.present
     return data._replace(
-        states=pad(data.states, 0), actions=pad(data.actions, 0),
-        lengths=pad(data.lengths, 0, False), frozen=pad(data.frozen, True, False),
+        states=pad(data.states, 0),
+        actions=pad(data.actions, 0),
+        lengths=pad(data.lengths, 0, False),
+        frozen=pad(data.frozen, True, False),
         birth_sets=jnp.pad(data.birth_sets, ((0, rows), (0, 0))),
-        free=data.free_rows, present=pad(present, False, False),
+        free=data.free_rows,
+        present=pad(present, False, False),
     )
 
 
-def prepare_data(key: jax.Array, trajectories: Trajectories, mdp: TabularMDP,
-                 reward_features: ArrayLike, config: NPBRSConfig,
-                 frozen: ArrayLike | None = None,
-                 padded_shape: tuple[int, int] | None = None) -> NPBRSData:
+def prepare_data(
+    key: jax.Array,
+    trajectories: Trajectories,
+    mdp: TabularMDP,
+    reward_features: ArrayLike,
+    config: NPBRSConfig,
+    frozen: ArrayLike | None = None,
+    padded_shape: tuple[int, int] | None = None,
+) -> NPBRSData:
     """Validate demonstrations and build `NPBRSData`: one batched MaxEnt-IRL fit gives the
     data-driven birth pool and the global skill (`NPBRSData.global_weights`), and the
     pool's soft values are computed for warm starts.
@@ -190,8 +221,9 @@ def prepare_data(key: jax.Array, trajectories: Trajectories, mdp: TabularMDP,
     frozen = jnp.zeros(n, bool) if frozen is None else jnp.asarray(frozen, bool)
     if frozen.shape != (n,):
         raise InputError(f"frozen must have shape ({n},), got {tuple(frozen.shape)}")
-    pool, sets, global_weights = _setup_fits(key, trajectories, mdp, reward_features, config,
-                                             np.asarray(frozen))
+    pool, sets, global_weights = _setup_fits(
+        key, trajectories, mdp, reward_features, config, np.asarray(frozen)
+    )
     data = NPBRSData(
         states=trajectories.states,
         actions=trajectories.actions,
@@ -218,8 +250,7 @@ def global_skill_weights(data: NPBRSData, config: NPBRSConfig) -> jax.Array:
     if data.global_weights is not None:
         return data.global_weights
     moving = _moving_rows(np.asarray(data.frozen))
-    return _fit_setup_weights(data, moving, None, None, data.mdp, data.reward_features,
-                              config)[0]
+    return _fit_setup_weights(data, moving, None, None, data.mdp, data.reward_features, config)[0]
 
 
 def own_skills(key: jax.Array, data: NPBRSData, config: NPBRSConfig) -> dict[str, np.ndarray]:
@@ -227,8 +258,9 @@ def own_skills(key: jax.Array, data: NPBRSData, config: NPBRSConfig) -> dict[str
     whose reward is the MAP MaxEnt-IRL fit to trajectory i (padding rows get no skill; the
     slots past the trajectories hold prior draws made with ``key``). Needs
     ``config.max_skills`` >= the number of real trajectories."""
-    present = (np.ones(data.states.shape[0], bool) if data.present is None
-               else np.asarray(data.present))
+    present = (
+        np.ones(data.states.shape[0], bool) if data.present is None else np.asarray(data.present)
+    )
     rows = np.flatnonzero(present)
     n, k = present.size, config.max_skills
     if rows.size > k:
@@ -236,8 +268,10 @@ def own_skills(key: jax.Array, data: NPBRSData, config: NPBRSConfig) -> dict[str
     features = np.zeros((n, k), bool)
     features[rows, np.arange(rows.size)] = True
     fits = np.asarray(_fit_trajectories(data, jnp.asarray(rows), config))
-    weights = np.array(config.reward_prior_std * jax.random.normal(
-        key, (k, data.reward_features.shape[1])), np.float32)
+    weights = np.array(
+        config.reward_prior_std * jax.random.normal(key, (k, data.reward_features.shape[1])),
+        np.float32,
+    )
     weights[: rows.size] = fits  # the fits replace every draw a trajectory's skill uses
     return {"features": features, "reward_weights": weights}
 
@@ -245,20 +279,32 @@ def own_skills(key: jax.Array, data: NPBRSData, config: NPBRSConfig) -> dict[str
 @partial(jax.jit, static_argnames="config")
 def _fit_trajectories(data: NPBRSData, rows, config: NPBRSConfig) -> jax.Array:
     """float[R, d]: one MaxEnt-IRL fit per trajectory of ``rows``, all its steps."""
-    counts = window_counts(data, rows, jnp.zeros_like(rows), data.actions.shape[1],
-                           data.mdp.num_states, data.mdp.num_actions)
-    return _map_fits(data.mdp, data.reward_features, counts,
-                     jnp.ones(rows.shape[0], jnp.float32), config)
+    counts = window_counts(
+        data,
+        rows,
+        jnp.zeros_like(rows),
+        data.actions.shape[1],
+        data.mdp.num_states,
+        data.mdp.num_actions,
+    )
+    return _map_fits(
+        data.mdp, data.reward_features, counts, jnp.ones(rows.shape[0], jnp.float32), config
+    )
 
 
 def _start_value(fixed, prior):
     return jnp.float32(prior.shape / prior.rate if fixed is None else fixed)
 
 
-def initial_state(key: jax.Array, data: NPBRSData, config: NPBRSConfig,
-                  features: ArrayLike | None = None, modes: ArrayLike | None = None,
-                  reward_weights: ArrayLike | None = None,
-                  fit_global_skill: bool = True) -> NPBRSState:
+def initial_state(
+    key: jax.Array,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    features: ArrayLike | None = None,
+    modes: ArrayLike | None = None,
+    reward_weights: ArrayLike | None = None,
+    fit_global_skill: bool = True,
+) -> NPBRSState:
     """A starting state: by default NPBRS's, one global skill (slot 0) used everywhere.
 
     The global skill's reward is the MAP MaxEnt-IRL fit to all demonstrations
@@ -272,8 +318,9 @@ def initial_state(key: jax.Array, data: NPBRSData, config: NPBRSConfig,
     present = np.ones(n, bool) if data.present is None else np.asarray(data.present)
     if features is not None:
         features = np.asarray(features, bool)
-        if features.shape != (n, k) or not np.all((features & present[:, None]).any(axis=1)
-                                                  | ~present):
+        if features.shape != (n, k) or not np.all(
+            (features & present[:, None]).any(axis=1) | ~present
+        ):
             raise InputError(f"features must be bool[{n}, {k}] with every row non-empty")
     if modes is not None:
         modes = jnp.asarray(modes, jnp.int32)
@@ -291,8 +338,9 @@ def initial_state(key: jax.Array, data: NPBRSData, config: NPBRSConfig,
 
 # one compiled program, not one per array operation (compiling those took seconds)
 @partial(jax.jit, static_argnames="config")
-def _initial_state(key, data: NPBRSData, config: NPBRSConfig, features, modes, reward_weights,
-                   global_weights) -> NPBRSState:
+def _initial_state(
+    key, data: NPBRSData, config: NPBRSConfig, features, modes, reward_weights, global_weights
+) -> NPBRSState:
     n, t = data.states.shape[0], data.actions.shape[1]
     k, d = config.max_skills, data.reward_features.shape[1]
     key_w, key_eta = jax.random.split(key)
@@ -307,8 +355,7 @@ def _initial_state(key, data: NPBRSData, config: NPBRSConfig, features, modes, r
     if modes is None:
         modes = jnp.where(real, jnp.argmax(features, axis=1).astype(jnp.int32)[:, None], -1)
     modes = jnp.where(real, modes, -1)
-    weights = config.reward_prior_std * jax.random.normal(key_w, (k, d),
-                                                          data.reward_features.dtype)
+    weights = config.reward_prior_std * jax.random.normal(key_w, (k, d), data.reward_features.dtype)
     if reward_weights is not None:
         weights = reward_weights
     elif global_weights is not None:

@@ -37,8 +37,7 @@ from pathlib import Path
 
 from npbrs.errors import InputError
 
-__all__ = ["BASE_BYTES", "segment_footprint", "available_memory", "check_footprint",
-           "format_bytes"]
+__all__ = ["BASE_BYTES", "segment_footprint", "available_memory", "check_footprint", "format_bytes"]
 
 #: Python, JAX, ArviZ and one compilation of the sweep (1.25 to 1.3 GB measured).
 BASE_BYTES = int(1.3 * 2**30)
@@ -59,8 +58,9 @@ _JSON_TRAJECTORY, _JSON_STEP = 2000, 1000
 MEMINFO = Path("/proc/meminfo")
 
 
-def segment_footprint(num_trajectories: int, max_length: int, max_skills: int,
-                      num_chains: int, num_draws: int) -> int:
+def segment_footprint(
+    num_trajectories: int, max_length: int, max_skills: int, num_chains: int, num_draws: int
+) -> int:
     """Estimated peak bytes of `segment` and its outputs on N = ``num_trajectories``
     (previous ones included) of up to T = ``max_length`` actions, with K_max up to
     ``max_skills``, ``num_chains`` vectorized chains and ``num_draws`` draws kept per chain
@@ -106,6 +106,8 @@ def check_footprint(need: int, reduce: str) -> None:
     to make smaller) when ``need`` bytes exceed `available_memory`."""
     room = available_memory()
     if need > room:
-        raise InputError(f"this run would need about {format_bytes(need)} of memory "
-                         f"(estimated), more than the {format_bytes(room)} available; "
-                         f"reduce {reduce}")
+        raise InputError(
+            f"this run would need about {format_bytes(need)} of memory "
+            f"(estimated), more than the {format_bytes(room)} available; "
+            f"reduce {reduce}"
+        )

@@ -47,8 +47,7 @@ def _retry(key, values, accepted, d, c):
         take = ~accepted & ok
         return key, jnp.where(take, new, values), accepted | ok
 
-    return jax.lax.while_loop(lambda carry: ~jnp.all(carry[2]), body,
-                              (key, values, accepted))[1]
+    return jax.lax.while_loop(lambda carry: ~jnp.all(carry[2]), body, (key, values, accepted))[1]
 
 
 @jax.jit

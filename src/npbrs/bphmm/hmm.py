@@ -145,8 +145,12 @@ def initial_probabilities(log_initial: jax.Array, active: jax.Array) -> jax.Arra
     return jnp.where(active, jnp.exp(jnp.where(active, log_initial, 0.0)), 0.0)
 
 
-def emission_weights(log_likelihoods: jax.Array, active: jax.Array, lengths: jax.Array,
-                     shift_slots: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+def emission_weights(
+    log_likelihoods: jax.Array,
+    active: jax.Array,
+    lengths: jax.Array,
+    shift_slots: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """(weights float[T, K, B], shift float[T, B]): the emission probabilities of the
     recursion, p(a_t | z_t = k) = weights[t, k] exp(shift[t]) for active k, 0 for inactive,
     from log-likelihoods float[T, B, K] (the layout a gather of rows of the emission table
@@ -198,9 +202,13 @@ def _normalise(joint):
     return joint * inverse[None], jnp.log(total)
 
 
-def scaled_forward(weights: jax.Array, shift: jax.Array, transition: jax.Array,
-                   initial: jax.Array, keep_filtered: bool = True,
-                   ) -> tuple[jax.Array, jax.Array | None]:
+def scaled_forward(
+    weights: jax.Array,
+    shift: jax.Array,
+    transition: jax.Array,
+    initial: jax.Array,
+    keep_filtered: bool = True,
+) -> tuple[jax.Array, jax.Array | None]:
     """The forward recursion over a batch: log marginals and, optionally, the filter.
 
     Args:
@@ -228,8 +236,13 @@ def scaled_forward(weights: jax.Array, shift: jax.Array, transition: jax.Array,
     return log_marginal, filtered
 
 
-def sample_backward(uniforms: jax.Array, filtered: jax.Array, transition: jax.Array,
-                    active: jax.Array, lengths: jax.Array) -> jax.Array:
+def sample_backward(
+    uniforms: jax.Array,
+    filtered: jax.Array,
+    transition: jax.Array,
+    active: jax.Array,
+    lengths: jax.Array,
+) -> jax.Array:
     """Draw z from p(z | a) given the filter: int32[T, B] (``PADDING_STATE`` for t ≥ length).
 
     z_{length−1} ~ filtered_{length−1}; for t < length − 1,
@@ -336,9 +349,11 @@ def _batch_last(log_likelihoods, log_transition, log_initial, active, lengths):
     dtype = _float_dtype(log_likelihoods, log_transition, log_initial)
     active_bl = active.T
     weights, shift = emission_weights(
-        jnp.transpose(log_likelihoods.astype(dtype), (1, 0, 2)), active_bl, lengths)
-    transition = transition_probabilities(jnp.transpose(log_transition.astype(dtype), (1, 2, 0)),
-                                          active_bl)
+        jnp.transpose(log_likelihoods.astype(dtype), (1, 0, 2)), active_bl, lengths
+    )
+    transition = transition_probabilities(
+        jnp.transpose(log_transition.astype(dtype), (1, 2, 0)), active_bl
+    )
     initial = initial_probabilities(log_initial.astype(dtype).T, active_bl)
     return weights, shift, transition, initial, active_bl
 
@@ -350,15 +365,17 @@ def _log_filtered(filtered, active_bl, initial, lengths):
     last = jnp.take_along_axis(filtered, jnp.maximum(lengths - 1, 0)[None, None], axis=0)
     last = jnp.where(lengths[None] > 0, last, initial[None])
     filtered = jnp.where((steps < lengths[None])[:, None], filtered, last)
-    log = jnp.where(active_bl[None] & (filtered > 0), jnp.log(jnp.where(filtered > 0, filtered,
-                                                                         1.0)), -jnp.inf)
+    log = jnp.where(
+        active_bl[None] & (filtered > 0), jnp.log(jnp.where(filtered > 0, filtered, 1.0)), -jnp.inf
+    )
     return jnp.transpose(log, (2, 0, 1))
 
 
 @jax.jit
 def _filter_batch(log_likelihoods, log_transition, log_initial, active, lengths):
     weights, shift, transition, initial, active_bl = _batch_last(
-        log_likelihoods, log_transition, log_initial, active, lengths)
+        log_likelihoods, log_transition, log_initial, active, lengths
+    )
     log_marginal, filtered = scaled_forward(weights, shift, transition, initial)
     return FilterResult(log_marginal, _log_filtered(filtered, active_bl, initial, lengths))
 
@@ -373,10 +390,12 @@ def _uniforms(keys, num_timesteps, dtype):
 def _sample_batch(keys, filtered_log_probs, log_transition, active, lengths):
     dtype = _float_dtype(filtered_log_probs, log_transition)
     active_bl = active.T
-    filtered = jnp.transpose(jnp.where(active[:, None, :], jnp.exp(filtered_log_probs.astype(
-        dtype)), 0.0), (1, 2, 0))
-    transition = transition_probabilities(jnp.transpose(log_transition.astype(dtype), (1, 2, 0)),
-                                          active_bl)
+    filtered = jnp.transpose(
+        jnp.where(active[:, None, :], jnp.exp(filtered_log_probs.astype(dtype)), 0.0), (1, 2, 0)
+    )
+    transition = transition_probabilities(
+        jnp.transpose(log_transition.astype(dtype), (1, 2, 0)), active_bl
+    )
     uniforms = _uniforms(keys, filtered.shape[0], dtype)
     return sample_backward(uniforms, filtered, transition, active_bl, lengths).T
 
@@ -384,7 +403,8 @@ def _sample_batch(keys, filtered_log_probs, log_transition, active, lengths):
 @jax.jit
 def _ffbs_batch(keys, log_likelihoods, log_transition, log_initial, active, lengths):
     weights, shift, transition, initial, active_bl = _batch_last(
-        log_likelihoods, log_transition, log_initial, active, lengths)
+        log_likelihoods, log_transition, log_initial, active, lengths
+    )
     log_marginal, filtered = scaled_forward(weights, shift, transition, initial)
     uniforms = _uniforms(keys, weights.shape[0], weights.dtype)
     states = sample_backward(uniforms, filtered, transition, active_bl, lengths)
@@ -457,8 +477,9 @@ def backward_sample(
         filtered_log_probs, log_transition, jnp.zeros(num_states), active, batch_rank=0
     )
     length = _resolve_length(length, num_timesteps)
-    return _sample_batch(key[None], arrays[0][None], arrays[1][None], arrays[3][None],
-                         length[None])[0]
+    return _sample_batch(
+        key[None], arrays[0][None], arrays[1][None], arrays[3][None], length[None]
+    )[0]
 
 
 def ffbs(

@@ -134,8 +134,9 @@ def _float(*values):
     return jnp.result_type(*values, float)
 
 
-def ibp_harmonic_sum(concentration: ArrayLike, num_rows: ArrayLike,
-                     max_rows: int | None = None) -> jax.Array:
+def ibp_harmonic_sum(
+    concentration: ArrayLike, num_rows: ArrayLike, max_rows: int | None = None
+) -> jax.Array:
     """H = Σ_{n=1..N} c / (c + n − 1): E[K⁺] = γH; the rate term of γ's Gamma Gibbs update.
 
     Args:
@@ -155,8 +156,12 @@ def ibp_harmonic_sum(concentration: ArrayLike, num_rows: ArrayLike,
 
 
 @jax.jit
-def ibp_log_prob(features: ArrayLike, mass: ArrayLike, concentration: ArrayLike,
-                 num_rows: ArrayLike | None = None) -> jax.Array:
+def ibp_log_prob(
+    features: ArrayLike,
+    mass: ArrayLike,
+    concentration: ArrayLike,
+    num_rows: ArrayLike | None = None,
+) -> jax.Array:
     """Slot-labelled two-parameter IBP log density (docs/design.md §7; unnormalised if truncated).
 
     log p(F) = K⁺ log(γc) − γH + Σ_{k: m_k>0} [lgamma(m_k) + lgamma(N − m_k + c) − lgamma(N + c)]
@@ -203,8 +208,9 @@ def ibp_log_prob(features: ArrayLike, mass: ArrayLike, concentration: ArrayLike,
 
 
 @functools.partial(jax.jit, static_argnames=("num_rows", "max_features"))
-def ibp_truncated_log_normalizer(mass: ArrayLike, concentration: ArrayLike, num_rows: int,
-                                 max_features: int) -> jax.Array:
+def ibp_truncated_log_normalizer(
+    mass: ArrayLike, concentration: ArrayLike, num_rows: int, max_features: int
+) -> jax.Array:
     """log Z = log P(K⁺ ≤ K_max) = log Σ_{k=0..K_max} Poisson(k; γH): the total of ``ibp_log_prob``.
 
     Args:
@@ -223,8 +229,9 @@ def ibp_truncated_log_normalizer(mass: ArrayLike, concentration: ArrayLike, num_
     return logsumexp(log_pmf, axis=-1)
 
 
-def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike,
-                        num_rows: ArrayLike) -> jax.Array:
+def unique_feature_rate(
+    mass: ArrayLike, concentration: ArrayLike, num_rows: ArrayLike
+) -> jax.Array:
     """λ = γc / (c + N − 1): the Poisson rate of the number of features unique to one row
     (``mass``, ``concentration`` float[...], broadcast together)."""
     dtype = _float(mass, concentration)
@@ -232,8 +239,9 @@ def unique_feature_rate(mass: ArrayLike, concentration: ArrayLike,
     return jnp.asarray(mass, dtype) * concentration / (concentration + num_rows - 1)
 
 
-def shared_flip_log_prior_ratio(count_others: ArrayLike, concentration: ArrayLike,
-                                num_rows: ArrayLike) -> jax.Array:
+def shared_flip_log_prior_ratio(
+    count_others: ArrayLike, concentration: ArrayLike, num_rows: ArrayLike
+) -> jax.Array:
     """log p(f_ik = 1 | F_{−i,k}) − log p(f_ik = 0 | F_{−i,k}) = log(m / (N − 1 + c − m)).
 
     Exactly ``ibp_log_prob`` after minus before the 0 → 1 flip of a *shared* feature; the
@@ -256,8 +264,11 @@ def shared_flip_log_prior_ratio(count_others: ArrayLike, concentration: ArrayLik
 
 
 def birth_log_prior_ratio(
-    num_active: ArrayLike, mass: ArrayLike, concentration: ArrayLike, num_rows: ArrayLike,
-    max_features: int
+    num_active: ArrayLike,
+    mass: ArrayLike,
+    concentration: ArrayLike,
+    num_rows: ArrayLike,
+    max_features: int,
 ) -> jax.Array:
     """Δ log p(F) for a new feature unique to one row placed in one free slot.
 
@@ -373,8 +384,13 @@ class IndianBuffet(Distribution):
     pytree_aux_fields = ("num_rows", "max_features")
 
     def __init__(
-        self, mass: ArrayLike, concentration: ArrayLike, num_rows: int, max_features: int, *,
-        validate_args: bool | None = None
+        self,
+        mass: ArrayLike,
+        concentration: ArrayLike,
+        num_rows: int,
+        max_features: int,
+        *,
+        validate_args: bool | None = None,
     ):
         _check_positive("mass", mass)
         _check_positive("concentration", concentration)

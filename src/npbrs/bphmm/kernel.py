@@ -74,8 +74,9 @@ def segments_per_trajectory(modes: jax.Array, lengths: jax.Array) -> jax.Array:
     return 1 + jnp.sum(changes, axis=1)
 
 
-def confusion_counts(modes: jax.Array, reference_modes: jax.Array, num_skills: int,
-                     num_reference: int) -> jax.Array:
+def confusion_counts(
+    modes: jax.Array, reference_modes: jax.Array, num_skills: int, num_reference: int
+) -> jax.Array:
     """int32[K, K_ref]: how often mode k was drawn where the reference has mode r (``modes``,
     ``reference_modes`` int[N, T], -1 where not counted)."""
     valid = (modes >= 0) & (reference_modes >= 0)
@@ -84,10 +85,15 @@ def confusion_counts(modes: jax.Array, reference_modes: jax.Array, num_skills: i
     return counts[:-1].reshape(num_skills, num_reference).astype(jnp.int32)
 
 
-def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                record_latents: bool = True, reference_modes: jax.Array | None = None,
-                num_reference: int = 0,
-                record_modes: bool = False) -> dict:
+def draw_fields(
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    record_latents: bool = True,
+    reference_modes: jax.Array | None = None,
+    num_reference: int = 0,
+    record_modes: bool = False,
+) -> dict:
     """What one draw records: the state's log joint (eta integrated out, `collapsed_log_joint`:
     a sweep leaves it in ``state.log_joint``), K+, skills and segments per trajectory,
     hyperparameters, the per-trajectory log-likelihood log p(a_i | s_i, f_i, eta_i, w)
@@ -104,42 +110,62 @@ def draw_fields(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
         "mass": state.mass,
         "alpha": state.alpha,
         "kappa": state.kappa,
-        "log_likelihood": trajectory_log_likelihoods(state.log_policies, data, state.features,
-                                                     state.transition_weights),
+        "log_likelihood": trajectory_log_likelihoods(
+            state.log_policies, data, state.features, state.transition_weights
+        ),
     }
     if record_latents:
-        fields.update(features=state.features.astype(jnp.int8), modes=state.modes,
-                      transition_weights=state.transition_weights,
-                      reward_weights=state.reward_weights)
+        fields.update(
+            features=state.features.astype(jnp.int8),
+            modes=state.modes,
+            transition_weights=state.transition_weights,
+            reward_weights=state.reward_weights,
+        )
     elif record_modes:
         fields["modes"] = state.modes.astype(jnp.int8)
     if reference_modes is not None:
-        fields["confusion"] = confusion_counts(state.modes, reference_modes,
-                                               state.features.shape[1], num_reference)
+        fields["confusion"] = confusion_counts(
+            state.modes, reference_modes, state.features.shape[1], num_reference
+        )
     return fields
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "num_reference", "record_modes"))
-def _start(chain: NPBRSState, data: NPBRSData, config: NPBRSConfig, record_latents: bool,
-           reference_modes, num_reference: int, record_modes: bool):
+def _start(
+    chain: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    record_latents: bool,
+    reference_modes,
+    num_reference: int,
+    record_modes: bool,
+):
     """A chain's starting state with its recorded log joint, and its draw (one program)."""
     chain = chain._replace(log_joint=collapsed_log_joint(chain, data, config))
-    return chain, draw_fields(chain, data, config, record_latents, reference_modes,
-                              num_reference, record_modes)
+    return chain, draw_fields(
+        chain, data, config, record_latents, reference_modes, num_reference, record_modes
+    )
 
 
 @partial(jax.jit, static_argnames=("config", "record_latents", "num_reference", "record_modes"))
-def kernel_step(state: KernelState, data: NPBRSData, config: NPBRSConfig,
-                num_warmup: ArrayLike, record_latents: bool,
-                reference_modes: jax.Array | None, num_reference: int,
-                record_modes: bool = False) -> KernelState:
+def kernel_step(
+    state: KernelState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    num_warmup: ArrayLike,
+    record_latents: bool,
+    reference_modes: jax.Array | None,
+    num_reference: int,
+    record_modes: bool = False,
+) -> KernelState:
     """One sweep of one chain, with the draw's fields and the best-state bookkeeping
     (``num_warmup`` int[], traced; ``reference_modes`` int[N, T] as in `draw_fields`)."""
     rng_key, key_sweep = jax.random.split(state.rng_key)
     chain, info = sweep(key_sweep, state.chain, data, config)
     iteration = state.iteration + 1
-    draw = draw_fields(chain, data, config, record_latents, reference_modes, num_reference,
-                       record_modes)
+    draw = draw_fields(
+        chain, data, config, record_latents, reference_modes, num_reference, record_modes
+    )
     score = draw["log_joint"]
     better = (iteration > num_warmup) & (
         (score > state.best_score) | (state.iteration <= num_warmup)
@@ -169,9 +195,15 @@ class NPBRSKernel(MCMCKernel):
 
     sample_field = "draw"
 
-    def __init__(self, data: NPBRSData, config: NPBRSConfig, init_state: NPBRSState | None = None,
-                 record_latents: bool = True, reference_modes: ArrayLike | None = None,
-                 record_modes: bool = False):
+    def __init__(
+        self,
+        data: NPBRSData,
+        config: NPBRSConfig,
+        init_state: NPBRSState | None = None,
+        record_latents: bool = True,
+        reference_modes: ArrayLike | None = None,
+        record_modes: bool = False,
+    ):
         self.data = data
         self.config = config
         self._init_state = init_state
@@ -211,8 +243,14 @@ class NPBRSKernel(MCMCKernel):
     def default_fields(self):
         return ("draw", "info")
 
-    def init(self, rng_key: jax.Array, num_warmup: int, init_params: NPBRSState | None,
-             model_args: tuple, model_kwargs: dict) -> KernelState:
+    def init(
+        self,
+        rng_key: jax.Array,
+        num_warmup: int,
+        init_params: NPBRSState | None,
+        model_args: tuple,
+        model_kwargs: dict,
+    ) -> KernelState:
         """The kernel state of one chain, or of a batch of chains when ``rng_key`` is a batch
         of keys (``chain_method="vectorized"``; ``init_params`` then batched alike).
         ``model_args``, ``model_kwargs`` are not read (the kernel holds its data)."""
@@ -232,16 +270,31 @@ class NPBRSKernel(MCMCKernel):
         else:
             chain = initial_state(key_init, self.data, self.config)
         info = SweepInfo.zeros()
-        chain, draw = _start(chain, self.data, self.config, self.record_latents,
-                             self.reference_modes, self.num_reference, self.record_modes)
-        return KernelState(draw, info, chain, chain, draw["log_joint"], jnp.int32(0),
-                           jnp.int32(0), key_run)
+        chain, draw = _start(
+            chain,
+            self.data,
+            self.config,
+            self.record_latents,
+            self.reference_modes,
+            self.num_reference,
+            self.record_modes,
+        )
+        return KernelState(
+            draw, info, chain, chain, draw["log_joint"], jnp.int32(0), jnp.int32(0), key_run
+        )
 
     def sample(self, state: KernelState, model_args: tuple, model_kwargs: dict) -> KernelState:
         def step(one):
-            return kernel_step(one, self.data, self.config, self._num_warmup,
-                               self.record_latents, self.reference_modes, self.num_reference,
-                               self.record_modes)
+            return kernel_step(
+                one,
+                self.data,
+                self.config,
+                self._num_warmup,
+                self.record_latents,
+                self.reference_modes,
+                self.num_reference,
+                self.record_modes,
+            )
 
         return jax.vmap(step)(state) if jnp.ndim(state.iteration) else step(state)
 

@@ -65,24 +65,31 @@ __all__ = [
 ]
 
 
-def skill_log_policies(data: NPBRSData, reward_weights: ArrayLike,
-                       config: NPBRSConfig) -> jax.Array:
+def skill_log_policies(
+    data: NPBRSData, reward_weights: ArrayLike, config: NPBRSConfig
+) -> jax.Array:
     """float[S, A, K]: log pi_k(a | s) of R_k = phi w_k by soft value iteration
     (``reward_weights`` float[K, d])."""
     return log_policies(data.mdp, data.reward_features, reward_weights, config.soft_vi)
 
 
-def skill_tables(data: NPBRSData, reward_weights: ArrayLike, config: NPBRSConfig,
-                 initial_values: ArrayLike | None = None) -> tuple[jax.Array, jax.Array]:
+def skill_tables(
+    data: NPBRSData,
+    reward_weights: ArrayLike,
+    config: NPBRSConfig,
+    initial_values: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """(log-policies float[S, A, K], soft values float[S, K]) of the skills' rewards, soft
     value iteration warm-started from ``initial_values`` float[S, K] (e.g. the state's cached
     values); ``reward_weights`` float[K, d]."""
-    return log_policies_and_values(data.mdp, data.reward_features, reward_weights,
-                                   config.soft_vi, initial_values)
+    return log_policies_and_values(
+        data.mdp, data.reward_features, reward_weights, config.soft_vi, initial_values
+    )
 
 
-def emission_log_likelihoods(log_policy_table: jax.Array, states: jax.Array,
-                             actions: jax.Array) -> jax.Array:
+def emission_log_likelihoods(
+    log_policy_table: jax.Array, states: jax.Array, actions: jax.Array
+) -> jax.Array:
     """float[N, T, K]: log pi_k(a_t | s_t) for every step and skill (padding included), of
     the table float[S, A, K], ``states`` int[N, T + 1] and ``actions`` int[N, T]."""
     return log_policy_table[states[:, :-1], actions]
@@ -103,8 +110,9 @@ def log_initial_distribution(active: jax.Array) -> jax.Array:
     return jnp.where(active, -jnp.log(count.astype(jnp.float32)), -jnp.inf)
 
 
-def trajectory_log_marginal(log_likelihoods: jax.Array, transition_weights: jax.Array,
-                            active: jax.Array, length: ArrayLike) -> jax.Array:
+def trajectory_log_marginal(
+    log_likelihoods: jax.Array, transition_weights: jax.Array, active: jax.Array, length: ArrayLike
+) -> jax.Array:
     """float[]: log p(a_i | s_i, f_i, eta_i, w) with the modes summed out (forward algorithm),
     of ``log_likelihoods`` float[T, K], eta_i float[K, K], f_i bool[K], ``length`` int[]."""
     return forward_filter(
@@ -116,8 +124,9 @@ def trajectory_log_marginal(log_likelihoods: jax.Array, transition_weights: jax.
     ).log_marginal_likelihood
 
 
-def rows_log_likelihoods(log_policy_table: jax.Array, states: jax.Array,
-                         actions: jax.Array) -> jax.Array:
+def rows_log_likelihoods(
+    log_policy_table: jax.Array, states: jax.Array, actions: jax.Array
+) -> jax.Array:
     """float[T, B, K]: log pi_k(a_t | s_t) of B trajectories, time-major (the input layout of
     the HMM core's `npbrs.bphmm.hmm.emission_weights`) of the table float[S, A, K];
     ``states`` int[B, T + 1],
@@ -146,9 +155,14 @@ def rows_initial(active: jax.Array) -> jax.Array:
     return jnp.where(active, 1.0 / jnp.maximum(count, 1).astype(jnp.float32), 0.0)
 
 
-def rows_log_marginals(log_likelihoods: jax.Array, transitions: jax.Array, active: jax.Array,
-                       lengths: jax.Array, weights: jax.Array | None = None,
-                       shift: jax.Array | None = None) -> jax.Array:
+def rows_log_marginals(
+    log_likelihoods: jax.Array,
+    transitions: jax.Array,
+    active: jax.Array,
+    lengths: jax.Array,
+    weights: jax.Array | None = None,
+    shift: jax.Array | None = None,
+) -> jax.Array:
     """float[B]: log p(a_i | s_i, f_i, eta_i, w) with the modes summed out, for B
     trajectories at once (batch last: `rows_log_likelihoods` float[T, B, K],
     `rows_transitions` float[K, K, B], active bool[K, B], lengths int[B]); z_i0 is uniform
@@ -159,12 +173,12 @@ def rows_log_marginals(log_likelihoods: jax.Array, transitions: jax.Array, activ
         weights, shift = emission_weights(log_likelihoods, active, lengths)
     else:
         weights = mask_weights(weights, active)
-    return scaled_forward(weights, shift, transitions, rows_initial(active),
-                          keep_filtered=False)[0]
+    return scaled_forward(weights, shift, transitions, rows_initial(active), keep_filtered=False)[0]
 
 
-def trajectory_log_likelihoods(log_policy_table: jax.Array, data: NPBRSData,
-                               features: ArrayLike, transition_weights: jax.Array) -> jax.Array:
+def trajectory_log_likelihoods(
+    log_policy_table: jax.Array, data: NPBRSData, features: ArrayLike, transition_weights: jax.Array
+) -> jax.Array:
     """float[N]: log p(a_i | s_i, f_i, eta_i, w) of every trajectory, the modes summed out by
     the forward filter (z_i0 uniform on f_i); 0 for rows without steps (padding rows).
     The table float[S, A, K], ``features`` bool[N, K], ``transition_weights`` float[N, K, K].
@@ -175,8 +189,9 @@ def trajectory_log_likelihoods(log_policy_table: jax.Array, data: NPBRSData,
     do not depend on any parameter."""
     active = jnp.asarray(features, bool).T
     log_likelihoods = rows_log_likelihoods(log_policy_table, data.states, data.actions)
-    marginals = rows_log_marginals(log_likelihoods, rows_transitions(transition_weights, active),
-                                   active, data.lengths)
+    marginals = rows_log_marginals(
+        log_likelihoods, rows_transitions(transition_weights, active), active, data.lengths
+    )
     return jnp.where(data.lengths > 0, marginals, 0.0)
 
 
@@ -187,8 +202,9 @@ def gamma_log_density(value: ArrayLike, shape: ArrayLike, rate: ArrayLike) -> ja
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(value) - rate * value
 
 
-def transition_weights_log_prior(transition_weights: jax.Array, alpha: ArrayLike,
-                                 kappa: ArrayLike) -> jax.Array:
+def transition_weights_log_prior(
+    transition_weights: jax.Array, alpha: ArrayLike, kappa: ArrayLike
+) -> jax.Array:
     """sum_{i,j,k} log Gamma(eta_ijk; alpha + kappa [j = k], 1), every slot (product space),
     of eta float[N, K, K] (any leading axes) and float[] ``alpha``, ``kappa``."""
     num_skills = transition_weights.shape[-1]
@@ -202,14 +218,19 @@ def reward_weights_log_prior(reward_weights: jax.Array, std: ArrayLike) -> jax.A
     # the constants in the weights' dtype (a Python float's log is float64 under x64)
     dtype = reward_weights.dtype
     std = jnp.asarray(std, dtype)
-    return jnp.sum(-0.5 * (reward_weights / std) ** 2 - jnp.log(std)
-                   - 0.5 * jnp.log(jnp.asarray(2.0 * jnp.pi, dtype)))
+    return jnp.sum(
+        -0.5 * (reward_weights / std) ** 2
+        - jnp.log(std)
+        - 0.5 * jnp.log(jnp.asarray(2.0 * jnp.pi, dtype))
+    )
 
 
-def modes_log_prob(modes: jax.Array, features: jax.Array, transition_weights: jax.Array,
-                   lengths: jax.Array) -> jax.Array:
+def modes_log_prob(
+    modes: jax.Array, features: jax.Array, transition_weights: jax.Array, lengths: jax.Array
+) -> jax.Array:
     """float[N]: log p(z_i | f_i, eta_i); -inf if a mode leaves f_i (``modes`` int[N, T],
     ``features`` bool[N, K], eta float[N, K, K], ``lengths`` int[N])."""
+
     def one(z, active, weights, length):
         log_pi = log_transition_matrix(weights, active)
         log_init = log_initial_distribution(active)
@@ -224,8 +245,9 @@ def modes_log_prob(modes: jax.Array, features: jax.Array, transition_weights: ja
     return jax.vmap(one)(modes, features, transition_weights, lengths)
 
 
-def emissions_log_likelihood(log_policy_table: jax.Array, data: NPBRSData,
-                             modes: jax.Array) -> jax.Array:
+def emissions_log_likelihood(
+    log_policy_table: jax.Array, data: NPBRSData, modes: jax.Array
+) -> jax.Array:
     """float[N]: sum_t log pi_{z_t}(a_t | s_t) over the real steps (table float[S, A, K],
     ``modes`` int[N, T])."""
     safe = jnp.clip(modes, 0, log_policy_table.shape[2] - 1)
@@ -234,8 +256,9 @@ def emissions_log_likelihood(log_policy_table: jax.Array, data: NPBRSData,
     return jnp.sum(jnp.where(real, per_step, 0.0), axis=1)
 
 
-def hyperparameters_log_prior(mass: ArrayLike, alpha: ArrayLike, kappa: ArrayLike,
-                              config: NPBRSConfig) -> jax.Array:
+def hyperparameters_log_prior(
+    mass: ArrayLike, alpha: ArrayLike, kappa: ArrayLike, config: NPBRSConfig
+) -> jax.Array:
     """float[]: the Gamma hyperpriors of the float[] hyperparameters that are not fixed."""
     total = jnp.float32(0.0)
     for value, prior, fixed in (
@@ -259,8 +282,9 @@ def log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig) -> jax.Ar
         + ibp_log_prob(state.features, state.mass, config.concentration)
         + transition_weights_log_prior(state.transition_weights, state.alpha, state.kappa)
         + reward_weights_log_prior(state.reward_weights, config.reward_prior_std)
-        + jnp.sum(modes_log_prob(state.modes, state.features, state.transition_weights,
-                                 data.lengths))
+        + jnp.sum(
+            modes_log_prob(state.modes, state.features, state.transition_weights, data.lengths)
+        )
         + jnp.sum(emissions_log_likelihood(state.log_policies, data, state.modes))
     )
 
@@ -272,8 +296,11 @@ def transition_counts(modes: jax.Array, lengths: jax.Array, num_skills: int) -> 
     pair = (jnp.arange(num_steps - 1)[None, :] + 1) < lengths[:, None]
     flat = jnp.clip(modes[:, :-1], 0) * num_skills + jnp.clip(modes[:, 1:], 0)
     flat = flat + (jnp.arange(num_rows) * num_skills * num_skills)[:, None]
-    counts = jnp.bincount(flat.ravel(), weights=pair.ravel().astype(jnp.float32),
-                          length=num_rows * num_skills * num_skills)
+    counts = jnp.bincount(
+        flat.ravel(),
+        weights=pair.ravel().astype(jnp.float32),
+        length=num_rows * num_skills * num_skills,
+    )
     return counts.reshape(num_rows, num_skills, num_skills)
 
 
@@ -299,8 +326,9 @@ class ModeStatistics(NamedTuple):
     log_row_sizes: jax.Array
 
 
-def mode_statistics(counts: jax.Array, features: jax.Array, lengths: jax.Array,
-                    num_bins: int) -> ModeStatistics:
+def mode_statistics(
+    counts: jax.Array, features: jax.Array, lengths: jax.Array, num_bins: int
+) -> ModeStatistics:
     """`ModeStatistics` of rows with transition counts float[N, K, K] (`transition_counts`),
     feature rows bool[N, K] and lengths int[N]; ``num_bins`` > the largest count."""
     num_skills = features.shape[1]
@@ -309,16 +337,22 @@ def mode_statistics(counts: jax.Array, features: jax.Array, lengths: jax.Array,
     diagonal_mask = jnp.eye(num_skills, dtype=bool)[None]
     size = jnp.sum(features, axis=1)  # [N]
     out_of_row = jnp.sum(counts, axis=2)  # n_ij., [N, K]
-    rows = jnp.bincount((size[:, None] * num_bins + out_of_row).ravel(),
-                        weights=features.ravel().astype(jnp.float32),
-                        length=(num_skills + 1) * num_bins).reshape(num_skills + 1, num_bins)
-    diagonal = jnp.bincount(jnp.diagonal(counts, axis1=1, axis2=2).ravel(),
-                            weights=features.ravel().astype(jnp.float32), length=num_bins)
+    rows = jnp.bincount(
+        (size[:, None] * num_bins + out_of_row).ravel(),
+        weights=features.ravel().astype(jnp.float32),
+        length=(num_skills + 1) * num_bins,
+    ).reshape(num_skills + 1, num_bins)
+    diagonal = jnp.bincount(
+        jnp.diagonal(counts, axis1=1, axis2=2).ravel(),
+        weights=features.ravel().astype(jnp.float32),
+        length=num_bins,
+    )
     off = (both & ~diagonal_mask).ravel().astype(jnp.float32)
     off_diagonal = jnp.bincount(counts.ravel(), weights=off, length=num_bins)
     real = lengths > 0
-    log_sizes = jnp.sum(jnp.where(real & (size > 0),
-                                  jnp.log(jnp.maximum(size, 1).astype(jnp.float32)), 0.0))
+    log_sizes = jnp.sum(
+        jnp.where(real & (size > 0), jnp.log(jnp.maximum(size, 1).astype(jnp.float32)), 0.0)
+    )
     return ModeStatistics(rows, diagonal, off_diagonal, log_sizes)
 
 
@@ -329,8 +363,7 @@ def add_mode_statistics(a: ModeStatistics, b: ModeStatistics) -> ModeStatistics:
 def _rising_log(a, num_bins: int):
     """float[..., L]: log Gamma(a + n) - log Gamma(a) = sum_{m < n} log(a + m), n = 0..L-1."""
     steps = jnp.log(a[..., None] + jnp.arange(num_bins - 1, dtype=jnp.float32))
-    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)],
-                           axis=-1)
+    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)], axis=-1)
 
 
 def _rising_log_ratio(a, a_new, num_bins: int):
@@ -338,44 +371,55 @@ def _rising_log_ratio(a, a_new, num_bins: int):
     = sum_{m < n} log1p((a' - a) / (a + m)), accurate when a' is near a."""
     m = jnp.arange(num_bins - 1, dtype=jnp.float32)
     steps = jnp.log1p((a_new - a)[..., None] / (a[..., None] + m))
-    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)],
-                           axis=-1)
+    return jnp.concatenate([jnp.zeros_like(steps[..., :1]), jnp.cumsum(steps, axis=-1)], axis=-1)
 
 
 def _row_sizes(statistics: ModeStatistics):
     return jnp.arange(statistics.rows.shape[0], dtype=jnp.float32)
 
 
-def mode_statistics_log_marginal(statistics: ModeStatistics, alpha: ArrayLike,
-                                 kappa: ArrayLike) -> jax.Array:
+def mode_statistics_log_marginal(
+    statistics: ModeStatistics, alpha: ArrayLike, kappa: ArrayLike
+) -> jax.Array:
     """log p(z | F, alpha, kappa) with eta integrated out, from `ModeStatistics` (float[]
     ``alpha``, ``kappa``)."""
     num_bins = statistics.diagonal.shape[0]
     row_prior = _row_sizes(statistics) * alpha + kappa  # A = |f| alpha + kappa, [K + 1]
-    return (-jnp.sum(statistics.rows * _rising_log(row_prior, num_bins))
-            + jnp.sum(statistics.diagonal * _rising_log(alpha + kappa, num_bins))
-            + jnp.sum(statistics.off_diagonal * _rising_log(alpha, num_bins))
-            - statistics.log_row_sizes)
+    return (
+        -jnp.sum(statistics.rows * _rising_log(row_prior, num_bins))
+        + jnp.sum(statistics.diagonal * _rising_log(alpha + kappa, num_bins))
+        + jnp.sum(statistics.off_diagonal * _rising_log(alpha, num_bins))
+        - statistics.log_row_sizes
+    )
 
 
-def mode_statistics_log_ratio(statistics: ModeStatistics, alpha: ArrayLike, kappa: ArrayLike,
-                              alpha_new: ArrayLike, kappa_new: ArrayLike) -> jax.Array:
+def mode_statistics_log_ratio(
+    statistics: ModeStatistics,
+    alpha: ArrayLike,
+    kappa: ArrayLike,
+    alpha_new: ArrayLike,
+    kappa_new: ArrayLike,
+) -> jax.Array:
     """log p(z | F, alpha', kappa') - log p(z | F, alpha, kappa), summed term by term as
     log1p of small numbers (a difference of two float32 sums of tens of thousands of terms
     would lose the few nats an MH step needs); all four float[]."""
     num_bins = statistics.diagonal.shape[0]
     sizes = _row_sizes(statistics)
-    return (-jnp.sum(statistics.rows * _rising_log_ratio(sizes * alpha + kappa,
-                                                          sizes * alpha_new + kappa_new,
-                                                          num_bins))
-            + jnp.sum(statistics.diagonal * _rising_log_ratio(alpha + kappa,
-                                                              alpha_new + kappa_new,
-                                                              num_bins))
-            + jnp.sum(statistics.off_diagonal * _rising_log_ratio(alpha, alpha_new, num_bins)))
+    return (
+        -jnp.sum(
+            statistics.rows
+            * _rising_log_ratio(sizes * alpha + kappa, sizes * alpha_new + kappa_new, num_bins)
+        )
+        + jnp.sum(
+            statistics.diagonal * _rising_log_ratio(alpha + kappa, alpha_new + kappa_new, num_bins)
+        )
+        + jnp.sum(statistics.off_diagonal * _rising_log_ratio(alpha, alpha_new, num_bins))
+    )
 
 
-def modes_log_marginal(modes: jax.Array, features: jax.Array, lengths: jax.Array,
-                       alpha: ArrayLike, kappa: ArrayLike) -> jax.Array:
+def modes_log_marginal(
+    modes: jax.Array, features: jax.Array, lengths: jax.Array, alpha: ArrayLike, kappa: ArrayLike
+) -> jax.Array:
     """log p(z | F, alpha, kappa) with the transition weights integrated out: per row i and
     j in f_i a Dirichlet-multinomial,
 
@@ -389,15 +433,25 @@ def modes_log_marginal(modes: jax.Array, features: jax.Array, lengths: jax.Array
     return mode_statistics_log_marginal(statistics, alpha, kappa)
 
 
-def step_counts(states: jax.Array, actions: jax.Array, lengths: jax.Array, modes: jax.Array,
-                num_states: int, num_actions: int, num_skills: int) -> jax.Array:
+def step_counts(
+    states: jax.Array,
+    actions: jax.Array,
+    lengths: jax.Array,
+    modes: jax.Array,
+    num_states: int,
+    num_actions: int,
+    num_skills: int,
+) -> jax.Array:
     """float[S, A, K]: how often skill k took action a in state s over the real steps of the
     rows ``states`` int[B, T + 1], ``actions`` int[B, T], ``lengths`` int[B], ``modes``
     int[B, T] (a step with mode -1 belongs to no skill)."""
     real = (jnp.arange(actions.shape[1])[None, :] < lengths[:, None]) & (modes >= 0)
     flat = (states[:, :-1] * num_actions + actions) * num_skills + jnp.clip(modes, 0)
-    table = jnp.bincount(flat.ravel(), weights=real.ravel().astype(jnp.float32),
-                         length=num_states * num_actions * num_skills)
+    table = jnp.bincount(
+        flat.ravel(),
+        weights=real.ravel().astype(jnp.float32),
+        length=num_states * num_actions * num_skills,
+    )
     return table.reshape(num_states, num_actions, num_skills)
 
 
@@ -425,8 +479,15 @@ def frozen_statistics(state: NPBRSState, data: NPBRSData) -> tuple[ModeStatistic
     features = state.features & data.frozen[:, None]
     counts = transition_counts(state.modes, lengths, num_skills)
     modes = mode_statistics(counts, features, lengths, data.max_length + 1)
-    steps = step_counts(data.states, data.actions, lengths, state.modes, data.mdp.num_states,
-                        data.mdp.num_actions, num_skills)
+    steps = step_counts(
+        data.states,
+        data.actions,
+        lengths,
+        state.modes,
+        data.mdp.num_states,
+        data.mdp.num_actions,
+        num_skills,
+    )
     return modes, steps
 
 
@@ -438,20 +499,30 @@ def sweep_statistics(state: NPBRSState, data: NPBRSData) -> SweepStatistics:
     lengths = data.lengths[rows]
     counts = transition_counts(state.modes[rows], lengths, num_skills)
     modes = mode_statistics(counts, state.features[rows], lengths, data.max_length + 1)
-    steps = step_counts(data.states[rows], data.actions[rows], lengths, state.modes[rows],
-                        data.mdp.num_states, data.mdp.num_actions, num_skills)
+    steps = step_counts(
+        data.states[rows],
+        data.actions[rows],
+        lengths,
+        state.modes[rows],
+        data.mdp.num_states,
+        data.mdp.num_actions,
+        num_skills,
+    )
     if rows.shape[0] == data.states.shape[0]:  # no frozen row
         return SweepStatistics(counts, modes, steps)
     if data.frozen_modes is None:
         frozen_modes, frozen_steps = frozen_statistics(state, data)
     else:
         frozen_modes, frozen_steps = data.frozen_modes, data.frozen_steps
-    return SweepStatistics(counts, add_mode_statistics(modes, frozen_modes),
-                           steps + frozen_steps)
+    return SweepStatistics(counts, add_mode_statistics(modes, frozen_modes), steps + frozen_steps)
 
 
-def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                        statistics: SweepStatistics | None = None) -> jax.Array:
+def collapsed_log_joint(
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None = None,
+) -> jax.Array:
     """log p(F, z, used w, hyperparameters, actions | states) with the transition weights
     integrated out (`modes_log_marginal`) and the product-space padding left out.
 
@@ -465,7 +536,8 @@ def collapsed_log_joint(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
         statistics = sweep_statistics(state, data)
     used = jnp.any(state.features, axis=0)
     per_slot = jax.vmap(reward_weights_log_prior, in_axes=(0, None))(
-        state.reward_weights, config.reward_prior_std)
+        state.reward_weights, config.reward_prior_std
+    )
     weights_prior = jnp.sum(jnp.where(used, per_slot, 0.0))
     return (
         hyperparameters_log_prior(state.mass, state.alpha, state.kappa, config)

@@ -87,27 +87,34 @@ class ModeSequences(dist.Distribution):
     pytree_data_fields = ("features", "transition_weights", "lengths")
     pytree_aux_fields = ("max_length",)
 
-    def __init__(self, features: ArrayLike, transition_weights: ArrayLike, lengths: ArrayLike,
-                 max_length: int, validate_args: bool | None = None):
+    def __init__(
+        self,
+        features: ArrayLike,
+        transition_weights: ArrayLike,
+        lengths: ArrayLike,
+        max_length: int,
+        validate_args: bool | None = None,
+    ):
         self.features = jnp.asarray(features, bool)
         self.transition_weights = jnp.asarray(transition_weights)
         self.lengths = jnp.asarray(lengths, jnp.int32)
         self.max_length = int(max_length)
-        super().__init__(event_shape=(self.features.shape[0], self.max_length),
-                         validate_args=validate_args)
+        super().__init__(
+            event_shape=(self.features.shape[0], self.max_length), validate_args=validate_args
+        )
 
     def log_prob(self, value: jax.Array) -> jax.Array:
         """float[]: log p(z | F, eta) of ``value`` int[N, T]."""
-        return jnp.sum(modes_log_prob(value, self.features, self.transition_weights,
-                                      self.lengths))
+        return jnp.sum(modes_log_prob(value, self.features, self.transition_weights, self.lengths))
 
     def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
         """int32[sample_shape + (N, T)] mode sequences."""
         if sample_shape:
             return _sample_many(self, key, sample_shape)
         keys = jax.random.split(key, self.features.shape[0])
-        return jax.vmap(self._sample_one)(keys, self.features, self.transition_weights,
-                                          self.lengths)
+        return jax.vmap(self._sample_one)(
+            keys, self.features, self.transition_weights, self.lengths
+        )
 
     def _sample_one(self, key, active, weights, length):
         log_pi = log_transition_matrix(weights, active)
@@ -134,19 +141,31 @@ class ModePosterior(dist.Distribution):
 
     arg_constraints = {}
     support = constraints.independent(constraints.integer_greater_than(-2), 2)  # -1 = padding
-    pytree_data_fields = ("step_log_likelihoods", "features", "transition_weights", "lengths",
-                          "log_marginals")
+    pytree_data_fields = (
+        "step_log_likelihoods",
+        "features",
+        "transition_weights",
+        "lengths",
+        "log_marginals",
+    )
 
-    def __init__(self, step_log_likelihoods: ArrayLike, features: ArrayLike,
-                 transition_weights: ArrayLike, lengths: ArrayLike, log_marginals: ArrayLike,
-                 validate_args: bool | None = None):
+    def __init__(
+        self,
+        step_log_likelihoods: ArrayLike,
+        features: ArrayLike,
+        transition_weights: ArrayLike,
+        lengths: ArrayLike,
+        log_marginals: ArrayLike,
+        validate_args: bool | None = None,
+    ):
         self.step_log_likelihoods = jnp.asarray(step_log_likelihoods)
         self.features = jnp.asarray(features, bool)
         self.transition_weights = jnp.asarray(transition_weights)
         self.lengths = jnp.asarray(lengths, jnp.int32)
         self.log_marginals = jnp.asarray(log_marginals)
-        super().__init__(event_shape=self.step_log_likelihoods.shape[:2],
-                         validate_args=validate_args)
+        super().__init__(
+            event_shape=self.step_log_likelihoods.shape[:2], validate_args=validate_args
+        )
 
     def log_prob(self, value: jax.Array) -> jax.Array:
         """float[]: log p(z | a, s, F, eta, w) of ``value`` int[N, T]."""
@@ -163,8 +182,9 @@ class ModePosterior(dist.Distribution):
             return _sample_many(self, key, sample_shape)
         log_pi = jax.vmap(log_transition_matrix)(self.transition_weights, self.features)
         log_init = jax.vmap(log_initial_distribution)(self.features)
-        return ffbs_batch(key, self.step_log_likelihoods, log_pi, log_init, self.features,
-                          self.lengths).states
+        return ffbs_batch(
+            key, self.step_log_likelihoods, log_pi, log_init, self.features, self.lengths
+        ).states
 
 
 class ObservedActions(dist.Distribution):
@@ -182,20 +202,24 @@ class ObservedActions(dist.Distribution):
     pytree_data_fields = ("log_likelihood",)
     pytree_aux_fields = ("length",)
 
-    def __init__(self, log_likelihood: ArrayLike, length: int,
-                 validate_args: bool | None = None):
+    def __init__(self, log_likelihood: ArrayLike, length: int, validate_args: bool | None = None):
         self.log_likelihood = jnp.asarray(log_likelihood)
         self.length = int(length)
-        super().__init__(batch_shape=self.log_likelihood.shape, event_shape=(self.length,),
-                         validate_args=validate_args)
+        super().__init__(
+            batch_shape=self.log_likelihood.shape,
+            event_shape=(self.length,),
+            validate_args=validate_args,
+        )
 
     def log_prob(self, value: ArrayLike) -> jax.Array:
         """float[N], ``log_likelihood`` (``value``, the observed actions, is not read)."""
         return self.log_likelihood
 
     def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
-        raise NotImplementedError("ObservedActions is only observed; simulate demonstrations "
-                                  "with npbrs_model(..., predictive=True)")
+        raise NotImplementedError(
+            "ObservedActions is only observed; simulate demonstrations "
+            "with npbrs_model(..., predictive=True)"
+        )
 
 
 class Demonstrations(dist.Distribution):
@@ -210,20 +234,28 @@ class Demonstrations(dist.Distribution):
 
     arg_constraints = {}
     support = constraints.independent(constraints.integer_greater_than(-2), 2)
-    pytree_data_fields = ("log_policy_table", "next_states", "next_probs", "start_states",
-                          "modes")
+    pytree_data_fields = ("log_policy_table", "next_states", "next_probs", "start_states", "modes")
 
-    def __init__(self, log_policy_table: ArrayLike, next_states: ArrayLike,
-                 next_probs: ArrayLike, start_states: ArrayLike, modes: ArrayLike,
-                 validate_args: bool | None = None):
+    def __init__(
+        self,
+        log_policy_table: ArrayLike,
+        next_states: ArrayLike,
+        next_probs: ArrayLike,
+        start_states: ArrayLike,
+        modes: ArrayLike,
+        validate_args: bool | None = None,
+    ):
         self.log_policy_table = jnp.asarray(log_policy_table)
         self.next_states = jnp.asarray(next_states, jnp.int32)
         self.next_probs = jnp.asarray(next_probs)
         self.start_states = jnp.asarray(start_states, jnp.int32)
         self.modes = jnp.asarray(modes, jnp.int32)
         num_trajectories, length = self.modes.shape
-        super().__init__(batch_shape=(num_trajectories,), event_shape=(length + 1, 2),
-                         validate_args=validate_args)
+        super().__init__(
+            batch_shape=(num_trajectories,),
+            event_shape=(length + 1, 2),
+            validate_args=validate_args,
+        )
 
     def sample(self, key: jax.Array, sample_shape: tuple[int, ...] = ()) -> jax.Array:
         """int32[sample_shape + (N, T + 1, 2)] rollouts."""
@@ -240,8 +272,7 @@ class Demonstrations(dist.Distribution):
             a = jax.random.categorical(key_a, self.log_policy_table[s, :, jnp.maximum(z_t, 0)])
             branch = jax.random.categorical(key_b, jnp.log(self.next_probs[s, a]))
             s_next = self.next_states[s, a, branch]
-            return jnp.where(real, s_next, s), (jnp.where(real, a, -1),
-                                                jnp.where(real, s_next, -1))
+            return jnp.where(real, s_next, s), (jnp.where(real, a, -1), jnp.where(real, s_next, -1))
 
         keys = jax.random.split(key, modes.shape[0])
         _, (actions, successors) = jax.lax.scan(step, start, (keys, modes))
@@ -257,8 +288,14 @@ class Demonstrations(dist.Distribution):
         safe_s, safe_a = jnp.maximum(s, 0), jnp.maximum(a, 0)
         z = jnp.maximum(self.modes, 0)
         policy = self.log_policy_table[safe_s, safe_a, z]
-        reach = jnp.sum(jnp.where(self.next_states[safe_s, safe_a] == s_next[..., None],
-                                  self.next_probs[safe_s, safe_a], 0.0), axis=-1)
+        reach = jnp.sum(
+            jnp.where(
+                self.next_states[safe_s, safe_a] == s_next[..., None],
+                self.next_probs[safe_s, safe_a],
+                0.0,
+            ),
+            axis=-1,
+        )
         terms = jnp.where(real, policy + jnp.log(reach), 0.0)
         return jnp.where(states[..., 0] == self.start_states, jnp.sum(terms, axis=-1), -jnp.inf)
 
@@ -290,13 +327,15 @@ def npbrs_model(data: NPBRSData, config: NPBRSConfig, predictive: bool = False):
     shape = alpha + kappa * jnp.eye(num_skills, dtype=jnp.result_type(kappa))
     eta = numpyro.sample(
         "transition_weights",
-        dist.Gamma(jnp.broadcast_to(shape, (num_trajectories, num_skills, num_skills)), 1.0)
-        .to_event(3),
+        dist.Gamma(
+            jnp.broadcast_to(shape, (num_trajectories, num_skills, num_skills)), 1.0
+        ).to_event(3),
     )
     weights = numpyro.sample(
         "reward_weights",
-        dist.Normal(jnp.zeros((num_skills, dim), data.reward_features.dtype),
-                    config.reward_prior_std).to_event(2),
+        dist.Normal(
+            jnp.zeros((num_skills, dim), data.reward_features.dtype), config.reward_prior_std
+        ).to_event(2),
     )
     table = skill_log_policies(data, weights, config)
     if predictive:
@@ -304,20 +343,33 @@ def npbrs_model(data: NPBRSData, config: NPBRSConfig, predictive: bool = False):
             "modes", ModeSequences(features, eta, data.lengths, data.actions.shape[1])
         )
         with numpyro.plate("trajectory", num_trajectories):
-            demonstrations = numpyro.sample("demonstrations", Demonstrations(
-                table, data.mdp.next_states, data.mdp.next_probs, data.states[:, 0], modes))
+            demonstrations = numpyro.sample(
+                "demonstrations",
+                Demonstrations(
+                    table, data.mdp.next_states, data.mdp.next_probs, data.states[:, 0], modes
+                ),
+            )
         numpyro.deterministic("states", demonstrations[..., 0])
         numpyro.deterministic("actions", demonstrations[:, :-1, 1])
         return
     log_likelihood = numpyro.deterministic(
-        "log_likelihood", trajectory_log_likelihoods(table, data, features, eta))
+        "log_likelihood", trajectory_log_likelihoods(table, data, features, eta)
+    )
     with numpyro.plate("trajectory", num_trajectories):
         # the observed site ArviZ reads: its value the actions, its density the marginal
-        numpyro.sample("actions", ObservedActions(log_likelihood, data.actions.shape[1]),
-                       obs=data.actions)
-    numpyro.sample("modes", ModePosterior(
-        emission_log_likelihoods(table, data.states, data.actions), features, eta,
-        data.lengths, log_likelihood))
+        numpyro.sample(
+            "actions", ObservedActions(log_likelihood, data.actions.shape[1]), obs=data.actions
+        )
+    numpyro.sample(
+        "modes",
+        ModePosterior(
+            emission_log_likelihoods(table, data.states, data.actions),
+            features,
+            eta,
+            data.lengths,
+            log_likelihood,
+        ),
+    )
 
 
 def state_to_sites(state: NPBRSState, config: NPBRSConfig) -> dict:
@@ -328,8 +380,11 @@ def state_to_sites(state: NPBRSState, config: NPBRSConfig) -> dict:
         "reward_weights": state.reward_weights,
         "modes": state.modes,
     }
-    for name, fixed in (("mass", config.fixed_mass), ("alpha", config.fixed_alpha),
-                        ("kappa", config.fixed_kappa)):
+    for name, fixed in (
+        ("mass", config.fixed_mass),
+        ("alpha", config.fixed_alpha),
+        ("kappa", config.fixed_kappa),
+    ):
         if fixed is None:
             sites[name] = getattr(state, name)
     return sites
@@ -355,8 +410,11 @@ def _predictive_draw(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> 
         if sites:
             model = numpyro.handlers.condition(model, data=sites)
         trace = numpyro.handlers.trace(model).get_trace(stub, config, predictive=True)
-        return {name: site["value"] for name, site in trace.items()
-                if site["type"] in ("sample", "deterministic")}
+        return {
+            name: site["value"]
+            for name, site in trace.items()
+            if site["type"] in ("sample", "deterministic")
+        }
 
     def redraw(carry):
         key_next, key_draw = jax.random.split(carry[0])
@@ -372,13 +430,27 @@ def _predictive_draw(key, stub: NPBRSData, config: NPBRSConfig, sites: dict) -> 
 
 
 #: The predictive branch's sites that are not demonstrations.
-LATENT_SITES = ("mass", "alpha", "kappa", "features", "transition_weights", "reward_weights",
-                "modes")
+LATENT_SITES = (
+    "mass",
+    "alpha",
+    "kappa",
+    "features",
+    "transition_weights",
+    "reward_weights",
+    "modes",
+)
 
 
-def simulate(key: jax.Array, mdp: TabularMDP, reward_features: ArrayLike, config: NPBRSConfig,
-             num_trajectories: int, length: int, start_probs: ArrayLike | None = None,
-             sites: dict | None = None) -> tuple[Trajectories, dict[str, jax.Array]]:
+def simulate(
+    key: jax.Array,
+    mdp: TabularMDP,
+    reward_features: ArrayLike,
+    config: NPBRSConfig,
+    num_trajectories: int,
+    length: int,
+    start_probs: ArrayLike | None = None,
+    sites: dict | None = None,
+) -> tuple[Trajectories, dict[str, jax.Array]]:
     """Prior-predictive demonstrations: one draw of `npbrs_model` with ``predictive=True``.
 
     The start states are drawn from ``start_probs`` float[S] (default ``mdp.start_probs``),
@@ -410,7 +482,10 @@ def simulate(key: jax.Array, mdp: TabularMDP, reward_features: ArrayLike, config
     )
     draw = _predictive_draw(key_model, stub, config, dict(sites or {}))
     trajectories = Trajectories(
-        draw["states"], draw["actions"], jnp.zeros((n, t), jnp.float32), jnp.full(n, t, jnp.int32),
+        draw["states"],
+        draw["actions"],
+        jnp.zeros((n, t), jnp.float32),
+        jnp.full(n, t, jnp.int32),
         jnp.full((n, t), -1, jnp.int32),
     )
     return trajectories, {name: draw[name] for name in LATENT_SITES if name in draw}

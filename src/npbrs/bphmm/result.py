@@ -30,16 +30,13 @@ from npbrs.io import atomic_save_npz, atomic_write_json, package_version
 from npbrs.loading import read_json, read_npz
 from npbrs.rl.soft import SoftVIConfig
 
-__all__ = ["SegmentationResult", "hamming_distance", "config_from_dict",
-           "PER_TRAJECTORY_DRAWS"]
+__all__ = ["SegmentationResult", "hamming_distance", "config_from_dict", "PER_TRAJECTORY_DRAWS"]
 
 SCHEMA_VERSION = 1
 #: Draws with a trajectory axis (stripped of padding rows).
 PER_TRAJECTORY_DRAWS = ("skills_per_trajectory", "segments_per_trajectory", "log_likelihood")
 #: Arrays a saved result may lack (older results, or no reference).
-OPTIONAL_ARRAYS = ("reference_modes", "states", "actions", "switch_probabilities",
-                   "cosegmentation")
-
+OPTIONAL_ARRAYS = ("reference_modes", "states", "actions", "switch_probabilities", "cosegmentation")
 
 
 def hamming_distance(modes: ArrayLike, reference: ArrayLike, lengths: ArrayLike) -> float:
@@ -204,20 +201,28 @@ class SegmentationResult:
         if hamming is not None:
             posterior["hamming"] = hamming
         with np.errstate(invalid="ignore", divide="ignore"):
-            rates = np.where(self.proposed > 0, self.accepted / np.maximum(self.proposed, 1),
-                             np.nan)
+            rates = np.where(
+                self.proposed > 0, self.accepted / np.maximum(self.proposed, 1), np.nan
+            )
         sample_stats = {f"accept_rate_{move}": rates[..., k] for k, move in enumerate(MOVES)}
         sample_stats["lp"] = self.draws["log_joint"]
         dims = {name: ["trajectory"] for name in PER_TRAJECTORY_DRAWS}
         groups = {}
         if "log_likelihood" in self.draws:  # float64: ArviZ's PSIS can fail in float32
             groups["log_likelihood"] = {
-                "actions": np.asarray(self.draws["log_likelihood"], np.float64)}
+                "actions": np.asarray(self.draws["log_likelihood"], np.float64)
+            }
         if self.states is not None:
-            groups["observed_data"] = {"states": self.states, "actions": self.actions,
-                                       "lengths": self.lengths}
-            dims.update(states=["trajectory", "state_step"], actions=["trajectory", "step"],
-                        lengths=["trajectory"])
+            groups["observed_data"] = {
+                "states": self.states,
+                "actions": self.actions,
+                "lengths": self.lengths,
+            }
+            dims.update(
+                states=["trajectory", "state_step"],
+                actions=["trajectory", "step"],
+                lengths=["trajectory"],
+            )
         idata = az.from_dict(
             posterior=posterior,
             sample_stats=sample_stats,
@@ -226,13 +231,18 @@ class SegmentationResult:
             **groups,
         )
         if self.switch_probabilities is not None:
-            segmentation = {"switch_probability": (("trajectory", "switch"),
-                                                   self.switch_probabilities)}
+            segmentation = {
+                "switch_probability": (("trajectory", "switch"), self.switch_probabilities)
+            }
             if self.cosegmentation is not None:
-                segmentation["cosegmentation"] = (("cosegmented", "step", "step_other"),
-                                                  self.cosegmentation)
-                segmentation["cosegmented_trajectory"] = (("cosegmented",),
-                                                          self.cosegmentation_rows)
+                segmentation["cosegmentation"] = (
+                    ("cosegmented", "step", "step_other"),
+                    self.cosegmentation,
+                )
+                segmentation["cosegmented_trajectory"] = (
+                    ("cosegmented",),
+                    self.cosegmentation_rows,
+                )
             idata.add_groups({"segmentation": xr.Dataset(segmentation)})
         return idata
 
@@ -257,8 +267,12 @@ class SegmentationResult:
             "npbrs_version": package_version(),
             "config": _config_to_dict(self.config),
             "run": self.run,
-            "scalars": {"mass": self.mass, "alpha": self.alpha, "kappa": self.kappa,
-                        "log_joint": self.log_joint},
+            "scalars": {
+                "mass": self.mass,
+                "alpha": self.alpha,
+                "kappa": self.kappa,
+                "log_joint": self.log_joint,
+            },
             "domain": self.domain,
         }
         atomic_write_json(directory / "state.json", meta)
@@ -339,12 +353,15 @@ _SCALARS = ("mass", "alpha", "kappa", "log_joint")
 def _read_meta(path: Path) -> dict:
     meta = read_json(path)
     if not isinstance(meta, dict):
-        raise InputError(f"{path}: not an npbrs segmentation state (a JSON object), got a "
-                         f"{type(meta).__name__}")
+        raise InputError(
+            f"{path}: not an npbrs segmentation state (a JSON object), got a {type(meta).__name__}"
+        )
     version = meta.get("schema_version")
     if type(version) is not int or version != SCHEMA_VERSION:
-        raise InputError(f"{path}: schema_version {version!r} is not {SCHEMA_VERSION}, the "
-                         "version this npbrs reads")
+        raise InputError(
+            f"{path}: schema_version {version!r} is not {SCHEMA_VERSION}, the "
+            "version this npbrs reads"
+        )
     for name in _META_OBJECTS:
         if not isinstance(meta.get(name, {} if name == "domain" else None), dict):
             raise InputError(f"{path}: field {name!r} is missing or not a JSON object")
@@ -356,11 +373,23 @@ def _read_meta(path: Path) -> dict:
 
 
 #: state.npz's arrays: the dtype kinds and number of dimensions each may have.
-_REQUIRED_ARRAYS = {"features": ("b", 2), "modes": ("iu", 2), "reward_weights": ("f", 2),
-                    "lengths": ("iu", 1), "frozen": ("b", 1), "proposed": ("iu", 3),
-                    "accepted": ("iu", 3), "draw_log_joint": ("f", 2)}
-_OPTIONAL_KINDS = {"reference_modes": ("iu", 2), "states": ("iu", 2), "actions": ("iu", 2),
-                   "switch_probabilities": ("f", 2), "cosegmentation": ("f", 3)}
+_REQUIRED_ARRAYS = {
+    "features": ("b", 2),
+    "modes": ("iu", 2),
+    "reward_weights": ("f", 2),
+    "lengths": ("iu", 1),
+    "frozen": ("b", 1),
+    "proposed": ("iu", 3),
+    "accepted": ("iu", 3),
+    "draw_log_joint": ("f", 2),
+}
+_OPTIONAL_KINDS = {
+    "reference_modes": ("iu", 2),
+    "states": ("iu", 2),
+    "actions": ("iu", 2),
+    "switch_probabilities": ("f", 2),
+    "cosegmentation": ("f", 3),
+}
 _KIND_NAMES = {"b": "booleans", "iu": "integers", "f": "floats", "biuf": "numbers"}
 
 
@@ -371,34 +400,51 @@ def _read_state_arrays(path: Path, config: NPBRSConfig) -> dict:
     missing = [k for k in _REQUIRED_ARRAYS if k not in arrays]
     if missing:
         raise InputError(f"{path}: missing arrays {', '.join(missing)}")
-    unknown = [k for k in arrays if k not in _REQUIRED_ARRAYS and k not in _OPTIONAL_KINDS
-               and not k.startswith("draw_")]
+    unknown = [
+        k
+        for k in arrays
+        if k not in _REQUIRED_ARRAYS and k not in _OPTIONAL_KINDS and not k.startswith("draw_")
+    ]
     if unknown:
         raise InputError(f"{path}: unknown arrays {', '.join(unknown)}")
     for name, value in arrays.items():
         kinds, ndim = _REQUIRED_ARRAYS.get(name) or _OPTIONAL_KINDS.get(name) or ("biuf", None)
         if value.dtype.kind not in kinds or (ndim is not None and value.ndim != ndim):
-            raise InputError(f"{path}: {name} must be an array of {_KIND_NAMES[kinds]}"
-                             + ("" if ndim is None else f" ({ndim}-d)")
-                             + f", got dtype {value.dtype} and shape {value.shape}")
+            raise InputError(
+                f"{path}: {name} must be an array of {_KIND_NAMES[kinds]}"
+                + ("" if ndim is None else f" ({ndim}-d)")
+                + f", got dtype {value.dtype} and shape {value.shape}"
+            )
     n, k = arrays["features"].shape
     steps = arrays["modes"].shape[1]
     if n == 0 or steps == 0:
-        raise InputError(f"{path}: holds no trajectories or no steps (modes has shape "
-                         f"{arrays['modes'].shape})")
+        raise InputError(
+            f"{path}: holds no trajectories or no steps (modes has shape {arrays['modes'].shape})"
+        )
     draws = arrays["draw_log_joint"].shape
     rows = arrays["cosegmentation"].shape[0] if "cosegmentation" in arrays else 0
     # the leading axes each array must have; the other draw_* arrays lead with draws
-    shapes = {"features": (n, config.max_skills), "modes": (n, steps), "lengths": (n,),
-              "frozen": (n,), "reward_weights": (k,), "proposed": (*draws, len(MOVES)),
-              "accepted": (*draws, len(MOVES)), "reference_modes": (n, steps),
-              "states": (n, steps + 1), "actions": (n, steps),
-              "switch_probabilities": (n, steps - 1), "cosegmentation": (rows, steps, steps)}
+    shapes = {
+        "features": (n, config.max_skills),
+        "modes": (n, steps),
+        "lengths": (n,),
+        "frozen": (n,),
+        "reward_weights": (k,),
+        "proposed": (*draws, len(MOVES)),
+        "accepted": (*draws, len(MOVES)),
+        "reference_modes": (n, steps),
+        "states": (n, steps + 1),
+        "actions": (n, steps),
+        "switch_probabilities": (n, steps - 1),
+        "cosegmentation": (rows, steps, steps),
+    }
     for name, value in arrays.items():
         expected = shapes.get(name, draws)
         if value.shape[: len(expected)] != expected:
-            raise InputError(f"{path}: {name} has shape {value.shape}, which disagrees with "
-                             f"the other arrays or the config (K_max = {config.max_skills})")
+            raise InputError(
+                f"{path}: {name} has shape {value.shape}, which disagrees with "
+                f"the other arrays or the config (K_max = {config.max_skills})"
+            )
     lengths = arrays["lengths"]
     if lengths.min() < 1 or lengths.max() > steps:
         raise InputError(f"{path}: lengths must lie in [1, {steps}]")

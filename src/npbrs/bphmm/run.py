@@ -112,8 +112,14 @@ class RunSettings:
             raise InputError(f"block_size must be a positive integer, got {self.block_size}")
         check_choice("iterative_start", self.iterative_start, ITERATIVE_STARTS)
         check_choice("start", self.start, STARTS)
-        check_convergence_settings(self.until_rhat, self.max_sweeps, self.min_ess,
-                                   self.num_warmup, self.num_samples, self.num_chains)
+        check_convergence_settings(
+            self.until_rhat,
+            self.max_sweeps,
+            self.min_ess,
+            self.num_warmup,
+            self.num_samples,
+            self.num_chains,
+        )
         check_choice("chain_method", self.chain_method, CHAIN_METHODS)
 
 
@@ -131,9 +137,15 @@ class Sampling(NamedTuple):
     compile_seconds: float
 
 
-def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
-           reference: ArrayLike | None, key: jax.Array, run: RunSettings,
-           max_skills: int) -> Sampling:
+def sample(
+    data: NPBRSData,
+    config: NPBRSConfig,
+    init: NPBRSState,
+    reference: ArrayLike | None,
+    key: jax.Array,
+    run: RunSettings,
+    max_skills: int,
+) -> Sampling:
     """Warm up every chain from ``init`` (re-padded to a larger K_max, up to ``max_skills``,
     and warmed up again while the truncation binds, see `RunSettings.max_skills_limit`),
     then sample (`RunSettings`: fixed length or run-until-converged).
@@ -150,8 +162,14 @@ def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
     Raises ``KeyboardInterrupt`` after Ctrl-C during the warmup or before any draw.
     """
     data = with_frozen_statistics(data, init)
-    kernel = NPBRSKernel(data, config, init_state=init, record_latents=False,
-                         reference_modes=reference, record_modes=True)
+    kernel = NPBRSKernel(
+        data,
+        config,
+        init_state=init,
+        record_latents=False,
+        reference_modes=reference,
+        record_modes=True,
+    )
     num_chains, num_warmup = int(run.num_chains), int(run.num_warmup)
     key_chains, key_grow = jax.random.split(key)
     states = init_chains(kernel, key_chains, num_chains, num_warmup)
@@ -161,8 +179,15 @@ def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
     compile_seconds = 0.0
     try:
         while True:
-            warm = run_chains(kernel, states, num_warmup, block_size=run.block_size,
-                              chain_method=run.chain_method, progress=bar, keep_draws=False)
+            warm = run_chains(
+                kernel,
+                states,
+                num_warmup,
+                block_size=run.block_size,
+                chain_method=run.chain_method,
+                progress=bar,
+                keep_draws=False,
+            )
             compile_seconds += warm.compile_seconds
             if warm.interrupted:
                 raise KeyboardInterrupt
@@ -178,20 +203,34 @@ def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
             config = replace(config, max_skills=grown)
             key_grow, key_pad, key_chains = jax.random.split(key_grow, 3)
             chains = warm.states.chain
-            padded = [grow_slots(k, jax.tree.map(lambda x, c=c: x[c], chains), data, config)
-                      for c, k in enumerate(jax.random.split(key_pad, num_chains))]
+            padded = [
+                grow_slots(k, jax.tree.map(lambda x, c=c: x[c], chains), data, config)
+                for c, k in enumerate(jax.random.split(key_pad, num_chains))
+            ]
             padded = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
-            data = with_frozen_statistics(data._replace(frozen_modes=None, frozen_steps=None),
-                                          jax.tree.map(lambda x: x[0], padded))
-            kernel = NPBRSKernel(data, config, record_latents=False, reference_modes=reference,
-                                 record_modes=True)
+            data = with_frozen_statistics(
+                data._replace(frozen_modes=None, frozen_steps=None),
+                jax.tree.map(lambda x: x[0], padded),
+            )
+            kernel = NPBRSKernel(
+                data, config, record_latents=False, reference_modes=reference, record_modes=True
+            )
             states = init_chains(kernel, key_chains, num_chains, num_warmup, init_states=padded)
             history.append(grown)
             if bar is not None:
                 bar.grow(num_warmup)
         sampled, warmup_kept, diagnostics = _sample(
-            kernel, warm.states, num_warmup, int(run.num_samples), run.until_rhat,
-            run.max_sweeps, run.min_ess, run.block_size, run.chain_method, bar)
+            kernel,
+            warm.states,
+            num_warmup,
+            int(run.num_samples),
+            run.until_rhat,
+            run.max_sweeps,
+            run.min_ess,
+            run.block_size,
+            run.chain_method,
+            bar,
+        )
         compile_seconds += sampled.compile_seconds
     finally:
         if bar is not None:
@@ -201,8 +240,18 @@ def sample(data: NPBRSData, config: NPBRSConfig, init: NPBRSState,
     return Sampling(sampled, warmup_kept, diagnostics, config, history, compile_seconds)
 
 
-def _sample(kernel, states, num_warmup: int, num_samples: int, until_rhat, max_sweeps,
-            min_ess, block_size: int, chain_method: str, bar):
+def _sample(
+    kernel,
+    states,
+    num_warmup: int,
+    num_samples: int,
+    until_rhat,
+    max_sweeps,
+    min_ess,
+    block_size: int,
+    chain_method: str,
+    bar,
+):
     """The sampling phase: (`ChainRun` of the kept draws, sweeps discarded per chain,
     `Convergence` of the kept draws or None when there are too few).
 
@@ -214,22 +263,35 @@ def _sample(kernel, states, num_warmup: int, num_samples: int, until_rhat, max_s
     discarded first half is a longer warmup: the chains started far from the posterior.
     """
     if until_rhat is None:
-        run = run_chains(kernel, states, num_samples, block_size=block_size,
-                         chain_method=chain_method, progress=bar)
+        run = run_chains(
+            kernel,
+            states,
+            num_samples,
+            block_size=block_size,
+            chain_method=chain_method,
+            progress=bar,
+        )
         checked = run.draws if run.num_sweeps >= 4 else None
         return run, num_warmup, None if checked is None else convergence(checked)
     runs, done, diagnostics = [], num_warmup, None
     while done < max_sweeps:
-        run = run_chains(kernel, states, min(block_size, max_sweeps - done),
-                         block_size=block_size, chain_method=chain_method, progress=bar)
+        run = run_chains(
+            kernel,
+            states,
+            min(block_size, max_sweeps - done),
+            block_size=block_size,
+            chain_method=chain_method,
+            progress=bar,
+        )
         states, done = run.states, done + run.num_sweeps
         runs.append(run)
         if run.interrupted:
             break
         keep = _kept(done, num_warmup)
         if keep >= max(num_samples, 4):  # only the checked draws, not every trajectory's
-            diagnostics = convergence({name: _last(keep, *[r.draws[name] for r in runs])
-                                       for name in CHECKED})
+            diagnostics = convergence(
+                {name: _last(keep, *[r.draws[name] for r in runs]) for name in CHECKED}
+            )
             if bar is not None:
                 bar.convergence(diagnostics)
             if diagnostics.passes(until_rhat, min_ess):
@@ -247,7 +309,7 @@ def _kept(done: int, num_warmup: int) -> int:
 
 def _last(keep: int, *blocks):
     joined = np.concatenate(blocks, axis=1)
-    return joined[:, joined.shape[1] - keep:]
+    return joined[:, joined.shape[1] - keep :]
 
 
 def _window(runs, done: int, num_warmup: int):
@@ -255,9 +317,11 @@ def _window(runs, done: int, num_warmup: int):
     keep = _kept(done, num_warmup)
     return runs[-1]._replace(
         draws=jax.tree.map(partial(_last, keep), *[r.draws for r in runs]),
-        info=jax.tree.map(partial(_last, keep), *[r.info for r in runs]), num_sweeps=keep,
+        info=jax.tree.map(partial(_last, keep), *[r.info for r in runs]),
+        num_sweeps=keep,
         interrupted=any(r.interrupted for r in runs),
-        compile_seconds=sum(r.compile_seconds for r in runs))
+        compile_seconds=sum(r.compile_seconds for r in runs),
+    )
 
 
 def _needs_more_slots(warm, num_warmup: int) -> bool:
@@ -270,7 +334,7 @@ def _needs_more_slots(warm, num_warmup: int) -> bool:
     if num_warmup == 0 or not warm.info:
         return False
     blocked = np.asarray(warm.info.births_blocked)  # [chain, sweep]
-    return bool(blocked[:, num_warmup // 2:].sum() > 0)
+    return bool(blocked[:, num_warmup // 2 :].sum() > 0)
 
 
 class _Progress:
@@ -280,9 +344,13 @@ class _Progress:
     def __init__(self, total: int):
         from tqdm import tqdm
 
-        self.bar = tqdm(total=total, desc="NPBRS sweeps", unit="sweep", file=sys.stderr,
-                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
-                                   "{postfix}")
+        self.bar = tqdm(
+            total=total,
+            desc="NPBRS sweeps",
+            unit="sweep",
+            file=sys.stderr,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} {postfix}",
+        )
         self.compiling_since = None
         self.last = time.perf_counter()
         self.rate = None
@@ -296,7 +364,8 @@ class _Progress:
         now = time.perf_counter()
         if self.compiling_since is not None:
             self.bar.set_description_str(
-                f"NPBRS sweeps (compiled in {now - self.compiling_since:.0f} s)")
+                f"NPBRS sweeps (compiled in {now - self.compiling_since:.0f} s)"
+            )
             self.compiling_since = None
         else:
             rate = count / max(now - self.last, 1e-9)
@@ -311,8 +380,9 @@ class _Progress:
 
     def _postfix(self):
         parts = [] if self.rate is None else [f"{self.rate:.1f} sweeps/s"]
-        self.bar.set_postfix_str(", ".join(parts + ([self.text] if self.text else [])),
-                                 refresh=False)
+        self.bar.set_postfix_str(
+            ", ".join(parts + ([self.text] if self.text else [])), refresh=False
+        )
 
     def grow(self, count: int):
         self.bar.total += count
@@ -332,5 +402,9 @@ def best_state(states: KernelState) -> tuple[NPBRSState, float, int, int]:
     chains' `KernelState`s (leading chain axis)."""
     scores = np.asarray(states.best_score)
     chain = int(np.argmax(scores))
-    return (jax.tree.map(lambda x: x[chain], states.best), float(scores[chain]), chain,
-            int(np.asarray(states.best_iteration)[chain]))
+    return (
+        jax.tree.map(lambda x: x[chain], states.best),
+        float(scores[chain]),
+        chain,
+        int(np.asarray(states.best_iteration)[chain]),
+    )

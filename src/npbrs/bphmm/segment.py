@@ -47,8 +47,16 @@ from npbrs.envs.tabular import TabularMDP
 from npbrs.errors import InputError
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 
-__all__ = ["ITERATIVE_STARTS", "STARTS", "RunSettings", "SegmentProblem", "SegmentationResult",
-           "segment", "hamming_distance", "config_from_dict"]
+__all__ = [
+    "ITERATIVE_STARTS",
+    "STARTS",
+    "RunSettings",
+    "SegmentProblem",
+    "SegmentationResult",
+    "segment",
+    "hamming_distance",
+    "config_from_dict",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,12 +97,15 @@ def _pad_modes(modes: np.ndarray, length: int) -> np.ndarray:
     return np.pad(modes, ((0, 0), (0, length - modes.shape[1])), constant_values=-1)
 
 
-def _check_previous(problem: SegmentProblem, previous: SegmentationResult,
-                    config: NPBRSConfig | None) -> NPBRSConfig:
+def _check_previous(
+    problem: SegmentProblem, previous: SegmentationResult, config: NPBRSConfig | None
+) -> NPBRSConfig:
     """Check iterative mode's inputs; the config it runs (the previous one by default)."""
     if problem.previous_trajectories is None:
-        raise InputError("iterative mode needs previous_trajectories, the demonstrations "
-                         "the previous result segmented")
+        raise InputError(
+            "iterative mode needs previous_trajectories, the demonstrations "
+            "the previous result segmented"
+        )
     if problem.previous_trajectories.num_trajectories != previous.modes.shape[0]:
         raise InputError(
             f"previous_trajectories has {problem.previous_trajectories.num_trajectories} "
@@ -102,9 +113,7 @@ def _check_previous(problem: SegmentProblem, previous: SegmentationResult,
         )
     domain = problem.domain
     if domain is not None and previous.domain and previous.domain != domain:
-        raise InputError(
-            f"the previous result was made on {previous.domain}, not on {domain}"
-        )
+        raise InputError(f"the previous result was made on {previous.domain}, not on {domain}")
     config = previous.config if config is None else config
     if config.max_skills < previous.features.shape[1]:
         raise InputError(
@@ -114,8 +123,14 @@ def _check_previous(problem: SegmentProblem, previous: SegmentationResult,
     return config
 
 
-def _continued_state(key, data: NPBRSData, config: NPBRSConfig, previous: SegmentationResult,
-                     num_new: int, iterative_start: str) -> NPBRSState:
+def _continued_state(
+    key,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    previous: SegmentationResult,
+    num_new: int,
+    iterative_start: str,
+) -> NPBRSState:
     """Iterative mode's starting state: the previous rows as they were, the new rows on a
     new skill or the first known one (``iterative_start``), the previous skills' rewards
     and hyperparameters, then re-padded to ``config.max_skills`` slots."""
@@ -134,17 +149,32 @@ def _continued_state(key, data: NPBRSData, config: NPBRSConfig, previous: Segmen
         weights[start_slot] = np.asarray(data.global_weights)  # fit to the new rows
     else:
         start_slot = int(np.flatnonzero(known)[0])
-    init_features = np.concatenate([previous.features, new_rows,
-                                    np.zeros((num_padding, previous_slots), bool)])
+    init_features = np.concatenate(
+        [previous.features, new_rows, np.zeros((num_padding, previous_slots), bool)]
+    )
     new_modes = np.full((num_new, length), start_slot, np.int32)
-    init_modes = np.concatenate([_pad_modes(previous.modes, length), new_modes,
-                                 np.full((num_padding, length), -1, np.int32)])
+    init_modes = np.concatenate(
+        [
+            _pad_modes(previous.modes, length),
+            new_modes,
+            np.full((num_padding, length), -1, np.int32),
+        ]
+    )
     previous_config = replace(config, max_skills=previous_slots)
     key_init, key_pad = jax.random.split(key)
-    init = initial_state(key_init, data, previous_config, features=init_features,
-                         modes=init_modes, reward_weights=weights)
-    init = init._replace(mass=jnp.float32(previous.mass), alpha=jnp.float32(previous.alpha),
-                         kappa=jnp.float32(previous.kappa))
+    init = initial_state(
+        key_init,
+        data,
+        previous_config,
+        features=init_features,
+        modes=init_modes,
+        reward_weights=weights,
+    )
+    init = init._replace(
+        mass=jnp.float32(previous.mass),
+        alpha=jnp.float32(previous.alpha),
+        kappa=jnp.float32(previous.kappa),
+    )
     return grow_slots(key_pad, init, data, config)  # a larger K_max than before
 
 
@@ -181,12 +211,15 @@ def segment(
         config = _check_previous(problem, previous, config)
     config = NPBRSConfig() if config is None else config
     if run.start != "global" and previous is not None:
-        raise InputError(f"start={run.start!r} is for a first run; iterative mode starts from "
-                         "the previous result (see iterative_start)")
+        raise InputError(
+            f"start={run.start!r} is for a first run; iterative mode starts from "
+            "the previous result (see iterative_start)"
+        )
     if run.start == "per-trajectory" and config.max_skills < trajectories.num_trajectories:
         raise InputError(
             f"start='per-trajectory' needs max_skills (K_max) >= the number of trajectories "
-            f"({trajectories.num_trajectories}), got {config.max_skills}")
+            f"({trajectories.num_trajectories}), got {config.max_skills}"
+        )
     key = jax.random.key(int(run.seed))
     key_data, key_init, key_run = jax.random.split(key, 3)
     num_new = trajectories.num_trajectories
@@ -198,25 +231,36 @@ def segment(
         all_trajectories = trajectories
         frozen = np.zeros(num_new, bool)
     else:
-        all_trajectories = concatenate_trajectories([problem.previous_trajectories,
-                                                     trajectories])
+        all_trajectories = concatenate_trajectories([problem.previous_trajectories, trajectories])
         frozen = np.concatenate([np.ones(previous.modes.shape[0], bool), np.zeros(num_new, bool)])
     padded_shape = run.padded_shape
     if padded_shape is not None and (
-            int(padded_shape[0]) < all_trajectories.num_trajectories
-            or int(padded_shape[1]) < all_trajectories.max_length):
+        int(padded_shape[0]) < all_trajectories.num_trajectories
+        or int(padded_shape[1]) < all_trajectories.max_length
+    ):
         raise InputError(
             f"padded_shape {tuple(padded_shape)} is smaller than the data "
             f"({all_trajectories.num_trajectories} trajectories of up to "
-            f"{all_trajectories.max_length} steps)")
-    data = prepare_data(key_data, all_trajectories, problem.mdp, problem.features, config,
-                        frozen=frozen, padded_shape=padded_shape)
+            f"{all_trajectories.max_length} steps)"
+        )
+    data = prepare_data(
+        key_data,
+        all_trajectories,
+        problem.mdp,
+        problem.features,
+        config,
+        frozen=frozen,
+        padded_shape=padded_shape,
+    )
     length = data.max_length
     num_padding = data.num_trajectories - all_trajectories.num_trajectories
     if reference is not None:
         reference = np.concatenate(
-            [np.full((int(frozen.sum()), length), -1, np.int32), _pad_modes(reference, length),
-             np.full((num_padding, length), -1, np.int32)]
+            [
+                np.full((int(frozen.sum()), length), -1, np.int32),
+                _pad_modes(reference, length),
+                np.full((num_padding, length), -1, np.int32),
+            ]
         )
 
     if previous is not None:
@@ -231,8 +275,9 @@ def segment(
 
     limit = 4 * config.max_skills if run.max_skills_limit is None else int(run.max_skills_limit)
     if limit < config.max_skills:
-        raise InputError(f"max_skills_limit ({limit}) must be at least max_skills "
-                         f"(K_max = {config.max_skills})")
+        raise InputError(
+            f"max_skills_limit ({limit}) must be at least max_skills (K_max = {config.max_skills})"
+        )
     sampling = sample(data, config, init, reference, key_run, run, limit)
     config, diagnostics = sampling.config, sampling.diagnostics
     draws, info = sampling.chains.draws, sampling.chains.info
@@ -240,10 +285,13 @@ def segment(
     num_real = all_trajectories.num_trajectories
     if num_real < data.num_trajectories or all_trajectories.max_length < data.max_length:
         # strip the padding: the result describes the demonstrations only
-        best = best._replace(features=best.features[:num_real],
-                             modes=best.modes[:num_real, : all_trajectories.max_length])
-        draws = {k: (v[:, :, :num_real] if k in PER_TRAJECTORY_DRAWS else v)
-                 for k, v in draws.items()}
+        best = best._replace(
+            features=best.features[:num_real],
+            modes=best.modes[:num_real, : all_trajectories.max_length],
+        )
+        draws = {
+            k: (v[:, :, :num_real] if k in PER_TRAJECTORY_DRAWS else v) for k, v in draws.items()
+        }
         draws["modes"] = draws["modes"][:, :, :num_real, : all_trajectories.max_length]
         if reference is not None:
             reference = reference[:num_real, : all_trajectories.max_length]
@@ -252,24 +300,28 @@ def segment(
     mode_draws = mode_draws.reshape(-1, *mode_draws.shape[2:])
     lengths = np.asarray(all_trajectories.lengths)
     until_rhat, min_ess = run.until_rhat, run.min_ess
-    record = {"num_chains": int(run.num_chains), "num_samples": int(draws["log_joint"].shape[1]),
-              "num_warmup": int(sampling.num_warmup), "seed": int(run.seed),
-              "chain_method": run.chain_method,
-              "num_previous_trajectories": int(frozen.sum()),
-              "iterative_start": run.iterative_start if previous is not None else None,
-              "max_skills_history": sampling.max_skills_history,
-              "births_blocked": int(np.asarray(info.births_blocked).sum()),
-              "interrupted": bool(sampling.chains.interrupted),
-              "until_rhat": None if until_rhat is None else float(until_rhat),
-              "max_sweeps": None if until_rhat is None else int(run.max_sweeps),
-              "min_ess": None if until_rhat is None else float(min_ess),
-              "converged": diagnostics.passes(RHAT_MAX if until_rhat is None else until_rhat,
-                                              min_ess) if diagnostics else False,
-              **({k: _finite_or_none(v) for k, v in diagnostics.items()} if diagnostics
-                 else {}),
-              "chosen": {"chain": best_chain, "sweep": best_sweep},
-              "padded_shape": None if padded_shape is None else [int(v) for v in padded_shape],
-              "compile_seconds": round(sampling.compile_seconds, 3)}
+    record = {
+        "num_chains": int(run.num_chains),
+        "num_samples": int(draws["log_joint"].shape[1]),
+        "num_warmup": int(sampling.num_warmup),
+        "seed": int(run.seed),
+        "chain_method": run.chain_method,
+        "num_previous_trajectories": int(frozen.sum()),
+        "iterative_start": run.iterative_start if previous is not None else None,
+        "max_skills_history": sampling.max_skills_history,
+        "births_blocked": int(np.asarray(info.births_blocked).sum()),
+        "interrupted": bool(sampling.chains.interrupted),
+        "until_rhat": None if until_rhat is None else float(until_rhat),
+        "max_sweeps": None if until_rhat is None else int(run.max_sweeps),
+        "min_ess": None if until_rhat is None else float(min_ess),
+        "converged": diagnostics.passes(RHAT_MAX if until_rhat is None else until_rhat, min_ess)
+        if diagnostics
+        else False,
+        **({k: _finite_or_none(v) for k, v in diagnostics.items()} if diagnostics else {}),
+        "chosen": {"chain": best_chain, "sweep": best_sweep},
+        "padded_shape": None if padded_shape is None else [int(v) for v in padded_shape],
+        "compile_seconds": round(sampling.compile_seconds, 3),
+    }
     record["wall_seconds"] = round(time.perf_counter() - started, 3)
     return SegmentationResult(
         config=config,
@@ -291,8 +343,9 @@ def segment(
         states=np.asarray(all_trajectories.states),
         actions=np.asarray(all_trajectories.actions),
         switch_probabilities=switch_probabilities(mode_draws, lengths).astype(np.float32),
-        cosegmentation=cosegmentation(mode_draws, lengths,
-                                      cosegmentation_rows(frozen)).astype(np.float32),
+        cosegmentation=cosegmentation(mode_draws, lengths, cosegmentation_rows(frozen)).astype(
+            np.float32
+        ),
     )
 
 

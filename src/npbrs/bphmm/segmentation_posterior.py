@@ -18,8 +18,12 @@ from numpy.typing import ArrayLike
 
 from npbrs.errors import InputError
 
-__all__ = ["MAX_COSEGMENTATION_ROWS", "switch_probabilities", "cosegmentation",
-           "cosegmentation_rows"]
+__all__ = [
+    "MAX_COSEGMENTATION_ROWS",
+    "switch_probabilities",
+    "cosegmentation",
+    "cosegmentation_rows",
+]
 
 #: How many trajectories' co-segmentation matrices a result keeps (each is T x T).
 MAX_COSEGMENTATION_ROWS = 16
@@ -28,8 +32,10 @@ MAX_COSEGMENTATION_ROWS = 16
 def _check(modes, lengths):
     modes, lengths = np.asarray(modes), np.asarray(lengths)
     if modes.ndim != 3 or lengths.shape != modes.shape[1:2]:
-        raise InputError(f"modes must be draws int[D, N, T] and lengths int[N]; got shapes "
-                         f"{modes.shape} and {lengths.shape}")
+        raise InputError(
+            f"modes must be draws int[D, N, T] and lengths int[N]; got shapes "
+            f"{modes.shape} and {lengths.shape}"
+        )
     if modes.shape[0] == 0:
         raise InputError("the segmentation posterior needs at least one draw of the modes")
     return modes, lengths

@@ -26,8 +26,9 @@ def next_max_skills(max_skills: int) -> int:
     return int(max_skills) + max(2, int(max_skills) // 2)
 
 
-def grow_slots(key: jax.Array, state: NPBRSState, data: NPBRSData,
-               config: NPBRSConfig) -> NPBRSState:
+def grow_slots(
+    key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig
+) -> NPBRSState:
     """``state`` with ``config.max_skills`` slots (>= its own): new slots unused, prior draws.
 
     The log-policies of the new slots are computed and the log joint is that of the larger
@@ -43,8 +44,9 @@ def grow_slots(key: jax.Array, state: NPBRSState, data: NPBRSData,
     extra = new - old
     dim = state.reward_weights.shape[1]
     key_w, key_eta = jax.random.split(key)
-    new_weights = config.reward_prior_std * jax.random.normal(key_w, (extra, dim),
-                                                              state.reward_weights.dtype)
+    new_weights = config.reward_prior_std * jax.random.normal(
+        key_w, (extra, dim), state.reward_weights.dtype
+    )
     shape = state.alpha + state.kappa * jnp.eye(new, dtype=state.kappa.dtype)
     eta = gamma(key_eta, jnp.broadcast_to(shape, (num_trajectories, new, new)))
     eta = jnp.maximum(eta, jnp.finfo(jnp.float32).tiny)

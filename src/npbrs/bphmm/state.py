@@ -21,8 +21,17 @@ from npbrs.irl.maxent import MaxEntConfig
 from npbrs.limits import MAX_LENGTH, MAX_SKILLS, MAX_TRAJECTORIES, check_int
 from npbrs.rl.soft import SoftVIConfig
 
-__all__ = ["GammaPrior", "NPBRSConfig", "NPBRSData", "NPBRSState", "MoveInfo", "SweepInfo",
-           "SweepKeys", "MOVES", "MAX_SPLIT_MERGE"]
+__all__ = [
+    "GammaPrior",
+    "NPBRSConfig",
+    "NPBRSData",
+    "NPBRSState",
+    "MoveInfo",
+    "SweepInfo",
+    "SweepKeys",
+    "MOVES",
+    "MAX_SPLIT_MERGE",
+]
 
 #: Skill-reward updates: approximate MAP steps (NPBRS), exact MALA, or none (rewards held
 #: fixed, e.g. to test the other moves against an exact posterior).
@@ -30,18 +39,33 @@ REWARD_UPDATES = ("map", "mala", "fixed")
 
 #: The moves of one sweep, in the order of the recorded counts (`SweepInfo`'s fields); each
 #: reports (proposed, accepted) counts.
-MOVES = ("flip", "birth", "death", "modes", "transitions", "rewards", "alpha", "kappa",
-         "split", "merge")
+MOVES = (
+    "flip",
+    "birth",
+    "death",
+    "modes",
+    "transitions",
+    "rewards",
+    "alpha",
+    "kappa",
+    "split",
+    "merge",
+)
 
 #: Split-or-merge proposals per sweep at most (each is a sequential step of every sweep).
 MAX_SPLIT_MERGE = 1000
 #: (smallest, largest) of `NPBRSConfig`'s counts: each sizes a loop or an array of every sweep
 #: (the birth pool is data_pool_size fits; a window or a subset of trajectories is at most
 #: the data), and must fit the int32 counters of the compiled sweep.
-COUNTS = {"max_skills": (1, MAX_SKILLS), "map_steps": (1, 1000), "data_window": (1, MAX_LENGTH),
-          "data_windows_per_trajectory": (1, 1000), "data_pool_size": (1, 10_000),
-          "birth_death_per_sweep": (1, MAX_TRAJECTORIES),
-          "split_merge_per_sweep": (0, MAX_SPLIT_MERGE)}
+COUNTS = {
+    "max_skills": (1, MAX_SKILLS),
+    "map_steps": (1, 1000),
+    "data_window": (1, MAX_LENGTH),
+    "data_windows_per_trajectory": (1, 1000),
+    "data_pool_size": (1, 10_000),
+    "birth_death_per_sweep": (1, MAX_TRAJECTORIES),
+    "split_merge_per_sweep": (0, MAX_SPLIT_MERGE),
+}
 
 
 @dataclass(frozen=True)

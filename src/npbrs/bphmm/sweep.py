@@ -32,12 +32,14 @@ __all__ = ["sweep"]
 
 def _counts(proposed, accepted) -> MoveInfo:
     """A move's (proposed, accepted) counts as int32 scalars."""
-    return MoveInfo(jnp.asarray(proposed).astype(jnp.int32),
-                    jnp.asarray(accepted).astype(jnp.int32))
+    return MoveInfo(
+        jnp.asarray(proposed).astype(jnp.int32), jnp.asarray(accepted).astype(jnp.int32)
+    )
 
 
-def sweep(key: jax.Array, state: NPBRSState, data: NPBRSData,
-          config: NPBRSConfig) -> tuple[NPBRSState, SweepInfo]:
+def sweep(
+    key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig
+) -> tuple[NPBRSState, SweepInfo]:
     """``(key, state, data, config) -> (state, SweepInfo)``; pure, jit-able.
 
     Each move draws from its own subkey (`SweepKeys`), split-merge from
@@ -48,25 +50,31 @@ def sweep(key: jax.Array, state: NPBRSState, data: NPBRSData,
     """
     keys = SweepKeys.split(key)
     state, flip = shared_feature_flips(keys.flips, state, data, config)
-    state, (bd_proposed, bd_accepted, blocked) = birth_death(keys.birth_death, state, data,
-                                                             config)
+    state, (bd_proposed, bd_accepted, blocked) = birth_death(keys.birth_death, state, data, config)
     state, modes = sample_modes(keys.modes, state, data, config)
     split = merge = (jnp.int32(0), jnp.int32(0))
     if config.split_merge_per_sweep:  # its own key: without it every other draw is as before
-        state, (proposed, accepted) = split_merge(jax.random.fold_in(key, 8), state, data,
-                                                  config)
+        state, (proposed, accepted) = split_merge(jax.random.fold_in(key, 8), state, data, config)
         split, merge = (proposed[0], accepted[0]), (proposed[1], accepted[1])
     statistics = sweep_statistics(state, data)
     state, rewards = update_rewards(keys.rewards, state, data, config, statistics)
     state, _ = update_mass(keys.mass, state, data, config)
     state, alpha = update_alpha(keys.alpha, state, data, config, statistics)
     state, kappa = update_kappa(keys.kappa, state, data, config, statistics)
-    state, transitions = sample_transition_weights(keys.transitions, state, data, config,
-                                                   statistics)
+    state, transitions = sample_transition_weights(
+        keys.transitions, state, data, config, statistics
+    )
     state = state._replace(log_joint=collapsed_log_joint(state, data, config, statistics))
     return state, SweepInfo(
-        flip=_counts(*flip), birth=_counts(bd_proposed[0], bd_accepted[0]),
-        death=_counts(bd_proposed[1], bd_accepted[1]), modes=_counts(*modes),
-        transitions=_counts(*transitions), rewards=_counts(*rewards), alpha=_counts(*alpha),
-        kappa=_counts(*kappa), split=_counts(*split), merge=_counts(*merge),
-        births_blocked=blocked)
+        flip=_counts(*flip),
+        birth=_counts(bd_proposed[0], bd_accepted[0]),
+        death=_counts(bd_proposed[1], bd_accepted[1]),
+        modes=_counts(*modes),
+        transitions=_counts(*transitions),
+        rewards=_counts(*rewards),
+        alpha=_counts(*alpha),
+        kappa=_counts(*kappa),
+        split=_counts(*split),
+        merge=_counts(*merge),
+        births_blocked=blocked,
+    )

@@ -32,8 +32,9 @@ class SyntheticDemonstrations(NamedTuple):
     rewards: jax.Array
 
 
-def goal_rewards(num_states: int, goal_states: NumpyArrayLike,
-                 magnitude: float = 5.0) -> np.ndarray:
+def goal_rewards(
+    num_states: int, goal_states: NumpyArrayLike, magnitude: float = 5.0
+) -> np.ndarray:
     """float[K, S]: skill k earns ``magnitude`` on arriving at ``goal_states[k]`` (int[K],
     distinct), else 0."""
     goal_states = np.asarray(goal_states, int)
@@ -44,10 +45,15 @@ def goal_rewards(num_states: int, goal_states: NumpyArrayLike,
     return rewards
 
 
-def synthetic_demonstrations(key: jax.Array, mdp: TabularMDP, rewards: ArrayLike,
-                             num_trajectories: int,
-                             length: int, switch_prob: float,
-                             soft_vi: SoftVIConfig | None = None) -> SyntheticDemonstrations:
+def synthetic_demonstrations(
+    key: jax.Array,
+    mdp: TabularMDP,
+    rewards: ArrayLike,
+    num_trajectories: int,
+    length: int,
+    switch_prob: float,
+    soft_vi: SoftVIConfig | None = None,
+) -> SyntheticDemonstrations:
     """Demonstrations of K skills (``rewards`` float[K, S]) with Markov skill switches.
 
     The skills' policies use ``soft_vi`` (default `SoftVIConfig()`: discount 0.9, tau 1),
@@ -62,8 +68,10 @@ def synthetic_demonstrations(key: jax.Array, mdp: TabularMDP, rewards: ArrayLike
     check_int("num_trajectories", num_trajectories, 1, MAX_TRAJECTORIES)
     check_int("length", length, 1, MAX_LENGTH)
     if num_trajectories * length > MAX_TOTAL_STEPS:  # each step holds a key and 3 ids
-        raise InputError(f"num_trajectories x length must be at most {MAX_TOTAL_STEPS:,} "
-                         f"steps, got {num_trajectories:,} x {length:,}")
+        raise InputError(
+            f"num_trajectories x length must be at most {MAX_TOTAL_STEPS:,} "
+            f"steps, got {num_trajectories:,} x {length:,}"
+        )
     num_skills = rewards.shape[0]
     log_policy = soft_value_iteration(mdp, rewards.T, soft_vi).log_policy  # [S, A, K]
 
@@ -81,8 +89,9 @@ def synthetic_demonstrations(key: jax.Array, mdp: TabularMDP, rewards: ArrayLike
             b = jax.random.categorical(key_b, jnp.log(mdp.next_probs[s, a]))
             s_next = mdp.next_states[s, a, b]
             shift = jax.random.randint(key_other, (), 1, max(num_skills, 2), z.dtype)
-            switch = ((jax.random.uniform(key_switch, dtype=log_policy.dtype) < switch_prob)
-                      & (num_skills > 1))
+            switch = (jax.random.uniform(key_switch, dtype=log_policy.dtype) < switch_prob) & (
+                num_skills > 1
+            )
             z_next = jnp.where(switch, (z + shift) % num_skills, z)
             return (s_next, z_next), (s, a, z)
 
@@ -93,7 +102,8 @@ def synthetic_demonstrations(key: jax.Array, mdp: TabularMDP, rewards: ArrayLike
 
     states, actions, modes = jax.vmap(one)(jax.random.split(key, num_trajectories))
     trajectories = Trajectories(
-        states.astype(jnp.int32), actions.astype(jnp.int32),
+        states.astype(jnp.int32),
+        actions.astype(jnp.int32),
         jnp.zeros((num_trajectories, length), jnp.float32),
         jnp.full(num_trajectories, length, jnp.int32),
         jnp.full((num_trajectories, length), -1, jnp.int32),

@@ -27,9 +27,22 @@ from npbrs.loading import parse_json
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["Bounded", "CommaSeparated", "count", "seed", "number", "probability",
-           "with_bounds", "add_bounded", "add_env_arguments", "env_from_args",
-           "add_set_argument", "apply_set", "add_config_flags", "config_from_flags"]
+__all__ = [
+    "Bounded",
+    "CommaSeparated",
+    "count",
+    "seed",
+    "number",
+    "probability",
+    "with_bounds",
+    "add_bounded",
+    "add_env_arguments",
+    "env_from_args",
+    "add_set_argument",
+    "apply_set",
+    "add_config_flags",
+    "config_from_flags",
+]
 
 _Config = TypeVar("_Config", bound="DataclassInstance")
 
@@ -42,8 +55,7 @@ class Bounded:
     """An argparse ``type``: the text of an option -> an int or a finite float within the
     bounds; ``bounds`` says which, for ``--help``."""
 
-    def __init__(self, low: float, high: float, *, integer: bool, low_open: bool = False
-                 ) -> None:
+    def __init__(self, low: float, high: float, *, integer: bool, low_open: bool = False) -> None:
         self.low, self.high, self.integer, self.low_open = low, high, integer, low_open
         if integer:
             self.bounds = f"{low}-{high}"
@@ -85,8 +97,10 @@ class CommaSeparated:
             except argparse.ArgumentTypeError:
                 pass  # reported below, with the whole list
         noun = "integers" if self.kind.integer else "numbers"
-        raise argparse.ArgumentTypeError(f"must be 1 to {self.most} comma-separated {noun}, "
-                                         f"each {self.kind.bounds}, got {_shown(text)!r}")
+        raise argparse.ArgumentTypeError(
+            f"must be 1 to {self.most} comma-separated {noun}, "
+            f"each {self.kind.bounds}, got {_shown(text)!r}"
+        )
 
 
 def count(low: int, high: int) -> Bounded:
@@ -109,11 +123,16 @@ def probability(*, low_open: bool = False) -> Bounded:
     return number(0.0, 1.0, low_open=low_open)
 
 
-def add_bounded(parser: argparse.ArgumentParser, flag: str, kind: Bounded | CommaSeparated,
-                default: object, text: str, **kwargs: object) -> None:
+def add_bounded(
+    parser: argparse.ArgumentParser,
+    flag: str,
+    kind: Bounded | CommaSeparated,
+    default: object,
+    text: str,
+    **kwargs: object,
+) -> None:
     """``parser.add_argument(flag, type=kind, ...)`` with help ``text`` ending in the bounds."""
-    parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind),
-                        **kwargs)
+    parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind), **kwargs)
 
 
 def with_bounds(text: str, kind: Bounded | CommaSeparated) -> str:
@@ -135,8 +154,9 @@ def _env_kwargs(text: str) -> dict:
     try:
         value = parse_json(text)
     except (ValueError, RecursionError) as err:
-        raise argparse.ArgumentTypeError(f"must be a JSON object, got {_shown(text)!r} "
-                                         f"({err})") from None
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object, got {_shown(text)!r} ({err})"
+        ) from None
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"must be a JSON object, got {_shown(text)!r}")
     return value
@@ -145,19 +165,31 @@ def _env_kwargs(text: str) -> dict:
 _env_name.__name__, _env_kwargs.__name__ = "env", "JSON object"  # what argparse's usage names
 
 
-def add_env_arguments(parser: argparse.ArgumentParser, required: bool = True,
-                      what: str = "the environment") -> None:
+def add_env_arguments(
+    parser: argparse.ArgumentParser, required: bool = True, what: str = "the environment"
+) -> None:
     """``--env NAME`` and ``--env-kwargs JSON``, read back with `env_from_args`."""
-    parser.add_argument("--env", required=required, type=_env_name, metavar="ENV",
-                        help=f"{what}: {ENV_CHOICES}, e.g. gymnasium:Taxi-v4")
-    parser.add_argument("--env-kwargs", type=_env_kwargs, default=None, metavar="JSON",
-                        help="the env's parameters as a JSON object: gymnasium.make's keyword "
-                             "arguments for gymnasium:ID (e.g. '{\"is_slippery\": false}'), "
-                             "slip or password for the built-in worlds")
+    parser.add_argument(
+        "--env",
+        required=required,
+        type=_env_name,
+        metavar="ENV",
+        help=f"{what}: {ENV_CHOICES}, e.g. gymnasium:Taxi-v4",
+    )
+    parser.add_argument(
+        "--env-kwargs",
+        type=_env_kwargs,
+        default=None,
+        metavar="JSON",
+        help="the env's parameters as a JSON object: gymnasium.make's keyword "
+        "arguments for gymnasium:ID (e.g. '{\"is_slippery\": false}'), "
+        "slip or password for the built-in worlds",
+    )
 
 
-def env_from_args(args: argparse.Namespace, recorded: dict | None = None, where: str = ""
-                  ) -> tuple[str, dict]:
+def env_from_args(
+    args: argparse.Namespace, recorded: dict | None = None, where: str = ""
+) -> tuple[str, dict]:
     """(name, params) of ``--env`` and ``--env-kwargs``, checked (`InputError`).
 
     ``recorded``: the parameters a file was written with (its ``env_params``); they are used
@@ -165,9 +197,11 @@ def env_from_args(args: argparse.Namespace, recorded: dict | None = None, where:
     params = args.env_kwargs
     if recorded is not None:
         if params is not None and check_env_params(args.env, params) != recorded:
-            raise InputError(f"{where}was made with env parameters "
-                             f"{json.dumps(recorded, sort_keys=True)}, not --env-kwargs "
-                             f"{json.dumps(params, sort_keys=True)}")
+            raise InputError(
+                f"{where}was made with env parameters "
+                f"{json.dumps(recorded, sort_keys=True)}, not --env-kwargs "
+                f"{json.dumps(params, sort_keys=True)}"
+            )
         params = recorded
     return args.env, check_env_params(args.env, params or {})
 
@@ -180,9 +214,15 @@ def add_set_argument(parser: argparse.ArgumentParser, defaults: DataclassInstanc
     from npbrs.overrides import describe_keys
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.add_argument("--set", action="append", default=[], dest="set", metavar="KEY=VALUE",
-                        help="change a setting (repeatable; the keys and their defaults are "
-                             "listed below); applied after the other options")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="set",
+        metavar="KEY=VALUE",
+        help="change a setting (repeatable; the keys and their defaults are "
+        "listed below); applied after the other options",
+    )
     listing = "settings (--set KEY=VALUE), with their defaults:\n" + describe_keys(defaults)
     parser.epilog = f"{parser.epilog.rstrip()}\n\n{listing}" if parser.epilog else listing
 
@@ -194,8 +234,9 @@ def apply_set(config: _Config, assignments: Sequence[str]) -> _Config:
 
     if not assignments:
         return config
-    return apply_overrides(config, parse_assignments(assignments, config_keys(type(config)),
-                                                     "--set"))
+    return apply_overrides(
+        config, parse_assignments(assignments, config_keys(type(config)), "--set")
+    )
 
 
 def _declared(config, key: str):
@@ -219,8 +260,12 @@ def _flag_type(value, field) -> Bounded | None:
     return number(meta["low"], high, low_open=meta["low_open"])
 
 
-def add_config_flags(parser: argparse.ArgumentParser, defaults: DataclassInstance,
-                     flags: dict[str, tuple], presets: dict | None = None) -> None:
+def add_config_flags(
+    parser: argparse.ArgumentParser,
+    defaults: DataclassInstance,
+    flags: dict[str, tuple],
+    presets: dict | None = None,
+) -> None:
     """Options that set config fields: ``flags`` maps ``--flag`` to (the field's dotted key
     in ``defaults``, help text[, an argparse type]). A flag's bounds are those its field
     declares (`npbrs.settings`), refused while parsing, and its default the field's in
@@ -235,29 +280,38 @@ def add_config_flags(parser: argparse.ArgumentParser, defaults: DataclassInstanc
             kind = kind[0] if kind else bounded
             text += " (default %(default)s)"
         else:
-            kind = kind[0] if kind else {"int": int, "int | None": int, "float": float}.get(
-                field.type)
+            kind = (
+                kind[0] if kind else {"int": int, "int | None": int, "float": float}.get(field.type)
+            )
             shown = {name: _declared(config, key)[0] for name, config in presets.items()}
             value = None
-            limits = "" if bounded is None else (
-                f"{field.metadata['low']} to {field.metadata['high']:,}; ")
+            limits = (
+                ""
+                if bounded is None
+                else (f"{field.metadata['low']} to {field.metadata['high']:,}; ")
+            )
             if len(set(map(repr, shown.values()))) == 1:
                 text += f" ({limits}default {next(iter(shown.values()))})"
             else:
-                text += f" ({limits}default " + ", ".join(f"{v} in {name}"
-                                                         for name, v in shown.items()) + ")"
+                text += (
+                    f" ({limits}default "
+                    + ", ".join(f"{v} in {name}" for name, v in shown.items())
+                    + ")"
+                )
         if isinstance(kind, Bounded):
             add_bounded(parser, flag, kind, value, text, dest=dest)
         else:
             parser.add_argument(flag, dest=dest, type=kind, default=value, help=text)
 
 
-def config_from_flags(defaults: _Config, args: argparse.Namespace, flags: dict[str, tuple]
-                      ) -> _Config:
+def config_from_flags(
+    defaults: _Config, args: argparse.Namespace, flags: dict[str, tuple]
+) -> _Config:
     """``defaults`` with the field of every flag of ``flags`` (as `add_config_flags`) that
     ``args`` gives (not None) set from it."""
     from npbrs.overrides import apply_overrides
 
-    values = {key: getattr(args, flag.lstrip("-").replace("-", "_"))
-              for flag, (key, *_) in flags.items()}
+    values = {
+        key: getattr(args, flag.lstrip("-").replace("-", "_")) for flag, (key, *_) in flags.items()
+    }
     return apply_overrides(defaults, {k: v for k, v in values.items() if v is not None}, "")

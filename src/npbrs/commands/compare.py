@@ -16,9 +16,11 @@ from npbrs.experiments.compare import (
 )
 from npbrs.limits import MAX_CHAINS, MAX_SEEDS, MAX_SWEEPS
 
-HELP = ("compare NPBRS inference settings (birth proposal, reward update, kappa, K_max, "
-        "chains, ...) on the same demonstrations over several seeds: timing, R-hat, ESS, "
-        "K+, Hamming")
+HELP = (
+    "compare NPBRS inference settings (birth proposal, reward update, kappa, K_max, "
+    "chains, ...) on the same demonstrations over several seeds: timing, R-hat, ESS, "
+    "K+, Hamming"
+)
 
 EPILOG = """\
 Example (prior vs data-driven birth vs exact MALA reward updates, 3 seeds each, on 2
@@ -66,31 +68,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
-    parser.add_argument("demos", metavar="DEMOS",
-                        help="demonstrations file (.json or .npz), read with the domain of "
-                             "--env made with the env_params it records (--env-kwargs, when "
-                             "given, must equal them)")
+    parser.add_argument(
+        "demos",
+        metavar="DEMOS",
+        help="demonstrations file (.json or .npz), read with the domain of "
+        "--env made with the env_params it records (--env-kwargs, when "
+        "given, must equal them)",
+    )
     add_env_arguments(parser, what="the environment the demonstrations were made in")
-    parser.add_argument("--setting", action="append", dest="settings", required=True,
-                        metavar="NAME:KEY=VALUE,...",
-                        help=f"an inference setting, repeatable up to {MAX_SETTINGS} "
-                             "times (see below)")
+    parser.add_argument(
+        "--setting",
+        action="append",
+        dest="settings",
+        required=True,
+        metavar="NAME:KEY=VALUE,...",
+        help=f"an inference setting, repeatable up to {MAX_SETTINGS} times (see below)",
+    )
     parser.add_argument("--out", required=True, help="output folder")
     seeds, first, chains = count(1, MAX_SEEDS), seed(), count(1, MAX_CHAINS)
     samples, warmup = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS)
-    parser.add_argument("--seeds", type=seeds, default=2,
-                        help=with_bounds("seeds per setting (default 2)", seeds))
-    parser.add_argument("--seed", type=first, default=0,
-                        help=with_bounds("the first seed (default 0)", first))
-    parser.add_argument("--chains", type=chains, default=RUN_KEYS["chains"],
-                        help=with_bounds("chains of a setting that does not set chains "
-                                         "(default 4)", chains))
-    parser.add_argument("--samples", type=samples, default=RUN_KEYS["samples"],
-                        help=with_bounds("kept sweeps per chain, unless a setting sets samples "
-                                         "(default 200)", samples))
-    parser.add_argument("--warmup", type=warmup, default=RUN_KEYS["warmup"],
-                        help=with_bounds("warmup sweeps per chain, unless a setting sets "
-                                         "warmup (default 100)", warmup))
+    parser.add_argument(
+        "--seeds", type=seeds, default=2, help=with_bounds("seeds per setting (default 2)", seeds)
+    )
+    parser.add_argument(
+        "--seed", type=first, default=0, help=with_bounds("the first seed (default 0)", first)
+    )
+    parser.add_argument(
+        "--chains",
+        type=chains,
+        default=RUN_KEYS["chains"],
+        help=with_bounds("chains of a setting that does not set chains (default 4)", chains),
+    )
+    parser.add_argument(
+        "--samples",
+        type=samples,
+        default=RUN_KEYS["samples"],
+        help=with_bounds(
+            "kept sweeps per chain, unless a setting sets samples (default 200)", samples
+        ),
+    )
+    parser.add_argument(
+        "--warmup",
+        type=warmup,
+        default=RUN_KEYS["warmup"],
+        help=with_bounds(
+            "warmup sweeps per chain, unless a setting sets warmup (default 100)", warmup
+        ),
+    )
     add_executor_arguments(parser, "the NPBRS jobs")
 
 
@@ -101,18 +125,31 @@ def run(args: argparse.Namespace) -> int:
     from npbrs.folders import claim
 
     # Everything is checked before anything runs or is written.
-    settings = [parse_setting(text, chains=args.chains, samples=args.samples,
-                              warmup=args.warmup) for text in args.settings]
+    settings = [
+        parse_setting(text, chains=args.chains, samples=args.samples, warmup=args.warmup)
+        for text in args.settings
+    ]
     check_run(settings, args.seeds, args.seed)
-    demos, _ = load_demonstrations_on_env(args.demos, args.env, args.env_kwargs,
-                                          given="--env-kwargs")
+    demos, _ = load_demonstrations_on_env(
+        args.demos, args.env, args.env_kwargs, given="--env-kwargs"
+    )
     out = Path(args.out)
     with claim(out), executor_from_args(args) as executor:  # refuse a second writer up front
-        result = compare(demos, args.env, settings, env_params=demos.env_params,
-                         seeds=args.seeds, seed=args.seed, executor=executor, progress=True,
-                         description=Path(args.demos).name)
+        result = compare(
+            demos,
+            args.env,
+            settings,
+            env_params=demos.env_params,
+            seeds=args.seeds,
+            seed=args.seed,
+            executor=executor,
+            progress=True,
+            description=Path(args.demos).name,
+        )
         result.write(out)
     print(result.to_markdown().split("\n## Per run")[0].rstrip())
-    print(f"\nwrote {out}/comparison.md, comparison.csv, comparison.json, comparison.png "
-          f"({result.metadata['wall_seconds']:.1f} s)")
+    print(
+        f"\nwrote {out}/comparison.md, comparison.csv, comparison.json, comparison.png "
+        f"({result.metadata['wall_seconds']:.1f} s)"
+    )
     return 0

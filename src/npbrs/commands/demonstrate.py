@@ -39,8 +39,10 @@ from npbrs.rl.trajectories import trajectories_from_lists
 
 __all__ = ["HELP", "POLICIES", "parse_policy", "add_arguments", "run"]
 
-HELP = ("write demonstrations of a policy (optimal or epsilon-greedy) in a Gymnasium env's "
-        "own task (JSON or .npz)")
+HELP = (
+    "write demonstrations of a policy (optimal or epsilon-greedy) in a Gymnasium env's "
+    "own task (JSON or .npz)"
+)
 
 #: What ``--policy`` accepts, as its errors and help say it.
 POLICIES = "optimal or epsilon-greedy:EPS (EPS in [0, 1])"
@@ -92,21 +94,39 @@ _discount.__name__ = "number"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     episodes, first = count(1, MAX_DEMOS), seed()
-    add_env_arguments(parser, what="the env; it needs a task of its own, so gymnasium:ID (the "
-                                   "built-in worlds have none). Names")
-    parser.add_argument("--policy", type=parse_policy, required=True, metavar="POLICY",
-                        help=f"the policy: {POLICIES}; ties among optimal actions are "
-                             "broken at random")
-    parser.add_argument("--episodes", type=episodes, required=True,
-                        help=with_bounds("number of episodes (demonstrations)", episodes))
+    add_env_arguments(
+        parser,
+        what="the env; it needs a task of its own, so gymnasium:ID (the "
+        "built-in worlds have none). Names",
+    )
+    parser.add_argument(
+        "--policy",
+        type=parse_policy,
+        required=True,
+        metavar="POLICY",
+        help=f"the policy: {POLICIES}; ties among optimal actions are broken at random",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=episodes,
+        required=True,
+        help=with_bounds("number of episodes (demonstrations)", episodes),
+    )
     parser.add_argument("--out", required=True, help="output file (.json or .npz)")
     parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
-    parser.add_argument("--discount", type=_discount, default=0.99,
-                        help="discount of the value iteration that finds the optimal actions "
-                             "(default 0.99; in (0, 1))")
-    parser.add_argument("--observations", action="store_true",
-                        help="also write each step's state variables (e.g. Taxi's row, col, "
-                             "passenger, destination)")
+    parser.add_argument(
+        "--discount",
+        type=_discount,
+        default=0.99,
+        help="discount of the value iteration that finds the optimal actions "
+        "(default 0.99; in (0, 1))",
+    )
+    parser.add_argument(
+        "--observations",
+        action="store_true",
+        help="also write each step's state variables (e.g. Taxi's row, col, "
+        "passenger, destination)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,26 +134,34 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out must end in .json or .npz, got {args.out!r}")
     name, params = env_from_args(args)
     if not is_gymnasium_name(name):
-        raise InputError(f"{name} has no task of its own to demonstrate; give gymnasium:ID, a "
-                         "Gymnasium env with its own reward (e.g. gymnasium:Taxi-v4, or for "
-                         f"{name} with a {_BUILT_IN[name][1]}: gymnasium:npbrs.envs.gym:"
-                         f"{_BUILT_IN[name][0]} --env-kwargs '{_BUILT_IN[name][2]}')")
+        raise InputError(
+            f"{name} has no task of its own to demonstrate; give gymnasium:ID, a "
+            "Gymnasium env with its own reward (e.g. gymnasium:Taxi-v4, or for "
+            f"{name} with a {_BUILT_IN[name][1]}: gymnasium:npbrs.envs.gym:"
+            f"{_BUILT_IN[name][0]} --env-kwargs '{_BUILT_IN[name][2]}')"
+        )
     model = gymnasium_model(name, **params)
     if args.observations and not model.domain.decoded:
-        raise InputError(f"--observations: npbrs knows no decoder of {name}'s states into the "
-                         "env's own variables (it knows Taxi's, FrozenLake's and "
-                         "CliffWalking's)")
+        raise InputError(
+            f"--observations: npbrs knows no decoder of {name}'s states into the "
+            "env's own variables (it knows Taxi's, FrozenLake's and "
+            "CliffWalking's)"
+        )
     epsilon = args.policy
     rollouts = roll_out(model, epsilon, args.episodes, args.seed, args.discount)
-    demos = Demonstrations(name, dict(params),
-                           trajectories_from_lists(rollouts.states, rollouts.actions,
-                                                   rollouts.rewards))
+    demos = Demonstrations(
+        name,
+        dict(params),
+        trajectories_from_lists(rollouts.states, rollouts.actions, rollouts.rewards),
+    )
     save_demonstrations(args.out, demos, observations=args.observations)
     policy = "optimal" if epsilon == 0 else f"epsilon-greedy:{epsilon:g}"
     ended = int(rollouts.terminated.sum())
-    print(f"wrote {args.episodes} episodes of {name} ({policy}; {ended} terminated, "
-          f"{args.episodes - ended} truncated at {model.mdp.max_steps} steps) to {args.out}: "
-          f"mean length {rollouts.lengths.mean():.2f} steps, mean return "
-          f"{rollouts.returns.mean():.4g} (the env's reward, undiscounted)"
-          + (", with observations" if args.observations else ""))
+    print(
+        f"wrote {args.episodes} episodes of {name} ({policy}; {ended} terminated, "
+        f"{args.episodes - ended} truncated at {model.mdp.max_steps} steps) to {args.out}: "
+        f"mean length {rollouts.lengths.mean():.2f} steps, mean return "
+        f"{rollouts.returns.mean():.4g} (the env's reward, undiscounted)"
+        + (", with observations" if args.observations else "")
+    )
     return 0

@@ -47,11 +47,11 @@ def strict_failures(numbers: dict) -> list[str]:
         rhat, ess = numbers[key], numbers[f"ess_{name}"]
         problems = []
         if not rhat <= RHAT_MAX:
-            problems.append(f"R-hat {rhat:.3f} > {RHAT_MAX}" if rhat == rhat
-                            else "R-hat undefined")
+            problems.append(f"R-hat {rhat:.3f} > {RHAT_MAX}" if rhat == rhat else "R-hat undefined")
         if not ess >= ESS_MIN:
-            problems.append(f"bulk ESS {ess:.0f} < {ESS_MIN}" if ess == ess
-                            else "bulk ESS undefined")
+            problems.append(
+                f"bulk ESS {ess:.0f} < {ESS_MIN}" if ess == ess else "bulk ESS undefined"
+            )
         if problems:
             lines.append(f"{name}: {'; '.join(problems)}")
     return lines
@@ -69,16 +69,22 @@ def _open_posterior(path: Path):
         if group not in idata.groups():
             raise InputError(f"{path}: no {group} group (is it an `npbrs segment` posterior?)")
     if not scalar_variables(idata):
-        raise InputError(f"{path}: no log_joint, num_skills or other quantity diagnose "
-                         "reports (is it an `npbrs segment` posterior?)")
+        raise InputError(
+            f"{path}: no log_joint, num_skills or other quantity diagnose "
+            "reports (is it an `npbrs segment` posterior?)"
+        )
     reported = [("posterior", name) for name in scalar_variables(idata)] + [
-        ("sample_stats", name) for name in idata.sample_stats.data_vars
-        if name.startswith("accept_rate_")]
+        ("sample_stats", name)
+        for name in idata.sample_stats.data_vars
+        if name.startswith("accept_rate_")
+    ]
     for group, name in reported:
         variable = idata[group][name]
         if variable.dims != ("chain", "draw") or variable.dtype.kind not in "biuf":
-            raise InputError(f"{path}: {group}.{name} must be numbers with dims (chain, draw), "
-                             f"got dtype {variable.dtype} with dims {variable.dims}")
+            raise InputError(
+                f"{path}: {group}.{name} must be numbers with dims (chain, draw), "
+                f"got dtype {variable.dtype} with dims {variable.dims}"
+            )
     return idata
 
 
@@ -97,28 +103,35 @@ def run(args: argparse.Namespace) -> int:
             print(f"- {message}")
     else:
         print(f"All checks pass: every R-hat <= {RHAT_MAX} and every bulk ESS >= {ESS_MIN}.")
-    rates = {k.removeprefix("accept_rate_"): float(idata.sample_stats[k].mean())
-             for k in idata.sample_stats.data_vars if k.startswith("accept_rate_")}
-    print("\nAcceptance rates per move: "
-          + ", ".join(f"{k} {v:.3f}" for k, v in rates.items()))
+    rates = {
+        k.removeprefix("accept_rate_"): float(idata.sample_stats[k].mean())
+        for k in idata.sample_stats.data_vars
+        if k.startswith("accept_rate_")
+    }
+    print("\nAcceptance rates per move: " + ", ".join(f"{k} {v:.3f}" for k, v in rates.items()))
     try:
         loo = loo_summary(idata, str(path))
     except InputError as err:  # an older run: the rest of the report still holds
         print(f"\nPredictive fit: n/a ({err})")
     else:
-        print(f"\nPredictive fit (PSIS-LOO over {loo['num_trajectories']} trajectories): "
-              f"elpd_loo {loo['elpd_loo']:.2f} +- {loo['se']:.2f}, p_loo {loo['p_loo']:.2f}; "
-              f"Pareto k > {PARETO_K_MAX}: {loo['pareto_k_bad']} trajectories")
+        print(
+            f"\nPredictive fit (PSIS-LOO over {loo['num_trajectories']} trajectories): "
+            f"elpd_loo {loo['elpd_loo']:.2f} +- {loo['se']:.2f}, p_loo {loo['p_loo']:.2f}; "
+            f"Pareto k > {PARETO_K_MAX}: {loo['pareto_k_bad']} trajectories"
+        )
     if not args.strict:
         return 0
     failures = strict_failures(numbers)
     checked = len(numbers) // 2
     if not failures:
-        print(f"\n--strict: passed ({checked} quantities: R-hat <= {RHAT_MAX}, "
-              f"bulk ESS >= {ESS_MIN})")
+        print(
+            f"\n--strict: passed ({checked} quantities: R-hat <= {RHAT_MAX}, bulk ESS >= {ESS_MIN})"
+        )
         return 0
-    print(f"\n--strict: FAILED for {len(failures)} of {checked} quantities "
-          f"(R-hat <= {RHAT_MAX}, bulk ESS >= {ESS_MIN}):")
+    print(
+        f"\n--strict: FAILED for {len(failures)} of {checked} quantities "
+        f"(R-hat <= {RHAT_MAX}, bulk ESS >= {ESS_MIN}):"
+    )
     for line in failures:
         print(f"FAIL {line}")
     return 1

@@ -20,8 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--out", required=True, help="output folder for figures and results.json")
     first, demonstrations = seed(), count(1, MAX_DEMOS)
-    parser.add_argument("--seed", type=first, default=defaults.seed,
-                        help=with_bounds("seed of the demonstrations", first))
+    parser.add_argument(
+        "--seed",
+        type=first,
+        default=defaults.seed,
+        help=with_bounds("seed of the demonstrations", first),
+    )
     parser.add_argument(
         "--demonstrations", type=demonstrations, default=defaults.demonstrations,
         help=with_bounds(f"number of MaxEnt demonstrations (default {defaults.demonstrations})",
@@ -31,11 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = apply_set(Config(env=args.env, seed=args.seed,
-                              demonstrations=args.demonstrations), args.set)
+    config = apply_set(
+        Config(env=args.env, seed=args.seed, demonstrations=args.demonstrations), args.set
+    )
     results = run_experiment(config, args.out)
-    print(f"{config.env}, goal {tuple(results['goal'])}, {results['num_demonstrations']} "
-          f"demonstrations (mean length {results['mean_demonstration_length']:.1f})")
+    print(
+        f"{config.env}, goal {tuple(results['goal'])}, {results['num_demonstrations']} "
+        f"demonstrations (mean length {results['mean_demonstration_length']:.1f})"
+    )
     for method in ("linear", "maxent", "maxent_converged"):
         if method not in results:
             continue

@@ -39,52 +39,101 @@ LONG_SETUP_STEPS = 10**5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("demos", metavar="DEMOS",
-                        help="demonstrations file (.json or .npz), read with the domain of "
-                             "--env made with the env_params it records (--env-kwargs, when "
-                             "given, must equal them)")
+    parser.add_argument(
+        "demos",
+        metavar="DEMOS",
+        help="demonstrations file (.json or .npz), read with the domain of "
+        "--env made with the env_params it records (--env-kwargs, when "
+        "given, must equal them)",
+    )
     add_env_arguments(parser, what="the environment the demonstrations were made in")
-    parser.add_argument("--features", choices=FEATURE_MAPS, default="states",
-                        help=f"the skills' reward features phi(s): {', '.join(FEATURE_MAPS)} "
-                             "(default states: one-hot over states; variables: one-hot per "
-                             "decoded state variable, e.g. Taxi's row, col, passenger and "
-                             "destination; see npbrs.envs.features)")
+    parser.add_argument(
+        "--features",
+        choices=FEATURE_MAPS,
+        default="states",
+        help=f"the skills' reward features phi(s): {', '.join(FEATURE_MAPS)} "
+        "(default states: one-hot over states; variables: one-hot per "
+        "decoded state variable, e.g. Taxi's row, col, passenger and "
+        "destination; see npbrs.envs.features)",
+    )
     parser.add_argument("--out", required=True, help="output folder")
     chains, skills, first = count(1, MAX_CHAINS), count(1, MAX_SKILLS), seed()
     samples, warmup, sweeps = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS), count(1, MAX_SWEEPS)
     rhat, split_merge = number(1.0, 2.0, low_open=True), count(0, MAX_SPLIT_MERGE)
-    parser.add_argument("--chains", type=chains, default=4,
-                        help=with_bounds("chains (default %(default)s)", chains))
-    parser.add_argument("--samples", type=samples, default=200,
-                        help=with_bounds("sweeps kept per chain", samples))
-    parser.add_argument("--warmup", type=warmup, default=100,
-                        help=with_bounds("sweeps discarded per chain", warmup))
-    parser.add_argument("--max-skills", type=skills, default=NPBRSConfig().max_skills,
-                        help=with_bounds("K_max, the number of skill slots", skills))
-    parser.add_argument("--max-skills-limit", type=skills, default=None,
-                        help=with_bounds("how far K_max may grow when births find every slot "
-                                         "in use late in the warmup (default 4 x --max-skills)",
-                                         skills))
-    parser.add_argument("--until-rhat", type=rhat, default=None, metavar="R",
-                        help=with_bounds("run-until-converged: after --warmup, blocks of sweeps "
-                                         "until R-hat of the log joint and of K+ are <= R and "
-                                         "both bulk ESS >= 100 on the last half of the sweeps, "
-                                         "or --max-sweeps", rhat))
-    parser.add_argument("--max-sweeps", type=sweeps, default=None,
-                        help=with_bounds("cap on sweeps per chain with --until-rhat (default "
-                                         "10 x (--warmup + --samples))", sweeps))
-    parser.add_argument("--split-merge", type=split_merge, default=0, metavar="N",
-                        help=with_bounds("split-or-merge proposals per sweep (default 0: off; "
-                                         "about 4 converged the paper protocol faster, see "
-                                         "docs/decisions.md)", split_merge))
-    parser.add_argument("--start", choices=STARTS, default="global",
-                        help="where the chains start: global (default, NPBRS's one skill "
-                             "fitted to all demonstrations) or per-trajectory (every "
-                             "trajectory on its own skill; needs --max-skills >= the "
-                             "trajectories; not with --previous)")
+    parser.add_argument(
+        "--chains", type=chains, default=4, help=with_bounds("chains (default %(default)s)", chains)
+    )
+    parser.add_argument(
+        "--samples", type=samples, default=200, help=with_bounds("sweeps kept per chain", samples)
+    )
+    parser.add_argument(
+        "--warmup", type=warmup, default=100, help=with_bounds("sweeps discarded per chain", warmup)
+    )
+    parser.add_argument(
+        "--max-skills",
+        type=skills,
+        default=NPBRSConfig().max_skills,
+        help=with_bounds("K_max, the number of skill slots", skills),
+    )
+    parser.add_argument(
+        "--max-skills-limit",
+        type=skills,
+        default=None,
+        help=with_bounds(
+            "how far K_max may grow when births find every slot "
+            "in use late in the warmup (default 4 x --max-skills)",
+            skills,
+        ),
+    )
+    parser.add_argument(
+        "--until-rhat",
+        type=rhat,
+        default=None,
+        metavar="R",
+        help=with_bounds(
+            "run-until-converged: after --warmup, blocks of sweeps "
+            "until R-hat of the log joint and of K+ are <= R and "
+            "both bulk ESS >= 100 on the last half of the sweeps, "
+            "or --max-sweeps",
+            rhat,
+        ),
+    )
+    parser.add_argument(
+        "--max-sweeps",
+        type=sweeps,
+        default=None,
+        help=with_bounds(
+            "cap on sweeps per chain with --until-rhat (default 10 x (--warmup + --samples))",
+            sweeps,
+        ),
+    )
+    parser.add_argument(
+        "--split-merge",
+        type=split_merge,
+        default=0,
+        metavar="N",
+        help=with_bounds(
+            "split-or-merge proposals per sweep (default 0: off; "
+            "about 4 converged the paper protocol faster, see "
+            "docs/decisions.md)",
+            split_merge,
+        ),
+    )
+    parser.add_argument(
+        "--start",
+        choices=STARTS,
+        default="global",
+        help="where the chains start: global (default, NPBRS's one skill "
+        "fitted to all demonstrations) or per-trajectory (every "
+        "trajectory on its own skill; needs --max-skills >= the "
+        "trajectories; not with --previous)",
+    )
     parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
-    parser.add_argument("--previous", metavar="DIR",
-                        help="an earlier `npbrs segment` output to continue from (iterative mode)")
+    parser.add_argument(
+        "--previous",
+        metavar="DIR",
+        help="an earlier `npbrs segment` output to continue from (iterative mode)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -92,47 +141,59 @@ def run(args: argparse.Namespace) -> int:
     if args.max_skills_limit is not None and args.max_skills_limit < args.max_skills:
         raise InputError("--max-skills-limit must be at least --max-skills")
     if args.start != "global" and args.previous:
-        raise InputError(f"--start {args.start} is for a first run; --previous continues "
-                         "from the earlier result's state")
+        raise InputError(
+            f"--start {args.start} is for a first run; --previous continues "
+            "from the earlier result's state"
+        )
     if args.max_sweeps is not None and args.until_rhat is None:
         raise InputError("--max-sweeps caps --until-rhat sampling: give --until-rhat too")
     if args.until_rhat is not None and args.max_sweeps is None:
         args.max_sweeps = 10 * (args.warmup + args.samples)
-    check_convergence_settings(args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup,
-                               args.samples, args.chains)
+    check_convergence_settings(
+        args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup, args.samples, args.chains
+    )
     # The domain the file was made on: --env with the parameters the file records.
-    demos, domain = load_demonstrations_on_env(args.demos, args.env, args.env_kwargs,
-                                               given="--env-kwargs")
+    demos, domain = load_demonstrations_on_env(
+        args.demos, args.env, args.env_kwargs, given="--env-kwargs"
+    )
     try:  # refused here, before --out exists (e.g. cells+flags on Taxi)
         features = reward_features(domain, args.features)
     except InputError as err:
         raise InputError(f"--features {args.features}: {err}") from None
     count = demos.trajectories.num_trajectories
     if args.start == "per-trajectory" and args.max_skills < count:
-        raise InputError(f"--start per-trajectory needs --max-skills >= the {count} "
-                         f"trajectories, got {args.max_skills}")
+        raise InputError(
+            f"--start per-trajectory needs --max-skills >= the {count} "
+            f"trajectories, got {args.max_skills}"
+        )
     description = {"env": domain.name, "params": dict(domain.params)}
     previous = previous_trajectories = None
     config = NPBRSConfig(max_skills=args.max_skills, split_merge_per_sweep=args.split_merge)
     if args.previous:
         previous = SegmentationResult.load(args.previous)
         if previous.domain != description:
-            raise InputError(f"--previous {args.previous} was made on {previous.domain}, "
-                             f"not on {description}")
-        previous_trajectories = load_demonstrations(Path(args.previous) / "demonstrations.npz",
-                                                    domain).trajectories
+            raise InputError(
+                f"--previous {args.previous} was made on {previous.domain}, not on {description}"
+            )
+        previous_trajectories = load_demonstrations(
+            Path(args.previous) / "demonstrations.npz", domain
+        ).trajectories
         config = previous.config
         dim = previous.reward_weights.shape[1]
         if dim != features.shape[1]:  # its skills' rewards are over another feature map
-            raise InputError(f"--previous {args.previous} has reward weights over {dim} "
-                             f"features, not the {features.shape[1]} of --features "
-                             f"{args.features}; give the --features it was run with")
+            raise InputError(
+                f"--previous {args.previous} has reward weights over {dim} "
+                f"features, not the {features.shape[1]} of --features "
+                f"{args.features}; give the --features it was run with"
+            )
     parts = [demos.trajectories] + ([] if previous is None else [previous_trajectories])
     _check_memory(args, config, parts, features)
     steps = sum(int(p.lengths.sum()) for p in parts)
-    say(steps >= LONG_SETUP_STEPS,
+    say(
+        steps >= LONG_SETUP_STEPS,
         f"NPBRS on {steps} steps: fitting the birth pool and the starting skill, then "
-        "compiling the sweep (minutes on data this large)")
+        "compiling the sweep (minutes on data this large)",
+    )
     # The result set replaces --out as a unit: old results until the new ones are complete.
     with output_folder(args.out, command="segment") as staging:
         result = segment(
@@ -148,14 +209,19 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
         if result.run["interrupted"]:
             acknowledge()  # the draws so far are the result: write them
-        write_outputs(staging, result, demos, previous_trajectories, args,
-                      time.perf_counter() - started)
+        write_outputs(
+            staging, result, demos, previous_trajectories, args, time.perf_counter() - started
+        )
     out = Path(args.out)
-    done = (f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, "
-            "posterior.nc, traces.png, change_points.png")
+    done = (
+        f"{result.num_skills} skills; wrote {out}/segments.json, summary.json, "
+        "posterior.nc, traces.png, change_points.png"
+    )
     if result.run["interrupted"]:
-        done = (f"interrupted after {result.run['num_samples']} of {args.samples} draws per "
-                f"chain; {done}")
+        done = (
+            f"interrupted after {result.run['num_samples']} of {args.samples} draws per "
+            f"chain; {done}"
+        )
     print(done)
     return 0
 
@@ -173,35 +239,54 @@ def _check_memory(args, config: NPBRSConfig, parts, features) -> None:
     and run-until-converged holds every sweep after the warmup."""
     limit = args.max_skills_limit or 4 * config.max_skills
     draws = args.samples if args.until_rhat is None else args.max_sweeps - args.warmup
-    need = segment_footprint(sum(p.num_trajectories for p in parts),
-                             max(p.max_length for p in parts), limit, args.chains, draws)
+    need = segment_footprint(
+        sum(p.num_trajectories for p in parts),
+        max(p.max_length for p in parts),
+        limit,
+        args.chains,
+        draws,
+    )
     need += FEATURE_COPIES * features.shape[0] * features.shape[1] * 4
-    check_footprint(need, f"--chains, --{'samples' if args.until_rhat is None else 'max-sweeps'}"
-                          f", --max-skills-limit (K_max may grow to {limit}), the "
-                          "demonstrations or --features")
+    check_footprint(
+        need,
+        f"--chains, --{'samples' if args.until_rhat is None else 'max-sweeps'}"
+        f", --max-skills-limit (K_max may grow to {limit}), the "
+        "demonstrations or --features",
+    )
 
 
 def _arguments(args) -> dict:
     return {k: v for k, v in vars(args).items() if not k.startswith("_")}
 
 
-def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
-                  previous_trajectories: Trajectories | None, args: argparse.Namespace,
-                  wall_seconds: float) -> None:
+def write_outputs(
+    out: Path,
+    result: SegmentationResult,
+    demos: Demonstrations,
+    previous_trajectories: Trajectories | None,
+    args: argparse.Namespace,
+    wall_seconds: float,
+) -> None:
     idata = result.to_inference_data()
     messages, numbers = convergence_report(idata)
     n = result.modes.shape[0]
     segments = {
         "skills": [
-            {"slot": int(k), "reward_weights": result.reward_weights[k].round(5).tolist(),
-             "num_trajectories": int(result.features[:, k].sum())}
+            {
+                "slot": int(k),
+                "reward_weights": result.reward_weights[k].round(5).tolist(),
+                "num_trajectories": int(result.features[:, k].sum()),
+            }
             for k in result.active_skills
         ],
         "trajectories": [
-            {"index": i, "previous": bool(result.frozen[i]),
-             "z": result.modes[i, : int(result.lengths[i])].tolist(),
-             "segments": [list(s) for s in result.segments(i)],
-             "switches": result.switches(i)}
+            {
+                "index": i,
+                "previous": bool(result.frozen[i]),
+                "z": result.modes[i, : int(result.lengths[i])].tolist(),
+                "segments": [list(s) for s in result.segments(i)],
+                "switches": result.switches(i),
+            }
             for i in range(n)
         ],
     }
@@ -211,11 +296,13 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
     trajectories = demos.trajectories
     if previous_trajectories is not None:
         trajectories = concatenate_trajectories([previous_trajectories, demos.trajectories])
-    save_demonstrations(out / "demonstrations.npz",
-                        Demonstrations(demos.env, demos.env_params, trajectories))
+    save_demonstrations(
+        out / "demonstrations.npz", Demonstrations(demos.env, demos.env_params, trajectories)
+    )
     # titled by the folder the user named (``out`` is its staging folder)
-    plot_traces(idata, out / "traces.png",
-                title=default_title(idata, Path(args.out) / "traces.png"))
+    plot_traces(
+        idata, out / "traces.png", title=default_title(idata, Path(args.out) / "traces.png")
+    )
     plot_change_points(result, out / "change_points.png")
     history = result.run["max_skills_history"]
     if len(history) > 1:
@@ -242,9 +329,16 @@ def write_outputs(out: Path, result: SegmentationResult, demos: Demonstrations,
     rates = result.acceptance_rates()
     summary = {
         # the domain as built (the file's env_params when --env-kwargs was not given)
-        **run_metadata({"args": _arguments(args), "npbrs": result.config,
-                        "domain": result.domain, "reward_features": args.features},
-                       args.seed, wall_seconds),
+        **run_metadata(
+            {
+                "args": _arguments(args),
+                "npbrs": result.config,
+                "domain": result.domain,
+                "reward_features": args.features,
+            },
+            args.seed,
+            wall_seconds,
+        ),
         "num_skills": result.num_skills,
         "rhat_log_joint": numbers.get("rhat_log_joint"),
         "rhat_num_skills": numbers.get("rhat_num_skills"),

@@ -26,22 +26,43 @@ HELP = "write synthetic demonstrations of K skills with the true segmentation (J
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    skills, trajectories, length = (count(1, MAX_SKILLS), count(1, MAX_TRAJECTORIES),
-                                    count(1, MAX_LENGTH))
+    skills, trajectories, length = (
+        count(1, MAX_SKILLS),
+        count(1, MAX_TRAJECTORIES),
+        count(1, MAX_LENGTH),
+    )
     switch, reward, first = probability(), number(-1000.0, 1000.0), seed()
     add_env_arguments(parser, what="the environment the skills act in")
-    parser.add_argument("--skills", type=skills, default=3,
-                        help=with_bounds("number of expert skills K, at most the states", skills))
-    parser.add_argument("--trajectories", type=trajectories, default=16,
-                        help=with_bounds("number of trajectories N", trajectories))
-    parser.add_argument("--length", type=length, default=128,
-                        help=with_bounds(f"actions per trajectory T (N x T at most "
-                                         f"{MAX_TOTAL_STEPS:,})", length))
-    parser.add_argument("--switch-prob", type=switch, default=0.02,
-                        help=with_bounds("probability per step of switching to another skill",
-                                         switch))
-    parser.add_argument("--reward", type=reward, default=5.0,
-                        help=with_bounds("reward of each skill's goal state", reward))
+    parser.add_argument(
+        "--skills",
+        type=skills,
+        default=3,
+        help=with_bounds("number of expert skills K, at most the states", skills),
+    )
+    parser.add_argument(
+        "--trajectories",
+        type=trajectories,
+        default=16,
+        help=with_bounds("number of trajectories N", trajectories),
+    )
+    parser.add_argument(
+        "--length",
+        type=length,
+        default=128,
+        help=with_bounds(f"actions per trajectory T (N x T at most {MAX_TOTAL_STEPS:,})", length),
+    )
+    parser.add_argument(
+        "--switch-prob",
+        type=switch,
+        default=0.02,
+        help=with_bounds("probability per step of switching to another skill", switch),
+    )
+    parser.add_argument(
+        "--reward",
+        type=reward,
+        default=5.0,
+        help=with_bounds("reward of each skill's goal state", reward),
+    )
     parser.add_argument("--out", required=True, help="output file (.json or .npz)")
     parser.add_argument("--seed", type=first, default=0, help=with_bounds("seed", first))
 
@@ -56,13 +77,21 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     goals = rng.choice(domain.num_states, size=args.skills, replace=False)
     rewards = goal_rewards(domain.num_states, goals, args.reward)
-    synthetic = synthetic_demonstrations(jax.random.key(args.seed), free_running_mdp(domain),
-                                         rewards, args.trajectories, args.length,
-                                         args.switch_prob)
-    demos = Demonstrations(env, dict(domain.params), synthetic.trajectories,
-                           np.asarray(synthetic.true_modes))
+    synthetic = synthetic_demonstrations(
+        jax.random.key(args.seed),
+        free_running_mdp(domain),
+        rewards,
+        args.trajectories,
+        args.length,
+        args.switch_prob,
+    )
+    demos = Demonstrations(
+        env, dict(domain.params), synthetic.trajectories, np.asarray(synthetic.true_modes)
+    )
     save_demonstrations(args.out, demos)
     cells = ", ".join(str(domain.decode(g)) for g in goals)
-    print(f"wrote {args.trajectories} trajectories x {args.length} steps of {args.skills} skills "
-          f"(goal states {cells}) to {args.out}")
+    print(
+        f"wrote {args.trajectories} trajectories x {args.length} steps of {args.skills} skills "
+        f"(goal states {cells}) to {args.out}"
+    )
     return 0

@@ -19,8 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--password", default="ABC", help="code-game password, a permutation of ABC"
     )
     task = count(min(CURRICULUM), max(CURRICULUM))
-    parser.add_argument("--task", type=task, action="append", metavar="N",
-                        help=with_bounds("only task N, repeatable", task))
+    parser.add_argument(
+        "--task",
+        type=task,
+        action="append",
+        metavar="N",
+        help=with_bounds("only task N, repeatable", task),
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 

@@ -15,8 +15,10 @@ from npbrs.envs.features import FEATURE_MAPS
 from npbrs.experiments.taxi import Config
 from npbrs.experiments.taxi import run as run_experiment
 
-HELP = ("Taxi-v4: NPBRS on optimal demonstrations, switches at the pickup, skill purity, "
-        "and SMDP Q-learning with the skills' options vs Q-learning")
+HELP = (
+    "Taxi-v4: NPBRS on optimal demonstrations, switches at the pickup, skill purity, "
+    "and SMDP Q-learning with the skills' options vs Q-learning"
+)
 
 EPILOG = """\
 The defaults are the run shipped in models/taxi (docs/results.md; most of its time is
@@ -34,14 +36,15 @@ FLAGS = {
     "--chains": ("chains", "NPBRS chains"),
     "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
     "--samples": ("samples", "NPBRS sweeps kept per chain"),
-    "--until-rhat": ("until_rhat", "go on in blocks until R-hat of the log joint and K+ is "
-                                   "at most this"),
+    "--until-rhat": (
+        "until_rhat",
+        "go on in blocks until R-hat of the log joint and K+ is at most this",
+    ),
     "--max-sweeps": ("max_sweeps", "cap on sweeps per chain with --until-rhat"),
     "--max-skills": ("max_skills", "NPBRS K_max"),
     "--seeds": ("seeds", "learner seeds of the comparison"),
     "--episodes": ("learner.episodes", "episodes per learning run"),
-    "--max-option-steps": ("learner.max_option_steps",
-                           "an option runs at most this many steps"),
+    "--max-option-steps": ("learner.max_option_steps", "an option runs at most this many steps"),
 }
 
 
@@ -53,37 +56,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = Config()
     parser.add_argument("--out", required=True, help="output folder")
 
-    parser.add_argument("--features", choices=FEATURE_MAPS, default=defaults.features,
-                        help="the skills' reward features (default %(default)s: the taxi's "
-                             "position only; see the README's Taxi section)")
+    parser.add_argument(
+        "--features",
+        choices=FEATURE_MAPS,
+        default=defaults.features,
+        help="the skills' reward features (default %(default)s: the taxi's "
+        "position only; see the README's Taxi section)",
+    )
     add_config_flags(parser, defaults, FLAGS)
     add_set_argument(parser, defaults)
 
 
 def run(args: argparse.Namespace) -> int:
-    config = apply_set(replace(config_from_flags(Config(), args, FLAGS),
-                               features=args.features), args.set)
+    config = apply_set(
+        replace(config_from_flags(Config(), args, FLAGS), features=args.features), args.set
+    )
     results = run_experiment(config, args.out, progress=True)
     seg, tasks = results["segmentation"], results["subtasks"]
     switch = tasks["switch_at_pickup"]
-    print(f"NPBRS: {seg['num_skills']} skills after {seg['sweeps_per_chain']} sweeps per chain; "
-          f"R-hat log joint {_rhat(seg['rhat_log_joint'])}, K+ {_rhat(seg['rhat_num_skills'])}"
-          f"{'' if seg['converged'] else f' (not converged: see {args.out}/segmentation)'}")
-    print(f"switch within 1 step of the pickup: {switch['within']} of "
-          f"{switch['demonstrations_with_pickup']} ({switch['fraction_within']:.1%}); purity "
-          f"against the target {tasks['purity_target']:.3f}, against (phase, target) "
-          f"{tasks['purity_phase_and_target']:.3f}")
+    print(
+        f"NPBRS: {seg['num_skills']} skills after {seg['sweeps_per_chain']} sweeps per chain; "
+        f"R-hat log joint {_rhat(seg['rhat_log_joint'])}, K+ {_rhat(seg['rhat_num_skills'])}"
+        f"{'' if seg['converged'] else f' (not converged: see {args.out}/segmentation)'}"
+    )
+    print(
+        f"switch within 1 step of the pickup: {switch['within']} of "
+        f"{switch['demonstrations_with_pickup']} ({switch['fraction_within']:.1%}); purity "
+        f"against the target {tasks['purity_target']:.3f}, against (phase, target) "
+        f"{tasks['purity_phase_and_target']:.3f}"
+    )
     for skill in tasks["skills"]:
-        print(f"  skill {skill['skill']}: {skill['actions']} actions, target {skill['target']} "
-              f"({skill['target_share']:.0%})")
+        print(
+            f"  skill {skill['skill']}: {skill['actions']} actions, target {skill['target']} "
+            f"({skill['target_share']:.0%})"
+        )
     learning = results["learning"]
     ttt = learning["options_vs_q_learning"]["time_to_threshold"]
     base = learning["q_learning_time_to_threshold"]
     jump = learning["options_vs_q_learning"]["jumpstart"]
-    print(f"{results['options']['num_options']} options; samples to the threshold of "
-          f"{learning['threshold_steps']:.1f} steps: {ttt['mean']:.0f} {_ci(ttt)} with them, "
-          f"{base['mean']:.0f} {_ci(base)} with Q-learning; jumpstart {jump['mean']:+.1f} "
-          f"{_ci(jump)}")
+    print(
+        f"{results['options']['num_options']} options; samples to the threshold of "
+        f"{learning['threshold_steps']:.1f} steps: {ttt['mean']:.0f} {_ci(ttt)} with them, "
+        f"{base['mean']:.0f} {_ci(base)} with Q-learning; jumpstart {jump['mean']:+.1f} "
+        f"{_ci(jump)}"
+    )
     print(f"wrote {args.out}/results.json and figures ({results['wall_seconds']:.1f} s)")
     return 0
 

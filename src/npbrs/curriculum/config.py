@@ -43,9 +43,19 @@ from npbrs.runner import DemonstrationSettings
 from npbrs.settings import Validated, declared_fields, from_json, setting
 from npbrs.skills import OptionsConfig
 
-__all__ = ["CurriculumConfig", "NPBRSRun", "MetricsConfig", "DemonstrationSettings",
-           "CURRICULUM_LEARNER", "PRESETS", "DEFAULT_TASKS", "BOUNDS", "preset", "resolve_task",
-           "config_differences"]
+__all__ = [
+    "CurriculumConfig",
+    "NPBRSRun",
+    "MetricsConfig",
+    "DemonstrationSettings",
+    "CURRICULUM_LEARNER",
+    "PRESETS",
+    "DEFAULT_TASKS",
+    "BOUNDS",
+    "preset",
+    "resolve_task",
+    "config_differences",
+]
 
 #: The code-game-world curriculum of Appendix C.1, in order.
 DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
@@ -88,22 +98,34 @@ class NPBRSRun(Validated):
     reward_features: str = setting("states", choices=FEATURE_MAPS)
 
     def check(self) -> None:
-        check_convergence_settings(self.until_rhat, None if self.until_rhat is None
-                                   else self.max_sweeps, ESS_MIN, self.warmup, self.samples,
-                                   self.chains)
+        check_convergence_settings(
+            self.until_rhat,
+            None if self.until_rhat is None else self.max_sweeps,
+            ESS_MIN,
+            self.warmup,
+            self.samples,
+            self.chains,
+        )
 
     def model(self) -> NPBRSConfig:
         """The model settings of a first task's run (later tasks keep the previous one's)."""
         return NPBRSConfig(max_skills=self.max_skills, split_merge_per_sweep=self.split_merge)
 
-    def settings(self, seed: int, padded_shape: tuple[int, int] | None = None,
-                 progress_bar: bool = False) -> RunSettings:
+    def settings(
+        self, seed: int, padded_shape: tuple[int, int] | None = None, progress_bar: bool = False
+    ) -> RunSettings:
         """The `RunSettings` of a task's run from ``seed``."""
-        return RunSettings(num_chains=self.chains, num_samples=self.samples,
-                           num_warmup=self.warmup, seed=seed, progress_bar=progress_bar,
-                           until_rhat=self.until_rhat,
-                           max_sweeps=None if self.until_rhat is None else self.max_sweeps,
-                           padded_shape=padded_shape, iterative_start=self.iterative_start)
+        return RunSettings(
+            num_chains=self.chains,
+            num_samples=self.samples,
+            num_warmup=self.warmup,
+            seed=seed,
+            progress_bar=progress_bar,
+            until_rhat=self.until_rhat,
+            max_sweeps=None if self.until_rhat is None else self.max_sweeps,
+            padded_shape=padded_shape,
+            iterative_start=self.iterative_start,
+        )
 
 
 #: The learners of a curriculum (`LearnerConfig`'s other defaults: gamma 0.9, epsilon 0.1,
@@ -190,12 +212,16 @@ class CurriculumConfig(Validated):
     def check(self) -> None:
         episodes = self.learner.episodes
         if episodes < MIN_EPISODES:
-            raise InputError(f"learner.episodes must be at least {MIN_EPISODES} in a curriculum "
-                             f"(an area under a learning curve), got {episodes}")
+            raise InputError(
+                f"learner.episodes must be at least {MIN_EPISODES} in a curriculum "
+                f"(an area under a learning curve), got {episodes}"
+            )
         for name in ("window", "first_episodes", "last_episodes"):
             if getattr(self.metrics, name) > episodes:
-                raise InputError(f"metrics.{name} ({getattr(self.metrics, name)}) cannot "
-                                 f"exceed learner.episodes ({episodes})")
+                raise InputError(
+                    f"metrics.{name} ({getattr(self.metrics, name)}) cannot "
+                    f"exceed learner.episodes ({episodes})"
+                )
 
     @classmethod
     def from_json(cls, data: dict) -> CurriculumConfig:
@@ -203,12 +229,18 @@ class CurriculumConfig(Validated):
         an `InputError` names the keys of another layout (an older npbrs's flat one)."""
         return from_json(cls, data)
 
-    def arm_learner(self, *, q_init: float | None = None, learner: str | None = None,
-                    episodes: int | None = None) -> LearnerConfig:
+    def arm_learner(
+        self,
+        *,
+        q_init: float | None = None,
+        learner: str | None = None,
+        episodes: int | None = None,
+    ) -> LearnerConfig:
         """The `LearnerConfig` of an arm (overrides for the sensitivity cells, the teacher)."""
         changes = {"q_init": q_init, "learner": learner, "episodes": episodes}
-        return dataclasses.replace(self.learner, **{k: v for k, v in changes.items()
-                                                    if v is not None})
+        return dataclasses.replace(
+            self.learner, **{k: v for k, v in changes.items() if v is not None}
+        )
 
     def make_domain(self) -> Domain:
         """The run's domain (code-game-world with the run's password)."""
@@ -231,7 +263,8 @@ class CurriculumConfig(Validated):
 BOUNDS: dict[str, tuple[int, int]] = {
     key: (field.metadata["low"], field.metadata["high"])
     for key, field in declared_fields(CurriculumConfig).items()
-    if field.metadata.get("high") is not None and field.type in ("int", "int | None")}
+    if field.metadata.get("high") is not None and field.type in ("int", "int | None")
+}
 
 
 #: The named scales (dotted keys). ``quick``: all eight tasks, 10 demonstrations per task,
@@ -258,8 +291,9 @@ def _position(text: str, where: str):
         try:
             row, col = (int(v) for v in text.split(","))
         except ValueError:
-            raise InputError(f"{where}: a cell is 'row,col' with two integers, got "
-                             f"{text!r}") from None
+            raise InputError(
+                f"{where}: a cell is 'row,col' with two integers, got {text!r}"
+            ) from None
         return (row, col)
     return text
 
@@ -270,17 +304,23 @@ def resolve_task(domain: Domain, name: str, max_steps: int) -> Task:
     number = spec[5:].strip() if spec.lower().startswith("task ") else spec
     if number.isdigit():
         if domain.name != "code-game-world":
-            raise InputError(f"task {spec!r}: the numbered tasks are code-game-world's; on "
-                             f"{domain.name} name a task 'START->GOAL'")
+            raise InputError(
+                f"task {spec!r}: the numbered tasks are code-game-world's; on "
+                f"{domain.name} name a task 'START->GOAL'"
+            )
         if int(number) not in CURRICULUM:
-            raise InputError(f"undefined task {spec!r}; the curriculum has tasks "
-                             f"{min(CURRICULUM)}-{max(CURRICULUM)}, or name one "
-                             "'START->GOAL' (corners, hallways or 'row,col' cells)")
+            raise InputError(
+                f"undefined task {spec!r}; the curriculum has tasks "
+                f"{min(CURRICULUM)}-{max(CURRICULUM)}, or name one "
+                "'START->GOAL' (corners, hallways or 'row,col' cells)"
+            )
         return dataclasses.replace(curriculum_task(int(number)), max_steps=max_steps)
     if "->" not in spec:
-        raise InputError(f"undefined task {spec!r}: name a curriculum task 'task N' "
-                         f"({min(CURRICULUM)}-{max(CURRICULUM)}, code-game-world) or a "
-                         "navigation task 'START->GOAL' (e.g. 'bottom-right->top-left')")
+        raise InputError(
+            f"undefined task {spec!r}: name a curriculum task 'task N' "
+            f"({min(CURRICULUM)}-{max(CURRICULUM)}, code-game-world) or a "
+            "navigation task 'START->GOAL' (e.g. 'bottom-right->top-left')"
+        )
     start_text, goal_text = spec.split("->", 1)
     flags = (0, 0, 0, 0) if domain.name == "code-game-world" else ()
     start = StateSet(_position(start_text, f"task {spec!r}"), flags)
@@ -289,8 +329,13 @@ def resolve_task(domain: Domain, name: str, max_steps: int) -> Task:
         start.mask(domain), goal.mask(domain)
     except InputError as err:
         raise InputError(f"task {spec!r}: {err}") from None
-    return Task(spec, start, goal, f"navigate from {start_text.strip()} to "
-                                   f"{goal_text.strip()}", max_steps=max_steps)
+    return Task(
+        spec,
+        start,
+        goal,
+        f"navigate from {start_text.strip()} to {goal_text.strip()}",
+        max_steps=max_steps,
+    )
 
 
 def config_differences(stored: dict, current: dict, prefix: str = "") -> list[str]:

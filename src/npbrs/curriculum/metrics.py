@@ -110,34 +110,42 @@ def _curve(values, name: str) -> np.ndarray:
             + (" (for one seed pass values[None, :])" if array.ndim == 1 else "")
         )
     if array.size == 0:
-        raise InputError(f"{name} is empty (shape {array.shape}): need at least one seed "
-                         "and one episode")
+        raise InputError(
+            f"{name} is empty (shape {array.shape}): need at least one seed and one episode"
+        )
     bad = ~np.isfinite(array)
     if bad.any():
         seed, episode = np.argwhere(bad)[0]
-        raise InputError(f"{name} must be finite, got {array[seed, episode]} at seed {seed}, "
-                         f"episode {episode}")
+        raise InputError(
+            f"{name} must be finite, got {array[seed, episode]} at seed {seed}, episode {episode}"
+        )
     return array
 
 
 def _steps(values, name: str = "steps") -> np.ndarray:
     steps = _curve(values, name)
     if np.any(steps < 1) or np.any(steps != np.round(steps)):
-        raise InputError(f"{name} must hold positive whole numbers of primitive steps per "
-                         f"episode, got values in [{steps.min()}, {steps.max()}]")
+        raise InputError(
+            f"{name} must hold positive whole numbers of primitive steps per "
+            f"episode, got values in [{steps.min()}, {steps.max()}]"
+        )
     return steps
 
 
 def _same_episodes(a: np.ndarray, b: np.ndarray, what: str) -> None:
     if a.shape[1] != b.shape[1]:
-        raise InputError(f"{what}: the arm and the baseline must have the same number of "
-                         f"episodes, got {a.shape[1]} and {b.shape[1]}")
+        raise InputError(
+            f"{what}: the arm and the baseline must have the same number of "
+            f"episodes, got {a.shape[1]} and {b.shape[1]}"
+        )
 
 
 def _same_shape(steps: np.ndarray, returns: np.ndarray, name: str) -> None:
     if steps.shape != returns.shape:
-        raise InputError(f"{name}: steps and returns must have the same shape (seeds, "
-                         f"episodes), got {steps.shape} and {returns.shape}")
+        raise InputError(
+            f"{name}: steps and returns must have the same shape (seeds, "
+            f"episodes), got {steps.shape} and {returns.shape}"
+        )
 
 
 def _count(value, name: str, low: int = 1, high: int | None = None) -> int:
@@ -174,16 +182,22 @@ def _resampled_means(values: np.ndarray, rng: np.random.Generator, num_resamples
 
 
 def _summary(per_seed: np.ndarray, mean: float, statistics: np.ndarray) -> dict:
-    return {"per_seed": [float(v) for v in per_seed], "mean": float(mean),
-            "ci95": _quantiles(statistics)}
+    return {
+        "per_seed": [float(v) for v in per_seed],
+        "mean": float(mean),
+        "ci95": _quantiles(statistics),
+    }
 
 
-def bootstrap_mean(values: ArrayLike, *, seed: int, num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def bootstrap_mean(
+    values: ArrayLike, *, seed: int, num_resamples: int = DEFAULT_NUM_RESAMPLES
+) -> dict:
     """``{"per_seed", "mean", "ci95"}`` of per-seed values float[num_seeds]."""
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or values.size == 0 or not np.all(np.isfinite(values)):
-        raise InputError(f"values must be a non-empty finite 1-D array (one per seed), got "
-                         f"shape {values.shape}")
+        raise InputError(
+            f"values must be a non-empty finite 1-D array (one per seed), got shape {values.shape}"
+        )
     rng = np.random.default_rng(_seed(seed))
     num_resamples = _count(num_resamples, "num_resamples")
     return _summary(values, values.mean(), _resampled_means(values, rng, num_resamples))
@@ -211,8 +225,9 @@ def threshold_steps(optimal_steps: float, factor: float = 2.0) -> float:
     optimal_steps = _number(optimal_steps, "optimal_steps")
     factor = _number(factor, "factor")
     if optimal_steps <= 0 or factor < 1:
-        raise InputError(f"need optimal_steps > 0 and factor >= 1, got {optimal_steps} "
-                         f"and {factor}")
+        raise InputError(
+            f"need optimal_steps > 0 and factor >= 1, got {optimal_steps} and {factor}"
+        )
     return factor * optimal_steps
 
 
@@ -225,19 +240,35 @@ def smoothed_steps(steps: ArrayLike, window: int) -> np.ndarray:
     return (totals[:, window:] - totals[:, :-window]) / window
 
 
-def jumpstart(returns: ArrayLike, baseline_returns: ArrayLike, *, seed: int, first_episodes: int = 10,
-              num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def jumpstart(
+    returns: ArrayLike,
+    baseline_returns: ArrayLike,
+    *,
+    seed: int,
+    first_episodes: int = 10,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """Mean return of the first ``first_episodes`` episodes minus the baseline's."""
     returns = _curve(returns, "returns")
     baseline = _curve(baseline_returns, "baseline_returns")
     _same_episodes(returns, baseline, "jumpstart")
     n = _count(first_episodes, "first_episodes", high=returns.shape[1])
-    return _compare(returns[:, :n].mean(axis=1), baseline[:, :n].mean(axis=1),
-                    np.subtract, seed=seed, num_resamples=num_resamples)
+    return _compare(
+        returns[:, :n].mean(axis=1),
+        baseline[:, :n].mean(axis=1),
+        np.subtract,
+        seed=seed,
+        num_resamples=num_resamples,
+    )
 
 
-def asymptotic_performance(returns: ArrayLike, *, seed: int, last_episodes: int = 10,
-                           num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def asymptotic_performance(
+    returns: ArrayLike,
+    *,
+    seed: int,
+    last_episodes: int = 10,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """Mean return of the last ``last_episodes`` episodes."""
     returns = _curve(returns, "returns")
     n = _count(last_episodes, "last_episodes", high=returns.shape[1])
@@ -246,26 +277,36 @@ def asymptotic_performance(returns: ArrayLike, *, seed: int, last_episodes: int 
 
 def _areas(returns: np.ndarray, floor: float, name: str) -> np.ndarray:
     if returns.shape[1] < 2:
-        raise InputError(f"{name}: the area under a curve needs at least 2 episodes, got "
-                         f"{returns.shape[1]}")
+        raise InputError(
+            f"{name}: the area under a curve needs at least 2 episodes, got {returns.shape[1]}"
+        )
     lowest = returns.min()
     if lowest < floor:
-        raise InputError(f"{name} go below floor={floor} (lowest {lowest}): floor must be "
-                         "the lowest possible return, that of a truncated episode (e.g. "
-                         "-max_steps under -1 step rewards)")
+        raise InputError(
+            f"{name} go below floor={floor} (lowest {lowest}): floor must be "
+            "the lowest possible return, that of a truncated episode (e.g. "
+            "-max_steps under -1 step rewards)"
+        )
     return np.trapezoid(returns - floor, axis=1)
 
 
-def total_reward(returns: ArrayLike, *, floor: float, seed: int,
-                 num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def total_reward(
+    returns: ArrayLike, *, floor: float, seed: int, num_resamples: int = DEFAULT_NUM_RESAMPLES
+) -> dict:
     """Trapezoid area under the return curve over episodes, shifted by ``floor``."""
     returns = _curve(returns, "returns")
     areas = _areas(returns, _number(floor, "floor"), "returns")
     return bootstrap_mean(areas, seed=seed, num_resamples=num_resamples)
 
 
-def transfer_ratio(returns: ArrayLike, baseline_returns: ArrayLike, *, floor: float, seed: int,
-                   num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def transfer_ratio(
+    returns: ArrayLike,
+    baseline_returns: ArrayLike,
+    *,
+    floor: float,
+    seed: int,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """Total reward with transfer over total reward without (> 1: transfer helped).
 
     If the baseline's area is 0 (every episode of every seed truncated) the ratio is
@@ -275,9 +316,13 @@ def transfer_ratio(returns: ArrayLike, baseline_returns: ArrayLike, *, floor: fl
     returns = _curve(returns, "returns")
     baseline = _curve(baseline_returns, "baseline_returns")
     _same_episodes(returns, baseline, "transfer_ratio")
-    return _compare(_areas(returns, floor, "returns"),
-                    _areas(baseline, floor, "baseline_returns"),
-                    np.divide, seed=seed, num_resamples=num_resamples)
+    return _compare(
+        _areas(returns, floor, "returns"),
+        _areas(baseline, floor, "baseline_returns"),
+        np.divide,
+        seed=seed,
+        num_resamples=num_resamples,
+    )
 
 
 def _time_to_threshold(steps: np.ndarray, threshold: float, window: int):
@@ -290,8 +335,14 @@ def _time_to_threshold(steps: np.ndarray, threshold: float, window: int):
     return samples, reached, last + 1
 
 
-def time_to_threshold(steps: ArrayLike, *, threshold_steps: float, seed: int, window: int = 5,
-                      num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def time_to_threshold(
+    steps: ArrayLike,
+    *,
+    threshold_steps: float,
+    seed: int,
+    window: int = 5,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """Samples until the ``window``-episode mean length first falls to ``threshold_steps``.
 
     Besides ``per_seed``, ``mean`` and ``ci95`` (in samples), the result has ``reached``
@@ -312,8 +363,15 @@ def time_to_threshold(steps: ArrayLike, *, threshold_steps: float, seed: int, wi
     return result
 
 
-def threshold_reduction(steps: ArrayLike, baseline_steps: ArrayLike, *, threshold_steps: float, seed: int,
-                        window: int = 5, num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def threshold_reduction(
+    steps: ArrayLike,
+    baseline_steps: ArrayLike,
+    *,
+    threshold_steps: float,
+    seed: int,
+    window: int = 5,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """``1 - mean(TTT) / mean(TTT_baseline)``: the fraction of samples saved by transfer.
 
     The result has ``per_seed``, ``mean``, ``ci95``, ``arm_all_reached``,
@@ -329,13 +387,18 @@ def threshold_reduction(steps: ArrayLike, baseline_steps: ArrayLike, *, threshol
         raise InputError(f"threshold_steps must be positive, got {threshold}")
     arm_samples, arm_reached, _ = _time_to_threshold(steps, threshold, window)
     base_samples, base_reached, _ = _time_to_threshold(baseline, threshold, window)
-    result = _compare(arm_samples, base_samples, lambda a, b: 1.0 - a / b, seed=seed,
-                      num_resamples=num_resamples)
+    result = _compare(
+        arm_samples, base_samples, lambda a, b: 1.0 - a / b, seed=seed, num_resamples=num_resamples
+    )
     arm_ok, base_ok = bool(arm_reached.all()), bool(base_reached.all())
     result["arm_all_reached"] = arm_ok
     result["baseline_all_reached"] = base_ok
-    result["bound"] = {(True, True): "exact", (True, False): "lower",
-                       (False, True): "upper", (False, False): "unknown"}[(arm_ok, base_ok)]
+    result["bound"] = {
+        (True, True): "exact",
+        (True, False): "lower",
+        (False, True): "upper",
+        (False, False): "unknown",
+    }[(arm_ok, base_ok)]
     return result
 
 
@@ -345,17 +408,28 @@ def _steps_and_returns(curves, name: str):
     elif isinstance(curves, tuple | list) and len(curves) == 2:
         steps, returns = curves
     else:
-        raise InputError(f"{name} must have .steps and .returns (e.g. LearningCurves) or be "
-                         f"a (steps, returns) pair, got {type(curves).__name__}")
+        raise InputError(
+            f"{name} must have .steps and .returns (e.g. LearningCurves) or be "
+            f"a (steps, returns) pair, got {type(curves).__name__}"
+        )
     steps = _steps(steps, f"{name}.steps")
     returns = _curve(returns, f"{name}.returns")
     _same_shape(steps, returns, name)
     return steps, returns
 
 
-def transfer_metrics(curves: CurvesLike, baseline: CurvesLike, *, threshold_steps: float, floor: float, seed: int,
-                     first_episodes: int = 10, last_episodes: int = 10, window: int = 5,
-                     num_resamples: int = DEFAULT_NUM_RESAMPLES) -> dict:
+def transfer_metrics(
+    curves: CurvesLike,
+    baseline: CurvesLike,
+    *,
+    threshold_steps: float,
+    floor: float,
+    seed: int,
+    first_episodes: int = 10,
+    last_episodes: int = 10,
+    window: int = 5,
+    num_resamples: int = DEFAULT_NUM_RESAMPLES,
+) -> dict:
     """All five metrics of one arm against a baseline arm.
 
     ``curves`` and ``baseline``: `npbrs.rl.LearningCurves` (from `train_seeds`) or
@@ -367,11 +441,11 @@ def transfer_metrics(curves: CurvesLike, baseline: CurvesLike, *, threshold_step
     _, baseline_returns = _steps_and_returns(baseline, "baseline")
     common = {"seed": seed, "num_resamples": num_resamples}
     return {
-        "jumpstart": jumpstart(returns, baseline_returns, first_episodes=first_episodes,
-                               **common),
+        "jumpstart": jumpstart(returns, baseline_returns, first_episodes=first_episodes, **common),
         "asymptotic": asymptotic_performance(returns, last_episodes=last_episodes, **common),
         "total_reward": total_reward(returns, floor=floor, **common),
         "transfer_ratio": transfer_ratio(returns, baseline_returns, floor=floor, **common),
-        "time_to_threshold": time_to_threshold(steps, threshold_steps=threshold_steps,
-                                               window=window, **common),
+        "time_to_threshold": time_to_threshold(
+            steps, threshold_steps=threshold_steps, window=window, **common
+        ),
     }

@@ -108,10 +108,15 @@ def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
 
 def _describe(library: OptionLibrary) -> list[dict]:
     """Per option: name, initiation-set size, the tasks and number of its segments."""
-    return [{"name": library.names[k],
-             "initiation_size": int(np.asarray(library.options.initiation[k]).sum()),
-             "tasks": record.get("tasks"), "num_segments": record.get("num_segments")}
-            for k, record in enumerate(library.provenance)]
+    return [
+        {
+            "name": library.names[k],
+            "initiation_size": int(np.asarray(library.options.initiation[k]).sum()),
+            "tasks": record.get("tasks"),
+            "num_segments": record.get("num_segments"),
+        }
+        for k, record in enumerate(library.provenance)
+    ]
 
 
 @dataclass
@@ -145,8 +150,9 @@ class _Task:
 class _LearningPhases:
     """`npbrs.runner.Phases` of a task's learning arms: each arm a checkpointed phase."""
 
-    def __init__(self, curriculum: Curriculum, index: int, requests: list[_Arm], arms: dict,
-                 seeds: dict):
+    def __init__(
+        self, curriculum: Curriculum, index: int, requests: list[_Arm], arms: dict, seeds: dict
+    ):
         self.curriculum, self.index = curriculum, index
         self.requests = {request.key: request for request in requests}
         self.arms, self.seeds = arms, seeds
@@ -162,15 +168,20 @@ class _LearningPhases:
         def writer(folder: Path) -> dict:
             curves, seconds = compute()
             save_curves(folder, curves)
-            return {**({} if seconds is None else {"seconds": seconds}),
-                    "seeds": self.seeds[name], "learner": learner.learner,
-                    "q_init": learner.q_init,
-                    "num_options": 0 if library is None else library.num_options}
+            return {
+                **({} if seconds is None else {"seconds": seconds}),
+                "seeds": self.seeds[name],
+                "learner": learner.learner,
+                "q_init": learner.q_init,
+                "num_options": 0 if library is None else library.num_options,
+            }
 
-        what = (f"{'Q-learning' if library is None else learner.learner + ' learner'} "
-                f"({config.seeds} seeds x {learner.episodes} episodes"
-                + ("" if library is None else f", {library.num_options} options")
-                + f", q_init {learner.q_init:g})")
+        what = (
+            f"{'Q-learning' if library is None else learner.learner + ' learner'} "
+            f"({config.seeds} seeds x {learner.episodes} episodes"
+            + ("" if library is None else f", {library.num_options} options")
+            + f", q_init {learner.q_init:g})"
+        )
         folder, _ = self.curriculum._phase(self.index, name, writer, what)
         return load_curves(folder)
 
@@ -178,8 +189,15 @@ class _LearningPhases:
 class Curriculum:
     """One run of Algorithm 4 into an output folder (use `run`)."""
 
-    def __init__(self, config: CurriculumConfig, out_dir: str | Path, *, resume: bool = False,
-                 progress: bool = False, executor: Executor | None = None):
+    def __init__(
+        self,
+        config: CurriculumConfig,
+        out_dir: str | Path,
+        *,
+        resume: bool = False,
+        progress: bool = False,
+        executor: Executor | None = None,
+    ):
         if not isinstance(config, CurriculumConfig):
             raise InputError(f"config must be a CurriculumConfig, got {type(config).__name__}")
         self.config = config
@@ -205,9 +223,17 @@ class Curriculum:
         steps = optimal_steps(mdp)
         if not np.isfinite(steps):
             raise InputError(f"task {name!r}: the goal cannot be reached from every start state")
-        return _Task(name, task.description, task.start.describe(), task.goal.describe(), mdp,
-                     float(steps), float(task.step_reward) * self.config.max_steps,
-                     float(task.goal_reward), float(task.step_reward))
+        return _Task(
+            name,
+            task.description,
+            task.start.describe(),
+            task.goal.describe(),
+            mdp,
+            float(steps),
+            float(task.step_reward) * self.config.max_steps,
+            float(task.goal_reward),
+            float(task.step_reward),
+        )
 
     # ------------------------------------------------------------------ phases
 
@@ -235,8 +261,7 @@ class Curriculum:
         self.phase_seconds[key] = data["seconds"]
         return folder, data
 
-    def _learn(self, index: int, arm: str, library: OptionLibrary | None
-               ) -> dict[str, np.ndarray]:
+    def _learn(self, index: int, arm: str, library: OptionLibrary | None) -> dict[str, np.ndarray]:
         request = _Arm(arm, library)
         return self._learn_arms(index, [request])[request.key]
 
@@ -248,33 +273,41 @@ class Curriculum:
         for request in requests:
             library, learner = request.library, request.learner
             if learner is None:
-                learner = (config.arm_learner(learner="smdp") if library is None
-                           else config.learner)
+                learner = config.arm_learner(learner="smdp") if library is None else config.learner
             arms[request.key] = Arm(None if library is None else library.options, learner)
             seeds[request.key] = arm_seeds(config, index, request.arm)
         label = f"[task {index + 1}/{len(self.tasks)} {task.name}]"
-        return learn_arms(arms, task.mdp, seeds, self.executor,
-                          phases=_LearningPhases(self, index, requests, arms, seeds),
-                          say=lambda message: say(self.progress, f"{label} {message}"))
+        return learn_arms(
+            arms,
+            task.mdp,
+            seeds,
+            self.executor,
+            phases=_LearningPhases(self, index, requests, arms, seeds),
+            say=lambda message: say(self.progress, f"{label} {message}"),
+        )
 
     def _demonstrate(self, index: int) -> tuple[Trajectories, dict]:
         config, settings = self.config, self.config.demonstrations
         task = self.tasks[index]
 
         def writer(folder: Path) -> dict:
-            teacher = teach(task.mdp, config.arm_learner(q_init=0.0, learner="smdp",
-                                                         episodes=settings.teacher_episodes),
-                            derive_seed(config.seed, index, "teacher"))
+            teacher = teach(
+                task.mdp,
+                config.arm_learner(q_init=0.0, learner="smdp", episodes=settings.teacher_episodes),
+                derive_seed(config.seed, index, "teacher"),
+            )
             key = jax.random.key(derive_seed(config.seed, index, "demos"))
-            rollouts = demonstrate(teacher, task.mdp, 2 * settings.demos, key,
-                                   tie_decimals=settings.demo_tie_decimals)
+            rollouts = demonstrate(
+                teacher, task.mdp, 2 * settings.demos, key, tie_decimals=settings.demo_tie_decimals
+            )
             demos, reached = rollouts.successful(settings.demos), int(rollouts.reached.sum())
             if demos.num_trajectories < settings.demos:
                 raise InputError(
                     f"task {task.name!r}: after {settings.teacher_episodes} Q-learning "
                     f"episodes only {reached} of {2 * settings.demos} greedy rollouts reach "
                     f"the goal, fewer than the {settings.demos} demonstrations needed; raise "
-                    "demonstrations.teacher_episodes (--teacher-episodes)")
+                    "demonstrations.teacher_episodes (--teacher-episodes)"
+                )
             save_trajectories(folder / "demonstrations.npz", demos)
             lengths = np.asarray(demos.lengths)
             return {
@@ -283,29 +316,45 @@ class Curriculum:
                 "rollouts_reaching_goal": reached,
                 "mean_demonstration_length": round(float(lengths.mean()), 4),
                 "optimal_demonstrations": int((lengths <= task.optimal_steps + 1e-9).sum()),
-                "distinct_paths": len({tuple(np.asarray(demos.states)[i, : n + 1])
-                                       for i, n in enumerate(lengths)}),
+                "distinct_paths": len(
+                    {tuple(np.asarray(demos.states)[i, : n + 1]) for i, n in enumerate(lengths)}
+                ),
             }
 
-        folder, data = self._phase(index, "demos", writer,
-                                   f"teacher ({settings.teacher_episodes} Q-learning episodes) "
-                                   f"and {settings.demos} demonstrations")
+        folder, data = self._phase(
+            index,
+            "demos",
+            writer,
+            f"teacher ({settings.teacher_episodes} Q-learning episodes) "
+            f"and {settings.demos} demonstrations",
+        )
         demos = load_trajectories(folder / "demonstrations.npz")
         demos.validate(self.domain.num_states, self.domain.num_actions)
         return demos, {k: v for k, v in data.items() if k != "seconds"}
 
-    def _segment(self, index: int, demos: Trajectories, previous: SegmentationResult | None,
-                 previous_trajectories: Trajectories | None,
-                 padded_shape: tuple[int, int]) -> tuple[SegmentationResult, dict]:
+    def _segment(
+        self,
+        index: int,
+        demos: Trajectories,
+        previous: SegmentationResult | None,
+        previous_trajectories: Trajectories | None,
+        padded_shape: tuple[int, int],
+    ) -> tuple[SegmentationResult, dict]:
         config, npbrs = self.config, self.config.npbrs
 
         def writer(folder: Path) -> dict:
             result = segment(
-                SegmentProblem(demos, self.skills_mdp, self.features, domain=self.description,
-                               previous_trajectories=previous_trajectories),
+                SegmentProblem(
+                    demos,
+                    self.skills_mdp,
+                    self.features,
+                    domain=self.description,
+                    previous_trajectories=previous_trajectories,
+                ),
                 npbrs.model() if previous is None else None,
-                npbrs.settings(derive_seed(config.seed, index, "npbrs"), padded_shape,
-                               self.progress),
+                npbrs.settings(
+                    derive_seed(config.seed, index, "npbrs"), padded_shape, self.progress
+                ),
                 previous,
             )
             if result.run.get("interrupted"):
@@ -319,17 +368,26 @@ class Curriculum:
                 "active_skills": [int(k) for k in result.active_skills],
                 "max_skills": int(result.config.max_skills),
                 "log_joint": float(result.log_joint),
-                "mean_segments_per_new_trajectory": round(float(np.mean(
-                    [len(result.segments(i)) for i in new])), 4),
+                "mean_segments_per_new_trajectory": round(
+                    float(np.mean([len(result.segments(i)) for i in new])), 4
+                ),
                 "births_blocked": int(run.get("births_blocked", 0)),
                 "chains": int(run["num_chains"]),
                 "warmup": int(run["num_warmup"]),
                 "samples": int(run["num_samples"]),
-                **{name: run.get(name) for name in ("rhat_log_joint", "rhat_num_skills",
-                                                    "ess_log_joint", "ess_num_skills")},
-                "num_skills_posterior": {str(k): int(n) for k, n in
-                                         zip(*np.unique(k_plus, return_counts=True),
-                                             strict=True)},
+                **{
+                    name: run.get(name)
+                    for name in (
+                        "rhat_log_joint",
+                        "rhat_num_skills",
+                        "ess_log_joint",
+                        "ess_num_skills",
+                    )
+                },
+                "num_skills_posterior": {
+                    str(k): int(n)
+                    for k, n in zip(*np.unique(k_plus, return_counts=True), strict=True)
+                },
                 "converged": bool(run["converged"]),
                 "until_rhat": run.get("until_rhat"),
                 "chosen": run["chosen"],
@@ -337,38 +395,60 @@ class Curriculum:
                 "seconds": run["wall_seconds"],
             }
 
-        what = (f"NPBRS on {demos.num_trajectories} new demonstrations"
-                + (f" (+{previous.modes.shape[0]} earlier, kept)" if previous is not None else "")
-                + f", {npbrs.chains} chains, " + (
-                    f"{npbrs.warmup} + {npbrs.samples} sweeps" if npbrs.until_rhat is None
-                    else f"until R-hat <= {npbrs.until_rhat:g} (at most {npbrs.max_sweeps} "
-                         "sweeps)"))
+        what = (
+            f"NPBRS on {demos.num_trajectories} new demonstrations"
+            + (f" (+{previous.modes.shape[0]} earlier, kept)" if previous is not None else "")
+            + f", {npbrs.chains} chains, "
+            + (
+                f"{npbrs.warmup} + {npbrs.samples} sweeps"
+                if npbrs.until_rhat is None
+                else f"until R-hat <= {npbrs.until_rhat:g} (at most {npbrs.max_sweeps} sweeps)"
+            )
+        )
         folder, data = self._phase(index, "npbrs", writer, what)
         summary = dict(data)
         if not summary.get("converged", True):
-            say(self.progress, f"task {index + 1}: NPBRS did NOT converge: R-hat log joint "
+            say(
+                self.progress,
+                f"task {index + 1}: NPBRS did NOT converge: R-hat log joint "
                 f"{_number(summary['rhat_log_joint'])}, K+ {_number(summary['rhat_num_skills'])}"
                 f"; ESS {_number(summary['ess_log_joint'], 0)}, "
-                f"{_number(summary['ess_num_skills'], 0)}")
+                f"{_number(summary['ess_num_skills'], 0)}",
+            )
         return SegmentationResult.load(folder / "segmentation"), summary
 
-    def _options(self, index: int, segmentation: SegmentationResult,
-                 trajectories: Trajectories, trajectory_tasks: list[str]):
+    def _options(
+        self,
+        index: int,
+        segmentation: SegmentationResult,
+        trajectories: Trajectories,
+        trajectory_tasks: list[str],
+    ):
         config = self.config
 
         def writer(folder: Path) -> dict:
-            build = build_options(segmentation, trajectories, self.skills_mdp, self.features,
-                                  self.inputs, config.options, trajectory_tasks=trajectory_tasks,
-                                  domain=self.description,
-                                  inputs_description=describe_inputs(self.domain),
-                                  max_option_steps=config.learner.max_option_steps)
+            build = build_options(
+                segmentation,
+                trajectories,
+                self.skills_mdp,
+                self.features,
+                self.inputs,
+                config.options,
+                trajectory_tasks=trajectory_tasks,
+                domain=self.description,
+                inputs_description=describe_inputs(self.domain),
+                max_option_steps=config.learner.max_option_steps,
+            )
             build.library.save(folder / "library")
             return {"skipped_skills": build.skipped, "merged_options": build.merged}
 
         folder, data = self._phase(index, "options", writer, "options from the skills")
-        library = OptionLibrary.load(folder / "library", num_states=self.domain.num_states,
-                                     num_actions=self.domain.num_actions,
-                                     domain=self.description)
+        library = OptionLibrary.load(
+            folder / "library",
+            num_states=self.domain.num_states,
+            num_actions=self.domain.num_actions,
+            domain=self.description,
+        )
         return library, {k: v for k, v in data.items() if k != "seconds"}
 
     # ------------------------------------------------------------------ metrics
@@ -378,26 +458,36 @@ class Curriculum:
         steps = max(1, int(np.ceil(task.optimal_steps - 1e-9)))
         ret = task.goal_reward + task.step_reward * (steps - 1)
         shape = (1, self.config.learner.episodes)
-        return {"steps": np.full(shape, steps, np.int32),
-                "returns": np.full(shape, ret, np.float32)}
+        return {
+            "steps": np.full(shape, steps, np.int32),
+            "returns": np.full(shape, ret, np.float32),
+        }
 
     def _metrics(self, index: int, arm: str, curves, baseline) -> dict:
         config, task, settings = self.config, self.tasks[index], self.config.metrics
         metrics = transfer_metrics(
-            (curves["steps"], curves["returns"]), (baseline["steps"], baseline["returns"]),
+            (curves["steps"], curves["returns"]),
+            (baseline["steps"], baseline["returns"]),
             threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
-            floor=task.floor, seed=derive_seed(config.seed, index, f"metrics/{arm}"),
-            first_episodes=settings.first_episodes, last_episodes=settings.last_episodes,
-            window=settings.window, num_resamples=settings.num_resamples)
+            floor=task.floor,
+            seed=derive_seed(config.seed, index, f"metrics/{arm}"),
+            first_episodes=settings.first_episodes,
+            last_episodes=settings.last_episodes,
+            window=settings.window,
+            num_resamples=settings.num_resamples,
+        )
         return {name: metrics[name] for name in METRICS}
 
     def _reduction(self, index: int, arm_curves, baseline, name: str) -> dict:
         config, task, settings = self.config, self.tasks[index], self.config.metrics
         return threshold_reduction(
-            arm_curves["steps"], baseline["steps"],
+            arm_curves["steps"],
+            baseline["steps"],
             threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
-            seed=derive_seed(config.seed, index, f"reduction/{name}"), window=settings.window,
-            num_resamples=settings.num_resamples)
+            seed=derive_seed(config.seed, index, f"reduction/{name}"),
+            window=settings.window,
+            num_resamples=settings.num_resamples,
+        )
 
     # ------------------------------------------------------------------ the run
 
@@ -413,53 +503,66 @@ class Curriculum:
         # Every task's demonstrations first (no task's teacher depends on another task), so
         # that NPBRS can pad every task's data to the last task's size and compile once.
         demonstrations = [self._demonstrate(index) for index in range(len(self.tasks))]
-        padded_shape = (sum(d.num_trajectories for d, _ in demonstrations),
-                        max(d.max_length for d, _ in demonstrations))
+        padded_shape = (
+            sum(d.num_trajectories for d, _ in demonstrations),
+            max(d.max_length for d, _ in demonstrations),
+        )
         for index, task in enumerate(self.tasks):
             arms = [_Arm("q_learning", None)]
             if library is not None and library.num_options:
                 arms.append(_Arm("options_before", library))
             curves = self._learn_arms(index, arms)  # independent of this task's NPBRS
             demos, demo_summary = demonstrations[index]
-            previous, seg_summary = self._segment(index, demos, previous, trajectories,
-                                                  padded_shape)
+            previous, seg_summary = self._segment(
+                index, demos, previous, trajectories, padded_shape
+            )
             segmentations.append(previous)
-            trajectories = demos if trajectories is None else concatenate_trajectories(
-                [trajectories, demos])
+            trajectories = (
+                demos if trajectories is None else concatenate_trajectories([trajectories, demos])
+            )
             trajectory_tasks += [task.name] * demos.num_trajectories
             num_before = 0 if library is None else library.num_options
-            library, build_summary = self._options(index, previous, trajectories,
-                                                   trajectory_tasks)
+            library, build_summary = self._options(index, previous, trajectories, trajectory_tasks)
             libraries.append(library)
             if library.num_options:
                 curves["options_after"] = self._learn(index, "options_after", library)
             curves["optimal"] = self._optimal_curves(task)
             all_curves[index] = curves
-            arms = {arm: (self._metrics(index, arm, curves[arm], curves["q_learning"])
-                          if arm in curves else None) for arm in ARMS}
-            tasks_out.append({
-                "task": task.name,
-                "description": task.description,
-                "start": task.start,
-                "goal": task.goal,
-                "optimal_steps": task.optimal_steps,
-                "threshold_steps": threshold_steps(task.optimal_steps,
-                                                   config.metrics.threshold_factor),
-                "num_options_before": num_before,
-                "num_options": library.num_options,
-                "options": _describe(library),
-                "demonstrations": demo_summary,
-                "segmentation": seg_summary,
-                **build_summary,
-                "arms": arms,
-            })
+            arms = {
+                arm: (
+                    self._metrics(index, arm, curves[arm], curves["q_learning"])
+                    if arm in curves
+                    else None
+                )
+                for arm in ARMS
+            }
+            tasks_out.append(
+                {
+                    "task": task.name,
+                    "description": task.description,
+                    "start": task.start,
+                    "goal": task.goal,
+                    "optimal_steps": task.optimal_steps,
+                    "threshold_steps": threshold_steps(
+                        task.optimal_steps, config.metrics.threshold_factor
+                    ),
+                    "num_options_before": num_before,
+                    "num_options": library.num_options,
+                    "options": _describe(library),
+                    "demonstrations": demo_summary,
+                    "segmentation": seg_summary,
+                    **build_summary,
+                    "arms": arms,
+                }
+            )
 
         last = len(self.tasks) - 1
         final = all_curves[last]
         reduction = None
         if "options_after" in final:
-            reduction = self._reduction(last, final["options_after"], final["q_learning"],
-                                        "options_after")
+            reduction = self._reduction(
+                last, final["options_after"], final["q_learning"], "options_after"
+            )
             reduction = {"task": self.tasks[last].name, **reduction}
         sensitivity = self._sensitivity(last, library, final) if config.sensitivity else None
 
@@ -468,16 +571,21 @@ class Curriculum:
         results = {
             **run_metadata(config, config.seed, time.perf_counter() - started),
             "env": self.description,
-            "protocol": {"q_init": config.learner.q_init, "learner": config.learner.learner,
-                         "episodes": config.learner.episodes, "max_steps": config.max_steps,
-                         "seeds": config.seeds,
-                         "samples": "primitive environment steps, also inside options"},
+            "protocol": {
+                "q_init": config.learner.q_init,
+                "learner": config.learner.learner,
+                "episodes": config.learner.episodes,
+                "max_steps": config.max_steps,
+                "seeds": config.seeds,
+                "samples": "primitive environment steps, also inside options",
+            },
             "tasks": tasks_out,
             "task8_reduction": reduction,
             "sensitivity": sensitivity,
             "num_options_per_task": [t["num_options"] for t in tasks_out],
-            "npbrs_unconverged_tasks": [t["task"] for t in tasks_out
-                                        if not t["segmentation"].get("converged", False)],
+            "npbrs_unconverged_tasks": [
+                t["task"] for t in tasks_out if not t["segmentation"].get("converged", False)
+            ],
             "library": "library",
             "curves": "curves.npz",
             "phase_seconds": self.phase_seconds,
@@ -491,45 +599,70 @@ class Curriculum:
         config, default_q = self.config, self.config.learner.q_init
         q_inits = list(dict.fromkeys([default_q, 0.0, config.pessimistic_q_init]))
         learners = ("smdp", "intra-option")
-        grid = grid_arms({"options": library.options} if library.num_options else {},
-                         config.learner, q_inits, learners)
+        grid = grid_arms(
+            {"options": library.options} if library.num_options else {},
+            config.learner,
+            q_inits,
+            learners,
+        )
         # Every cell's learners are independent (the default cell's ran already): one batch
         # of the ones not run yet.
         requests = {}
         for cell, arm in grid.items():
             if cell.library is None and cell.q_init != default_q:
-                requests[cell] = _Arm("q_learning", None, arm.learner,
-                                      f"sensitivity-q_learning-q_init={cell.q_init:g}")
-            elif cell.library is not None and cell != (default_q, "options",
-                                                       config.learner.learner):
                 requests[cell] = _Arm(
-                    "options_after", library, arm.learner,
-                    f"sensitivity-options-q_init={cell.q_init:g}-{cell.learner}")
+                    "q_learning",
+                    None,
+                    arm.learner,
+                    f"sensitivity-q_learning-q_init={cell.q_init:g}",
+                )
+            elif cell.library is not None and cell != (
+                default_q,
+                "options",
+                config.learner.learner,
+            ):
+                requests[cell] = _Arm(
+                    "options_after",
+                    library,
+                    arm.learner,
+                    f"sensitivity-options-q_init={cell.q_init:g}-{cell.learner}",
+                )
         curves = self._learn_arms(index, list(requests.values())) if requests else {}
         cells = []
         for q_init in q_inits:
             default = q_init == default_q
-            baseline = (final["q_learning"] if default
-                        else curves[requests[GridCell(q_init, None, "smdp")].key])
+            baseline = (
+                final["q_learning"]
+                if default
+                else curves[requests[GridCell(q_init, None, "smdp")].key]
+            )
             for learner in learners:
-                cell = {"q_init": q_init, "learner": learner,
-                        "default": default and learner == config.learner.learner}
+                cell = {
+                    "q_init": q_init,
+                    "learner": learner,
+                    "default": default and learner == config.learner.learner,
+                }
                 if not library.num_options:
-                    cells.append({**cell, "reduction": None,
-                                  "note": "the final library is empty"})
+                    cells.append({**cell, "reduction": None, "note": "the final library is empty"})
                     continue
-                arm = (final["options_after"] if cell["default"]
-                       else curves[requests[GridCell(q_init, "options", learner)].key])
-                reduction = self._reduction(index, arm, baseline,
-                                            f"sensitivity/{q_init:g}/{learner}")
-                cells.append({
-                    **cell,
-                    "reduction": {k: reduction[k] for k in ("mean", "ci95", "bound")},
-                    "q_learning_all_reached": reduction["baseline_all_reached"],
-                    "options_all_reached": reduction["arm_all_reached"],
-                    "ttt_q_learning_mean": float(np.mean(self._ttt(index, baseline))),
-                    "ttt_options_mean": float(np.mean(self._ttt(index, arm))),
-                })
+                arm = (
+                    final["options_after"]
+                    if cell["default"]
+                    else curves[requests[GridCell(q_init, "options", learner)].key]
+                )
+                reduction = self._reduction(
+                    index, arm, baseline, f"sensitivity/{q_init:g}/{learner}"
+                )
+                cells.append(
+                    {
+                        **cell,
+                        "reduction": {k: reduction[k] for k in ("mean", "ci95", "bound")},
+                        "q_learning_all_reached": reduction["baseline_all_reached"],
+                        "options_all_reached": reduction["arm_all_reached"],
+                        "ttt_q_learning_mean": float(np.mean(self._ttt(index, baseline))),
+                        "ttt_options_mean": float(np.mean(self._ttt(index, arm))),
+                    }
+                )
         return {"task": self.tasks[index].name, "cells": cells}
 
     def _ttt(self, index: int, curves) -> list[float]:
@@ -537,24 +670,39 @@ class Curriculum:
 
         task = self.tasks[index]
         return time_to_threshold(
-            curves["steps"], threshold_steps=threshold_steps(
-                task.optimal_steps, self.config.metrics.threshold_factor),
-            seed=0, window=self.config.metrics.window, num_resamples=1)["per_seed"]
+            curves["steps"],
+            threshold_steps=threshold_steps(
+                task.optimal_steps, self.config.metrics.threshold_factor
+            ),
+            seed=0,
+            window=self.config.metrics.window,
+            num_resamples=1,
+        )["per_seed"]
 
     def _write_outputs(self, all_curves: dict, libraries: list, segmentations) -> None:
         from npbrs.curriculum.figures import write_figures
 
-        arrays = {f"{task_key(i)}/{arm}/{kind}": values
-                  for i, curves in all_curves.items() for arm, c in curves.items()
-                  for kind, values in c.items()}
+        arrays = {
+            f"{task_key(i)}/{arm}/{kind}": values
+            for i, curves in all_curves.items()
+            for arm, c in curves.items()
+            for kind, values in c.items()
+        }
         atomic_save_npz(self.out / "curves.npz", **arrays)
         libraries[-1].save(self.out / "library")
-        write_figures(self.out, self.config, self.domain, self.tasks, all_curves, libraries,
-                      segmentations)
+        write_figures(
+            self.out, self.config, self.domain, self.tasks, all_curves, libraries, segmentations
+        )
 
 
-def run(config: CurriculumConfig, out_dir: str | Path, *, resume: bool = False,
-        progress: bool = False, executor: Executor | None = None) -> dict:
+def run(
+    config: CurriculumConfig,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    progress: bool = False,
+    executor: Executor | None = None,
+) -> dict:
     """Run the curriculum into ``out_dir``; return the results (also in ``results.json``).
 
     ``resume=True`` continues a run in ``out_dir`` made with the same config, skipping its
@@ -566,5 +714,6 @@ def run(config: CurriculumConfig, out_dir: str | Path, *, resume: bool = False,
     the learning arms' seeds; the results do not depend on it.
     """
     with claim(out_dir):  # one writer per folder (`npbrs.folders`)
-        return Curriculum(config, out_dir, resume=resume, progress=progress,
-                          executor=executor).run()
+        return Curriculum(
+            config, out_dir, resume=resume, progress=progress, executor=executor
+        ).run()

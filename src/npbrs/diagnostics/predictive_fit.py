@@ -27,8 +27,13 @@ from npbrs.errors import InputError
 if TYPE_CHECKING:
     import arviz
 
-__all__ = ["PARETO_K_MAX", "LOG_LIKELIHOOD_VARIABLE", "require_log_likelihood", "loo_summary",
-           "loo_inference_data"]
+__all__ = [
+    "PARETO_K_MAX",
+    "LOG_LIKELIHOOD_VARIABLE",
+    "require_log_likelihood",
+    "loo_summary",
+    "loo_inference_data",
+]
 
 #: Pareto k above this: the PSIS estimate of that trajectory is unreliable (ArviZ's rule).
 PARETO_K_MAX = 0.7
@@ -43,7 +48,8 @@ def require_log_likelihood(idata: arviz.InferenceData, name: str = "the run") ->
         raise InputError(
             f"{name} has no per-trajectory log-likelihood (no log_likelihood group in its "
             "posterior; results saved before npbrs recorded it lack it): segment the "
-            "demonstrations again to compare predictive fit")
+            "demonstrations again to compare predictive fit"
+        )
 
 
 def loo_inference_data(log_likelihood: ArrayLike) -> arviz.InferenceData:
@@ -52,8 +58,10 @@ def loo_inference_data(log_likelihood: ArrayLike) -> arviz.InferenceData:
     import arviz as az
 
     values = np.asarray(log_likelihood, np.float64)
-    return az.from_dict(posterior={"log_likelihood_sum": values.sum(axis=-1)},
-                        log_likelihood={LOG_LIKELIHOOD_VARIABLE: values})
+    return az.from_dict(
+        posterior={"log_likelihood_sum": values.sum(axis=-1)},
+        log_likelihood={LOG_LIKELIHOOD_VARIABLE: values},
+    )
 
 
 def loo_summary(idata: arviz.InferenceData, name: str = "the run") -> dict:
@@ -69,10 +77,14 @@ def loo_summary(idata: arviz.InferenceData, name: str = "the run") -> dict:
         warnings.simplefilter("ignore", UserWarning)
         # Its generalized-Pareto fit exponentiates log-likelihood differences; an overflow
         # there gives a weight of 0, which it then drops (the fit is unaffected).
-        warnings.filterwarnings("ignore", message="overflow encountered",
-                                category=RuntimeWarning)
+        warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
         loo = az.loo(run, pointwise=True, var_name=LOG_LIKELIHOOD_VARIABLE)
     k = np.asarray(loo.pareto_k)
-    return {"elpd_loo": float(loo.elpd_loo), "se": float(loo.se), "p_loo": float(loo.p_loo),
-            "num_trajectories": int(k.size), "pareto_k_bad": int(np.sum(k > PARETO_K_MAX)),
-            "pareto_k_max": float(np.max(k))}
+    return {
+        "elpd_loo": float(loo.elpd_loo),
+        "se": float(loo.se),
+        "p_loo": float(loo.p_loo),
+        "num_trajectories": int(k.size),
+        "pareto_k_bad": int(np.sum(k > PARETO_K_MAX)),
+        "pareto_k_max": float(np.max(k)),
+    }

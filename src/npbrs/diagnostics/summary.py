@@ -26,8 +26,7 @@ def scalar_variables(idata: az.InferenceData) -> list[str]:
     return [name for name in _ORDER if name in idata.posterior]
 
 
-def summary_table(idata: az.InferenceData, var_names: Sequence[str] | None = None
-                  ) -> pd.DataFrame:
+def summary_table(idata: az.InferenceData, var_names: Sequence[str] | None = None) -> pd.DataFrame:
     """`arviz.summary` (a pandas DataFrame) of the label-invariant scalars."""
     var_names = scalar_variables(idata) if var_names is None else var_names
     with warnings.catch_warnings():

@@ -27,6 +27,7 @@ __all__ = ["TIE_TOLERANCE", "Rollouts", "optimal_actions", "roll_out"]
 #: float32 value iteration leaves equal values a few ulps apart at most.
 TIE_TOLERANCE = 1e-6
 
+
 @dataclass(frozen=True)
 class Rollouts:
     """Episodes in a Gymnasium env: per episode its states s0..sT, actions a0..aT-1 and the
@@ -55,21 +56,27 @@ def optimal_actions(model: GymnasiumModel, discount: float) -> list[np.ndarray]:
     return [np.flatnonzero(row) for row in tied]
 
 
-def roll_out(model: GymnasiumModel, epsilon: float, episodes: int, seed: int,
-             discount: float = 0.99) -> Rollouts:
+def roll_out(
+    model: GymnasiumModel, epsilon: float, episodes: int, seed: int, discount: float = 0.99
+) -> Rollouts:
     """``episodes`` episodes of the epsilon-greedy policy in Q* (``epsilon`` 0: the optimal
     policy) in the real env of ``model``; the same seed gives the same episodes."""
     import gymnasium
 
     check_int("episodes", episodes, 1, MAX_DEMOS)
     check_int("seed", seed, 0, SEED_MAX)
-    if isinstance(epsilon, bool) or not isinstance(epsilon, numbers.Real) or not (
-            0 <= epsilon <= 1):  # NaN compares False
+    if (
+        isinstance(epsilon, bool)
+        or not isinstance(epsilon, numbers.Real)
+        or not (0 <= epsilon <= 1)
+    ):  # NaN compares False
         raise InputError(f"epsilon must be a number in [0, 1], got {epsilon!r}")
     if model.mdp.max_steps > MAX_STEPS:
-        raise InputError(f"{model.domain.name}: a time limit of {model.mdp.max_steps} steps; "
-                         f"demonstrate records at most {MAX_STEPS} per episode (give a smaller "
-                         "max_episode_steps)")
+        raise InputError(
+            f"{model.domain.name}: a time limit of {model.mdp.max_steps} steps; "
+            f"demonstrate records at most {MAX_STEPS} per episode (give a smaller "
+            "max_episode_steps)"
+        )
     best = optimal_actions(model, discount)
     # one stream for the policy, one for the env's resets, so neither shifts the other
     policy_seeds, env_seeds = np.random.SeedSequence(seed).spawn(2)
@@ -87,8 +94,10 @@ def roll_out(model: GymnasiumModel, epsilon: float, episodes: int, seed: int,
         for i, reset in enumerate(resets):
             state = int(env.reset(seed=int(reset))[0])
             if terminal[state]:
-                raise InputError(f"{model.domain.name}: episode {i} starts in the terminal "
-                                 f"state {state}; there is nothing to demonstrate")
+                raise InputError(
+                    f"{model.domain.name}: episode {i} starts in the terminal "
+                    f"state {state}; there is nothing to demonstrate"
+                )
             path, taken, got, done = [state], [], [], False
             while not done and len(taken) < cap:  # cap: for an env without a TimeLimit
                 if epsilon > 0 and rng.random() < epsilon:
@@ -98,14 +107,18 @@ def roll_out(model: GymnasiumModel, epsilon: float, episodes: int, seed: int,
                     action = int(choices[0] if len(choices) == 1 else rng.choice(choices))
                 observation, reward, ended, truncated, _ = env.step(action)
                 nxt, ended = int(observation), bool(ended)
-                branch = ((next_states[state, action] == nxt) & (next_probs[state, action] > 0)
-                          & np.isclose(rewards_of[state, action], reward, rtol=1e-6, atol=1e-6))
+                branch = (
+                    (next_states[state, action] == nxt)
+                    & (next_probs[state, action] > 0)
+                    & np.isclose(rewards_of[state, action], reward, rtol=1e-6, atol=1e-6)
+                )
                 if not branch.any() or ended != bool(terminal[nxt]):
                     raise InputError(
                         f"{model.domain.name}: episode {i}, step {len(taken)}: the env went "
                         f"from state {state} with action {action} to {nxt} (reward {reward}, "
                         f"terminated {ended}), which its P does not list; P is not this "
-                        "env's model")
+                        "env's model"
+                    )
                 path.append(nxt)
                 taken.append(action)
                 got.append(float(reward))

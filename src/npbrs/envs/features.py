@@ -36,9 +36,15 @@ import numpy as np
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 
-__all__ = ["FEATURE_MAPS", "cell_features", "cell_flag_features", "reward_features",
-           "state_features",
-           "tile_flag_features", "variable_features"]
+__all__ = [
+    "FEATURE_MAPS",
+    "cell_features",
+    "cell_flag_features",
+    "reward_features",
+    "state_features",
+    "tile_flag_features",
+    "variable_features",
+]
 
 FEATURE_MAPS = ("states", "cells", "cells+flags", "tiles2", "tiles3", "variables")
 
@@ -73,8 +79,10 @@ def tile_flag_features(domain: Domain, size: int, flags: bool = True) -> np.ndar
     flags = table[:, 2:]
     if not np.isin(flags, (0, 1)).all():
         column = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=0))[0])
-        raise InputError(f"{domain.name}: its variable {domain.state_fields[2 + column]!r} "
-                         "is not a 0/1 flag; use the reward features 'variables'")
+        raise InputError(
+            f"{domain.name}: its variable {domain.state_fields[2 + column]!r} "
+            "is not a 0/1 flag; use the reward features 'variables'"
+        )
     return np.concatenate([one_hot, flags.astype(np.float32)], axis=1)
 
 
@@ -82,8 +90,10 @@ def variable_features(domain: Domain) -> np.ndarray:
     """float32[S, sum_v |values of v|]: one-hot of each state variable's value, in the order
     of ``domain.state_fields`` (only the values some state takes get a column)."""
     if not domain.decoded:
-        raise InputError(f"{domain.name} has no known decoder: its states are not variables, "
-                         "so the reward features 'variables' mean nothing; use 'states'")
+        raise InputError(
+            f"{domain.name} has no known decoder: its states are not variables, "
+            "so the reward features 'variables' mean nothing; use 'states'"
+        )
     table = np.asarray(domain.state_table)
     columns = [(table[:, [v]] == np.unique(table[:, v])[None, :]) for v in range(table.shape[1])]
     return np.concatenate(columns, axis=1).astype(np.float32)

@@ -29,7 +29,8 @@ ENV_CHOICES = ", ".join(DOMAINS) + ", or gymnasium:ID (a Gymnasium env with a ta
 def check_env_name(name: object) -> str:
     """``name`` if it names a domain; `InputError` naming the valid ones otherwise."""
     if isinstance(name, str) and (
-            name in DOMAINS or (is_gymnasium_name(name) and name != "gymnasium:")):
+        name in DOMAINS or (is_gymnasium_name(name) and name != "gymnasium:")
+    ):
         return name
     raise InputError(f"unknown env {name!r}; valid: {ENV_CHOICES}")
 

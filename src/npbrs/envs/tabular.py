@@ -91,8 +91,10 @@ class Domain:
         return self.next_states.shape[2] == 1
 
     def is_free(self, row: int, col: int) -> bool:
-        return 0 <= row < len(self.grid) and 0 <= col < len(self.grid[0]) and (
-            self.grid[row][col] != "w"
+        return (
+            0 <= row < len(self.grid)
+            and 0 <= col < len(self.grid[0])
+            and (self.grid[row][col] != "w")
         )
 
     def encode(self, observation: ArrayLike) -> int:
@@ -167,9 +169,15 @@ class TabularMDP:
         return jnp.sum(self.next_probs * self.rewards, axis=-1)
 
     @classmethod
-    def create(cls, next_states: ArrayLike, next_probs: ArrayLike, rewards: ArrayLike,
-               terminal: ArrayLike, start_probs: ArrayLike, max_steps: int = 1000,
-               ) -> TabularMDP:
+    def create(
+        cls,
+        next_states: ArrayLike,
+        next_probs: ArrayLike,
+        rewards: ArrayLike,
+        terminal: ArrayLike,
+        start_probs: ArrayLike,
+        max_steps: int = 1000,
+    ) -> TabularMDP:
         """Validated constructor from array-likes (NumPy or JAX): next_states int[S, A, B],
         next_probs float[S, A, B], rewards float[S, A, B] (or broadcastable to it), terminal
         bool[S], start_probs float[S]."""

@@ -135,9 +135,7 @@ class TabularEnv(gymnasium.Env[int, int]):
         self._branch_cdf = _cdf(self._next_probs).tolist()
         self._start_cdf = _cdf(self._start_probs)
         self._observations = [tuple(int(v) for v in row) for row in domain.state_table]
-        self._goal_cells = {
-            (int(r), int(c)) for r, c in domain.positions[self._terminal]
-        }
+        self._goal_cells = {(int(r), int(c)) for r, c in domain.positions[self._terminal]}
 
         self._state: int | None = None
         self._steps = 0

@@ -72,8 +72,10 @@ class StateSet:
         return member
 
     def describe(self) -> str:
-        head = "*" if self.position is None else (
-            self.position if isinstance(self.position, str) else cell_name(self.position)
+        head = (
+            "*"
+            if self.position is None
+            else (self.position if isinstance(self.position, str) else cell_name(self.position))
         )
         return "(" + ", ".join([head] + ["*" if v is None else str(v) for v in self.flags]) + ")"
 
@@ -94,9 +96,13 @@ class Task:
 def free_running_mdp(domain: Domain) -> TabularMDP:
     """The domain's dynamics with no terminal state and a uniform start: the MDP of skills
     (a skill's policy is defined everywhere and a segment may end anywhere)."""
-    return TabularMDP.create(domain.next_states, domain.next_probs, 0.0,
-                             np.zeros(domain.num_states, bool),
-                             np.full(domain.num_states, 1.0 / domain.num_states))
+    return TabularMDP.create(
+        domain.next_states,
+        domain.next_probs,
+        0.0,
+        np.zeros(domain.num_states, bool),
+        np.full(domain.num_states, 1.0 / domain.num_states),
+    )
 
 
 def make_mdp(domain: Domain, task: Task, max_steps: int | None = None) -> TabularMDP:

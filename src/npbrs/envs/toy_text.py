@@ -41,8 +41,14 @@ from npbrs.errors import InputError
 if TYPE_CHECKING:
     import gymnasium
 
-__all__ = ["PREFIX", "DEFAULT_MAX_STEPS", "GymnasiumModel", "from_gymnasium",
-           "gymnasium_model", "is_gymnasium_name"]
+__all__ = [
+    "PREFIX",
+    "DEFAULT_MAX_STEPS",
+    "GymnasiumModel",
+    "from_gymnasium",
+    "gymnasium_model",
+    "is_gymnasium_name",
+]
 
 #: Names of Gymnasium domains start with this, e.g. ``gymnasium:Taxi-v4``.
 PREFIX = "gymnasium:"
@@ -54,7 +60,7 @@ DEFAULT_MAX_STEPS = 1000
 _REFUSED_KWARGS = {
     "render_mode": "rendering is not part of the model",
     "fickle_passenger": "Taxi's fickle passenger changes destination inside step(), "
-                        "outside P, so P is not the env's model",
+    "outside P, so P is not the env's model",
 }
 
 
@@ -82,14 +88,15 @@ def is_gymnasium_name(name: object) -> bool:
 
 def gymnasium_model(name: str, **kwargs: object) -> GymnasiumModel:
     """The model of env ``gymnasium:ID`` made with ``kwargs`` (cached: one build per setting)."""
-    if not is_gymnasium_name(name) or not name[len(PREFIX):]:
+    if not is_gymnasium_name(name) or not name[len(PREFIX) :]:
         raise InputError(f"{name!r} is not gymnasium:ID (e.g. gymnasium:Taxi-v4)")
     try:
         key = json.dumps(kwargs, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError):
-        raise InputError(f"the keyword arguments of {name} must be JSON values, got "
-                         f"{kwargs!r}") from None
-    return _cached_model(name[len(PREFIX):], key)
+        raise InputError(
+            f"the keyword arguments of {name} must be JSON values, got {kwargs!r}"
+        ) from None
+    return _cached_model(name[len(PREFIX) :], key)
 
 
 @lru_cache(maxsize=16)
@@ -108,8 +115,9 @@ def from_gymnasium(env: str | gymnasium.Env, **kwargs: object) -> GymnasiumModel
         env_id = env
         for key, why in _REFUSED_KWARGS.items():
             if kwargs.get(key):
-                raise InputError(f"gymnasium:{env_id}: {key}={kwargs[key]!r} is not supported "
-                                 f"({why})")
+                raise InputError(
+                    f"gymnasium:{env_id}: {key}={kwargs[key]!r} is not supported ({why})"
+                )
         env = _make(env_id, kwargs)
     else:
         if kwargs:
@@ -120,24 +128,36 @@ def from_gymnasium(env: str | gymnasium.Env, **kwargs: object) -> GymnasiumModel
     unwrapped = env.unwrapped
     model = getattr(unwrapped, "P", None)
     if not isinstance(model, dict) or not model:
-        raise InputError(f"{name} publishes no tabular model: it needs env.unwrapped.P[s][a] = "
-                         "[(prob, next_state, reward, terminated), ...] (the toy-text envs "
-                         "FrozenLake, CliffWalking and Taxi have one)")
-    num_states, num_actions = _space_size(env.observation_space, name, "observation"), (
-        _space_size(env.action_space, name, "action"))
+        raise InputError(
+            f"{name} publishes no tabular model: it needs env.unwrapped.P[s][a] = "
+            "[(prob, next_state, reward, terminated), ...] (the toy-text envs "
+            "FrozenLake, CliffWalking and Taxi have one)"
+        )
+    num_states, num_actions = (
+        _space_size(env.observation_space, name, "observation"),
+        (_space_size(env.action_space, name, "action")),
+    )
     next_states, next_probs, rewards, terminated = _branches(model, num_states, num_actions, name)
     start = _start_distribution(unwrapped, num_states, name)
     terminal = _terminal_states(next_states, next_probs, terminated, start, name)
     fields, table, grid, decoded = _state_table(unwrapped, num_states)
     domain = Domain(
-        name=name, grid=grid, cells=_cells(grid), state_fields=fields, state_table=table,
-        next_states=next_states, next_probs=next_probs,
+        name=name,
+        grid=grid,
+        cells=_cells(grid),
+        state_fields=fields,
+        state_table=table,
+        next_states=next_states,
+        next_probs=next_probs,
         features=np.eye(num_states, dtype=np.float32),
-        action_names=_action_names(unwrapped, num_actions), params=dict(kwargs),
-        decoded=decoded)
+        action_names=_action_names(unwrapped, num_actions),
+        params=dict(kwargs),
+        decoded=decoded,
+    )
     limit = env.spec.max_episode_steps if env.spec is not None else None
-    mdp = TabularMDP.create(next_states, next_probs, rewards, terminal, start,
-                            max_steps=limit or DEFAULT_MAX_STEPS)
+    mdp = TabularMDP.create(
+        next_states, next_probs, rewards, terminal, start, max_steps=limit or DEFAULT_MAX_STEPS
+    )
     return GymnasiumModel(env_id, dict(kwargs), domain, mdp)
 
 
@@ -153,8 +173,9 @@ def _make(env_id: str, kwargs: dict):
     except (TypeError, ValueError, KeyError, AssertionError) as err:  # kwargs it rejects
         reason = str(err).split(" was raised from the environment creator")[0]
         reason = f"unknown key {reason}" if isinstance(err, KeyError) else reason
-        raise InputError(f"gymnasium:{env_id} rejects the keyword arguments {kwargs}: "
-                         f"{reason}") from None
+        raise InputError(
+            f"gymnasium:{env_id} rejects the keyword arguments {kwargs}: {reason}"
+        ) from None
 
 
 def _space_size(space, name: str, what: str) -> int:
@@ -171,12 +192,14 @@ def _branches(model: dict, num_states: int, num_actions: int, name: str):
     width = 1
     for s in range(num_states):
         if not isinstance(model[s], dict) or sorted(model[s]) != list(range(num_actions)):
-            raise InputError(f"{name}: P[{s}] must have one entry for every action "
-                             f"0..{num_actions - 1}")
+            raise InputError(
+                f"{name}: P[{s}] must have one entry for every action 0..{num_actions - 1}"
+            )
         width = max([width] + [len(model[s][a]) for a in range(num_actions)])
     shape = (num_states, num_actions, width)
-    next_states = np.tile(np.arange(num_states, dtype=np.int32)[:, None, None],
-                          (1, num_actions, width))  # padding: a self-loop of probability 0
+    next_states = np.tile(
+        np.arange(num_states, dtype=np.int32)[:, None, None], (1, num_actions, width)
+    )  # padding: a self-loop of probability 0
     next_probs, rewards = np.zeros(shape, np.float64), np.zeros(shape, np.float32)
     terminated = np.zeros(shape, bool)
     for s in range(num_states):
@@ -186,24 +209,30 @@ def _branches(model: dict, num_states: int, num_actions: int, name: str):
                 raise InputError(f"{name}: P[{s}][{a}] has no branch")
             for b, branch in enumerate(branches):
                 if not isinstance(branch, tuple | list) or len(branch) != 4:
-                    raise InputError(f"{name}: P[{s}][{a}][{b}] = {branch!r} is not (prob, "
-                                     "next_state, reward, terminated)")
+                    raise InputError(
+                        f"{name}: P[{s}][{a}][{b}] = {branch!r} is not (prob, "
+                        "next_state, reward, terminated)"
+                    )
                 prob, nxt, reward, done = branch
                 if not isinstance(prob, numbers.Real) or not 0 <= prob <= 1:
-                    raise InputError(f"{name}: P[{s}][{a}][{b}] has probability {prob!r}, "
-                                     "not a number in [0, 1]")
+                    raise InputError(
+                        f"{name}: P[{s}][{a}][{b}] has probability {prob!r}, not a number in [0, 1]"
+                    )
                 if not isinstance(nxt, numbers.Integral) or not 0 <= nxt < num_states:
-                    raise InputError(f"{name}: P[{s}][{a}][{b}] goes to state {nxt!r}, not "
-                                     f"in [0, {num_states})")
+                    raise InputError(
+                        f"{name}: P[{s}][{a}][{b}] goes to state {nxt!r}, not in [0, {num_states})"
+                    )
                 if not isinstance(reward, numbers.Real) or not math.isfinite(reward):
-                    raise InputError(f"{name}: P[{s}][{a}][{b}] has reward {reward!r}, not a "
-                                     "finite number")
+                    raise InputError(
+                        f"{name}: P[{s}][{a}][{b}] has reward {reward!r}, not a finite number"
+                    )
                 next_states[s, a, b], next_probs[s, a, b] = int(nxt), float(prob)
                 rewards[s, a, b], terminated[s, a, b] = float(reward), bool(done)
             total = next_probs[s, a].sum()
             if abs(total - 1.0) > 1e-6:
-                raise InputError(f"{name}: the probabilities of P[{s}][{a}] sum to {total:.6g}, "
-                                 "not 1")
+                raise InputError(
+                    f"{name}: the probabilities of P[{s}][{a}] sum to {total:.6g}, not 1"
+                )
     return next_states, next_probs.astype(np.float32), rewards, terminated
 
 
@@ -229,8 +258,10 @@ def _terminal_states(next_states, next_probs, terminated, start, name: str) -> n
     clash = np.flatnonzero(terminal[entered_on])
     if clash.size:
         state = int(entered_on[clash[0]])
-        raise InputError(f"{name}: state {state} is entered both with terminated=True and "
-                         "without; npbrs needs termination to depend on the state entered")
+        raise InputError(
+            f"{name}: state {state} is entered both with terminated=True and "
+            "without; npbrs needs termination to depend on the state entered"
+        )
     return terminal
 
 
@@ -242,8 +273,9 @@ def _start_distribution(unwrapped, num_states: int, name: str) -> np.ndarray:
         return np.full(num_states, 1.0 / num_states)
     start = np.asarray(start, np.float64)
     if start.shape != (num_states,) or start.min() < 0 or abs(start.sum() - 1) > 1e-6:
-        raise InputError(f"{name}: initial_state_distrib is not a distribution over its "
-                         f"{num_states} states")
+        raise InputError(
+            f"{name}: initial_state_distrib is not a distribution over its {num_states} states"
+        )
     return start / start.sum()
 
 
@@ -277,12 +309,13 @@ def _state_table(unwrapped, num_states: int):
 def _layout(rows: int, cols: int, num_states: int) -> tuple[str, ...]:
     """A rows x cols map whose last cells beyond ``num_states`` are walls."""
     cells = [" "] * num_states + ["w"] * (rows * cols - num_states)
-    return tuple("".join(cells[r * cols:(r + 1) * cols]) for r in range(rows))
+    return tuple("".join(cells[r * cols : (r + 1) * cols]) for r in range(rows))
 
 
 def _cells(grid: tuple[str, ...]) -> np.ndarray:
-    return np.array([(r, c) for r, line in enumerate(grid) for c, x in enumerate(line)
-                     if x != "w"], np.int32).reshape(-1, 2)
+    return np.array(
+        [(r, c) for r, line in enumerate(grid) for c, x in enumerate(line) if x != "w"], np.int32
+    ).reshape(-1, 2)
 
 
 #: Action names of the toy-text envs, as their documentation gives them.

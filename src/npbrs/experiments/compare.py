@@ -72,24 +72,47 @@ from npbrs.rl.trajectories import Trajectories
 if TYPE_CHECKING:
     from npbrs.executors import Executor
 
-__all__ = ["Setting", "ComparisonResult", "RUN_KEYS", "COLUMNS", "TIMING_COLUMNS",
-           "setting_keys", "parse_setting", "compare", "run_job", "rank_by_predictive_fit"]
+__all__ = [
+    "Setting",
+    "ComparisonResult",
+    "RUN_KEYS",
+    "COLUMNS",
+    "TIMING_COLUMNS",
+    "setting_keys",
+    "parse_setting",
+    "compare",
+    "run_job",
+    "rank_by_predictive_fit",
+]
 
 #: Columns of a run's row, in table order: (key, heading).
 COLUMNS = (
-    ("setting", "setting"), ("seed", "seed"),
-    ("wall_seconds", "wall s"), ("sweeps_per_second", "chain-sweeps/s"),
-    ("rhat_log_joint", "R-hat log joint"), ("ess_log_joint", "ESS log joint"),
-    ("rhat_num_skills", "R-hat K+"), ("ess_num_skills", "ESS K+"),
-    ("ess_per_second_log_joint", "ESS/s log joint"), ("ess_per_second_num_skills", "ESS/s K+"),
-    ("num_skills", "K+"), ("max_skills", "K_max"), ("log_joint", "log joint"),
+    ("setting", "setting"),
+    ("seed", "seed"),
+    ("wall_seconds", "wall s"),
+    ("sweeps_per_second", "chain-sweeps/s"),
+    ("rhat_log_joint", "R-hat log joint"),
+    ("ess_log_joint", "ESS log joint"),
+    ("rhat_num_skills", "R-hat K+"),
+    ("ess_num_skills", "ESS K+"),
+    ("ess_per_second_log_joint", "ESS/s log joint"),
+    ("ess_per_second_num_skills", "ESS/s K+"),
+    ("num_skills", "K+"),
+    ("max_skills", "K_max"),
+    ("log_joint", "log joint"),
     ("hamming", "Hamming"),
-    ("elpd_loo", "elpd_loo"), ("elpd_loo_se", "elpd_loo se"), ("p_loo", "p_loo"),
+    ("elpd_loo", "elpd_loo"),
+    ("elpd_loo_se", "elpd_loo se"),
+    ("p_loo", "p_loo"),
     ("pareto_k_bad", "Pareto k > 0.7"),
 )
 #: Columns that measure time: the only ones allowed to differ between executors.
-TIMING_COLUMNS = ("wall_seconds", "sweeps_per_second", "ess_per_second_log_joint",
-                  "ess_per_second_num_skills")
+TIMING_COLUMNS = (
+    "wall_seconds",
+    "sweeps_per_second",
+    "ess_per_second_log_joint",
+    "ess_per_second_num_skills",
+)
 METRICS = tuple(key for key, _ in COLUMNS[2:])
 
 # ---------------------------------------------------------------------- the env
@@ -113,12 +136,17 @@ def _plain_params(env: str, params: dict) -> dict:
 
 def _job(setting: Setting, demos: Demonstrations, seed: int) -> dict:
     """The plain, picklable description of one run (NumPy arrays, no JAX arrays)."""
-    trajectories = {name: np.asarray(getattr(demos.trajectories, name))
-                    for name in Trajectories._fields}
-    return {"setting": setting, "seed": int(seed), "env": demos.env,
-            "env_params": _plain_params(demos.env, demos.env_params),
-            "trajectories": trajectories,
-            "true_z": None if demos.true_z is None else np.asarray(demos.true_z)}
+    trajectories = {
+        name: np.asarray(getattr(demos.trajectories, name)) for name in Trajectories._fields
+    }
+    return {
+        "setting": setting,
+        "seed": int(seed),
+        "env": demos.env,
+        "env_params": _plain_params(demos.env, demos.env_params),
+        "trajectories": trajectories,
+        "true_z": None if demos.true_z is None else np.asarray(demos.true_z),
+    }
 
 
 def _number(value):
@@ -145,8 +173,9 @@ def run_job(job: dict) -> dict:
     started = time.perf_counter()
     setting: Setting = job["setting"]
     domain = make_domain(job["env"], **job["env_params"])
-    trajectories = Trajectories(*(jnp.asarray(job["trajectories"][name])
-                                  for name in Trajectories._fields))
+    trajectories = Trajectories(
+        *(jnp.asarray(job["trajectories"][name]) for name in Trajectories._fields)
+    )
     result = segment(
         SegmentProblem(trajectories, free_running_mdp(domain),
                        jnp.asarray(reward_features(domain, setting.reward_features)),
@@ -212,13 +241,20 @@ def rank_by_predictive_fit(log_likelihoods: dict[str, np.ndarray]) -> list[dict]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # Pareto k: reported per setting
         # an overflow in its Pareto fit gives weight 0, dropped (see `loo_summary`)
-        warnings.filterwarnings("ignore", message="overflow encountered",
-                                category=RuntimeWarning)
+        warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
         table = az.compare(runs, var_name=LOG_LIKELIHOOD_VARIABLE)
-    return [{"setting": str(name), "rank": int(row["rank"]),
-             **{key: _number(row[key]) for key in ("elpd_loo", "se", "elpd_diff", "dse",
-                                                    "p_loo", "weight")},
-             "warning": bool(row["warning"])} for name, row in table.iterrows()]
+    return [
+        {
+            "setting": str(name),
+            "rank": int(row["rank"]),
+            **{
+                key: _number(row[key])
+                for key in ("elpd_loo", "se", "elpd_diff", "dse", "p_loo", "weight")
+            },
+            "warning": bool(row["warning"]),
+        }
+        for name, row in table.iterrows()
+    ]
 
 
 # ---------------------------------------------------------------------- the comparison
@@ -229,9 +265,15 @@ def _summary(rows: list[dict]) -> dict:
     out = {}
     for key in METRICS:
         values = [r[key] for r in rows if r[key] is not None]
-        out[key] = (None if not values else
-                    {"mean": float(np.mean(values)), "min": float(min(values)),
-                     "max": float(max(values))})
+        out[key] = (
+            None
+            if not values
+            else {
+                "mean": float(np.mean(values)),
+                "min": float(min(values)),
+                "max": float(max(values)),
+            }
+        )
     return out
 
 
@@ -244,8 +286,14 @@ def _format(value, key: str) -> str:
         return str(int(value))
     if key in ("num_skills", "max_skills", "pareto_k_bad"):  # a mean over seeds
         return f"{value:.2f}"
-    if key in ("ess_log_joint", "ess_num_skills", "wall_seconds", "sweeps_per_second",
-               "ess_per_second_log_joint", "ess_per_second_num_skills"):
+    if key in (
+        "ess_log_joint",
+        "ess_num_skills",
+        "wall_seconds",
+        "sweeps_per_second",
+        "ess_per_second_log_joint",
+        "ess_per_second_num_skills",
+    ):
         return f"{value:.1f}"
     if key in ("log_joint", "elpd_loo", "elpd_loo_se", "p_loo"):
         return f"{value:.2f}"
@@ -278,8 +326,10 @@ class ComparisonResult:
     @property
     def summary(self) -> dict[str, dict]:
         """setting name -> metric -> {mean, min, max} (None where undefined)."""
-        return {s.name: _summary([r for r in self.rows if r["setting"] == s.name])
-                for s in self.settings}
+        return {
+            s.name: _summary([r for r in self.rows if r["setting"] == s.name])
+            for s in self.settings
+        }
 
     def to_csv(self) -> str:
         """One line per run; ``n/a`` for an undefined value."""
@@ -291,65 +341,101 @@ class ComparisonResult:
         return buffer.getvalue()
 
     def to_json(self) -> dict:
-        return {**self.metadata, "demonstrations": self.demos_description,
-                "seeds": self.seeds, "settings": [s.to_json() for s in self.settings],
-                "columns": {key: heading for key, heading in COLUMNS},
-                "timing_columns": list(TIMING_COLUMNS), "rows": self.rows,
-                "summary": self.summary,
-                "rankings": {str(seed): ranking for seed, ranking in self.rankings.items()}}
+        return {
+            **self.metadata,
+            "demonstrations": self.demos_description,
+            "seeds": self.seeds,
+            "settings": [s.to_json() for s in self.settings],
+            "columns": {key: heading for key, heading in COLUMNS},
+            "timing_columns": list(TIMING_COLUMNS),
+            "rows": self.rows,
+            "summary": self.summary,
+            "rankings": {str(seed): ranking for seed, ranking in self.rankings.items()},
+        }
 
     def to_markdown(self) -> str:
         n = len(self.seeds)
-        lines = [f"# NPBRS settings compared on {self.demos_description}", "",
-                 f"{len(self.settings)} settings x {n} seeds ({', '.join(map(str, self.seeds))}"
-                 "), the same seeds for every setting.", ""]
+        lines = [
+            f"# NPBRS settings compared on {self.demos_description}",
+            "",
+            f"{len(self.settings)} settings x {n} seeds ({', '.join(map(str, self.seeds))}"
+            "), the same seeds for every setting.",
+            "",
+        ]
         lines += ["| setting | changes | chains x (warmup + samples) |", "| --- | --- | --- |"]
-        lines += [f"| {s.name} | {s.describe()} | {s.chains} x ({s.warmup} + {s.samples}) |"
-                  for s in self.settings]
+        lines += [
+            f"| {s.name} | {s.describe()} | {s.chains} x ({s.warmup} + {s.samples}) |"
+            for s in self.settings
+        ]
         headings = [heading for key, heading in COLUMNS if key != "seed"]
-        lines += ["", f"## Per setting: mean (min–max) over {n} seeds", "",
-                  "| " + " | ".join(headings) + " |", "|" + " --- |" * len(headings)]
+        lines += [
+            "",
+            f"## Per setting: mean (min–max) over {n} seeds",
+            "",
+            "| " + " | ".join(headings) + " |",
+            "|" + " --- |" * len(headings),
+        ]
         summary = self.summary
         for s in self.settings:
             cells = [s.name] + [_format_summary(summary[s.name][key], key) for key in METRICS]
             lines.append("| " + " | ".join(cells) + " |")
-        lines += ["", "## Per run", "", "| " + " | ".join(h for _, h in COLUMNS) + " |",
-                  "|" + " --- |" * len(COLUMNS)]
+        lines += [
+            "",
+            "## Per run",
+            "",
+            "| " + " | ".join(h for _, h in COLUMNS) + " |",
+            "|" + " --- |" * len(COLUMNS),
+        ]
         for row in self.rows:
             lines.append("| " + " | ".join(_format(row[key], key) for key, _ in COLUMNS) + " |")
-        lines += ["", "chain-sweeps/s: every chain's sweeps (warmup included) per second of "
-                  "NPBRS wall time, compilation included; wall s: the whole job. R-hat and "
-                  "ESS (bulk) are ArviZ's, over the kept draws of all chains; n/a: undefined "
-                  "(e.g. a value that never changed). ESS/s: that ESS per second of NPBRS "
-                  "wall time less its compilation (warmup included)."]
+        lines += [
+            "",
+            "chain-sweeps/s: every chain's sweeps (warmup included) per second of "
+            "NPBRS wall time, compilation included; wall s: the whole job. R-hat and "
+            "ESS (bulk) are ArviZ's, over the kept draws of all chains; n/a: undefined "
+            "(e.g. a value that never changed). ESS/s: that ESS per second of NPBRS "
+            "wall time less its compilation (warmup included).",
+        ]
         if not self.has_truth:
-            lines.append("Hamming: n/a, the demonstrations carry no true segmentation "
-                         "(true_z).")
+            lines.append("Hamming: n/a, the demonstrations carry no true segmentation (true_z).")
         else:
-            lines.append("Hamming: of the chosen state to the true segmentation, after the "
-                         "best relabelling.")
-        lines.append("elpd_loo: PSIS-LOO over trajectories of log p(a_i | s_i, f_i, eta_i, w), "
-                     "the modes summed out (higher is better); p_loo: the effective number "
-                     "of parameters; Pareto k > 0.7: trajectories whose estimate is "
-                     "unreliable.")
+            lines.append(
+                "Hamming: of the chosen state to the true segmentation, after the best relabelling."
+            )
+        lines.append(
+            "elpd_loo: PSIS-LOO over trajectories of log p(a_i | s_i, f_i, eta_i, w), "
+            "the modes summed out (higher is better); p_loo: the effective number "
+            "of parameters; Pareto k > 0.7: trajectories whose estimate is "
+            "unreliable."
+        )
         lines += self._ranking_markdown()
         return "\n".join(lines) + "\n"
 
     def _ranking_markdown(self) -> list[str]:
         if not self.rankings:
             return []
-        lines = ["", "## Predictive fit: settings ranked by arviz.compare, per seed", "",
-                 "| seed | rank | setting | elpd_loo | se | elpd_diff | dse | p_loo | weight "
-                 "| Pareto k warning |", "|" + " --- |" * 10]
+        lines = [
+            "",
+            "## Predictive fit: settings ranked by arviz.compare, per seed",
+            "",
+            "| seed | rank | setting | elpd_loo | se | elpd_diff | dse | p_loo | weight "
+            "| Pareto k warning |",
+            "|" + " --- |" * 10,
+        ]
         for seed, ranking in self.rankings.items():
             for entry in ranking:
                 cells = [str(seed), str(entry["rank"]), entry["setting"]] + [
                     "n/a" if entry[key] is None else f"{entry[key]:.2f}"
-                    for key in ("elpd_loo", "se", "elpd_diff", "dse", "p_loo", "weight")]
-                lines.append("| " + " | ".join(cells + ["yes" if entry["warning"] else "no"])
-                             + " |")
-        lines += ["", "elpd_diff is to the best setting of the seed and dse its standard error: "
-                  "a difference of a few dse or less does not separate two settings."]
+                    for key in ("elpd_loo", "se", "elpd_diff", "dse", "p_loo", "weight")
+                ]
+                lines.append(
+                    "| " + " | ".join(cells + ["yes" if entry["warning"] else "no"]) + " |"
+                )
+        lines += [
+            "",
+            "elpd_diff is to the best setting of the seed and dse its standard error: "
+            "a difference of a few dse or less does not separate two settings.",
+        ]
         return lines
 
     def plot(self, path: str | os.PathLike) -> Path:
@@ -358,11 +444,15 @@ class ComparisonResult:
         from npbrs.io import atomic_savefig
         from npbrs.plotting import plt
 
-        panels = [key for key in METRICS
-                  if key not in ("max_skills", "log_joint", "elpd_loo_se", "pareto_k_bad")]
+        panels = [
+            key
+            for key in METRICS
+            if key not in ("max_skills", "log_joint", "elpd_loo_se", "pareto_k_bad")
+        ]
         headings = dict(COLUMNS)
-        fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(3.2 * ((len(panels) + 1)
-                                 // 2), 6.4), squeeze=False)
+        fig, axes = plt.subplots(
+            2, (len(panels) + 1) // 2, figsize=(3.2 * ((len(panels) + 1) // 2), 6.4), squeeze=False
+        )
         names = [s.name for s in self.settings]
         n = len(self.seeds)
         offsets = np.linspace(-0.15, 0.15, n) if n > 1 else np.zeros(1)  # no random jitter
@@ -370,12 +460,22 @@ class ComparisonResult:
             ax.set_title(headings[key], fontsize=10)
             for x, name in enumerate(names):
                 values = [r[key] for r in self.rows if r["setting"] == name]
-                errors = [r["elpd_loo_se"] if key == "elpd_loo" else None
-                          for r in self.rows if r["setting"] == name]
+                errors = [
+                    r["elpd_loo_se"] if key == "elpd_loo" else None
+                    for r in self.rows
+                    if r["setting"] == name
+                ]
                 for offset, value, error in zip(offsets, values, errors, strict=True):
                     if value is not None:
-                        ax.errorbar(x + offset, value, yerr=error, fmt="o", color=f"C{x % 10}",
-                                    ms=5, capsize=2)
+                        ax.errorbar(
+                            x + offset,
+                            value,
+                            yerr=error,
+                            fmt="o",
+                            color=f"C{x % 10}",
+                            ms=5,
+                            capsize=2,
+                        )
                 known = [v for v in values if v is not None]
                 if known:
                     ax.hlines(np.mean(known), x - 0.3, x + 0.3, color="k", lw=1.5)
@@ -387,10 +487,9 @@ class ComparisonResult:
                 ax.text(0.5, 0.5, "n/a", ha="center", va="center", transform=ax.transAxes)
             ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
             ax.set_xlim(-0.6, len(names) - 0.4)
-        for ax in list(axes.flat)[len(panels):]:
+        for ax in list(axes.flat)[len(panels) :]:
             ax.axis("off")
-        fig.suptitle(f"NPBRS settings, {n} seeds each (points: seeds; bars: means)",
-                     fontsize=11)
+        fig.suptitle(f"NPBRS settings, {n} seeds each (points: seeds; bars: means)", fontsize=11)
         fig.tight_layout()
         atomic_savefig(fig, path, dpi=110)
         plt.close(fig)
@@ -418,19 +517,27 @@ def check_run(settings: list[Setting], seeds: int, seed: int) -> None:
     names = [s.name for s in settings]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
-        raise InputError(f"setting names must be distinct; {', '.join(repeated)} is given "
-                         "more than once")
+        raise InputError(
+            f"setting names must be distinct; {', '.join(repeated)} is given more than once"
+        )
     if len(settings) > MAX_SETTINGS:
         raise InputError(f"at most {MAX_SETTINGS} settings, got {len(settings)}")
     check_int("--seeds", seeds, 1, MAX_SEEDS)
     check_seeds(seeds, seed)
 
 
-def compare(demos: str | os.PathLike | Demonstrations, env: str,
-            settings: Iterable[Setting | str], *, env_params: dict | None = None,
-            seeds: int = 2, seed: int = 0, executor: Executor | None = None,
-            progress: bool = False,
-            description: str | None = None) -> ComparisonResult:
+def compare(
+    demos: str | os.PathLike | Demonstrations,
+    env: str,
+    settings: Iterable[Setting | str],
+    *,
+    env_params: dict | None = None,
+    seeds: int = 2,
+    seed: int = 0,
+    executor: Executor | None = None,
+    progress: bool = False,
+    description: str | None = None,
+) -> ComparisonResult:
     """Run every setting on ``demos`` with seeds ``seed .. seed + seeds - 1``.
 
     Args:
@@ -456,9 +563,11 @@ def compare(demos: str | os.PathLike | Demonstrations, env: str,
             raise InputError(f"the demonstrations are for {demos.env!r}, not {env!r}")
         params = check_env_params(env, demos.env_params)
         if env_params is not None and check_env_params(env, env_params) != params:
-            raise InputError(f"the demonstrations were made with env parameters "
-                             f"{_json_text(params)}, not env_params "
-                             f"{_json_text(check_env_params(env, env_params))}")
+            raise InputError(
+                f"the demonstrations were made with env parameters "
+                f"{_json_text(params)}, not env_params "
+                f"{_json_text(check_env_params(env, env_params))}"
+            )
         domain = make_domain(env, **params)
         demos.trajectories.validate(domain.num_states, domain.num_actions)
     else:
@@ -471,11 +580,14 @@ def compare(demos: str | os.PathLike | Demonstrations, env: str,
         except InputError as err:
             raise InputError(f"--setting {setting.name}: {err}") from None
         if setting.start == "per-trajectory" and setting.config.max_skills < num_trajectories:
-            raise InputError(f"--setting {setting.name}: start=per-trajectory needs "
-                             f"max_skills >= the {num_trajectories} trajectories, got "
-                             f"{setting.config.max_skills}")
-    description = description or (f"{demos.trajectories.num_trajectories} demonstrations "
-                                  f"({demos.env})")
+            raise InputError(
+                f"--setting {setting.name}: start=per-trajectory needs "
+                f"max_skills >= the {num_trajectories} trajectories, got "
+                f"{setting.config.max_skills}"
+            )
+    description = description or (
+        f"{demos.trajectories.num_trajectories} demonstrations ({demos.env})"
+    )
     seed_list = [seed + j for j in range(seeds)]
     # Seed-major order: the first jobs are one per setting, so parallel workers compile
     # different settings first and later seeds reuse the compiled programs.
@@ -489,27 +601,47 @@ def compare(demos: str | os.PathLike | Demonstrations, env: str,
         finished[0] += 1
         ham = _format(row["hamming"], "hamming")
         rhat = _format(row["rhat_log_joint"], "rhat_log_joint")
-        say(progress, f"[{finished[0]}/{len(jobs)}] {row['setting']} seed {row['seed']}: "
-                       f"K+ {row['num_skills']}, Hamming {ham}, R-hat(log joint) {rhat}, "
-                       f"{row['wall_seconds']:.1f} s")
+        say(
+            progress,
+            f"[{finished[0]}/{len(jobs)}] {row['setting']} seed {row['seed']}: "
+            f"K+ {row['num_skills']}, Hamming {ham}, R-hat(log joint) {rhat}, "
+            f"{row['wall_seconds']:.1f} s",
+        )
 
-    say(progress, f"{len(settings)} settings x {seeds} seeds on "
-                   f"{demos.trajectories.num_trajectories} demonstrations: {len(jobs)} NPBRS "
-                   f"runs, {executor.describe()}")
+    say(
+        progress,
+        f"{len(settings)} settings x {seeds} seeds on "
+        f"{demos.trajectories.num_trajectories} demonstrations: {len(jobs)} NPBRS "
+        f"runs, {executor.describe()}",
+    )
     results = executor.map(run_job, jobs, on_done=done)
-    log_likelihoods = {(row["setting"], row["seed"]): row.pop("log_likelihood")
-                       for row in results}
+    log_likelihoods = {(row["setting"], row["seed"]): row.pop("log_likelihood") for row in results}
     by_key = {(row["setting"], row["seed"]): row for row in results}
     rows = [by_key[(s.name, sd)] for s in settings for sd in seed_list]  # setting-major
     rankings = {}
     if len(settings) > 1:
-        rankings = {sd: rank_by_predictive_fit({s.name: log_likelihoods[(s.name, sd)]
-                                                for s in settings}) for sd in seed_list}
-    config = {"env": env, "env_params": _plain_params(env, domain.params),
-              "demonstrations": description, "seeds": seeds,
-              "settings": [s.to_json() for s in settings]}
+        rankings = {
+            sd: rank_by_predictive_fit({s.name: log_likelihoods[(s.name, sd)] for s in settings})
+            for sd in seed_list
+        }
+    config = {
+        "env": env,
+        "env_params": _plain_params(env, domain.params),
+        "demonstrations": description,
+        "seeds": seeds,
+        "settings": [s.to_json() for s in settings],
+    }
     # Where it ran is not part of the config: the table is the same on every executor.
-    metadata = {**run_metadata(config, seed, time.perf_counter() - started),
-                "executor": {"kind": executor.kind, "workers": executor.workers}}
-    return ComparisonResult(settings, seed_list, rows, metadata, description,
-                            has_truth=demos.true_z is not None, rankings=rankings)
+    metadata = {
+        **run_metadata(config, seed, time.perf_counter() - started),
+        "executor": {"kind": executor.kind, "workers": executor.workers},
+    }
+    return ComparisonResult(
+        settings,
+        seed_list,
+        rows,
+        metadata,
+        description,
+        has_truth=demos.true_z is not None,
+        rankings=rankings,
+    )

@@ -130,18 +130,25 @@ class Config(Validated):
     def check(self) -> None:
         check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1
         if self.first_episodes > self.learner.episodes:
-            raise InputError(f"first_episodes ({self.first_episodes}) cannot exceed "
-                             f"learner.episodes ({self.learner.episodes})")
+            raise InputError(
+                f"first_episodes ({self.first_episodes}) cannot exceed "
+                f"learner.episodes ({self.learner.episodes})"
+            )
 
 
 def task_mdp(domain: Domain, name: str, max_steps: int) -> TabularMDP:
     start, goal = TASKS[name]
-    return make_mdp(domain, Task(name, StateSet(start), StateSet(goal),
-                                 f"{start} -> {goal}", max_steps=max_steps))
+    return make_mdp(
+        domain,
+        Task(name, StateSet(start), StateSet(goal), f"{start} -> {goal}", max_steps=max_steps),
+    )
 
 
-def termination_cells(domain: Domain, termination: ArrayLike, threshold: float = 0.5,
-                      ) -> list[list[int]]:
+def termination_cells(
+    domain: Domain,
+    termination: ArrayLike,
+    threshold: float = 0.5,
+) -> list[list[int]]:
     """[row, col] of the cells where some state has beta >= threshold (``termination``
     float[S]), in state order."""
     cells: list[list[int]] = []
@@ -162,8 +169,12 @@ def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: i
     """
     if not library.num_options:
         return []
-    outcomes = option_outcomes(library.options, free_running_mdp(domain), max_option_steps,
-                               initiation_starts(library.options))
+    outcomes = option_outcomes(
+        library.options,
+        free_running_mdp(domain),
+        max_option_steps,
+        initiation_starts(library.options),
+    )
     records = []
     for k, record in enumerate(library.provenance):
         initiation = np.asarray(library.options.initiation[k])
@@ -171,20 +182,24 @@ def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: i
         stop = outcomes.end[k, 0]
         stops_in = [
             {"cell": [int(v) for v in domain.positions[s]], "probability": round(float(stop[s]), 4)}
-            for s in np.argsort(-stop) if stop[s] >= 0.05
+            for s in np.argsort(-stop)
+            if stop[s] >= 0.05
         ]
-        records.append({
-            "index": k,
-            "name": library.names[k],
-            "provenance": record,
-            "initiation_size": int(initiation.sum()),
-            "initiation_cells": [[int(v) for v in domain.positions[s]]
-                                 for s in np.flatnonzero(initiation)],
-            "mean_duration": round(float(outcomes.duration[k, 0]), 4),
-            "termination_cells": cells,
-            "terminates_in_hallway": any(tuple(c) in HALLWAY_CELLS for c in cells),
-            "stops_in": stops_in,
-        })
+        records.append(
+            {
+                "index": k,
+                "name": library.names[k],
+                "provenance": record,
+                "initiation_size": int(initiation.sum()),
+                "initiation_cells": [
+                    [int(v) for v in domain.positions[s]] for s in np.flatnonzero(initiation)
+                ],
+                "mean_duration": round(float(outcomes.duration[k, 0]), 4),
+                "termination_cells": cells,
+                "terminates_in_hallway": any(tuple(c) in HALLWAY_CELLS for c in cells),
+                "stops_in": stops_in,
+            }
+        )
     return records
 
 
@@ -193,8 +208,7 @@ def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple
     mdp = task_mdp(domain, name, config.max_steps)
     teacher = teach(mdp, replace(config.learner, episodes=config.learn_episodes), config.seed)
     key = jax.random.fold_in(jax.random.key(config.seed), index)
-    rollouts = demonstrate(teacher, mdp, config.demos, key,
-                           tie_decimals=config.demo_tie_decimals)
+    rollouts = demonstrate(teacher, mdp, config.demos, key, tie_decimals=config.demo_tie_decimals)
     demos, reached = rollouts
     if not reached.all():
         raise InputError(
@@ -207,8 +221,9 @@ def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple
         "optimal_steps": optimal_steps(mdp),
         "demonstrations": int(config.demos),
         "mean_demonstration_length": round(float(lengths.mean()), 4),
-        "distinct_paths": len({tuple(np.asarray(demos.states)[i, : n + 1])
-                               for i, n in enumerate(lengths)}),
+        "distinct_paths": len(
+            {tuple(np.asarray(demos.states)[i, : n + 1]) for i, n in enumerate(lengths)}
+        ),
         "teacher_last_10_episode_steps": np.asarray(teacher.steps[0, -10:]).tolist(),
     }
     return mdp, demos, summary
@@ -227,20 +242,39 @@ def _segmentation_summary(result: SegmentationResult, first_new: int) -> dict:
 
 
 def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description, config):
-    return build_options(result, trajectories, skills_mdp, jnp.asarray(domain.features),
-                         inputs, config.options, trajectory_tasks=tasks, domain=description,
-                         inputs_description=describe_inputs(domain),
-                         max_option_steps=config.learner.max_option_steps)
+    return build_options(
+        result,
+        trajectories,
+        skills_mdp,
+        jnp.asarray(domain.features),
+        inputs,
+        config.options,
+        trajectory_tasks=tasks,
+        domain=description,
+        inputs_description=describe_inputs(domain),
+        max_option_steps=config.learner.max_option_steps,
+    )
 
 
 def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> dict:
     """Each library's (``None``: primitives') jumpstart on ``mdp`` (`npbrs.runner`)."""
     learner = config.learner
-    curves = learn_arms({arm: Arm(None if library is None else library.options, learner)
-                         for arm, library in arms.items()}, mdp, seeds)
-    return {arm: jumpstart_summary(curves[arm], config.first_episodes,
-                                   num_options=0 if library is None else library.num_options)
-            for arm, library in arms.items()}
+    curves = learn_arms(
+        {
+            arm: Arm(None if library is None else library.options, learner)
+            for arm, library in arms.items()
+        },
+        mdp,
+        seeds,
+    )
+    return {
+        arm: jumpstart_summary(
+            curves[arm],
+            config.first_episodes,
+            num_options=0 if library is None else library.num_options,
+        )
+        for arm, library in arms.items()
+    }
 
 
 def run(config: Config, out_dir: str | os.PathLike, progress: bool = False) -> dict:
@@ -262,32 +296,54 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
 
     mdps, demos, teacher = {}, {}, {}
     for index, name in enumerate(names):
-        say(progress, f"{name}: Q-learning ({config.learn_episodes} episodes) and "
-                       f"{config.demos} demonstrations")
+        say(
+            progress,
+            f"{name}: Q-learning ({config.learn_episodes} episodes) and "
+            f"{config.demos} demonstrations",
+        )
         mdps[name], demos[name], teacher[name] = _demonstrate(domain, name, index, config)
     stages.lap("learn_and_demonstrate")
 
     say(progress, "task 1: NPBRS")
-    first = segment(SegmentProblem(demos["task 1"], skills_mdp, jnp.asarray(domain.features),
-                                   domain=description), npbrs_config,
-                    RunSettings(num_chains=config.chains, num_samples=config.samples,
-                                num_warmup=config.warmup, seed=config.seed,
-                                progress_bar=progress))
+    first = segment(
+        SegmentProblem(
+            demos["task 1"], skills_mdp, jnp.asarray(domain.features), domain=description
+        ),
+        npbrs_config,
+        RunSettings(
+            num_chains=config.chains,
+            num_samples=config.samples,
+            num_warmup=config.warmup,
+            seed=config.seed,
+            progress_bar=progress,
+        ),
+    )
     tasks_first = ["task 1"] * config.demos
-    build_first = _build(first, demos["task 1"], tasks_first, skills_mdp, domain, inputs,
-                         description, config)
+    build_first = _build(
+        first, demos["task 1"], tasks_first, skills_mdp, domain, inputs, description, config
+    )
     stages.lap("npbrs_task_1_and_options")
     say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
-    second = segment(SegmentProblem(demos["task 2"], skills_mdp, jnp.asarray(domain.features),
-                                    domain=description, previous_trajectories=demos["task 1"]),
-                     run=RunSettings(num_chains=config.chains, num_samples=config.samples,
-                                     num_warmup=config.warmup, seed=config.seed + 1,
-                                     progress_bar=progress),
-                     previous=first)
+    second = segment(
+        SegmentProblem(
+            demos["task 2"],
+            skills_mdp,
+            jnp.asarray(domain.features),
+            domain=description,
+            previous_trajectories=demos["task 1"],
+        ),
+        run=RunSettings(
+            num_chains=config.chains,
+            num_samples=config.samples,
+            num_warmup=config.warmup,
+            seed=config.seed + 1,
+            progress_bar=progress,
+        ),
+        previous=first,
+    )
     both = concatenate_trajectories([demos["task 1"], demos["task 2"]])
     tasks_both = tasks_first + ["task 2"] * config.demos
-    build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description,
-                          config)
+    build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description, config)
     stages.lap("npbrs_task_2_and_options")
 
     say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
@@ -312,8 +368,10 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
 
     results: dict = {
         "tasks": {},
-        "segmentation": {"task 1": _segmentation_summary(first, 0),
-                         "task 2": _segmentation_summary(second, config.demos)},
+        "segmentation": {
+            "task 1": _segmentation_summary(first, 0),
+            "task 2": _segmentation_summary(second, config.demos),
+        },
         "options": options,
         "skipped_skills": build_second.skipped,
         "merged_options": build_second.merged,
@@ -323,8 +381,12 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     }
     for name in names:
         start, goal = TASKS[name]
-        results["tasks"][name] = {"start": list(CORNERS[start]), "goal": list(CORNERS[goal]),
-                                  **teacher[name], **evaluation[name]}
+        results["tasks"][name] = {
+            "start": list(CORNERS[start]),
+            "goal": list(CORNERS[goal]),
+            **teacher[name],
+            **evaluation[name],
+        }
     task_2 = evaluation["task 2"]
     results["summary"] = {
         "num_options": library.num_options,
@@ -334,26 +396,44 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
             < task_2["primitives"]["mean_steps_first_episodes"]
         ),
         "first_episodes": config.first_episodes,
-        **{f"{name}_mean_steps_first_episodes": {
-            arm: evaluation[name][arm]["mean_steps_first_episodes"]
-            for arm in evaluation[name]} for name in names},
+        **{
+            f"{name}_mean_steps_first_episodes": {
+                arm: evaluation[name][arm]["mean_steps_first_episodes"] for arm in evaluation[name]
+            }
+            for name in names
+        },
     }
-    results = {**run_metadata(config, config.seed, time.perf_counter() - started),
-               "stage_seconds": stages.seconds, "seeds": seeds, **results}
+    results = {
+        **run_metadata(config, config.seed, time.perf_counter() - started),
+        "stage_seconds": stages.seconds,
+        "seeds": seeds,
+        **results,
+    }
     atomic_write_json(out / "results.json", results)
     return results
 
 
-def _save_segmentation(directory: Path, result: SegmentationResult, trajectories: Trajectories,
-                       description: dict) -> None:
+def _save_segmentation(
+    directory: Path, result: SegmentationResult, trajectories: Trajectories, description: dict
+) -> None:
     """The task-2 segmentation (both tasks' trajectories), so a later run can continue it."""
     result.save(directory)
-    save_demonstrations(directory / "demonstrations.npz",
-                        Demonstrations(description["env"], description["params"], trajectories))
+    save_demonstrations(
+        directory / "demonstrations.npz",
+        Demonstrations(description["env"], description["params"], trajectories),
+    )
 
 
-def _figures(out: Path, domain: Domain, segmentation, trajectories, config: Config,
-             build_first: OptionBuild, build_second: OptionBuild, evaluation: dict) -> None:
+def _figures(
+    out: Path,
+    domain: Domain,
+    segmentation,
+    trajectories,
+    config: Config,
+    build_first: OptionBuild,
+    build_second: OptionBuild,
+    evaluation: dict,
+) -> None:
     from npbrs.plotting import plot_curves, plt
     from npbrs.skills.figures import plot_library, plot_segmented_trajectories
 
@@ -361,18 +441,39 @@ def _figures(out: Path, domain: Domain, segmentation, trajectories, config: Conf
     indices = list(range(shown)) + [config.demos + i for i in range(shown)]
     if indices:
         titles = [f"task 1, demonstration {i}" for i in range(shown)] + [
-            f"task 2, demonstration {i}" for i in range(shown)]
-        plot_segmented_trajectories(domain, segmentation, trajectories, indices,
-                                    out / "fig4_9_segmented_trajectories.png", titles,
-                                    columns=max(shown, 1))
-    plot_library(build_second.library, domain, out / "fig4_10_options_after_task_2.png",
-                 config.learner.max_option_steps, title="options after task 2")
-    plot_library(build_first.library, domain, out / "options_after_task_1.png",
-                 config.learner.max_option_steps, title="options after task 1")
+            f"task 2, demonstration {i}" for i in range(shown)
+        ]
+        plot_segmented_trajectories(
+            domain,
+            segmentation,
+            trajectories,
+            indices,
+            out / "fig4_9_segmented_trajectories.png",
+            titles,
+            columns=max(shown, 1),
+        )
+    plot_library(
+        build_second.library,
+        domain,
+        out / "fig4_10_options_after_task_2.png",
+        config.learner.max_option_steps,
+        title="options after task 2",
+    )
+    plot_library(
+        build_first.library,
+        domain,
+        out / "options_after_task_1.png",
+        config.learner.max_option_steps,
+        title="options after task 1",
+    )
     fig, axes = plt.subplots(1, len(evaluation), figsize=(5.5 * len(evaluation), 4))
     for ax, (name, arms) in zip(np.atleast_1d(axes), evaluation.items(), strict=True):
-        plot_curves(ax, {arm: np.asarray(v["steps_per_episode"], float)
-                         for arm, v in arms.items()}, "steps per episode", log=True)
+        plot_curves(
+            ax,
+            {arm: np.asarray(v["steps_per_episode"], float) for arm, v in arms.items()},
+            "steps per episode",
+            log=True,
+        )
         start, goal = TASKS[name]
         ax.set_title(f"{name}: {start} -> {goal}")
     fig.tight_layout()

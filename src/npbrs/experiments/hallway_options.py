@@ -52,8 +52,12 @@ class Config(Validated):
 
     def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        check_int("first_episodes (at most learner.episodes)", self.first_episodes, 1,
-                  self.learner.episodes)
+        check_int(
+            "first_episodes (at most learner.episodes)",
+            self.first_episodes,
+            1,
+            self.learner.episodes,
+        )
 
 
 def goal_task(name: str, max_steps: int) -> Task:
@@ -77,14 +81,18 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     results: dict = {}
     for goal in GOALS:
         mdp = make_mdp(domain, goal_task(goal, config.max_steps))
-        curves = learn_arms({"primitives": Arm(None, learner), "options": Arm(options, learner)},
-                            mdp, seeds)
-        results[goal] = {"cell": list(GOALS[goal]), "optimal_steps": optimal_steps(mdp),
-                         **{arm: jumpstart_summary(curves[arm], config.first_episodes)
-                            for arm in ARMS}}
+        curves = learn_arms(
+            {"primitives": Arm(None, learner), "options": Arm(options, learner)}, mdp, seeds
+        )
+        results[goal] = {
+            "cell": list(GOALS[goal]),
+            "optimal_steps": optimal_steps(mdp),
+            **{arm: jumpstart_summary(curves[arm], config.first_episodes) for arm in ARMS},
+        }
         results[goal]["options_fewer_steps_first_episodes"] = (
             results[goal]["options"]["mean_steps_first_episodes"]
-            < results[goal]["primitives"]["mean_steps_first_episodes"])
+            < results[goal]["primitives"]["mean_steps_first_episodes"]
+        )
         bar.update(1)
     bar.close()
     _figures(results, out)
@@ -119,8 +127,9 @@ def _figures(results: dict, out: Path) -> None:
         steps = curves(goal, "steps_per_episode")
         plot_curves(axes[0], steps, "steps per episode", log=True)
         plot_curves(axes[1], curves(goal, "returns_per_episode"), "total reward per episode")
-        plot_curves(axes[2], {k: np.cumsum(v, axis=1) for k, v in steps.items()},
-                    "cumulative time steps")
+        plot_curves(
+            axes[2], {k: np.cumsum(v, axis=1) for k, v in steps.items()}, "cumulative time steps"
+        )
         fig.suptitle(f"four-rooms, goal {goal} {tuple(results[goal]['cell'])}")
         fig.tight_layout()
         atomic_savefig(fig, out / name, dpi=110)

@@ -19,14 +19,23 @@ from npbrs.errors import InputError, check_choice
 from npbrs.limits import MAX_CHAINS, MAX_SKILLS, MAX_SWEEPS, check_int
 from npbrs.overrides import apply_overrides, config_keys, parse_assignments
 
-__all__ = ["RUN_KEYS", "MAX_SETTINGS", "Setting", "setting_keys", "parse_setting",
-           "check_name"]
+__all__ = ["RUN_KEYS", "MAX_SETTINGS", "Setting", "setting_keys", "parse_setting", "check_name"]
 
 #: Keys of a setting that configure the run rather than the model, with their defaults.
-RUN_KEYS = {"chains": 4, "samples": 200, "warmup": 100, "max_skills_limit": None,
-            "reward_features": "states", "start": "global"}
-_CHOICES = {"reward_update": REWARD_UPDATES, "birth_proposal": ("prior", "data"),
-            "reward_features": FEATURE_MAPS, "start": STARTS}
+RUN_KEYS = {
+    "chains": 4,
+    "samples": 200,
+    "warmup": 100,
+    "max_skills_limit": None,
+    "reward_features": "states",
+    "start": "global",
+}
+_CHOICES = {
+    "reward_update": REWARD_UPDATES,
+    "birth_proposal": ("prior", "data"),
+    "reward_features": FEATURE_MAPS,
+    "start": STARTS,
+}
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 #: Settings of one comparison at most (each runs --seeds times).
 MAX_SETTINGS = 100
@@ -35,17 +44,26 @@ MAX_SETTINGS = 100
 def setting_keys() -> dict[str, str]:
     """Every valid key of a setting -> what its value must be."""
     keys = config_keys(NPBRSConfig, _CHOICES)
-    run = {"chains": "an integer", "samples": "an integer", "warmup": "an integer",
-           "max_skills_limit": "an integer or none"}
-    return {**keys, **run, **{key: "one of " + ", ".join(_CHOICES[key])
-                              for key in ("reward_features", "start")}}
+    run = {
+        "chains": "an integer",
+        "samples": "an integer",
+        "warmup": "an integer",
+        "max_skills_limit": "an integer or none",
+    }
+    return {
+        **keys,
+        **run,
+        **{key: "one of " + ", ".join(_CHOICES[key]) for key in ("reward_features", "start")},
+    }
 
 
 def check_name(name: str) -> None:
     """A setting's name names rows and columns: letters, digits and ``_ . + -``."""
     if not _NAME.match(name):
-        raise InputError(f"--setting name {name!r}: use letters, digits and _ . + - only "
-                         "(it names rows and columns)")
+        raise InputError(
+            f"--setting name {name!r}: use letters, digits and _ . + - only "
+            "(it names rows and columns)"
+        )
 
 
 @dataclass(frozen=True)
@@ -66,8 +84,7 @@ class Setting:
 
     def __post_init__(self):
         check_name(self.name)
-        check_choice(f"--setting {self.name}: reward_features", self.reward_features,
-                     FEATURE_MAPS)
+        check_choice(f"--setting {self.name}: reward_features", self.reward_features, FEATURE_MAPS)
         check_choice(f"--setting {self.name}: start", self.start, STARTS)
         try:
             check_int("chains", self.chains, 1, MAX_CHAINS)
@@ -79,23 +96,36 @@ class Setting:
             raise InputError(f"--setting {self.name}: {err}") from None
         limit = self.max_skills_limit
         if limit is not None and limit < self.config.max_skills:
-            raise InputError(f"--setting {self.name}: max_skills_limit ({limit}) must be at "
-                             f"least max_skills ({self.config.max_skills})")
+            raise InputError(
+                f"--setting {self.name}: max_skills_limit ({limit}) must be at "
+                f"least max_skills ({self.config.max_skills})"
+            )
 
     def describe(self) -> str:
         """``key=value, ...`` of the changes, or ``defaults``."""
         return ", ".join(f"{k}={v}" for k, v in self.changes) or "defaults"
 
     def to_json(self) -> dict:
-        return {"name": self.name, "changes": dict(self.changes),
-                "config": dataclasses.asdict(self.config), "chains": self.chains,
-                "samples": self.samples, "warmup": self.warmup,
-                "max_skills_limit": self.max_skills_limit,
-                "reward_features": self.reward_features, "start": self.start}
+        return {
+            "name": self.name,
+            "changes": dict(self.changes),
+            "config": dataclasses.asdict(self.config),
+            "chains": self.chains,
+            "samples": self.samples,
+            "warmup": self.warmup,
+            "max_skills_limit": self.max_skills_limit,
+            "reward_features": self.reward_features,
+            "start": self.start,
+        }
 
 
-def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
-                  samples: int = RUN_KEYS["samples"], warmup: int = RUN_KEYS["warmup"]) -> Setting:
+def parse_setting(
+    text: str,
+    *,
+    chains: int = RUN_KEYS["chains"],
+    samples: int = RUN_KEYS["samples"],
+    warmup: int = RUN_KEYS["warmup"],
+) -> Setting:
     """A `Setting` from ``NAME`` or ``NAME:key=value,key=value`` (keys: `setting_keys`).
 
     ``chains``, ``samples`` and ``warmup`` are the defaults of the run keys.
@@ -106,10 +136,17 @@ def parse_setting(text: str, *, chains: int = RUN_KEYS["chains"],
         raise InputError(f"--setting {text!r}: give it a name, NAME:key=value,key=value")
     check_name(name)
     where = f"--setting {name}"
-    values = parse_assignments(filter(None, (part.strip() for part in body.split(","))),
-                               setting_keys(), where)
-    run = {"chains": chains, "samples": samples, "warmup": warmup, "max_skills_limit": None,
-           "reward_features": RUN_KEYS["reward_features"], "start": RUN_KEYS["start"]}
+    values = parse_assignments(
+        filter(None, (part.strip() for part in body.split(","))), setting_keys(), where
+    )
+    run = {
+        "chains": chains,
+        "samples": samples,
+        "warmup": warmup,
+        "max_skills_limit": None,
+        "reward_features": RUN_KEYS["reward_features"],
+        "start": RUN_KEYS["start"],
+    }
     model = {key: value for key, value in values.items() if key not in run}
     run.update({key: value for key, value in values.items() if key in run})
     config = apply_overrides(NPBRSConfig(), model, where)

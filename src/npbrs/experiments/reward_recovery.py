@@ -122,8 +122,7 @@ class Config(Validated):
     linear_discount: float = 0.5
     linear_max_reward: float = 1.0
     linear_l1_penalty: float | None = None
-    linear_l1_fraction: float = setting(0.9, low=0.0, high=1.0, low_open=True,
-                                        high_open=True)
+    linear_l1_fraction: float = setting(0.9, low=0.0, high=1.0, low_open=True, high_open=True)
     maxent_discount: float = 0.9
     maxent_inverse_temperature: float = 1.0
     maxent_learning_rate: float = 0.2
@@ -190,8 +189,9 @@ def _plan(mdp: TabularMDP, state_rewards, discount: float):
     )
 
 
-def policy_agreement(policy: ArrayLike, true_q_values: ArrayLike, terminal: ArrayLike,
-                     tolerance: float = 1e-4) -> float:
+def policy_agreement(
+    policy: ArrayLike, true_q_values: ArrayLike, terminal: ArrayLike, tolerance: float = 1e-4
+) -> float:
     """Fraction of non-terminal states where ``policy`` attains the true optimal Q.
 
     Args:
@@ -217,8 +217,13 @@ def _run(config: Config, out: Path) -> dict:
     domain = make_domain(config.env)
     if not domain.is_free(*config.goal):
         raise InputError(f"goal {tuple(config.goal)} is a wall or off the map of {config.env}")
-    task = Task("reward recovery", StateSet(None), StateSet(tuple(config.goal)),
-                "reach the goal from a random cell", max_steps=config.max_steps)
+    task = Task(
+        "reward recovery",
+        StateSet(None),
+        StateSet(tuple(config.goal)),
+        "reach the goal from a random cell",
+        max_steps=config.max_steps,
+    )
     mdp = make_mdp(domain, task)
     terminal = np.asarray(mdp.terminal)
     goal_state = domain.encode(config.goal)
@@ -354,10 +359,10 @@ def _figures(domain, rewards, plans, goal_state, terminal, out: Path, names) -> 
     goal_cell = domain.cells[goal_state]
     live = ~terminal
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-    for ax, (label, name) in zip(axes, (("(a)", "true"), ("(b)", "linear"), ("(c)", "maxent")),
-                                 strict=True):
-        draw_cell_values(ax, domain, rewards[name], cmap="viridis",
-                         title=f"{label} {TITLES[name]}")
+    for ax, (label, name) in zip(
+        axes, (("(a)", "true"), ("(b)", "linear"), ("(c)", "maxent")), strict=True
+    ):
+        draw_cell_values(ax, domain, rewards[name], cmap="viridis", title=f"{label} {TITLES[name]}")
     fig.suptitle(f"{domain.name}: rewards, goal {tuple(int(v) for v in goal_cell)}")
     fig.tight_layout()
     atomic_savefig(fig, out / names["rewards"], dpi=110)
@@ -366,8 +371,13 @@ def _figures(domain, rewards, plans, goal_state, terminal, out: Path, names) -> 
     for name in METHODS:
         plan = plans[name]
         fig, ax = plt.subplots(figsize=(6.2, 5.4))
-        draw_cell_values(ax, domain, np.asarray(plan.values), cmap="magma",
-                         title=f"{domain.name}: values and greedy policy, {TITLES[name]}")
+        draw_cell_values(
+            ax,
+            domain,
+            np.asarray(plan.values),
+            cmap="magma",
+            title=f"{domain.name}: values and greedy policy, {TITLES[name]}",
+        )
         draw_policy(ax, domain.cells[live], np.asarray(plan.policy)[live], color="tab:cyan")
         mark_cells(ax, goal_cell, "goal")
         ax.legend(loc="upper left", fontsize=8)

@@ -83,9 +83,20 @@ if TYPE_CHECKING:
 
     from npbrs.envs.tabular import Domain
 
-__all__ = ["ENV", "LANDMARKS", "IN_TAXI", "Config", "run", "subtask_labels", "pickup_steps",
-           "switches_at_pickup", "purity", "score_segmentation", "draw_skill_policy",
-           "plot_skill_policies"]
+__all__ = [
+    "ENV",
+    "LANDMARKS",
+    "IN_TAXI",
+    "Config",
+    "run",
+    "subtask_labels",
+    "pickup_steps",
+    "switches_at_pickup",
+    "purity",
+    "score_segmentation",
+    "draw_skill_policy",
+    "plot_skill_policies",
+]
 
 ENV = "gymnasium:Taxi-v4"
 #: Taxi's landmarks in the order of its passenger and destination indices.
@@ -123,8 +134,11 @@ class Config(Validated):
     max_sweeps: int | None = setting(8000, low=1, high=MAX_SWEEPS)
     max_skills: int = setting(10, low=1, high=MAX_SKILLS)
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
-    learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(
-        discount=0.99, learning_rate=0.1, episodes=1000, max_option_steps=50))
+    learner: LearnerConfig = field(
+        default_factory=lambda: LearnerConfig(
+            discount=0.99, learning_rate=0.1, episodes=1000, max_option_steps=50
+        )
+    )
     options: OptionsConfig = field(default_factory=OptionsConfig)
     discount_expert: float = setting(0.99, low=0.0, high=1.0, low_open=True, high_open=True)
 
@@ -160,8 +174,9 @@ def pickup_steps(state_table: np.ndarray, states: np.ndarray, lengths: np.ndarra
     return np.where(picks.any(axis=1), np.argmax(picks, axis=1), -1)
 
 
-def switches_at_pickup(modes: np.ndarray, pickups: np.ndarray, lengths: np.ndarray,
-                       tolerance: int = 1) -> dict:
+def switches_at_pickup(
+    modes: np.ndarray, pickups: np.ndarray, lengths: np.ndarray, tolerance: int = 1
+) -> dict:
     """How close the skill switches come to the pickups.
 
     A switch at u (1 <= u < length) means the skill of action u differs from that of action
@@ -206,8 +221,12 @@ def purity(modes: np.ndarray, labels: np.ndarray, lengths: np.ndarray) -> dict:
     return {
         "purity": float(counts.max(axis=1).sum() / total),
         "converse": float(counts.max(axis=0).sum() / total),
-        "table": {str(int(k)): {str(int(c)): int(counts[a, b]) for b, c in enumerate(class_ids)
-                                if counts[a, b]} for a, k in enumerate(skill_ids)},
+        "table": {
+            str(int(k)): {
+                str(int(c)): int(counts[a, b]) for b, c in enumerate(class_ids) if counts[a, b]
+            }
+            for a, k in enumerate(skill_ids)
+        },
     }
 
 
@@ -218,8 +237,9 @@ def _label_names(phase: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, lis
     return joint, names
 
 
-def score_segmentation(result: SegmentationResult, state_table: np.ndarray, states: np.ndarray,
-                       lengths: np.ndarray) -> dict:
+def score_segmentation(
+    result: SegmentationResult, state_table: np.ndarray, states: np.ndarray, lengths: np.ndarray
+) -> dict:
     """The chosen segmentation against Taxi's sub-tasks (see the module docstring):
     ``states`` int[N, T + 1] and ``lengths`` int[N] are the segmented trajectories'."""
     phase, target = subtask_labels(state_table, states, lengths)
@@ -232,12 +252,19 @@ def score_segmentation(result: SegmentationResult, state_table: np.ndarray, stat
         share = max(row.values()) / sum(row.values())
         main = LANDMARKS[int(max(row, key=row.get))]
         joint_row = by_phase_target["table"][k]
-        skills.append({"skill": int(k), "actions": sum(row.values()), "target": main,
-                       "target_share": round(share, 4),
-                       "by_phase_and_target": {names[int(c)]: n for c, n in joint_row.items()}})
+        skills.append(
+            {
+                "skill": int(k),
+                "actions": sum(row.values()),
+                "target": main,
+                "target_share": round(share, 4),
+                "by_phase_and_target": {names[int(c)]: n for c, n in joint_row.items()},
+            }
+        )
     return {
-        "switch_at_pickup": switches_at_pickup(modes, pickup_steps(state_table, states,
-                                                                   lengths), lengths),
+        "switch_at_pickup": switches_at_pickup(
+            modes, pickup_steps(state_table, states, lengths), lengths
+        ),
         "purity_target": round(by_target["purity"], 4),
         "converse_purity_target": round(by_target["converse"], 4),
         "purity_phase_and_target": round(by_phase_target["purity"], 4),
@@ -266,22 +293,29 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     say(progress, f"{config.demos} optimal Taxi demonstrations")
     rollouts = roll_out(model, 0.0, config.demos, config.seed, config.discount_expert)
     trajectories = trajectories_from_lists(rollouts.states, rollouts.actions)
-    save_demonstrations(out / "demonstrations.json",
-                        Demonstrations(domain.name, dict(domain.params), trajectories),
-                        observations=True)
+    save_demonstrations(
+        out / "demonstrations.json",
+        Demonstrations(domain.name, dict(domain.params), trajectories),
+        observations=True,
+    )
     stages.lap("demonstrate")
 
     say(progress, f"NPBRS: {config.chains} chains, features {config.features!r}")
     features = reward_features(domain, config.features)
     skills_mdp = free_running_mdp(domain)
-    result = segment(SegmentProblem(trajectories, skills_mdp, jnp.asarray(features),
-                                    domain=description),
-                     NPBRSConfig(max_skills=config.max_skills),
-                     RunSettings(num_chains=config.chains, num_warmup=config.warmup,
-                                 num_samples=config.samples, seed=config.seed,
-                                 progress_bar=progress, until_rhat=config.until_rhat,
-                                 max_sweeps=(config.max_sweeps
-                                             if config.until_rhat is not None else None)))
+    result = segment(
+        SegmentProblem(trajectories, skills_mdp, jnp.asarray(features), domain=description),
+        NPBRSConfig(max_skills=config.max_skills),
+        RunSettings(
+            num_chains=config.chains,
+            num_warmup=config.warmup,
+            num_samples=config.samples,
+            seed=config.seed,
+            progress_bar=progress,
+            until_rhat=config.until_rhat,
+            max_sweeps=(config.max_sweeps if config.until_rhat is not None else None),
+        ),
+    )
     result.save(out / "segmentation")
     stages.lap("segment")
 
@@ -289,24 +323,36 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     scores = score_segmentation(result, domain.state_table, states, lengths)
 
     say(progress, f"options, then SMDP Q-learning vs Q-learning ({config.seeds} seeds)")
-    build = build_options(result, trajectories, skills_mdp, jnp.asarray(features),
-                          svm_inputs(domain), config.options, domain=description,
-                          inputs_description=describe_inputs(domain),
-                          max_option_steps=config.learner.max_option_steps)
+    build = build_options(
+        result,
+        trajectories,
+        skills_mdp,
+        jnp.asarray(features),
+        svm_inputs(domain),
+        config.options,
+        domain=description,
+        inputs_description=describe_inputs(domain),
+        max_option_steps=config.learner.max_option_steps,
+    )
     build.library.save(out / "library")
     seeds = [config.seed + j for j in range(config.seeds)]
     learner = config.learner
-    curves = learn_arms({"options": Arm(build.library.options, learner),
-                         "primitives": Arm(None, learner)}, mdp, seeds)
+    curves = learn_arms(
+        {"options": Arm(build.library.options, learner), "primitives": Arm(None, learner)},
+        mdp,
+        seeds,
+    )
     with_options, primitives = curves["options"], curves["primitives"]
     optimum = optimal_steps(mdp)
     threshold = threshold_steps(optimum)
     floor = -10.0 * mdp.max_steps  # every step an illegal action: the lowest return
-    metrics = transfer_metrics(with_options, primitives, threshold_steps=threshold, floor=floor,
-                               seed=config.seed)
+    metrics = transfer_metrics(
+        with_options, primitives, threshold_steps=threshold, floor=floor, seed=config.seed
+    )
     baseline = time_to_threshold(primitives.steps, threshold_steps=threshold, seed=config.seed)
-    reduction = threshold_reduction(with_options.steps, primitives.steps,
-                                    threshold_steps=threshold, seed=config.seed)
+    reduction = threshold_reduction(
+        with_options.steps, primitives.steps, threshold_steps=threshold, seed=config.seed
+    )
     stages.lap("options_and_learning")
 
     _figures(out, domain, result, features, scores, with_options, primitives, threshold)
@@ -315,29 +361,51 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
         **run_metadata(config, config.seed, time.perf_counter() - started),
         "env": description,
         "stage_seconds": stages.seconds,
-        "demonstrations": {"episodes": config.demos,
-                           "mean_length": round(float(rollouts.lengths.mean()), 4),
-                           "all_terminated": bool(rollouts.terminated.all()),
-                           "mean_return": round(float(rollouts.returns.mean()), 4)},
-        "segmentation": {"num_skills": result.num_skills, "features": config.features,
-                         "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
-                         **{key: result.run.get(key) for key in (
-                             "num_chains", "converged", "rhat_log_joint", "rhat_num_skills",
-                             "ess_log_joint", "ess_num_skills", "wall_seconds")}},
+        "demonstrations": {
+            "episodes": config.demos,
+            "mean_length": round(float(rollouts.lengths.mean()), 4),
+            "all_terminated": bool(rollouts.terminated.all()),
+            "mean_return": round(float(rollouts.returns.mean()), 4),
+        },
+        "segmentation": {
+            "num_skills": result.num_skills,
+            "features": config.features,
+            "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
+            **{
+                key: result.run.get(key)
+                for key in (
+                    "num_chains",
+                    "converged",
+                    "rhat_log_joint",
+                    "rhat_num_skills",
+                    "ess_log_joint",
+                    "ess_num_skills",
+                    "wall_seconds",
+                )
+            },
+        },
         "subtasks": scores,
-        "options": {"num_options": build.library.num_options, "skipped_skills": build.skipped,
-                    "merged_options": build.merged, "names": list(build.library.names)},
-        "learning": {"seeds": seeds, "optimal_mean_steps": round(optimum, 4),
-                     "threshold_steps": round(threshold, 4),
-                     "options_vs_q_learning": metrics,
-                     "q_learning_time_to_threshold": baseline,
-                     "threshold_reduction": reduction},
+        "options": {
+            "num_options": build.library.num_options,
+            "skipped_skills": build.skipped,
+            "merged_options": build.merged,
+            "names": list(build.library.names),
+        },
+        "learning": {
+            "seeds": seeds,
+            "optimal_mean_steps": round(optimum, 4),
+            "threshold_steps": round(threshold, 4),
+            "options_vs_q_learning": metrics,
+            "q_learning_time_to_threshold": baseline,
+            "threshold_reduction": reduction,
+        },
     }
     atomic_write_json(out / "results.json", results)
     return results
 
 
 # ---------------------------------------------------------------- figures
+
 
 def _taxi_walls(ax, desc) -> None:
     """Taxi's thin walls: a ``|`` in its map between two cells of a row."""
@@ -348,9 +416,17 @@ def _taxi_walls(ax, desc) -> None:
                 ax.plot([x, x], [r - 0.5, r + 0.5], color="k", lw=3)
 
 
-def draw_skill_policy(ax: Axes, domain: Domain, log_policy: np.ndarray | jax.Array,
-                      passenger: int, destination: int, title: str, desc: np.ndarray,
-                      locs: Sequence[tuple[int, int]], highlight: int | None = None) -> None:
+def draw_skill_policy(
+    ax: Axes,
+    domain: Domain,
+    log_policy: np.ndarray | jax.Array,
+    passenger: int,
+    destination: int,
+    title: str,
+    desc: np.ndarray,
+    locs: Sequence[tuple[int, int]],
+    highlight: int | None = None,
+) -> None:
     """A skill's greedy action in every cell of Taxi's map, with the passenger at
     ``passenger`` (4: riding) and the destination ``destination``; ``log_policy`` is
     float[S, A], ``desc`` and ``locs`` the env's map and landmarks; landmark ``highlight``
@@ -361,22 +437,45 @@ def draw_skill_policy(ax: Axes, domain: Domain, log_policy: np.ndarray | jax.Arr
     draw_map(ax, domain, title)
     _taxi_walls(ax, desc)
     for j, (r, c) in enumerate(locs):
-        ax.text(c, r, LANDMARKS[j], ha="center", va="center", fontsize=14, zorder=0,
-                color="tab:red" if j == highlight else "0.75")
+        ax.text(
+            c,
+            r,
+            LANDMARKS[j],
+            ha="center",
+            va="center",
+            fontsize=14,
+            zorder=0,
+            color="tab:red" if j == highlight else "0.75",
+        )
     for r in range(len(domain.grid)):
         for c in range(len(domain.grid[0])):
             a = int(np.argmax(log_policy[domain.encode((r, c, passenger, destination))]))
             dr, dc = moves[a]
             if dr or dc:
-                ax.arrow(c - 0.3 * dc, r - 0.3 * dr, 0.45 * dc, 0.45 * dr, head_width=0.15,
-                         length_includes_head=True, color="tab:blue")
+                ax.arrow(
+                    c - 0.3 * dc,
+                    r - 0.3 * dr,
+                    0.45 * dc,
+                    0.45 * dr,
+                    head_width=0.15,
+                    length_includes_head=True,
+                    color="tab:blue",
+                )
             else:
-                ax.text(c, r, "P" if a == 4 else "D", ha="center", va="center",
-                        color="tab:red", fontsize=9)
+                ax.text(
+                    c,
+                    r,
+                    "P" if a == 4 else "D",
+                    ha="center",
+                    va="center",
+                    color="tab:red",
+                    fontsize=9,
+                )
 
 
-def plot_skill_policies(domain: Domain, log_policies: np.ndarray | jax.Array,
-                        skills: list[dict]) -> Figure:
+def plot_skill_policies(
+    domain: Domain, log_policies: np.ndarray | jax.Array, skills: list[dict]
+) -> Figure:
     """A figure of each skill (a column; ``skills`` as `score_segmentation` lists them) on
     Taxi's map: its greedy actions with the passenger waiting at the skill's landmark
     (fetch, top) and riding towards it (deliver, bottom). ``log_policies``: float[S, A, K]."""
@@ -391,25 +490,38 @@ def plot_skill_policies(domain: Domain, log_policies: np.ndarray | jax.Array,
         k = skill["skill"]
         target = LANDMARKS.index(skill["target"])
         # fetch: the passenger waits at the skill's landmark; deliver: riding, bound there
-        settings = {"fetch": (target, (target + 1) % len(LANDMARKS)),
-                    "deliver": (IN_TAXI, target)}
+        settings = {"fetch": (target, (target + 1) % len(LANDMARKS)), "deliver": (IN_TAXI, target)}
         for row, (phase, (passenger, destination)) in enumerate(settings.items()):
-            title = (f"skill {k}: {skill['target']} ({skill['target_share']:.0%})\n{phase}"
-                     if row == 0 else phase)
-            draw_skill_policy(axes[row, col], domain, log_policies[:, :, k], passenger,
-                              destination, title, unwrapped.desc, unwrapped.locs,
-                              highlight=target if row == 0 else None)
+            title = (
+                f"skill {k}: {skill['target']} ({skill['target_share']:.0%})\n{phase}"
+                if row == 0
+                else phase
+            )
+            draw_skill_policy(
+                axes[row, col],
+                domain,
+                log_policies[:, :, k],
+                passenger,
+                destination,
+                title,
+                unwrapped.desc,
+                unwrapped.locs,
+                highlight=target if row == 0 else None,
+            )
     return figure
 
 
-def _figures(out: Path, domain, result, features, scores, with_options, primitives,
-             threshold) -> None:
+def _figures(
+    out: Path, domain, result, features, scores, with_options, primitives, threshold
+) -> None:
     from npbrs.plotting import plot_curves, plt
 
     log_policies = result.skill_log_policies(free_running_mdp(domain), jnp.asarray(features))
     figure = plot_skill_policies(domain, log_policies, scores["skills"])
-    figure.suptitle(f"Taxi: the skills' greedy actions (purity against the target "
-                    f"{scores['purity_target']:.2f})")
+    figure.suptitle(
+        f"Taxi: the skills' greedy actions (purity against the target "
+        f"{scores['purity_target']:.2f})"
+    )
     figure.tight_layout()
     atomic_savefig(figure, out / "skills.png")
     plt.close(figure)
@@ -426,8 +538,15 @@ def _figures(out: Path, domain, result, features, scores, with_options, primitiv
     plt.close(figure)
 
     figure, ax = plt.subplots(figsize=(6, 3.6))
-    plot_curves(ax, {"SMDP Q-learning with the skills' options": np.asarray(with_options.steps),
-                     "Q-learning": np.asarray(primitives.steps)}, "steps per episode", log=True)
+    plot_curves(
+        ax,
+        {
+            "SMDP Q-learning with the skills' options": np.asarray(with_options.steps),
+            "Q-learning": np.asarray(primitives.steps),
+        },
+        "steps per episode",
+        log=True,
+    )
     ax.axhline(threshold, color="k", ls=":", lw=1, label="threshold")
     ax.legend()
     figure.tight_layout()

@@ -136,7 +136,12 @@ def state_action_counts(
             if step_weights is not None:
                 step_weights = step_weights[:, :, :keep]
     counts, demos = _counts(
-        states, actions, trajectories.lengths, step_weights, mdp.num_states, mdp.num_actions,
+        states,
+        actions,
+        trajectories.lengths,
+        step_weights,
+        mdp.num_states,
+        mdp.num_actions,
         np.dtype(mdp.next_probs.dtype),
     )
     return check_counts(mdp, counts), demos
@@ -164,4 +169,3 @@ def combine_demonstrations(
     step_weights = (owner[None, :] == np.arange(len(sizes))[:, None]).astype(np.float32)
     step_weights = np.broadcast_to(step_weights[:, :, None], (*step_weights.shape, max_length))
     return stacked, jnp.asarray(step_weights)
-

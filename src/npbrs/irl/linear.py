@@ -206,7 +206,9 @@ def linear_irl(
 
 
 def l1_penalty_threshold(
-    mdp: TabularMDP, policy: ArrayLike, discount: float = 0.5,
+    mdp: TabularMDP,
+    policy: ArrayLike,
+    discount: float = 0.5,
     equivalent_actions: ArrayLike | None = None,
 ) -> float:
     """lambda*: the L1 penalty at and above which Linear IRL returns R = 0.

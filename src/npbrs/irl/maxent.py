@@ -212,8 +212,13 @@ def _prepare(mdp, features, weights, counts):
     return features, weights, counts, single
 
 
-def log_likelihood(mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
-                   config: SoftVIConfig) -> jax.Array:
+def log_likelihood(
+    mdp: TabularMDP,
+    features: ArrayLike,
+    weights: ArrayLike,
+    counts: ArrayLike,
+    config: SoftVIConfig,
+) -> jax.Array:
     """L(w_k) = sum_{s,a} counts[s, a, k] log pi_{w_k}(a | s) for each problem k.
 
     Args:
@@ -233,7 +238,10 @@ def log_likelihood(mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, cou
 
 
 def log_likelihood_and_gradient(
-    mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
+    mdp: TabularMDP,
+    features: ArrayLike,
+    weights: ArrayLike,
+    counts: ArrayLike,
     config: SoftVIConfig,
 ) -> tuple[jax.Array, jax.Array]:
     """L(w_k) and dL/dw_k for each problem: (float[K], float[K, d]); unbatched for float[d].
@@ -245,9 +253,14 @@ def log_likelihood_and_gradient(
     ll, grad = _value_and_grad_jit(mdp, features, weights, counts, config)
     return (ll[0], grad[0]) if single else (ll, grad)
 
+
 def feature_expectations(
-    mdp: TabularMDP, features: ArrayLike, weights: ArrayLike, counts: ArrayLike,
-    config: SoftVIConfig, feature_matching: bool = False,
+    mdp: TabularMDP,
+    features: ArrayLike,
+    weights: ArrayLike,
+    counts: ArrayLike,
+    config: SoftVIConfig,
+    feature_matching: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """The two halves of the causal MaxEnt gradient, dL/dw = tau (demonstrated - expected).
 
@@ -304,14 +317,14 @@ class _FitState(NamedTuple):
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_values,
-         config: MaxEntConfig):
+def _fit(
+    mdp, features, counts, num_demonstrations, initial_weights, initial_values, config: MaxEntConfig
+):
     soft = config.soft_vi
     tau = soft.inverse_temperature
     # The fit runs in the widest dtype of its inputs (all float32 unless some were made
     # float64 under x64), so that no step turns a float32 carry into a float64 one.
-    dtype = jnp.result_type(initial_weights, features, counts, num_demonstrations,
-                            mdp.next_probs)
+    dtype = jnp.result_type(initial_weights, features, counts, num_demonstrations, mdp.next_probs)
     initial_weights = initial_weights.astype(dtype)
     scale = 1.0 / num_demonstrations[:, None]  # per-demonstration objective
     # The gradient's data terms (see the module docstring) do not change with w.
@@ -367,8 +380,11 @@ def _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_val
     num_problems = initial_weights.shape[0]
     start = _FitState(
         weights=initial_weights,
-        values=(jnp.zeros((mdp.num_states, num_problems), dtype) if initial_values is None
-                else initial_values.astype(dtype)),
+        values=(
+            jnp.zeros((mdp.num_states, num_problems), dtype)
+            if initial_values is None
+            else initial_values.astype(dtype)
+        ),
         occupancy=jnp.where(mdp.terminal[:, None], 0.0, source).astype(dtype),
         log_likelihood=jnp.zeros(num_problems, dtype),
         gradient_max_abs=jnp.full(num_problems, jnp.inf, dtype),
@@ -406,11 +422,19 @@ class MaxEntSteps(NamedTuple):
     occupancy: jax.Array
 
 
-def maxent_steps(mdp: TabularMDP, features: jax.Array, counts: jax.Array,
-                 num_demonstrations: jax.Array, weights: jax.Array, log_policy: jax.Array,
-                 values: jax.Array, config: MaxEntConfig, num_steps: int | jax.Array,
-                 moving: jax.Array | None = None,
-                 occupancy: jax.Array | None = None) -> MaxEntSteps:
+def maxent_steps(
+    mdp: TabularMDP,
+    features: jax.Array,
+    counts: jax.Array,
+    num_demonstrations: jax.Array,
+    weights: jax.Array,
+    log_policy: jax.Array,
+    values: jax.Array,
+    config: MaxEntConfig,
+    num_steps: int | jax.Array,
+    moving: jax.Array | None = None,
+    occupancy: jax.Array | None = None,
+) -> MaxEntSteps:
     """``num_steps`` gradient-ascent steps of the MaxEnt objective from a known solution.
 
     The steps of `maxent_irl_from_counts` (the per-demonstration objective, the prior if
@@ -447,10 +471,12 @@ def maxent_steps(mdp: TabularMDP, features: jax.Array, counts: jax.Array,
     occupancy = jnp.where(live[:, None], source, 0.0) if occupancy is None else occupancy
     # The loop carries every table in one dtype, the widest of the inputs' (float32 and
     # float64 mixed under x64 would otherwise change a carry's dtype).
-    dtype = jnp.result_type(weights, log_policy, values, occupancy, features, counts,
-                            num_demonstrations, mdp.next_probs)
+    dtype = jnp.result_type(
+        weights, log_policy, values, occupancy, features, counts, num_demonstrations, mdp.next_probs
+    )
     weights, log_policy, values, occupancy = (
-        x.astype(dtype) for x in (weights, log_policy, values, occupancy))
+        x.astype(dtype) for x in (weights, log_policy, values, occupancy)
+    )
     uniform = -jnp.log(jnp.asarray(mdp.num_actions, dtype=log_policy.dtype))
 
     def step(_, carry):
@@ -461,8 +487,7 @@ def maxent_steps(mdp: TabularMDP, features: jax.Array, counts: jax.Array,
         grad = (features.T @ reward_grad).T
         if config.prior_std is not None:
             grad = grad - weights / config.prior_std**2
-        weights = jnp.where(moving[:, None], weights + config.learning_rate * grad * scale,
-                            weights)
+        weights = jnp.where(moving[:, None], weights + config.learning_rate * grad * scale, weights)
         q, values = solve_soft_bellman(soft, mdp, features @ weights.T, values)
         log_policy = jnp.where(live[:, None, None], tau * (q - values[:, None, :]), uniform)
         return weights, log_policy, values, occupancy
@@ -521,10 +546,11 @@ def maxent_irl_from_counts(
     if initial_values is not None:
         initial_values = jnp.asarray(initial_values)
         if initial_values.shape != (mdp.num_states, num_problems):
-            raise InputError(f"initial_values must have shape ({mdp.num_states}, "
-                             f"{num_problems}), got {tuple(initial_values.shape)}")
-    return _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_values,
-                config)
+            raise InputError(
+                f"initial_values must have shape ({mdp.num_states}, "
+                f"{num_problems}), got {tuple(initial_values.shape)}"
+            )
+    return _fit(mdp, features, counts, num_demonstrations, initial_weights, initial_values, config)
 
 
 def maxent_irl(

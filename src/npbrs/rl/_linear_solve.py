@@ -104,9 +104,7 @@ def blocked_sweeps(config, mdp, pi, source, sweep, occupancy, done, sweeps):
         return total, jnp.bool_(True)
 
     empty = jnp.zeros((batch, num_states, num_states), dtype)
-    total, _ = jax.lax.while_loop(
-        lambda carry: ~carry[1] & ~done, build, (empty, jnp.bool_(False))
-    )
+    total, _ = jax.lax.while_loop(lambda carry: ~carry[1] & ~done, build, (empty, jnp.bool_(False)))
 
     def body(carry):
         x, _, i = carry
@@ -179,4 +177,3 @@ def bicgstab_columns(operator, b, x0, tolerance, max_iterations):
     ones = jnp.ones(b.shape[1:], b.dtype)
     start = (x0, r0, r0, ones, ones, ones, r0, r0, jnp.zeros(b.shape[1:], jnp.int32))
     return jax.lax.while_loop(lambda value: jnp.any(going(value)), body, start)[0]
-

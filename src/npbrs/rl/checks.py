@@ -17,7 +17,6 @@ from npbrs.errors import InputError
 __all__ = ["is_concrete", "check_mdp", "check_features", "check_weights", "check_rewards"]
 
 
-
 def is_concrete(*arrays: ArrayLike) -> bool:
     """Whether no array is a tracer (then their values can be checked)."""
     return not any(isinstance(x, jax.core.Tracer) for x in arrays)

@@ -110,8 +110,13 @@ class LearningCurves(NamedTuple):
     decisions: jax.Array
 
 
-def smdp_target(discounted_reward: ArrayLike, duration: ArrayLike, discount: ArrayLike,
-                next_value: ArrayLike, next_terminal: ArrayLike) -> jax.Array:
+def smdp_target(
+    discounted_reward: ArrayLike,
+    duration: ArrayLike,
+    discount: ArrayLike,
+    next_value: ArrayLike,
+    next_terminal: ArrayLike,
+) -> jax.Array:
     """R + gamma^k max Q(s', .), with the bootstrap dropped at a terminal s'.
 
     Scalars or arrays of one broadcast shape (k = ``duration``, max Q(s', .) = ``next_value``).
@@ -123,10 +128,19 @@ def smdp_target(discounted_reward: ArrayLike, duration: ArrayLike, discount: Arr
     return discounted_reward + jnp.where(next_terminal, 0.0, discount**duration * next_value)
 
 
-def intra_option_update(q: jax.Array, state: ArrayLike, action: ArrayLike, reward: ArrayLike,
-                        next_state: ArrayLike, next_terminal: ArrayLike, options: Options,
-                        availability: jax.Array, discount: ArrayLike,
-                        learning_rate: ArrayLike, learn: ArrayLike = True) -> jax.Array:
+def intra_option_update(
+    q: jax.Array,
+    state: ArrayLike,
+    action: ArrayLike,
+    reward: ArrayLike,
+    next_state: ArrayLike,
+    next_terminal: ArrayLike,
+    options: Options,
+    availability: jax.Array,
+    discount: ArrayLike,
+    learning_rate: ArrayLike,
+    learn: ArrayLike = True,
+) -> jax.Array:
     """One intra-option Q-learning step on the table: returns the new float[S, A + K] ``q``.
 
     Updates Q(state, action) and Q(state, A + o) for every option o consistent with the
@@ -158,7 +172,8 @@ def intra_option_update(q: jax.Array, state: ArrayLike, action: ArrayLike, rewar
     )
     old_options = q[state, num_actions:]
     new_options = jnp.where(
-        consistent & learn, old_options + learning_rate * (option_targets - old_options),
+        consistent & learn,
+        old_options + learning_rate * (option_targets - old_options),
         old_options,
     )
     return q_new.at[state, num_actions:].set(new_options.astype(q.dtype))
@@ -179,8 +194,9 @@ def _choose(u_explore, u_choice, q_row, available, epsilon):
     return jnp.where(u_explore < epsilon, random, greedy).astype(jnp.int32)
 
 
-def epsilon_greedy(key: jax.Array, q_row: jax.Array, available: jax.Array,
-                   epsilon: ArrayLike) -> jax.Array:
+def epsilon_greedy(
+    key: jax.Array, q_row: jax.Array, available: jax.Array, epsilon: ArrayLike
+) -> jax.Array:
     """A random available decision w.p. epsilon, else a greedy one (ties broken at random).
 
     key: a JAX PRNG key; ``q_row`` float[D] and ``available`` bool[D] over the D decisions.
@@ -194,8 +210,11 @@ def _pad_library(options: Options) -> Options:
     if options.num_options:
         return options
     s = options.num_states
-    return Options(jnp.zeros((1, s), bool), jnp.zeros((1, s), jnp.int32),
-                   jnp.ones((1, s), options.termination.dtype))
+    return Options(
+        jnp.zeros((1, s), bool),
+        jnp.zeros((1, s), jnp.int32),
+        jnp.ones((1, s), options.termination.dtype),
+    )
 
 
 def _empty_like(library: Options) -> Options:
@@ -240,8 +259,16 @@ def _start(q, state, reward_dtype):
     return _Agent(q, state, i0, f0, jnp.bool_(False), i0, state, f0, i0, i0)
 
 
-def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availability,
-             config: LearnerConfig, epsilon, learn):
+def _advance(
+    uniforms,
+    agent: _Agent,
+    mdp: TabularMDP,
+    library: Options,
+    availability,
+    config: LearnerConfig,
+    epsilon,
+    learn,
+):
     """One primitive step: choose (unless an option runs), act, update Q when a decision ends.
 
     ``uniforms``: float[4 + A + K] drawn for this step; ``availability``: bool[S, A + K].
@@ -249,8 +276,9 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availab
     (False once training is over).
     """
     num_actions = mdp.num_actions
-    chosen = _choose(uniforms[0], uniforms[4:], agent.q[agent.state],
-                     availability[agent.state], epsilon)
+    chosen = _choose(
+        uniforms[0], uniforms[4:], agent.q[agent.state], availability[agent.state], epsilon
+    )
     running = agent.running
     decision = jnp.where(running, agent.decision, chosen)
     origin = jnp.where(running, agent.origin, agent.state)
@@ -284,19 +312,40 @@ def _advance(uniforms, agent: _Agent, mdp: TabularMDP, library: Options, availab
     q = agent.q
     if learn is not False and config.learner == "intra-option":
         real_library = library if q.shape[1] > num_actions else _empty_like(library)
-        q = intra_option_update(q, agent.state, action, reward, next_state, terminal,
-                                real_library, availability, config.discount,
-                                config.learning_rate, learn)
+        q = intra_option_update(
+            q,
+            agent.state,
+            action,
+            reward,
+            next_state,
+            terminal,
+            real_library,
+            availability,
+            config.discount,
+            config.learning_rate,
+            learn,
+        )
     elif learn is not False:
         next_value = jnp.max(jnp.where(availability[next_state], q[next_state], -jnp.inf))
         target = smdp_target(reward_sum, duration, config.discount, next_value, terminal)
         old = q[origin, decision]
         q = q.at[origin, decision].set(  # the table's dtype, whatever the rewards'
-            jnp.where(ends & learn, old + config.learning_rate * (target - old), old)
-            .astype(q.dtype)
+            jnp.where(ends & learn, old + config.learning_rate * (target - old), old).astype(
+                q.dtype
+            )
         )
-    agent = _Agent(q, next_state, t, agent.ret + reward, ~ends, decision, origin, reward_sum,
-                   duration, agent.num_decisions + jnp.where(running, 0, 1))
+    agent = _Agent(
+        q,
+        next_state,
+        t,
+        agent.ret + reward,
+        ~ends,
+        decision,
+        origin,
+        reward_sum,
+        duration,
+        agent.num_decisions + jnp.where(running, 0, 1),
+    )
     return agent, _Transition(agent.state, action, reward, decision, episode_over, next_state)
 
 
@@ -308,8 +357,13 @@ def _sample_start(u, start_cdf):
 
 
 @partial(jax.jit, static_argnames=("config",))
-def train(key: jax.Array, mdp: TabularMDP, options: Options, config: LearnerConfig,
-          q_start: jax.Array | None = None) -> LearningCurves:
+def train(
+    key: jax.Array,
+    mdp: TabularMDP,
+    options: Options,
+    config: LearnerConfig,
+    q_start: jax.Array | None = None,
+) -> LearningCurves:
     """Learn for ``config.episodes`` episodes from one key (a JAX PRNG key).
 
     A single loop over primitive steps that starts the next episode as soon as one ends, so
@@ -329,22 +383,28 @@ def train(key: jax.Array, mdp: TabularMDP, options: Options, config: LearnerConf
     uniform_dtype = mdp.next_probs.dtype
     reward_dtype = mdp.rewards.dtype
     key, key_first = jax.random.split(key)
-    first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype),
-                          start_cdf).astype(jnp.int32)
-    records = (jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, reward_dtype),
-               jnp.zeros(episodes, jnp.int32))
+    first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype), start_cdf).astype(
+        jnp.int32
+    )
+    records = (
+        jnp.zeros(episodes, jnp.int32),
+        jnp.zeros(episodes, reward_dtype),
+        jnp.zeros(episodes, jnp.int32),
+    )
 
     def step(uniforms, carry):
         agent, episode, (steps, returns, decisions) = carry
-        agent, transition = _advance(uniforms, agent, mdp, library, availability, config,
-                                     config.epsilon, episode < episodes)
+        agent, transition = _advance(
+            uniforms, agent, mdp, library, availability, config, config.epsilon, episode < episodes
+        )
         over = transition.episode_over
         index = jnp.where(over, episode, episodes)  # out of range: the write is dropped
         steps = steps.at[index].set(agent.t, mode="drop")
         returns = returns.at[index].set(agent.ret, mode="drop")
         decisions = decisions.at[index].set(agent.num_decisions, mode="drop")
-        restart = _start(agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32),
-                         reward_dtype)
+        restart = _start(
+            agent.q, _sample_start(uniforms[3], start_cdf).astype(jnp.int32), reward_dtype
+        )
         agent = jax.tree.map(lambda a, b: jnp.where(over, a, b), restart, agent)
         return agent, episode + over.astype(jnp.int32), (steps, returns, decisions)
 
@@ -363,19 +423,24 @@ def train(key: jax.Array, mdp: TabularMDP, options: Options, config: LearnerConf
     return LearningCurves(agent.q, steps, returns, decisions)
 
 
-def train_seeds(seeds: Iterable[int], mdp: TabularMDP, options: Options | None,
-                config: LearnerConfig, q_start: jax.Array | None = None) -> LearningCurves:
+def train_seeds(
+    seeds: Iterable[int],
+    mdp: TabularMDP,
+    options: Options | None,
+    config: LearnerConfig,
+    q_start: jax.Array | None = None,
+) -> LearningCurves:
     """`train` for several integer seeds in one vmapped call; outputs get a leading seed axis."""
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise InputError("need at least one seed")
-    options = no_options(mdp.num_states) if options is None else check_options(
-        options, mdp.num_states, mdp.num_actions
+    options = (
+        no_options(mdp.num_states)
+        if options is None
+        else check_options(options, mdp.num_states, mdp.num_actions)
     )
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-    return jax.vmap(train, in_axes=(0, None, None, None, None))(
-        keys, mdp, options, config, q_start
-    )
+    return jax.vmap(train, in_axes=(0, None, None, None, None))(keys, mdp, options, config, q_start)
 
 
 @partial(jax.jit, static_argnames=("num_episodes", "config"))
@@ -389,8 +454,9 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
 
     def one(key_episode):
         key_episode, key_first = jax.random.split(key_episode)
-        first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype),
-                              start_cdf).astype(jnp.int32)
+        first = _sample_start(jax.random.uniform(key_first, dtype=uniform_dtype), start_cdf).astype(
+            jnp.int32
+        )
         zeros_i = jnp.zeros(max_steps, jnp.int32)
         # rewards are stored float32, the dtype of `Trajectories.rewards`, whatever the MDP's
         record = (zeros_i, zeros_i, jnp.zeros(max_steps, jnp.float32), zeros_i)
@@ -401,10 +467,15 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
             uniforms = jax.random.uniform(key_step, (4 + num_decisions,), uniform_dtype)
             t = agent.t
             state = agent.state
-            agent, step = _advance(uniforms, agent, mdp, library, availability, config,
-                                   epsilon, False)
-            record = (rs.at[t].set(state), ra.at[t].set(step.action),
-                      rr.at[t].set(step.reward.astype(rr.dtype)), rd.at[t].set(step.decision))
+            agent, step = _advance(
+                uniforms, agent, mdp, library, availability, config, epsilon, False
+            )
+            record = (
+                rs.at[t].set(state),
+                ra.at[t].set(step.action),
+                rr.at[t].set(step.reward.astype(rr.dtype)),
+                rd.at[t].set(step.decision),
+            )
             return key, agent, step.episode_over, record
 
         def cond(carry):
@@ -430,9 +501,15 @@ def _rollouts(key, mdp, options, q_values, num_episodes, config, epsilon):
     )
 
 
-def rollout(key: jax.Array, mdp: TabularMDP, q_values: ArrayLike, num_episodes: int,
-            options: Options | None = None, epsilon: float = 0.0,
-            config: LearnerConfig | None = None) -> Trajectories:
+def rollout(
+    key: jax.Array,
+    mdp: TabularMDP,
+    q_values: ArrayLike,
+    num_episodes: int,
+    options: Options | None = None,
+    epsilon: float = 0.0,
+    config: LearnerConfig | None = None,
+) -> Trajectories:
     """Episodes of the (epsilon-)greedy policy of ``q_values`` over primitives and options.
 
     The trajectories hold the primitive actions taken, also inside options, with the
@@ -441,8 +518,10 @@ def rollout(key: jax.Array, mdp: TabularMDP, q_values: ArrayLike, num_episodes: 
     """
     if int(num_episodes) < 1:
         raise InputError(f"num_episodes must be positive, got {num_episodes}")
-    options = no_options(mdp.num_states) if options is None else check_options(
-        options, mdp.num_states, mdp.num_actions
+    options = (
+        no_options(mdp.num_states)
+        if options is None
+        else check_options(options, mdp.num_states, mdp.num_actions)
     )
     q_values = jnp.asarray(q_values)
     # float32, or float64 for a float64 table under x64 (not rounded to float32 first)

@@ -40,9 +40,7 @@ def _check_discount(discount: float, allow_one: bool = False) -> float:
     discount = float(discount)
     upper_ok = discount <= 1.0 if allow_one else discount < 1.0
     if not (0.0 <= discount and upper_ok):
-        raise InputError(
-            f"discount must lie in [0, 1{']' if allow_one else ')'}, got {discount}"
-        )
+        raise InputError(f"discount must lie in [0, 1{']' if allow_one else ')'}, got {discount}")
     return discount
 
 
@@ -70,8 +68,9 @@ def value_iteration(
     """Optimal values, Q-values and a greedy policy by value iteration (discount < 1)."""
     discount = _check_discount(discount)
     dtype = mdp.rewards.dtype
-    return _value_iteration(mdp, jnp.asarray(discount, dtype), jnp.asarray(tolerance, dtype),
-                            max_iterations)
+    return _value_iteration(
+        mdp, jnp.asarray(discount, dtype), jnp.asarray(tolerance, dtype), max_iterations
+    )
 
 
 def steps_to_goal(mdp: TabularMDP, max_iterations: int | None = None) -> np.ndarray:

@@ -146,11 +146,10 @@ def _sum_arrivals(mdp: TabularMDP, mass: jax.Array) -> jax.Array:
     (flat (state, action, branch) rows)."""
     table = mdp.arrivals
     if table.shape[1] == 0:
-        return jax.ops.segment_sum(mass, mdp.next_states.reshape(-1),
-                                   num_segments=mdp.num_states)
+        return jax.ops.segment_sum(mass, mdp.next_states.reshape(-1), num_segments=mdp.num_states)
     total = jnp.where(table[:, 0:1] >= 0, mass[table[:, 0]], 0.0)
     for m in range(1, table.shape[1]):
-        total = total + jnp.where(table[:, m:m + 1] >= 0, mass[table[:, m]], 0.0)
+        total = total + jnp.where(table[:, m : m + 1] >= 0, mass[table[:, m]], 0.0)
     return total
 
 
@@ -212,7 +211,10 @@ _MPI_STEPS = 32
 
 
 def solve_soft_bellman(
-    config: SoftVIConfig, mdp: TabularMDP, rewards: jax.Array, start: jax.Array | None = None,
+    config: SoftVIConfig,
+    mdp: TabularMDP,
+    rewards: jax.Array,
+    start: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """(Q float[S, A, K], V float[S, K]) at the soft-Bellman fixed point, from V = start.
 
@@ -253,8 +255,7 @@ def solve_soft_bellman(
 
         def evaluation_sweep(_, w):
             total = reward_pi
-            for pi_a, next_w in zip(pi_by_action, _expected_next_by_action(mdp, w),
-                                    strict=True):
+            for pi_a, next_w in zip(pi_by_action, _expected_next_by_action(mdp, w), strict=True):
                 total = total + discount * pi_a * next_w
             return jnp.where(live, total, 0.0)
 
@@ -267,8 +268,10 @@ def solve_soft_bellman(
     dtype = jnp.result_type(rewards, mdp.next_probs, *(() if start is None else (start,)))
     start = jnp.zeros_like(rewards, dtype) if start is None else start.astype(dtype)
     values, _, _ = jax.lax.while_loop(
-        lambda carry: ~carry[1] & (carry[2] < config.max_iterations), body,
-        (start, jnp.bool_(False), jnp.int32(0)))
+        lambda carry: ~carry[1] & (carry[2] < config.max_iterations),
+        body,
+        (start, jnp.bool_(False), jnp.int32(0)),
+    )
     return improve(values)
 
 
@@ -301,12 +304,17 @@ def _transposed_push(mdp: TabularMDP, pi: jax.Array):
     mass = (pi[:, :, None, :] * mdp.next_probs[..., None]).reshape(-1, pi.shape[-1])
     if table.shape[1] == 0:
         return lambda x: _sum_arrivals(
-            mdp, (mass.reshape(num_states, num_actions * num_branches, -1) * x[:, None, :])
-            .reshape(mass.shape))
-    weights = [jnp.where(table[:, m:m + 1] >= 0, mass[table[:, m]], 0.0)
-               for m in range(table.shape[1])]
-    sources = [jnp.maximum(table[:, m], 0) // (num_actions * num_branches)
-               for m in range(table.shape[1])]
+            mdp,
+            (mass.reshape(num_states, num_actions * num_branches, -1) * x[:, None, :]).reshape(
+                mass.shape
+            ),
+        )
+    weights = [
+        jnp.where(table[:, m : m + 1] >= 0, mass[table[:, m]], 0.0) for m in range(table.shape[1])
+    ]
+    sources = [
+        jnp.maximum(table[:, m], 0) // (num_actions * num_branches) for m in range(table.shape[1])
+    ]
 
     def push(x):
         total = weights[0] * x[sources[0]]
@@ -329,8 +337,11 @@ _PLAIN_SWEEPS = 256
 
 
 def solve_occupancy(
-    config: SoftVIConfig | OccupancySettings, mdp: TabularMDP, pi: jax.Array,
-    source: jax.Array, start: jax.Array | None = None,
+    config: SoftVIConfig | OccupancySettings,
+    mdp: TabularMDP,
+    pi: jax.Array,
+    source: jax.Array,
+    start: jax.Array | None = None,
 ) -> jax.Array:
     """D = source + gamma P_pi^T D on non-terminal states (terminal entries 0): float[S, K].
 
@@ -360,8 +371,9 @@ def solve_occupancy(
     def operator(x):
         return x - push(x)
 
-    x = bicgstab_columns(operator, source, start, config.tolerance,
-                          min(config.max_iterations, _KRYLOV_ITERATIONS))
+    x = bicgstab_columns(
+        operator, source, start, config.tolerance, min(config.max_iterations, _KRYLOV_ITERATIONS)
+    )
 
     # Keep a column's Krylov answer only if it is at least as good as its start (in float32
     # BiCGSTAB can stagnate on the badly conditioned discount-1 systems).
@@ -431,9 +443,7 @@ def soft_values(mdp: TabularMDP, rewards: jax.Array, config: SoftVIConfig) -> So
     return SoftValues(q, v, log_policy)
 
 
-def soft_value_iteration(
-    mdp: TabularMDP, rewards: ArrayLike, config: SoftVIConfig
-) -> SoftValues:
+def soft_value_iteration(mdp: TabularMDP, rewards: ArrayLike, config: SoftVIConfig) -> SoftValues:
     """Soft (log-space) value iteration for one or a batch of state rewards.
 
     Args:
@@ -478,9 +488,13 @@ def log_policies(
     return out[..., 0] if single else out
 
 
-def log_policies_and_values(mdp: TabularMDP, features: ArrayLike, weights: ArrayLike,
-                            config: SoftVIConfig, initial_values: ArrayLike | None = None,
-                            ) -> tuple[jax.Array, jax.Array]:
+def log_policies_and_values(
+    mdp: TabularMDP,
+    features: ArrayLike,
+    weights: ArrayLike,
+    config: SoftVIConfig,
+    initial_values: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """(log pi float[S, A, K], V float[S, K]) of R_k = phi w_k for weights float[K, d].
 
     ``features`` float[S, d]. `log_policies` and the soft values, with soft value iteration
@@ -494,8 +508,9 @@ def log_policies_and_values(mdp: TabularMDP, features: ArrayLike, weights: Array
     weights = check_weights(weights, features.shape[1])
     if initial_values is None:
         initial_values = jnp.zeros((mdp.num_states, weights.shape[0]), features.dtype)
-    return _log_policies_and_values_jit(mdp, features @ weights.T, jnp.asarray(initial_values),
-                                        config)
+    return _log_policies_and_values_jit(
+        mdp, features @ weights.T, jnp.asarray(initial_values), config
+    )
 
 
 @partial(jax.jit, static_argnames=("config",))
@@ -507,8 +522,12 @@ def _log_policies_and_values_jit(mdp, rewards, initial_values, config: SoftVICon
 
 
 def expected_arrival_counts(
-    mdp: TabularMDP, log_policy: ArrayLike, sources: ArrayLike, discount: float,
-    tolerance: float = 1e-6, max_iterations: int = 10_000,
+    mdp: TabularMDP,
+    log_policy: ArrayLike,
+    sources: ArrayLike,
+    discount: float,
+    tolerance: float = 1e-6,
+    max_iterations: int = 10_000,
 ) -> jax.Array:
     """Expected discounted arrivals under a policy started from (signed) source masses.
 
@@ -534,7 +553,8 @@ def expected_arrival_counts(
     if single:
         log_policy, sources = log_policy[..., None], sources[..., None]
     if log_policy.shape[:2] != (mdp.num_states, mdp.num_actions) or sources.shape != (
-        mdp.num_states, log_policy.shape[2],
+        mdp.num_states,
+        log_policy.shape[2],
     ):
         raise InputError(
             f"log_policy must be (S, A, K) = ({mdp.num_states}, {mdp.num_actions}, K) and "
@@ -554,4 +574,3 @@ def _expected_arrivals_jit(mdp, log_policy, sources, discount, tolerance, max_it
     settings = OccupancySettings(discount, tolerance, max_iterations)
     occupancy = solve_occupancy(settings, mdp, pi, sources)
     return arrival_mass(mdp, pi * occupancy[:, None, :])
-

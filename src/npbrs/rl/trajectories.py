@@ -110,7 +110,8 @@ def _check_int32(ids: np.ndarray, where: str) -> None:
 
 
 def trajectories_from_lists(
-    states_list: Sequence[ArrayLike], actions_list: Sequence[ArrayLike],
+    states_list: Sequence[ArrayLike],
+    actions_list: Sequence[ArrayLike],
     rewards_list: Sequence[ArrayLike] | None = None,
 ) -> Trajectories:
     """Pad lists of per-trajectory arrays (states int[T + 1], actions int[T], rewards
@@ -149,8 +150,9 @@ def trajectories_from_lists(
             rewards[i, :k] = rewards_list[i]
     # device_put, not jnp.asarray: the same arrays, without a program compiled per shape
     # (about 0.1 s each, five per new shape of demonstrations)
-    return Trajectories(*jax.device_put(
-        (states, actions, rewards, np.array(lengths, np.int32), decisions)))
+    return Trajectories(
+        *jax.device_put((states, actions, rewards, np.array(lengths, np.int32), decisions))
+    )
 
 
 def concatenate_trajectories(parts: Iterable[Trajectories]) -> Trajectories:

@@ -67,8 +67,9 @@ def success_probability(options: Options, mdp: TabularMDP, max_steps: int) -> np
     return np.where(np.asarray(mdp.terminal, bool)[None, :], inside, success)
 
 
-def extend_initiation(options: Options, mdp: TabularMDP, max_steps: int,
-                      min_probability: float) -> Options:
+def extend_initiation(
+    options: Options, mdp: TabularMDP, max_steps: int, min_probability: float
+) -> Options:
     """The options with every state where p_k(s) >= ``min_probability`` (outside the
     termination region) added to initiation set k; policies and terminations unchanged."""
     min_probability = float(min_probability)
@@ -81,5 +82,8 @@ def extend_initiation(options: Options, mdp: TabularMDP, max_steps: int,
     # Tolerance: a success probability of exactly 1 comes out as 1 - 1e-16 or so.
     competent = success >= min_probability - 1e-9
     outside = np.asarray(options.termination) < TERMINATION_REGION
-    return Options(initiation | (competent & outside), np.asarray(options.policy),
-                   np.asarray(options.termination))
+    return Options(
+        initiation | (competent & outside),
+        np.asarray(options.policy),
+        np.asarray(options.termination),
+    )

@@ -31,7 +31,8 @@ def same_behaviour(options: Options, mdp: TabularMDP, first: int, other: int) ->
         return False
     policy = np.asarray(options.policy)
     continues = (np.maximum(*np.asarray(options.termination)[[first, other]]) < 1.0) & ~np.asarray(
-        mdp.terminal)
+        mdp.terminal
+    )
     next_states, next_probs = np.asarray(mdp.next_states), np.asarray(mdp.next_probs)
     seen = initiation[first].copy()
     frontier = np.flatnonzero(seen)
@@ -78,8 +79,7 @@ def _merged_provenance(records: list[dict]) -> dict:
     return merged
 
 
-def merge_duplicates(library: OptionLibrary,
-                     mdp: TabularMDP) -> tuple[OptionLibrary, list[dict]]:
+def merge_duplicates(library: OptionLibrary, mdp: TabularMDP) -> tuple[OptionLibrary, list[dict]]:
     """The library with duplicates merged, and a record of each merge ({kept, merged})."""
     groups = duplicate_groups(library.options, mdp)
     if all(len(g) == 1 for g in groups):
@@ -88,13 +88,17 @@ def merge_duplicates(library: OptionLibrary,
     records = []
     for group in groups:
         if len(group) > 1:
-            records.append({"kept": library.names[group[0]],
-                            "merged": [library.names[k] for k in group[1:]]})
+            records.append(
+                {"kept": library.names[group[0]], "merged": [library.names[k] for k in group[1:]]}
+            )
     first = [g[0] for g in groups]
     merged = OptionLibrary(
-        Options(initiation[first], policy[first],
-                np.stack([termination[g].max(axis=0) for g in groups])),
+        Options(
+            initiation[first], policy[first], np.stack([termination[g].max(axis=0) for g in groups])
+        ),
         tuple(_merged_provenance([library.provenance[k] for k in g]) for g in groups),
-        library.num_actions, library.domain, library.settings,
+        library.num_actions,
+        library.domain,
+        library.settings,
     )
     return merged, records

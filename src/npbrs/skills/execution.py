@@ -92,8 +92,10 @@ def option_outcomes(
     if starts.ndim == 2:
         starts = np.broadcast_to(starts, (num_options, *starts.shape))
     if starts.ndim != 3 or starts.shape[0] != num_options or starts.shape[2] != num_states:
-        raise InputError(f"starts must have shape (M, {num_states}) or "
-                         f"({num_options}, M, {num_states}), got {starts.shape}")
+        raise InputError(
+            f"starts must have shape (M, {num_states}) or "
+            f"({num_options}, M, {num_states}), got {starts.shape}"
+        )
     next_states = np.asarray(mdp.next_states)
     next_probs = np.asarray(mdp.next_probs, np.float64)
     terminal = np.asarray(mdp.terminal, bool)

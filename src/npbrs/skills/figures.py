@@ -59,8 +59,11 @@ def base_states(domain: Domain, among: ArrayLike | None = None) -> np.ndarray:
     only among the states where ``among`` (bool[S]) is True when given; -1 for a cell with
     none of them."""
     cell_of = _cell_index(domain)
-    flags = np.asarray(domain.state_table[:, 2:]).sum(axis=1) if domain.state_table.shape[1] > 2 \
+    flags = (
+        np.asarray(domain.state_table[:, 2:]).sum(axis=1)
+        if domain.state_table.shape[1] > 2
         else np.zeros(domain.num_states)
+    )
     candidates = np.ones(domain.num_states, bool) if among is None else np.asarray(among, bool)
     order = np.lexsort((np.arange(domain.num_states), flags, cell_of))
     order = order[candidates[order]]
@@ -77,9 +80,15 @@ def _per_cell_max(domain: Domain, values) -> np.ndarray:
     return out
 
 
-def draw_option(ax: Axes, domain: Domain, initiation: ArrayLike, policy: ArrayLike,
-                termination: ArrayLike, title: str | None = None,
-                acting: ArrayLike | None = None) -> Axes:
+def draw_option(
+    ax: Axes,
+    domain: Domain,
+    initiation: ArrayLike,
+    policy: ArrayLike,
+    termination: ArrayLike,
+    title: str | None = None,
+    acting: ArrayLike | None = None,
+) -> Axes:
     """One option on the map.
 
     Args:
@@ -90,28 +99,38 @@ def draw_option(ax: Axes, domain: Domain, initiation: ArrayLike, policy: ArrayLi
     cells = np.asarray(domain.cells)
     start = _per_cell_max(domain, initiation) > 0
     for r, c in cells[start]:
-        ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, color=INITIATION_COLOR, alpha=0.35,
-                               linewidth=0))
+        ax.add_patch(
+            Rectangle((c - 0.5, r - 0.5), 1, 1, color=INITIATION_COLOR, alpha=0.35, linewidth=0)
+        )
     beta = _per_cell_max(domain, termination)
     for (r, c), b in zip(cells, beta, strict=True):
         for level in RING_LEVELS:
             if b >= level - 1e-6:
-                ax.add_patch(Circle((c, r), 0.45 * level, fill=False, linewidth=1.2,
-                                    edgecolor=TERMINATION_COLOR))
+                ax.add_patch(
+                    Circle(
+                        (c, r), 0.45 * level, fill=False, linewidth=1.2, edgecolor=TERMINATION_COLOR
+                    )
+                )
     acting = np.asarray(initiation if acting is None else acting, bool)
     # per cell, a state it acts in (the fewest flags set): in Taxi a cell has 20 states
     # and the option may act in a few of them only
     base = base_states(domain, acting)
     shown = base >= 0
     if shown.any():
-        draw_policy(ax, cells[shown], np.asarray(policy)[base[shown]], scale=0.4,
-                    moves=action_moves(domain))
+        draw_policy(
+            ax, cells[shown], np.asarray(policy)[base[shown]], scale=0.4, moves=action_moves(domain)
+        )
     return ax
 
 
-def plot_library(library: OptionLibrary, domain: Domain, path: str | os.PathLike | None = None,
-                 max_steps: int = 100, columns: int = 4,
-                 title: str | None = None) -> Figure | str | os.PathLike:
+def plot_library(
+    library: OptionLibrary,
+    domain: Domain,
+    path: str | os.PathLike | None = None,
+    max_steps: int = 100,
+    columns: int = 4,
+    title: str | None = None,
+) -> Figure | str | os.PathLike:
     """One panel per option; arrows where the option acts when called (exact, from its
     initiation set, until it stops or after ``max_steps``). Written atomically to ``path``
     (returned), or, without a path, the open matplotlib figure (e.g. for a notebook)."""
@@ -119,8 +138,9 @@ def plot_library(library: OptionLibrary, domain: Domain, path: str | os.PathLike
     count = max(library.num_options, 1)
     columns = min(columns, count)
     rows = int(np.ceil(count / columns))
-    fig, axes = plt.subplots(rows, columns, figsize=(max(3.8 * columns, 6.0), 4.0 * rows),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(max(3.8 * columns, 6.0), 4.0 * rows), squeeze=False
+    )
     if library.num_options:
         acting = _acting(library, domain, max_steps)
     for k, ax in enumerate(axes.ravel()):
@@ -136,8 +156,15 @@ def plot_library(library: OptionLibrary, domain: Domain, path: str | os.PathLike
         axes[0, 0].set_title("empty library")
     handles = [
         Rectangle((0, 0), 1, 1, color=INITIATION_COLOR, alpha=0.35, label="initiation set"),
-        Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor=TERMINATION_COLOR,
-               linestyle="none", label="termination beta (rings per 0.25)"),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            markerfacecolor="none",
+            markeredgecolor=TERMINATION_COLOR,
+            linestyle="none",
+            label="termination beta (rings per 0.25)",
+        ),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, fontsize="small")
     if title:
@@ -151,8 +178,9 @@ def plot_library(library: OptionLibrary, domain: Domain, path: str | os.PathLike
 
 
 def _acting(library: OptionLibrary, domain: Domain, max_steps: int) -> np.ndarray:
-    outcomes = option_outcomes(library.options, free_running_mdp(domain), max_steps,
-                               initiation_starts(library.options))
+    outcomes = option_outcomes(
+        library.options, free_running_mdp(domain), max_steps, initiation_starts(library.options)
+    )
     return outcomes.visits[:, 0, :] > 1e-3
 
 
@@ -161,8 +189,12 @@ def _skill_of(record: dict):
     return int(skills[0]) if skills else None
 
 
-def plot_option_refinement(libraries: Iterable[tuple[str, OptionLibrary]], domain: Domain,
-                           path: str | os.PathLike, max_steps: int = 100) -> bool:
+def plot_option_refinement(
+    libraries: Iterable[tuple[str, OptionLibrary]],
+    domain: Domain,
+    path: str | os.PathLike,
+    max_steps: int = 100,
+) -> bool:
     """How options change along a curriculum (the dissertation's Fig. 4.12).
 
     ``libraries``: (task name, `OptionLibrary` after that task) in curriculum order. Every
@@ -191,8 +223,15 @@ def plot_option_refinement(libraries: Iterable[tuple[str, OptionLibrary]], domai
             if id(library) not in acting:
                 acting[id(library)] = _acting(library, domain, max_steps)
             initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
-            draw_option(ax, domain, initiation, policy, termination,
-                        f"{library.names[k]} after {name}", acting[id(library)][k])
+            draw_option(
+                ax,
+                domain,
+                initiation,
+                policy,
+                termination,
+                f"{library.names[k]} after {name}",
+                acting[id(library)][k],
+            )
     fig.suptitle("option refinement along the curriculum")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     atomic_savefig(fig, path, dpi=110)
@@ -205,8 +244,14 @@ def _skill_colors(skills) -> dict[int, tuple]:
     return {int(k): palette(i % 10) for i, k in enumerate(sorted(set(int(s) for s in skills)))}
 
 
-def draw_segmented_trajectory(ax: Axes, domain: Domain, states: ArrayLike, modes: ArrayLike,
-                              colors: dict, title: str | None = None) -> None:
+def draw_segmented_trajectory(
+    ax: Axes,
+    domain: Domain,
+    states: ArrayLike,
+    modes: ArrayLike,
+    colors: dict,
+    title: str | None = None,
+) -> None:
     """A trajectory's path (states int[T + 1], modes int[T]) coloured by skill segment."""
     draw_map(ax, domain, title)
     positions = np.asarray(domain.positions)[np.asarray(states)]
@@ -214,17 +259,22 @@ def draw_segmented_trajectory(ax: Axes, domain: Domain, states: ArrayLike, modes
     jitter = rng.uniform(-0.12, 0.12, size=positions.shape)
     xy = positions[:, ::-1] + jitter
     for t, z in enumerate(np.asarray(modes)):
-        ax.plot(xy[t:t + 2, 0], xy[t:t + 2, 1], color=colors[int(z)], linewidth=2.5)
+        ax.plot(xy[t : t + 2, 0], xy[t : t + 2, 1], color=colors[int(z)], linewidth=2.5)
     switches = np.flatnonzero(np.diff(np.asarray(modes))) + 1
     ax.scatter(xy[switches, 0], xy[switches, 1], s=40, c="k", zorder=3, marker="|")
     ax.scatter([xy[0, 0]], [xy[0, 1]], s=60, c="k", marker="o", zorder=3)
     ax.scatter([xy[-1, 0]], [xy[-1, 1]], s=120, c="gold", marker="*", edgecolors="k", zorder=3)
 
 
-def plot_segmented_trajectories(domain: Domain, segmentation: SegmentationResult,
-                                trajectories: Trajectories, indices: Iterable[int],
-                                path: str | os.PathLike, titles: Sequence[str] | None = None,
-                                columns: int = 4) -> str | os.PathLike:
+def plot_segmented_trajectories(
+    domain: Domain,
+    segmentation: SegmentationResult,
+    trajectories: Trajectories,
+    indices: Iterable[int],
+    path: str | os.PathLike,
+    titles: Sequence[str] | None = None,
+    columns: int = 4,
+) -> str | os.PathLike:
     """Fig. 4.9: the chosen segmentation of the given trajectories, one panel each."""
     indices = [int(i) for i in indices]
     states = np.asarray(trajectories.states)
@@ -241,13 +291,14 @@ def plot_segmented_trajectories(domain: Domain, segmentation: SegmentationResult
             continue
         i = indices[j]
         title = titles[j] if titles else f"trajectory {i}"
-        draw_segmented_trajectory(ax, domain, states[i, : lengths[i] + 1],
-                                  modes[i, : lengths[i]], colors, title)
-    handles = [Line2D([], [], color=c, linewidth=2.5, label=f"skill {k}")
-               for k, c in colors.items()]
+        draw_segmented_trajectory(
+            ax, domain, states[i, : lengths[i] + 1], modes[i, : lengths[i]], colors, title
+        )
+    handles = [
+        Line2D([], [], color=c, linewidth=2.5, label=f"skill {k}") for k, c in colors.items()
+    ]
     if handles:
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6),
-                   frameon=False)
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), frameon=False)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)

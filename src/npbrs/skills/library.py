@@ -65,13 +65,16 @@ def _checksum(meta: dict) -> str:
 def _check_arrays(initiation, policy, termination, num_actions: int) -> Options:
     initiation, policy, termination = (np.asarray(x) for x in (initiation, policy, termination))
     if initiation.ndim != 2:
-        raise InputError(f"initiation must have shape (num_options, num_states), got "
-                         f"{initiation.shape}")
+        raise InputError(
+            f"initiation must have shape (num_options, num_states), got {initiation.shape}"
+        )
     shape = initiation.shape
     for name, arr in (("policy", policy), ("termination", termination)):
         if arr.shape != shape:
-            raise InputError(f"{name} has shape {arr.shape}, initiation {shape}; all three "
-                             "arrays must be (num_options, num_states)")
+            raise InputError(
+                f"{name} has shape {arr.shape}, initiation {shape}; all three "
+                "arrays must be (num_options, num_states)"
+            )
     if initiation.dtype != bool:
         raise InputError(f"initiation must be boolean, got dtype {initiation.dtype}")
     if not np.issubdtype(policy.dtype, np.integer):
@@ -79,15 +82,18 @@ def _check_arrays(initiation, policy, termination, num_actions: int) -> Options:
     if not np.issubdtype(termination.dtype, np.floating):
         raise InputError(f"termination must be floating point, got dtype {termination.dtype}")
     if policy.size and (policy.min() < 0 or policy.max() >= num_actions):
-        raise InputError(f"policy must hold actions in [0, {num_actions}), got values in "
-                         f"[{policy.min()}, {policy.max()}]")
+        raise InputError(
+            f"policy must hold actions in [0, {num_actions}), got values in "
+            f"[{policy.min()}, {policy.max()}]"
+        )
     if not np.all(np.isfinite(termination)):
         raise InputError("termination (beta) must be finite; it holds NaN or infinity")
     if termination.size and (termination.min() < 0 or termination.max() > 1):
-        raise InputError(f"termination (beta) must lie in [0, 1], got values in "
-                         f"[{termination.min()}, {termination.max()}]")
-    return Options(initiation.copy(), policy.astype(np.int32),
-                   termination.astype(np.float32))
+        raise InputError(
+            f"termination (beta) must lie in [0, 1], got values in "
+            f"[{termination.min()}, {termination.max()}]"
+        )
+    return Options(initiation.copy(), policy.astype(np.int32), termination.astype(np.float32))
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,8 +123,10 @@ class OptionLibrary:
         options = _check_arrays(*self.options, int(self.num_actions))
         provenance = tuple(_plain_json(p) for p in self.provenance)
         if len(provenance) != options.initiation.shape[0]:
-            raise InputError(f"{len(provenance)} provenance records for "
-                             f"{options.initiation.shape[0]} options; give one per option")
+            raise InputError(
+                f"{len(provenance)} provenance records for "
+                f"{options.initiation.shape[0]} options; give one per option"
+            )
         for k, record in enumerate(provenance):
             if not isinstance(record, dict):
                 raise InputError(f"provenance of option {k} must be a dict, got {record!r}")
@@ -152,8 +160,11 @@ class OptionLibrary:
     def empty(cls, num_states: int, num_actions: int, **kwargs: dict) -> OptionLibrary:
         """A library without options (learning over primitives only); ``kwargs`` are the
         ``domain`` and ``settings`` fields."""
-        options = Options(np.zeros((0, num_states), bool), np.zeros((0, num_states), np.int32),
-                          np.zeros((0, num_states), np.float32))
+        options = Options(
+            np.zeros((0, num_states), bool),
+            np.zeros((0, num_states), np.int32),
+            np.zeros((0, num_states), np.float32),
+        )
         return cls(options, (), num_actions, **kwargs)
 
     def select(self, indices: ArrayLike) -> OptionLibrary:
@@ -161,12 +172,17 @@ class OptionLibrary:
         indices = np.asarray(indices, np.int64).reshape(-1)
         if indices.size and (indices.min() < 0 or indices.max() >= self.num_options):
             raise InputError(f"option indices must lie in [0, {self.num_options})")
-        return OptionLibrary(Options(*(np.asarray(a)[indices] for a in self.options)),
-                             tuple(self.provenance[i] for i in indices), self.num_actions,
-                             self.domain, self.settings)
+        return OptionLibrary(
+            Options(*(np.asarray(a)[indices] for a in self.options)),
+            tuple(self.provenance[i] for i in indices),
+            self.num_actions,
+            self.domain,
+            self.settings,
+        )
 
-    def check(self, num_states: int, num_actions: int | None = None,
-              domain: dict | None = None) -> OptionLibrary:
+    def check(
+        self, num_states: int, num_actions: int | None = None, domain: dict | None = None
+    ) -> OptionLibrary:
         """Raise `InputError` unless the library fits an MDP of these sizes (and domain)."""
         if int(num_states) != self.num_states:
             raise InputError(
@@ -175,8 +191,10 @@ class OptionLibrary:
                 + (f" ({self.domain.get('env')})" if self.domain.get("env") else "")
             )
         if num_actions is not None and int(num_actions) != self.num_actions:
-            raise InputError(f"the library's policies choose among {self.num_actions} "
-                             f"actions, the MDP has {int(num_actions)}")
+            raise InputError(
+                f"the library's policies choose among {self.num_actions} "
+                f"actions, the MDP has {int(num_actions)}"
+            )
         if domain and self.domain:
             domain = _plain_json(domain)
             if domain != self.domain:
@@ -187,8 +205,10 @@ class OptionLibrary:
         """Exact equality of arrays (values and dtypes), provenance, domain and settings."""
         return (
             isinstance(other, OptionLibrary)
-            and all(np.asarray(a).dtype == np.asarray(b).dtype and np.array_equal(a, b)
-                    for a, b in zip(self.options, other.options, strict=True))
+            and all(
+                np.asarray(a).dtype == np.asarray(b).dtype and np.array_equal(a, b)
+                for a, b in zip(self.options, other.options, strict=True)
+            )
             and self.provenance == other.provenance
             and self.num_actions == other.num_actions
             and self.domain == other.domain
@@ -203,28 +223,39 @@ class OptionLibrary:
         if directory.exists() and not directory.is_dir():
             raise InputError(f"{str(directory)!r} exists and is not a directory")
         directory.mkdir(parents=True, exist_ok=True)
-        npz_path = atomic_save_npz(directory / NPZ_NAME,
-                                   **dict(zip(ARRAYS, self.options, strict=True)))
-        meta = to_jsonable({
-            "format": FORMAT,
-            "schema_version": SCHEMA_VERSION,
-            "npbrs_version": package_version(),
-            "num_options": self.num_options,
-            "num_states": self.num_states,
-            "num_actions": self.num_actions,
-            "domain": self.domain,
-            "settings": self.settings,
-            "arrays": {"file": NPZ_NAME,
-                       "sha256": hashlib.sha256(npz_path.read_bytes()).hexdigest()},
-            "options": list(self.provenance),
-        })
+        npz_path = atomic_save_npz(
+            directory / NPZ_NAME, **dict(zip(ARRAYS, self.options, strict=True))
+        )
+        meta = to_jsonable(
+            {
+                "format": FORMAT,
+                "schema_version": SCHEMA_VERSION,
+                "npbrs_version": package_version(),
+                "num_options": self.num_options,
+                "num_states": self.num_states,
+                "num_actions": self.num_actions,
+                "domain": self.domain,
+                "settings": self.settings,
+                "arrays": {
+                    "file": NPZ_NAME,
+                    "sha256": hashlib.sha256(npz_path.read_bytes()).hexdigest(),
+                },
+                "options": list(self.provenance),
+            }
+        )
         meta["checksum"] = _checksum(meta)
         atomic_write_json(directory / JSON_NAME, meta)
         return directory
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, num_states: int | None = None,
-             num_actions: int | None = None, domain: dict | None = None) -> OptionLibrary:
+    def load(
+        cls,
+        path: str | os.PathLike,
+        *,
+        num_states: int | None = None,
+        num_actions: int | None = None,
+        domain: dict | None = None,
+    ) -> OptionLibrary:
         """Read a library folder (or its ``library.json``) written by `save`, validated.
 
         ``num_states``, ``num_actions`` and ``domain``, when given, must match the library's.
@@ -232,20 +263,28 @@ class OptionLibrary:
         path = Path(path)
         json_path = path / JSON_NAME if path.is_dir() else path
         if not json_path.is_file():
-            raise InputError(f"{str(path)!r}: no option library there ({JSON_NAME} missing); "
-                             "give the folder `npbrs discover` wrote as DIR/library")
+            raise InputError(
+                f"{str(path)!r}: no option library there ({JSON_NAME} missing); "
+                "give the folder `npbrs discover` wrote as DIR/library"
+            )
         meta = _read_meta(json_path)
         npz_path = json_path.parent / meta["arrays"]["file"]
         arrays = _read_arrays(npz_path, meta["arrays"]["sha256"])
         shape = (meta["num_options"], meta["num_states"])
         for name in ARRAYS:
             if arrays[name].shape != shape:
-                raise InputError(f"{npz_path}: {name} has shape {arrays[name].shape}, the "
-                                 f"JSON records (num_options, num_states) = {shape}")
+                raise InputError(
+                    f"{npz_path}: {name} has shape {arrays[name].shape}, the "
+                    f"JSON records (num_options, num_states) = {shape}"
+                )
         try:
-            library = cls(Options(*(arrays[name] for name in ARRAYS)),
-                          tuple(meta["options"]), meta["num_actions"], meta["domain"],
-                          meta["settings"])
+            library = cls(
+                Options(*(arrays[name] for name in ARRAYS)),
+                tuple(meta["options"]),
+                meta["num_actions"],
+                meta["domain"],
+                meta["settings"],
+            )
         except InputError as err:
             raise InputError(f"{npz_path}: {err}") from None
         if num_states is not None:
@@ -256,8 +295,14 @@ class OptionLibrary:
 
 
 _FIELDS = {
-    "num_options": int, "num_states": int, "num_actions": int, "domain": dict,
-    "settings": dict, "arrays": dict, "options": list, "checksum": str,
+    "num_options": int,
+    "num_states": int,
+    "num_actions": int,
+    "domain": dict,
+    "settings": dict,
+    "arrays": dict,
+    "options": list,
+    "checksum": str,
 }
 
 
@@ -275,20 +320,28 @@ def _read_meta(json_path: Path) -> dict:
         raise InputError(f'{foreign} (no "format": "{FORMAT}" field)')
     version = meta.get("schema_version")
     if version != SCHEMA_VERSION:
-        raise InputError(f"{json_path}: unknown schema_version {version!r}; this npbrs reads "
-                         f"option libraries of schema version {SCHEMA_VERSION}")
+        raise InputError(
+            f"{json_path}: unknown schema_version {version!r}; this npbrs reads "
+            f"option libraries of schema version {SCHEMA_VERSION}"
+        )
     for name, kind in _FIELDS.items():
         if not isinstance(meta.get(name), kind) or (kind is int and isinstance(meta[name], bool)):
-            raise InputError(f"{json_path}: field {name!r} is missing or not a "
-                             f"{kind.__name__}")
+            raise InputError(f"{json_path}: field {name!r} is missing or not a {kind.__name__}")
     if _checksum(meta) != meta["checksum"]:
-        raise InputError(f"{json_path}: checksum mismatch; the file was altered after it "
-                         "was written (rebuild the library instead of editing it)")
+        raise InputError(
+            f"{json_path}: checksum mismatch; the file was altered after it "
+            "was written (rebuild the library instead of editing it)"
+        )
     file_name, digest = meta["arrays"].get("file"), meta["arrays"].get("sha256")
-    if not (isinstance(file_name, str) and file_name == Path(file_name).name
-            and file_name.endswith(".npz") and isinstance(digest, str)):
-        raise InputError(f"{json_path}: the \"arrays\" entry must name an .npz file beside it "
-                         "and its sha256")
+    if not (
+        isinstance(file_name, str)
+        and file_name == Path(file_name).name
+        and file_name.endswith(".npz")
+        and isinstance(digest, str)
+    ):
+        raise InputError(
+            f'{json_path}: the "arrays" entry must name an .npz file beside it and its sha256'
+        )
     if min(meta["num_options"], meta["num_states"], meta["num_actions"]) < 0:
         raise InputError(f"{json_path}: negative sizes")
     return meta
@@ -296,13 +349,16 @@ def _read_meta(json_path: Path) -> dict:
 
 def _read_arrays(npz_path: Path, digest: str) -> dict:
     if not npz_path.is_file():
-        raise InputError(f"{npz_path}: missing; a library needs both {JSON_NAME} and its "
-                         f"{npz_path.name}")
+        raise InputError(
+            f"{npz_path}: missing; a library needs both {JSON_NAME} and its {npz_path.name}"
+        )
     data = npz_path.read_bytes()
     if hashlib.sha256(data).hexdigest() != digest:
-        raise InputError(f"{npz_path}: contents do not match the SHA-256 recorded in "
-                         f"{JSON_NAME}; the arrays were altered, truncated or come from "
-                         "another library")
+        raise InputError(
+            f"{npz_path}: contents do not match the SHA-256 recorded in "
+            f"{JSON_NAME}; the arrays were altered, truncated or come from "
+            "another library"
+        )
     try:
         loaded = np.load(io.BytesIO(data), allow_pickle=False)
         if not isinstance(loaded, np.lib.npyio.NpzFile):
@@ -314,6 +370,7 @@ def _read_arrays(npz_path: Path, digest: str) -> dict:
     except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as err:
         raise InputError(f"{npz_path}: unreadable as plain arrays ({err})") from None
     if sorted(arrays) != sorted(ARRAYS):
-        raise InputError(f"{npz_path}: holds arrays {sorted(arrays)}, a library holds exactly "
-                         f"{list(ARRAYS)}")
+        raise InputError(
+            f"{npz_path}: holds arrays {sorted(arrays)}, a library holds exactly {list(ARRAYS)}"
+        )
     return arrays

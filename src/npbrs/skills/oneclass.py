@@ -63,8 +63,9 @@ class OneClassRegion(NamedTuple):
         return np.clip(beta, 0.0, 1.0).astype(np.float32)
 
 
-def fit_region(points: ArrayLike, inputs: ArrayLike, nu: float, gamma: float,
-               weights: ArrayLike | None = None) -> OneClassRegion:
+def fit_region(
+    points: ArrayLike, inputs: ArrayLike, nu: float, gamma: float, weights: ArrayLike | None = None
+) -> OneClassRegion:
     """Fit a one-class RBF SVM on ``points`` float[M, D]; evaluate it on ``inputs`` float[S, D].
 
     ``weights`` (float[M], optional) are per-point weights (scikit-learn's

@@ -112,15 +112,20 @@ class OptionsConfig:
             if not (value > 0 and np.isfinite(value)):
                 raise InputError(f"{name} must be positive and finite, got {value}")
         if not 0.0 <= float(self.boundary_tolerance) < 1.0:
-            raise InputError(f"boundary_tolerance must lie in [0, 1), got "
-                             f"{self.boundary_tolerance}")
+            raise InputError(
+                f"boundary_tolerance must lie in [0, 1), got {self.boundary_tolerance}"
+            )
         check_choice("initiation", self.initiation, INITIATION_SOURCES)
         check_choice("termination", self.termination, TERMINATION_SOURCES)
         reach = self.initiation_reach
-        if reach is not None and (isinstance(reach, bool) or not isinstance(reach, int | float)
-                                  or not 0.0 < float(reach) <= 1.0):
-            raise InputError(f"initiation_reach must be null or a probability in (0, 1], got "
-                             f"{reach!r}")
+        if reach is not None and (
+            isinstance(reach, bool)
+            or not isinstance(reach, int | float)
+            or not 0.0 < float(reach) <= 1.0
+        ):
+            raise InputError(
+                f"initiation_reach must be null or a probability in (0, 1], got {reach!r}"
+            )
         for name in ("min_segments", "min_segment_length"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) < 1:
@@ -143,8 +148,9 @@ class OptionBuild(NamedTuple):
     merged: list[dict]
 
 
-def greedy_policies(segmentation: SegmentationResult, mdp: TabularMDP, features: ArrayLike,
-                    skills: ArrayLike) -> np.ndarray:
+def greedy_policies(
+    segmentation: SegmentationResult, mdp: TabularMDP, features: ArrayLike, skills: ArrayLike
+) -> np.ndarray:
     """int32[len(skills), S]: argmax_a Q_k(s, a) of each skill's soft Q (``features``
     float[S, d], ``skills`` int[K'] slot indices)."""
     log_policies = np.asarray(segmentation.skill_log_policies(mdp, features))  # [S, A, K]
@@ -155,8 +161,10 @@ def greedy_policies(segmentation: SegmentationResult, mdp: TabularMDP, features:
 def _check_inputs(inputs, num_states: int) -> np.ndarray:
     inputs = np.asarray(inputs, np.float64)
     if inputs.ndim != 2 or inputs.shape[0] != num_states:
-        raise InputError(f"SVM inputs must have shape (num_states={num_states}, D), got "
-                         f"{inputs.shape} (see npbrs.skills.svm_inputs)")
+        raise InputError(
+            f"SVM inputs must have shape (num_states={num_states}, D), got "
+            f"{inputs.shape} (see npbrs.skills.svm_inputs)"
+        )
     if not np.all(np.isfinite(inputs)):
         raise InputError("SVM inputs must be finite")
     return inputs
@@ -171,8 +179,10 @@ def _check_features_and_modes(segmentation, n: int) -> None:
     used = features[rows[real], modes[real]]
     if not used.all():
         i = int(rows[real][~used][0])
-        raise InputError(f"trajectory {i} uses a skill that is not in its feature row: the "
-                         "segmentation is inconsistent")
+        raise InputError(
+            f"trajectory {i} uses a skill that is not in its feature row: the "
+            "segmentation is inconsistent"
+        )
 
 
 def build_options(
@@ -222,8 +232,10 @@ def build_options(
     if trajectory_tasks is not None:
         trajectory_tasks = [str(t) for t in trajectory_tasks]
         if len(trajectory_tasks) != n:
-            raise InputError(f"trajectory_tasks names {len(trajectory_tasks)} trajectories, "
-                             f"the segmentation has {n}")
+            raise InputError(
+                f"trajectory_tasks names {len(trajectory_tasks)} trajectories, "
+                f"the segmentation has {n}"
+            )
     if skills is None:
         candidates = [int(k) for k in segmentation.active_skills]
     else:
@@ -245,26 +257,35 @@ def build_options(
             continue
         long_enough = segments[k].keep(segments[k].lengths >= config.min_segment_length)
         if long_enough.num_segments < config.min_segments:
-            skipped.append({
-                "skill": k,
-                "reason": f"{long_enough.num_segments} of its {segments[k].num_segments} "
-                          f"segments have at least {config.min_segment_length} actions; "
-                          f"min_segments is {config.min_segments}",
-            })
+            skipped.append(
+                {
+                    "skill": k,
+                    "reason": f"{long_enough.num_segments} of its {segments[k].num_segments} "
+                    f"segments have at least {config.min_segment_length} actions; "
+                    f"min_segments is {config.min_segments}",
+                }
+            )
             continue
         kept.append(long_enough)
 
     num_states = mdp.num_states
-    policies = (greedy_policies(segmentation, mdp, features, [s.skill for s in kept])
-                if kept else np.zeros((0, num_states), np.int32))
+    policies = (
+        greedy_policies(segmentation, mdp, features, [s.skill for s in kept])
+        if kept
+        else np.zeros((0, num_states), np.int32)
+    )
     initiation, policy, termination, provenance, used = [], [], [], [], {}
     states = np.asarray(trajectories.states)
     for segs, greedy in zip(kept, policies, strict=True):
         if config.initiation == "starts":
             start = fit_region(inputs[segs.start_states], inputs, config.nu, config.rbf_gamma)
         else:  # every acting state, each distinct one once, weighted by its count
-            acting = np.concatenate([states[i, f:e] for i, f, e in
-                                     zip(segs.trajectory, segs.first, segs.stop, strict=True)])
+            acting = np.concatenate(
+                [
+                    states[i, f:e]
+                    for i, f, e in zip(segs.trajectory, segs.first, segs.stop, strict=True)
+                ]
+            )
             distinct, counts = np.unique(acting, return_counts=True)
             start = fit_region(inputs[distinct], inputs, config.nu, config.rbf_gamma, counts)
         ends = segs.end_states
@@ -294,18 +315,22 @@ def build_options(
     }
     if config.initiation_reach is not None:
         settings["max_option_steps"] = int(max_option_steps)
-    library = OptionLibrary(options, tuple(provenance), mdp.num_actions,
-                            dict(domain if domain is not None else
-                                 getattr(segmentation, "domain", {}) or {}),
-                            settings)
+    library = OptionLibrary(
+        options,
+        tuple(provenance),
+        mdp.num_actions,
+        dict(domain if domain is not None else getattr(segmentation, "domain", {}) or {}),
+        settings,
+    )
     merged: list[dict] = []
     if config.merge_duplicates:
         library, merged = merge_duplicates(library, mdp)
     return OptionBuild(library, used, skipped, merged)
 
 
-def _uncensored_ends(segs: SkillSegments, states: np.ndarray, lengths: np.ndarray,
-                     num_states: int) -> np.ndarray:
+def _uncensored_ends(
+    segs: SkillSegments, states: np.ndarray, lengths: np.ndarray, num_states: int
+) -> np.ndarray:
     """The segments' end states less the censored ones (see `OptionsConfig.termination`)."""
     acting = np.zeros(num_states, bool)
     for i, f, e in zip(segs.trajectory, segs.first, segs.stop, strict=True):

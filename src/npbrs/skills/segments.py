@@ -73,8 +73,10 @@ def check_segmentation_inputs(
             "in iterative mode pass the previous and the new demonstrations, in that order"
         )
     if not np.array_equal(np.asarray(trajectories.lengths), lengths):
-        raise InputError("the trajectories' lengths differ from the segmentation's: they are "
-                         "not the demonstrations it segmented")
+        raise InputError(
+            "the trajectories' lengths differ from the segmentation's: they are "
+            "not the demonstrations it segmented"
+        )
     if n and (states.shape[1] < lengths.max() + 1 or modes.shape[1] < lengths.max()):
         raise InputError("trajectories or modes are shorter than the segmentation's lengths")
     real = np.arange(modes.shape[1])[None, :] < lengths[:, None]
@@ -104,6 +106,7 @@ def skill_segments(
     for skill in sorted(rows):
         table = np.asarray(rows[skill], np.int64)
         trajectory, first, stop = table.T
-        out[skill] = SkillSegments(skill, trajectory, first, stop,
-                                   states[trajectory, first], states[trajectory, stop])
+        out[skill] = SkillSegments(
+            skill, trajectory, first, stop, states[trajectory, first], states[trajectory, stop]
+        )
     return out

@@ -61,8 +61,9 @@ def _death_possible(num_unique, row_size):
     return (num_unique >= 1) & (row_size >= 2)
 
 
-def move_type_log_probability(is_birth: ArrayLike, num_unique: ArrayLike,
-                              row_size: ArrayLike) -> jax.Array:
+def move_type_log_probability(
+    is_birth: ArrayLike, num_unique: ArrayLike, row_size: ArrayLike
+) -> jax.Array:
     """log p(birth) or log p(death) for a row with ``num_unique`` unique of ``row_size`` skills
     (``is_birth`` bool[...], ``num_unique``, ``row_size`` int[...], broadcast together)."""
     possible = _death_possible(num_unique, row_size)
@@ -70,9 +71,16 @@ def move_type_log_probability(is_birth: ArrayLike, num_unique: ArrayLike,
     return jnp.where(is_birth, jnp.log(p_birth), jnp.log(1.0 - p_birth))
 
 
-def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                          i: ArrayLike, is_birth: ArrayLike, slot: ArrayLike,
-                          slot_weights: jax.Array, slot_column: jax.Array) -> jax.Array:
+def birth_death_log_ratio(
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    i: ArrayLike,
+    is_birth: ArrayLike,
+    slot: ArrayLike,
+    slot_weights: jax.Array,
+    slot_column: jax.Array,
+) -> jax.Array:
     """Log acceptance ratio of a birth into free ``slot`` or the death of unique ``slot``.
 
     Args:
@@ -94,13 +102,23 @@ def birth_death_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     candidate = trajectory_log_marginal(
         jnp.where(is_birth, birth_ll_i, ll_i), eta_i, new_row, length
     )
-    return candidate - current + birth_death_terms(state, data, config, i, is_birth, slot,
-                                                   slot_weights)
+    return (
+        candidate
+        - current
+        + birth_death_terms(state, data, config, i, is_birth, slot, slot_weights)
+    )
 
 
-def move_prior_terms(is_birth: ArrayLike, num_active: ArrayLike, num_unique: ArrayLike,
-                     row_size: ArrayLike, mass: ArrayLike, concentration: ArrayLike,
-                     num_trajectories: ArrayLike, num_skills: int) -> jax.Array:
+def move_prior_terms(
+    is_birth: ArrayLike,
+    num_active: ArrayLike,
+    num_unique: ArrayLike,
+    row_size: ArrayLike,
+    mass: ArrayLike,
+    concentration: ArrayLike,
+    num_trajectories: ArrayLike,
+    num_skills: int,
+) -> jax.Array:
     """The IBP, slot-choice and move-type terms of log rho (see the module docstring) for a
     row with ``num_unique`` unique of ``row_size`` skills when ``num_active`` slots are used
     (``is_birth`` bool[...], the counts int[...], broadcast together; ``mass``,
@@ -122,21 +140,27 @@ def move_prior_terms(is_birth: ArrayLike, num_active: ArrayLike, num_unique: Arr
     return jnp.where(is_birth, birth_terms, death_terms)
 
 
-def proposal_terms(born: jax.Array, dying: jax.Array, means: jax.Array,
-                   config: NPBRSConfig) -> tuple[jax.Array, jax.Array]:
+def proposal_terms(
+    born: jax.Array, dying: jax.Array, means: jax.Array, config: NPBRSConfig
+) -> tuple[jax.Array, jax.Array]:
     """(birth, death) terms of the data-driven proposal: log p0(w*) - log q_i(w*) for the
     born weights, log q_i(w) - log p0(w) for the dying skill's (``born``, ``dying`` float[d];
     ``means`` float[W, d], the centres of trajectory i's q_i)."""
     std = config.reward_prior_std
     birth = reward_weights_log_prior(born, std) - proposal_log_density(born, means, config)
-    death = proposal_log_density(dying, means, config) - reward_weights_log_prior(dying,
-                                                                                        std)
+    death = proposal_log_density(dying, means, config) - reward_weights_log_prior(dying, std)
     return birth, death
 
 
-def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                      i: ArrayLike, is_birth: ArrayLike, slot: ArrayLike,
-                      slot_weights: jax.Array) -> jax.Array:
+def birth_death_terms(
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    i: ArrayLike,
+    is_birth: ArrayLike,
+    slot: ArrayLike,
+    slot_weights: jax.Array,
+) -> jax.Array:
     """Everything in log rho but the likelihood ratio: IBP, slot and move-type choices, and
     the data-driven proposal's density (see the module docstring); ``i``, ``is_birth``,
     ``slot``, ``slot_weights`` as in `birth_death_log_ratio`."""
@@ -144,13 +168,21 @@ def birth_death_terms(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
     row = state.features[i]
     counts = jnp.sum(state.features, axis=0)
     concentration = jnp.asarray(config.concentration, state.log_policies.dtype)
-    terms = move_prior_terms(is_birth, jnp.sum(counts > 0), jnp.sum(row & (counts == 1)),
-                             jnp.sum(row), state.mass, concentration, data.num_present,
-                             num_skills)
+    terms = move_prior_terms(
+        is_birth,
+        jnp.sum(counts > 0),
+        jnp.sum(row & (counts == 1)),
+        jnp.sum(row),
+        state.mass,
+        concentration,
+        data.num_present,
+        num_skills,
+    )
     if config.birth_proposal != "data":
         return terms
-    birth, death = proposal_terms(slot_weights, state.reward_weights[slot],
-                                  data.birth_pool[data.birth_sets[i]], config)
+    birth, death = proposal_terms(
+        slot_weights, state.reward_weights[slot], data.birth_pool[data.birth_sets[i]], config
+    )
     return terms + jnp.where(is_birth, birth, death)
 
 
@@ -166,8 +198,9 @@ def _candidate_marginals(state: NPBRSState, data: NPBRSData, proposers, born_col
     """
     num_skills = state.features.shape[1]
     num_proposing = proposers.shape[0]
-    log_likelihoods = rows_log_likelihoods(state.log_policies, data.states[proposers],
-                                           data.actions[proposers])  # [T, P, K]
+    log_likelihoods = rows_log_likelihoods(
+        state.log_policies, data.states[proposers], data.actions[proposers]
+    )  # [T, P, K]
     rows = state.features[proposers].T  # [K, P]
     eta = state.transition_weights[proposers]
     lengths = data.lengths[proposers]
@@ -179,18 +212,21 @@ def _candidate_marginals(state: NPBRSState, data: NPBRSData, proposers, born_col
     if born_columns is None:
         born_likelihoods = [log_likelihoods] * num_skills
     else:
-        born_steps = born_columns[data.states[proposers, :-1], data.actions[proposers],
-                                  jnp.arange(num_proposing)[:, None]].T  # [T, P]
-        born_likelihoods = [log_likelihoods.at[..., j].set(born_steps)
-                            for j in range(num_skills)]
+        born_steps = born_columns[
+            data.states[proposers, :-1], data.actions[proposers], jnp.arange(num_proposing)[:, None]
+        ].T  # [T, P]
+        born_likelihoods = [log_likelihoods.at[..., j].set(born_steps) for j in range(num_skills)]
     likelihoods = jnp.concatenate(born_likelihoods + [log_likelihoods] * 2, axis=1)
     copies = num_skills + 2
     marginals = rows_log_marginals(
-        likelihoods, rows_transitions(jnp.tile(eta, (copies, 1, 1)), active), active,
-        jnp.tile(lengths, copies))
+        likelihoods,
+        rows_transitions(jnp.tile(eta, (copies, 1, 1)), active),
+        active,
+        jnp.tile(lengths, copies),
+    )
     births = marginals[: num_skills * num_proposing].reshape(num_skills, num_proposing).T
-    deaths = marginals[num_skills * num_proposing: (num_skills + 1) * num_proposing]
-    current = marginals[(num_skills + 1) * num_proposing:]
+    deaths = marginals[num_skills * num_proposing : (num_skills + 1) * num_proposing]
+    current = marginals[(num_skills + 1) * num_proposing :]
     return current, births, deaths
 
 
@@ -245,9 +281,11 @@ def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
     unique = rows & (counts == 1)[None, :]
     num_unique, row_size = jnp.sum(unique, axis=1), jnp.sum(rows, axis=1)
     is_birth = jax.random.uniform(key_type, (num_proposing,), dtype) < jnp.exp(
-        move_type_log_probability(True, num_unique, row_size))
+        move_type_log_probability(True, num_unique, row_size)
+    )
     dying = jnp.argmax(
-        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape, dtype), -jnp.inf), axis=1)
+        jnp.where(unique, jax.random.gumbel(key_dying, unique.shape, dtype), -jnp.inf), axis=1
+    )
     # A birth takes the free slot of highest score: uniform over the slots free at its turn.
     slot_scores = jax.random.gumbel(key_slot, (num_proposing, num_skills), dtype)
     born_columns = born = born_values = None
@@ -257,16 +295,18 @@ def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
         born, row = draw_proposals(key_born, data.birth_pool, sets, config)
         start = None  # soft value iteration from the values of the pool row drawn around
         if data.birth_pool_values is not None:
-            start = jnp.where(row[None] >= 0, data.birth_pool_values[:, jnp.maximum(row, 0)],
-                              0.0)
+            start = jnp.where(row[None] >= 0, data.birth_pool_values[:, jnp.maximum(row, 0)], 0.0)
         born_columns, born_values = skill_tables(data, born, config, start)
         std = config.reward_prior_std
         log_prior = jax.vmap(reward_weights_log_prior, in_axes=(0, None))
         dying_weights = state.reward_weights[dying]
-        proposal = jnp.stack([
-            log_prior(born, std) - pool_log_densities(born, data.birth_pool, sets, config),
-            pool_log_densities(dying_weights, data.birth_pool, sets, config)
-            - log_prior(dying_weights, std)])
+        proposal = jnp.stack(
+            [
+                log_prior(born, std) - pool_log_densities(born, data.birth_pool, sets, config),
+                pool_log_densities(dying_weights, data.birth_pool, sets, config)
+                - log_prior(dying_weights, std),
+            ]
+        )
     current, births, deaths = _candidate_marginals(state, data, proposers, born_columns, dying)
     movable = ~data.frozen[proposers]
     log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_proposing,), dtype))
@@ -280,8 +320,16 @@ def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
         # c in the state's dtype, made in the loop body, where it stays an inline constant
         # as the Python float was (a constant from outside would become a loop operand)
         concentration = jnp.asarray(config.concentration, dtype)
-        terms = move_prior_terms(is_birth[p], num_active, num_unique[p], row_size[p],
-                                 state.mass, concentration, data.num_present, num_skills)
+        terms = move_prior_terms(
+            is_birth[p],
+            num_active,
+            num_unique[p],
+            row_size[p],
+            state.mass,
+            concentration,
+            data.num_present,
+            num_skills,
+        )
         terms = terms + jnp.where(is_birth[p], proposal[0, p], proposal[1, p])
         candidate = jnp.where(is_birth[p], births[p, slot], deaths[p])
         ratio = jnp.where(can_move, candidate - current[p] + terms, -jnp.inf)
@@ -291,13 +339,16 @@ def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
         return counts, (slot, accept, can_move, blocked)
 
     _, (slots_visited, accepted_visited, moved_visited, blocked_visited) = jax.lax.scan(
-        trajectory, counts, visit)
-    slots = jnp.zeros(num_proposing, jnp.int32).at[visit].set(
-        slots_visited.astype(jnp.int32))  # argmax's default int is int64 under x64
+        trajectory, counts, visit
+    )
+    slots = (
+        jnp.zeros(num_proposing, jnp.int32).at[visit].set(slots_visited.astype(jnp.int32))
+    )  # argmax's default int is int64 under x64
     accepted = jnp.zeros(num_proposing, bool).at[visit].set(accepted_visited)
     moved = jnp.zeros(num_proposing, bool).at[visit].set(moved_visited)
     features = state.features.at[proposers, slots].set(
-        jnp.where(accepted, is_birth, rows[jnp.arange(num_proposing), slots]))
+        jnp.where(accepted, is_birth, rows[jnp.arange(num_proposing), slots])
+    )
     state = state._replace(features=features)
     if data_driven:
         # Accepted births went into distinct slots (a newborn skill is unique to its
@@ -313,5 +364,8 @@ def birth_death(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
         )
     proposed_counts = jnp.stack([jnp.sum(moved & is_birth), jnp.sum(moved & ~is_birth)])
     accepted_counts = jnp.stack([jnp.sum(accepted & is_birth), jnp.sum(accepted & ~is_birth)])
-    return state, (proposed_counts.astype(jnp.int32), accepted_counts.astype(jnp.int32),
-                   jnp.sum(blocked_visited).astype(jnp.int32))
+    return state, (
+        proposed_counts.astype(jnp.int32),
+        accepted_counts.astype(jnp.int32),
+        jnp.sum(blocked_visited).astype(jnp.int32),
+    )

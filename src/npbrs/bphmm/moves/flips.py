@@ -41,11 +41,17 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["shared_feature_flips", "flip_log_ratio", "flip_terms"]
 
 
-def flip_log_ratio(features: jax.Array, transition_weights_i: jax.Array,
-                   log_likelihoods_i: jax.Array, length: ArrayLike, i: ArrayLike,
-                   k: ArrayLike, concentration: ArrayLike, current: jax.Array | None = None,
-                   num_trajectories: ArrayLike | None = None,
-                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
+def flip_log_ratio(
+    features: jax.Array,
+    transition_weights_i: jax.Array,
+    log_likelihoods_i: jax.Array,
+    length: ArrayLike,
+    i: ArrayLike,
+    k: ArrayLike,
+    concentration: ArrayLike,
+    current: jax.Array | None = None,
+    num_trajectories: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Log acceptance ratio of flipping f_ik, and whether the flip may be proposed.
 
     Args:
@@ -61,17 +67,24 @@ def flip_log_ratio(features: jax.Array, transition_weights_i: jax.Array,
     row = features[i]
     if current is None:
         current = trajectory_log_marginal(log_likelihoods_i, transition_weights_i, row, length)
-    candidate = trajectory_log_marginal(log_likelihoods_i, transition_weights_i,
-                                        row.at[k].set(~row[k]), length)
+    candidate = trajectory_log_marginal(
+        log_likelihoods_i, transition_weights_i, row.at[k].set(~row[k]), length
+    )
     n = features.shape[0] if num_trajectories is None else num_trajectories
-    log_ratio, eligible = flip_terms(row[k], jnp.sum(row), jnp.sum(features[:, k]),
-                                     candidate - current, concentration, n)
+    log_ratio, eligible = flip_terms(
+        row[k], jnp.sum(row), jnp.sum(features[:, k]), candidate - current, concentration, n
+    )
     return log_ratio, eligible, jnp.where(eligible, candidate, -jnp.inf)
 
 
-def flip_terms(has_skill: ArrayLike, row_size: ArrayLike, column_count: ArrayLike,
-               log_likelihood_ratio: ArrayLike, concentration: ArrayLike,
-               num_trajectories: ArrayLike) -> tuple[jax.Array, jax.Array]:
+def flip_terms(
+    has_skill: ArrayLike,
+    row_size: ArrayLike,
+    column_count: ArrayLike,
+    log_likelihood_ratio: ArrayLike,
+    concentration: ArrayLike,
+    num_trajectories: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
     """(log rho, eligible) of flipping f_ik of a row that has (``has_skill``) or lacks skill
     k, with ``row_size`` skills, m_k = ``column_count`` and the given likelihood ratio
     (``has_skill`` bool[...], the counts int[...], the ratio float[...], broadcast together;
@@ -89,16 +102,18 @@ def shared_feature_flips(key: jax.Array, state: NPBRSState, data: NPBRSData, con
     num_free = rows.shape[0]
     num_trajectories = data.num_present
     lengths = data.lengths[rows]
-    log_likelihoods = rows_log_likelihoods(state.log_policies, data.states[rows],
-                                           data.actions[rows])  # [T, B, K]
+    log_likelihoods = rows_log_likelihoods(
+        state.log_policies, data.states[rows], data.actions[rows]
+    )  # [T, B, K]
     eta = state.transition_weights[rows]
     movable = ~data.frozen[rows]
     features = state.features[rows].T  # [K, B]
     counts = jnp.sum(state.features, axis=0).astype(jnp.int32)  # m_k over every row
     # The emissions exponentiated once for every round (shifted by each step's best slot)
     weights, shift = emission_weights(log_likelihoods, jnp.ones_like(features), lengths)
-    current = rows_log_marginals(log_likelihoods, rows_transitions(eta, features), features,
-                                 lengths, weights, shift)
+    current = rows_log_marginals(
+        log_likelihoods, rows_transitions(eta, features), features, lengths, weights, shift
+    )
     key_skills, key_rounds = jax.random.split(key)
     permutation = jax.random.permutation(key_skills, num_skills)
     # The active skills first, in their order in the permutation (a stable sort).
@@ -112,12 +127,18 @@ def shared_feature_flips(key: jax.Array, state: NPBRSState, data: NPBRSData, con
         visit = jax.random.permutation(key_order, num_free)
         log_uniforms = jnp.log(jax.random.uniform(key_accept, (num_free,), current.dtype))
         flipped = features.at[k].set(~features[k])
-        candidates = rows_log_marginals(log_likelihoods, rows_transitions(eta, flipped),
-                                        flipped, lengths, weights, shift)
+        candidates = rows_log_marginals(
+            log_likelihoods, rows_transitions(eta, flipped), flipped, lengths, weights, shift
+        )
         row_sizes = jnp.sum(features, axis=0)
         # the scan's inputs in visiting order, so that a step reads no array by index
-        inputs = (features[k][visit], row_sizes[visit], (candidates - current)[visit],
-                  movable[visit], log_uniforms)
+        inputs = (
+            features[k][visit],
+            row_sizes[visit],
+            (candidates - current)[visit],
+            movable[visit],
+            log_uniforms,
+        )
 
         def trajectory(count, step):
             has_skill, row_size, likelihood_ratio, can_move, log_uniform = step
@@ -125,8 +146,9 @@ def shared_feature_flips(key: jax.Array, state: NPBRSState, data: NPBRSData, con
             # x64), made in the loop body, where it stays an inline constant as the Python
             # float was (a constant from outside the loop would become a loop operand)
             concentration = jnp.asarray(config.concentration, current.dtype)
-            log_ratio, eligible = flip_terms(has_skill, row_size, count, likelihood_ratio,
-                                             concentration, num_trajectories)
+            log_ratio, eligible = flip_terms(
+                has_skill, row_size, count, likelihood_ratio, concentration, num_trajectories
+            )
             eligible = eligible & can_move
             accept = eligible & (log_uniform < log_ratio)
             count = count + jnp.where(accept, jnp.where(has_skill, -1, 1), 0)
@@ -137,13 +159,19 @@ def shared_feature_flips(key: jax.Array, state: NPBRSState, data: NPBRSData, con
         features = features.at[k].set(features[k] ^ accept)
         current = jnp.where(accept, candidates, current)
         # the sums in the carry's int32 (a bool sum is the default int, int64 under x64)
-        return (r + 1, features, counts.at[k].set(count), current,
-                proposed + jnp.sum(eligibles, dtype=proposed.dtype),
-                accepted + jnp.sum(accepts, dtype=accepted.dtype))
+        return (
+            r + 1,
+            features,
+            counts.at[k].set(count),
+            current,
+            proposed + jnp.sum(eligibles, dtype=proposed.dtype),
+            accepted + jnp.sum(accepts, dtype=accepted.dtype),
+        )
 
     zero = jnp.int32(0)
     _, features, _, _, proposed, accepted = jax.lax.while_loop(
-        lambda carry: carry[0] < num_rounds, skill_round,
-        (zero, features, counts, current, zero, zero))
-    return (state._replace(features=state.features.at[rows].set(features.T)),
-            (proposed, accepted))
+        lambda carry: carry[0] < num_rounds,
+        skill_round,
+        (zero, features, counts, current, zero, zero),
+    )
+    return (state._replace(features=state.features.at[rows].set(features.T)), (proposed, accepted))

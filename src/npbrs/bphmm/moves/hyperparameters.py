@@ -43,8 +43,11 @@ def update_mass(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
         return state, (jnp.int32(0), jnp.int32(0))
     num_active = jnp.sum(jnp.any(state.features, axis=0)).astype(jnp.float32)
     # c and the draw in the state's dtype (the default float is float64 under x64)
-    harmonic = ibp_harmonic_sum(jnp.asarray(config.concentration, state.mass.dtype),
-                                data.num_present, state.features.shape[0])
+    harmonic = ibp_harmonic_sum(
+        jnp.asarray(config.concentration, state.mass.dtype),
+        data.num_present,
+        state.features.shape[0],
+    )
     shape = config.mass_prior.shape + num_active
     rate = config.mass_prior.rate + harmonic
     mass = jax.random.gamma(key, shape, dtype=state.mass.dtype) / rate
@@ -62,22 +65,37 @@ def _random_walk(key, value, log_ratio, step_size):
     return jnp.where(accept, proposal, value), accept
 
 
-def update_alpha(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                 statistics: SweepStatistics | None = None):
+def update_alpha(
+    key: jax.Array,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None = None,
+):
     """alpha | z, F, kappa (transition weights integrated out; redraw them afterwards).
     ``statistics``: `sweep_statistics` of ``state`` (computed if not given)."""
     return _update_transition_hyperparameter("alpha", key, state, data, config, statistics)
 
 
-def update_kappa(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                 statistics: SweepStatistics | None = None):
+def update_kappa(
+    key: jax.Array,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None = None,
+):
     """kappa | z, F, alpha (transition weights integrated out; redraw them afterwards)."""
     return _update_transition_hyperparameter("kappa", key, state, data, config, statistics)
 
 
-def _update_transition_hyperparameter(name: str, key, state: NPBRSState, data: NPBRSData,
-                                      config: NPBRSConfig,
-                                      statistics: SweepStatistics | None):
+def _update_transition_hyperparameter(
+    name: str,
+    key,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None,
+):
     """One random-walk MH step of ``name`` (``"alpha"`` or ``"kappa"``) given the modes and
     the other one, unless ``config.fixed_<name>`` fixes it."""
     if getattr(config, f"fixed_{name}") is not None:
@@ -88,10 +106,11 @@ def _update_transition_hyperparameter(name: str, key, state: NPBRSState, data: N
 
     def log_ratio(proposal):
         new = {"alpha": state.alpha, "kappa": state.kappa, name: proposal}
-        return (gamma_log_density(proposal, prior.shape, prior.rate)
-                - gamma_log_density(value, prior.shape, prior.rate)
-                + mode_statistics_log_ratio(modes, state.alpha, state.kappa, new["alpha"],
-                                            new["kappa"]))
+        return (
+            gamma_log_density(proposal, prior.shape, prior.rate)
+            - gamma_log_density(value, prior.shape, prior.rate)
+            + mode_statistics_log_ratio(modes, state.alpha, state.kappa, new["alpha"], new["kappa"])
+        )
 
     value, accept = _random_walk(key, value, log_ratio, config.hyper_step_size)
     return state._replace(**{name: value}), (jnp.int32(1), accept.astype(jnp.int32))

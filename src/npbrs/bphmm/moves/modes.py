@@ -23,12 +23,15 @@ def sample_modes(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPB
     active = state.features[rows].T  # [K, B]
     lengths = data.lengths[rows]
     weights, shift = emission_weights(
-        rows_log_likelihoods(state.log_policies, data.states[rows], data.actions[rows]), active,
-        lengths)
+        rows_log_likelihoods(state.log_policies, data.states[rows], data.actions[rows]),
+        active,
+        lengths,
+    )
     transitions = rows_transitions(state.transition_weights[rows], active)
     _, filtered = scaled_forward(weights, shift, transitions, rows_initial(active))
-    uniforms = jax.random.uniform(key, (weights.shape[0], lengths.shape[0]),
-                                  filtered.dtype)  # [T, B]
+    uniforms = jax.random.uniform(
+        key, (weights.shape[0], lengths.shape[0]), filtered.dtype
+    )  # [T, B]
     draw = sample_backward(uniforms, filtered, transitions, active, lengths).T  # [B, T]
     kept = state.modes[rows]
     modes = state.modes.at[rows].set(jnp.where(data.frozen[rows, None], kept, draw))

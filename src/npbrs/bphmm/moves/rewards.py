@@ -35,8 +35,15 @@ __all__ = ["reward_counts", "update_rewards"]
 def reward_counts(data: NPBRSData, modes: jax.Array, num_skills: int) -> jax.Array:
     """float[S, A, K]: how often skill k took action a in state s (real steps only), of the
     modes int[N, T]."""
-    return step_counts(data.states, data.actions, data.lengths, modes, data.mdp.num_states,
-                       data.mdp.num_actions, num_skills)
+    return step_counts(
+        data.states,
+        data.actions,
+        data.lengths,
+        modes,
+        data.mdp.num_states,
+        data.mdp.num_actions,
+        num_skills,
+    )
 
 
 def _log_target(data, weights, counts, config: NPBRSConfig):
@@ -47,8 +54,13 @@ def _log_target(data, weights, counts, config: NPBRSConfig):
     return ll - 0.5 * jnp.sum(weights**2, axis=1) / var, grad - weights / var
 
 
-def update_rewards(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                   statistics: SweepStatistics | None = None):
+def update_rewards(
+    key: jax.Array,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None = None,
+):
     """``statistics``: `npbrs.bphmm.likelihood.sweep_statistics` of ``state`` (its step
     counts; counted here if not given)."""
     if config.reward_update == "fixed":
@@ -70,11 +82,11 @@ def update_rewards(key: jax.Array, state: NPBRSState, data: NPBRSData, config: N
         weights, table, values = steps.weights, steps.log_policy, steps.values
         if config.birth_proposal == "prior":  # unused slots: fresh prior draws, see above
             prior_draw = config.reward_prior_std * jax.random.normal(
-                key_prior, (num_skills, dim), state.reward_weights.dtype)
+                key_prior, (num_skills, dim), state.reward_weights.dtype
+            )
             weights = jnp.where(used[:, None], weights, prior_draw)
             table, values = skill_tables(data, weights, config, values)
-        return state._replace(reward_weights=weights, log_policies=table,
-                              soft_values=values), info
+        return state._replace(reward_weights=weights, log_policies=table, soft_values=values), info
     eps = config.mala_step_size
     current, grad = _log_target(data, state.reward_weights, counts, config)
     noise = jax.random.normal(key_noise, (num_skills, dim), state.reward_weights.dtype)
@@ -84,14 +96,19 @@ def update_rewards(key: jax.Array, state: NPBRSState, data: NPBRSData, config: N
     def log_q(to, frm, g):  # log N(to; frm + eps^2/2 g, eps^2 I), constants cancel
         return -0.5 * jnp.sum((to - frm - 0.5 * eps**2 * g) ** 2, axis=1) / eps**2
 
-    log_ratio = (target - current + log_q(state.reward_weights, proposal, grad_new)
-                 - log_q(proposal, state.reward_weights, grad))
+    log_ratio = (
+        target
+        - current
+        + log_q(state.reward_weights, proposal, grad_new)
+        - log_q(proposal, state.reward_weights, grad)
+    )
     uniform = jax.random.uniform(key_accept, (num_skills,), state.reward_weights.dtype)
     accept = used & (jnp.log(uniform) < jnp.nan_to_num(log_ratio, nan=-jnp.inf))
     weights = jnp.where(accept[:, None], proposal, state.reward_weights)
     if config.birth_proposal == "prior":
-        prior_draw = config.reward_prior_std * jax.random.normal(key_prior, (num_skills, dim),
-                                                                 state.reward_weights.dtype)
+        prior_draw = config.reward_prior_std * jax.random.normal(
+            key_prior, (num_skills, dim), state.reward_weights.dtype
+        )
         weights = jnp.where(used[:, None], weights, prior_draw)
     table, values = skill_tables(data, weights, config, state.soft_values)
     info = (jnp.sum(used).astype(jnp.int32), jnp.sum(accept).astype(jnp.int32))

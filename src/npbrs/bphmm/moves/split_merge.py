@@ -95,8 +95,9 @@ def _anchors(key, data: NPBRSData):
     lengths = data.lengths[data.free_rows]
     num_steps = data.max_length
     real = jnp.arange(num_steps)[None, :] < lengths[:, None]
-    scores = jnp.where(real, jax.random.gumbel(key, real.shape, data.reward_features.dtype),
-                       -jnp.inf)
+    scores = jnp.where(
+        real, jax.random.gumbel(key, real.shape, data.reward_features.dtype), -jnp.inf
+    )
     _, flat = jax.lax.top_k(scores.ravel(), 2)
     return flat // num_steps, flat % num_steps, jnp.sum(real) >= 2
 
@@ -107,8 +108,9 @@ def _merge(features, modes, a, b):
     return merged, jnp.where(modes == b, a, modes)
 
 
-def _restricted_passes(state: NPBRSState, data: NPBRSData, table, features, modes, a, b,
-                       positions, steps):
+def _restricted_passes(
+    state: NPBRSState, data: NPBRSData, table, features, modes, a, b, positions, steps
+):
     """The restricted forward passes over the free rows (batch B) in the merged state
     (``features``, ``modes``; b unused), with emission table ``table`` (slot b: w_b's).
 
@@ -129,8 +131,10 @@ def _restricted_passes(state: NPBRSState, data: NPBRSData, table, features, mode
     relabel = relabel.at[steps[1], positions[1]].set(slots == b)
     base = features[rows].T  # [K, B]: rows of S hold a, no row holds b
     holds = base[a]
-    options = [base.at[a].set(keeps_a & holds).at[b].set(keeps_b & holds)
-               for keeps_a, keeps_b in _ALLOCATIONS]
+    options = [
+        base.at[a].set(keeps_a & holds).at[b].set(keeps_b & holds)
+        for keeps_a, keeps_b in _ALLOCATIONS
+    ]
     active = jnp.concatenate(options + [base], axis=1)  # [K, 4B]
     allowed = jnp.concatenate([relabel] * 3 + [point], axis=1)  # [T, 4B, K]
     log_likelihoods = rows_log_likelihoods(table, data.states[rows], data.actions[rows])
@@ -139,15 +143,29 @@ def _restricted_passes(state: NPBRSState, data: NPBRSData, table, features, mode
     weights, shift = emission_weights(log_likelihoods, active, all_lengths)
     transitions = rows_transitions(jnp.tile(state.transition_weights[rows], (4, 1, 1)), active)
     log_marginals, filtered = scaled_forward(weights, shift, transitions, rows_initial(active))
-    split_axes = lambda x: x[..., :3 * num_rows].reshape(*x.shape[:-1], 3, num_rows)  # noqa: E731
-    return (log_marginals[:3 * num_rows].reshape(3, num_rows), log_marginals[3 * num_rows:],
-            split_axes(filtered), split_axes(transitions), split_axes(active))
+    split_axes = lambda x: x[..., : 3 * num_rows].reshape(*x.shape[:-1], 3, num_rows)  # noqa: E731
+    return (
+        log_marginals[: 3 * num_rows].reshape(3, num_rows),
+        log_marginals[3 * num_rows :],
+        split_axes(filtered),
+        split_axes(transitions),
+        split_axes(active),
+    )
 
 
-def split_merge_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
-                          a: ArrayLike, b: ArrayLike, table: jax.Array, w_b: jax.Array,
-                          positions: jax.Array, steps: jax.Array, split_features: jax.Array,
-                          centre: jax.Array | None = None) -> jax.Array:
+def split_merge_log_ratio(
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    a: ArrayLike,
+    b: ArrayLike,
+    table: jax.Array,
+    w_b: jax.Array,
+    positions: jax.Array,
+    steps: jax.Array,
+    split_features: jax.Array,
+    centre: jax.Array | None = None,
+) -> jax.Array:
     """log R of the module docstring between the split state (F = ``split_features``) and
     the merged one (``state``'s F and z with b merged into a; ``state`` itself when b is
     unused), with the emission table ``table`` (slot b: w_b's column), the anchors
@@ -158,16 +176,18 @@ def split_merge_log_ratio(state: NPBRSState, data: NPBRSData, config: NPBRSConfi
     ``positions``, ``steps`` int[2] (anchor i, anchor j); ``split_features`` bool[N, K].
     """
     merged, modes = _merge(state.features, state.modes, a, b)
-    log_l, log_j, *_ = _restricted_passes(state, data, table, merged, modes, a, b, positions,
-                                          steps)
-    return (_ibp_difference(split_features, merged, state, data, config)
-            + _other_terms(merged, data.free_rows, log_l, log_j, config, a, w_b, centre))
+    log_l, log_j, *_ = _restricted_passes(state, data, table, merged, modes, a, b, positions, steps)
+    return _ibp_difference(split_features, merged, state, data, config) + _other_terms(
+        merged, data.free_rows, log_l, log_j, config, a, w_b, centre
+    )
 
 
-def _ibp_difference(split_features, merged, state: NPBRSState, data: NPBRSData,
-                    config: NPBRSConfig):
-    return (ibp_log_prob(split_features, state.mass, config.concentration, data.num_present)
-            - ibp_log_prob(merged, state.mass, config.concentration, data.num_present))
+def _ibp_difference(
+    split_features, merged, state: NPBRSState, data: NPBRSData, config: NPBRSConfig
+):
+    return ibp_log_prob(
+        split_features, state.mass, config.concentration, data.num_present
+    ) - ibp_log_prob(merged, state.mass, config.concentration, data.num_present)
 
 
 def _other_terms(merged, rows, log_l, log_j, config: NPBRSConfig, a, w_b, centre):
@@ -176,8 +196,9 @@ def _other_terms(merged, rows, log_l, log_j, config: NPBRSConfig, a, w_b, centre
     its proposal density."""
     num_skills = merged.shape[1]
     in_s = merged[rows, a]
-    terms = (jnp.log(num_skills - jnp.sum(jnp.any(merged, axis=0)))
-             + jnp.sum(jnp.where(in_s, logsumexp(log_l, axis=0) - log_j, 0.0)))
+    terms = jnp.log(num_skills - jnp.sum(jnp.any(merged, axis=0))) + jnp.sum(
+        jnp.where(in_s, logsumexp(log_l, axis=0) - log_j, 0.0)
+    )
     if config.birth_proposal == "data":
         log_prior = reward_weights_log_prior(w_b, config.reward_prior_std)
         terms = terms + log_prior - proposal_log_density(w_b, centre, config)
@@ -204,12 +225,17 @@ def _draw_split(key, passes, merged, merged_modes, data: NPBRSData, a, b):
     rows = data.free_rows
     key_allocate, key_modes = jax.random.split(key)
     # draws in the likelihoods' dtype (the default float is float64 under x64)
-    allocation = jnp.argmax(log_l + jax.random.gumbel(key_allocate, log_l.shape, log_l.dtype),
-                            axis=0)
+    allocation = jnp.argmax(
+        log_l + jax.random.gumbel(key_allocate, log_l.shape, log_l.dtype), axis=0
+    )
     uniforms = jax.random.uniform(key_modes, (data.max_length, rows.shape[0]), filtered.dtype)
-    drawn = sample_backward(uniforms, _pick(filtered, allocation),
-                            _pick(transitions, allocation), _pick(active, allocation),
-                            data.lengths[rows]).T
+    drawn = sample_backward(
+        uniforms,
+        _pick(filtered, allocation),
+        _pick(transitions, allocation),
+        _pick(active, allocation),
+        data.lengths[rows],
+    ).T
     in_s = merged[rows, a]
     keeps = jnp.array(_ALLOCATIONS)[allocation]  # [B, 2]
     features = merged.at[rows, a].set(jnp.where(in_s, keeps[:, 0], merged[rows, a]))
@@ -218,8 +244,18 @@ def _draw_split(key, passes, merged, merged_modes, data: NPBRSData, a, b):
     return features, modes
 
 
-def _launch_centre(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig, merged,
-                   merged_modes, a, b, positions, steps):
+def _launch_centre(
+    key,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    merged,
+    merged_modes,
+    a,
+    b,
+    positions,
+    steps,
+):
     """(m float[d], its soft values float[S]): the launch of the module docstring, from the
     merged state only: a pool fit of one of anchor j's windows, one split of the merged
     state with it, then `LAUNCH_STEPS` MaxEnt-IRL steps on the steps that went to b."""
@@ -230,22 +266,30 @@ def _launch_centre(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig,
     initial = None if data.birth_pool_values is None else data.birth_pool_values[:, row, None]
     column, values = skill_tables(data, start[None], config, initial)
     table = state.log_policies.at[..., b].set(column[..., 0])
-    passes = _restricted_passes(state, data, table, merged, merged_modes, a, b, positions,
-                                steps)
+    passes = _restricted_passes(state, data, table, merged, merged_modes, a, b, positions, steps)
     _, launch_modes = _draw_split(key_split, passes, merged, merged_modes, data, a, b)
     on_b = jnp.where(launch_modes == b, 0, -1)
-    counts = step_counts(data.states, data.actions, data.lengths, on_b, data.mdp.num_states,
-                         data.mdp.num_actions, 1)
+    counts = step_counts(
+        data.states, data.actions, data.lengths, on_b, data.mdp.num_states, data.mdp.num_actions, 1
+    )
     uses = jnp.maximum(jnp.sum(jnp.any(on_b == 0, axis=1)), 1).astype(jnp.float32)[None]
-    fit = maxent_steps(data.mdp, data.reward_features, counts, uses, start[None], column,
-                       values, config.map_config(), LAUNCH_STEPS)
+    fit = maxent_steps(
+        data.mdp,
+        data.reward_features,
+        counts,
+        uses,
+        start[None],
+        column,
+        values,
+        config.map_config(),
+        LAUNCH_STEPS,
+    )
     return fit.weights[0], fit.values[:, 0]
 
 
 def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     num_skills = state.features.shape[1]
-    key_anchor, key_slot, key_launch, key_born, key_split, key_accept = jax.random.split(
-        key, 6)
+    key_anchor, key_slot, key_launch, key_born, key_split, key_accept = jax.random.split(key, 6)
     rows = data.free_rows
     positions, steps, anchored = _anchors(key_anchor, data)
     first, second = rows[positions[0]], rows[positions[1]]
@@ -259,46 +303,57 @@ def _one_proposal(key, state: NPBRSState, data: NPBRSData, config: NPBRSConfig):
     merged, merged_modes = _merge(state.features, state.modes, a, b)
     # w_b and its emission column: under "data" a split's draw from q (around the launch's
     # centre), else the slot's own.
-    w_b, column, values = (state.reward_weights[b], state.log_policies[..., b],
-                           state.soft_values[:, b])
+    w_b, column, values = (
+        state.reward_weights[b],
+        state.log_policies[..., b],
+        state.soft_values[:, b],
+    )
     centre = None
     if config.birth_proposal == "data":
-        centre, centre_values = _launch_centre(key_launch, state, data, config, merged,
-                                               merged_modes, a, b, positions, steps)
-        born, component = draw_proposals(key_born, centre[None],
-                                         jnp.zeros((1, 1), jnp.int32), config)
+        centre, centre_values = _launch_centre(
+            key_launch, state, data, config, merged, merged_modes, a, b, positions, steps
+        )
+        born, component = draw_proposals(
+            key_born, centre[None], jnp.zeros((1, 1), jnp.int32), config
+        )
         born = born[0]
         born_column, born_values = skill_tables(
-            data, born[None], config, jnp.where(component >= 0, centre_values[:, None], 0.0))
+            data, born[None], config, jnp.where(component >= 0, centre_values[:, None], 0.0)
+        )
         w_b = jnp.where(is_split, born, w_b)
         column = jnp.where(is_split, born_column[..., 0], column)
         values = jnp.where(is_split, born_values[:, 0], values)
     table = state.log_policies.at[..., b].set(column)
-    passes = _restricted_passes(state, data, table, merged, merged_modes, a, b, positions,
-                                steps)
+    passes = _restricted_passes(state, data, table, merged, merged_modes, a, b, positions, steps)
     proposed, proposed_modes = _draw_split(key_split, passes, merged, merged_modes, data, a, b)
     split_features = jnp.where(is_split, proposed, state.features)
     log_l, log_j = passes[:2]
-    log_ratio = (_ibp_difference(split_features, merged, state, data, config)
-                 + _other_terms(merged, rows, log_l, log_j, config, a, w_b, centre))
+    log_ratio = _ibp_difference(split_features, merged, state, data, config) + _other_terms(
+        merged, rows, log_l, log_j, config, a, w_b, centre
+    )
     log_ratio = jnp.nan_to_num(jnp.where(is_split, log_ratio, -log_ratio), nan=-jnp.inf)
-    possible = (anchored & ~jnp.any(merged[:, a] & data.frozen)
-                & (~is_split | (jnp.sum(used) < num_skills)))
+    possible = (
+        anchored & ~jnp.any(merged[:, a] & data.frozen) & (~is_split | (jnp.sum(used) < num_skills))
+    )
     accept = possible & (jnp.log(jax.random.uniform(key_accept, dtype=dtype)) < log_ratio)
     born_in = accept & is_split
     state = state._replace(
         features=jnp.where(accept, jnp.where(is_split, proposed, merged), state.features),
-        modes=jnp.where(accept, jnp.where(is_split, proposed_modes, merged_modes),
-                        state.modes),
+        modes=jnp.where(accept, jnp.where(is_split, proposed_modes, merged_modes), state.modes),
         reward_weights=state.reward_weights.at[b].set(
-            jnp.where(born_in, w_b, state.reward_weights[b])),
+            jnp.where(born_in, w_b, state.reward_weights[b])
+        ),
         log_policies=state.log_policies.at[..., b].set(
-            jnp.where(born_in, column, state.log_policies[..., b])),
+            jnp.where(born_in, column, state.log_policies[..., b])
+        ),
         soft_values=state.soft_values.at[:, b].set(
-            jnp.where(born_in, values, state.soft_values[:, b])),
+            jnp.where(born_in, values, state.soft_values[:, b])
+        ),
     )
-    info = (jnp.stack([possible & is_split, possible & ~is_split]).astype(jnp.int32),
-            jnp.stack([accept & is_split, accept & ~is_split]).astype(jnp.int32))
+    info = (
+        jnp.stack([possible & is_split, possible & ~is_split]).astype(jnp.int32),
+        jnp.stack([accept & is_split, accept & ~is_split]).astype(jnp.int32),
+    )
     return state, info
 
 
@@ -307,6 +362,7 @@ def split_merge(key: jax.Array, state: NPBRSState, data: NPBRSData, config: NPBR
 
     info: (proposed int32[2], accepted int32[2]) over (split, merge).
     """
+
     def body(state, key):
         return _one_proposal(key, state, data, config)
 

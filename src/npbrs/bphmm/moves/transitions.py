@@ -23,8 +23,13 @@ from npbrs.bphmm.state import NPBRSConfig, NPBRSData, NPBRSState
 __all__ = ["sample_transition_weights"]
 
 
-def sample_transition_weights(key: jax.Array, state: NPBRSState, data: NPBRSData,
-                              config: NPBRSConfig, statistics: SweepStatistics | None = None):
+def sample_transition_weights(
+    key: jax.Array,
+    state: NPBRSState,
+    data: NPBRSData,
+    config: NPBRSConfig,
+    statistics: SweepStatistics | None = None,
+):
     """``statistics``: `sweep_statistics` of ``state`` (its free rows' transition counts;
     counted here if not given)."""
     del config
@@ -39,8 +44,9 @@ def sample_transition_weights(key: jax.Array, state: NPBRSState, data: NPBRSData
     prior_shape = state.alpha + state.kappa * eye  # [K, K]
     shape = (num_trajectories, num_skills, num_skills)
     row_size = jnp.sum(features, axis=1).astype(jnp.float32)  # |f_i|
-    scale_shape = jnp.broadcast_to((row_size * state.alpha + state.kappa)[:, None],
-                                   (num_trajectories, num_skills))
+    scale_shape = jnp.broadcast_to(
+        (row_size * state.alpha + state.kappa)[:, None], (num_trajectories, num_skills)
+    )
     both = features[:, :, None] & features[:, None, :]
     # One Gamma call for all draws (`npbrs.bphmm.gamma`): an entry in f_i x f_i gets its
     # posterior direction's shape, any other its prior's.

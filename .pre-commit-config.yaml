@@ -7,4 +7,4 @@ repos:
         args: [src, tests, benchmarks, scripts]
         pass_filenames: false
       - id: ruff-format
-        files: ^(src|tests|benchmarks|scripts)/
+        files: ^(src|tests|benchmarks|scripts|notebooks)/

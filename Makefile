@@ -1,6 +1,7 @@
 # Shortcuts for the commands the README and CI use. `make help` lists them.
 PYTHON ?= python3
 LINT_PATHS = src tests benchmarks scripts
+FORMAT_PATHS = $(LINT_PATHS) notebooks
 
 .PHONY: help test lint format docs bench
 
@@ -16,10 +17,11 @@ test:
 
 lint:
 	$(PYTHON) -m ruff check $(LINT_PATHS)
-	$(PYTHON) -m ruff format --check $(LINT_PATHS)
+	$(PYTHON) -m ruff format --check $(FORMAT_PATHS)
 
 format:
-	$(PYTHON) -m ruff format $(LINT_PATHS)
+	$(PYTHON) -m ruff format $(FORMAT_PATHS)
+	jupytext --sync notebooks/*.py
 
 docs:
 	$(PYTHON) scripts/gen_docs.py

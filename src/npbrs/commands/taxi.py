@@ -61,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=FEATURE_MAPS,
         default=defaults.features,
         help="the skills' reward features (default %(default)s: the taxi's "
-        "position only; see the README's Taxi section)",
+        "position only; the families are compared in docs/results.md, Taxi's sub-tasks)",
     )
     add_config_flags(parser, defaults, FLAGS)
     add_set_argument(parser, defaults)

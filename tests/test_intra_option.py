@@ -249,7 +249,7 @@ def test_intra_option_learning_with_hallway_options_converges_to_the_optimum():
 
 
 def test_learner_config_names_the_valid_learners():
-    with pytest.raises(InputError, match="'smdp', 'intra-option'"):
+    with pytest.raises(InputError, match="one of smdp, intra-option"):
         LearnerConfig(learner="intra_option")
     with pytest.raises(InputError, match="q_init"):
         LearnerConfig(q_init=float("nan"))

@@ -162,6 +162,17 @@ def _censored(all_reached: bool) -> str:
     return "" if all_reached else " (censored: not every seed reached it)"
 
 
+def _setting(config: dict, key: str):
+    """The dotted ``key`` (``npbrs.until_rhat``) of a results.json ``config``, or its last
+    part in a config of the older, flat layout (``until_rhat``; the shipped models/taxi)."""
+    value = config
+    for part in key.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return config[key.rsplit(".", 1)[-1]]
+        value = value[part]
+    return value
+
+
 def _source(folder: str, command: str, note: str = "") -> list[str]:
     return [f"Folder: [`models/{folder}`](../models/{folder}); command: `{command}`{note}.", ""]
 
@@ -481,8 +492,9 @@ def taxi_lines(root: Path) -> list[str]:
         "",
         f"`npbrs taxi` at its defaults: {demos['episodes']} optimal demonstrations (mean "
         f"{demos['mean_length']:.2f} steps), NPBRS {results['segmentation']['num_chains']}"
-        f" chains until R-hat <= {results['config']['until_rhat']}; "
-        f"{len(learning['seeds'])} learner seeds x {results['config']['episodes']} "
+        f" chains until R-hat <= {_setting(results['config'], 'npbrs.until_rhat')}; "
+        f"{len(learning['seeds'])} learner seeds x "
+        f"{_setting(results['config'], 'learner.episodes')} "
         f"episodes, threshold {learning['threshold_steps']:.2f} steps (2 x the optimal "
         f"mean). With the options: time to threshold {vs['time_to_threshold']['mean']:,.0f}"
         f" against Q-learning's {learning['q_learning_time_to_threshold']['mean']:,.0f}"

@@ -6,6 +6,7 @@ own tests. The Python API refuses the same values with `InputError`.
 """
 
 import argparse
+import dataclasses
 import os
 import subprocess
 import sys
@@ -216,8 +217,10 @@ def test_compare_setting_values_are_bounded(demos, tmp_path, capsys):
         lambda: hallway_options.Config(seed=2**32),
         lambda: reward_recovery.Config(demonstrations=10**20),
         lambda: reward_recovery.Config(seed=10**20),
-        lambda: discover.Config(demos=10**20),
-        lambda: discover.Config(warmup=10**20),
+        lambda: discover.Config(
+            demonstrations=dataclasses.replace(discover.Config().demonstrations, demos=10**20)
+        ),
+        lambda: dataclasses.replace(discover.Config().npbrs, warmup=10**20),
         lambda: protocol.Config(q_inits=(10**400,)),
         lambda: protocol.Config(q_inits=(0.0,) * (protocol.MAX_Q_INITS + 1)),
         lambda: protocol.Config(seeds=10**20),

@@ -13,6 +13,17 @@ from npbrs.experiments.hallway_options import Config, run
 from npbrs.rl import LearnerConfig
 
 
+def test_hallway_options_config_defaults():
+    config = Config()
+    assert (config.seeds, config.seed, config.max_steps, config.learner.episodes) == (
+        10,
+        0,
+        1000,
+        200,
+    )
+    assert config.metrics.first_episodes == 10
+
+
 def test_tasks_json_lists_the_dissertation_optimal_steps(capsys):
     assert main(["tasks", "--json"]) == 0
     records = json.loads(capsys.readouterr().out)

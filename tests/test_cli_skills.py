@@ -122,7 +122,26 @@ def test_bad_input_prints_one_line_and_exits_2(argv, message, library_dir, tmp_p
 
 def test_discover_config_defaults_are_the_documented_ones():
     config = Config()
-    assert (config.seeds, config.first_episodes) == (10, 10)
+    # the flat config's defaults, field by field, now in their blocks
+    demonstrations, npbrs = config.demonstrations, config.npbrs
+    assert (config.seeds, config.seed, config.max_steps, config.learner.episodes) == (
+        10,
+        0,
+        1000,
+        50,
+    )
+    assert (demonstrations.demos, demonstrations.teacher_episodes) == (20, 1000)
+    assert demonstrations.demo_tie_decimals == 4
+    assert (npbrs.chains, npbrs.samples, npbrs.warmup, npbrs.max_skills) == (2, 40, 40, 10)
+    assert config.metrics.first_episodes == 10
+    # fixed sweeps, the move off, the features the experiment always had
+    assert (npbrs.until_rhat, npbrs.split_merge, npbrs.reward_features) == (None, 0, "states")
+    settings = npbrs.settings(config.seed)
+    assert (settings.until_rhat, settings.max_sweeps, settings.iterative_start) == (
+        None,
+        None,
+        "new-skill",
+    )
     assert (config.options.nu, config.options.rbf_gamma) == (0.1, 0.5)
     assert (config.learner.discount, config.learner.learning_rate, config.learner.epsilon) == (
         0.9,

@@ -152,3 +152,13 @@ def test_doc_links_resolve():
                 assert anchor in _anchors(path.read_text()), (
                     f"{doc.relative_to(ROOT)}: no section #{anchor} in {target or doc.name}"
                 )
+
+
+def test_results_read_a_setting_of_either_config_layout():
+    """models/taxi holds a flat config (an older npbrs's); a new run writes blocks."""
+    flat = {"until_rhat": 1.05, "episodes": 1000}
+    nested = {"npbrs": {"until_rhat": 1.1}, "learner": {"episodes": 30}}
+    assert gen_docs._setting(flat, "npbrs.until_rhat") == 1.05
+    assert gen_docs._setting(flat, "learner.episodes") == 1000
+    assert gen_docs._setting(nested, "npbrs.until_rhat") == 1.1
+    assert gen_docs._setting(nested, "learner.episodes") == 30

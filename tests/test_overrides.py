@@ -142,9 +142,69 @@ def test_flags_take_their_bounds_and_defaults_from_the_config(capsys):
     assert "episodes per run (default 200; 1-100000)" in text  # LearnerConfig's
     assert "learner.episodes=200" in text
     args = build_parser().parse_args(
-        ["taxi", "--out", "o", "--episodes", "7", "--set", "learner.discount=0.5"]
+        ["taxi", "--out", "o", "--episodes", "17", "--set", "learner.discount=0.5"]
     )
-    from npbrs.commands.taxi import FLAGS, Config, config_from_flags
+    from npbrs.commands.taxi import config_of
 
-    config = apply_set(config_from_flags(Config(), args, FLAGS), args.set)
-    assert (config.learner.episodes, config.learner.discount) == (7, 0.5)
+    config = config_of(args)
+    assert (config.learner.episodes, config.learner.discount) == (17, 0.5)
+
+
+@pytest.mark.parametrize(
+    "command, assignment, key",
+    [
+        ("discover", "chains=3", "npbrs.chains"),
+        ("discover", "demos=3", "demonstrations.demos"),
+        ("discover", "learn_episodes=5", "demonstrations.teacher_episodes"),
+        ("discover", "first_episodes=5", "metrics.first_episodes"),
+        ("taxi", "features=states", "npbrs.reward_features"),
+        ("taxi", "until_rhat=1.1", "npbrs.until_rhat"),
+        ("hallway-options", "first_episodes=5", "metrics.first_episodes"),
+    ],
+)
+def test_an_old_flat_key_names_its_nested_key(command, assignment, key, tmp_path, capsys):
+    """The experiments' configs were flat: an old key is refused with the key it is now."""
+    out = tmp_path / "out"
+    assert main([command, "--out", str(out), "--set", assignment]) == 2
+    err = capsys.readouterr().err.strip()
+    old = assignment.split("=")[0]
+    assert err.startswith(f"npbrs {command}: error: --set: unknown key '{old}' (now '{key}')")
+    assert len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_experiment_flags_set_the_nested_keys():
+    from npbrs.commands import discover, taxi
+
+    args = build_parser().parse_args(
+        "discover --out o --demos 7 --learn-episodes 9 --chains 3 --samples 5 --warmup 4 "
+        "--max-skills 6 --episodes 20 --set metrics.first_episodes=20".split()
+    )
+    config = discover.config_of(args)
+    assert (config.demonstrations.demos, config.demonstrations.teacher_episodes) == (7, 9)
+    assert (config.npbrs.chains, config.npbrs.samples, config.npbrs.warmup) == (3, 5, 4)
+    assert (config.npbrs.max_skills, config.learner.episodes) == (6, 20)
+    assert config.metrics.first_episodes == 20
+    args = build_parser().parse_args(
+        "taxi --out o --demos 8 --features states --chains 2 --warmup 10 --samples 20 "
+        "--until-rhat 1.2 --max-sweeps 900 --max-skills 5".split()
+    )
+    npbrs = taxi.config_of(args).npbrs
+    assert (npbrs.reward_features, npbrs.chains, npbrs.warmup, npbrs.samples) == (
+        "states",
+        2,
+        10,
+        20,
+    )
+    assert (npbrs.until_rhat, npbrs.max_sweeps, npbrs.max_skills) == (1.2, 900, 5)
+    assert taxi.config_of(args).demos == 8
+    args = build_parser().parse_args(["taxi", "--out", "o", "--set", "npbrs.until_rhat=none"])
+    assert taxi.config_of(args).npbrs.settings(0).max_sweeps is None  # a fixed-length run
+
+
+def test_taxi_refuses_fewer_episodes_than_its_metrics_before_any_work(tmp_path, capsys):
+    """Taxi's metrics average 10 episodes: fewer was a failure after NPBRS, now at once."""
+    out = tmp_path / "out"
+    assert main(["taxi", "--out", str(out), "--episodes", "7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("error: metrics.first_episodes (10) cannot exceed learner.episodes (7)")
+    assert len(err.splitlines()) == 1 and not out.exists()

@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 from npbrs.cli import main
+from npbrs.curriculum.metrics import MetricsConfig
 from npbrs.envs.expert import roll_out
 from npbrs.envs.toy_text import gymnasium_model
 from npbrs.experiments.taxi import (
     ENV,
     LANDMARKS,
+    Config,
     pickup_steps,
     purity,
     score_segmentation,
@@ -103,6 +105,29 @@ def test_a_skill_per_landmark_scores_one_against_the_target(demos):
     joint = phase * 4 + target
     both = score_segmentation(Segmentation(np.where(phase >= 0, joint, -1)), table, states, lengths)
     assert both["purity_phase_and_target"] == 1.0
+
+
+def test_taxi_config_defaults_are_the_shipped_runs():
+    """The flat config's defaults (models/taxi/results.json's), field by field, now in blocks."""
+    config = Config()
+    npbrs = config.npbrs
+    assert (config.demos, config.seed, config.seeds, config.discount_expert) == (300, 0, 10, 0.99)
+    assert (npbrs.reward_features, npbrs.chains, npbrs.warmup, npbrs.samples) == (
+        "cells",
+        4,
+        200,
+        400,
+    )
+    assert (npbrs.until_rhat, npbrs.max_sweeps, npbrs.max_skills, npbrs.split_merge) == (
+        1.05,
+        8000,
+        10,
+        0,
+    )
+    learner = config.learner
+    assert (learner.discount, learner.learning_rate, learner.episodes) == (0.99, 0.1, 1000)
+    assert learner.max_option_steps == 50
+    assert config.metrics == MetricsConfig()  # the defaults the metrics were called with
 
 
 @pytest.mark.slow  # two minutes, most of it compiling NPBRS for Taxi's 500 states

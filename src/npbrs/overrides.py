@@ -10,7 +10,9 @@ itself a dataclass (`LearnerConfig`, `OptionsConfig`, ...). Values: integers, nu
 words, ``true``/``false``, ``none`` where a field may be None, and comma-separated lists
 for tuple fields. `npbrs compare --setting NAME:key=value,...` and every command's
 ``--set KEY=VALUE`` read it; a bad key or value is an `InputError` of one line naming the
-key and what is valid.
+key and what is valid. A key of an older, flat layout names its new key: a field moved
+into a block is found by its name (``discount`` -> ``learner.discount``), a renamed one by
+the ``renamed`` table a config gives (``features`` -> ``npbrs.reward_features``).
 """
 
 from __future__ import annotations
@@ -125,9 +127,15 @@ def parse_value(text: str, what: str):
 
 
 def parse_assignments(
-    items: Iterable[str], keys: Mapping[str, str], where: str
+    items: Iterable[str],
+    keys: Mapping[str, str],
+    where: str,
+    renamed: Mapping[str, str] | None = None,
 ) -> dict[str, object]:
-    """``key=value`` items as {key: value}; ``where`` (e.g. ``"--set"``) heads the errors."""
+    """``key=value`` items as {key: value}; ``where`` (e.g. ``"--set"``) heads the errors.
+
+    An unknown key that is a block's field undotted, or an old key of ``renamed`` (old key
+    -> its key now), is refused with a hint naming the key now."""
     values: dict[str, object] = {}
     for item in items:
         key, sep, raw = str(item).partition("=")
@@ -136,6 +144,8 @@ def parse_assignments(
             raise InputError(f"{where}: {item!r} is not key=value")
         if key not in keys:
             moved = [k for k in keys if k.endswith("." + key)]  # a block's field, undotted
+            if renamed and renamed.get(key) in keys:
+                moved = [renamed[key]]
             hint = f" (now {' or '.join(map(repr, moved))})" if moved else ""
             raise InputError(f"{where}: unknown key {key!r}{hint}; valid keys: " + ", ".join(keys))
         if key in values:
@@ -163,7 +173,10 @@ def apply_overrides(config: _Config, values: Mapping[str, object], where: str = 
         try:
             direct[outer] = apply_overrides(getattr(config, outer), changes, "")
         except InputError as err:  # name the key in full: options.nu, not nu
-            raise InputError(f"{where}: " * bool(where) + f"{outer}.{err}") from None
+            text, block = str(err), getattr(config, outer)
+            named = text.split(" ", 1)[0] in {f.name for f in dataclasses.fields(block)}
+            text = f"{outer}.{text}" if named else f"{outer}: {text}"  # a rule of the block
+            raise InputError(f"{where}: " * bool(where) + text) from None
     try:
         return dataclasses.replace(config, **direct)
     except InputError as err:

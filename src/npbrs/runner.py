@@ -21,6 +21,9 @@ task learned with Q-learning, then its greedy policy rolled out, Q-values equal 
 decimals counting as ties broken at random (so the demonstrations show every move that
 is optimal, as Q-learning brings equally good actions to equal values only up to its
 last updates); `DemonstrationSettings` is the block of a config that sets them.
+
+`NPBRSRun` is the block of a config that sets an NPBRS run (`npbrs.bphmm.segment.segment`):
+the curriculum's, `npbrs discover`'s and `npbrs taxi`'s, each with its own defaults.
 """
 
 from __future__ import annotations
@@ -35,9 +38,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
+from npbrs.bphmm.run import ITERATIVE_STARTS, RunSettings
+from npbrs.bphmm.state import NPBRSConfig
+from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import TabularMDP
 from npbrs.executors import Executor, SerialExecutor
-from npbrs.limits import MAX_EPISODES
+from npbrs.limits import MAX_CHAINS, MAX_EPISODES, MAX_SKILLS
 from npbrs.rl import LearnerConfig, LearningCurves, Options, rollout, train_seeds
 from npbrs.rl.trajectories import Trajectories
 from npbrs.settings import Validated, setting
@@ -57,6 +64,7 @@ __all__ = [
     "demonstrate",
     "Rollouts",
     "DemonstrationSettings",
+    "NPBRSRun",
     "Stages",
 ]
 
@@ -256,6 +264,77 @@ class DemonstrationSettings(Validated):
     # NPBRS keeps every task's demonstrations, per chain and draw
     demos: int = setting(10, low=1, high=5_000)
     demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
+
+
+@dataclass(frozen=True)
+class NPBRSRun(Validated):
+    """An NPBRS run (`npbrs.bphmm.segment.segment`), a block of an experiment's config:
+    the curriculum's (every task, these defaults), `npbrs discover`'s and `npbrs taxi`'s
+    (their own defaults). `model` and `settings` make a run's `NPBRSConfig` and
+    `RunSettings` of it.
+
+    Attributes:
+        chains, warmup, samples, max_skills: vectorized chains, warmup and kept sweeps per
+            chain, K_max.
+        split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
+            `npbrs.bphmm.moves.split_merge`).
+        iterative_start: where an iterative run (a task after the first, whose
+            predecessors' segments are kept) starts its new demonstrations (`segment`'s
+            ``iterative_start``): ``"new-skill"`` (the known skills and one new skill
+            fitted to them) or ``"known-skills"`` (the known skills only, as the
+            dissertation initialises iterative NPBRS).
+        until_rhat, max_sweeps: run-until-converged NPBRS: after the warmup, blocks of
+            sweeps until R-hat(log joint) and R-hat(K+) are at most ``until_rhat`` (in
+            (1, 2]) and both bulk ESS at least 100 on the last half of the sweeps (at least
+            ``samples`` of them), or ``max_sweeps`` sweeps per chain; ``until_rhat=None``:
+            exactly ``warmup + samples`` sweeps (``max_sweeps`` unused). Either way the
+            R-hats and ESS are in results.json, and a run whose chains did not pass is
+            flagged there.
+        reward_features: the skills' reward features, one of
+            `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
+            ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
+            policy is defined under every flag setting; ``"cells"``: the position only).
+    """
+
+    chains: int = setting(4, low=1, high=MAX_CHAINS)
+    warmup: int = setting(50, low=0, high=10_000)
+    samples: int = setting(100, low=1, high=10_000)  # NPBRS keeps every sample's modes
+    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    split_merge: int = setting(0, low=0, high=1000)
+    iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
+    until_rhat: float | None = 1.05
+    max_sweeps: int = setting(600, low=1, high=10_000)
+    reward_features: str = setting("states", choices=FEATURE_MAPS)
+
+    def check(self) -> None:
+        check_convergence_settings(
+            self.until_rhat,
+            None if self.until_rhat is None else self.max_sweeps,
+            ESS_MIN,
+            self.warmup,
+            self.samples,
+            self.chains,
+        )
+
+    def model(self) -> NPBRSConfig:
+        """The model settings of a first task's run (later tasks keep the previous one's)."""
+        return NPBRSConfig(max_skills=self.max_skills, split_merge_per_sweep=self.split_merge)
+
+    def settings(
+        self, seed: int, padded_shape: tuple[int, int] | None = None, progress_bar: bool = False
+    ) -> RunSettings:
+        """The `RunSettings` of a task's run from ``seed``."""
+        return RunSettings(
+            num_chains=self.chains,
+            num_samples=self.samples,
+            num_warmup=self.warmup,
+            seed=seed,
+            progress_bar=progress_bar,
+            until_rhat=self.until_rhat,
+            max_sweeps=None if self.until_rhat is None else self.max_sweeps,
+            padded_shape=padded_shape,
+            iterative_start=self.iterative_start,
+        )
 
 
 def teach(mdp: TabularMDP, learner: LearnerConfig, seed: int) -> LearningCurves:

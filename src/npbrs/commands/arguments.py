@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, TypeVar
 
 from npbrs.envs.registry import ENV_CHOICES, check_env_name, check_env_params
@@ -227,15 +227,19 @@ def add_set_argument(parser: argparse.ArgumentParser, defaults: DataclassInstanc
     parser.epilog = f"{parser.epilog.rstrip()}\n\n{listing}" if parser.epilog else listing
 
 
-def apply_set(config: _Config, assignments: Sequence[str]) -> _Config:
+def apply_set(
+    config: _Config, assignments: Sequence[str], renamed: Mapping[str, str] | None = None
+) -> _Config:
     """``config`` with the ``--set`` ``assignments`` (``KEY=VALUE`` texts) applied; an
-    unknown key or a bad value is an `InputError` naming the key and what is valid."""
+    unknown key or a bad value is an `InputError` naming the key and what is valid, a key
+    of an older layout the key now (``renamed``: old key -> new, for renamed fields; see
+    `npbrs.overrides.parse_assignments`)."""
     from npbrs.overrides import apply_overrides, config_keys, parse_assignments
 
     if not assignments:
         return config
     return apply_overrides(
-        config, parse_assignments(assignments, config_keys(type(config)), "--set")
+        config, parse_assignments(assignments, config_keys(type(config)), "--set", renamed)
     )
 
 

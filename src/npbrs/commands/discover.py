@@ -16,7 +16,7 @@ from npbrs.commands.arguments import (
     number,
     probability,
 )
-from npbrs.experiments.discover import Config
+from npbrs.experiments.discover import RENAMED_KEYS, Config
 from npbrs.experiments.discover import run as run_experiment
 from npbrs.limits import MAX_DEMOS, MAX_STEPS
 from npbrs.skills import OptionsConfig
@@ -37,19 +37,19 @@ fig4_10_options_after_task_2.png, options_after_task_1.png and steps_per_episode
 """
 
 
-#: --flag -> (the config key it sets, help).
+#: --flag -> (the config key it sets, dotted into its blocks, help).
 FLAGS = {
     "--seeds": ("seeds", "learner seeds of the comparison"),
     "--seed": ("seed", "root seed"),
-    "--demos": ("demos", "demonstrations per task, 1000 in the paper"),
+    "--demos": ("demonstrations.demos", "demonstrations per task, 1000 in the paper"),
     "--learn-episodes": (
-        "learn_episodes",
+        "demonstrations.teacher_episodes",
         "Q-learning episodes that learn each task before it is demonstrated",
     ),
-    "--chains": ("chains", "NPBRS chains"),
-    "--samples": ("samples", "NPBRS sweeps kept per chain"),
-    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
-    "--max-skills": ("max_skills", "NPBRS K_max"),
+    "--chains": ("npbrs.chains", "NPBRS chains"),
+    "--samples": ("npbrs.samples", "NPBRS sweeps kept per chain"),
+    "--warmup": ("npbrs.warmup", "NPBRS warmup sweeps per chain"),
+    "--max-skills": ("npbrs.max_skills", "NPBRS K_max"),
     "--episodes": ("learner.episodes", "episodes per comparison run"),
     "--max-option-steps": ("learner.max_option_steps", "an option runs at most this many steps"),
 }
@@ -100,7 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_set_argument(parser, defaults)
 
 
-def run(args: argparse.Namespace) -> int:
+def config_of(args: argparse.Namespace) -> Config:
+    """The run's `Config`: the defaults, the flags (`FLAGS`, the options'), then ``--set``."""
     options = OptionsConfig(
         nu=args.nu,
         rbf_gamma=args.rbf_gamma,
@@ -108,7 +109,12 @@ def run(args: argparse.Namespace) -> int:
         min_segment_length=args.min_segment_length,
         initiation_reach=args.initiation_reach,
     )
-    config = apply_set(replace(config_from_flags(Config(), args, FLAGS), options=options), args.set)
+    config = replace(config_from_flags(Config(), args, FLAGS), options=options)
+    return apply_set(config, args.set, RENAMED_KEYS)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = config_of(args)
     results = run_experiment(config, args.out, progress=True)
     for name, task in results["tasks"].items():
         arms = ", ".join(
@@ -118,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         )
         print(
             f"{name} {tuple(task['start'])} -> {tuple(task['goal'])}: mean steps over the "
-            f"first {config.first_episodes} episodes: {arms}"
+            f"first {config.metrics.first_episodes} episodes: {arms}"
         )
     for name, seg in results["segmentation"].items():
         print(

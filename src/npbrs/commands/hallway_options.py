@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         r = results[goal]
         print(
             f"{goal} {tuple(r['cell'])}: mean steps over the first "
-            f"{config.first_episodes} episodes "
+            f"{config.metrics.first_episodes} episodes "
             f"primitives {r['primitives']['mean_steps_first_episodes']:.1f}, "
             f"options {r['options']['mean_steps_first_episodes']:.1f}"
         )

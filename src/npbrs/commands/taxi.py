@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 
 from npbrs.commands.arguments import (
     add_config_flags,
     add_set_argument,
     apply_set,
     config_from_flags,
+    number,
 )
 from npbrs.envs.features import FEATURE_MAPS
-from npbrs.experiments.taxi import Config
+from npbrs.experiments.taxi import RENAMED_KEYS, Config
 from npbrs.experiments.taxi import run as run_experiment
 
 HELP = (
@@ -29,19 +29,20 @@ skills.png, switches.png and learning.png.
 """
 
 
-#: --flag -> (the config key it sets, help).
+#: --flag -> (the config key it sets, dotted into its blocks, help[, argparse type]).
 FLAGS = {
     "--demos": ("demos", "optimal demonstrations from random starts"),
     "--seed": ("seed", "root seed"),
-    "--chains": ("chains", "NPBRS chains"),
-    "--warmup": ("warmup", "NPBRS warmup sweeps per chain"),
-    "--samples": ("samples", "NPBRS sweeps kept per chain"),
+    "--chains": ("npbrs.chains", "NPBRS chains"),
+    "--warmup": ("npbrs.warmup", "NPBRS warmup sweeps per chain"),
+    "--samples": ("npbrs.samples", "NPBRS sweeps kept per chain"),
     "--until-rhat": (
-        "until_rhat",
+        "npbrs.until_rhat",
         "go on in blocks until R-hat of the log joint and K+ is at most this",
+        number(1.0, 2.0, low_open=True),
     ),
-    "--max-sweeps": ("max_sweeps", "cap on sweeps per chain with --until-rhat"),
-    "--max-skills": ("max_skills", "NPBRS K_max"),
+    "--max-sweeps": ("npbrs.max_sweeps", "cap on sweeps per chain with --until-rhat"),
+    "--max-skills": ("npbrs.max_skills", "NPBRS K_max"),
     "--seeds": ("seeds", "learner seeds of the comparison"),
     "--episodes": ("learner.episodes", "episodes per learning run"),
     "--max-option-steps": ("learner.max_option_steps", "an option runs at most this many steps"),
@@ -59,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--features",
         choices=FEATURE_MAPS,
-        default=defaults.features,
+        default=defaults.npbrs.reward_features,
         help="the skills' reward features (default %(default)s: the taxi's "
         "position only; the families are compared in docs/results.md, Taxi's sub-tasks)",
     )
@@ -67,10 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_set_argument(parser, defaults)
 
 
+def config_of(args: argparse.Namespace) -> Config:
+    """The run's `Config`: the defaults, the flags (`FLAGS`, ``--features``), then ``--set``."""
+    flags = {**FLAGS, "--features": ("npbrs.reward_features", "")}  # its own argument above
+    return apply_set(config_from_flags(Config(), args, flags), args.set, RENAMED_KEYS)
+
+
 def run(args: argparse.Namespace) -> int:
-    config = apply_set(
-        replace(config_from_flags(Config(), args, FLAGS), features=args.features), args.set
-    )
+    config = config_of(args)
     results = run_experiment(config, args.out, progress=True)
     seg, tasks = results["segmentation"], results["subtasks"]
     switch = tasks["switch_at_pickup"]

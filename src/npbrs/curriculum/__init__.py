@@ -2,8 +2,8 @@
 
 Modules: `metrics` (jumpstart, asymptotic performance, total reward, transfer ratio, time
 to threshold and the threshold reduction, with bootstrap intervals over seeds); `config`
-(`CurriculumConfig` and its `NPBRSRun` block, the ``quick`` and ``paper`` presets, task
-names); `pipeline`
+(`CurriculumConfig` with its blocks, e.g. `NPBRSRun` from `npbrs.runner`, the ``quick``
+and ``paper`` presets, task names); `pipeline`
 (Algorithm 4: `run`); `checkpoint` (resumable, verified phase checkpoints); `figures`.
 
     from npbrs.curriculum import preset, run
@@ -22,7 +22,6 @@ from npbrs.curriculum.config import (
     DEFAULT_TASKS,
     PRESETS,
     CurriculumConfig,
-    NPBRSRun,
     preset,
     resolve_task,
 )
@@ -41,7 +40,7 @@ from npbrs.curriculum.metrics import (
     transfer_ratio,
 )
 from npbrs.curriculum.pipeline import ARMS, Curriculum, arm_seeds, run
-from npbrs.runner import seed_chunks
+from npbrs.runner import NPBRSRun, seed_chunks
 
 __all__ = [
     "ARMS",

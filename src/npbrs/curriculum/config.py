@@ -21,31 +21,20 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
-from npbrs.bphmm.segment import ITERATIVE_STARTS, RunSettings
-from npbrs.bphmm.state import NPBRSConfig
 from npbrs.curriculum.metrics import MetricsConfig
 from npbrs.envs import CURRICULUM, DOMAINS, StateSet, Task, curriculum_task, make_domain
 from npbrs.envs.codegame import check_password
-from npbrs.envs.features import FEATURE_MAPS
 from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
-from npbrs.limits import (
-    MAX_CHAINS,
-    MAX_SEEDS,
-    MAX_SKILLS,
-    MAX_STEPS,
-    SEED_MAX,
-)
+from npbrs.limits import MAX_SEEDS, MAX_STEPS, SEED_MAX
 from npbrs.overrides import apply_overrides
 from npbrs.rl import LearnerConfig
-from npbrs.runner import DemonstrationSettings
+from npbrs.runner import DemonstrationSettings, NPBRSRun
 from npbrs.settings import Validated, declared_fields, from_json, setting
 from npbrs.skills import OptionsConfig
 
 __all__ = [
     "CurriculumConfig",
-    "NPBRSRun",
     "MetricsConfig",
     "DemonstrationSettings",
     "CURRICULUM_LEARNER",
@@ -59,73 +48,6 @@ __all__ = [
 
 #: The code-game-world curriculum of Appendix C.1, in order.
 DEFAULT_TASKS = tuple(task.name for task in CURRICULUM.values())
-
-
-@dataclass(frozen=True)
-class NPBRSRun(Validated):
-    """The NPBRS run of every task of a curriculum (`npbrs.bphmm.segment.segment`).
-
-    Attributes:
-        chains, warmup, samples, max_skills: vectorized chains, warmup and kept sweeps per
-            chain, K_max.
-        split_merge: split-or-merge proposals per NPBRS sweep (0: the move off;
-            `npbrs.bphmm.moves.split_merge`).
-        iterative_start: where each task after the first starts its new demonstrations
-            (`segment`'s ``iterative_start``): ``"new-skill"`` (the known skills and one new
-            skill fitted to them) or ``"known-skills"`` (the known skills only, as the
-            dissertation initialises iterative NPBRS).
-        until_rhat, max_sweeps: run-until-converged NPBRS: after the warmup, blocks of
-            sweeps until R-hat(log joint) and R-hat(K+) are at most ``until_rhat`` and both
-            bulk ESS at least 100 on the last half of the sweeps (at least ``samples`` of
-            them), or ``max_sweeps`` sweeps per chain; ``until_rhat=None``: exactly
-            ``warmup + samples`` sweeps. Either way every task's R-hats and ESS are in
-            results.json, and a task whose chains did not pass is flagged there and counted
-            in the run's last line.
-        reward_features: the skills' reward features, one of
-            `npbrs.envs.features.FEATURE_MAPS` (``"states"``: one-hot over states;
-            ``"cells+flags"``: one-hot over cells plus the state's flags, so a skill's
-            policy is defined under every flag setting).
-    """
-
-    chains: int = setting(4, low=1, high=MAX_CHAINS)
-    warmup: int = setting(50, low=0, high=10_000)
-    samples: int = setting(100, low=1, high=10_000)  # NPBRS keeps every sample's modes
-    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
-    split_merge: int = setting(0, low=0, high=1000)
-    iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
-    until_rhat: float | None = 1.05
-    max_sweeps: int = setting(600, low=1, high=10_000)
-    reward_features: str = setting("states", choices=FEATURE_MAPS)
-
-    def check(self) -> None:
-        check_convergence_settings(
-            self.until_rhat,
-            None if self.until_rhat is None else self.max_sweeps,
-            ESS_MIN,
-            self.warmup,
-            self.samples,
-            self.chains,
-        )
-
-    def model(self) -> NPBRSConfig:
-        """The model settings of a first task's run (later tasks keep the previous one's)."""
-        return NPBRSConfig(max_skills=self.max_skills, split_merge_per_sweep=self.split_merge)
-
-    def settings(
-        self, seed: int, padded_shape: tuple[int, int] | None = None, progress_bar: bool = False
-    ) -> RunSettings:
-        """The `RunSettings` of a task's run from ``seed``."""
-        return RunSettings(
-            num_chains=self.chains,
-            num_samples=self.samples,
-            num_warmup=self.warmup,
-            seed=seed,
-            progress_bar=progress_bar,
-            until_rhat=self.until_rhat,
-            max_sweeps=None if self.until_rhat is None else self.max_sweeps,
-            padded_shape=padded_shape,
-            iterative_start=self.iterative_start,
-        )
 
 
 #: The learners of a curriculum (`LearnerConfig`'s other defaults: gamma 0.9, epsilon 0.1,
@@ -172,7 +94,7 @@ class CurriculumConfig(Validated):
             the same. The sensitivity table reports both under each ``q_init`` of its grid.
         demonstrations: the teacher and its demonstrations of every task
             (`npbrs.runner.DemonstrationSettings`; 1000 demonstrations in the dissertation).
-        npbrs: the NPBRS run of every task (`NPBRSRun`).
+        npbrs: the NPBRS run of every task (`npbrs.runner.NPBRSRun`).
         options: how skills become options (`npbrs.skills.OptionsConfig`); here with
             ``initiation_reach`` = 0.9 by default, so an option can be called wherever it
             reaches its termination region 9 times in 10, not only on the start cells of
@@ -216,12 +138,7 @@ class CurriculumConfig(Validated):
                 f"learner.episodes must be at least {MIN_EPISODES} in a curriculum "
                 f"(an area under a learning curve), got {episodes}"
             )
-        for name in ("window", "first_episodes", "last_episodes"):
-            if getattr(self.metrics, name) > episodes:
-                raise InputError(
-                    f"metrics.{name} ({getattr(self.metrics, name)}) cannot "
-                    f"exceed learner.episodes ({episodes})"
-                )
+        self.metrics.check_episodes(episodes)
 
     @classmethod
     def from_json(cls, data: dict) -> CurriculumConfig:

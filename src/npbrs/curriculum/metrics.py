@@ -97,6 +97,20 @@ class MetricsConfig(Validated):
     last_episodes: int = setting(10, low=1, high=MAX_EPISODES)
     num_resamples: int = setting(10_000, low=1, high=100_000)  # [resamples, seeds] arrays
 
+    def check_episodes(
+        self,
+        episodes: int,
+        names: tuple[str, ...] = ("window", "first_episodes", "last_episodes"),
+    ) -> None:
+        """An `InputError` if a count of ``names`` (those a run uses) exceeds ``episodes``,
+        the learners' (``learner.episodes`` of the config holding this block)."""
+        for name in names:
+            if getattr(self, name) > episodes:
+                raise InputError(
+                    f"metrics.{name} ({getattr(self, name)}) cannot "
+                    f"exceed learner.episodes ({episodes})"
+                )
+
 
 def _curve(values, name: str) -> np.ndarray:
     """float64[num_seeds, num_episodes], non-empty and finite."""

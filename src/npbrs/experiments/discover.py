@@ -4,15 +4,17 @@ Two tasks share the start, the bottom-right corner (11, 11): task 1 goes to the 
 corner (11, 1), task 2 to the top-right corner (1, 11) (-1 per step, +1 on entering the
 goal). For each task in turn:
 
-1. **learn** it with Q-learning (``learn_episodes`` episodes, the learner settings below);
-2. **demonstrate**: ``demos`` episodes of the learned greedy policy (1000 in the
-   dissertation). Q-values equal to ``demo_tie_decimals`` decimals count as ties, broken
+1. **learn** it with Q-learning (``demonstrations.teacher_episodes`` episodes, the learner
+   settings below);
+2. **demonstrate**: ``demonstrations.demos`` episodes of the learned greedy policy (1000 in
+   the dissertation). Q-values equal to ``demonstrations.demo_tie_decimals`` decimals count
+   as ties, broken
    uniformly at random, so that where several moves are optimal the demonstrations show
    them all, as the optimal policy with random tie-breaking would (Q-learning brings
    equally good actions to equal values only up to its last updates);
-3. **segment** with NPBRS (`npbrs.bphmm.segment.segment`): task 1's demonstrations alone,
-   then task 2's in iterative mode (``previous=`` the task-1 result, whose trajectories
-   keep their segments);
+3. **segment** with NPBRS (`npbrs.bphmm.segment.segment`, the ``npbrs`` settings): task 1's
+   demonstrations alone, then task 2's in iterative mode (``previous=`` the task-1 result,
+   whose trajectories keep their segments);
 4. **options** from the skills (`npbrs.skills.build_options`): one-class SVMs on the
    segments' start and end states (nu, gamma of Cockcroft et al. 2020), the policy greedy
    in each skill's soft Q.
@@ -21,12 +23,12 @@ The library after task 2 (and the one after task 1) is then used by SMDP Q-learn
 both tasks and compared with Q-learning over primitives (``seeds`` seeds, gamma 0.9,
 alpha 0.125, epsilon 0.1 as in experiment 4.3; an option runs at most
 ``max_option_steps`` steps). The reported number is the mean number of steps of the first
-``first_episodes`` episodes (the jumpstart).
+``metrics.first_episodes`` episodes (the jumpstart).
 
-The defaults are a small run; the
-dissertation's scale is ``demos=1000`` with as many NPBRS sweeps as convergence needs
-(e.g. 4 chains of 100 warmup + 200 kept sweeps; `npbrs diagnose DIR/segmentation` shows
-R-hat and ESS).
+The defaults are a small run of fixed length (2 chains of 40 warmup + 40 kept sweeps); the
+dissertation's scale is 1000 demonstrations with as many NPBRS sweeps as convergence needs
+(e.g. 4 chains of 100 warmup + 200 kept sweeps, or ``npbrs.until_rhat=1.05``;
+`npbrs diagnose DIR/segmentation` shows R-hat and ESS).
 """
 
 from __future__ import annotations
@@ -41,8 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 from numpy.typing import ArrayLike
 
-from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
-from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.segment import SegmentationResult, SegmentProblem, segment
+from npbrs.curriculum.metrics import MetricsConfig
 from npbrs.demos import Demonstrations, save_demonstrations
 from npbrs.envs import (
     CORNERS,
@@ -53,24 +55,24 @@ from npbrs.envs import (
     make_four_rooms,
     make_mdp,
 )
+from npbrs.envs.features import reward_features
 from npbrs.envs.tabular import Domain, TabularMDP
 from npbrs.errors import InputError
 from npbrs.folders import output_folder
 from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
-from npbrs.limits import (
-    MAX_CHAINS,
-    MAX_DEMOS,
-    MAX_EPISODES,
-    MAX_SEEDS,
-    MAX_SKILLS,
-    MAX_STEPS,
-    MAX_SWEEPS,
-    SEED_MAX,
-    check_seeds,
-)
+from npbrs.limits import MAX_DEMOS, MAX_SEEDS, MAX_STEPS, SEED_MAX, check_seeds
 from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
-from npbrs.runner import Arm, Stages, demonstrate, jumpstart_summary, learn_arms, teach
+from npbrs.runner import (
+    Arm,
+    DemonstrationSettings,
+    NPBRSRun,
+    Stages,
+    demonstrate,
+    jumpstart_summary,
+    learn_arms,
+    teach,
+)
 from npbrs.settings import Validated, setting
 from npbrs.skills import (
     OptionBuild,
@@ -83,11 +85,17 @@ from npbrs.skills import (
     svm_inputs,
 )
 
-__all__ = ["Config", "TASKS", "run", "describe_options", "termination_cells"]
+__all__ = ["Config", "RENAMED_KEYS", "TASKS", "run", "describe_options", "termination_cells"]
 
 #: The two tasks of §4.4: (start corner, goal corner).
 TASKS = {"task 1": ("bottom-right", "bottom-left"), "task 2": ("bottom-right", "top-right")}
 HALLWAY_CELLS = {tuple(cell) for cell in HALLWAYS.values()}
+
+
+#: The keys of the older, flat `Config` that are named otherwise now (those moved into a
+#: block under their own name are found without it): old key -> key now, for the hint of
+#: ``--set`` (`npbrs.commands.arguments.apply_set`).
+RENAMED_KEYS = {"learn_episodes": "demonstrations.teacher_episodes"}
 
 
 @dataclass(frozen=True)
@@ -98,30 +106,39 @@ class Config(Validated):
         seeds: learner seeds of the SMDP-Q / Q-learning comparison (10).
         seed: root seed: the demonstrator's Q-learning and demonstrations, NPBRS (seed for
             task 1, seed + 1 for task 2), and the first comparison seed.
-        demos: demonstrations per task (1000 in the dissertation).
-        learn_episodes: Q-learning episodes that learn each task before demonstrating it.
-        demo_tie_decimals: Q-values equal to this many decimals are ties in the
-            demonstrations (``None``: exact ties only).
-        chains, samples, warmup: the NPBRS runs (chains; kept and warmup sweeps per chain).
-        max_skills: NPBRS's K_max.
-        first_episodes: the episodes averaged (the jumpstart).
+        demonstrations: the teacher and its demonstrations of each task
+            (`npbrs.runner.DemonstrationSettings`): ``demos`` per task (20; 1000 in the
+            dissertation), ``teacher_episodes`` Q-learning episodes that learn each task
+            before it is demonstrated (1000), and ``demo_tie_decimals`` (4): Q-values equal
+            to this many decimals are ties in the demonstrations (``None``: exact ties
+            only).
+        npbrs: both NPBRS runs (`npbrs.runner.NPBRSRun`): here 2 chains of exactly 40
+            warmup + 40 kept sweeps (``until_rhat`` None; a number runs until converged, up
+            to ``max_sweeps``), K_max 10, one-hot ``states`` reward features;
+            ``iterative_start`` is task 2's.
+        metrics: the jumpstart's episodes, ``metrics.first_episodes`` (10;
+            `npbrs.curriculum.metrics.MetricsConfig`, whose other settings are those of the
+            curriculum's and taxi's transfer metrics, not used here).
         max_steps: episode cap.
         learner: the tabular learners of the comparison (experiment 4.3's, 50 episodes
-            each); the teacher's are the same but for ``learn_episodes``.
+            each); the teacher's are the same but for ``demonstrations.teacher_episodes``.
         options: how skills become options (`npbrs.skills.OptionsConfig`).
         figure_trajectories: trajectories per task drawn in the segmentation figure.
     """
 
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
     seed: int = setting(0, low=0, high=SEED_MAX)
-    demos: int = setting(20, low=1, high=MAX_DEMOS)
-    learn_episodes: int = setting(1000, low=1, high=MAX_EPISODES)
-    demo_tie_decimals: int | None = setting(4, low=0, high=15)  # float64 has no more
-    chains: int = setting(2, low=1, high=MAX_CHAINS)
-    samples: int = setting(40, low=1, high=MAX_SWEEPS)
-    warmup: int = setting(40, low=0, high=MAX_SWEEPS)
-    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
-    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    demonstrations: DemonstrationSettings = field(
+        default_factory=lambda: DemonstrationSettings(
+            teacher_episodes=1000, demos=20, demo_tie_decimals=4
+        )
+    )
+    npbrs: NPBRSRun = field(
+        default_factory=lambda: NPBRSRun(
+            chains=2, warmup=40, samples=40, max_skills=10, until_rhat=None
+        )
+    )
+    metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig(first_episodes=10))
     max_steps: int = setting(1000, low=1, high=MAX_STEPS)
     learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(episodes=50))
     options: OptionsConfig = field(default_factory=OptionsConfig)
@@ -129,11 +146,7 @@ class Config(Validated):
 
     def check(self) -> None:
         check_seeds(max(self.seeds, 2), self.seed)  # task 2's NPBRS runs with seed + 1
-        if self.first_episodes > self.learner.episodes:
-            raise InputError(
-                f"first_episodes ({self.first_episodes}) cannot exceed "
-                f"learner.episodes ({self.learner.episodes})"
-            )
+        self.metrics.check_episodes(self.learner.episodes, ("first_episodes",))
 
 
 def task_mdp(domain: Domain, name: str, max_steps: int) -> TabularMDP:
@@ -204,22 +217,27 @@ def describe_options(library: OptionLibrary, domain: Domain, max_option_steps: i
 
 
 def _demonstrate(domain: Domain, name: str, index: int, config: Config) -> tuple:
-    """Learn a task with Q-learning and roll out its greedy policy ``config.demos`` times."""
+    """Learn a task with Q-learning and roll out its greedy policy
+    ``config.demonstrations.demos`` times."""
+    settings = config.demonstrations
     mdp = task_mdp(domain, name, config.max_steps)
-    teacher = teach(mdp, replace(config.learner, episodes=config.learn_episodes), config.seed)
+    teacher = teach(mdp, replace(config.learner, episodes=settings.teacher_episodes), config.seed)
     key = jax.random.fold_in(jax.random.key(config.seed), index)
-    rollouts = demonstrate(teacher, mdp, config.demos, key, tie_decimals=config.demo_tie_decimals)
+    rollouts = demonstrate(
+        teacher, mdp, settings.demos, key, tie_decimals=settings.demo_tie_decimals
+    )
     demos, reached = rollouts
     if not reached.all():
         raise InputError(
-            f"{name}: after {config.learn_episodes} Q-learning episodes the greedy policy "
-            f"does not reach the goal ({int((~reached).sum())} of {config.demos} "
-            "demonstrations ran out of steps); raise --learn-episodes"
+            f"{name}: after {settings.teacher_episodes} Q-learning episodes the greedy policy "
+            f"does not reach the goal ({int((~reached).sum())} of {settings.demos} "
+            "demonstrations ran out of steps); raise --learn-episodes "
+            "(demonstrations.teacher_episodes)"
         )
     lengths = np.asarray(demos.lengths)
     summary = {
         "optimal_steps": optimal_steps(mdp),
-        "demonstrations": int(config.demos),
+        "demonstrations": int(settings.demos),
         "mean_demonstration_length": round(float(lengths.mean()), 4),
         "distinct_paths": len(
             {tuple(np.asarray(demos.states)[i, : n + 1]) for i, n in enumerate(lengths)}
@@ -241,12 +259,12 @@ def _segmentation_summary(result: SegmentationResult, first_new: int) -> dict:
     }
 
 
-def _build(result, trajectories, tasks, skills_mdp, domain, inputs, description, config):
+def _build(result, trajectories, tasks, skills_mdp, domain, features, inputs, description, config):
     return build_options(
         result,
         trajectories,
         skills_mdp,
-        jnp.asarray(domain.features),
+        features,
         inputs,
         config.options,
         trajectory_tasks=tasks,
@@ -270,7 +288,7 @@ def _compare(mdp: TabularMDP, arms: dict, config: Config, seeds: list[int]) -> d
     return {
         arm: jumpstart_summary(
             curves[arm],
-            config.first_episodes,
+            config.metrics.first_episodes,
             num_options=0 if library is None else library.num_options,
         )
         for arm, library in arms.items()
@@ -289,8 +307,14 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     description = {"env": domain.name, "params": dict(domain.params)}
     skills_mdp = free_running_mdp(domain)
     inputs = svm_inputs(domain)
-    npbrs_config = NPBRSConfig(max_skills=config.max_skills)
+    features = jnp.asarray(reward_features(domain, config.npbrs.reward_features))
+    npbrs, demos_per_task = config.npbrs, config.demonstrations.demos
     names = list(TASKS)
+
+    def build(result, trajectories, tasks):
+        return _build(
+            result, trajectories, tasks, skills_mdp, domain, features, inputs, description, config
+        )
 
     stages = Stages()
 
@@ -298,52 +322,36 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
     for index, name in enumerate(names):
         say(
             progress,
-            f"{name}: Q-learning ({config.learn_episodes} episodes) and "
-            f"{config.demos} demonstrations",
+            f"{name}: Q-learning ({config.demonstrations.teacher_episodes} episodes) and "
+            f"{demos_per_task} demonstrations",
         )
         mdps[name], demos[name], teacher[name] = _demonstrate(domain, name, index, config)
     stages.lap("learn_and_demonstrate")
 
     say(progress, "task 1: NPBRS")
     first = segment(
-        SegmentProblem(
-            demos["task 1"], skills_mdp, jnp.asarray(domain.features), domain=description
-        ),
-        npbrs_config,
-        RunSettings(
-            num_chains=config.chains,
-            num_samples=config.samples,
-            num_warmup=config.warmup,
-            seed=config.seed,
-            progress_bar=progress,
-        ),
+        SegmentProblem(demos["task 1"], skills_mdp, features, domain=description),
+        npbrs.model(),
+        npbrs.settings(config.seed, progress_bar=progress),
     )
-    tasks_first = ["task 1"] * config.demos
-    build_first = _build(
-        first, demos["task 1"], tasks_first, skills_mdp, domain, inputs, description, config
-    )
+    tasks_first = ["task 1"] * demos_per_task
+    build_first = build(first, demos["task 1"], tasks_first)
     stages.lap("npbrs_task_1_and_options")
     say(progress, "task 2: NPBRS, iterative (task 1's segments kept)")
     second = segment(
         SegmentProblem(
             demos["task 2"],
             skills_mdp,
-            jnp.asarray(domain.features),
+            features,
             domain=description,
             previous_trajectories=demos["task 1"],
         ),
-        run=RunSettings(
-            num_chains=config.chains,
-            num_samples=config.samples,
-            num_warmup=config.warmup,
-            seed=config.seed + 1,
-            progress_bar=progress,
-        ),
+        run=npbrs.settings(config.seed + 1, progress_bar=progress),
         previous=first,
     )
     both = concatenate_trajectories([demos["task 1"], demos["task 2"]])
-    tasks_both = tasks_first + ["task 2"] * config.demos
-    build_second = _build(second, both, tasks_both, skills_mdp, domain, inputs, description, config)
+    tasks_both = tasks_first + ["task 2"] * demos_per_task
+    build_second = build(second, both, tasks_both)
     stages.lap("npbrs_task_2_and_options")
 
     say(progress, f"SMDP Q-learning with the options vs Q-learning ({config.seeds} seeds)")
@@ -370,7 +378,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
         "tasks": {},
         "segmentation": {
             "task 1": _segmentation_summary(first, 0),
-            "task 2": _segmentation_summary(second, config.demos),
+            "task 2": _segmentation_summary(second, demos_per_task),
         },
         "options": options,
         "skipped_skills": build_second.skipped,
@@ -395,7 +403,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
             task_2["options"]["mean_steps_first_episodes"]
             < task_2["primitives"]["mean_steps_first_episodes"]
         ),
-        "first_episodes": config.first_episodes,
+        "first_episodes": config.metrics.first_episodes,
         **{
             f"{name}_mean_steps_first_episodes": {
                 arm: evaluation[name][arm]["mean_steps_first_episodes"] for arm in evaluation[name]
@@ -437,8 +445,9 @@ def _figures(
     from npbrs.plotting import plot_curves, plt
     from npbrs.skills.figures import plot_library, plot_segmented_trajectories
 
-    shown = min(config.figure_trajectories, config.demos)
-    indices = list(range(shown)) + [config.demos + i for i in range(shown)]
+    demos = config.demonstrations.demos
+    shown = min(config.figure_trajectories, demos)
+    indices = list(range(shown)) + [demos + i for i in range(shown)]
     if indices:
         titles = [f"task 1, demonstration {i}" for i in range(shown)] + [
             f"task 2, demonstration {i}" for i in range(shown)

@@ -16,17 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from npbrs.curriculum.metrics import MetricsConfig
 from npbrs.envs import HALLWAYS, StateSet, Task, make_four_rooms, make_mdp
 from npbrs.folders import output_folder
 from npbrs.io import atomic_savefig, atomic_write_json, run_metadata
-from npbrs.limits import (
-    MAX_EPISODES,
-    MAX_SEEDS,
-    MAX_STEPS,
-    SEED_MAX,
-    check_int,
-    check_seeds,
-)
+from npbrs.limits import MAX_SEEDS, MAX_STEPS, SEED_MAX, check_seeds
 from npbrs.rl import LearnerConfig, hallway_options, optimal_steps
 from npbrs.runner import Arm, jumpstart_summary, learn_arms
 from npbrs.settings import Validated, setting
@@ -42,22 +36,21 @@ ARMS = ("primitives", "options")
 @dataclass(frozen=True)
 class Config(Validated):
     """Settings of experiment 4.3 (Appendix B): the dissertation's values are the defaults
-    (the learners': `LearnerConfig`'s, gamma 0.9, alpha 0.125, epsilon 0.1, 200 episodes)."""
+    (the learners': `LearnerConfig`'s, gamma 0.9, alpha 0.125, epsilon 0.1, 200 episodes).
+
+    ``metrics.first_episodes`` (10) are the episodes of the jumpstart, the mean steps the
+    results report (`npbrs.curriculum.metrics.MetricsConfig`, whose other settings are
+    those of the curriculum's and taxi's transfer metrics, not used here)."""
 
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
     seed: int = setting(0, low=0, high=SEED_MAX)
     max_steps: int = setting(1000, low=1, high=MAX_STEPS)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
-    first_episodes: int = setting(10, low=1, high=MAX_EPISODES)
+    metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig(first_episodes=10))
 
     def check(self) -> None:
         check_seeds(self.seeds, self.seed)
-        check_int(
-            "first_episodes (at most learner.episodes)",
-            self.first_episodes,
-            1,
-            self.learner.episodes,
-        )
+        self.metrics.check_episodes(self.learner.episodes, ("first_episodes",))
 
 
 def goal_task(name: str, max_steps: int) -> Task:
@@ -87,7 +80,7 @@ def _run(config: Config, out: Path, progress: bool = False) -> dict:
         results[goal] = {
             "cell": list(GOALS[goal]),
             "optimal_steps": optimal_steps(mdp),
-            **{arm: jumpstart_summary(curves[arm], config.first_episodes) for arm in ARMS},
+            **{arm: jumpstart_summary(curves[arm], config.metrics.first_episodes) for arm in ARMS},
         }
         results[goal]["options_fewer_steps_first_episodes"] = (
             results[goal]["options"]["mean_steps_first_episodes"]

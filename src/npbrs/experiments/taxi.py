@@ -7,8 +7,9 @@ MAXQ writes the task as Get and Put, both made of Navigate(t) to a landmark t. T
 
 1. **demonstrate**: ``demos`` episodes of the optimal policy (ties broken at random) from
    Taxi's random starts, in the real env (`npbrs.envs.expert.roll_out`);
-2. **segment** them with NPBRS (`npbrs.bphmm.segment.segment`) on the reward features
-   ``features`` (`npbrs.envs.features`), run until R-hat <= ``until_rhat``;
+2. **segment** them with NPBRS (`npbrs.bphmm.segment.segment`, the ``npbrs`` settings) on
+   the reward features ``npbrs.reward_features`` (`npbrs.envs.features`), run until R-hat
+   <= ``npbrs.until_rhat``;
 3. **score** the chosen segmentation against Taxi's sub-tasks, known from the states: the
    *phase* of each action (fetch while the passenger waits, deliver while they ride) and
    its *target* landmark (the passenger's in fetch, the destination in deliver):
@@ -23,7 +24,7 @@ MAXQ writes the task as Get and Put, both made of Navigate(t) to a landmark t. T
    decoded state (row, col, passenger, destination)), then SMDP Q-learning with them
    against Q-learning over primitives on Taxi's own task, ``seeds`` seeds: time to the
    threshold of 2 x the optimal policy's mean episode length, and the jumpstart, with
-   bootstrap 95% intervals (`npbrs.curriculum.metrics`).
+   bootstrap 95% intervals (`npbrs.curriculum.metrics`, the ``metrics`` settings).
 
 Why the default features are ``"cells"`` (rewards over the taxi's position only): with
 ``"states"`` one reward, on the delivered states, explains a whole optimal episode, and
@@ -46,9 +47,9 @@ from typing import TYPE_CHECKING
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.segment import RunSettings, SegmentationResult, SegmentProblem, segment
-from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.segment import SegmentationResult, SegmentProblem, segment
 from npbrs.curriculum.metrics import (
+    MetricsConfig,
     threshold_reduction,
     threshold_steps,
     time_to_threshold,
@@ -57,22 +58,14 @@ from npbrs.curriculum.metrics import (
 from npbrs.demos import Demonstrations, save_demonstrations
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
-from npbrs.envs.features import FEATURE_MAPS, reward_features
+from npbrs.envs.features import reward_features
 from npbrs.envs.toy_text import gymnasium_model
 from npbrs.folders import output_folder
 from npbrs.io import atomic_savefig, atomic_write_json, run_metadata, say
-from npbrs.limits import (
-    MAX_CHAINS,
-    MAX_DEMOS,
-    MAX_SEEDS,
-    MAX_SKILLS,
-    MAX_SWEEPS,
-    SEED_MAX,
-    check_seeds,
-)
+from npbrs.limits import MAX_DEMOS, MAX_SEEDS, SEED_MAX, check_seeds
 from npbrs.rl import LearnerConfig, optimal_steps
 from npbrs.rl.trajectories import trajectories_from_lists
-from npbrs.runner import Arm, Stages, learn_arms
+from npbrs.runner import Arm, NPBRSRun, Stages, learn_arms
 from npbrs.settings import Validated, setting
 from npbrs.skills import OptionsConfig, build_options, describe_inputs, svm_inputs
 
@@ -84,6 +77,7 @@ if TYPE_CHECKING:
     from npbrs.envs.tabular import Domain
 
 __all__ = [
+    "RENAMED_KEYS",
     "ENV",
     "LANDMARKS",
     "IN_TAXI",
@@ -105,34 +99,50 @@ IN_TAXI = 4  # the passenger index while they ride
 PHASES = ("fetch", "deliver")
 
 
+#: The keys of the older, flat `Config` that are named otherwise now (those moved into a
+#: block under their own name are found without it): old key -> key now, for the hint of
+#: ``--set`` (`npbrs.commands.arguments.apply_set`).
+RENAMED_KEYS = {"features": "npbrs.reward_features"}
+
+
 @dataclass(frozen=True)
 class Config(Validated):
     """Settings of the Taxi experiment (the defaults are the run the README reports).
 
     Attributes:
-        demos: optimal demonstrations from Taxi's random starts.
+        demos: optimal demonstrations from Taxi's random starts. Not a
+            `npbrs.runner.DemonstrationSettings` block: that one sets a Q-learning teacher
+            (its episodes, its ties), and Taxi's demonstrator is value iteration, exact
+            (``discount_expert``), its ties broken at random.
         seed: root seed: demonstrations, NPBRS, and the first learner seed.
-        features: the skills' reward features (`npbrs.envs.features.FEATURE_MAPS`).
-        chains, warmup, samples: NPBRS's chains and sweeps; with ``until_rhat`` the run
-            goes on in blocks until R-hat of the log joint and of K+ is at most it (and
-            their bulk ESS at least 100), or ``max_sweeps`` per chain.
-        max_skills: K_max.
+        npbrs: the NPBRS run (`npbrs.runner.NPBRSRun`): here 4 chains of 200 warmup
+            sweeps, then blocks until R-hat of the log joint and of K+ is at most
+            ``until_rhat`` 1.05 (and their bulk ESS at least 100), at least ``samples`` 400
+            of them, at most ``max_sweeps`` 8000 per chain; K_max 10; the skills' reward
+            features ``reward_features`` ``"cells"`` (see the module docstring);
+            ``iterative_start`` is unused (one run, not iterative).
         seeds: the learners' seeds.
         learner: the tabular learners (gamma 0.99, alpha 0.1, 1000 episodes, options of at
             most 50 steps).
         options: how skills become options.
+        metrics: the transfer metrics of the options against Q-learning
+            (`npbrs.curriculum.metrics.MetricsConfig`, the curriculum's defaults).
         discount_expert: the discount of the demonstrator's value iteration.
     """
 
     demos: int = setting(300, low=1, high=MAX_DEMOS)
     seed: int = setting(0, low=0, high=SEED_MAX)
-    features: str = setting("cells", choices=FEATURE_MAPS)
-    chains: int = setting(4, low=1, high=MAX_CHAINS)
-    warmup: int = setting(200, low=0, high=MAX_SWEEPS)
-    samples: int = setting(400, low=1, high=MAX_SWEEPS)
-    until_rhat: float | None = setting(1.05, low=1.0, high=2.0, low_open=True)
-    max_sweeps: int | None = setting(8000, low=1, high=MAX_SWEEPS)
-    max_skills: int = setting(10, low=1, high=MAX_SKILLS)
+    npbrs: NPBRSRun = field(
+        default_factory=lambda: NPBRSRun(
+            chains=4,
+            warmup=200,
+            samples=400,
+            max_skills=10,
+            until_rhat=1.05,
+            max_sweeps=8000,
+            reward_features="cells",
+        )
+    )
     seeds: int = setting(10, low=1, high=MAX_SEEDS)
     learner: LearnerConfig = field(
         default_factory=lambda: LearnerConfig(
@@ -140,10 +150,12 @@ class Config(Validated):
         )
     )
     options: OptionsConfig = field(default_factory=OptionsConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
     discount_expert: float = setting(0.99, low=0.0, high=1.0, low_open=True, high_open=True)
 
     def check(self) -> None:
         check_seeds(self.seeds, self.seed)
+        self.metrics.check_episodes(self.learner.episodes)
 
 
 # ---------------------------------------------------------------- Taxi's sub-tasks
@@ -300,21 +312,14 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     )
     stages.lap("demonstrate")
 
-    say(progress, f"NPBRS: {config.chains} chains, features {config.features!r}")
-    features = reward_features(domain, config.features)
+    npbrs = config.npbrs
+    say(progress, f"NPBRS: {npbrs.chains} chains, features {npbrs.reward_features!r}")
+    features = reward_features(domain, npbrs.reward_features)
     skills_mdp = free_running_mdp(domain)
     result = segment(
         SegmentProblem(trajectories, skills_mdp, jnp.asarray(features), domain=description),
-        NPBRSConfig(max_skills=config.max_skills),
-        RunSettings(
-            num_chains=config.chains,
-            num_warmup=config.warmup,
-            num_samples=config.samples,
-            seed=config.seed,
-            progress_bar=progress,
-            until_rhat=config.until_rhat,
-            max_sweeps=(config.max_sweeps if config.until_rhat is not None else None),
-        ),
+        npbrs.model(),
+        npbrs.settings(config.seed, progress_bar=progress),
     )
     result.save(out / "segmentation")
     stages.lap("segment")
@@ -344,15 +349,25 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
     )
     with_options, primitives = curves["options"], curves["primitives"]
     optimum = optimal_steps(mdp)
-    threshold = threshold_steps(optimum)
+    settings = config.metrics
+    threshold = threshold_steps(optimum, settings.threshold_factor)
     floor = -10.0 * mdp.max_steps  # every step an illegal action: the lowest return
+    common = {
+        "threshold_steps": threshold,
+        "seed": config.seed,
+        "window": settings.window,
+        "num_resamples": settings.num_resamples,
+    }
     metrics = transfer_metrics(
-        with_options, primitives, threshold_steps=threshold, floor=floor, seed=config.seed
+        with_options,
+        primitives,
+        floor=floor,
+        first_episodes=settings.first_episodes,
+        last_episodes=settings.last_episodes,
+        **common,
     )
-    baseline = time_to_threshold(primitives.steps, threshold_steps=threshold, seed=config.seed)
-    reduction = threshold_reduction(
-        with_options.steps, primitives.steps, threshold_steps=threshold, seed=config.seed
-    )
+    baseline = time_to_threshold(primitives.steps, **common)
+    reduction = threshold_reduction(with_options.steps, primitives.steps, **common)
     stages.lap("options_and_learning")
 
     _figures(out, domain, result, features, scores, with_options, primitives, threshold)
@@ -369,7 +384,7 @@ def _run(config: Config, out: Path, progress: bool) -> dict:
         },
         "segmentation": {
             "num_skills": result.num_skills,
-            "features": config.features,
+            "features": npbrs.reward_features,
             "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
             **{
                 key: result.run.get(key)

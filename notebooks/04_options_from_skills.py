@@ -65,11 +65,9 @@ from npbrs.skills import (
     OptionsConfig,
     build_options,
     describe_inputs,
-    initiation_starts,
-    option_outcomes,
     svm_inputs,
 )
-from npbrs.skills.figures import draw_option, draw_segmented_trajectory
+from npbrs.skills.figures import draw_segmented_trajectory, plot_library
 
 
 # %% [markdown]
@@ -194,27 +192,13 @@ for record in describe_options(library, domain, MAX_OPTION_STEPS):
 # %% [markdown]
 # The options drawn as in the dissertation's Fig. 4.10: the initiation set shaded purple,
 # beta as green rings (one per 0.25), the policy as arrows on the states the option acts
-# in when called from a random state of its initiation set (`option_outcomes` propagates
-# the state distribution exactly). Dots mark the segments' start states (blue) and end
-# states (red), the SVMs' training points.
+# in when called from a random state of its initiation set (`plot_library`;
+# `option_outcomes` propagates the state distribution exactly). Dots mark the segments'
+# start states (blue) and end states (red), the SVMs' training points.
 
 # %%
-outcomes = option_outcomes(
-    library.options, skills_mdp, MAX_OPTION_STEPS, initiation_starts(library.options)
-)
-count = max(library.num_options, 1)
-fig, axes = plt.subplots(1, count, figsize=(4.4 * count, 4.4), squeeze=False)
-for k, ax in enumerate(axes[0][: library.num_options]):
-    initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
-    draw_option(
-        ax,
-        domain,
-        initiation,
-        policy,
-        termination,
-        library.names[k],
-        acting=outcomes.visits[k, 0] > 1e-3,
-    )
+fig = plot_library(library, domain, max_steps=MAX_OPTION_STEPS)
+for k, ax in enumerate(fig.axes[: library.num_options]):
     skill = library.provenance[k]["skills"][0]
     for states, color in (
         (build.segments[skill].start_states, "tab:blue"),
@@ -222,7 +206,6 @@ for k, ax in enumerate(axes[0][: library.num_options]):
     ):
         cells = domain.positions[np.unique(states)]
         ax.scatter(cells[:, 1], cells[:, 0], s=18, c=color, zorder=4)
-fig.tight_layout()
 plt.show()
 
 # %% [markdown]

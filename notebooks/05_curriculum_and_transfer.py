@@ -63,8 +63,8 @@ from npbrs.curriculum import (
 )
 from npbrs.envs import curriculum_task, make_code_game_world, make_mdp
 from npbrs.rl import optimal_steps, train_seeds
-from npbrs.skills import OptionLibrary, initiation_starts, option_outcomes
-from npbrs.skills.figures import draw_option
+from npbrs.skills import OptionLibrary
+from npbrs.skills.figures import plot_library
 
 
 # %% [markdown]
@@ -132,27 +132,7 @@ for record in library.provenance:
         f"{record['segments_per_task']}"
     )
 
-outcomes = option_outcomes(
-    library.options,
-    npbrs.envs.free_running_mdp(domain),
-    config.learner.max_option_steps,
-    initiation_starts(library.options),
-)
-fig, axes = plt.subplots(
-    1, library.num_options, figsize=(4.4 * library.num_options, 4.4), squeeze=False
-)
-for k, ax in enumerate(axes[0]):
-    initiation, policy, termination = (np.asarray(a)[k] for a in library.options)
-    draw_option(
-        ax,
-        domain,
-        initiation,
-        policy,
-        termination,
-        f"{library.names[k]} ({int(initiation.sum())} initiation states)",
-        acting=outcomes.visits[k, 0] > 1e-3,
-    )
-fig.tight_layout()
+plot_library(library, domain, max_steps=config.learner.max_option_steps)
 plt.show()
 
 # %% [markdown]

@@ -20,7 +20,7 @@ from npbrs import signals
 from npbrs.bphmm.segment import SegmentationResult
 from npbrs.bphmm.state import MOVES
 from npbrs.cli import main
-from npbrs.curriculum import pipeline
+from npbrs.curriculum import pipeline, scoring
 from npbrs.curriculum.checkpoint import Checkpoints, derive_seed
 from npbrs.curriculum.config import (
     BOUNDS,
@@ -343,7 +343,7 @@ def test_tiny_curriculum_end_to_end(tiny_run):
         for arm, metrics in task["arms"].items():
             if metrics is None:
                 continue
-            for name in pipeline.METRICS:
+            for name in scoring.METRICS:
                 m = metrics[name]
                 seeds = 1 if arm == "optimal" else 2
                 assert len(m["per_seed"]) == seeds

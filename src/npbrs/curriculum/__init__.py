@@ -3,8 +3,9 @@
 Modules: `metrics` (jumpstart, asymptotic performance, total reward, transfer ratio, time
 to threshold and the threshold reduction, with bootstrap intervals over seeds); `config`
 (`CurriculumConfig` with its blocks, e.g. `NPBRSRun` from `npbrs.runner`, the ``quick``
-and ``paper`` presets, task names); `pipeline`
-(Algorithm 4: `run`); `checkpoint` (resumable, verified phase checkpoints); `figures`.
+and ``paper`` presets, task names); `pipeline` (Algorithm 4: `run`); `scoring` (a task's
+arms scored against Q-learning, the sensitivity table); `summaries` (what a task's phases
+record); `checkpoint` (resumable, verified phase checkpoints); `figures`.
 
     from npbrs.curriculum import preset, run
     results = run(preset("quick", seeds=5), "out/curriculum", progress=True)

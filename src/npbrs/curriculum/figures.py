@@ -22,8 +22,8 @@ from npbrs.io import atomic_savefig
 if TYPE_CHECKING:
     from npbrs.bphmm.result import SegmentationResult
     from npbrs.curriculum.config import CurriculumConfig
+    from npbrs.curriculum.scoring import CurriculumTask
     from npbrs.envs.tabular import Domain
-    from npbrs.envs.tasks import Task
 
 __all__ = ["ARM_COLORS", "ARM_LABELS", "write_figures"]
 
@@ -119,7 +119,7 @@ def write_figures(
     out: Path,
     config: CurriculumConfig,
     domain: Domain,
-    tasks: Sequence[Task],
+    tasks: Sequence[CurriculumTask],
     all_curves: dict,
     libraries: list,
     segmentations: Sequence[SegmentationResult],

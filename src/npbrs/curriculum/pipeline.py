@@ -24,7 +24,8 @@ docs/design.md §9):
 
 Every learning arm runs ``seeds`` seeds; samples are primitive environment steps, also
 inside options. Per task and arm the five transfer metrics of `npbrs.curriculum.metrics`
-are reported against the Q-learning arm, each ``{"per_seed", "mean", "ci95"}``. On the last
+are reported against the Q-learning arm, each ``{"per_seed", "mean", "ci95"}`` (the scores:
+`npbrs.curriculum.scoring`; what the phases record: `npbrs.curriculum.summaries`). On the last
 task, ``task8_reduction`` = 1 - TTT(options_after) / TTT(q_learning) with its bound flag,
 and a sensitivity table re-runs that task's learners with the final library under
 ``q_init`` in {0, -1/(1-gamma)} x learner in {smdp, intra-option}.
@@ -55,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from npbrs.bphmm.segment import SegmentationResult, SegmentProblem, segment
+from npbrs.curriculum import scoring, summaries
 from npbrs.curriculum.checkpoint import (
     Checkpoints,
     derive_seed,
@@ -63,22 +65,16 @@ from npbrs.curriculum.checkpoint import (
     save_curves,
     save_trajectories,
 )
-from npbrs.curriculum.config import CurriculumConfig, resolve_task
-from npbrs.curriculum.metrics import threshold_reduction, threshold_steps, transfer_metrics
-from npbrs.envs import free_running_mdp, make_mdp
+from npbrs.curriculum.config import CurriculumConfig
+from npbrs.curriculum.metrics import threshold_steps
+from npbrs.envs import free_running_mdp
 from npbrs.envs.features import reward_features
-from npbrs.envs.tabular import Domain, TabularMDP
+from npbrs.envs.tabular import Domain
 from npbrs.errors import InputError
 from npbrs.executors import Executor, SerialExecutor
 from npbrs.folders import claim
-from npbrs.io import (
-    atomic_save_npz,
-    atomic_write_json,
-    run_metadata,
-    say,
-    to_jsonable,
-)
-from npbrs.rl import LearnerConfig, optimal_steps
+from npbrs.io import atomic_save_npz, atomic_write_json, run_metadata, say, to_jsonable
+from npbrs.rl import LearnerConfig
 from npbrs.rl.trajectories import Trajectories, concatenate_trajectories
 from npbrs.runner import Arm, GridCell, demonstrate, grid_arms, learn_arms, teach
 from npbrs.signals import raise_if_interrupted
@@ -89,11 +85,6 @@ __all__ = ["ARMS", "LEARNING_ARMS", "run", "arm_seeds", "task_key", "Curriculum"
 #: The arms of every task, in the order of the figures.
 ARMS = ("q_learning", "options_before", "options_after", "optimal")
 LEARNING_ARMS = ("q_learning", "options_before", "options_after")
-METRICS = ("time_to_threshold", "transfer_ratio", "jumpstart", "asymptotic", "total_reward")
-
-
-def _number(value, digits: int = 3) -> str:
-    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def task_key(index: int) -> str:
@@ -104,19 +95,6 @@ def task_key(index: int) -> str:
 def arm_seeds(config: CurriculumConfig, index: int, arm: str) -> list[int]:
     """The learner seeds of an arm on task ``index``, derived from (seed, index, arm)."""
     return [derive_seed(config.seed, index, f"{arm}/seed-{j}") for j in range(config.seeds)]
-
-
-def _describe(library: OptionLibrary) -> list[dict]:
-    """Per option: name, initiation-set size, the tasks and number of its segments."""
-    return [
-        {
-            "name": library.names[k],
-            "initiation_size": int(np.asarray(library.options.initiation[k]).sum()),
-            "tasks": record.get("tasks"),
-            "num_segments": record.get("num_segments"),
-        }
-        for k, record in enumerate(library.provenance)
-    ]
 
 
 @dataclass
@@ -132,19 +110,6 @@ class _Arm:
     @property
     def key(self) -> str:
         return self.phase or self.arm
-
-
-@dataclass
-class _Task:
-    name: str
-    description: str
-    start: str
-    goal: str
-    mdp: TabularMDP
-    optimal_steps: float
-    floor: float
-    goal_reward: float
-    step_reward: float
 
 
 class _LearningPhases:
@@ -205,7 +170,10 @@ class Curriculum:
         self.executor = SerialExecutor() if executor is None else executor
         self.domain: Domain = config.make_domain()
         self.description = {"env": self.domain.name, "params": dict(self.domain.params)}
-        self.tasks = [self._task(name) for name in config.tasks]
+        self.tasks = [
+            scoring.CurriculumTask.resolve(self.domain, name, config.max_steps)
+            for name in config.tasks
+        ]
         self.out = Path(out_dir)
         if self.out.exists() and not self.out.is_dir():
             raise InputError(f"--out {str(out_dir)!r} exists and is not a directory")
@@ -216,24 +184,6 @@ class Curriculum:
         self.inputs = svm_inputs(self.domain)
         self.phase_seconds: dict[str, float] = {}
         self.resumed: list[str] = []
-
-    def _task(self, name: str) -> _Task:
-        task = resolve_task(self.domain, name, self.config.max_steps)
-        mdp = make_mdp(self.domain, task, self.config.max_steps)
-        steps = optimal_steps(mdp)
-        if not np.isfinite(steps):
-            raise InputError(f"task {name!r}: the goal cannot be reached from every start state")
-        return _Task(
-            name,
-            task.description,
-            task.start.describe(),
-            task.goal.describe(),
-            mdp,
-            float(steps),
-            float(task.step_reward) * self.config.max_steps,
-            float(task.goal_reward),
-            float(task.step_reward),
-        )
 
     # ------------------------------------------------------------------ phases
 
@@ -309,17 +259,7 @@ class Curriculum:
                     "demonstrations.teacher_episodes (--teacher-episodes)"
                 )
             save_trajectories(folder / "demonstrations.npz", demos)
-            lengths = np.asarray(demos.lengths)
-            return {
-                "demonstrations": int(settings.demos),
-                "rollouts": 2 * settings.demos,
-                "rollouts_reaching_goal": reached,
-                "mean_demonstration_length": round(float(lengths.mean()), 4),
-                "optimal_demonstrations": int((lengths <= task.optimal_steps + 1e-9).sum()),
-                "distinct_paths": len(
-                    {tuple(np.asarray(demos.states)[i, : n + 1]) for i, n in enumerate(lengths)}
-                ),
-            }
+            return summaries.demonstrations_summary(rollouts, demos, task.optimal_steps)
 
         folder, data = self._phase(
             index,
@@ -360,40 +300,7 @@ class Curriculum:
             if result.run.get("interrupted"):
                 raise KeyboardInterrupt  # a partial chain is not a finished phase
             result.save(folder / "segmentation")
-            run = result.run
-            new = range(result.modes.shape[0] - demos.num_trajectories, result.modes.shape[0])
-            k_plus = np.asarray(result.draws["num_skills"]).ravel()
-            return {
-                "num_skills": result.num_skills,
-                "active_skills": [int(k) for k in result.active_skills],
-                "max_skills": int(result.config.max_skills),
-                "log_joint": float(result.log_joint),
-                "mean_segments_per_new_trajectory": round(
-                    float(np.mean([len(result.segments(i)) for i in new])), 4
-                ),
-                "births_blocked": int(run.get("births_blocked", 0)),
-                "chains": int(run["num_chains"]),
-                "warmup": int(run["num_warmup"]),
-                "samples": int(run["num_samples"]),
-                **{
-                    name: run.get(name)
-                    for name in (
-                        "rhat_log_joint",
-                        "rhat_num_skills",
-                        "ess_log_joint",
-                        "ess_num_skills",
-                    )
-                },
-                "num_skills_posterior": {
-                    str(k): int(n)
-                    for k, n in zip(*np.unique(k_plus, return_counts=True), strict=True)
-                },
-                "converged": bool(run["converged"]),
-                "until_rhat": run.get("until_rhat"),
-                "chosen": run["chosen"],
-                "compile_seconds": run["compile_seconds"],
-                "seconds": run["wall_seconds"],
-            }
+            return summaries.segmentation_summary(result, demos.num_trajectories)
 
         what = (
             f"NPBRS on {demos.num_trajectories} new demonstrations"
@@ -407,14 +314,9 @@ class Curriculum:
         )
         folder, data = self._phase(index, "npbrs", writer, what)
         summary = dict(data)
-        if not summary.get("converged", True):
-            say(
-                self.progress,
-                f"task {index + 1}: NPBRS did NOT converge: R-hat log joint "
-                f"{_number(summary['rhat_log_joint'])}, K+ {_number(summary['rhat_num_skills'])}"
-                f"; ESS {_number(summary['ess_log_joint'], 0)}, "
-                f"{_number(summary['ess_num_skills'], 0)}",
-            )
+        warning = summaries.unconverged_message(summary)
+        if warning is not None:
+            say(self.progress, f"task {index + 1}: {warning}")
         return SegmentationResult.load(folder / "segmentation"), summary
 
     def _options(
@@ -450,44 +352,6 @@ class Curriculum:
             domain=self.description,
         )
         return library, {k: v for k, v in data.items() if k != "seconds"}
-
-    # ------------------------------------------------------------------ metrics
-
-    def _optimal_curves(self, task: _Task) -> dict[str, np.ndarray]:
-        """The optimal policy: every episode takes the optimal steps (one deterministic row)."""
-        steps = max(1, int(np.ceil(task.optimal_steps - 1e-9)))
-        ret = task.goal_reward + task.step_reward * (steps - 1)
-        shape = (1, self.config.learner.episodes)
-        return {
-            "steps": np.full(shape, steps, np.int32),
-            "returns": np.full(shape, ret, np.float32),
-        }
-
-    def _metrics(self, index: int, arm: str, curves, baseline) -> dict:
-        config, task, settings = self.config, self.tasks[index], self.config.metrics
-        metrics = transfer_metrics(
-            (curves["steps"], curves["returns"]),
-            (baseline["steps"], baseline["returns"]),
-            threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
-            floor=task.floor,
-            seed=derive_seed(config.seed, index, f"metrics/{arm}"),
-            first_episodes=settings.first_episodes,
-            last_episodes=settings.last_episodes,
-            window=settings.window,
-            num_resamples=settings.num_resamples,
-        )
-        return {name: metrics[name] for name in METRICS}
-
-    def _reduction(self, index: int, arm_curves, baseline, name: str) -> dict:
-        config, task, settings = self.config, self.tasks[index], self.config.metrics
-        return threshold_reduction(
-            arm_curves["steps"],
-            baseline["steps"],
-            threshold_steps=threshold_steps(task.optimal_steps, settings.threshold_factor),
-            seed=derive_seed(config.seed, index, f"reduction/{name}"),
-            window=settings.window,
-            num_resamples=settings.num_resamples,
-        )
 
     # ------------------------------------------------------------------ the run
 
@@ -526,11 +390,17 @@ class Curriculum:
             libraries.append(library)
             if library.num_options:
                 curves["options_after"] = self._learn(index, "options_after", library)
-            curves["optimal"] = self._optimal_curves(task)
+            curves["optimal"] = scoring.optimal_curves(task, config.learner.episodes)
             all_curves[index] = curves
             arms = {
                 arm: (
-                    self._metrics(index, arm, curves[arm], curves["q_learning"])
+                    scoring.arm_metrics(
+                        task,
+                        curves[arm],
+                        curves["q_learning"],
+                        config.metrics,
+                        derive_seed(config.seed, index, f"metrics/{arm}"),
+                    )
                     if arm in curves
                     else None
                 )
@@ -548,7 +418,7 @@ class Curriculum:
                     ),
                     "num_options_before": num_before,
                     "num_options": library.num_options,
-                    "options": _describe(library),
+                    "options": summaries.describe_library(library),
                     "demonstrations": demo_summary,
                     "segmentation": seg_summary,
                     **build_summary,
@@ -560,8 +430,12 @@ class Curriculum:
         final = all_curves[last]
         reduction = None
         if "options_after" in final:
-            reduction = self._reduction(
-                last, final["options_after"], final["q_learning"], "options_after"
+            reduction = scoring.reduction(
+                self.tasks[last],
+                final["options_after"],
+                final["q_learning"],
+                config.metrics,
+                derive_seed(config.seed, last, "reduction/options_after"),
             )
             reduction = {"task": self.tasks[last].name, **reduction}
         sensitivity = self._sensitivity(last, library, final) if config.sensitivity else None
@@ -599,14 +473,15 @@ class Curriculum:
         config, default_q = self.config, self.config.learner.q_init
         q_inits = list(dict.fromkeys([default_q, 0.0, config.pessimistic_q_init]))
         learners = ("smdp", "intra-option")
+        default = GridCell(default_q, "options", config.learner.learner)
         grid = grid_arms(
             {"options": library.options} if library.num_options else {},
             config.learner,
             q_inits,
             learners,
         )
-        # Every cell's learners are independent (the default cell's ran already): one batch
-        # of the ones not run yet.
+        # Every cell's learners are independent, and the default q_init's Q-learning and
+        # default cell ran already: one batch of the others.
         requests = {}
         for cell, arm in grid.items():
             if cell.library is None and cell.q_init != default_q:
@@ -616,68 +491,29 @@ class Curriculum:
                     arm.learner,
                     f"sensitivity-q_learning-q_init={cell.q_init:g}",
                 )
-            elif cell.library is not None and cell != (
-                default_q,
-                "options",
-                config.learner.learner,
-            ):
+            elif cell.library is not None and cell != default:
                 requests[cell] = _Arm(
                     "options_after",
                     library,
                     arm.learner,
                     f"sensitivity-options-q_init={cell.q_init:g}-{cell.learner}",
                 )
-        curves = self._learn_arms(index, list(requests.values())) if requests else {}
-        cells = []
-        for q_init in q_inits:
-            default = q_init == default_q
-            baseline = (
-                final["q_learning"]
-                if default
-                else curves[requests[GridCell(q_init, None, "smdp")].key]
+        learned = self._learn_arms(index, list(requests.values())) if requests else {}
+        curves = {cell: learned[request.key] for cell, request in requests.items()}
+        curves[GridCell(default_q, None, "smdp")] = final["q_learning"]
+        if library.num_options:
+            curves[default] = final["options_after"]
+        seeds = {
+            cell: derive_seed(
+                config.seed, index, f"reduction/sensitivity/{cell.q_init:g}/{cell.learner}"
             )
-            for learner in learners:
-                cell = {
-                    "q_init": q_init,
-                    "learner": learner,
-                    "default": default and learner == config.learner.learner,
-                }
-                if not library.num_options:
-                    cells.append({**cell, "reduction": None, "note": "the final library is empty"})
-                    continue
-                arm = (
-                    final["options_after"]
-                    if cell["default"]
-                    else curves[requests[GridCell(q_init, "options", learner)].key]
-                )
-                reduction = self._reduction(
-                    index, arm, baseline, f"sensitivity/{q_init:g}/{learner}"
-                )
-                cells.append(
-                    {
-                        **cell,
-                        "reduction": {k: reduction[k] for k in ("mean", "ci95", "bound")},
-                        "q_learning_all_reached": reduction["baseline_all_reached"],
-                        "options_all_reached": reduction["arm_all_reached"],
-                        "ttt_q_learning_mean": float(np.mean(self._ttt(index, baseline))),
-                        "ttt_options_mean": float(np.mean(self._ttt(index, arm))),
-                    }
-                )
+            for cell in grid
+            if cell.library is not None
+        }
+        cells = scoring.sensitivity_cells(
+            self.tasks[index], q_inits, learners, default, curves, config.metrics, seeds
+        )
         return {"task": self.tasks[index].name, "cells": cells}
-
-    def _ttt(self, index: int, curves) -> list[float]:
-        from npbrs.curriculum.metrics import time_to_threshold
-
-        task = self.tasks[index]
-        return time_to_threshold(
-            curves["steps"],
-            threshold_steps=threshold_steps(
-                task.optimal_steps, self.config.metrics.threshold_factor
-            ),
-            seed=0,
-            window=self.config.metrics.window,
-            num_resamples=1,
-        )["per_seed"]
 
     def _write_outputs(self, all_curves: dict, libraries: list, segmentations) -> None:
         from npbrs.curriculum.figures import write_figures

@@ -5,8 +5,9 @@ and a ``run(config, out_dir, ...) -> dict`` that writes figures and ``results.js
 
 `npbrs.experiments.compare` is the exception, a tool rather than an experiment of the
 dissertation: `compare` runs NPBRS inference settings on the same demonstrations over
-several seeds, on any executor (`npbrs.executors`), into a `ComparisonResult` whose
-``write(out_dir)`` gives ``comparison.md``, ``.csv``, ``.json`` and ``.png``.
+several seeds, on any executor (`npbrs.executors`), into a `ComparisonResult`
+(`npbrs.experiments.compare_report`) whose ``write(out_dir)`` gives ``comparison.md``,
+``.csv``, ``.json`` and ``.png``.
 `npbrs.experiments.protocol` is not the dissertation's either: it measures how q_init and
 the learner decide the curriculum's headline (``protocol.json``, ``protocol.md``).
 """

@@ -10,9 +10,18 @@ whose layout may change while its values do not (a changed value shows in the nu
     python scripts/check_models.py                      # every run (about 1.5 h on 2 cores)
     python scripts/check_models.py --runs paper-protocol curriculum-quick
     python scripts/check_models.py --runs taxi-segment --keep /tmp/regenerated
+    python scripts/check_models.py --runs paper-protocol --against b184952
 
-It exits 0 when every compared file is equal, 1 when any differs (the differences are
-printed, at most ``--most`` per file), and 2 on bad arguments.
+Floating-point results are bit-identical on one machine but not across CPUs: XLA compiles
+for the CPU it runs on, and a last-digit difference can flip an accept/reject decision of
+a long chain. So a refactor is checked with ``--against REV``: the same commands also run
+on the code of commit REV (a temporary ``git worktree``), in the same invocation on the
+same machine, and the current code's files are compared with REV's; the shipped files are
+still compared, for information.
+
+It exits 0 when every compared file is equal (with ``--against``: the current code's with
+REV's), 1 when any differs (the differences are printed, at most ``--most`` per file), and
+2 on bad arguments.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -151,10 +161,10 @@ RUNS: dict[str, Run] = {
     ),
     "split-merge": Run(
         commands=(
-            (sys.executable, str(ROOT / "benchmarks/compare_split_merge.py"), "--out", "{out}/sm"),
+            (sys.executable, "{root}/benchmarks/compare_split_merge.py", "--out", "{out}/sm"),
             (
                 sys.executable,
-                str(ROOT / "benchmarks/compare_split_merge.py"),
+                "{root}/benchmarks/compare_split_merge.py",
                 "--out",
                 "{out}/sm3",
                 "--problems",
@@ -232,26 +242,56 @@ def file_differences(shipped: Path, regenerated: Path) -> list[str]:
     return json_differences(json.loads(shipped.read_text()), json.loads(regenerated.read_text()))
 
 
-def check(name: str, run: Run, out: Path, most: int) -> bool:
+def regenerate(name: str, run: Run, out: Path, code: Path) -> bool:
+    """Run ``run``'s commands on the code of the checkout ``code`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
+    env = {**os.environ, "PYTHONPATH": str(code / "src")}
     for command in run.commands:
-        command = [part.format(out=out) for part in command]
+        command = [part.format(out=out, root=code) for part in command]
         print(f"[{name}] {Path(command[0]).name} {' '.join(command[1:])}", flush=True)
-        done = subprocess.run(command, cwd=ROOT, stdout=subprocess.DEVNULL)
+        done = subprocess.run(command, cwd=code, env=env, stdout=subprocess.DEVNULL)
         if done.returncode != 0:
             print(f"[{name}] FAILED: exit {done.returncode}")
             return False
+    return True
+
+
+def compare_files(name: str, pairs: list[tuple[str, Path, Path]], most: int) -> bool:
+    """Compare each (label, reference, regenerated) pair; print the differences."""
     equal = True
-    for shipped, regenerated in run.files:
-        differences = file_differences(MODELS / shipped, out / regenerated)
+    for label, reference, regenerated in pairs:
+        differences = file_differences(reference, regenerated)
         equal &= not differences
         print(
-            f"[{name}] models/{shipped}: "
+            f"[{name}] {label}: "
             f"{'identical' if not differences else f'{len(differences)} differences'}"
         )
         for line in differences[:most]:
             print(f"    {line}")
+    return equal
+
+
+def check(name: str, run: Run, out: Path, most: int, against: Path | None) -> bool:
+    start = time.perf_counter()
+    current = out / "current" if against else out
+    if not regenerate(name, run, current, ROOT):
+        return False
+    equal = compare_files(
+        name,
+        [(f"models/{shipped}", MODELS / shipped, current / new) for shipped, new in run.files],
+        most,
+    )
+    if against is not None:
+        if not regenerate(f"{name} @ {against.name}", run, out / "against", against):
+            return False
+        equal = compare_files(
+            name,
+            [
+                (f"{new} against {against.name}", out / "against" / new, current / new)
+                for _, new in run.files
+            ],
+            most,
+        )
     print(f"[{name}] {time.perf_counter() - start:.0f} s", flush=True)
     return equal
 
@@ -273,12 +313,36 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--most", type=int, default=20, help="differences printed per file (default 20)"
     )
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="also run the commands on the code of commit REV and compare with it",
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="npbrs-models-") as scratch:
         root = args.keep or Path(scratch)
-        results = {name: check(name, RUNS[name], root / name, args.most) for name in args.runs}
+        against = None
+        if args.against:
+            against = Path(scratch) / f"code-{args.against}"
+            added = subprocess.run(
+                ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(against), args.against],
+                stdout=subprocess.DEVNULL,
+            )
+            if added.returncode != 0:
+                print(f"check_models: --against {args.against!r} is not a commit of this checkout")
+                return 2
+        try:
+            results = {
+                name: check(name, RUNS[name], root / name, args.most, against) for name in args.runs
+            }
+        finally:
+            if against is not None:
+                subprocess.run(
+                    ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(against)]
+                )
+    what = f"as at {args.against}" if args.against else "as shipped"
     for name, equal in results.items():
-        print(f"{name}: {'identical' if equal else 'DIFFERENT'}")
+        print(f"{name}: {'identical' if equal else 'DIFFERENT'} ({what})")
     return 0 if all(results.values()) else 1
 
 

@@ -85,6 +85,8 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
         assert options < primitives, (goal, options, primitives)
 
 
+# slow (about 80 s): each command's own tests run in the default suite
+@pytest.mark.slow
 def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.npz"
     assert (

@@ -167,7 +167,8 @@ def _fault(root, demos, point, signame, out):
     )
 
 
-@pytest.mark.parametrize("signame", ["SIGINT", "SIGKILL"])
+# SIGINT's variant is slow (about 55 s); SIGKILL's, the harder fault, runs by default
+@pytest.mark.parametrize("signame", [pytest.param("SIGINT", marks=pytest.mark.slow), "SIGKILL"])
 def test_a_fault_at_any_point_leaves_the_old_set_or_the_new_set(runs, tmp_path, signame):
     root, demos, sets = runs
     out = tmp_path / "seg"

@@ -177,6 +177,9 @@ def test_save_load_round_trip_and_rejects_bad_files(first_run, tmp_path):
         SegmentationResult.load(tmp_path / "nothing-here")
 
 
+# slow (about 80 s): the default run covers iterative mode through `npbrs segment --previous`
+# (test_env_names, test_loaders)
+@pytest.mark.slow
 def test_iterative_mode_freezes_old_segments_and_reuses_their_labels(first_run):
     first_data, first, _ = first_run
     second_data = demos("AC", seed=2)

@@ -52,7 +52,8 @@ TINY = {
     "npbrs.max_skills": 6,
     "npbrs.until_rhat": None,
 }
-TINY_ARGS = [
+#: TINY's settings as command-line flags (without the tasks).
+TINY_FLAGS = [
     "--env",
     "four-rooms",
     "--seeds",
@@ -75,7 +76,8 @@ TINY_ARGS = [
     "1",
     "--max-skills",
     "6",
-] + [a for t in TASKS for a in ("--task", t)]
+]
+TINY_ARGS = TINY_FLAGS + [a for t in TASKS for a in ("--task", t)]
 
 
 def stand_in_segment(problem, config=None, run=None, previous=None):

@@ -20,37 +20,17 @@ from npbrs.overrides import config_keys
 from npbrs.rl import LearnerConfig, train_seeds
 from npbrs.rl.hallway import hallway_options
 from npbrs.runner import seed_chunks
-from test_curriculum import TASKS, TINY, interrupting_segment, stand_in_segment, without_wall_times
+from test_curriculum import (
+    TASKS,
+    TINY,
+    TINY_FLAGS,
+    interrupting_segment,
+    stand_in_segment,
+    without_wall_times,
+)
 
 CONFIG = preset("quick", **{**TINY, "tasks": TASKS[:2]})
-ARGS = [
-    "--env",
-    "four-rooms",
-    "--seeds",
-    "2",
-    "--episodes",
-    "30",
-    "--max-steps",
-    "200",
-    "--teacher-episodes",
-    "400",
-    "--demos",
-    "6",
-    "--chains",
-    "1",
-    "--until-rhat",
-    "none",
-    "--warmup",
-    "1",
-    "--samples",
-    "1",
-    "--max-skills",
-    "6",
-    "--task",
-    TASKS[0],
-    "--task",
-    TASKS[1],
-]
+ARGS = TINY_FLAGS + [a for t in TASKS[:2] for a in ("--task", t)]
 
 
 def test_train_seeds_on_chunks_equals_the_seeds_in_one_batch():

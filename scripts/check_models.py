@@ -119,7 +119,17 @@ RUNS: dict[str, Run] = {
                 "--out",
                 "{out}/compare",
             ),
-            NPBRS + ("segment", "{out}/demos.npz", "--env", "four-rooms", "--out", "{out}/seg"),
+            NPBRS
+            + (
+                "segment",
+                "{out}/demos.npz",
+                "--env",
+                "four-rooms",
+                "--until-rhat",
+                "none",
+                "--out",
+                "{out}/seg",
+            ),
         ),
         files=(
             ("paper-protocol/comparison.json", "compare/comparison.json"),
@@ -130,12 +140,11 @@ RUNS: dict[str, Run] = {
         commands=(
             TAXI_DEMOS,
             TAXI_SEGMENT + ("--out", "{out}/seg"),
-            TAXI_SEGMENT
-            + ("--until-rhat", "1.05", "--max-sweeps", "6000", "--out", "{out}/seg-until"),
+            TAXI_SEGMENT + ("--until-rhat", "none", "--out", "{out}/seg-fixed"),
         ),
         files=(
             ("taxi/segment_states_summary.json", "seg/summary.json"),
-            ("taxi/segment_states_until_summary.json", "seg-until/summary.json"),
+            ("taxi/segment_states_fixed_summary.json", "seg-fixed/summary.json"),
         ),
     ),
     "taxi": Run(
@@ -260,6 +269,11 @@ def compare_files(name: str, pairs: list[tuple[str, Path, Path]], most: int) -> 
     """Compare each (label, reference, regenerated) pair; print the differences."""
     equal = True
     for label, reference, regenerated in pairs:
+        if not reference.is_file() or not regenerated.is_file():
+            missing = reference if not reference.is_file() else regenerated
+            print(f"[{name}] {label}: {missing} does not exist")
+            equal = False
+            continue
         differences = file_differences(reference, regenerated)
         equal &= not differences
         print(

@@ -338,7 +338,7 @@ def _paper_protocol(root: Path) -> list[str]:
         "",
         "### One segment run on the same demonstrations",
         "",
-        "`npbrs segment demos.npz --env four-rooms --out seg` "
+        "`npbrs segment demos.npz --env four-rooms --until-rhat none --out seg` "
         f"({args['chains']} chains x ({summary['num_warmup']} + "
         f"{summary['num_samples']}) sweeps, seed {summary['seed']}; its "
         "`summary.json` is `segment_summary.json`, its figure `change_points.png`):",
@@ -454,7 +454,7 @@ def taxi_lines(root: Path) -> list[str]:
     results = _load(root, "taxi/results.json")
     variables = _load(root, "taxi/variables/results.json")
     default = _load(root, "taxi/segment_states_summary.json")
-    until = _load(root, "taxi/segment_states_until_summary.json")
+    fixed = _load(root, "taxi/segment_states_fixed_summary.json")
     lines = [
         "## Taxi's sub-tasks",
         "",
@@ -507,14 +507,15 @@ def taxi_lines(root: Path) -> list[str]:
         "",
         "One-hot `states` features, `npbrs demonstrate --env gymnasium:Taxi-v4 --policy "
         "optimal --episodes 300 --out taxi.json` then `npbrs segment taxi.json --env "
-        "gymnasium:Taxi-v4 --chains 4 --out seg` (`segment_states_summary.json`) and "
-        "with `--until-rhat 1.05 --max-sweeps 6000` "
-        "(`segment_states_until_summary.json`):",
+        "gymnasium:Taxi-v4 --chains 4 --out seg`, which runs until R-hat <= 1.05 "
+        "(`segment_states_summary.json`), and with `--until-rhat none`, a fixed "
+        f"{fixed['num_warmup']} + {fixed['num_samples']} sweeps "
+        "(`segment_states_fixed_summary.json`):",
         "",
         "| run | K+ | sweeps per chain | R-hat log joint | R-hat K+ | converged | wall s |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, s in (("defaults", default), ("--until-rhat 1.05", until)):
+    for name, s in (("defaults", default), ("--until-rhat none", fixed)):
         lines.append(
             f"| {name} | {s['num_skills']} | {s['num_warmup'] + s['num_samples']} | "
             f"{s['rhat_log_joint']:.3f} | {s['rhat_num_skills']:.3f} | "
@@ -526,15 +527,17 @@ def taxi_lines(root: Path) -> list[str]:
 
     lines += [
         "",
-        f"At its default sweeps the one-hot run "
-        f"{'converges' if default['converged'] else 'stops unconverged'} with "
-        f"{skills(default['num_skills'])}; run until converged it keeps "
-        f"{skills(until['num_skills'])}"
+        f"Run until converged the one-hot run "
+        f"{'converges' if default['converged'] else 'stops unconverged at the cap'} with "
+        f"{skills(default['num_skills'])}"
         + (
-            ": one reward on the delivered states explains a whole episode."
-            if until["num_skills"] == 1
-            else "."
-        ),
+            ": one reward on the delivered states explains a whole episode"
+            if default["num_skills"] == 1
+            else ""
+        )
+        + f"; at the fixed sweeps it "
+        f"{'converges' if fixed['converged'] else 'stops unconverged'} with "
+        f"{skills(fixed['num_skills'])}.",
     ]
     lines += [
         "",

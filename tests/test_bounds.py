@@ -256,7 +256,8 @@ def test_segment_refuses_a_run_the_machine_cannot_hold(demos, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1, err
     assert "would need about" in err and "more than the 1.0 MB available" in err
-    assert "reduce --chains, --samples, --max-skills-limit (K_max may grow to 40)" in err
+    # the default runs until converged, holding up to --max-sweeps sweeps
+    assert "reduce --chains, --max-sweeps, --max-skills-limit (K_max may grow to 40)" in err
     assert not out.exists()
 
 

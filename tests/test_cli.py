@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from interrupt import InterruptAt
+from npbrs.bphmm.convergence import CHECKED
 from npbrs.cli import main
 from npbrs.experiments.hallway_options import Config, run
 from npbrs.rl import LearnerConfig
@@ -144,6 +145,9 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     ):
         assert key in summary
     assert summary["config"]["npbrs"]["split_merge_per_sweep"] == 2
+    # by default 2 or more chains run until converged, at most 10 x (warmup + samples) sweeps
+    assert summary["until_rhat"] == 1.05 and summary["config"]["args"]["max_sweeps"] == 70
+    assert 5 <= summary["num_samples"] <= 68
     assert {"split", "merge"} <= set(summary["acceptance"])
     assert summary["loo"]["num_trajectories"] == 4 and np.isfinite(summary["loo"]["elpd_loo"])
     segments = json.loads((out / "segments.json").read_text())
@@ -220,7 +224,10 @@ def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
 
 
 def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
-    command = ["segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "5"]
+    command = [
+        "segment", str(demos), "--env", "four-rooms", "--chains", "2", "--samples", "5",
+        "--until-rhat", "none",
+    ]  # fmt: skip
     # during the warmup: exit 130, one line, nothing written
     monkeypatch.setattr("npbrs.bphmm.run._progress_bar", lambda total: InterruptAt(1))
     capsys.readouterr()
@@ -234,3 +241,44 @@ def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
     assert "interrupted after 5 of 5" in capsys.readouterr().out
     summary = json.loads((tmp_path / "late" / "summary.json").read_text())
     assert summary["interrupted"] and any("interrupted" in w for w in summary["warnings"])
+
+
+def test_segment_runs_until_converged_unless_one_chain_or_none(tmp_path, capsys):
+    """The sweeps of `npbrs segment`: until R-hat <= 1.05 with 2 or more chains (the
+    default), a fixed --warmup + --samples with --chains 1 or --until-rhat none."""
+    demos = tmp_path / "demos.npz"
+    synth = ["synth", "--env", "four-rooms", "--trajectories", "3", "--length", "12"]
+    assert main([*synth, "--out", str(demos)]) == 0
+    base = ["segment", str(demos), "--env", "four-rooms", "--warmup", "2", "--samples", "4"]
+    runs = {
+        "until": ["--chains", "2"],
+        "one-chain": ["--chains", "1"],
+    }  # (--until-rhat none with 2 chains: the other tests' runs)
+    for name, extra in runs.items():
+        assert main([*base, *extra, "--out", str(tmp_path / name)]) == 0
+    summaries = {n: json.loads((tmp_path / n / "summary.json").read_text()) for n in runs}
+    until = summaries["until"]
+    assert until["until_rhat"] == 1.05 and until["config"]["args"]["max_sweeps"] == 60
+    assert 4 <= until["num_samples"] <= 58
+    passed = all(until[f"rhat_{n}"] <= 1.05 and until[f"ess_{n}"] >= 100 for n in CHECKED)
+    assert until["converged"] == passed
+    fixed = summaries["one-chain"]
+    assert fixed["until_rhat"] is None and fixed["num_samples"] == 4
+    assert fixed["config"]["args"]["max_sweeps"] is None
+    capsys.readouterr()
+    for extra, message in (
+        (
+            ["--chains", "1", "--until-rhat", "1.05"],
+            "--until-rhat compares chains: give --chains 2",
+        ),
+        (["--chains", "1", "--max-sweeps", "50"], "--chains 1 runs a fixed number of sweeps"),
+        (
+            ["--until-rhat", "none", "--max-sweeps", "50"],
+            "and --until-rhat none: drop --max-sweeps",
+        ),
+        (["--until-rhat", "1"], "argument --until-rhat: must be a finite number in (1, 2] or none"),
+    ):
+        assert main([*base, *extra, "--out", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, (extra, err)
+        assert not (tmp_path / "bad").exists()

@@ -100,14 +100,18 @@ def test_results_taxi_side_runs_are_the_shipped_files():
         and f"| {switch['without_any_switch']} |" in text
     )
     assert f"| {seg['rhat_log_joint']:.3f} | {seg['rhat_num_skills']:.3f} | no |" in text
+    # issue 17's command at its defaults runs until converged; --until-rhat none does not
     default = _models(taxi + "segment_states_summary.json")
-    until = _models(taxi + "segment_states_until_summary.json")
-    assert default["config"]["args"]["until_rhat"] is None and default["num_skills"] == 1
-    assert until["converged"] and until["num_skills"] == 1
-    assert (
-        f"| {until['num_warmup'] + until['num_samples']} | {until['rhat_log_joint']:.3f} | "
-        f"{until['rhat_num_skills']:.3f} | yes | {until['wall_seconds']:.0f} |"
-    ) in text
+    fixed = _models(taxi + "segment_states_fixed_summary.json")
+    assert default["config"]["args"]["until_rhat"] == 1.05 and default["converged"]
+    assert default["rhat_log_joint"] <= 1.05 and default["num_skills"] >= 1
+    assert fixed["config"]["args"]["until_rhat"] is None
+    for s, converged in ((default, "yes"), (fixed, "yes" if fixed["converged"] else "no")):
+        assert (
+            f"| {s['num_skills']} | {s['num_warmup'] + s['num_samples']} | "
+            f"{s['rhat_log_joint']:.3f} | {s['rhat_num_skills']:.3f} | {converged} | "
+            f"{s['wall_seconds']:.0f} |"
+        ) in text
 
 
 def test_results_log_taxi_variables_numbers_are_the_shipped_run():

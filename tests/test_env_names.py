@@ -36,6 +36,8 @@ FROZEN, TAXI = "gymnasium:FrozenLake-v1", "gymnasium:Taxi-v4"
 SLIPPERY = '{"is_slippery": true}'
 #: A tiny NPBRS run: 2 chains x (2 + 2) sweeps (the compare and API runs use the same).
 RUN = ["--chains", "2", "--warmup", "2", "--samples", "2"]
+#: `npbrs segment` runs a fixed number of sweeps with these (its default runs until converged)
+SEGMENT_RUN = [*RUN, "--until-rhat", "none"]
 SYNTH = ["--skills", "2", "--trajectories", "4", "--length", "8"]
 
 
@@ -59,7 +61,7 @@ def frozen(tmp_path_factory):
 @pytest.fixture(scope="module")
 def frozen_run(frozen):
     out = frozen.parent / "seg"
-    assert main(["segment", str(frozen), "--env", FROZEN, *RUN, "--out", str(out)]) == 0
+    assert main(["segment", str(frozen), "--env", FROZEN, *SEGMENT_RUN, "--out", str(out)]) == 0
     return out
 
 
@@ -82,7 +84,7 @@ def taxi_run(taxi):
                 TAXI,
                 "--features",
                 "variables",
-                *RUN,
+                *SEGMENT_RUN,
                 "--out",
                 str(out),
             ]
@@ -154,7 +156,7 @@ def test_segment_a_gymnasium_file_records_its_domain(frozen_run, capsys):
 )
 def test_segment_refuses_another_env_or_other_params(env, message, frozen, tmp_path, capsys):
     out = tmp_path / "seg"
-    assert main(["segment", str(frozen), "--env", *env, *RUN, "--out", str(out)]) == 2
+    assert main(["segment", str(frozen), "--env", *env, *SEGMENT_RUN, "--out", str(out)]) == 2
     _one_line_error(capsys, "segment", message)
     assert not out.exists()
 
@@ -172,7 +174,7 @@ def test_segment_takes_the_recorded_params_when_given_again(frozen, tmp_path, ca
                 FROZEN,
                 "--env-kwargs",
                 SLIPPERY,
-                *RUN,
+                *SEGMENT_RUN,
                 "--out",
                 str(out),
             ]
@@ -209,7 +211,7 @@ def test_states_beyond_the_env_are_refused(taxi, tmp_path, capsys):
         (relabelled, "is not a state id (valid: integers 0..15)"),
     ):
         out = tmp_path / "seg"
-        assert main(["segment", str(path), "--env", FROZEN, *RUN, "--out", str(out)]) == 2
+        assert main(["segment", str(path), "--env", FROZEN, *SEGMENT_RUN, "--out", str(out)]) == 2
         _one_line_error(capsys, "segment", bad)
         assert not out.exists()
 
@@ -280,7 +282,7 @@ def test_the_memory_guard_counts_the_reward_features(
                 FROZEN,
                 "--features",
                 features,
-                *RUN,
+                *SEGMENT_RUN,
                 "--out",
                 str(tmp_path / "seg"),
             ]
@@ -313,7 +315,7 @@ def test_segment_refuses_flag_features_on_taxi(taxi, tmp_path, capsys):
                 TAXI,
                 "--features",
                 "cells+flags",
-                *RUN,
+                *SEGMENT_RUN,
                 "--out",
                 str(out),
             ]
@@ -341,7 +343,7 @@ def test_previous_run_with_other_features_is_refused(frozen, frozen_run, tmp_pat
                 FROZEN,
                 "--features",
                 "variables",
-                *RUN,
+                *SEGMENT_RUN,
                 "--previous",
                 str(frozen_run),
                 "--out",
@@ -528,7 +530,13 @@ BAD_ENVS = [
 ]
 COMMANDS = {
     "synth": lambda paths: ["synth", *SYNTH, "--out", str(paths["out"] / "demos.json")],
-    "segment": lambda paths: ["segment", str(paths["demos"]), *RUN, "--out", str(paths["out"])],
+    "segment": lambda paths: [
+        "segment",
+        str(paths["demos"]),
+        *SEGMENT_RUN,
+        "--out",
+        str(paths["out"]),
+    ],
     "compare": lambda paths: [
         "compare",
         str(paths["demos"]),

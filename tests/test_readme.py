@@ -44,3 +44,24 @@ def test_readme_links_the_generated_docs_and_shows_a_shipped_figure():
         assert f"]({target}" in readme, target
     figures = re.findall(r"!\[[^]]*\]\((models/[^)]+\.png)\)", readme)
     assert figures and all((ROOT / figure).exists() for figure in figures), figures
+
+
+def test_readme_taxi_numbers_are_the_shipped_run():
+    """The Taxi section quotes models/taxi/results.json (`npbrs taxi` at its defaults)."""
+    import json
+
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    run = json.loads((ROOT / "models" / "taxi" / "results.json").read_text())
+    sub, switch = run["subtasks"], run["subtasks"]["switch_at_pickup"]
+    reduction = run["learning"]["threshold_reduction"]
+    low, high = reduction["ci95"]
+    for piece in (
+        f"NPBRS finds {run['segmentation']['num_skills']} skills",
+        f"purity {sub['purity_target']:.3f} against the target, "
+        f"{sub['purity_phase_and_target']:.3f} against phase and target "
+        f"(converse {sub['converse_purity_phase_and_target']:.3f}",
+        f"in {switch['within']} of {switch['demonstrations_with_pickup']} demonstrations",
+        f"{100 * reduction['mean']:.1f}% fewer samples than Q-learning "
+        f"(95% CI {100 * low:.1f}% to {100 * high:.1f}%, {len(run['learning']['seeds'])} seeds)",
+    ):
+        assert piece in readme, piece

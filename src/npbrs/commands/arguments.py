@@ -30,10 +30,13 @@ if TYPE_CHECKING:
 __all__ = [
     "Bounded",
     "CommaSeparated",
+    "NONE",
+    "OrNone",
     "count",
     "seed",
     "number",
     "probability",
+    "rhat_or_none",
     "with_bounds",
     "add_bounded",
     "add_env_arguments",
@@ -65,11 +68,15 @@ class Bounded:
             self.bounds = f"in {'(' if low_open else '['}{low:g}, {high:g}]"
         self.__name__ = "integer" if integer else "number"  # what argparse's usage names
 
-    def __call__(self, text: str) -> int | float:
+    @property
+    def what(self) -> str:
+        """What a valid value is, as an error says it."""
         if self.integer:
-            what = f"an integer in [{self.low}, {self.high}]"
-        else:
-            what = f"a finite number {self.bounds}"
+            return f"an integer in [{self.low}, {self.high}]"
+        return f"a finite number {self.bounds}"
+
+    def __call__(self, text: str) -> int | float:
+        what = self.what
         try:
             value = int(text) if self.integer else float(text)
         except ValueError:  # int("1e20"), int("2.5"), float("x"); also > 4300 digits
@@ -103,6 +110,30 @@ class CommaSeparated:
         )
 
 
+#: What an `OrNone` option returns for ``none``: the word, kept until the config is made,
+#: because None is argparse's "not given".
+NONE = "none"
+
+
+class OrNone:
+    """An argparse ``type``: ``none`` (any case) -> `NONE`, anything else -> ``kind``'s value."""
+
+    def __init__(self, kind: Bounded):
+        self.kind = kind
+        self.bounds = f"{kind.bounds}, or none"
+        self.__name__ = kind.__name__
+
+    def __call__(self, text: str) -> int | float | str:
+        if text.strip().lower() == NONE:
+            return NONE
+        try:
+            return self.kind(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"must be {self.kind.what} or none, got {_shown(text)!r}"
+            ) from None
+
+
 def count(low: int, high: int) -> Bounded:
     """Integers in [low, high]."""
     return Bounded(int(low), int(high), integer=True)
@@ -123,10 +154,15 @@ def probability(*, low_open: bool = False) -> Bounded:
     return number(0.0, 1.0, low_open=low_open)
 
 
+def rhat_or_none() -> OrNone:
+    """``--until-rhat``: an R-hat threshold in (1, 2], or ``none`` (a fixed number of sweeps)."""
+    return OrNone(number(1.0, 2.0, low_open=True))
+
+
 def add_bounded(
     parser: argparse.ArgumentParser,
     flag: str,
-    kind: Bounded | CommaSeparated,
+    kind: Bounded | CommaSeparated | OrNone,
     default: object,
     text: str,
     **kwargs: object,
@@ -135,7 +171,7 @@ def add_bounded(
     parser.add_argument(flag, type=kind, default=default, help=with_bounds(text, kind), **kwargs)
 
 
-def with_bounds(text: str, kind: Bounded | CommaSeparated) -> str:
+def with_bounds(text: str, kind: Bounded | CommaSeparated | OrNone) -> str:
     """``text`` ending with the bounds: ``"seeds (default 2)"`` -> ``"seeds (default 2;
     1-100)"``, ``"seeds"`` -> ``"seeds (1-100)"``."""
     if text.endswith(")"):
@@ -302,7 +338,7 @@ def add_config_flags(
                     + ", ".join(f"{v} in {name}" for name, v in shown.items())
                     + ")"
                 )
-        if isinstance(kind, Bounded):
+        if isinstance(kind, (Bounded, OrNone)):
             add_bounded(parser, flag, kind, value, text, dest=dest)
         else:
             parser.add_argument(flag, dest=dest, type=kind, default=value, help=text)

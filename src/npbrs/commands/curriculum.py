@@ -7,7 +7,13 @@ import shlex
 import sys
 from dataclasses import replace
 
-from npbrs.commands.arguments import add_config_flags, add_set_argument, apply_set
+from npbrs.commands.arguments import (
+    NONE,
+    add_config_flags,
+    add_set_argument,
+    apply_set,
+    rhat_or_none,
+)
 from npbrs.curriculum.config import PRESETS, preset
 from npbrs.rl.learning import LEARNERS
 from npbrs.skills.options_from_skills import INITIATION_SOURCES, TERMINATION_SOURCES
@@ -76,7 +82,7 @@ FLAGS = {
     "--until-rhat": (
         "npbrs.until_rhat",
         "NPBRS runs blocks of sweeps until R-hat of the log "
-        "joint and of K+ is at most this (in (1, 2]) and both "
+        "joint and of K+ is at most this and both "
         "bulk ESS >= 100, or --max-sweeps; none: exactly "
         "--warmup + --samples",
         None,
@@ -118,20 +124,6 @@ def _reach(text: str):
         ) from None
 
 
-def _rhat(text: str):
-    """``--until-rhat``: a number, or ``none`` (kept as the word until `_config`)."""
-    if text.strip().lower() == "none":
-        return "none"
-    try:
-        return float(text)
-    except ValueError:
-        import argparse
-
-        raise argparse.ArgumentTypeError(
-            f"expected an R-hat in (1, 2] or 'none', got {text!r}"
-        ) from None
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     import argparse
 
@@ -156,7 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="TASK",
         help="a curriculum task, repeatable, in order (default: tasks 1-8)",
     )
-    flags = {**FLAGS, "--until-rhat": (*FLAGS["--until-rhat"][:2], _rhat)}
+    flags = {**FLAGS, "--until-rhat": (*FLAGS["--until-rhat"][:2], rhat_or_none())}
     add_config_flags(
         parser, preset("quick"), flags, presets={name: preset(name) for name in PRESETS}
     )
@@ -210,7 +202,7 @@ def _config(args):
         for flag, (key, *_) in FLAGS.items()
         if getattr(args, _dest(flag)) is not None
     }
-    if overrides.get("npbrs.until_rhat") == "none":
+    if overrides.get("npbrs.until_rhat") == NONE:
         overrides["npbrs.until_rhat"] = None
     if args.tasks:
         overrides["tasks"] = tuple(args.tasks)

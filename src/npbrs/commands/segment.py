@@ -9,11 +9,18 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.bphmm.convergence import ESS_MIN, check_convergence_settings
+from npbrs.bphmm.convergence import ESS_MIN, RHAT_MAX, check_convergence_settings
 from npbrs.bphmm.footprint import check_footprint, segment_footprint
 from npbrs.bphmm.segment import STARTS, RunSettings, SegmentationResult, SegmentProblem, segment
 from npbrs.bphmm.state import MAX_SPLIT_MERGE, MOVES, NPBRSConfig
-from npbrs.commands.arguments import add_env_arguments, count, number, seed, with_bounds
+from npbrs.commands.arguments import (
+    NONE,
+    add_env_arguments,
+    count,
+    rhat_or_none,
+    seed,
+    with_bounds,
+)
 from npbrs.demos import (
     Demonstrations,
     load_demonstrations,
@@ -59,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder")
     chains, skills, first = count(1, MAX_CHAINS), count(1, MAX_SKILLS), seed()
     samples, warmup, sweeps = count(1, MAX_SWEEPS), count(0, MAX_SWEEPS), count(1, MAX_SWEEPS)
-    rhat, split_merge = number(1.0, 2.0, low_open=True), count(0, MAX_SPLIT_MERGE)
+    split_merge = count(0, MAX_SPLIT_MERGE)
     parser.add_argument(
         "--chains", type=chains, default=4, help=with_bounds("chains (default %(default)s)", chains)
     )
@@ -87,15 +94,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--until-rhat",
-        type=rhat,
+        type=rhat_or_none(),
         default=None,
         metavar="R",
         help=with_bounds(
-            "run-until-converged: after --warmup, blocks of sweeps "
-            "until R-hat of the log joint and of K+ are <= R and "
-            "both bulk ESS >= 100 on the last half of the sweeps, "
-            "or --max-sweeps",
-            rhat,
+            f"run until converged (default, R = {RHAT_MAX:g}, with 2 or more chains): "
+            "after --warmup, blocks of sweeps until R-hat of the log joint and of K+ are "
+            "<= R and both bulk ESS >= 100 on the last half of the sweeps (at least "
+            "--samples), or --max-sweeps; none (the default with --chains 1, which has "
+            "no chains to compare): exactly --warmup + --samples sweeps",
+            rhat_or_none(),
         ),
     )
     parser.add_argument(
@@ -103,7 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=sweeps,
         default=None,
         help=with_bounds(
-            "cap on sweeps per chain with --until-rhat (default 10 x (--warmup + --samples))",
+            "cap on sweeps per chain when running until converged "
+            "(default 10 x (--warmup + --samples))",
             sweeps,
         ),
     )
@@ -145,8 +154,7 @@ def run(args: argparse.Namespace) -> int:
             f"--start {args.start} is for a first run; --previous continues "
             "from the earlier result's state"
         )
-    if args.max_sweeps is not None and args.until_rhat is None:
-        raise InputError("--max-sweeps caps --until-rhat sampling: give --until-rhat too")
+    _resolve_until_rhat(args)
     if args.until_rhat is not None and args.max_sweeps is None:
         args.max_sweeps = 10 * (args.warmup + args.samples)
     check_convergence_settings(
@@ -224,6 +232,26 @@ def run(args: argparse.Namespace) -> int:
         )
     print(done)
     return 0
+
+
+def _resolve_until_rhat(args: argparse.Namespace) -> None:
+    """``args.until_rhat`` as the run takes it: a threshold, or None for a fixed number of
+    sweeps. Not given, it is `RHAT_MAX` with 2 or more chains and None with one."""
+    given = args.until_rhat is not None
+    if not given:
+        args.until_rhat = RHAT_MAX if args.chains >= 2 else NONE
+    if args.until_rhat == NONE:
+        args.until_rhat = None
+        if args.max_sweeps is not None:
+            why = "--until-rhat none" if given else "--chains 1 runs a fixed number of sweeps"
+            raise InputError(
+                f"--max-sweeps caps sampling until converged, and {why}: drop --max-sweeps"
+                + ("" if given else ", or give 2 or more --chains")
+            )
+    elif args.chains < 2:
+        raise InputError(
+            "--until-rhat compares chains: give --chains 2 or more, or --until-rhat none"
+        )
 
 
 #: Copies of the reward features phi (float32[S, d]) a run holds besides the estimate of

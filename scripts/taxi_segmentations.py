@@ -1,7 +1,7 @@
 """What each candidate segmentation of Taxi's demonstrations explains, per reward family.
 
 Why does NPBRS not split fetch from deliver (issue 17's purity against phase and target)?
-This script measures the likelihood side of the answer. It takes the optimal Taxi
+This script measures the answer. It takes the optimal Taxi
 demonstrations of `npbrs taxi` (same seed, same episodes) and four segmentations known
 from the states, fits each segment label's skill reward by MaxEnt IRL to the MAP, with
 NPBRS's emission settings (its soft value iteration and N(0, sigma^2) reward prior), and
@@ -21,30 +21,51 @@ the passenger rides), 50 features, under which fetch-to-t and deliver-to-t can d
 A labelling is worth its extra skills or switches only when its likelihood gain exceeds
 their prior cost (the beta-process HMM's; a switch in a demonstration of about a dozen
 steps costs 4.3-5.4 nats, docs/results-log.md). The output is a Markdown table, and JSON
-with ``--json FILE``.
+with ``--json FILE``. On ``cells-x-riding``, then: ``--starts SWEEPS`` runs 4 chains from
+NPBRS's start and from each labelling (its skills, segments and MAP rewards) side by
+side, to see where the model's log joint settles; ``--sample SWEEPS`` runs NPBRS as
+`npbrs taxi` does (its settings, at most SWEEPS per chain) and scores the chosen
+segmentation as `npbrs taxi` scores its own.
 
-    python scripts/taxi_segmentations.py                 # 300 demonstrations, about 2 min
-    python scripts/taxi_segmentations.py --demos 100 --json /tmp/taxi_segmentations.json
+    python scripts/taxi_segmentations.py                 # 300 demonstrations, 1.5 min
+    python scripts/taxi_segmentations.py --starts 300    # and the starts, 4 min in all
+    python scripts/taxi_segmentations.py --sample 4000 --split-merge 4 --max-skills 12
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from npbrs.bphmm.data import initial_state, prepare_data
+from npbrs.bphmm.run import RunSettings, best_state
+from npbrs.bphmm.run import sample as sample_chains
+from npbrs.bphmm.segment import SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
+from npbrs.diagnostics import convergence_report
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
 from npbrs.envs.features import reward_features
 from npbrs.envs.toy_text import gymnasium_model
-from npbrs.experiments.taxi import ENV, IN_TAXI, Config, subtask_labels
+from npbrs.experiments.taxi import (
+    ENV,
+    IN_TAXI,
+    Config,
+    purity,
+    score_segmentation,
+    subtask_labels,
+)
 from npbrs.io import atomic_write_json, run_metadata
 from npbrs.irl.maxent import MaxEntConfig, maxent_irl
 from npbrs.rl.trajectories import trajectories_from_lists
 
+#: Gradient steps allowed per fit (a fit that needs more is flagged in the table).
+MAX_ITERATIONS = 20_000
 LABELLINGS = ("one", "destination", "target", "phase-target")
 FAMILIES = ("states", "cells", "variables", "cells-x-riding")
 
@@ -85,6 +106,7 @@ def fit(mdp, features, trajectories, labels, config: MaxEntConfig) -> dict:
         "log_likelihood": float(np.sum(result.log_likelihood)),
         "all_converged": bool(np.all(result.converged)),
         "max_iterations_used": int(np.max(result.iterations)),
+        "weights": np.asarray(result.weights),
     }
 
 
@@ -93,6 +115,16 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=Config().demos)
     parser.add_argument("--seed", type=int, default=Config().seed)
     parser.add_argument("--json", help="also write the numbers here")
+    parser.add_argument("--sample", type=int, metavar="SWEEPS", help="then run NPBRS")
+    parser.add_argument(
+        "--starts",
+        type=int,
+        metavar="SWEEPS",
+        help="then SWEEPS sweeps of NPBRS on cells-x-riding from NPBRS's start and from "
+        "each labelling (its MAP rewards), side by side",
+    )
+    parser.add_argument("--split-merge", type=int, default=Config().npbrs.split_merge)
+    parser.add_argument("--max-skills", type=int, default=Config().npbrs.max_skills)
     args = parser.parse_args()
     started = time.perf_counter()
 
@@ -103,7 +135,8 @@ def main() -> None:
     states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
     table = domain.state_table
     emission = NPBRSConfig()
-    config = MaxEntConfig(soft_vi=emission.soft_vi, prior_std=emission.reward_prior_std)
+    # the sampler's "map" step (constant step size), run until the gradient is flat
+    config = replace(emission.map_config(), tolerance=1e-3, max_iterations=MAX_ITERATIONS)
     mdp = free_running_mdp(domain)
     features = {name: reward_features(domain, name) for name in FAMILIES[:-1]}
     features["cells-x-riding"] = cells_x_riding(table)
@@ -133,15 +166,126 @@ def main() -> None:
             f"| {family} | {name} | {row['skills']} | {row['switches']} | "
             f"{row['log_likelihood']:.1f}{flag} | {gain:+.3f} |"
         )
+    sampled = None if args.sample is None else sample(args, trajectories, domain, features)
+    starts = None
+    if args.starts is not None:
+        family = "cells-x-riding"
+        weights = {name: rows[(family, name)]["weights"] for name in labels}
+        starts = compare_starts(args, trajectories, domain, features[family], labels, weights)
     if args.json:
         atomic_write_json(
             args.json,
             {
                 **run_metadata(vars(args), args.seed, time.perf_counter() - started),
                 "actions": actions,
-                "fits": [{"features": f, "segmentation": n, **r} for (f, n), r in rows.items()],
+                "fits": [
+                    {
+                        "features": f,
+                        "segmentation": n,
+                        **{k: v for k, v in r.items() if k != "weights"},
+                    }
+                    for (f, n), r in rows.items()
+                ],
+                "npbrs": sampled,
+                "starts": starts,
             },
         )
+
+
+def compare_starts(args, trajectories, domain, phi, labels, weights) -> dict:
+    """4 chains of ``args.starts`` sweeps from NPBRS's start (one global skill) and from
+    each labelling (its skills, segments and MAP rewards; the other slots prior draws), on
+    the same data and model: the log joint they settle at, K+ and the purities."""
+    config = replace(Config().npbrs, split_merge=args.split_merge, max_skills=args.max_skills)
+    model = config.model()
+    key_data, key_init, key_run = jax.random.split(jax.random.key(args.seed), 3)
+    data = prepare_data(key_data, trajectories, free_running_mdp(domain), jnp.asarray(phi), model)
+    run = RunSettings(
+        num_chains=config.chains, num_samples=args.starts, num_warmup=0, seed=args.seed
+    )
+    states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
+    n, k = len(lengths), model.max_skills
+    inits = {"global": initial_state(key_init, data, model)}
+    for name, z in labels.items():
+        ids = np.unique(z[z >= 0])
+        if ids.size > k:
+            continue
+        slot = np.searchsorted(ids, np.where(z >= 0, z, ids[0]))
+        modes = np.where(z >= 0, slot, -1).astype(np.int32)
+        used = np.zeros((n, k), bool)
+        for i in range(n):
+            used[i, np.unique(modes[i, : lengths[i]])] = True
+        w = model.reward_prior_std * np.random.default_rng(args.seed).normal(size=(k, phi.shape[1]))
+        w[: ids.size] = weights[name]
+        inits[name] = initial_state(
+            key_init, data, model, features=used, modes=modes, reward_weights=w
+        )
+    out = {}
+    print(f"\n{config.chains} chains x {args.starts} sweeps on cells-x-riding from each start:\n")
+    print(
+        "| start | log joint at the start | log joint, last half (chain means) | "
+        "K+ at the end | purity target | purity phase and target |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, init in inits.items():
+        sampling = sample_chains(data, model, init, None, key_run, run, model.max_skills)
+        joint = np.asarray(sampling.chains.draws["log_joint"])
+        skills = np.asarray(sampling.chains.draws["num_skills"])[:, -1]
+        best = best_state(sampling.chains.states)[0]
+        modes = np.asarray(best.modes)
+        phase, target = subtask_labels(domain.state_table, states, lengths)
+        joint_labels = np.where(phase >= 0, phase * 4 + target, -1)
+        row = {
+            "log_joint_start": float(init.log_joint),
+            "log_joint_last_half": joint[:, joint.shape[1] // 2 :].mean(axis=1).tolist(),
+            "num_skills_end": skills.tolist(),
+            "purity_target": purity(modes, target, lengths)["purity"],
+            "purity_phase_and_target": purity(modes, joint_labels, lengths)["purity"],
+        }
+        out[name] = row
+        print(
+            f"| {name} | {row['log_joint_start']:.0f} | "
+            f"{', '.join(f'{v:.0f}' for v in row['log_joint_last_half'])} | "
+            f"{', '.join(map(str, row['num_skills_end']))} | {row['purity_target']:.3f} | "
+            f"{row['purity_phase_and_target']:.3f} |"
+        )
+    return out
+
+
+def sample(args, trajectories, domain, features) -> dict:
+    """NPBRS on ``cells-x-riding`` from `npbrs taxi`'s settings; its chosen segmentation's
+    scores (`score_segmentation`) and convergence."""
+    run = replace(
+        Config().npbrs,
+        max_sweeps=args.sample,
+        split_merge=args.split_merge,
+        max_skills=args.max_skills,
+    )
+    problem = SegmentProblem(
+        trajectories, free_running_mdp(domain), jnp.asarray(features["cells-x-riding"])
+    )
+    result = segment(problem, run.model(), run.settings(args.seed, progress_bar=True))
+    states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
+    scores = score_segmentation(result, domain.state_table, states, lengths)
+    numbers = convergence_report(result.to_inference_data())[1]
+    out = {
+        "num_skills": result.num_skills,
+        "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
+        "converged": result.run["converged"],
+        **{k: numbers[k] for k in ("rhat_log_joint", "rhat_num_skills")},
+        **{k: v for k, v in scores.items() if k != "skills"},
+    }
+    switch = scores["switch_at_pickup"]
+    print(
+        f"\nNPBRS on cells-x-riding ({run.chains} chains, split-merge {run.split_merge}, "
+        f"K_max {run.max_skills}): K+ {out['num_skills']} after {out['sweeps_per_chain']} "
+        f"sweeps per chain, R-hat {out['rhat_log_joint']:.3f} (log joint) "
+        f"{out['rhat_num_skills']:.3f} (K+), converged {out['converged']}; switch within 1 "
+        f"step of the pickup {switch['within']} of {switch['demonstrations_with_pickup']}; "
+        f"purity {scores['purity_target']:.3f} (target), "
+        f"{scores['purity_phase_and_target']:.3f} (phase and target)"
+    )
+    return out
 
 
 if __name__ == "__main__":

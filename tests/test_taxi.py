@@ -107,6 +107,32 @@ def test_a_skill_per_landmark_scores_one_against_the_target(demos):
     assert both["purity_phase_and_target"] == 1.0
 
 
+def test_the_candidate_segmentations_of_scripts_taxi_segmentations(demos):
+    """The labellings `scripts/taxi_segmentations.py` fits: no switch for one skill or a
+    skill per destination, exactly one (at the pickup) for Navigate(t) and for
+    (phase, target); ``cells-x-riding`` is one-hot over (cell, riding)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "taxi_segmentations.py"
+    spec = importlib.util.spec_from_file_location("taxi_segmentations", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    table, states, lengths, _ = demos
+    labels = script.labellings(table, states, np.asarray(lengths))
+    assert set(labels) == set(script.LABELLINGS)
+    n = len(lengths)
+    assert script.switches(labels["one"]) == script.switches(labels["destination"]) == 0
+    assert script.switches(labels["target"]) == script.switches(labels["phase-target"]) == n
+    assert len(np.unique(labels["phase-target"][labels["phase-target"] >= 0])) <= 8
+    phi = script.cells_x_riding(table)
+    assert phi.shape == (500, 50) and np.all(phi.sum(axis=1) == 1)
+    riding = table[:, 2] == 4
+    same_cell = (table[:, 0] == table[0, 0]) & (table[:, 1] == table[0, 1])
+    assert len({int(np.argmax(phi[s])) for s in np.flatnonzero(same_cell)}) == 2
+    assert not np.any(phi[riding & same_cell] @ phi[~riding & same_cell].T)
+
+
 def test_taxi_config_defaults_are_the_shipped_runs():
     """The flat config's defaults (models/taxi/results.json's), field by field, now in blocks."""
     config = Config()

@@ -227,11 +227,18 @@ def run(args: argparse.Namespace) -> int:
     )
     if result.run["interrupted"]:
         done = (
-            f"interrupted after {result.run['num_samples']} of {args.samples} draws per "
-            f"chain; {done}"
+            f"interrupted after {result.run['num_samples']} of {_planned_draws(args)} draws "
+            f"per chain; {done}"
         )
     print(done)
     return 0
+
+
+def _planned_draws(args: argparse.Namespace) -> str:
+    """The draws per chain a run was to keep: --samples, or at most those up to the cap."""
+    if args.until_rhat is None:
+        return str(args.samples)
+    return f"at most {args.max_sweeps - args.warmup}"
 
 
 def _resolve_until_rhat(args: argparse.Namespace) -> None:
@@ -346,8 +353,8 @@ def write_outputs(
         )
     if result.run["interrupted"]:
         messages.append(
-            f"interrupted: {result.run['num_samples']} of {args.samples} draws per chain were "
-            "kept; diagnostics use only those."
+            f"interrupted: {result.run['num_samples']} of {_planned_draws(args)} draws per "
+            "chain were kept; diagnostics use only those."
         )
     if args.until_rhat is not None and not result.run["converged"]:
         messages.append(

@@ -38,12 +38,12 @@ class Outer(Validated):
 
 def test_keys_values_and_nested_replacement():
     keys = config_keys(Outer)
-    assert keys == {
-        "count": "an integer",
-        "cap": "an integer or none",
+    assert keys == {  # with the bounds each field declares
+        "count": "an integer in [1, 10]",
+        "cap": "an integer in [1, 5] or none",
         "names": "words, comma-separated",
         "flag": "true or false",
-        "inner.rate": "a number",
+        "inner.rate": "a number in (0, 1]",
         "inner.kind": "one of a, b",
     }
     values = parse_assignments(
@@ -58,7 +58,7 @@ def test_keys_values_and_nested_replacement():
     "items, message",
     [
         (["counts=2"], "--set: unknown key 'counts'; valid keys: count, cap, names, flag,"),
-        (["count=2.5"], "--set: count='2.5' is not valid; count must be an integer"),
+        (["count=2.5"], "--set: count='2.5' is not valid; count must be an integer in [1, 10]"),
         (["count"], "--set: 'count' is not key=value"),
         (["count=1", "count=2"], "--set: key 'count' is given twice"),
         (["flag=yes"], "flag must be true or false"),

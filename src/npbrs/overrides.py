@@ -57,7 +57,22 @@ def _base(kind):
     return kind, False
 
 
-def _describe(kind, choices) -> str:
+def _bounds(base, metadata: Mapping) -> str:
+    """`` in [1, 64]``, `` in (0, 1]``, `` >= 0``: the bounds a field declares, or ``""``."""
+    low, high = metadata.get("low"), metadata.get("high")
+    if base not in (int, float) or (low is None and high is None):
+        return ""
+    shown = str if base is int else "{:g}".format
+    if low is None:
+        return f" {'<' if metadata.get('high_open') else '<='} {shown(high)}"
+    if high is None:
+        return f" {'>' if metadata.get('low_open') else '>='} {shown(low)}"
+    left = "(" if metadata.get("low_open") else "["
+    right = ")" if metadata.get("high_open") else "]"
+    return f" in {left}{shown(low)}, {shown(high)}{right}"
+
+
+def _describe(kind, choices, metadata: Mapping | None = None) -> str:
     base, optional = _base(kind)
     if choices:
         text = "one of " + ", ".join(map(str, choices))
@@ -66,6 +81,7 @@ def _describe(kind, choices) -> str:
         text = {int: "integers", float: "numbers", str: "words"}[item] + ", comma-separated"
     else:
         text = {bool: "true or false", int: "an integer", float: "a number", str: "a word"}[base]
+        text += _bounds(base, metadata or {})
     return text + (_NONE if optional else "")
 
 
@@ -85,7 +101,9 @@ def config_keys(
         if dataclasses.is_dataclass(base):
             keys.update(config_keys(base, choices, key + "."))
         else:
-            keys[key] = _describe(kind, choices.get(key) or field.metadata.get("choices"))
+            keys[key] = _describe(
+                kind, choices.get(key) or field.metadata.get("choices"), field.metadata
+            )
     return keys
 
 
@@ -116,9 +134,10 @@ def parse_value(text: str, what: str):
         if text.lower() not in ("true", "false"):
             raise ValueError(text)
         return text.lower() == "true"
-    if what == "an integer":
+    # (the bounds after the kind, e.g. "an integer in [1, 64]", are the config's to check)
+    if what.startswith("an integer"):
         return int(text)  # ValueError on "2.5" or "x"
-    if what == "a number":
+    if what.startswith("a number"):
         value = float(text)
         if not math.isfinite(value):
             raise ValueError(text)

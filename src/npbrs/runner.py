@@ -302,7 +302,7 @@ class NPBRSRun(Validated):
     max_skills: int = setting(10, low=1, high=MAX_SKILLS)
     split_merge: int = setting(0, low=0, high=1000)
     iterative_start: str = setting("new-skill", choices=ITERATIVE_STARTS)
-    until_rhat: float | None = 1.05
+    until_rhat: float | None = setting(1.05, low=1.0, high=2.0, low_open=True)
     max_sweeps: int = setting(600, low=1, high=10_000)
     reward_features: str = setting("states", choices=FEATURE_MAPS)
 

@@ -326,8 +326,8 @@ def add_config_flags(
             shown = {name: _declared(config, key)[0] for name, config in presets.items()}
             value = None
             limits = (
-                ""
-                if bounded is None
+                ""  # none declared, or the flag's own type shows them (`add_bounded`)
+                if bounded is None or isinstance(kind, (Bounded, OrNone))
                 else (f"{field.metadata['low']} to {field.metadata['high']:,}; ")
             )
             if len(set(map(repr, shown.values()))) == 1:

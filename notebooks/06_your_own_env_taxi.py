@@ -253,3 +253,15 @@ if shipped.is_file():
         learning["threshold_reduction"]["mean"],
         learning["threshold_reduction"]["ci95"],
     )
+
+# %% [markdown]
+# ## Why no fetch and deliver skills
+#
+# The skills are MAXQ's Navigate(t): purity is high against the target and about half
+# against (phase, target), because each skill drives to its landmark in both phases. A
+# reward over the taxi's position cannot tell the phases apart. A reward that also sees
+# whether the passenger rides can: with MAP fits it explains the actions 2.8 nats per
+# demonstration better. In the model's log joint, though, that split sits more than
+# 1000 nats below where NPBRS's chains settle, and chains started at it leave it.
+# `python scripts/taxi_segmentations.py --starts 300` measures both; the numbers are in
+# docs/results-log.md ("Taxi: fetch and deliver apart, measured").

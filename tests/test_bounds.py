@@ -25,6 +25,7 @@ from npbrs.errors import InputError
 from npbrs.executors import make_executor
 from npbrs.experiments import compare, discover, hallway_options, protocol, reward_recovery
 from npbrs.rl import LearnerConfig
+from synth_demos import synth_demos
 
 HUGE = "100000000000000000000"  # 10**20: an OverflowError, or hours, before the bounds
 
@@ -66,22 +67,7 @@ NUMERIC = _numeric_options()
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     path = tmp_path_factory.mktemp("bounds") / "demos.npz"
-    assert (
-        main(
-            [
-                "synth",
-                "--env",
-                "four-rooms",
-                "--trajectories",
-                "4",
-                "--length",
-                "6",
-                "--out",
-                str(path),
-            ]
-        )
-        == 0
-    )
+    synth_demos(path, trajectories=4, length=6)
     return path
 
 

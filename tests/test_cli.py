@@ -12,6 +12,7 @@ from npbrs.bphmm.convergence import CHECKED
 from npbrs.cli import main
 from npbrs.experiments.hallway_options import Config, run
 from npbrs.rl import LearnerConfig
+from synth_demos import synth_demos
 
 
 def test_hallway_options_config_defaults():
@@ -90,24 +91,7 @@ def test_experiment_4_3_options_give_a_jumpstart_over_10_seeds(tmp_path):
 @pytest.mark.slow
 def test_synth_segment_diagnose_end_to_end(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.npz"
-    assert (
-        main(
-            [
-                "synth",
-                "--env",
-                "four-rooms",
-                "--skills",
-                "2",
-                "--trajectories",
-                "4",
-                "--length",
-                "30",
-                "--out",
-                str(demos),
-            ]
-        )
-        == 0
-    )
+    synth_demos(demos, skills=2, trajectories=4, length=30)
     out = tmp_path / "seg"
     assert (
         main(
@@ -246,9 +230,7 @@ def _ctrl_c_during_segment(demos, tmp_path, monkeypatch, capsys):
 def test_segment_runs_until_converged_unless_one_chain_or_none(tmp_path, capsys):
     """The sweeps of `npbrs segment`: until R-hat <= 1.05 with 2 or more chains (the
     default), a fixed --warmup + --samples with --chains 1 or --until-rhat none."""
-    demos = tmp_path / "demos.npz"
-    synth = ["synth", "--env", "four-rooms", "--trajectories", "3", "--length", "12"]
-    assert main([*synth, "--out", str(demos)]) == 0
+    demos = synth_demos(tmp_path / "demos.npz", trajectories=3, length=12)
     base = ["segment", str(demos), "--env", "four-rooms", "--warmup", "2", "--samples", "4"]
     runs = {
         "until": ["--chains", "2"],

@@ -29,6 +29,7 @@ from npbrs.experiments.compare import (
     parse_setting,
     setting_keys,
 )
+from synth_demos import synth_demos
 
 RUN = [
     "--env",
@@ -54,24 +55,7 @@ NAMES = ("base", "more-samples", "more-warmup")
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     path = tmp_path_factory.mktemp("demos") / "demos.npz"  # as in tests/test_cli.py
-    assert (
-        main(
-            [
-                "synth",
-                "--env",
-                "four-rooms",
-                "--skills",
-                "2",
-                "--trajectories",
-                "4",
-                "--length",
-                "30",
-                "--out",
-                str(path),
-            ]
-        )
-        == 0
-    )
+    synth_demos(path, skills=2, trajectories=4, length=30)
     return path
 
 

@@ -19,6 +19,7 @@ from npbrs.cli import main
 from npbrs.envs import make_domain
 from npbrs.errors import InputError
 from npbrs.executors import RAY_MISSING, make_executor, speaks_grpc, worker_environment
+from synth_demos import synth_demos
 
 JOBS = [7, 0, 12, 3, 5, 1]
 EXPECTED = [math.factorial(n) for n in JOBS]
@@ -199,24 +200,7 @@ def test_bad_executor_settings_are_named(kind, workers, address, message):
 
 def test_cli_unreachable_address_and_missing_ray_print_one_line(tmp_path, capsys, monkeypatch):
     demos = tmp_path / "demos.json"
-    assert (
-        main(
-            [
-                "synth",
-                "--env",
-                "grid-world",
-                "--skills",
-                "2",
-                "--trajectories",
-                "2",
-                "--length",
-                "4",
-                "--out",
-                str(demos),
-            ]
-        )
-        == 0
-    )
+    synth_demos(demos, env="grid-world", skills=2, trajectories=2, length=4)
     capsys.readouterr()
     base = [
         "compare",

@@ -21,6 +21,7 @@ import pytest
 from interrupt import FROM_A_TERMINAL
 from npbrs.cli import main
 from npbrs.folders import MARKER
+from synth_demos import synth_demos
 
 DRIVER = FROM_A_TERMINAL + textwrap.dedent("""
     import os, signal, sys
@@ -93,26 +94,7 @@ def runs(tmp_path_factory):
     """Demonstrations and two complete result sets of different seeds (old and new)."""
     root = tmp_path_factory.mktemp("faults")
     demos = root / "demos.json"
-    assert (
-        main(
-            [
-                "synth",
-                "--env",
-                "four-rooms",
-                "--skills",
-                "2",
-                "--trajectories",
-                "4",
-                "--length",
-                "12",
-                "--seed",
-                "0",
-                "--out",
-                str(demos),
-            ]
-        )
-        == 0
-    )
+    synth_demos(demos, skills=2, trajectories=4, length=12, seed=0)
     sets = {}
     for name, seed in (("old", "1"), ("new", "2")):
         assert (

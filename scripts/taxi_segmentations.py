@@ -47,7 +47,6 @@ from npbrs.bphmm.run import RunSettings, best_state
 from npbrs.bphmm.run import sample as sample_chains
 from npbrs.bphmm.segment import SegmentProblem, segment
 from npbrs.bphmm.state import NPBRSConfig
-from npbrs.diagnostics import convergence_report
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
 from npbrs.envs.features import reward_features
@@ -55,6 +54,7 @@ from npbrs.envs.toy_text import gymnasium_model
 from npbrs.experiments.taxi import (
     ENV,
     IN_TAXI,
+    LANDMARKS,
     Config,
     purity,
     score_segmentation,
@@ -86,7 +86,7 @@ def labellings(state_table, states, lengths) -> dict[str, np.ndarray]:
         "one": np.where(real, 0, -1),
         "destination": np.where(real, destination, -1),
         "target": target,
-        "phase-target": np.where(real, phase * 4 + target, -1),
+        "phase-target": np.where(real, phase * len(LANDMARKS) + target, -1),
     }
 
 
@@ -203,8 +203,10 @@ def compare_starts(args, trajectories, domain, phi, labels, weights) -> dict:
     run = RunSettings(
         num_chains=config.chains, num_samples=args.starts, num_warmup=0, seed=args.seed
     )
-    states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
+    lengths = np.asarray(trajectories.lengths)
     n, k = len(lengths), model.max_skills
+    # the slots no labelling fills: prior draws, the same for every labelling
+    prior = model.reward_prior_std * np.random.default_rng(args.seed).normal(size=(k, phi.shape[1]))
     inits = {"global": initial_state(key_init, data, model)}
     for name, z in labels.items():
         ids = np.unique(z[z >= 0])
@@ -215,7 +217,7 @@ def compare_starts(args, trajectories, domain, phi, labels, weights) -> dict:
         used = np.zeros((n, k), bool)
         for i in range(n):
             used[i, np.unique(modes[i, : lengths[i]])] = True
-        w = model.reward_prior_std * np.random.default_rng(args.seed).normal(size=(k, phi.shape[1]))
+        w = prior.copy()
         w[: ids.size] = weights[name]
         inits[name] = initial_state(
             key_init, data, model, features=used, modes=modes, reward_weights=w
@@ -233,14 +235,12 @@ def compare_starts(args, trajectories, domain, phi, labels, weights) -> dict:
         skills = np.asarray(sampling.chains.draws["num_skills"])[:, -1]
         best = best_state(sampling.chains.states)[0]
         modes = np.asarray(best.modes)
-        phase, target = subtask_labels(domain.state_table, states, lengths)
-        joint_labels = np.where(phase >= 0, phase * 4 + target, -1)
         row = {
             "log_joint_start": float(init.log_joint),
             "log_joint_last_half": joint[:, joint.shape[1] // 2 :].mean(axis=1).tolist(),
             "num_skills_end": skills.tolist(),
-            "purity_target": purity(modes, target, lengths)["purity"],
-            "purity_phase_and_target": purity(modes, joint_labels, lengths)["purity"],
+            "purity_target": purity(modes, labels["target"], lengths)["purity"],
+            "purity_phase_and_target": purity(modes, labels["phase-target"], lengths)["purity"],
         }
         out[name] = row
         print(
@@ -267,12 +267,10 @@ def sample(args, trajectories, domain, features) -> dict:
     result = segment(problem, run.model(), run.settings(args.seed, progress_bar=True))
     states, lengths = np.asarray(trajectories.states), np.asarray(trajectories.lengths)
     scores = score_segmentation(result, domain.state_table, states, lengths)
-    numbers = convergence_report(result.to_inference_data())[1]
-    out = {
+    out = {  # the run's own diagnostics, as `npbrs taxi` records them
         "num_skills": result.num_skills,
         "sweeps_per_chain": result.run["num_warmup"] + result.run["num_samples"],
-        "converged": result.run["converged"],
-        **{k: numbers[k] for k in ("rhat_log_joint", "rhat_num_skills")},
+        **{k: result.run[k] for k in ("converged", "rhat_log_joint", "rhat_num_skills")},
         **{k: v for k, v in scores.items() if k != "skills"},
     }
     switch = scores["switch_at_pickup"]

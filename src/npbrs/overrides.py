@@ -24,6 +24,7 @@ from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, TypeVar
 
 from npbrs.errors import InputError
+from npbrs.settings import interval
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -58,18 +59,11 @@ def _base(kind):
 
 
 def _bounds(base, metadata: Mapping) -> str:
-    """`` in [1, 64]``, `` in (0, 1]``, `` >= 0``: the bounds a field declares, or ``""``."""
-    low, high = metadata.get("low"), metadata.get("high")
-    if base not in (int, float) or (low is None and high is None):
+    """`` in [1, 64]``: the bounds a number field declares (`npbrs.settings.setting`), or
+    ``""``."""
+    if base not in (int, float) or (metadata.get("low") is None and metadata.get("high") is None):
         return ""
-    shown = str if base is int else "{:g}".format
-    if low is None:
-        return f" {'<' if metadata.get('high_open') else '<='} {shown(high)}"
-    if high is None:
-        return f" {'>' if metadata.get('low_open') else '>='} {shown(low)}"
-    left = "(" if metadata.get("low_open") else "["
-    right = ")" if metadata.get("high_open") else "]"
-    return f" in {left}{shown(low)}, {shown(high)}{right}"
+    return " in " + interval(metadata, integer=base is int)
 
 
 def _describe(kind, choices, metadata: Mapping | None = None) -> str:

@@ -30,7 +30,7 @@ import functools
 import math
 import numbers
 import typing
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 from npbrs.errors import InputError, check_choice
 from npbrs.limits import check_int
@@ -38,7 +38,7 @@ from npbrs.limits import check_int
 if typing.TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["setting", "validate", "Validated", "declared_fields", "from_json"]
+__all__ = ["setting", "interval", "validate", "Validated", "declared_fields", "from_json"]
 
 
 def setting(
@@ -74,9 +74,12 @@ def _types(cls) -> dict[str, tuple[object, bool]]:
     return out
 
 
-def _interval(meta: dict) -> str:
-    low = "-inf" if meta["low"] is None else f"{meta['low']:g}"
-    high = "inf" if meta["high"] is None else f"{meta['high']:g}"
+def interval(meta: Mapping, integer: bool = False) -> str:
+    """A field's declared bounds as an interval, ``[1, 64]`` or ``(1, 2]`` (the ``low``,
+    ``high``, ``low_open``, ``high_open`` of `setting`; an absent bound is infinite)."""
+    shown = str if integer else "{:g}".format
+    low = "-inf" if meta["low"] is None else shown(meta["low"])
+    high = "inf" if meta["high"] is None else shown(meta["high"])
     return (
         f"{'(' if meta['low_open'] or meta['low'] is None else '['}{low}, {high}"
         f"{')' if meta['high_open'] or meta['high'] is None else ']'}"
@@ -93,7 +96,7 @@ def _check_number(name: str, value, meta: dict) -> None:
         and (high is None or (value < high if meta["high_open"] else value <= high))
     )
     if not ok:
-        raise InputError(f"{name} must be a finite number in {_interval(meta)}, got {value!r}")
+        raise InputError(f"{name} must be a finite number in {interval(meta)}, got {value!r}")
 
 
 def validate(config: DataclassInstance) -> None:

@@ -154,9 +154,7 @@ def run(args: argparse.Namespace) -> int:
             f"--start {args.start} is for a first run; --previous continues "
             "from the earlier result's state"
         )
-    _resolve_until_rhat(args)
-    if args.until_rhat is not None and args.max_sweeps is None:
-        args.max_sweeps = 10 * (args.warmup + args.samples)
+    _resolve_sweeps(args)
     check_convergence_settings(
         args.until_rhat, args.max_sweeps, ESS_MIN, args.warmup, args.samples, args.chains
     )
@@ -241,9 +239,10 @@ def _planned_draws(args: argparse.Namespace) -> str:
     return f"at most {args.max_sweeps - args.warmup}"
 
 
-def _resolve_until_rhat(args: argparse.Namespace) -> None:
-    """``args.until_rhat`` as the run takes it: a threshold, or None for a fixed number of
-    sweeps. Not given, it is `RHAT_MAX` with 2 or more chains and None with one."""
+def _resolve_sweeps(args: argparse.Namespace) -> None:
+    """``args.until_rhat`` and ``args.max_sweeps`` as the run takes them: a threshold and
+    its cap (by default 10 x (warmup + samples)), or None and None for a fixed number of
+    sweeps. ``until_rhat`` not given is `RHAT_MAX` with 2 or more chains, None with one."""
     given = args.until_rhat is not None
     if not given:
         args.until_rhat = RHAT_MAX if args.chains >= 2 else NONE
@@ -259,6 +258,8 @@ def _resolve_until_rhat(args: argparse.Namespace) -> None:
         raise InputError(
             "--until-rhat compares chains: give --chains 2 or more, or --until-rhat none"
         )
+    elif args.max_sweeps is None:
+        args.max_sweeps = 10 * (args.warmup + args.samples)
 
 
 #: Copies of the reward features phi (float32[S, d]) a run holds besides the estimate of

@@ -46,11 +46,13 @@ from npbrs.bphmm.data import initial_state, prepare_data
 from npbrs.bphmm.run import RunSettings, best_state
 from npbrs.bphmm.run import sample as sample_chains
 from npbrs.bphmm.segment import SegmentProblem, segment
-from npbrs.bphmm.state import NPBRSConfig
+from npbrs.bphmm.state import MAX_SPLIT_MERGE, NPBRSConfig
+from npbrs.commands.arguments import count, seed
 from npbrs.envs import free_running_mdp
 from npbrs.envs.expert import roll_out
 from npbrs.envs.features import reward_features
 from npbrs.envs.toy_text import gymnasium_model
+from npbrs.errors import InputError
 from npbrs.experiments.taxi import (
     ENV,
     IN_TAXI,
@@ -62,6 +64,7 @@ from npbrs.experiments.taxi import (
 )
 from npbrs.io import atomic_write_json, run_metadata
 from npbrs.irl.maxent import MaxEntConfig, maxent_irl
+from npbrs.limits import MAX_DEMOS, MAX_SKILLS, MAX_SWEEPS
 from npbrs.rl.trajectories import trajectories_from_lists
 
 #: Gradient steps allowed per fit (a fit that needs more is flagged in the table).
@@ -112,21 +115,35 @@ def fit(mdp, features, trajectories, labels, config: MaxEntConfig) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--demos", type=int, default=Config().demos)
-    parser.add_argument("--seed", type=int, default=Config().seed)
+    # bounded as the package's commands are: a bad value is one line and exit 2
+    demos, sweeps, skills = count(1, MAX_DEMOS), count(1, MAX_SWEEPS), count(1, MAX_SKILLS)
+    parser.add_argument("--demos", type=demos, default=Config().demos)
+    parser.add_argument("--seed", type=seed(), default=Config().seed)
     parser.add_argument("--json", help="also write the numbers here")
-    parser.add_argument("--sample", type=int, metavar="SWEEPS", help="then run NPBRS")
+    parser.add_argument("--sample", type=sweeps, metavar="SWEEPS", help="then run NPBRS")
     parser.add_argument(
         "--starts",
-        type=int,
+        type=sweeps,
         metavar="SWEEPS",
         help="then SWEEPS sweeps of NPBRS on cells-x-riding from NPBRS's start and from "
         "each labelling (its MAP rewards), side by side",
     )
-    parser.add_argument("--split-merge", type=int, default=Config().npbrs.split_merge)
-    parser.add_argument("--max-skills", type=int, default=Config().npbrs.max_skills)
+    parser.add_argument(
+        "--split-merge", type=count(0, MAX_SPLIT_MERGE), default=Config().npbrs.split_merge
+    )
+    parser.add_argument("--max-skills", type=skills, default=Config().npbrs.max_skills)
     args = parser.parse_args()
+    try:
+        measure(args)
+    except InputError as err:  # e.g. --sample fewer than npbrs taxi's warmup + samples
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+
+
+def measure(args: argparse.Namespace) -> None:
+    """The fits, then the runs ``args`` asks for; the table printed, the JSON written."""
     started = time.perf_counter()
+    if args.sample is not None:
+        sample_settings(args)  # refused before minutes of fits
 
     model = gymnasium_model(ENV)
     domain = model.domain
@@ -252,15 +269,20 @@ def compare_starts(args, trajectories, domain, phi, labels, weights) -> dict:
     return out
 
 
-def sample(args, trajectories, domain, features) -> dict:
-    """NPBRS on ``cells-x-riding`` from `npbrs taxi`'s settings; its chosen segmentation's
-    scores (`score_segmentation`) and convergence."""
-    run = replace(
+def sample_settings(args: argparse.Namespace):
+    """`npbrs taxi`'s NPBRS run with ``--sample`` as its cap (InputError when invalid)."""
+    return replace(
         Config().npbrs,
         max_sweeps=args.sample,
         split_merge=args.split_merge,
         max_skills=args.max_skills,
     )
+
+
+def sample(args, trajectories, domain, features) -> dict:
+    """NPBRS on ``cells-x-riding`` from `npbrs taxi`'s settings; its chosen segmentation's
+    scores (`score_segmentation`) and convergence."""
+    run = sample_settings(args)
     problem = SegmentProblem(
         trajectories, free_running_mdp(domain), jnp.asarray(features["cells-x-riding"])
     )
